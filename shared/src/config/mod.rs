@@ -1,0 +1,348 @@
+//! The configuration every process reads: one TOML file, with the embedded default
+//! (`shared/config/default.toml`, the paper's helicopter scenario) under it.
+//!
+//! A user's file is merged over the default key by key, so it only needs the keys it changes.
+//! Unknown keys are refused with their name: a misspelt key must not silently fall back to a
+//! default.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The embedded default configuration.
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../config/default.toml");
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// The plant: model, sample period, input box, initial state, noise.
+    pub plant: PlantConfig,
+    /// The reference signal.
+    pub reference: ReferenceConfig,
+    /// The expert MPC.
+    pub expert: ExpertConfig,
+    /// The learner.
+    pub learner: LearnerConfig,
+}
+
+/// `[plant]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    /// `helicopter` or `lti`.
+    pub kind: PlantKind,
+    /// Sample period Ts, seconds.
+    pub sample_period: f64,
+    /// Lower input bounds (m numbers).
+    pub u_min: Vec<f64>,
+    /// Upper input bounds (m numbers).
+    pub u_max: Vec<f64>,
+    /// Initial state (n numbers).
+    pub x0: Vec<f64>,
+    /// Helicopter parameters (used when `kind = "helicopter"`).
+    pub helicopter: HelicopterConfig,
+    /// LTI matrices (required when `kind = "lti"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lti: Option<LtiConfig>,
+    /// Sensor noise and input disturbance.
+    pub noise: NoiseConfig,
+}
+
+/// Which plant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlantKind {
+    /// The nonlinear 1-DOF helicopter of DESIGN.md §3.
+    Helicopter,
+    /// A linear time-invariant plant from `[plant.lti]`.
+    Lti,
+}
+
+/// `[plant.helicopter]`: Jp θ̈ + Dp θ̇ + Ksp sin θ = Kpp V.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HelicopterConfig {
+    /// Moment of inertia about the pitch axis, kg m².
+    pub jp: f64,
+    /// Viscous damping, N m s/rad.
+    pub dp: f64,
+    /// Restoring stiffness, N m/rad.
+    pub ksp: f64,
+    /// Thrust torque gain, N m/V.
+    pub kpp: f64,
+    /// RK4 sub-steps per sample.
+    pub rk4_substeps: u32,
+}
+
+/// `[plant.lti]`: ẋ = A x + B u (continuous, sampled with ZOH at Ts) or x⁺ = A x + B u
+/// (`discrete = true`), y = C x.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LtiConfig {
+    /// A, n rows of n numbers.
+    #[serde(rename = "A")]
+    pub a: Vec<Vec<f64>>,
+    /// B, n rows of m numbers.
+    #[serde(rename = "B")]
+    pub b: Vec<Vec<f64>>,
+    /// C, p rows of n numbers (default: the first state).
+    #[serde(rename = "C", default, skip_serializing_if = "Option::is_none")]
+    pub c: Option<Vec<Vec<f64>>>,
+    /// Whether A, B are already discrete (x⁺ = A x + B u at Ts).
+    #[serde(default)]
+    pub discrete: bool,
+}
+
+/// `[plant.noise]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseConfig {
+    /// Standard deviation of additive sensor noise on each state.
+    pub sensor_std: f64,
+    /// Standard deviation of an additive input disturbance.
+    pub input_disturbance_std: f64,
+    /// Seed of the noise generator.
+    pub seed: u64,
+}
+
+/// `[reference]`: the output reference r(t).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceConfig {
+    /// `square`, `step`, `sine` or `csv`.
+    pub kind: ReferenceKind,
+    /// Amplitude (square, sine) or final value (step).
+    #[serde(default)]
+    pub amplitude: f64,
+    /// Period, seconds (square, sine).
+    #[serde(default)]
+    pub period: f64,
+    /// Constant offset added to the signal.
+    #[serde(default)]
+    pub offset: f64,
+    /// Step time, seconds (step).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step_time: Option<f64>,
+    /// CSV file with `t,r` rows, piecewise constant (csv).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
+}
+
+/// Which reference signal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReferenceKind {
+    /// ±amplitude square wave, starting positive.
+    Square,
+    /// 0 before `step_time`, amplitude after.
+    Step,
+    /// amplitude·sin(2πt/period).
+    Sine,
+    /// Piecewise constant from a CSV file.
+    Csv,
+}
+
+/// `[expert]`: the MPC (20).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpertConfig {
+    /// Horizon N.
+    pub horizon: usize,
+    /// Diagonal of Q (n numbers).
+    pub q: Vec<f64>,
+    /// Diagonal of R (m numbers).
+    pub r: Vec<f64>,
+    /// Optional lower state bounds for the MPC (n numbers).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub x_min: Option<Vec<f64>>,
+    /// Optional upper state bounds for the MPC (n numbers).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub x_max: Option<Vec<f64>>,
+}
+
+/// `[learner]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// How θ is learned.
+    pub method: LearnMethod,
+}
+
+/// How θ is learned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LearnMethod {
+    /// Suboptimality loss through the LMI (17).
+    Inverse,
+    /// Least squares on cost values (14).
+    Regression,
+    /// Projected subgradient steps on the suboptimality loss.
+    Online,
+}
+
+/// Why a configuration could not be used. Names the file and the field.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// Not valid TOML, or a key of the wrong type or unknown.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// The parser's message with line and column.
+        message: String,
+    },
+    /// A value is out of range or inconsistent with another.
+    #[error("{path}: {field}: {message}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// The field, dotted (`plant.sample_period`).
+        field: String,
+        /// What is wrong, with the value.
+        message: String,
+    },
+}
+
+impl Config {
+    /// The embedded default.
+    pub fn default_config() -> Config {
+        Config::from_toml_str(DEFAULT_CONFIG_TOML, "<embedded default config>")
+            .expect("the embedded default config is valid (tested)")
+    }
+
+    /// Parses `text` merged over the embedded default, then validates.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming `origin`, the field and the value.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let parse = |t: &str, o: &str| -> Result<toml::Table, ConfigError> {
+            t.parse::<toml::Table>().map_err(|e| ConfigError::Parse {
+                path: o.to_string(),
+                message: e.to_string().trim_end().to_string(),
+            })
+        };
+        let mut merged = parse(DEFAULT_CONFIG_TOML, "<embedded default config>")?;
+        let user = parse(text, origin)?;
+        merge_tables(&mut merged, user);
+        let config: Config = merged.try_into().map_err(|e: toml::de::Error| ConfigError::Parse {
+            path: origin.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        config.validate(origin)?;
+        Ok(config)
+    }
+
+    /// Reads a file (merged over the default), or the default when `path` is `None`.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the file, the field and the value.
+    pub fn load(path: Option<&Path>) -> Result<Config, ConfigError> {
+        match path {
+            None => Ok(Config::default_config()),
+            Some(p) => {
+                let name = p.display().to_string();
+                let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Io { path: name.clone(), source })?;
+                Config::from_toml_str(&text, &name)
+            }
+        }
+    }
+
+    /// Checks ranges and dimensions.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the field and the value.
+    pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        let bad = |field: &str, message: String| ConfigError::Invalid {
+            path: origin.to_string(),
+            field: field.to_string(),
+            message,
+        };
+        let p = &self.plant;
+        if !(p.sample_period.is_finite() && p.sample_period > 0.0) {
+            return Err(bad("plant.sample_period", format!("{} is not a positive number of seconds", p.sample_period)));
+        }
+        let m = p.u_min.len();
+        if m == 0 || m > crate::limits::MAX_INPUTS {
+            return Err(bad("plant.u_min", format!("{m} inputs; 1..={} are supported", crate::limits::MAX_INPUTS)));
+        }
+        if p.u_max.len() != m {
+            return Err(bad("plant.u_max", format!("{} numbers but plant.u_min has {m}", p.u_max.len())));
+        }
+        for i in 0..m {
+            let (lo, hi) = (p.u_min[i], p.u_max[i]);
+            if !lo.is_finite() || !hi.is_finite() || lo > hi {
+                return Err(bad(&format!("plant.u_min[{i}]/plant.u_max[{i}]"), format!("[{lo}, {hi}] is not a finite, non-empty interval")));
+            }
+        }
+        if let Some((i, v)) = p.x0.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(bad(&format!("plant.x0[{i}]"), format!("{v} is not finite")));
+        }
+        for (field, v) in [("plant.noise.sensor_std", p.noise.sensor_std), ("plant.noise.input_disturbance_std", p.noise.input_disturbance_std)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(field, format!("{v} is not a non-negative number")));
+            }
+        }
+        if self.expert.horizon == 0 {
+            return Err(bad("expert.horizon", "0: the horizon must be at least 1".to_string()));
+        }
+        if self.expert.r.len() != m {
+            return Err(bad("expert.r", format!("{} numbers but the plant has {m} inputs", self.expert.r.len())));
+        }
+        Ok(())
+    }
+}
+
+/// Merges `over` into `base`: tables recursively, every other value replaced.
+fn merge_tables(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
+            (_, v) => {
+                base.insert(key, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_embedded_default_is_the_papers_helicopter_scenario() {
+        let c = Config::default_config();
+        assert_eq!(c.plant.kind, PlantKind::Helicopter);
+        assert_eq!(c.expert.horizon, 75);
+        assert_eq!(c.reference.kind, ReferenceKind::Square);
+        assert_eq!(c.reference.amplitude, 0.2);
+        assert_eq!(c.plant.u_max, vec![24.0]);
+    }
+
+    #[test]
+    fn a_user_file_changes_only_what_it_names() {
+        let c = Config::from_toml_str("[expert]\nhorizon = 10\n", "mine.toml").unwrap();
+        assert_eq!(c.expert.horizon, 10);
+        assert_eq!(c.expert.q, vec![100.0, 1.0]);
+        assert_eq!(c.plant.sample_period, 0.02);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_named() {
+        let e = Config::from_toml_str("[plant]\nsample_periode = 0.1\n", "mine.toml").unwrap_err().to_string();
+        assert!(e.starts_with("mine.toml:") && e.contains("sample_periode"), "{e}");
+        let e = Config::from_toml_str("[plant]\nsample_period = -1.0\n", "mine.toml").unwrap_err().to_string();
+        assert_eq!(e, "mine.toml: plant.sample_period: -1 is not a positive number of seconds");
+        let e = Config::from_toml_str("[plant]\nu_max = [1.0, 2.0]\n", "mine.toml").unwrap_err().to_string();
+        assert!(e.contains("plant.u_max: 2 numbers but plant.u_min has 1"), "{e}");
+        let e = Config::from_toml_str("[plant\n", "mine.toml").unwrap_err().to_string();
+        assert!(e.starts_with("mine.toml:"), "{e}");
+    }
+}

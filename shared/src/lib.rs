@@ -1,0 +1,20 @@
+//! What two or more mimic processes need: the learned cost θ and its validation, the feature
+//! map, the learner's constraints, the learner QP solver and policy h_θ(s), and plant models.
+//!
+//! Nothing here is process-specific, and nothing here links clarabel or BLAS: the controller's
+//! hard loop is built from this crate alone.
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod constraints;
+pub mod features;
+pub mod limits;
+pub mod linalg;
+pub mod policy;
+pub mod qp;
+pub mod theta;
+
+pub use constraints::{ConstraintError, ConstraintSpec, LearnerConstraints};
+pub use policy::Policy;
+pub use qp::{ActiveSetSolver, SolveStatus, SolverSettings};
+pub use theta::{Theta, ThetaError};

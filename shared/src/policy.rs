@@ -1,0 +1,250 @@
+//! The learner's policy h_θ(s) = argmin_{M u ≤ W(s)} uᵀθ_uu u + 2 sᵀθ_su u, eqs. (5) and (22).
+//!
+//! Per θ ([`Policy::set_theta`]): validate θ, factorize H = 2θ_uu and the rows of M, and form the
+//! unconstrained gain K = −θ_uu⁻¹ θ_suᵀ (m×n_s). Per evaluation ([`Policy::evaluate`]): u₀ = K s,
+//! W(s), one active-set solve. Nothing after [`Policy::new`] allocates.
+
+use crate::constraints::LearnerConstraints;
+use crate::limits::{MAX_FEATURES, MAX_INPUTS, MAX_ROWS};
+use crate::linalg::{cholesky, lower_triangular_inverse, SmallMat, ZERO_MAT};
+use crate::qp::{ActiveSetSolver, SolveReport, SolveStatus, SolverSettings};
+use crate::theta::{Theta, ThetaError};
+
+/// Why a θ could not be installed in a policy.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum PolicyError {
+    /// θ is not in Θ.
+    #[error(transparent)]
+    Theta(#[from] ThetaError),
+    /// θ's dimensions differ from the constraints'.
+    #[error("theta has {what} = {theta} but the constraints were built for {constraints}")]
+    Mismatch {
+        /// `m` or `n_s`.
+        what: &'static str,
+        /// θ's value.
+        theta: usize,
+        /// The constraints' value.
+        constraints: usize,
+    },
+    /// The factorization failed (cannot happen for a validated θ; reported, not panicked).
+    #[error("theta_uu could not be factorized")]
+    Factorization,
+}
+
+/// The learner policy with its solver and every per-θ quantity.
+pub struct Policy {
+    constraints: Box<LearnerConstraints>,
+    solver: ActiveSetSolver,
+    /// K = −θ_uu⁻¹θ_suᵀ, m×n_s: the unconstrained minimizer is u₀ = K s.
+    gain: Box<[[f64; MAX_FEATURES]; MAX_INPUTS]>,
+    theta: Option<Box<Theta>>,
+    u0: [f64; MAX_INPUTS],
+    w: [f64; MAX_ROWS],
+}
+
+impl std::fmt::Debug for Policy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Policy")
+            .field("constraints", &self.constraints)
+            .field("has_theta", &self.theta.is_some())
+            .finish()
+    }
+}
+
+impl Policy {
+    /// A policy over the given constraints, with no θ yet (evaluations report
+    /// [`SolveStatus::NotReady`] until [`set_theta`](Self::set_theta)). The only allocations.
+    pub fn new(constraints: LearnerConstraints, settings: SolverSettings) -> Policy {
+        let mut solver = ActiveSetSolver::new(settings);
+        let (lo, hi) = constraints.input_box();
+        solver.set_fallback_box(lo, hi);
+        Policy {
+            constraints: Box::new(constraints),
+            solver,
+            gain: Box::new([[0.0; MAX_FEATURES]; MAX_INPUTS]),
+            theta: None,
+            u0: [0.0; MAX_INPUTS],
+            w: [0.0; MAX_ROWS],
+        }
+    }
+
+    /// Installs θ: validates it, checks its dimensions against the constraints, and does all
+    /// per-θ work. Allocation-free after the first call. On error the previous θ stays.
+    ///
+    /// # Errors
+    /// [`PolicyError`] naming what is wrong.
+    pub fn set_theta(&mut self, theta: &Theta) -> Result<(), PolicyError> {
+        theta.validate()?;
+        let (m, n_s) = (theta.m(), theta.n_s());
+        if m != self.constraints.m() {
+            return Err(PolicyError::Mismatch { what: "m", theta: m, constraints: self.constraints.m() });
+        }
+        if n_s != self.constraints.n_s() {
+            return Err(PolicyError::Mismatch { what: "n_s", theta: n_s, constraints: self.constraints.n_s() });
+        }
+        // θ_uu⁻¹ = L⁻ᵀL⁻¹ from θ_uu = LLᵀ.
+        let l = cholesky(theta.theta_uu_array(), m).ok_or(PolicyError::Factorization)?;
+        let l_inv = lower_triangular_inverse(&l, m);
+        let mut uu_inv: SmallMat = ZERO_MAT;
+        for i in 0..m {
+            for j in 0..m {
+                uu_inv[i][j] = (i.max(j)..m).map(|k| l_inv[k][i] * l_inv[k][j]).sum();
+            }
+        }
+        let mut hessian = ZERO_MAT;
+        for i in 0..m {
+            for j in 0..m {
+                hessian[i][j] = 2.0 * theta.theta_uu(i, j);
+            }
+        }
+        let d = self.constraints.d();
+        let mut rows = [[0.0; MAX_INPUTS]; MAX_ROWS];
+        for (j, row) in rows.iter_mut().enumerate().take(d) {
+            *row = *self.constraints.row(j);
+        }
+        self.solver.set_problem(&hessian, m, &rows[..d]).map_err(|_| PolicyError::Factorization)?;
+        for i in 0..m {
+            for k in 0..n_s {
+                self.gain[i][k] = -(0..m).map(|j| uu_inv[i][j] * theta.theta_su(k, j)).sum::<f64>();
+            }
+        }
+        match &mut self.theta {
+            Some(slot) => **slot = *theta,
+            None => self.theta = Some(Box::new(*theta)),
+        }
+        Ok(())
+    }
+
+    /// u = h_θ(s). `s` needs n_s entries and `u` m entries. A non-finite s reports
+    /// [`SolveStatus::InvalidInput`] with the solver's safe fallback; never panics, never NaN.
+    #[inline]
+    pub fn evaluate(&mut self, s: &[f64], u: &mut [f64]) -> SolveReport {
+        let (m, n_s) = (self.constraints.m(), self.constraints.n_s());
+        if s.len() < n_s || u.len() < m || self.theta.is_none() {
+            let status = if self.theta.is_none() { SolveStatus::NotReady } else { SolveStatus::InvalidInput };
+            return self.fallback(u, status);
+        }
+        let s = &s[..n_s];
+        for i in 0..m {
+            let mut x = 0.0;
+            for (k, &sk) in s.iter().enumerate() {
+                x += self.gain[i][k] * sk;
+            }
+            self.u0[i] = x;
+        }
+        self.constraints.write_rhs(s, &mut self.w);
+        let d = self.constraints.d();
+        // A NaN in s reaches u₀ or W and the solver reports it.
+        if s.iter().any(|x| !x.is_finite()) {
+            return self.fallback(u, SolveStatus::InvalidInput);
+        }
+        self.solver.solve(&self.u0[..m], &self.w[..d], u)
+    }
+
+    fn fallback(&mut self, u: &mut [f64], status: SolveStatus) -> SolveReport {
+        let m = self.constraints.m().min(u.len());
+        for x in u.iter_mut().take(m) {
+            *x = 0.0;
+        }
+        self.constraints.clamp_to_box(&mut u[..m]);
+        self.solver.reset_warm_start();
+        SolveReport { status, iterations: 0, active_rows: 0 }
+    }
+
+    /// The θ in use, if any.
+    pub fn theta(&self) -> Option<&Theta> {
+        self.theta.as_deref()
+    }
+
+    /// The constraints.
+    pub fn constraints(&self) -> &LearnerConstraints {
+        &self.constraints
+    }
+
+    /// The solver (for its multipliers and active set after an evaluation).
+    pub fn solver(&self) -> &ActiveSetSolver {
+        &self.solver
+    }
+
+    /// The solver, mutably (to change settings or reset the warm start).
+    pub fn solver_mut(&mut self) -> &mut ActiveSetSolver {
+        &mut self.solver
+    }
+
+    /// The suboptimality loss (12) of a pair (s, û): ℓ_sub = F_θ(s, û) − min_{u ∈ U(s)} F_θ(s, u),
+    /// computed with this policy's QP. Returns `None` when the QP is not solved to optimality.
+    pub fn suboptimality_loss(&mut self, s: &[f64], u_hat: &[f64]) -> Option<f64> {
+        let m = self.constraints.m();
+        let mut u = [0.0; MAX_INPUTS];
+        let rep = self.evaluate(s, &mut u[..m]);
+        if !rep.status.is_optimal() {
+            return None;
+        }
+        let theta = self.theta.as_ref()?;
+        Some(theta.cost(s, u_hat) - theta.cost(s, &u[..m]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::constraints::ConstraintSpec;
+
+    #[test]
+    fn the_policy_of_a_scalar_lqr_like_cost_is_a_saturated_linear_law() {
+        // θ_uu = 2, θ_su = [1; 0.5] ⇒ u₀ = −(s₀ + 0.5 s₁)/2, saturated at ±1.
+        let theta = Theta::new(&[vec![1.0], vec![0.5]], &[vec![2.0]]).unwrap();
+        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 2).unwrap();
+        let mut p = Policy::new(c, SolverSettings::default());
+        p.set_theta(&theta).unwrap();
+        let mut u = [0.0];
+        assert!(p.evaluate(&[1.0, 0.0], &mut u).status.is_optimal());
+        assert!((u[0] + 0.5).abs() < 1e-15);
+        p.evaluate(&[10.0, 0.0], &mut u);
+        assert_eq!(u[0], -1.0);
+        p.evaluate(&[-10.0, -4.0], &mut u);
+        assert_eq!(u[0], 1.0);
+    }
+
+    #[test]
+    fn nan_state_gives_the_fallback_not_nan() {
+        let theta = Theta::new(&[vec![1.0]], &[vec![1.0]]).unwrap();
+        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[0.5], &[1.0]), Some(1), 1).unwrap();
+        let mut p = Policy::new(c, SolverSettings::default());
+        p.set_theta(&theta).unwrap();
+        let mut u = [0.0];
+        assert_eq!(p.evaluate(&[f64::NAN], &mut u).status, SolveStatus::InvalidInput);
+        assert_eq!(u[0], 0.5);
+    }
+
+    #[test]
+    fn without_theta_the_policy_is_not_ready() {
+        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 1).unwrap();
+        let mut p = Policy::new(c, SolverSettings::default());
+        let mut u = [3.0];
+        assert_eq!(p.evaluate(&[1.0], &mut u).status, SolveStatus::NotReady);
+        assert_eq!(u[0], 0.0);
+    }
+
+    #[test]
+    fn mismatched_theta_is_refused_and_the_old_one_stays() {
+        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 2).unwrap();
+        let mut p = Policy::new(c, SolverSettings::default());
+        let good = Theta::new(&[vec![1.0], vec![0.0]], &[vec![1.0]]).unwrap();
+        p.set_theta(&good).unwrap();
+        let bad = Theta::new(&[vec![1.0]], &[vec![1.0]]).unwrap();
+        assert_eq!(p.set_theta(&bad), Err(PolicyError::Mismatch { what: "n_s", theta: 1, constraints: 2 }));
+        assert_eq!(p.theta(), Some(&good));
+    }
+
+    #[test]
+    fn suboptimality_loss_is_zero_at_the_policy_and_positive_elsewhere() {
+        let theta = Theta::new(&[vec![1.0]], &[vec![1.0]]).unwrap();
+        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 1).unwrap();
+        let mut p = Policy::new(c, SolverSettings::default());
+        p.set_theta(&theta).unwrap();
+        // u* = −s clipped: s = 0.5 → −0.5; F(0.5, u) = u² + u; at −0.5: −0.25; at 0: 0.
+        assert!(p.suboptimality_loss(&[0.5], &[-0.5]).unwrap().abs() < 1e-15);
+        assert!((p.suboptimality_loss(&[0.5], &[0.0]).unwrap() - 0.25).abs() < 1e-15);
+    }
+}

@@ -10,8 +10,10 @@ pub mod constraints;
 pub mod features;
 pub mod limits;
 pub mod linalg;
+pub mod plant;
 pub mod policy;
 pub mod qp;
+pub mod reference;
 pub mod theta;
 
 pub use constraints::{ConstraintError, ConstraintSpec, LearnerConstraints};

@@ -290,6 +290,8 @@ impl Config {
                 return Err(bad(field, format!("{v} is not a non-negative number")));
             }
         }
+        crate::plant::validate_plant_config(p, origin)?;
+        crate::reference::validate_reference_config(&self.reference, origin)?;
         if self.expert.horizon == 0 {
             return Err(bad("expert.horizon", "0: the horizon must be at least 1".to_string()));
         }

@@ -162,10 +162,8 @@ impl ConstraintSpec {
     /// [`ConstraintError::File`] naming the file.
     pub fn read_toml_file(path: &Path) -> Result<ConstraintSpec, ConstraintError> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConstraintError::File {
-            path: name.clone(),
-            message: e.to_string(),
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConstraintError::File { path: name.clone(), message: e.to_string() })?;
         ConstraintSpec::from_toml_str(&text, &name)
     }
 
@@ -181,11 +179,7 @@ impl ConstraintSpec {
 
     /// An input box only.
     pub fn input_box(u_min: &[f64], u_max: &[f64]) -> ConstraintSpec {
-        ConstraintSpec {
-            u_min: Some(u_min.to_vec()),
-            u_max: Some(u_max.to_vec()),
-            ..ConstraintSpec::default()
-        }
+        ConstraintSpec { u_min: Some(u_min.to_vec()), u_max: Some(u_max.to_vec()), ..ConstraintSpec::default() }
     }
 }
 
@@ -219,19 +213,11 @@ impl std::fmt::Debug for LearnerConstraints {
 
 fn check_len(field: &str, v: &[f64], expected: usize) -> Result<(), ConstraintError> {
     if v.len() != expected {
-        return Err(ConstraintError::Shape {
-            field: field.to_string(),
-            found: v.len(),
-            expected,
-            unit: "numbers",
-        });
+        return Err(ConstraintError::Shape { field: field.to_string(), found: v.len(), expected, unit: "numbers" });
     }
     for (i, &value) in v.iter().enumerate() {
         if !value.is_finite() {
-            return Err(ConstraintError::NonFinite {
-                field: format!("{field}[{i}]"),
-                value,
-            });
+            return Err(ConstraintError::NonFinite { field: format!("{field}[{i}]"), value });
         }
     }
     Ok(())
@@ -336,7 +322,11 @@ impl LearnerConstraints {
 
     fn push_row(&mut self, row: &[f64; MAX_INPUTS], w: f64) -> Result<usize, ConstraintError> {
         if self.d >= MAX_ROWS {
-            return Err(ConstraintError::Capacity { what: "number of constraint rows d", value: self.d + 1, max: MAX_ROWS });
+            return Err(ConstraintError::Capacity {
+                what: "number of constraint rows d",
+                value: self.d + 1,
+                max: MAX_ROWS,
+            });
         }
         self.rows[self.d] = *row;
         self.w0[self.d] = w;
@@ -524,10 +514,14 @@ mod tests {
         let bad = ConstraintSpec { u_max: Some(vec![f64::NAN]), ..Default::default() };
         assert!(LearnerConstraints::compile(&bad, None, 2).unwrap_err().to_string().starts_with("u_max[0]: NaN"));
 
-        let e = LearnerConstraints::compile(&ConstraintSpec::input_box(&[0.0, 0.0], &[1.0, 1.0]), Some(1), 2).unwrap_err();
+        let e =
+            LearnerConstraints::compile(&ConstraintSpec::input_box(&[0.0, 0.0], &[1.0, 1.0]), Some(1), 2).unwrap_err();
         assert!(matches!(e, ConstraintError::Mismatch { found: 2, expected: 1, .. }));
 
-        assert_eq!(LearnerConstraints::compile(&ConstraintSpec::default(), None, 2).unwrap_err(), ConstraintError::UnknownInputDimension);
+        assert_eq!(
+            LearnerConstraints::compile(&ConstraintSpec::default(), None, 2).unwrap_err(),
+            ConstraintError::UnknownInputDimension
+        );
     }
 
     #[test]

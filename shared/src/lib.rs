@@ -4,6 +4,9 @@
 //! Nothing here is process-specific, and nothing here links clarabel or BLAS: the controller's
 //! hard loop is built from this crate alone.
 #![warn(missing_docs)]
+// Dense matrix code reads like its formulas with index loops; and `!(x >= y)` is how the
+// validation says "fails, or is NaN" in one comparison.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod config;
 pub mod constraints;

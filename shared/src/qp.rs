@@ -63,12 +63,7 @@ pub struct SolverSettings {
 
 impl Default for SolverSettings {
     fn default() -> Self {
-        SolverSettings {
-            max_iterations: 500,
-            primal_tolerance: 1e-12,
-            dependence_tolerance: 1e-10,
-            warm_start: true,
-        }
+        SolverSettings { max_iterations: 500, primal_tolerance: 1e-12, dependence_tolerance: 1e-10, warm_start: true }
     }
 }
 
@@ -328,7 +323,8 @@ impl ActiveSetSolver {
     pub fn set_fallback_box(&mut self, u_lo: &[f64], u_hi: &[f64]) {
         let ws = &mut *self.ws;
         for i in 0..MAX_INPUTS {
-            let (lo, hi) = (u_lo.get(i).copied().unwrap_or(f64::NEG_INFINITY), u_hi.get(i).copied().unwrap_or(f64::INFINITY));
+            let (lo, hi) =
+                (u_lo.get(i).copied().unwrap_or(f64::NEG_INFINITY), u_hi.get(i).copied().unwrap_or(f64::INFINITY));
             if lo.is_nan() || hi.is_nan() || lo > hi {
                 ws.u_lo[i] = f64::NEG_INFINITY;
                 ws.u_hi[i] = f64::INFINITY;

@@ -127,7 +127,9 @@ pub enum ThetaFileError {
         source: std::io::Error,
     },
     /// The file is not JSON of the expected form.
-    #[error("{path}: not a theta file ({source}); expected {{\"theta_su\": [[...], ...], \"theta_uu\": [[...], ...]}}")]
+    #[error(
+        "{path}: not a theta file ({source}); expected {{\"theta_su\": [[...], ...], \"theta_uu\": [[...], ...]}}"
+    )]
     Parse {
         /// The file.
         path: String,
@@ -155,12 +157,7 @@ impl Theta {
         let n_s = theta_su.len();
         check_dim("m", m, MAX_INPUTS)?;
         check_dim("n_s", n_s, MAX_FEATURES)?;
-        let mut theta = Theta {
-            n_s,
-            m,
-            theta_su: [[0.0; MAX_INPUTS]; MAX_FEATURES],
-            theta_uu: ZERO_MAT,
-        };
+        let mut theta = Theta { n_s, m, theta_su: [[0.0; MAX_INPUTS]; MAX_FEATURES], theta_uu: ZERO_MAT };
         for (i, row) in theta_su.iter().enumerate() {
             if row.len() != m {
                 return Err(ThetaError::Shape {
@@ -203,12 +200,7 @@ impl Theta {
     ) -> Result<Theta, ThetaError> {
         check_dim("m", m, MAX_INPUTS)?;
         check_dim("n_s", n_s, MAX_FEATURES)?;
-        let mut theta = Theta {
-            n_s,
-            m,
-            theta_su: [[0.0; MAX_INPUTS]; MAX_FEATURES],
-            theta_uu: ZERO_MAT,
-        };
+        let mut theta = Theta { n_s, m, theta_su: [[0.0; MAX_INPUTS]; MAX_FEATURES], theta_uu: ZERO_MAT };
         for i in 0..n_s {
             theta.theta_su[i][..m].copy_from_slice(&theta_su[i][..m]);
         }
@@ -328,14 +320,10 @@ impl Theta {
     /// # Errors
     /// A message naming `origin` (a file name) and what is wrong.
     pub fn from_json_str(text: &str, origin: &str) -> Result<Theta, ThetaFileError> {
-        let file: ThetaFile = serde_json::from_str(text).map_err(|source| ThetaFileError::Parse {
-            path: origin.to_string(),
-            source,
-        })?;
-        Theta::new(&file.theta_su, &file.theta_uu).map_err(|source| ThetaFileError::Invalid {
-            path: origin.to_string(),
-            source,
-        })
+        let file: ThetaFile =
+            serde_json::from_str(text).map_err(|source| ThetaFileError::Parse { path: origin.to_string(), source })?;
+        Theta::new(&file.theta_su, &file.theta_uu)
+            .map_err(|source| ThetaFileError::Invalid { path: origin.to_string(), source })
     }
 
     /// Reads and validates a θ file.
@@ -344,10 +332,7 @@ impl Theta {
     /// A message naming the file and what is wrong.
     pub fn read_json_file(path: &Path) -> Result<Theta, ThetaFileError> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ThetaFileError::Io {
-            path: name.clone(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ThetaFileError::Io { path: name.clone(), source })?;
         Theta::from_json_str(&text, &name)
     }
 
@@ -393,7 +378,11 @@ mod tests {
             ThetaError::NotAboveIdentity { lambda_min } => assert!((lambda_min - 0.5).abs() < 1e-12),
             other => panic!("unexpected {other:?}"),
         }
-        assert!(err.to_string().contains("theta_uu >= I (paper (10)), but its smallest eigenvalue is 0.4999") || err.to_string().contains("eigenvalue is 0.5"), "{err}");
+        assert!(
+            err.to_string().contains("theta_uu >= I (paper (10)), but its smallest eigenvalue is 0.4999")
+                || err.to_string().contains("eigenvalue is 0.5"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -419,7 +408,10 @@ mod tests {
         assert!(matches!(err, ThetaError::Dimension { what: "m", value: 0, .. }));
         let too_many = vec![vec![0.0; 9]; 2];
         let uu: Vec<Vec<f64>> = (0..9).map(|i| (0..9).map(|j| f64::from(u8::from(i == j))).collect()).collect();
-        assert!(matches!(Theta::new(&too_many, &uu).unwrap_err(), ThetaError::Dimension { what: "m", value: 9, max: 8 }));
+        assert!(matches!(
+            Theta::new(&too_many, &uu).unwrap_err(),
+            ThetaError::Dimension { what: "m", value: 9, max: 8 }
+        ));
     }
 
     #[test]

@@ -224,10 +224,8 @@ impl Config {
     /// [`ConfigError`] naming `origin`, the field and the value.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
         let parse = |t: &str, o: &str| -> Result<toml::Table, ConfigError> {
-            t.parse::<toml::Table>().map_err(|e| ConfigError::Parse {
-                path: o.to_string(),
-                message: e.to_string().trim_end().to_string(),
-            })
+            t.parse::<toml::Table>()
+                .map_err(|e| ConfigError::Parse { path: o.to_string(), message: e.to_string().trim_end().to_string() })
         };
         let mut merged = parse(DEFAULT_CONFIG_TOML, "<embedded default config>")?;
         let user = parse(text, origin)?;
@@ -249,7 +247,8 @@ impl Config {
             None => Ok(Config::default_config()),
             Some(p) => {
                 let name = p.display().to_string();
-                let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Io { path: name.clone(), source })?;
+                let text =
+                    std::fs::read_to_string(p).map_err(|source| ConfigError::Io { path: name.clone(), source })?;
                 Config::from_toml_str(&text, &name)
             }
         }
@@ -279,13 +278,19 @@ impl Config {
         for i in 0..m {
             let (lo, hi) = (p.u_min[i], p.u_max[i]);
             if !lo.is_finite() || !hi.is_finite() || lo > hi {
-                return Err(bad(&format!("plant.u_min[{i}]/plant.u_max[{i}]"), format!("[{lo}, {hi}] is not a finite, non-empty interval")));
+                return Err(bad(
+                    &format!("plant.u_min[{i}]/plant.u_max[{i}]"),
+                    format!("[{lo}, {hi}] is not a finite, non-empty interval"),
+                ));
             }
         }
         if let Some((i, v)) = p.x0.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(bad(&format!("plant.x0[{i}]"), format!("{v} is not finite")));
         }
-        for (field, v) in [("plant.noise.sensor_std", p.noise.sensor_std), ("plant.noise.input_disturbance_std", p.noise.input_disturbance_std)] {
+        for (field, v) in [
+            ("plant.noise.sensor_std", p.noise.sensor_std),
+            ("plant.noise.input_disturbance_std", p.noise.input_disturbance_std),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(field, format!("{v} is not a non-negative number")));
             }

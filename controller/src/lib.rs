@@ -1,1 +1,19 @@
-//! controller library.
+//! mimic's controller: the learned one-step QP h_θ(s) (paper eq. (5)) as a library, plus the
+//! thin `controller` binary.
+//!
+//! - [`eval`]: `controller eval`, the policy evaluated offline on a file of states, with an
+//!   optional per-solve benchmark;
+//! - [`csv_io`]: the state (`s0,…`) and input (`u0,…,status`) CSV files;
+//! - [`latency`]: a preallocated latency histogram (p50/p99/p99.9/max) for the benchmark and,
+//!   later, the hard loop's per-tick statistics.
+//!
+//! The mathematics (θ, constraints, the active-set solver, the policy) is in `shared`; this
+//! crate links neither clarabel nor BLAS.
+#![warn(missing_docs)]
+
+pub mod csv_io;
+pub mod eval;
+pub mod latency;
+
+pub use eval::{run_eval, BenchReport, EvalArgs, EvalError, EvalSummary};
+pub use latency::{LatencyRecorder, LatencySummary};

@@ -1,15 +1,27 @@
 //! Plant models shared by plant_sim (which simulates them) and the trainer (whose expert MPC
 //! uses the nominal discrete model), so both sides agree on one model.
 //!
-//! CONTRACT (owned by the plant work; keep these signatures):
-//! - [`DiscreteModel`] with public nalgebra fields `a`, `b`, `c` and `ts`;
-//! - [`nominal_model`]: the exact ZOH discretization (matrix exponential) of the helicopter's
-//!   linearization at θ = 0, or of `[plant.lti]` (as given when `discrete = true`);
+//! - [`DiscreteModel`]: x⁺ = A x + B u, y = C x at the sample period, the model of the expert
+//!   MPC (20) and of the learner's state-constraint pull-back (Section IV);
+//! - [`nominal_model`]: the exact ZOH discretization ([`expm::zoh`], a matrix exponential, not
+//!   Euler) of the helicopter's linearization at θ = 0, or of `[plant.lti]` (taken as given
+//!   when `discrete = true`);
 //! - [`DiscreteModel::steady_state`]: (x_r, u_r) for an output reference r;
-//! - [`validate_plant_config`], called from `Config::validate`.
+//! - [`validate_plant_config`], called from `Config::validate`;
+//! - [`Helicopter`]: the nonlinear pitch axis (right-hand side, RK4 under ZOH, linearization).
 
-use crate::config::{ConfigError, PlantConfig};
+pub mod expm;
+pub mod helicopter;
+pub mod lti;
+
+pub use expm::{expm, zoh, ExpmError};
+pub use helicopter::Helicopter;
+
+use crate::config::{ConfigError, PlantConfig, PlantKind};
 use nalgebra::{DMatrix, DVector};
+
+/// Largest accepted `plant.helicopter.rk4_substeps`.
+pub const MAX_RK4_SUBSTEPS: u32 = 100_000;
 
 /// x⁺ = A x + B u, y = C x, at sample period `ts`.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,6 +36,26 @@ pub struct DiscreteModel {
     pub ts: f64,
 }
 
+/// Why a steady state could not be found.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SteadyStateError {
+    /// The reference is NaN or infinite.
+    #[error("steady state: the reference r = {0} is not finite")]
+    NotFinite(f64),
+    /// [[A − I, B], [C₀, 0]] [x; u] = [0; r] has no solution: the first output cannot be held
+    /// at a non-zero constant (e.g. a pure differentiator, or an input that does not reach it).
+    #[error(
+        "steady state: no (x, u) with x = A x + B u and y0 = {r}; the least-squares residual is {residual:e} \
+         (the first output cannot be held constant at a non-zero value)"
+    )]
+    Unreachable {
+        /// The reference asked for.
+        r: f64,
+        /// ‖[[A − I, B], [C₀, 0]] z − [0; r]‖ at the least-squares z.
+        residual: f64,
+    },
+}
+
 impl DiscreteModel {
     /// States n.
     pub fn n(&self) -> usize {
@@ -35,35 +67,324 @@ impl DiscreteModel {
         self.b.ncols()
     }
 
-    /// The steady state (x_r, u_r) with x_r = A x_r + B u_r and C₀ x_r = r for the first output.
+    /// Outputs p.
+    pub fn p(&self) -> usize {
+        self.c.nrows()
+    }
+
+    /// x⁺ = A x + B u (allocates the result; for set-up and tests, not for a hard loop).
+    pub fn step(&self, x: &DVector<f64>, u: &DVector<f64>) -> DVector<f64> {
+        &self.a * x + &self.b * u
+    }
+
+    /// The steady state (x_r, u_r) with x_r = A x_r + B u_r and C₀ x_r = r for the first output:
+    /// the solution of [[A − I, B], [C₀, 0]] [x; u] = [0; r], the one of least norm ‖[x; u]‖
+    /// when it is not unique (several inputs, or integrators). Only the first output y₀ is
+    /// tracked; further outputs take whatever value the least-norm solution gives them.
+    ///
+    /// For the helicopter this is x_r = [r, 0], u_r = Ksp r / Kpp (the linearization's
+    /// steady state, which is what the expert MPC (20) uses).
+    ///
+    /// (x_r, u_r) is linear in r: [`DiscreteModel::steady_state_gain`] gives the values for
+    /// r = 1 once, so a loop can scale them without solving again.
     ///
     /// # Errors
-    /// When the steady-state equations have no solution.
-    pub fn steady_state(&self, r: f64) -> Result<(DVector<f64>, DVector<f64>), String> {
-        let _ = r;
-        Err("steady_state: not implemented yet".to_string())
+    /// [`SteadyStateError::NotFinite`] for a NaN or infinite r, [`SteadyStateError::Unreachable`]
+    /// when no steady state has C₀ x = r (r ≠ 0).
+    pub fn steady_state(&self, r: f64) -> Result<(DVector<f64>, DVector<f64>), SteadyStateError> {
+        if !r.is_finite() {
+            return Err(SteadyStateError::NotFinite(r));
+        }
+        if r == 0.0 {
+            return Ok((DVector::zeros(self.n()), DVector::zeros(self.m())));
+        }
+        let (x, u) = self.steady_state_gain().map_err(|e| match e {
+            SteadyStateError::Unreachable { residual, .. } => {
+                SteadyStateError::Unreachable { r, residual: residual * r.abs() }
+            }
+            other => other,
+        })?;
+        Ok((x * r, u * r))
+    }
+
+    /// (x̄, ū), the steady state for r = 1, so that (x_r, u_r) = r·(x̄, ū) for every r.
+    ///
+    /// # Errors
+    /// [`SteadyStateError::Unreachable`] as for [`DiscreteModel::steady_state`].
+    pub fn steady_state_gain(&self) -> Result<(DVector<f64>, DVector<f64>), SteadyStateError> {
+        let (n, m) = (self.n(), self.m());
+        let mut k = DMatrix::<f64>::zeros(n + 1, n + m);
+        k.view_mut((0, 0), (n, n)).copy_from(&(&self.a - DMatrix::<f64>::identity(n, n)));
+        k.view_mut((0, n), (n, m)).copy_from(&self.b);
+        if self.p() > 0 {
+            k.view_mut((n, 0), (1, n)).copy_from(&self.c.row(0));
+        }
+        let mut rhs = DVector::<f64>::zeros(n + 1);
+        rhs[n] = 1.0;
+        // Least-norm least-squares solution by SVD; singular values below a relative 1e-12 are
+        // treated as zero, then the residual decides whether the equations are solvable.
+        let svd = k.clone().svd(true, true);
+        let smax = svd.singular_values.max();
+        let eps = smax * 1e-12 * (n + m) as f64;
+        let z = svd.solve(&rhs, eps).unwrap_or_else(|_| DVector::zeros(n + m));
+        let residual = (&k * &z - &rhs).norm();
+        if !(residual <= 1e-9 * (1.0 + k.norm() * z.norm())) || z.iter().any(|v| !v.is_finite()) {
+            return Err(SteadyStateError::Unreachable { r: 1.0, residual });
+        }
+        Ok((z.rows(0, n).into_owned(), z.rows(n, m).into_owned()))
     }
 }
 
-/// The nominal discrete model of the configured plant.
+/// The linear continuous-time model of the configured plant: the helicopter's linearization at
+/// θ = 0, or `[plant.lti]` when it is continuous. `None` for a discrete `[plant.lti]`.
 ///
 /// # Errors
-/// [`ConfigError`] naming the field.
+/// [`ConfigError::Invalid`] naming the field, as [`validate_plant_config`].
+#[allow(clippy::type_complexity)]
+pub fn continuous_model(
+    config: &PlantConfig,
+    origin: &str,
+) -> Result<Option<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>, ConfigError> {
+    validate_plant_config(config, origin)?;
+    match config.kind {
+        PlantKind::Helicopter => Ok(Some(Helicopter::from_config(&config.helicopter).linearization())),
+        PlantKind::Lti => {
+            let lti = lti_section(config, origin)?;
+            let abc = lti::lti_matrices(lti, config.u_min.len(), origin)?;
+            Ok(if lti.discrete { None } else { Some(abc) })
+        }
+    }
+}
+
+/// The nominal discrete model of the configured plant: the exact ZOH discretization at
+/// `plant.sample_period` of the helicopter's linearization, or of a continuous `[plant.lti]`;
+/// a discrete `[plant.lti]` as given.
+///
+/// # Errors
+/// [`ConfigError`] naming the field: everything [`validate_plant_config`] refuses (the file is
+/// named `<plant config>`; `Config::load` has already validated with the real file name).
 pub fn nominal_model(config: &PlantConfig) -> Result<DiscreteModel, ConfigError> {
-    let _ = config;
-    Err(ConfigError::Invalid {
-        path: String::new(),
-        field: "plant".to_string(),
-        message: "nominal_model: not implemented yet".to_string(),
+    nominal_model_with_origin(config, "<plant config>")
+}
+
+/// [`nominal_model`] with the configuration's file name for the error messages.
+///
+/// # Errors
+/// As [`nominal_model`].
+pub fn nominal_model_with_origin(config: &PlantConfig, origin: &str) -> Result<DiscreteModel, ConfigError> {
+    let ts = config.sample_period;
+    let bad = |field: &str, message: String| ConfigError::Invalid {
+        path: origin.to_string(),
+        field: field.to_string(),
+        message,
+    };
+    match continuous_model(config, origin)? {
+        Some((a, b, c)) => {
+            let (ad, bd) = zoh(&a, &b, ts).map_err(|e| {
+                let field = if config.kind == PlantKind::Lti { "plant.lti.A" } else { "plant.helicopter" };
+                bad(field, format!("the ZOH discretization at Ts = {ts} s failed: {e}"))
+            })?;
+            Ok(DiscreteModel { a: ad, b: bd, c, ts })
+        }
+        None => {
+            let (a, b, c) = lti::lti_matrices(lti_section(config, origin)?, config.u_min.len(), origin)?;
+            Ok(DiscreteModel { a, b, c, ts })
+        }
+    }
+}
+
+fn lti_section<'a>(config: &'a PlantConfig, origin: &str) -> Result<&'a crate::config::LtiConfig, ConfigError> {
+    config.lti.as_ref().ok_or_else(|| ConfigError::Invalid {
+        path: origin.to_string(),
+        field: "plant.lti".to_string(),
+        message: "missing: kind = \"lti\" needs a [plant.lti] section with A and B".to_string(),
     })
 }
 
-/// Checks the plant section beyond what `Config::validate` checks generically (model
-/// dimensions, parameters, x0 length).
+/// Checks the plant section beyond what `Config::validate` checks generically: the sample
+/// period, the helicopter's parameters (finite, Jp > 0, Kpp ≠ 0, 1 ≤ rk4_substeps ≤
+/// [`MAX_RK4_SUBSTEPS`]) or the LTI matrices (see [`lti::lti_matrices`]), the input count and
+/// the x0 length against the model, and that the ZOH discretization is finite.
 ///
 /// # Errors
-/// [`ConfigError::Invalid`] naming the field and the value.
+/// [`ConfigError::Invalid`] naming `origin`, the field and the value.
 pub fn validate_plant_config(config: &PlantConfig, origin: &str) -> Result<(), ConfigError> {
-    let _ = (config, origin);
+    let bad = |field: &str, message: String| ConfigError::Invalid {
+        path: origin.to_string(),
+        field: field.to_string(),
+        message,
+    };
+    let ts = config.sample_period;
+    if !(ts.is_finite() && ts > 0.0) {
+        return Err(bad("plant.sample_period", format!("{ts} is not a positive number of seconds")));
+    }
+    let m = config.u_min.len();
+    if config.u_max.len() != m {
+        return Err(bad("plant.u_max", format!("{} numbers but plant.u_min has {m}", config.u_max.len())));
+    }
+    let n = match config.kind {
+        PlantKind::Helicopter => {
+            let h = &config.helicopter;
+            for (field, v) in [
+                ("plant.helicopter.jp", h.jp),
+                ("plant.helicopter.dp", h.dp),
+                ("plant.helicopter.ksp", h.ksp),
+                ("plant.helicopter.kpp", h.kpp),
+            ] {
+                if !v.is_finite() {
+                    return Err(bad(field, format!("{v} is not finite")));
+                }
+            }
+            if !(h.jp > 0.0) {
+                return Err(bad("plant.helicopter.jp", format!("{} kg m² is not positive", h.jp)));
+            }
+            if h.kpp == 0.0 {
+                return Err(bad("plant.helicopter.kpp", "0: the input would have no effect".to_string()));
+            }
+            if h.rk4_substeps == 0 || h.rk4_substeps > MAX_RK4_SUBSTEPS {
+                return Err(bad(
+                    "plant.helicopter.rk4_substeps",
+                    format!("{} is not in 1..={MAX_RK4_SUBSTEPS}", h.rk4_substeps),
+                ));
+            }
+            if m != 1 {
+                return Err(bad("plant.u_min", format!("{m} inputs but the helicopter has 1 (the voltage V)")));
+            }
+            2
+        }
+        PlantKind::Lti => {
+            let lti = lti_section(config, origin)?;
+            let (a, b, _) = lti::lti_matrices(lti, m, origin)?;
+            if !lti.discrete {
+                zoh(&a, &b, ts).map_err(|e| {
+                    bad("plant.lti.A", format!("the ZOH discretization at Ts = {ts} s is not representable: {e}"))
+                })?;
+            }
+            a.nrows()
+        }
+    };
+    if config.x0.len() != n {
+        return Err(bad("plant.x0", format!("{} numbers but the plant has {n} states", config.x0.len())));
+    }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    fn lti_config(extra: &str) -> Result<Config, ConfigError> {
+        Config::from_toml_str(&format!("[plant]\nkind = \"lti\"\nx0 = [0.0, 0.0]\n{extra}"), "mine.toml")
+    }
+
+    #[test]
+    fn the_default_nominal_model_is_the_zoh_of_the_linearized_helicopter() {
+        let c = Config::default_config();
+        let model = nominal_model(&c.plant).unwrap();
+        assert_eq!((model.n(), model.m(), model.p(), model.ts), (2, 1, 1, 0.02));
+        let h = Helicopter::from_config(&c.plant.helicopter);
+        let (a, b, _) = h.linearization();
+        // Independent: nalgebra's exp of A·Ts, and B_d = A⁻¹ (A_d − I) B (A is invertible here).
+        let ad = (&a * 0.02).exp();
+        let bd = a.clone().try_inverse().unwrap() * (&ad - DMatrix::<f64>::identity(2, 2)) * &b;
+        assert!((&model.a - &ad).amax() < 1e-15, "{}", (&model.a - &ad).amax());
+        assert!((&model.b - &bd).amax() < 1e-15, "{}", (&model.b - &bd).amax());
+        // Not the Euler discretization: I + A Ts differs at O(Ts²).
+        assert!((&model.a - (DMatrix::<f64>::identity(2, 2) + &a * 0.02)).amax() > 1e-5);
+    }
+
+    #[test]
+    fn the_helicopter_steady_state_is_r_and_zero_rate() {
+        let c = Config::default_config();
+        let model = nominal_model(&c.plant).unwrap();
+        let (x, u) = model.steady_state(0.2).unwrap();
+        let h = &c.plant.helicopter;
+        assert!((x[0] - 0.2).abs() < 1e-12 && x[1].abs() < 1e-12, "{x}");
+        assert!((u[0] - h.ksp * 0.2 / h.kpp).abs() < 1e-9, "{u}");
+        assert!((&model.a * &x + &model.b * &u - &x).amax() < 1e-12);
+        assert!(matches!(model.steady_state(f64::NAN), Err(SteadyStateError::NotFinite(_))));
+    }
+
+    #[test]
+    fn an_lti_steady_state_is_least_norm_when_not_unique() {
+        // Two inputs acting identically on a stable scalar state: u_r splits evenly.
+        let model = DiscreteModel {
+            a: DMatrix::from_element(1, 1, 0.5),
+            b: DMatrix::from_row_slice(1, 2, &[1.0, 1.0]),
+            c: DMatrix::from_element(1, 1, 1.0),
+            ts: 0.1,
+        };
+        let (x, u) = model.steady_state(2.0).unwrap();
+        assert!((x[0] - 2.0).abs() < 1e-12 && (u[0] - 0.5).abs() < 1e-12 && (u[1] - 0.5).abs() < 1e-12, "{x} {u}");
+        // Output = derivative-like state that must be zero at rest: unreachable for r ≠ 0.
+        let model = DiscreteModel {
+            a: DMatrix::from_row_slice(2, 2, &[1.0, 0.1, 0.0, 1.0]),
+            b: DMatrix::from_row_slice(2, 1, &[0.005, 0.1]),
+            c: DMatrix::from_row_slice(1, 2, &[0.0, 1.0]),
+            ts: 0.1,
+        };
+        let e = model.steady_state(1.0).unwrap_err();
+        assert!(matches!(e, SteadyStateError::Unreachable { .. }), "{e}");
+        assert!(model.steady_state(0.0).is_ok());
+    }
+
+    #[test]
+    fn a_continuous_lti_plant_is_discretized_and_a_discrete_one_kept() {
+        let c = lti_config("[plant.lti]\nA = [[0.0, 1.0], [0.0, 0.0]]\nB = [[0.0], [1.0]]\n").unwrap();
+        let m = nominal_model(&c.plant).unwrap();
+        let ts = 0.02;
+        assert!((m.a.clone() - DMatrix::from_row_slice(2, 2, &[1.0, ts, 0.0, 1.0])).amax() < 1e-15);
+        assert!((m.b.clone() - DMatrix::from_row_slice(2, 1, &[ts * ts / 2.0, ts])).amax() < 1e-15);
+        assert_eq!(m.c, DMatrix::from_row_slice(1, 2, &[1.0, 0.0]));
+        let (x, u) = m.steady_state(3.0).unwrap();
+        assert!((x[0] - 3.0).abs() < 1e-12 && x[1].abs() < 1e-12 && u[0].abs() < 1e-12);
+        let c = lti_config(
+            "[plant.lti]\ndiscrete = true\nA = [[0.9, 0.1], [0.0, 0.8]]\nB = [[0.0], [1.0]]\nC = [[0.0, 1.0]]\n",
+        )
+        .unwrap();
+        let m = nominal_model(&c.plant).unwrap();
+        assert_eq!(m.a, DMatrix::from_row_slice(2, 2, &[0.9, 0.1, 0.0, 0.8]));
+        assert_eq!(m.c, DMatrix::from_row_slice(1, 2, &[0.0, 1.0]));
+    }
+
+    #[test]
+    fn bad_plant_configs_are_refused_naming_the_field() {
+        let cases: &[(&str, &str)] = &[
+            ("", "mine.toml: plant.lti: missing"),
+            ("[plant.lti]\nA = [[0.0, 1.0], [0.0]]\nB = [[0.0], [1.0]]\n", "plant.lti.A[1]: 1 numbers but row 0 has 2"),
+            ("[plant.lti]\nA = [[0.0, 1.0, 2.0]]\nB = [[0.0]]\n", "plant.lti.A[0]: 3 numbers but A has 1 rows"),
+            (
+                "[plant.lti]\nA = [[0.0, 1.0], [0.0, 0.0]]\nB = [[0.0]]\n",
+                "plant.lti.B: 1 rows but the plant has 2 states",
+            ),
+            (
+                "[plant.lti]\nA = [[0.0, 1.0], [0.0, 0.0]]\nB = [[0.0, 1.0], [1.0, 1.0]]\n",
+                "plant.lti.B[0]: 2 numbers but plant.u_min gives 1 input",
+            ),
+            ("[plant.lti]\nA = [[0.0, 1.0], [0.0, nan]]\nB = [[0.0], [1.0]]\n", "plant.lti.A[1][1]: NaN is not finite"),
+            (
+                "[plant.lti]\nA = [[0.0, 1.0], [0.0, 0.0]]\nB = [[0.0], [1.0]]\nC = [[1.0]]\n",
+                "plant.lti.C[0]: 1 numbers but A has 2 states",
+            ),
+            ("[plant.lti]\nA = [[1e300, 0.0], [0.0, 0.0]]\nB = [[0.0], [1.0]]\n", "plant.lti.A: the ZOH"),
+            ("[plant.lti]\nA = [[0.0]]\nB = [[1.0]]\n", "plant.x0: 2 numbers but the plant has 1 states"),
+        ];
+        for (extra, want) in cases {
+            let e = lti_config(extra).unwrap_err().to_string();
+            assert!(e.contains(want), "for {extra:?}: got {e:?}, want {want:?}");
+        }
+        let heli: &[(&str, &str)] = &[
+            ("[plant.helicopter]\njp = 0.0\n", "mine.toml: plant.helicopter.jp: 0 kg m² is not positive"),
+            ("[plant.helicopter]\ndp = inf\n", "plant.helicopter.dp: inf is not finite"),
+            ("[plant.helicopter]\nkpp = 0.0\n", "plant.helicopter.kpp: 0"),
+            ("[plant.helicopter]\nrk4_substeps = 0\n", "plant.helicopter.rk4_substeps: 0 is not in 1..=100000"),
+            ("[plant]\nx0 = [0.1]\n", "plant.x0: 1 numbers but the plant has 2 states"),
+            ("[plant]\nu_min = [-1.0, -1.0]\nu_max = [1.0, 1.0]\n", "plant.u_min: 2 inputs but the helicopter has 1"),
+        ];
+        for (text, want) in heli {
+            let e = Config::from_toml_str(text, "mine.toml").unwrap_err().to_string();
+            assert!(e.contains(want), "for {text:?}: got {e:?}, want {want:?}");
+        }
+    }
 }

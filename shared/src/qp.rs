@@ -927,4 +927,50 @@ mod tests {
         assert_eq!(again.iterations, 0, "same active set: no iteration");
         assert!((u[0] - 1.0).abs() < 1e-15 && (u[1] - 1.0).abs() < 1e-15, "{u:?}");
     }
+
+    #[test]
+    fn warm_starts_take_fewer_iterations_than_cold_starts_on_a_slow_trajectory() {
+        // m = 3 with a box and six general rows; u₀ moves slowly along a curve that crosses
+        // several faces, as the state does from tick to tick.
+        let h = mat(&[&[3.0, 0.5, 0.2], &[0.5, 2.0, 0.1], &[0.2, 0.1, 1.5]]);
+        let mut m_rows = vec![];
+        for i in 0..3 {
+            let mut r = [0.0; MAX_INPUTS];
+            r[i] = 1.0;
+            m_rows.push(r);
+            r[i] = -1.0;
+            m_rows.push(r);
+        }
+        for k in 0..6 {
+            let a = k as f64;
+            let mut r = [0.0; MAX_INPUTS];
+            r[..3].copy_from_slice(&[a.cos(), a.sin(), 0.5 * (2.0 * a).cos()]);
+            m_rows.push(r);
+        }
+        let w = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.2, 1.2, 1.2, 1.2, 1.2, 1.2];
+        let run = |warm: bool| -> (u32, Vec<[f64; 3]>) {
+            let mut s = ActiveSetSolver::new(SolverSettings { warm_start: warm, ..SolverSettings::default() });
+            s.set_problem(&h, 3, &m_rows).unwrap();
+            let mut total = 0;
+            let mut outputs = vec![];
+            for t in 0..2000 {
+                let p = t as f64 * 0.005;
+                let u0 = [3.0 * p.cos(), 3.0 * p.sin(), 2.0 * (0.7 * p).sin()];
+                let mut u = [0.0; 3];
+                let rep = s.solve(&u0, &w, &mut u);
+                assert_eq!(rep.status, SolveStatus::Optimal);
+                total += rep.iterations;
+                outputs.push(u);
+            }
+            (total, outputs)
+        };
+        let (warm, u_warm) = run(true);
+        let (cold, u_cold) = run(false);
+        assert!(warm * 3 < cold, "warm {warm} vs cold {cold} iterations");
+        for (a, b) in u_warm.iter().zip(&u_cold) {
+            for i in 0..3 {
+                assert!((a[i] - b[i]).abs() < 1e-12, "warm and cold starts reach the same minimizer");
+            }
+        }
+    }
 }

@@ -1,0 +1,90 @@
+//! The policy allocates nothing after set-up: ≥ 10⁴ evaluations with a changing state and two θ
+//! changes in between, counted by a global allocator. Its own binary (harness = false), so that
+//! no test-harness thread allocates while the counter is armed.
+
+use shared::constraints::{ConstraintSpec, LearnerConstraints, StateConstraintSpec};
+use shared::{Policy, SolverSettings, Theta};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+struct CountingAllocator;
+
+static ARMED: AtomicBool = AtomicBool::new(false);
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if ARMED.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        System.alloc(layout)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if ARMED.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        System.realloc(ptr, layout, new_size)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+fn main() {
+    // Two inputs, six features, an input box and state constraints through a nominal model.
+    let spec = ConstraintSpec {
+        u_min: Some(vec![-1.0, -2.0]),
+        u_max: Some(vec![1.0, 2.0]),
+        state: Some(StateConstraintSpec {
+            a: vec![vec![1.0, 0.02], vec![-0.03, 0.99]],
+            b: vec![vec![0.01, 0.0], vec![0.5, 0.2]],
+            x_min: Some(vec![-0.3, -1.0]),
+            x_max: Some(vec![0.3, 1.0]),
+            ..StateConstraintSpec::default()
+        }),
+        ..ConstraintSpec::default()
+    };
+    let constraints = LearnerConstraints::compile(&spec, Some(2), 6).expect("valid constraints");
+    let su = |k: f64| -> Vec<Vec<f64>> { (0..6).map(|i| vec![k * (i as f64 + 1.0), -k * 0.5 * i as f64]).collect() };
+    let theta_a = Theta::new(&su(1.0), &[vec![2.0, 0.3], vec![0.3, 1.5]]).unwrap();
+    let theta_b = Theta::new(&su(3.0), &[vec![1.2, 0.0], vec![0.0, 4.0]]).unwrap();
+    let mut policy = Policy::new(constraints, SolverSettings::default());
+    policy.set_theta(&theta_a).unwrap();
+
+    let mut u = [0.0; 2];
+    let mut s = [0.0; 6];
+    let mut non_optimal = 0usize;
+    let mut iterations = 0u64;
+    ARMED.store(true, Ordering::SeqCst);
+    for t in 0..30_000usize {
+        if t == 10_000 {
+            policy.set_theta(&theta_b).unwrap();
+        }
+        if t == 20_000 {
+            policy.set_theta(&theta_a).unwrap();
+        }
+        let phase = t as f64 * 1e-2;
+        for (i, si) in s.iter_mut().enumerate() {
+            // States inside the state box; the other features drive the inputs into their box.
+            let amplitude = if i < 2 { 0.25 } else { 2.0 };
+            *si = amplitude * (phase * (1.0 + i as f64)).sin();
+        }
+        let report = policy.evaluate(&s, &mut u);
+        non_optimal += usize::from(!report.status.is_optimal());
+        iterations += u64::from(report.iterations);
+        assert!(u.iter().all(|x| x.is_finite()));
+    }
+    ARMED.store(false, Ordering::SeqCst);
+    let count = ALLOCATIONS.load(Ordering::SeqCst);
+    println!("no_allocation: 30000 evaluations, 2 theta changes, {iterations} iterations, {non_optimal} non-optimal, {count} allocations");
+    if count != 0 {
+        eprintln!("FAILED: the policy allocated {count} times after set-up");
+        std::process::exit(1);
+    }
+    assert_eq!(non_optimal, 0, "every state on the trajectory has a feasible input");
+    assert!(iterations >= 1000, "the active set changed often along the trajectory ({iterations} iterations)");
+    println!("1 passed, 0 failed");
+}

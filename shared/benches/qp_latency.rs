@@ -1,0 +1,145 @@
+//! Per-evaluation latency of the learner policy h_θ(s) (u₀ = K s, W(s), one active-set solve),
+//! warm and cold, on slowly moving state trajectories like the controller's.
+//!
+//! `cargo bench -p shared --bench qp_latency` prints one line per (m, d) with p50/p99/p99.9/max
+//! of individually timed evaluations, the timer's own overhead (median of back-to-back
+//! `Instant::now()` pairs, *included* in every per-call figure), and the untimed batch mean.
+//! Each case is measured in 5 rounds of 20 000 evaluations; the reported figures are of the
+//! round with the lowest p50, so that a scheduler hiccup in one round does not hide what the
+//! code costs (the max is over all rounds, so it does show them).
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shared::constraints::{ConstraintSpec, LearnerConstraints};
+use shared::{Policy, SolverSettings, Theta};
+use std::hint::black_box;
+use std::time::Instant;
+
+const ROUNDS: usize = 5;
+const SOLVES: usize = 20_000;
+
+struct Case {
+    m: usize,
+    d: usize,
+    n_s: usize,
+}
+
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    let (a, b): (f64, f64) = (rng.gen_range(1e-12..1.0), rng.gen());
+    (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+}
+
+/// A θ in Θ and constraints: the input box (2m rows) plus d − 2m general rows around the origin.
+fn make_policy(case: &Case, warm: bool, rng: &mut ChaCha8Rng) -> Policy {
+    let (m, d, n_s) = (case.m, case.d, case.n_s);
+    let theta_su: Vec<Vec<f64>> = (0..n_s).map(|_| (0..m).map(|_| normal(rng)).collect()).collect();
+    let a: Vec<Vec<f64>> = (0..m).map(|_| (0..m).map(|_| normal(rng)).collect()).collect();
+    let theta_uu: Vec<Vec<f64>> = (0..m)
+        .map(|i| (0..m).map(|j| f64::from(u8::from(i == j)) + (0..m).map(|k| a[k][i] * a[k][j]).sum::<f64>() / m as f64).collect())
+        .collect();
+    let theta = Theta::new(&theta_su, &theta_uu).expect("θ in Θ");
+    let mut spec = ConstraintSpec::input_box(&vec![-1.0; m], &vec![1.0; m]);
+    for _ in 0..d.saturating_sub(2 * m) {
+        let row: Vec<f64> = (0..m).map(|_| normal(rng)).collect();
+        let norm = row.iter().map(|x| x * x).sum::<f64>().sqrt();
+        spec.m_rows.push(row);
+        spec.w.push(norm * rng.gen_range(0.6..1.2));
+    }
+    let constraints = LearnerConstraints::compile(&spec, Some(m), n_s).expect("valid constraints");
+    let mut policy = Policy::new(constraints, SolverSettings { warm_start: warm, ..SolverSettings::default() });
+    policy.set_theta(&theta).expect("θ fits");
+    policy
+}
+
+/// States along slow sinusoids, one sample apart per tick, scaled so that the constraints are
+/// active on a good part of the trajectory.
+fn trajectory(n_s: usize, len: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<f64>> {
+    let freq: Vec<f64> = (0..n_s).map(|_| rng.gen_range(0.2..1.0)).collect();
+    let phase: Vec<f64> = (0..n_s).map(|_| rng.gen_range(0.0..6.3)).collect();
+    (0..len).map(|t| (0..n_s).map(|i| 0.8 * (freq[i] * t as f64 * 2e-3 + phase[i]).sin()).collect()).collect()
+}
+
+fn percentile(sorted: &[u64], q: f64) -> u64 {
+    sorted[((sorted.len() as f64 - 1.0) * q).round() as usize]
+}
+
+fn timer_overhead_ns() -> u64 {
+    let mut v: Vec<u64> = (0..10_000)
+        .map(|_| {
+            let a = Instant::now();
+            let b = Instant::now();
+            (b - a).as_nanos() as u64
+        })
+        .collect();
+    v.sort_unstable();
+    v[v.len() / 2]
+}
+
+fn main() {
+    let cases = [
+        Case { m: 1, d: 2, n_s: 6 },
+        Case { m: 2, d: 4, n_s: 6 },
+        Case { m: 3, d: 12, n_s: 6 },
+        Case { m: 8, d: 16, n_s: 24 },
+        Case { m: 8, d: 64, n_s: 24 },
+    ];
+    let overhead = timer_overhead_ns();
+    println!("timer overhead (median of back-to-back Instant::now pairs): {overhead} ns, included in p50..max");
+    println!(
+        "{:>2} {:>3} {:>3} {:>5} | {:>6} {:>6} {:>7} {:>7} | {:>9} | {:>6} {:>6}",
+        "m", "d", "n_s", "start", "p50", "p99", "p99.9", "max", "batch_mean", "active", "iters"
+    );
+    for case in &cases {
+        for warm in [true, false] {
+            let mut rng = ChaCha8Rng::seed_from_u64(42 + case.m as u64 * 100 + case.d as u64);
+            let mut policy = make_policy(case, warm, &mut rng);
+            let states = trajectory(case.n_s, SOLVES, &mut rng);
+            let mut u = vec![0.0; case.m];
+            let mut best: Option<Vec<u64>> = None;
+            let mut max_all = 0;
+            let (mut active, mut iterations) = (0usize, 0u64);
+            let mut batch_best = f64::INFINITY;
+            for round in 0..ROUNDS {
+                let mut times = Vec::with_capacity(SOLVES);
+                for s in &states {
+                    let t0 = Instant::now();
+                    let rep = policy.evaluate(black_box(s), &mut u);
+                    let t1 = Instant::now();
+                    black_box(&u);
+                    times.push((t1 - t0).as_nanos() as u64);
+                    if round == 0 {
+                        active += usize::from(rep.active_rows > 0);
+                        iterations += u64::from(rep.iterations);
+                        assert!(rep.status.is_optimal(), "bench QPs are feasible");
+                    }
+                }
+                times.sort_unstable();
+                max_all = max_all.max(*times.last().unwrap());
+                if best.as_ref().is_none_or(|b| percentile(&times, 0.5) < percentile(b, 0.5)) {
+                    best = Some(times);
+                }
+                let t0 = Instant::now();
+                for s in &states {
+                    black_box(policy.evaluate(black_box(s), &mut u));
+                }
+                batch_best = batch_best.min((t0.elapsed().as_nanos() as f64) / SOLVES as f64);
+            }
+            let t = best.unwrap();
+            println!(
+                "{:>2} {:>3} {:>3} {:>5} | {:>6} {:>6} {:>7} {:>7} | {:>9.1} | {:>5.1}% {:>6.2}",
+                case.m,
+                case.d,
+                case.n_s,
+                if warm { "warm" } else { "cold" },
+                percentile(&t, 0.5),
+                percentile(&t, 0.99),
+                percentile(&t, 0.999),
+                max_all,
+                batch_best,
+                100.0 * active as f64 / SOLVES as f64,
+                iterations as f64 / SOLVES as f64,
+            );
+        }
+    }
+    println!("(ns per policy evaluation; active = share of solves with at least one active row; iters = mean iterations)");
+}

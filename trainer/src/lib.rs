@@ -1,1 +1,25 @@
-//! trainer library.
+//! mimic's teacher (DESIGN.md §1): the expert MPC (20), the dataset of features, expert actions
+//! and cost values, inverse learning through the LMI (17), the regression baseline (14), a cheap
+//! online update, and the offline commands of the `trainer` binary.
+//!
+//! clarabel is used for the expert and for the batch fits; the controller never links this crate.
+#![warn(missing_docs)]
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
+// clarabel's SDP cones call LAPACK through blas-src/lapack-src, which do not link a library by
+// themselves (DESIGN.md §6): link Debian's OpenBLAS here.
+#[link(name = "openblas")]
+extern "C" {}
+
+pub mod clarabel_util;
+pub mod expert;
+pub mod riccati;
+
+pub use clarabel_util::SolveOutcome;
+pub use expert::{ExpertError, ExpertMpc, ExpertProblem, ExpertReport, ExpertSettings};
+pub mod dataset;
+pub mod fit;
+pub mod lmi;
+
+pub use dataset::Dataset;
+pub use fit::{FitError, FitReport, FitResult};

@@ -1,0 +1,327 @@
+//! The training data: features ŝ_t = [x; x − x_r; x_r] (Section IV), the actions û_t, and the
+//! MPC's cost J(ŝ_t, û_t) of that action (for the regression (14)), in preallocated storage.
+//!
+//! A [`Dataset`] is created with a capacity and never reallocates: [`Dataset::push`] copies one
+//! sample into the next slot, O(n_s + m), and reports [`DatasetError::Full`] when the capacity
+//! is reached (the dataset is then unchanged; the caller decides whether to stop learning or
+//! to start a new dataset).
+//!
+//! The CSV form (`D.csv` of `trainer fit`, written by `trainer expert`) has the header
+//! `s0,…,s{n_s−1},u0,…,u{m−1},value[,expert]`: `value` is J(s, u) of that row (may be empty or
+//! absent for inverse learning), and the optional `expert` column is 1 when u is the expert's
+//! action and 0 when it is another action (an applied learner action, useful only to the
+//! regression). Without the column every row counts as an expert row.
+
+use shared::constraints::{ConstraintSpec, StateConstraintSpec};
+use std::path::Path;
+
+/// Why a sample or a file was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DatasetError {
+    /// The capacity is reached; the sample was not stored.
+    #[error("the dataset is full ({capacity} samples)")]
+    Full {
+        /// The capacity.
+        capacity: usize,
+    },
+    /// A sample has the wrong dimension.
+    #[error("{what} has {found} entries where {expected} were expected")]
+    Dimension {
+        /// `s` or `u`.
+        what: &'static str,
+        /// Entries given.
+        found: usize,
+        /// Entries expected.
+        expected: usize,
+    },
+    /// A feature or action is NaN or infinite.
+    #[error("{what}[{index}] = {value} is not finite")]
+    NonFinite {
+        /// `s` or `u`.
+        what: &'static str,
+        /// Index.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+    /// A CSV file could not be read or has bad content. Names the file, line and column.
+    #[error("{path}:{line}: {message}")]
+    File {
+        /// The file.
+        path: String,
+        /// 1-based line (1 is the header; 0 when the file could not be opened).
+        line: u64,
+        /// What is wrong, naming the column.
+        message: String,
+    },
+}
+
+/// Preallocated samples (ŝ_t, û_t, J_t, expert flag).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    n_s: usize,
+    m: usize,
+    capacity: usize,
+    len: usize,
+    /// capacity × n_s, row-major.
+    s: Vec<f64>,
+    /// capacity × m, row-major.
+    u: Vec<f64>,
+    /// capacity values J(s, u); NaN when unknown.
+    value: Vec<f64>,
+    /// Whether u is the expert's action.
+    expert: Vec<bool>,
+}
+
+impl Dataset {
+    /// An empty dataset for `capacity` samples of n_s features and m inputs. The only allocation.
+    pub fn with_capacity(n_s: usize, m: usize, capacity: usize) -> Dataset {
+        Dataset {
+            n_s,
+            m,
+            capacity,
+            len: 0,
+            s: vec![0.0; capacity * n_s],
+            u: vec![0.0; capacity * m],
+            value: vec![f64::NAN; capacity],
+            expert: vec![false; capacity],
+        }
+    }
+
+    /// Stores an expert sample (ŝ, û^et, J(ŝ, û^et)); `value` may be NaN when unknown.
+    ///
+    /// # Errors
+    /// [`DatasetError::Full`], or a dimension or non-finite s/u; the dataset is then unchanged.
+    pub fn push(&mut self, s: &[f64], u: &[f64], value: f64) -> Result<(), DatasetError> {
+        self.push_sample(s, u, value, true)
+    }
+
+    /// Stores a sample; `expert` says whether u is the expert's action (inverse learning uses
+    /// only those) or another action with its cost J(s, u) (used by the regression).
+    ///
+    /// # Errors
+    /// As [`push`](Self::push).
+    pub fn push_sample(&mut self, s: &[f64], u: &[f64], value: f64, expert: bool) -> Result<(), DatasetError> {
+        if self.len == self.capacity {
+            return Err(DatasetError::Full { capacity: self.capacity });
+        }
+        for (what, v, expected) in [("s", s, self.n_s), ("u", u, self.m)] {
+            if v.len() != expected {
+                return Err(DatasetError::Dimension { what, found: v.len(), expected });
+            }
+            if let Some(index) = v.iter().position(|x| !x.is_finite()) {
+                return Err(DatasetError::NonFinite { what, index, value: v[index] });
+            }
+        }
+        let t = self.len;
+        self.s[t * self.n_s..(t + 1) * self.n_s].copy_from_slice(s);
+        self.u[t * self.m..(t + 1) * self.m].copy_from_slice(u);
+        self.value[t] = value;
+        self.expert[t] = expert;
+        self.len += 1;
+        Ok(())
+    }
+
+    /// Number of samples stored.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether no sample is stored.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// The capacity.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Feature dimension n_s.
+    pub fn n_s(&self) -> usize {
+        self.n_s
+    }
+
+    /// Inputs m.
+    pub fn m(&self) -> usize {
+        self.m
+    }
+
+    /// ŝ_t.
+    pub fn s(&self, t: usize) -> &[f64] {
+        &self.s[t * self.n_s..(t + 1) * self.n_s]
+    }
+
+    /// û_t.
+    pub fn u(&self, t: usize) -> &[f64] {
+        &self.u[t * self.m..(t + 1) * self.m]
+    }
+
+    /// J(ŝ_t, û_t) (NaN when unknown).
+    pub fn value(&self, t: usize) -> f64 {
+        self.value[t]
+    }
+
+    /// Whether û_t is the expert's action.
+    pub fn is_expert(&self, t: usize) -> bool {
+        self.expert[t]
+    }
+
+    /// Number of expert samples.
+    pub fn expert_count(&self) -> usize {
+        self.expert[..self.len].iter().filter(|&&e| e).count()
+    }
+
+    /// Forgets every sample (keeps the storage).
+    pub fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    /// A copy of the expert samples only (for inverse learning).
+    pub fn expert_only(&self) -> Dataset {
+        let mut d = Dataset::with_capacity(self.n_s, self.m, self.expert_count());
+        for t in (0..self.len).filter(|&t| self.expert[t]) {
+            d.push_sample(self.s(t), self.u(t), self.value[t], true).expect("sized and validated");
+        }
+        d
+    }
+
+    /// Writes the CSV form (see the module docs).
+    ///
+    /// # Errors
+    /// An I/O error message naming the file.
+    pub fn write_csv(&self, path: &Path) -> Result<(), DatasetError> {
+        let file_err = |e: &dyn std::fmt::Display| DatasetError::File {
+            path: path.display().to_string(),
+            line: 0,
+            message: e.to_string(),
+        };
+        let mut w = csv::Writer::from_path(path).map_err(|e| file_err(&e))?;
+        let mut header: Vec<String> = (0..self.n_s).map(|i| format!("s{i}")).collect();
+        header.extend((0..self.m).map(|i| format!("u{i}")));
+        header.push("value".into());
+        header.push("expert".into());
+        w.write_record(&header).map_err(|e| file_err(&e))?;
+        let mut rec: Vec<String> = Vec::with_capacity(header.len());
+        for t in 0..self.len {
+            rec.clear();
+            rec.extend(self.s(t).iter().chain(self.u(t)).map(|v| format!("{v:e}")));
+            rec.push(if self.value[t].is_nan() { String::new() } else { format!("{:e}", self.value[t]) });
+            rec.push(if self.expert[t] { "1".into() } else { "0".into() });
+            w.write_record(&rec).map_err(|e| file_err(&e))?;
+        }
+        w.flush().map_err(|e| file_err(&e))?;
+        Ok(())
+    }
+
+    /// Reads the CSV form. n_s and m come from the header (`s0…`, `u0…`).
+    ///
+    /// # Errors
+    /// [`DatasetError::File`] naming the file, the line and the column: a header without
+    /// `s0`/`u0` or with columns out of order, a row with the wrong number of fields, a number
+    /// that does not parse or is not finite (an empty `value` is allowed and means unknown).
+    pub fn read_csv(path: &Path) -> Result<Dataset, DatasetError> {
+        let name = path.display().to_string();
+        let err = |line: u64, message: String| DatasetError::File { path: name.clone(), line, message };
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .flexible(true)
+            .trim(csv::Trim::All)
+            .from_path(path)
+            .map_err(|e| err(0, e.to_string()))?;
+        let header: Vec<String> =
+            reader.headers().map_err(|e| err(1, e.to_string()))?.iter().map(str::to_string).collect();
+        let n_s = header.iter().take_while(|h| h.starts_with('s') && h[1..].parse::<usize>().is_ok()).count();
+        let m = header[n_s..].iter().take_while(|h| h.starts_with('u') && h[1..].parse::<usize>().is_ok()).count();
+        if n_s == 0 || m == 0 {
+            return Err(err(1, format!("the header must start s0,…,u0,…; found {:?}", header.join(","))));
+        }
+        for (i, h) in header[..n_s].iter().enumerate() {
+            if *h != format!("s{i}") {
+                return Err(err(1, format!("column {} is {h:?} where s{i} was expected", i + 1)));
+            }
+        }
+        for (i, h) in header[n_s..n_s + m].iter().enumerate() {
+            if *h != format!("u{i}") {
+                return Err(err(1, format!("column {} is {h:?} where u{i} was expected", n_s + i + 1)));
+            }
+        }
+        let mut value_col = None;
+        let mut expert_col = None;
+        for (c, h) in header.iter().enumerate().skip(n_s + m) {
+            match h.as_str() {
+                "value" => value_col = Some(c),
+                "expert" => expert_col = Some(c),
+                other => return Err(err(1, format!("unknown column {other:?} (expected value or expert)"))),
+            }
+        }
+        let records: Vec<csv::StringRecord> = reader
+            .records()
+            .enumerate()
+            .map(|(i, r)| r.map_err(|e| err(i as u64 + 2, e.to_string())))
+            .collect::<Result<_, _>>()?;
+        let mut d = Dataset::with_capacity(n_s, m, records.len());
+        let mut s = vec![0.0; n_s];
+        let mut u = vec![0.0; m];
+        for (i, rec) in records.iter().enumerate() {
+            let line = rec.position().map_or(i as u64 + 2, |p| p.line());
+            if rec.len() != header.len() {
+                return Err(err(line, format!("{} fields where the header has {}", rec.len(), header.len())));
+            }
+            let number = |c: usize| -> Result<f64, DatasetError> {
+                let field = &rec[c];
+                let v: f64 =
+                    field.parse().map_err(|_| err(line, format!("column {}: {field:?} is not a number", header[c])))?;
+                if !v.is_finite() {
+                    return Err(err(line, format!("column {}: {field} is not finite", header[c])));
+                }
+                Ok(v)
+            };
+            for j in 0..n_s {
+                s[j] = number(j)?;
+            }
+            for j in 0..m {
+                u[j] = number(n_s + j)?;
+            }
+            let value = match value_col {
+                Some(c) if !rec[c].is_empty() => number(c)?,
+                _ => f64::NAN,
+            };
+            let expert = match expert_col {
+                Some(c) => match &rec[c] {
+                    "1" | "true" => true,
+                    "0" | "false" => false,
+                    other => return Err(err(line, format!("column expert: {other:?} is not 0 or 1"))),
+                },
+                None => true,
+            };
+            d.push_sample(&s, &u, value, expert).map_err(|e| err(line, e.to_string()))?;
+        }
+        Ok(d)
+    }
+}
+
+/// The learner's constraints U(s) (Theorem 2) for the expert's model: the input box, and with
+/// `state_bounds`, the expert's state box on the next state pulled back through (A, B)
+/// (DESIGN.md §2), so that W(s) = w₀ + W_s s reads x from the first n features.
+pub fn learner_constraint_spec(problem: &crate::ExpertProblem, state_bounds: bool) -> ConstraintSpec {
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    let mut spec = ConstraintSpec {
+        u_min: finite(&problem.u_min).then(|| problem.u_min.clone()),
+        u_max: finite(&problem.u_max).then(|| problem.u_max.clone()),
+        ..ConstraintSpec::default()
+    };
+    if state_bounds && (problem.x_min.is_some() || problem.x_max.is_some()) {
+        let rows = |m: &nalgebra::DMatrix<f64>| -> Vec<Vec<f64>> {
+            (0..m.nrows()).map(|i| m.row(i).iter().copied().collect()).collect()
+        };
+        spec.state = Some(StateConstraintSpec {
+            a: rows(&problem.a),
+            b: rows(&problem.b),
+            x_min: problem.x_min.clone(),
+            x_max: problem.x_max.clone(),
+            ..StateConstraintSpec::default()
+        });
+    }
+    spec
+}

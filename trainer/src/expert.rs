@@ -1,0 +1,578 @@
+//! The expert: the tracking MPC (20) with horizon N, solved by clarabel.
+//!
+//! ```text
+//!   V_N*(x) = min  Σ_{i<N} ‖x_i − x_r‖²_Q + ‖u_i − u_r‖²_R + ‖x_N − x_r‖²_P          (19), (20)
+//!             s.t. x₀ = x,  x_{i+1} = A x_i + B u_i,  u_min ≤ u_i ≤ u_max,  x_min ≤ x_{i+1} ≤ x_max
+//! ```
+//!
+//! P solves the discrete Riccati equation, so without active constraints the MPC is the LQR law
+//! u = u_r − K(x − x_r). The dynamic-programming split (21) gives the tail cost
+//! F*(x, u) = V_{N−1}*(A x + B u) (optimal cost after the first input u), and the MPC's cost with
+//! the first input fixed, J(x, u) = c(x, u) + F*(x, u), whose minimum over u is V_N*(x).
+//!
+//! # Formulation
+//! Sparse, in absolute variables z = [u₀, x₁, u₁, x₂, …, u_{N−1}, x_N]: equality rows for the
+//! dynamics (x₀ enters only the right-hand side of the first n rows), one inequality row per finite
+//! bound. The problem is built once; a solve only overwrites q (when the target (x_r, u_r)
+//! changes) and the first n entries of b (x₀) through clarabel's `update_q`/`update_b`, so
+//! presolve is off (it would forbid updates). J(x, u) uses a second problem of horizon N − 1
+//! started at x₁ = A x + B u, built on first use.
+//!
+//! # What can go wrong
+//! Set-up mistakes (dimensions, non-finite weights, R not positive definite, no Riccati solution)
+//! are [`ExpertError`]s. Per solve, an infeasible state (only possible with state bounds), an
+//! iteration limit or a numerical failure are [`SolveOutcome`] values in the [`ExpertReport`];
+//! a non-finite x or target gives [`SolveOutcome::InvalidInput`] without calling clarabel.
+
+use crate::clarabel_util::{ColumnBuilder, SolveOutcome};
+use crate::riccati::{solve_dare, RiccatiError};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
+use nalgebra::{DMatrix, DVector};
+
+/// The MPC problem data (20). Bounds use ±∞ for "open".
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExpertProblem {
+    /// A, n×n (discrete time).
+    pub a: DMatrix<f64>,
+    /// B, n×m.
+    pub b: DMatrix<f64>,
+    /// Stage weight Q ⪰ 0, n×n.
+    pub q: DMatrix<f64>,
+    /// Stage weight R ≻ 0, m×m.
+    pub r: DMatrix<f64>,
+    /// Terminal weight; `None` computes it from the discrete Riccati equation.
+    pub p: Option<DMatrix<f64>>,
+    /// Horizon N ≥ 1.
+    pub horizon: usize,
+    /// Lower input bounds (m numbers, −∞ for open).
+    pub u_min: Vec<f64>,
+    /// Upper input bounds (m numbers, +∞ for open).
+    pub u_max: Vec<f64>,
+    /// Optional lower state bounds on x₁ … x_N (n numbers).
+    pub x_min: Option<Vec<f64>>,
+    /// Optional upper state bounds on x₁ … x_N (n numbers).
+    pub x_max: Option<Vec<f64>>,
+}
+
+impl ExpertProblem {
+    /// A problem with diagonal weights, an input box, no state bounds and the Riccati terminal
+    /// cost.
+    pub fn new(
+        a: DMatrix<f64>,
+        b: DMatrix<f64>,
+        q_diag: &[f64],
+        r_diag: &[f64],
+        horizon: usize,
+        u_min: &[f64],
+        u_max: &[f64],
+    ) -> ExpertProblem {
+        ExpertProblem {
+            a,
+            b,
+            q: DMatrix::from_diagonal(&DVector::from_column_slice(q_diag)),
+            r: DMatrix::from_diagonal(&DVector::from_column_slice(r_diag)),
+            p: None,
+            horizon,
+            u_min: u_min.to_vec(),
+            u_max: u_max.to_vec(),
+            x_min: None,
+            x_max: None,
+        }
+    }
+
+    /// From the configuration's `[expert]` section and the plant's input box, on a given discrete
+    /// model (`shared::plant::nominal_model`).
+    pub fn from_config(
+        model_a: &DMatrix<f64>,
+        model_b: &DMatrix<f64>,
+        expert: &shared::config::ExpertConfig,
+        plant: &shared::config::PlantConfig,
+    ) -> ExpertProblem {
+        let mut p = ExpertProblem::new(
+            model_a.clone(),
+            model_b.clone(),
+            &expert.q,
+            &expert.r,
+            expert.horizon,
+            &plant.u_min,
+            &plant.u_max,
+        );
+        p.x_min = expert.x_min.clone();
+        p.x_max = expert.x_max.clone();
+        p
+    }
+
+    /// States n.
+    pub fn n(&self) -> usize {
+        self.a.nrows()
+    }
+
+    /// Inputs m.
+    pub fn m(&self) -> usize {
+        self.b.ncols()
+    }
+}
+
+/// Why an expert could not be built. These are set-up mistakes, not outcomes.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ExpertError {
+    /// A dimension is inconsistent.
+    #[error("expert MPC: {0}")]
+    Dimension(String),
+    /// A weight or bound is NaN, a bound interval is empty, or a weight is not (semi)definite.
+    #[error("expert MPC: {0}")]
+    Invalid(String),
+    /// The terminal cost could not be computed.
+    #[error("expert MPC terminal cost: {0}")]
+    Riccati(#[from] RiccatiError),
+    /// clarabel refused the problem data or settings.
+    #[error("expert MPC: clarabel refused the problem: {0}")]
+    Clarabel(String),
+}
+
+/// Tuning of the interior-point solves. The defaults are clarabel's, with presolve off (data
+/// updates need it off) and quiet output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExpertSettings {
+    /// Iteration bound per solve.
+    pub max_iter: u32,
+    /// Absolute duality-gap tolerance.
+    pub tol_gap_abs: f64,
+    /// Relative duality-gap tolerance.
+    pub tol_gap_rel: f64,
+    /// Feasibility tolerance.
+    pub tol_feas: f64,
+    /// Ruiz equilibration of the data (done once at set-up).
+    pub equilibrate: bool,
+}
+
+impl Default for ExpertSettings {
+    fn default() -> Self {
+        ExpertSettings { max_iter: 100, tol_gap_abs: 1e-8, tol_gap_rel: 1e-8, tol_feas: 1e-8, equilibrate: true }
+    }
+}
+
+impl ExpertSettings {
+    /// Tight tolerances (1e-11) for reference solutions in tests.
+    pub fn tight() -> ExpertSettings {
+        ExpertSettings { tol_gap_abs: 1e-11, tol_gap_rel: 1e-11, tol_feas: 1e-11, ..ExpertSettings::default() }
+    }
+
+    pub(crate) fn to_clarabel(self) -> DefaultSettings<f64> {
+        DefaultSettingsBuilder::default()
+            .verbose(false)
+            .presolve_enable(false)
+            .max_iter(self.max_iter)
+            .tol_gap_abs(self.tol_gap_abs)
+            .tol_gap_rel(self.tol_gap_rel)
+            .tol_feas(self.tol_feas)
+            .equilibrate_enable(self.equilibrate)
+            .build()
+            .expect("every field set is valid")
+    }
+}
+
+/// What a solve reports. Values are meaningful only when `outcome.is_solved()`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExpertReport {
+    /// The outcome of the solve.
+    pub outcome: SolveOutcome,
+    /// V_N*(x) (for [`ExpertMpc::solve`]) or J(x, u) (for [`ExpertMpc::cost_with_first_input`]).
+    pub value: f64,
+    /// The tail cost F*(x, u₀) of (21): the optimal cost after the first input.
+    pub tail: f64,
+    /// Interior-point iterations.
+    pub iterations: u32,
+    /// clarabel's solve time, seconds.
+    pub solve_time: f64,
+}
+
+impl ExpertReport {
+    fn failed(outcome: SolveOutcome) -> ExpertReport {
+        ExpertReport { outcome, value: f64::NAN, tail: f64::NAN, iterations: 0, solve_time: 0.0 }
+    }
+}
+
+/// One clarabel problem of horizon H ≥ 1 in the sparse formulation of the module docs.
+struct HorizonQp {
+    horizon: usize,
+    solver: DefaultSolver<f64>,
+    q_vec: Vec<f64>,
+    b_vec: Vec<f64>,
+    /// The target of the current q.
+    target: Vec<f64>,
+}
+
+/// The expert MPC (20) for one LTI model, built once, solved per sample.
+pub struct ExpertMpc {
+    problem: ExpertProblem,
+    p_terminal: DMatrix<f64>,
+    settings: ExpertSettings,
+    main: HorizonQp,
+    /// Horizon N − 1 problem for J(x, u); `None` until first needed (and always for N = 1).
+    tail: Option<HorizonQp>,
+    /// Scratch x₁ = A x + B u (n).
+    x1: Vec<f64>,
+}
+
+impl std::fmt::Debug for ExpertMpc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ExpertMpc")
+            .field("n", &self.problem.n())
+            .field("m", &self.problem.m())
+            .field("horizon", &self.problem.horizon)
+            .finish()
+    }
+}
+
+fn check_finite(what: &str, v: &[f64]) -> Result<(), ExpertError> {
+    match v.iter().position(|x| x.is_nan()) {
+        Some(i) => Err(ExpertError::Invalid(format!("{what}[{i}] is NaN"))),
+        None => Ok(()),
+    }
+}
+
+impl ExpertMpc {
+    /// Validates the problem, solves the Riccati equation when no terminal weight is given, and
+    /// builds the clarabel problem. The only place that allocates, besides clarabel's own solves.
+    ///
+    /// # Errors
+    /// [`ExpertError`] naming the field that is wrong.
+    pub fn new(problem: ExpertProblem, settings: ExpertSettings) -> Result<ExpertMpc, ExpertError> {
+        let (n, m) = (problem.n(), problem.m());
+        if n == 0 || m == 0 || problem.a.ncols() != n || problem.b.nrows() != n {
+            return Err(ExpertError::Dimension(format!(
+                "A is {:?} and B {:?}: need A n×n and B n×m with n, m ≥ 1",
+                problem.a.shape(),
+                problem.b.shape()
+            )));
+        }
+        if problem.q.shape() != (n, n) || problem.r.shape() != (m, m) {
+            return Err(ExpertError::Dimension(format!(
+                "Q is {:?} and R {:?} but n = {n}, m = {m}",
+                problem.q.shape(),
+                problem.r.shape()
+            )));
+        }
+        if problem.horizon == 0 {
+            return Err(ExpertError::Invalid("the horizon N must be at least 1".into()));
+        }
+        for (what, v) in [("u_min", &problem.u_min), ("u_max", &problem.u_max)] {
+            if v.len() != m {
+                return Err(ExpertError::Dimension(format!("{what} has {} numbers but m = {m}", v.len())));
+            }
+            check_finite(what, v)?;
+        }
+        for i in 0..m {
+            if problem.u_min[i] > problem.u_max[i] {
+                return Err(ExpertError::Invalid(format!(
+                    "u_min[{i}] = {} is above u_max[{i}] = {}",
+                    problem.u_min[i], problem.u_max[i]
+                )));
+            }
+        }
+        for (what, v) in [("x_min", &problem.x_min), ("x_max", &problem.x_max)] {
+            if let Some(v) = v {
+                if v.len() != n {
+                    return Err(ExpertError::Dimension(format!("{what} has {} numbers but n = {n}", v.len())));
+                }
+                check_finite(what, v)?;
+            }
+        }
+        if let (Some(lo), Some(hi)) = (&problem.x_min, &problem.x_max) {
+            if let Some(i) = (0..n).find(|&i| lo[i] > hi[i]) {
+                return Err(ExpertError::Invalid(format!("x_min[{i}] = {} is above x_max[{i}] = {}", lo[i], hi[i])));
+            }
+        }
+        for (what, mat) in [("A", &problem.a), ("B", &problem.b), ("Q", &problem.q), ("R", &problem.r)] {
+            if mat.iter().any(|x| !x.is_finite()) {
+                return Err(ExpertError::Invalid(format!("{what} has a non-finite entry")));
+            }
+        }
+        let r_sym = 0.5 * (&problem.r + problem.r.transpose());
+        if r_sym.clone().cholesky().is_none() {
+            return Err(ExpertError::Invalid("R must be positive definite".into()));
+        }
+        let q_sym = 0.5 * (&problem.q + problem.q.transpose());
+        if q_sym.symmetric_eigenvalues().min() < -1e-12 * (1.0 + q_sym.norm()) {
+            return Err(ExpertError::Invalid("Q must be positive semidefinite".into()));
+        }
+        let p_terminal = match &problem.p {
+            Some(p) if p.shape() == (n, n) => 0.5 * (p + p.transpose()),
+            Some(p) => return Err(ExpertError::Dimension(format!("P is {:?} but n = {n}", p.shape()))),
+            None => solve_dare(&problem.a, &problem.b, &q_sym, &r_sym)?,
+        };
+        let mut problem = problem;
+        problem.q = q_sym;
+        problem.r = r_sym;
+        let main = HorizonQp::build(&problem, &p_terminal, problem.horizon, settings)?;
+        Ok(ExpertMpc { problem, p_terminal, settings, main, tail: None, x1: vec![0.0; n] })
+    }
+
+    /// The problem.
+    pub fn problem(&self) -> &ExpertProblem {
+        &self.problem
+    }
+
+    /// The terminal weight P in use.
+    pub fn terminal_weight(&self) -> &DMatrix<f64> {
+        &self.p_terminal
+    }
+
+    /// The stage cost c(x, u) = ‖x − x_r‖²_Q + ‖u − u_r‖²_R of (19).
+    pub fn stage_cost(&self, x: &[f64], u: &[f64], x_r: &[f64], u_r: &[f64]) -> f64 {
+        quad(&self.problem.q, x, x_r) + quad(&self.problem.r, u, u_r)
+    }
+
+    /// Solves the MPC (20) from x for the target (x_r, u_r); writes u₀* into `u0` (m entries) and
+    /// reports V_N*(x) and the tail F*(x, u₀*) = V_N*(x) − c(x, u₀*).
+    ///
+    /// On an outcome other than solved, `u0` is left as clarabel's last iterate clamped into the
+    /// input box (or untouched for [`SolveOutcome::InvalidInput`]) and the values are NaN.
+    ///
+    /// # Panics
+    /// When a slice is shorter than n (x, x_r) or m (u_r, u0): a programming error.
+    pub fn solve(&mut self, x: &[f64], x_r: &[f64], u_r: &[f64], u0: &mut [f64]) -> ExpertReport {
+        let (n, m) = (self.problem.n(), self.problem.m());
+        let (x, x_r, u_r) = (&x[..n], &x_r[..n], &u_r[..m]);
+        if x.iter().chain(x_r).chain(u_r).any(|v| !v.is_finite()) {
+            return ExpertReport::failed(SolveOutcome::InvalidInput);
+        }
+        let report = self.main.solve(&self.problem, &self.p_terminal, x, x_r, u_r);
+        let z = &self.main.solver.solution.x;
+        u0[..m].copy_from_slice(&z[..m]);
+        if !report.outcome.is_solved() {
+            for i in 0..m {
+                u0[i] = u0[i].max(self.problem.u_min[i]).min(self.problem.u_max[i]);
+            }
+            return report;
+        }
+        let c0 = self.stage_cost(x, &u0[..m], x_r, u_r);
+        ExpertReport { tail: report.value - c0, ..report }
+    }
+
+    /// The MPC's cost with the first input fixed at `u`: J(x, u) = c(x, u) + F*(x, u), where
+    /// F*(x, u) = V_{N−1}*(A x + B u) is the optimal tail (21). `value` is J, `tail` is F*.
+    ///
+    /// `u` outside the input box, or an x₁ = A x + B u outside the state box, gives
+    /// [`SolveOutcome::Infeasible`] (J = +∞ there). The first call builds the horizon N − 1
+    /// problem.
+    ///
+    /// # Panics
+    /// When a slice is shorter than n or m.
+    pub fn cost_with_first_input(&mut self, x: &[f64], u: &[f64], x_r: &[f64], u_r: &[f64]) -> ExpertReport {
+        let (n, m) = (self.problem.n(), self.problem.m());
+        let (x, u, x_r, u_r) = (&x[..n], &u[..m], &x_r[..n], &u_r[..m]);
+        if x.iter().chain(u).chain(x_r).chain(u_r).any(|v| !v.is_finite()) {
+            return ExpertReport::failed(SolveOutcome::InvalidInput);
+        }
+        let tol = 1e-12;
+        if (0..m).any(|i| {
+            u[i] > self.problem.u_max[i] + tol * (1.0 + u[i].abs())
+                || u[i] < self.problem.u_min[i] - tol * (1.0 + u[i].abs())
+        }) {
+            return ExpertReport::failed(SolveOutcome::Infeasible);
+        }
+        for i in 0..n {
+            self.x1[i] = (0..n).map(|k| self.problem.a[(i, k)] * x[k]).sum::<f64>()
+                + (0..m).map(|k| self.problem.b[(i, k)] * u[k]).sum::<f64>();
+        }
+        let x1_out = (0..n).any(|i| {
+            self.problem.x_max.as_ref().is_some_and(|hi| self.x1[i] > hi[i] + 1e-9 * (1.0 + hi[i].abs()))
+                || self.problem.x_min.as_ref().is_some_and(|lo| self.x1[i] < lo[i] - 1e-9 * (1.0 + lo[i].abs()))
+        });
+        if x1_out {
+            return ExpertReport::failed(SolveOutcome::Infeasible);
+        }
+        let c0 = self.stage_cost(x, u, x_r, u_r);
+        if self.problem.horizon == 1 {
+            let tail = quad(&self.p_terminal, &self.x1, x_r);
+            return ExpertReport {
+                outcome: SolveOutcome::Optimal,
+                value: c0 + tail,
+                tail,
+                iterations: 0,
+                solve_time: 0.0,
+            };
+        }
+        if self.tail.is_none() {
+            match HorizonQp::build(&self.problem, &self.p_terminal, self.problem.horizon - 1, self.settings) {
+                Ok(t) => self.tail = Some(t),
+                // The main problem of the same structure was accepted, so this does not happen;
+                // it is reported, not panicked.
+                Err(_) => return ExpertReport::failed(SolveOutcome::NumericalError),
+            }
+        }
+        let tail_qp = self.tail.as_mut().expect("built above");
+        let report = tail_qp.solve(&self.problem, &self.p_terminal, &self.x1, x_r, u_r);
+        if !report.outcome.is_solved() {
+            return report;
+        }
+        ExpertReport { value: c0 + report.value, tail: report.value, ..report }
+    }
+}
+
+/// (v − c)ᵀ W (v − c).
+fn quad(w: &DMatrix<f64>, v: &[f64], c: &[f64]) -> f64 {
+    let k = w.nrows();
+    let mut total = 0.0;
+    for i in 0..k {
+        let di = v[i] - c[i];
+        if di == 0.0 {
+            continue;
+        }
+        for j in 0..k {
+            total += di * w[(i, j)] * (v[j] - c[j]);
+        }
+    }
+    total
+}
+
+impl HorizonQp {
+    /// Variable offsets: block k (k < H) holds u_k at k(m+n) and x_{k+1} at k(m+n)+m.
+    fn build(
+        problem: &ExpertProblem,
+        p_terminal: &DMatrix<f64>,
+        horizon: usize,
+        settings: ExpertSettings,
+    ) -> Result<HorizonQp, ExpertError> {
+        let (n, m) = (problem.n(), problem.m());
+        let blk = n + m;
+        let nz = horizon * blk;
+        let u_at = |k: usize| k * blk;
+        let x_at = |k: usize| (k - 1) * blk + m; // x_k for k ≥ 1
+                                                 // P (upper triangle): ½zᵀPz with P = 2 blockdiag(R, Q, R, Q, …, R, P_f).
+        let mut p = ColumnBuilder::new(nz, nz);
+        for k in 0..horizon {
+            for i in 0..m {
+                for j in i..m {
+                    if problem.r[(i, j)] != 0.0 || i == j {
+                        p.add(u_at(k) + i, u_at(k) + j, 2.0 * problem.r[(i, j)]);
+                    }
+                }
+            }
+            let w = if k + 1 == horizon { p_terminal } else { &problem.q };
+            for i in 0..n {
+                for j in i..n {
+                    if w[(i, j)] != 0.0 || i == j {
+                        p.add(x_at(k + 1) + i, x_at(k + 1) + j, 2.0 * w[(i, j)]);
+                    }
+                }
+            }
+        }
+        // Rows: n·H dynamics equalities, then one row per finite bound.
+        let mut rows_b: Vec<f64> = vec![0.0; n * horizon];
+        let mut entries: Vec<(usize, usize, f64)> = Vec::new();
+        for k in 0..horizon {
+            for i in 0..n {
+                let row = k * n + i;
+                entries.push((row, x_at(k + 1) + i, 1.0));
+                for j in 0..m {
+                    if problem.b[(i, j)] != 0.0 {
+                        entries.push((row, u_at(k) + j, -problem.b[(i, j)]));
+                    }
+                }
+                if k >= 1 {
+                    for j in 0..n {
+                        if problem.a[(i, j)] != 0.0 {
+                            entries.push((row, x_at(k) + j, -problem.a[(i, j)]));
+                        }
+                    }
+                }
+            }
+        }
+        let n_eq = rows_b.len();
+        for k in 0..horizon {
+            for i in 0..m {
+                if problem.u_max[i].is_finite() {
+                    entries.push((rows_b.len(), u_at(k) + i, 1.0));
+                    rows_b.push(problem.u_max[i]);
+                }
+                if problem.u_min[i].is_finite() {
+                    entries.push((rows_b.len(), u_at(k) + i, -1.0));
+                    rows_b.push(-problem.u_min[i]);
+                }
+            }
+            for i in 0..n {
+                if let Some(hi) = problem.x_max.as_ref().filter(|hi| hi[i].is_finite()) {
+                    entries.push((rows_b.len(), x_at(k + 1) + i, 1.0));
+                    rows_b.push(hi[i]);
+                }
+                if let Some(lo) = problem.x_min.as_ref().filter(|lo| lo[i].is_finite()) {
+                    entries.push((rows_b.len(), x_at(k + 1) + i, -1.0));
+                    rows_b.push(-lo[i]);
+                }
+            }
+        }
+        let n_rows = rows_b.len();
+        let mut a = ColumnBuilder::new(n_rows, nz);
+        for (r, c, v) in entries {
+            a.add(r, c, v);
+        }
+        let mut cones = vec![SupportedConeT::ZeroConeT(n_eq)];
+        if n_rows > n_eq {
+            cones.push(SupportedConeT::NonnegativeConeT(n_rows - n_eq));
+        }
+        let p_mat: CscMatrix<f64> = p.build();
+        let a_mat: CscMatrix<f64> = a.build();
+        let q_vec = vec![0.0; nz];
+        let solver = DefaultSolver::new(&p_mat, &q_vec, &a_mat, &rows_b, &cones, settings.to_clarabel())
+            .map_err(|e| ExpertError::Clarabel(e.to_string()))?;
+        Ok(HorizonQp { horizon, solver, q_vec, b_vec: rows_b, target: vec![0.0; n + m] })
+    }
+
+    /// Updates q (when the target changed) and b (x₀), solves, and reports the optimal cost
+    /// computed from the trajectory (not from clarabel's objective, which omits constants).
+    fn solve(
+        &mut self,
+        problem: &ExpertProblem,
+        p_terminal: &DMatrix<f64>,
+        x0: &[f64],
+        x_r: &[f64],
+        u_r: &[f64],
+    ) -> ExpertReport {
+        let (n, m) = (problem.n(), problem.m());
+        let blk = n + m;
+        let h = self.horizon;
+        let target_changed = self.target[..n] != *x_r || self.target[n..] != *u_r;
+        if target_changed {
+            self.target[..n].copy_from_slice(x_r);
+            self.target[n..].copy_from_slice(u_r);
+            // q: −2R u_r on u_k, −2Q x_r on x_k, −2P x_r on x_N.
+            for k in 0..h {
+                for i in 0..m {
+                    self.q_vec[k * blk + i] = -2.0 * (0..m).map(|j| problem.r[(i, j)] * u_r[j]).sum::<f64>();
+                }
+                let w = if k + 1 == h { p_terminal } else { &problem.q };
+                for i in 0..n {
+                    self.q_vec[k * blk + m + i] = -2.0 * (0..n).map(|j| w[(i, j)] * x_r[j]).sum::<f64>();
+                }
+            }
+            if self.solver.update_q(&self.q_vec).is_err() {
+                return ExpertReport::failed(SolveOutcome::NumericalError);
+            }
+        }
+        for i in 0..n {
+            self.b_vec[i] = (0..n).map(|j| problem.a[(i, j)] * x0[j]).sum();
+        }
+        if self.solver.update_b(&self.b_vec).is_err() {
+            return ExpertReport::failed(SolveOutcome::NumericalError);
+        }
+        self.solver.solve();
+        let sol = &self.solver.solution;
+        let outcome = SolveOutcome::from_clarabel(sol.status);
+        let (iterations, solve_time) = (sol.iterations, sol.solve_time);
+        if !outcome.is_solved() {
+            return ExpertReport { outcome, value: f64::NAN, tail: f64::NAN, iterations, solve_time };
+        }
+        let z = &sol.x;
+        let mut value = 0.0;
+        for k in 0..h {
+            let xk: &[f64] = if k == 0 { x0 } else { &z[(k - 1) * blk + m..k * blk] };
+            value += quad(&problem.q, xk, x_r) + quad(&problem.r, &z[k * blk..k * blk + m], u_r);
+        }
+        value += quad(p_terminal, &z[(h - 1) * blk + m..h * blk], x_r);
+        ExpertReport { outcome, value, tail: f64::NAN, iterations, solve_time }
+    }
+}

@@ -1,0 +1,102 @@
+//! What every batch fit shares: its report, its errors, and the map of a fitted θ into Θ.
+
+use crate::clarabel_util::SolveOutcome;
+use shared::linalg::{symmetric_eigen, ZERO_MAT};
+use shared::{Theta, ThetaError};
+
+/// What a fit reports (the JSON line printed by `trainer fit`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct FitReport {
+    /// `inverse`, `regression` or `online`.
+    pub method: &'static str,
+    /// The outcome of the solve.
+    pub status: SolveOutcome,
+    /// The optimal objective: Σ_t ℓ_sub (inverse; equals the LMI (17) objective), the sum of
+    /// squared residuals (regression), or the mean suboptimality loss of the last pass (online).
+    pub objective: f64,
+    /// Wall-clock time of the whole fit (problem assembly included), seconds.
+    pub solve_time: f64,
+    /// Interior-point iterations (inverse, regression) or samples processed (online).
+    pub iterations: u32,
+    /// Samples used.
+    pub samples: usize,
+    /// The factor θ was scaled by to put θ_uu ⪰ I (1 when no scaling was needed), see
+    /// [`into_theta_space`].
+    pub scale: f64,
+}
+
+/// A fit's result: the report, and θ when the solve succeeded.
+#[derive(Debug, Clone)]
+pub struct FitResult {
+    /// The report.
+    pub report: FitReport,
+    /// θ ∈ Θ, when `report.status` is solved.
+    pub theta: Option<Theta>,
+}
+
+/// Why a fit could not be attempted. Outcomes of the solve (infeasible, iteration limit) are in
+/// the [`FitReport`], not here.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FitError {
+    /// No samples (or no expert samples, or no values for the regression).
+    #[error("no data to fit: {0}")]
+    NoData(String),
+    /// The data and the constraints disagree on a dimension.
+    #[error("{what}: the data has {data} but the constraints have {constraints}")]
+    Mismatch {
+        /// `m` or `n_s`.
+        what: &'static str,
+        /// The data's value.
+        data: usize,
+        /// The constraints' value.
+        constraints: usize,
+    },
+    /// A sample's W(ŝ) is not finite.
+    #[error("sample {t}: W(s) has a non-finite entry")]
+    NonFinite {
+        /// The sample.
+        t: usize,
+    },
+    /// clarabel refused the problem.
+    #[error("clarabel refused the problem: {0}")]
+    Clarabel(String),
+    /// The fitted θ could not be mapped into Θ (θ_uu not positive definite).
+    #[error("the fitted theta is not usable: {0}")]
+    Theta(#[from] ThetaError),
+}
+
+/// Maps a fitted (θ_su, θ_uu) into Θ = {θ_uu ⪰ I} (10) without changing the policy h_θ (5):
+/// h_θ is invariant under θ → cθ for c > 0, so θ is scaled by c = 1/λ_min(θ_uu) when
+/// λ_min(θ_uu) < 1 (θ_uu is symmetrized first). Returns θ and c.
+///
+/// # Errors
+/// [`ThetaError`] when θ_uu is not positive definite (λ_min ≤ 0) or not finite, or dimensions
+/// exceed the capacities.
+pub fn into_theta_space(theta_su: &[Vec<f64>], theta_uu: &[Vec<f64>]) -> Result<(Theta, f64), ThetaError> {
+    let m = theta_uu.len();
+    let mut uu = ZERO_MAT;
+    for i in 0..m.min(uu.len()) {
+        for j in 0..m.min(uu.len()) {
+            uu[i][j] = 0.5 * (theta_uu[i][j] + theta_uu[j][i]);
+        }
+    }
+    let lambda_min = if m <= uu.len() { symmetric_eigen(&uu, m).0[0] } else { f64::NAN };
+    if !(lambda_min > 0.0) || !lambda_min.is_finite() {
+        return Err(ThetaError::NotAboveIdentity { lambda_min });
+    }
+    let scale = if lambda_min < 1.0 { 1.0 / lambda_min } else { 1.0 };
+    let su: Vec<Vec<f64>> = theta_su.iter().map(|r| r.iter().map(|v| v * scale).collect()).collect();
+    let uu_rows: Vec<Vec<f64>> = (0..m).map(|i| (0..m).map(|j| uu[i][j] * scale).collect()).collect();
+    let theta = match Theta::new(&su, &uu_rows) {
+        Ok(t) => t,
+        // Rounding can leave λ_min a few ulps below 1 after scaling: nudge by 1e-12 relative.
+        Err(ThetaError::NotAboveIdentity { .. }) => {
+            let s2 = 1.0 + 1e-12;
+            let su2: Vec<Vec<f64>> = su.iter().map(|r| r.iter().map(|v| v * s2).collect()).collect();
+            let uu2: Vec<Vec<f64>> = uu_rows.iter().map(|r| r.iter().map(|v| v * s2).collect()).collect();
+            return Theta::new(&su2, &uu2).map(|t| (t, scale * s2));
+        }
+        Err(e) => return Err(e),
+    };
+    Ok((theta, scale))
+}

@@ -1,0 +1,178 @@
+//! The expert MPC (20): what it must equal, and how it reports what it cannot do.
+
+mod common;
+
+use common::{condensed_mpc, helicopter, steady_state, step};
+use nalgebra::DMatrix;
+use trainer::riccati::lqr_gain;
+use trainer::{ExpertMpc, ExpertProblem, ExpertSettings, SolveOutcome};
+
+const TS: f64 = 0.02;
+
+fn helicopter_expert(horizon: usize, u_max: f64) -> ExpertMpc {
+    let (a, b) = helicopter(TS);
+    let problem = ExpertProblem::new(a, b, &[100.0, 1.0], &[0.01], horizon, &[-u_max], &[u_max]);
+    ExpertMpc::new(problem, ExpertSettings::tight()).unwrap()
+}
+
+fn reference_solution(mpc: &ExpertMpc, x0: &[f64], x_r: &[f64], u_r: &[f64]) -> (Vec<f64>, f64) {
+    let p = mpc.problem();
+    let bounds = match (&p.x_min, &p.x_max) {
+        (Some(lo), Some(hi)) => Some((lo.as_slice(), hi.as_slice())),
+        _ => None,
+    };
+    condensed_mpc(&p.a, &p.b, &p.q, &p.r, mpc.terminal_weight(), p.horizon, &p.u_min, &p.u_max, bounds, x0, x_r, u_r)
+        .expect("the condensed reference solves")
+}
+
+#[test]
+fn without_constraints_the_mpc_is_the_lqr_law_and_its_value_is_the_riccati_cost() {
+    let mpc_open = helicopter_expert(75, f64::INFINITY);
+    let mut mpc = mpc_open;
+    let p = mpc.terminal_weight().clone();
+    let (a, b) = helicopter(TS);
+    let k = lqr_gain(&a, &b, &mpc.problem().r, &p).unwrap();
+    for &(x0, x1, r) in &[(0.0, 0.0, 0.2), (0.3, -1.0, -0.2), (-0.05, 0.4, 0.0), (1.0, 2.0, 0.1)] {
+        let (x_r, u_r) = steady_state(&a, &b, r);
+        let x = [x0, x1];
+        let mut u = [0.0];
+        let rep = mpc.solve(&x, &x_r, &u_r, &mut u);
+        assert_eq!(rep.outcome, SolveOutcome::Optimal);
+        let dx = nalgebra::DVector::from_column_slice(&[x0 - x_r[0], x1 - x_r[1]]);
+        let u_lqr = u_r[0] - (&k * &dx)[0];
+        assert!((u[0] - u_lqr).abs() <= 1e-8 * (1.0 + u_lqr.abs()), "u = {} vs LQR {u_lqr}", u[0]);
+        let v_lqr = (dx.transpose() * &p * &dx)[(0, 0)];
+        assert!((rep.value - v_lqr).abs() <= 1e-8 * (1.0 + v_lqr), "V = {} vs xᵀPx = {v_lqr}", rep.value);
+        let c0 = mpc.stage_cost(&x, &u, &x_r, &u_r);
+        assert!((rep.tail - (v_lqr - c0)).abs() <= 1e-8 * (1.0 + v_lqr));
+    }
+}
+
+#[test]
+fn with_a_saturating_input_box_it_matches_the_condensed_formulation() {
+    let mut mpc = helicopter_expert(75, 24.0);
+    let (a, b) = helicopter(TS);
+    let mut saturated = 0;
+    for &(x0, x1, r) in &[(0.2, 0.0, -0.2), (-0.2, 0.0, 0.2), (0.0, 0.0, 0.2), (0.1, 0.5, 0.0), (0.19, 0.02, 0.2)] {
+        let (x_r, u_r) = steady_state(&a, &b, r);
+        let mut u = [0.0];
+        let rep = mpc.solve(&[x0, x1], &x_r, &u_r, &mut u);
+        assert_eq!(rep.outcome, SolveOutcome::Optimal);
+        let (u_ref, v_ref) = reference_solution(&mpc, &[x0, x1], &x_r, &u_r);
+        assert!((u[0] - u_ref[0]).abs() <= 1e-6 * (1.0 + u_ref[0].abs()), "u = {} vs {}", u[0], u_ref[0]);
+        assert!((rep.value - v_ref).abs() <= 1e-6 * (1.0 + v_ref), "V = {} vs {v_ref}", rep.value);
+        if (u[0].abs() - 24.0).abs() < 1e-6 {
+            saturated += 1;
+        }
+    }
+    assert!(saturated >= 2, "the cases are meant to saturate the input");
+}
+
+#[test]
+fn with_state_bounds_it_matches_the_condensed_formulation() {
+    let (a, b) = helicopter(TS);
+    let mut problem = ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[0.01], 40, &[-24.0], &[24.0]);
+    problem.x_min = Some(vec![-0.25, -0.6]);
+    problem.x_max = Some(vec![0.25, 0.6]);
+    let mut mpc = ExpertMpc::new(problem, ExpertSettings::tight()).unwrap();
+    for &(x0, x1, r) in &[(0.2, 0.0, -0.2), (-0.2, 0.3, 0.2), (0.0, 0.0, 0.2)] {
+        let (x_r, u_r) = steady_state(&a, &b, r);
+        let mut u = [0.0];
+        let rep = mpc.solve(&[x0, x1], &x_r, &u_r, &mut u);
+        assert_eq!(rep.outcome, SolveOutcome::Optimal);
+        let (u_ref, v_ref) = reference_solution(&mpc, &[x0, x1], &x_r, &u_r);
+        assert!((u[0] - u_ref[0]).abs() <= 1e-6 * (1.0 + u_ref[0].abs()), "u = {} vs {}", u[0], u_ref[0]);
+        assert!((rep.value - v_ref).abs() <= 1e-6 * (1.0 + v_ref), "V = {} vs {v_ref}", rep.value);
+    }
+}
+
+#[test]
+fn over_a_closed_loop_trajectory_every_solve_is_optimal_and_consistent_with_its_tail() {
+    let mut mpc = helicopter_expert(75, 24.0);
+    let (a, b) = helicopter(TS);
+    let mut x = vec![0.0, 0.0];
+    let mut checked = 0;
+    for k in 0..300 {
+        // A square wave of period 2 s: steps at k = 0, 100, 200.
+        let r = if (k / 100) % 2 == 0 { 0.2 } else { -0.2 };
+        let (x_r, u_r) = steady_state(&a, &b, r);
+        let mut u = [0.0];
+        let rep = mpc.solve(&x, &x_r, &u_r, &mut u);
+        assert_eq!(rep.outcome, SolveOutcome::Optimal, "sample {k}");
+        assert!(u[0].abs() <= 24.0 + 1e-7);
+        if k % 37 == 0 {
+            let (u_ref, v_ref) = reference_solution(&mpc, &x, &x_r, &u_r);
+            assert!((u[0] - u_ref[0]).abs() <= 1e-6 * (1.0 + u_ref[0].abs()), "sample {k}");
+            assert!((rep.value - v_ref).abs() <= 1e-6 * (1.0 + v_ref), "sample {k}");
+            // J(x, u*) = V_N*(x), and any other first input costs more (21).
+            let j_star = mpc.cost_with_first_input(&x, &u, &x_r, &u_r);
+            assert!(j_star.outcome.is_solved());
+            assert!((j_star.value - rep.value).abs() <= 1e-6 * (1.0 + rep.value), "sample {k}");
+            assert!((j_star.tail - rep.tail).abs() <= 1e-6 * (1.0 + rep.value), "sample {k}");
+            let other = [(u[0] + 1.0).min(24.0) - if u[0] >= 23.0 { 2.0 } else { 0.0 }];
+            let j_other = mpc.cost_with_first_input(&x, &other, &x_r, &u_r);
+            assert!(
+                j_other.value > rep.value,
+                "sample {k}: J(x, {}) = {} ≤ V = {}",
+                other[0],
+                j_other.value,
+                rep.value
+            );
+            checked += 1;
+        }
+        x = step(&a, &b, &x, &u);
+    }
+    assert!(checked >= 8);
+    assert!((x[0] - 0.2).abs() < 0.05, "the loop tracks the reference: x = {x:?}");
+}
+
+#[test]
+fn an_infeasible_state_is_an_outcome_not_a_panic() {
+    let (a, b) = helicopter(TS);
+    let mut problem = ExpertProblem::new(a, b, &[100.0, 1.0], &[0.01], 20, &[-1.0], &[1.0]);
+    problem.x_min = Some(vec![-0.1, -0.1]);
+    problem.x_max = Some(vec![0.1, 0.1]);
+    let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).unwrap();
+    let mut u = [0.0];
+    let rep = mpc.solve(&[0.0, 5.0], &[0.0, 0.0], &[0.0], &mut u);
+    assert_eq!(rep.outcome, SolveOutcome::Infeasible);
+    assert!(rep.value.is_nan());
+    assert!(u[0].abs() <= 1.0, "the reported input stays in the box");
+    // The same solver still works afterwards.
+    let rep = mpc.solve(&[0.0, 0.0], &[0.0, 0.0], &[0.0], &mut u);
+    assert_eq!(rep.outcome, SolveOutcome::Optimal);
+    assert!(u[0].abs() < 1e-6);
+    // J with a first input outside the box is infeasible.
+    assert_eq!(mpc.cost_with_first_input(&[0.0, 0.0], &[2.0], &[0.0, 0.0], &[0.0]).outcome, SolveOutcome::Infeasible);
+}
+
+#[test]
+fn non_finite_data_is_refused_before_the_solver_sees_it() {
+    let mut mpc = helicopter_expert(10, 24.0);
+    let mut u = [7.0];
+    let rep = mpc.solve(&[f64::NAN, 0.0], &[0.0, 0.0], &[0.0], &mut u);
+    assert_eq!(rep.outcome, SolveOutcome::InvalidInput);
+    assert_eq!(u[0], 7.0);
+}
+
+#[test]
+fn set_up_mistakes_are_errors_that_name_the_field() {
+    let (a, b) = helicopter(TS);
+    let e = ExpertMpc::new(
+        ExpertProblem::new(a.clone(), b.clone(), &[1.0, 1.0], &[0.0], 10, &[-1.0], &[1.0]),
+        ExpertSettings::default(),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("R must be positive definite"), "{e}");
+    let e = ExpertMpc::new(
+        ExpertProblem::new(a.clone(), b.clone(), &[1.0], &[1.0], 10, &[-1.0], &[1.0]),
+        ExpertSettings::default(),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("Q is"), "{e}");
+    let e =
+        ExpertMpc::new(ExpertProblem::new(a, b, &[1.0, 1.0], &[1.0], 10, &[1.0], &[-1.0]), ExpertSettings::default())
+            .unwrap_err();
+    assert!(e.to_string().contains("u_min[0]"), "{e}");
+    let _ = DMatrix::<f64>::zeros(1, 1);
+}

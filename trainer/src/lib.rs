@@ -23,3 +23,5 @@ pub mod lmi;
 
 pub use dataset::Dataset;
 pub use fit::{FitError, FitReport, FitResult};
+pub mod online;
+pub mod regression;

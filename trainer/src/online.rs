@@ -1,0 +1,148 @@
+//! Online learning: one projected subgradient step on the suboptimality loss (12) per sample
+//! (DESIGN.md §2; the paper's extended version).
+//!
+//! ℓ(θ) = F_θ(ŝ, û) − min_{u ∈ U(ŝ)} F_θ(ŝ, u) is a maximum of functions linear in θ, so with
+//! h = h_θ(ŝ) a subgradient is g = φ(ŝ, û) − φ(ŝ, h), φ(s, u) = (2 s uᵀ, u uᵀ) for (θ_su, θ_uu)
+//! (Danskin). The step is θ ← Π_Θ(θ − η_t g), η_t = η₀/√t, where Π_Θ is the Frobenius projection
+//! onto Θ: θ_uu's eigenvalues are clipped at 1 (θ_su is unconstrained).
+//!
+//! # Cost
+//! Per sample: one learner QP (the policy's active-set solver), O(n_s·m) for the θ_su step,
+//! O(m³) for the eigen-decomposition and the rebuild of θ_uu, and the policy's per-θ set-up
+//! (O(m³ + d·m²)). Nothing after [`OnlineLearner::new`] allocates.
+
+use shared::limits::{MAX_FEATURES, MAX_INPUTS};
+use shared::linalg::{symmetric_eigen, ZERO_MAT};
+use shared::policy::PolicyError;
+use shared::qp::SolveStatus;
+use shared::{LearnerConstraints, Policy, SolverSettings, Theta};
+
+/// What a step reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OnlineStep {
+    /// The learner QP's status at the θ before the step; no step is taken unless optimal.
+    pub status: SolveStatus,
+    /// ℓ_sub(ŝ, û) at the θ before the step (NaN when the QP was not optimal).
+    pub loss: f64,
+    /// The step size used (0 when no step was taken).
+    pub eta: f64,
+}
+
+/// The online learner: θ, the policy it implies, and the step counter.
+pub struct OnlineLearner {
+    policy: Policy,
+    theta: Theta,
+    eta0: f64,
+    t: u64,
+    m: usize,
+    n_s: usize,
+    h: [f64; MAX_INPUTS],
+    su: Box<[[f64; MAX_INPUTS]; MAX_FEATURES]>,
+}
+
+impl std::fmt::Debug for OnlineLearner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OnlineLearner")
+            .field("theta", &self.theta)
+            .field("eta0", &self.eta0)
+            .field("t", &self.t)
+            .finish()
+    }
+}
+
+impl OnlineLearner {
+    /// A learner starting at θ₀ with step sizes η_t = η₀/√t.
+    ///
+    /// # Errors
+    /// [`PolicyError`] when θ₀ does not fit the constraints' dimensions.
+    pub fn new(constraints: LearnerConstraints, theta0: Theta, eta0: f64) -> Result<OnlineLearner, PolicyError> {
+        let (m, n_s) = (constraints.m(), constraints.n_s());
+        let mut policy = Policy::new(constraints, SolverSettings::default());
+        policy.set_theta(&theta0)?;
+        Ok(OnlineLearner {
+            policy,
+            theta: theta0,
+            eta0,
+            t: 0,
+            m,
+            n_s,
+            h: [0.0; MAX_INPUTS],
+            su: Box::new([[0.0; MAX_INPUTS]; MAX_FEATURES]),
+        })
+    }
+
+    /// The neutral start θ_su = 0, θ_uu = I (its policy is the input closest to 0 in U(s)).
+    ///
+    /// # Errors
+    /// [`shared::ThetaError`] for dimensions outside the capacities.
+    pub fn neutral_theta(n_s: usize, m: usize) -> Result<Theta, shared::ThetaError> {
+        let su = vec![vec![0.0; m]; n_s];
+        let uu: Vec<Vec<f64>> = (0..m).map(|i| (0..m).map(|j| if i == j { 1.0 } else { 0.0 }).collect()).collect();
+        Theta::new(&su, &uu)
+    }
+
+    /// The current θ.
+    pub fn theta(&self) -> &Theta {
+        &self.theta
+    }
+
+    /// The current policy h_θ (for evaluating it between steps).
+    pub fn policy_mut(&mut self) -> &mut Policy {
+        &mut self.policy
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.t
+    }
+
+    /// One projected subgradient step on ℓ_sub(ŝ, û). `s` needs n_s entries, `u_hat` m.
+    /// A sample whose QP is not optimal (non-finite s, infeasible U(s)) leaves θ unchanged.
+    pub fn step(&mut self, s: &[f64], u_hat: &[f64]) -> OnlineStep {
+        let (m, n_s) = (self.m, self.n_s);
+        if s.len() < n_s || u_hat.len() < m || u_hat[..m].iter().any(|v| !v.is_finite()) {
+            return OnlineStep { status: SolveStatus::InvalidInput, loss: f64::NAN, eta: 0.0 };
+        }
+        let rep = self.policy.evaluate(&s[..n_s], &mut self.h[..m]);
+        if !rep.status.is_optimal() {
+            return OnlineStep { status: rep.status, loss: f64::NAN, eta: 0.0 };
+        }
+        let h = &self.h[..m];
+        let loss = self.theta.cost(s, u_hat) - self.theta.cost(s, h);
+        self.t += 1;
+        let eta = self.eta0 / (self.t as f64).sqrt();
+        // θ_su ← θ_su − η·2 s (û − h)ᵀ.
+        for i in 0..n_s {
+            for j in 0..m {
+                self.su[i][j] = self.theta.theta_su(i, j) - eta * 2.0 * s[i] * (u_hat[j] - h[j]);
+            }
+        }
+        // θ_uu ← Π(θ_uu − η(ûûᵀ − hhᵀ)), eigenvalues clipped at 1.
+        let mut uu = ZERO_MAT;
+        for i in 0..m {
+            for j in 0..m {
+                uu[i][j] = self.theta.theta_uu(i, j) - eta * (u_hat[i] * u_hat[j] - h[i] * h[j]);
+            }
+        }
+        let (eig, vecs) = symmetric_eigen(&uu, m);
+        let mut projected = ZERO_MAT;
+        for i in 0..m {
+            for j in 0..m {
+                projected[i][j] = (0..m).map(|k| vecs[i][k] * eig[k].max(1.0) * vecs[j][k]).sum();
+            }
+        }
+        for i in 0..m {
+            for j in 0..i {
+                let avg = 0.5 * (projected[i][j] + projected[j][i]);
+                projected[i][j] = avg;
+                projected[j][i] = avg;
+            }
+        }
+        if let Ok(next) = Theta::from_arrays(n_s, m, &self.su, &projected) {
+            if self.policy.set_theta(&next).is_ok() {
+                self.theta = next;
+            }
+        }
+        OnlineStep { status: rep.status, loss, eta }
+    }
+}

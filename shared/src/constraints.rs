@@ -120,7 +120,7 @@ pub enum ConstraintError {
     #[error("the constraints do not say how many inputs there are: give u_min/u_max, M or state.B")]
     UnknownInputDimension,
     /// The dimensions disagree with those of θ or of the features.
-    #[error("{what}: the constraints have {found} but {against} has {expected}")]
+    #[error("{what}: {found} (inputs or states), but {against} has {expected}")]
     Mismatch {
         /// Which dimension.
         what: &'static str,
@@ -169,12 +169,17 @@ impl ConstraintSpec {
 
     /// The input dimension m this description implies, if it says.
     pub fn input_dim(&self) -> Option<usize> {
+        self.input_dim_source().map(|(_, m)| m)
+    }
+
+    /// The input dimension and the field it was read from.
+    fn input_dim_source(&self) -> Option<(&'static str, usize)> {
         self.u_min
             .as_ref()
-            .map(Vec::len)
-            .or(self.u_max.as_ref().map(Vec::len))
-            .or(self.m_rows.first().map(Vec::len))
-            .or(self.state.as_ref().and_then(|s| s.b.first().map(Vec::len)))
+            .map(|v| ("u_min", v.len()))
+            .or(self.u_max.as_ref().map(|v| ("u_max", v.len())))
+            .or(self.m_rows.first().map(|v| ("M row 0", v.len())))
+            .or(self.state.as_ref().and_then(|s| s.b.first().map(|v| ("state.B row 0", v.len()))))
     }
 
     /// An input box only.
@@ -247,16 +252,11 @@ impl LearnerConstraints {
     /// # Errors
     /// A [`ConstraintError`] naming the field and what is wrong.
     pub fn compile(spec: &ConstraintSpec, m: Option<usize>, n_s: usize) -> Result<LearnerConstraints, ConstraintError> {
-        let m = match (m, spec.input_dim()) {
-            (Some(m), Some(found)) if found != m => {
-                return Err(ConstraintError::Mismatch {
-                    what: "number of inputs m",
-                    found,
-                    against: "theta",
-                    expected: m,
-                })
+        let m = match (m, spec.input_dim_source()) {
+            (Some(m), Some((what, found))) if found != m => {
+                return Err(ConstraintError::Mismatch { what, found, against: "theta (inputs m)", expected: m })
             }
-            (Some(m), _) | (None, Some(m)) => m,
+            (Some(m), _) | (None, Some((_, m))) => m,
             (None, None) => return Err(ConstraintError::UnknownInputDimension),
         };
         if m == 0 || m > MAX_INPUTS {

@@ -599,11 +599,13 @@ fn finish(ws: &mut Workspace, u: &mut [f64], status: SolveStatus, iterations: u3
     if status == SolveStatus::Optimal && u[..m].iter().any(|x| !x.is_finite()) {
         status = SolveStatus::InvalidInput;
     }
+    // On the fallback this is the documented clamp; on an optimal solve it only removes the
+    // last-bit rounding that can leave a saturated input 1 ulp outside its box.
+    for i in 0..m {
+        let x = if u[i].is_finite() { u[i] } else { 0.0 };
+        u[i] = x.max(ws.u_lo[i]).min(ws.u_hi[i]);
+    }
     if status != SolveStatus::Optimal {
-        for i in 0..m {
-            let x = if u[i].is_finite() { u[i] } else { 0.0 };
-            u[i] = x.max(ws.u_lo[i]).min(ws.u_hi[i]);
-        }
         ws.clear_active();
     }
     SolveReport { status, iterations, active_rows: ws.k as u32 }

@@ -1,1 +1,17 @@
-//! plant_sim library.
+//! plant_sim: mimic's plant emulator and the clock of the system (DESIGN.md §1, §5).
+//!
+//! - [`sim`]: the helicopter (nonlinear, RK4 under zero-order hold) or an LTI plant, with input
+//!   saturation, seeded sensor noise and input disturbance;
+//! - [`replay`]: open-loop simulation of a recorded input sequence (`plant_sim replay`);
+//! - [`clock`]: the fixed-rate ticker on absolute CLOCK_MONOTONIC deadlines, with a
+//!   preallocated lateness histogram ([`histogram`]).
+#![warn(missing_docs)]
+
+pub mod clock;
+pub mod histogram;
+pub mod replay;
+pub mod sim;
+
+pub use clock::{TickInfo, Ticker};
+pub use histogram::LatencyHistogram;
+pub use sim::{Simulator, StepError};

@@ -44,17 +44,16 @@ fn read_matrix(
     Ok(DMatrix::from_fn(value.len(), ncols, |i, j| value[i][j]))
 }
 
+/// (A, B, C) of a linear model.
+pub type LtiMatrices = (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>);
+
 /// The (A, B, C) of `[plant.lti]` for a plant with `m` inputs: A n×n (n ≤ [`MAX_STATES`]),
 /// B n×m, C p×n (default [1, 0, …, 0], the first state).
 ///
 /// # Errors
 /// [`ConfigError::Invalid`] naming the field (`plant.lti.A[1][0]`, `plant.lti.B`, …) and what
 /// is wrong: a wrong row or column count, a ragged row, a non-finite entry.
-pub fn lti_matrices(
-    lti: &LtiConfig,
-    m: usize,
-    origin: &str,
-) -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>), ConfigError> {
+pub fn lti_matrices(lti: &LtiConfig, m: usize, origin: &str) -> Result<LtiMatrices, ConfigError> {
     let n = lti.a.len();
     if n > MAX_STATES {
         return Err(ConfigError::Invalid {

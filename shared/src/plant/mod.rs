@@ -140,11 +140,7 @@ impl DiscreteModel {
 ///
 /// # Errors
 /// [`ConfigError::Invalid`] naming the field, as [`validate_plant_config`].
-#[allow(clippy::type_complexity)]
-pub fn continuous_model(
-    config: &PlantConfig,
-    origin: &str,
-) -> Result<Option<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>, ConfigError> {
+pub fn continuous_model(config: &PlantConfig, origin: &str) -> Result<Option<lti::LtiMatrices>, ConfigError> {
     validate_plant_config(config, origin)?;
     match config.kind {
         PlantKind::Helicopter => Ok(Some(Helicopter::from_config(&config.helicopter).linearization())),

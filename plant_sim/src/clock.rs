@@ -1,0 +1,229 @@
+//! The realtime clock: a fixed-rate ticker on absolute deadlines (DESIGN.md §5).
+//!
+//! Tick k (k = 0, 1, …) has the deadline epoch + (k + 1)·period, computed from k by integer
+//! nanosecond arithmetic, never by adding periods to the previous wake-up: lateness of one tick
+//! does not shift the next, so there is no drift however many ticks run (the grid is exact to the
+//! nanosecond over 10⁶ ticks and beyond). On Linux the wait is `clock_nanosleep(CLOCK_MONOTONIC,
+//! TIMER_ABSTIME)`, restarted after signals; elsewhere a relative `std::thread::sleep` to the same
+//! absolute deadline (still drift-free, less exact).
+//!
+//! A tick whose deadline has already passed returns at once (catch-up): after a pause the caller
+//! sees a burst of late ticks, each with its lateness, unless it calls [`Ticker::skip_missed`].
+//! Every wake-up's lateness (now − deadline after waking) is recorded in a preallocated
+//! [`LatencyHistogram`]; [`Ticker::wait_next`] never allocates.
+
+use crate::histogram::LatencyHistogram;
+use std::time::Duration;
+
+/// One tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TickInfo {
+    /// k, from 0.
+    pub index: u64,
+    /// The tick's deadline on CLOCK_MONOTONIC, nanoseconds.
+    pub deadline_ns: u64,
+    /// How long after the deadline the thread woke up.
+    pub lateness: Duration,
+}
+
+/// Why a ticker could not be made.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ClockError {
+    /// The period is zero or longer than ~584 years.
+    #[error("the tick period {0:?} is not in 1 ns ..= u64::MAX ns")]
+    BadPeriod(Duration),
+}
+
+/// CLOCK_MONOTONIC now, nanoseconds.
+#[cfg(target_os = "linux")]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: ts is a valid, writable timespec; CLOCK_MONOTONIC is always available on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// A monotonic clock in nanoseconds from the first call (non-Linux fallback).
+#[cfg(not(target_os = "linux"))]
+pub fn monotonic_ns() -> u64 {
+    use std::sync::OnceLock;
+    static START: OnceLock<std::time::Instant> = OnceLock::new();
+    START.get_or_init(std::time::Instant::now).elapsed().as_nanos() as u64
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if it has).
+#[cfg(target_os = "linux")]
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: ts is a valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        let rc =
+            unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+        // clock_nanosleep returns the error number itself; EINTR (a signal) means sleep again to
+        // the same absolute deadline. Any other error cannot happen for valid arguments.
+        if rc != libc::EINTR {
+            break;
+        }
+    }
+}
+
+/// Sleeps until the monotonic clock reaches `deadline_ns` (non-Linux fallback).
+#[cfg(not(target_os = "linux"))]
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let now = monotonic_ns();
+    if deadline_ns > now {
+        std::thread::sleep(Duration::from_nanos(deadline_ns - now));
+    }
+}
+
+/// A fixed-rate ticker on absolute deadlines.
+#[derive(Debug, Clone)]
+pub struct Ticker {
+    epoch_ns: u64,
+    period_ns: u64,
+    next: u64,
+    lateness: LatencyHistogram,
+    overruns: u64,
+    skipped: u64,
+}
+
+impl Ticker {
+    /// A ticker whose first deadline is one period from now.
+    ///
+    /// # Errors
+    /// [`ClockError::BadPeriod`] for a zero period or one beyond u64 nanoseconds.
+    pub fn new(period: Duration) -> Result<Ticker, ClockError> {
+        Ticker::with_epoch(monotonic_ns(), period)
+    }
+
+    /// A ticker with tick k at `epoch_ns + (k + 1)·period` on CLOCK_MONOTONIC (to align several
+    /// tickers, or to test the arithmetic).
+    ///
+    /// # Errors
+    /// [`ClockError::BadPeriod`] for a zero period or one beyond u64 nanoseconds.
+    pub fn with_epoch(epoch_ns: u64, period: Duration) -> Result<Ticker, ClockError> {
+        let period_ns = u64::try_from(period.as_nanos()).map_err(|_| ClockError::BadPeriod(period))?;
+        if period_ns == 0 {
+            return Err(ClockError::BadPeriod(period));
+        }
+        Ok(Ticker { epoch_ns, period_ns, next: 0, lateness: LatencyHistogram::new(), overruns: 0, skipped: 0 })
+    }
+
+    /// The period.
+    pub fn period(&self) -> Duration {
+        Duration::from_nanos(self.period_ns)
+    }
+
+    /// The epoch on CLOCK_MONOTONIC, nanoseconds.
+    pub fn epoch_ns(&self) -> u64 {
+        self.epoch_ns
+    }
+
+    /// The deadline of tick k: epoch + (k + 1)·period, saturating at u64::MAX (after ~584 years).
+    #[inline]
+    pub fn deadline_ns(&self, k: u64) -> u64 {
+        let offset = u128::from(k + 1) * u128::from(self.period_ns) + u128::from(self.epoch_ns);
+        u64::try_from(offset).unwrap_or(u64::MAX)
+    }
+
+    /// The index the next [`Ticker::wait_next`] returns.
+    pub fn next_index(&self) -> u64 {
+        self.next
+    }
+
+    /// Sleeps until the next tick's deadline, records the wake-up lateness and returns the tick.
+    /// Returns at once when that deadline has passed. No allocation.
+    pub fn wait_next(&mut self) -> TickInfo {
+        let index = self.next;
+        let deadline_ns = self.deadline_ns(index);
+        sleep_until_ns(deadline_ns);
+        let late = monotonic_ns().saturating_sub(deadline_ns);
+        self.lateness.record(late);
+        if late >= self.period_ns {
+            self.overruns += 1;
+        }
+        self.next += 1;
+        TickInfo { index, deadline_ns, lateness: Duration::from_nanos(late) }
+    }
+
+    /// Skips every tick whose deadline is already in the past (so the next wait sleeps), and
+    /// returns how many were skipped. The grid is unchanged: the skipped indices are just not
+    /// returned.
+    pub fn skip_missed(&mut self) -> u64 {
+        let now = monotonic_ns();
+        if now < self.deadline_ns(self.next) {
+            return 0;
+        }
+        // The first k with epoch + (k + 1)·period > now.
+        let k = (now - self.epoch_ns) / self.period_ns;
+        let skipped = k - self.next;
+        self.next = k;
+        self.skipped += skipped;
+        skipped
+    }
+
+    /// The wake-up lateness of every tick so far, nanoseconds.
+    pub fn lateness(&self) -> &LatencyHistogram {
+        &self.lateness
+    }
+
+    /// Ticks that woke a whole period or more after their deadline.
+    pub fn overruns(&self) -> u64 {
+        self.overruns
+    }
+
+    /// Ticks skipped by [`Ticker::skip_missed`].
+    pub fn skipped(&self) -> u64 {
+        self.skipped
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_deadline_grid_is_exact_after_a_million_ticks() {
+        let period = Duration::from_nanos(1_000_000); // 1 kHz
+        let epoch = 123_456_789_012_345;
+        let t = Ticker::with_epoch(epoch, period).unwrap();
+        assert_eq!(t.deadline_ns(0), epoch + 1_000_000);
+        assert_eq!(t.deadline_ns(999_999), epoch + 1_000_000_000_000);
+        // A period that is not a round number of a float: still exact integers.
+        let t = Ticker::with_epoch(epoch, Duration::from_nanos(333_333)).unwrap();
+        assert_eq!(t.deadline_ns(999_999), epoch + 333_333 * 1_000_000);
+        assert_eq!(t.deadline_ns(u64::MAX - 1), u64::MAX);
+        assert!(Ticker::new(Duration::ZERO).is_err());
+    }
+
+    #[test]
+    fn ticks_follow_the_grid_whatever_their_lateness() {
+        let mut t = Ticker::new(Duration::from_micros(200)).unwrap();
+        let epoch = t.epoch_ns();
+        for k in 0..200 {
+            if k == 50 {
+                std::thread::sleep(Duration::from_millis(3)); // make ticks late on purpose
+            }
+            let info = t.wait_next();
+            assert_eq!(info.index, k);
+            assert_eq!(info.deadline_ns, epoch + (k + 1) * 200_000);
+            assert!(monotonic_ns() >= info.deadline_ns);
+        }
+        assert_eq!(t.lateness().count(), 200);
+        assert!(t.overruns() >= 1, "the 3 ms pause makes at least one tick a period late");
+    }
+
+    #[test]
+    fn skip_missed_jumps_to_the_first_future_deadline() {
+        let mut t = Ticker::new(Duration::from_micros(100)).unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+        let skipped = t.skip_missed();
+        assert!(skipped >= 19, "{skipped}");
+        let next = t.next_index();
+        assert!(t.deadline_ns(next) > monotonic_ns() - 1_000_000);
+        assert_eq!(t.wait_next().index, next);
+    }
+}

@@ -11,8 +11,10 @@
 pub mod config;
 pub mod constraints;
 pub mod features;
+pub mod ipc;
 pub mod limits;
 pub mod linalg;
+pub mod messages;
 pub mod plant;
 pub mod policy;
 pub mod qp;

@@ -1,0 +1,1 @@
+//! Shared-memory message payloads (DESIGN.md §4). Being written by the IPC work.

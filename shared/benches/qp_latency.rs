@@ -7,6 +7,10 @@
 //! Each case is measured in 5 rounds of 20 000 evaluations; the reported figures are of the
 //! round with the lowest p50, so that a scheduler hiccup in one round does not hide what the
 //! code costs (the max is over all rounds, so it does show them).
+//!
+//! With `MIMIC_QP_DUMP=DIR` it also writes each case's QP sequence (H, f(s), the box, the general
+//! rows and W(s), and our solution) to `DIR/qp_m{m}_d{d}.json`, for `scripts/daqp_compare.py`,
+//! which times DAQP on exactly these QPs with DAQP's own C timer.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -75,6 +79,46 @@ fn timer_overhead_ns() -> u64 {
     v[v.len() / 2]
 }
 
+/// Writes the first `count` QPs of the trajectory in DAQP's form (½uᵀHu + fᵀu, box as simple
+/// bounds, general rows A u ≤ b) with our minimizers, as JSON.
+fn dump_case(dir: &str, case: &Case, policy: &mut Policy, states: &[Vec<f64>], count: usize) {
+    let theta = *policy.theta().expect("θ set");
+    let (m, n_s) = (case.m, case.n_s);
+    let c = policy.constraints().clone();
+    let (lo, hi) = c.input_box();
+    let (lo, hi) = (lo.to_vec(), hi.to_vec());
+    // make_policy builds the box first: rows 0..2m are the box, the rest are general rows.
+    let general: Vec<usize> = (2 * m..c.d()).collect();
+    let h: Vec<Vec<f64>> = (0..m).map(|i| (0..m).map(|j| 2.0 * theta.theta_uu(i, j)).collect()).collect();
+    let rows: Vec<Vec<f64>> = general.iter().map(|&j| c.row(j)[..m].to_vec()).collect();
+    let mut f = Vec::new();
+    let mut b = Vec::new();
+    let mut u_ours = Vec::new();
+    let mut w = vec![0.0; c.d()];
+    let mut u = vec![0.0; m];
+    for s in states.iter().take(count) {
+        f.push((0..m).map(|j| 2.0 * (0..n_s).map(|i| theta.theta_su(i, j) * s[i]).sum::<f64>()).collect::<Vec<f64>>());
+        c.write_rhs(s, &mut w);
+        b.push(general.iter().map(|&j| w[j]).collect::<Vec<f64>>());
+        policy.evaluate(s, &mut u);
+        u_ours.push(u.clone());
+    }
+    let json = format!(
+        "{{\"m\":{m},\"d\":{},\"H\":{:?},\"A\":{:?},\"u_lo\":{:?},\"u_hi\":{:?},\"f\":{:?},\"b\":{:?},\"u\":{:?}}}",
+        c.d(),
+        h,
+        rows,
+        lo,
+        hi,
+        f,
+        b,
+        u_ours
+    );
+    let path = format!("{dir}/qp_m{}_d{}.json", case.m, case.d);
+    std::fs::write(&path, json).expect("write the QP dump");
+    println!("wrote {path}");
+}
+
 fn main() {
     let cases = [
         Case { m: 1, d: 2, n_s: 6 },
@@ -125,6 +169,9 @@ fn main() {
                 batch_best = batch_best.min((t0.elapsed().as_nanos() as f64) / SOLVES as f64);
             }
             let t = best.unwrap();
+            if let (true, Ok(dir)) = (warm, std::env::var("MIMIC_QP_DUMP")) {
+                dump_case(&dir, case, &mut policy, &states, 5000);
+            }
             println!(
                 "{:>2} {:>3} {:>3} {:>5} | {:>6} {:>6} {:>7} {:>7} | {:>9.1} | {:>5.1}% {:>6.2}",
                 case.m,

@@ -100,3 +100,32 @@ pub fn into_theta_space(theta_su: &[Vec<f64>], theta_uu: &[Vec<f64>]) -> Result<
     };
     Ok((theta, scale))
 }
+
+/// An orthonormal basis U (n_s×r) of the span of the samples' features, from the eigenvectors
+/// of Σ_t ŝ_t ŝ_tᵀ with eigenvalues above 1e-12 of the largest.
+///
+/// The features s = [x; x − x_r; x_r] are linearly dependent by construction (and x_r is often
+/// confined further, e.g. [r, 0]), so θ_su is determined only on span{ŝ_t}: along the rest the
+/// LMI's optimal set is unbounded, which stalls interior-point methods ("reduced accuracy").
+/// The fits therefore work in the coordinates s̃ = Uᵀs and return θ_su = U θ̃_su, the
+/// minimum-norm choice; the policy on any s in the span is unchanged.
+pub fn feature_basis<'a>(n_s: usize, samples: impl Iterator<Item = &'a [f64]>) -> nalgebra::DMatrix<f64> {
+    let mut gram = nalgebra::DMatrix::<f64>::zeros(n_s, n_s);
+    for s in samples {
+        for i in 0..n_s {
+            for j in 0..n_s {
+                gram[(i, j)] += s[i] * s[j];
+            }
+        }
+    }
+    let eig = gram.symmetric_eigen();
+    let largest = eig.eigenvalues.iter().copied().fold(0.0f64, f64::max);
+    let keep: Vec<usize> = (0..n_s).filter(|&k| eig.eigenvalues[k] > 1e-12 * largest && largest > 0.0).collect();
+    if keep.is_empty() {
+        // All features zero: keep one direction so the problem stays well formed.
+        let mut u = nalgebra::DMatrix::<f64>::zeros(n_s, 1);
+        u[(0, 0)] = 1.0;
+        return u;
+    }
+    nalgebra::DMatrix::from_fn(n_s, keep.len(), |i, k| eig.eigenvectors[(i, keep[k])])
+}

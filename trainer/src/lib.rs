@@ -23,5 +23,6 @@ pub mod lmi;
 
 pub use dataset::Dataset;
 pub use fit::{FitError, FitReport, FitResult};
+pub mod cli;
 pub mod online;
 pub mod regression;

@@ -26,7 +26,7 @@
 
 use crate::clarabel_util::{ColumnBuilder, SolveOutcome};
 use crate::dataset::Dataset;
-use crate::fit::{into_theta_space, FitError, FitReport, FitResult};
+use crate::fit::{feature_basis, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 use shared::limits::MAX_ROWS;
@@ -55,11 +55,27 @@ pub struct LmiSettings {
     pub tol_feas: f64,
     /// The per-sample block's cone.
     pub block: BlockForm,
+    /// Upper bound τ on trace(θ_uu). The suboptimality loss is positively homogeneous in θ, so
+    /// for an expert inside the class (optimal loss 0) the optimal set is a ray and an
+    /// interior-point method drifts along it; any bound fixes the scale without changing the
+    /// policy. When the optimal loss is positive the optimum has λ_min(θ_uu) = 1 and the bound
+    /// is inactive unless θ_uu's condition number exceeds τ/m. `None` leaves Θ as in (10).
+    pub trace_bound: Option<f64>,
+    /// Print clarabel's iteration log.
+    pub verbose: bool,
 }
 
 impl Default for LmiSettings {
     fn default() -> Self {
-        LmiSettings { max_iter: 200, tol_gap_abs: 1e-10, tol_gap_rel: 1e-10, tol_feas: 1e-10, block: BlockForm::Auto }
+        LmiSettings {
+            max_iter: 200,
+            tol_gap_abs: 1e-10,
+            tol_gap_rel: 1e-10,
+            tol_feas: 1e-10,
+            block: BlockForm::Auto,
+            trace_bound: Some(1e4),
+            verbose: false,
+        }
     }
 }
 
@@ -98,7 +114,17 @@ pub fn fit_inverse(
         return Err(FitError::NoData("the dataset has no expert samples".into()));
     }
     let use_soc = m == 1 && settings.block == BlockForm::Auto;
-    let n_su = n_s * m;
+    // Reduced features s̃ = Uᵀŝ (see `feature_basis`): r ≤ n_s coordinates.
+    let basis = feature_basis(n_s, samples.iter().map(|&t| data.s(t)));
+    let r_dim = basis.ncols();
+    let mut reduced: Vec<f64> = Vec::with_capacity(big_t * r_dim);
+    for &t in &samples {
+        let s = data.s(t);
+        for k in 0..r_dim {
+            reduced.push((0..n_s).map(|i| basis[(i, k)] * s[i]).sum::<f64>());
+        }
+    }
+    let n_su = r_dim * m;
     let n_uu = m * (m + 1) / 2;
     let per_t = d + 1;
     let nvar = n_su + n_uu + big_t * per_t;
@@ -111,10 +137,10 @@ pub fn fit_inverse(
     let mut q = vec![0.0; nvar];
     let mut w = [0.0; MAX_ROWS];
     for (k, &t) in samples.iter().enumerate() {
-        let (s, u) = (data.s(t), data.u(t));
-        for i in 0..n_s {
+        let (s, u, sr) = (data.s(t), data.u(t), &reduced[k * r_dim..(k + 1) * r_dim]);
+        for i in 0..r_dim {
             for j in 0..m {
-                q[su_at(i, j)] += 2.0 * s[i] * u[j];
+                q[su_at(i, j)] += 2.0 * sr[i] * u[j];
             }
         }
         for c in 0..m {
@@ -134,7 +160,7 @@ pub fn fit_inverse(
 
     // Constraint rows, cone by cone.
     let block_dim = if use_soc { 3 } else { (m + 1) * (m + 2) / 2 };
-    let n_nonneg = big_t * d + if m == 1 { 1 } else { 0 };
+    let n_nonneg = big_t * d + if m == 1 { 1 } else { 0 } + settings.trace_bound.is_some() as usize;
     let n_theta_psd = if m == 1 { 0 } else { n_uu };
     let n_rows = n_nonneg + n_theta_psd + big_t * block_dim;
     let mut a = ColumnBuilder::new(n_rows, nvar);
@@ -146,6 +172,14 @@ pub fn fit_inverse(
             a.add(row, lam_at(k, j), -1.0);
             row += 1;
         }
+    }
+    // trace(θ_uu) ≤ τ.
+    if let Some(tau) = settings.trace_bound {
+        for r in 0..m {
+            a.add(row, uu_at(r, r), 1.0);
+        }
+        b[row] = tau;
+        row += 1;
     }
     // θ_uu ⪰ I.
     let sqrt2 = std::f64::consts::SQRT_2;
@@ -164,8 +198,8 @@ pub fn fit_inverse(
         row += n_uu;
     }
     // Per-sample blocks.
-    for (k, &t) in samples.iter().enumerate() {
-        let s = data.s(t);
+    for k in 0..big_t {
+        let s = &reduced[k * r_dim..(k + 1) * r_dim];
         if use_soc {
             // s = [θ_uu + γ, 2g, θ_uu − γ], g = Σ_j M_j λ_j + 2 Σ_i ŝ_i θ_su[i].
             a.add(row, uu_at(0, 0), -1.0);
@@ -176,7 +210,7 @@ pub fn fit_inverse(
                     a.add(row + 1, lam_at(k, j), -2.0 * mj);
                 }
             }
-            for i in 0..n_s {
+            for i in 0..r_dim {
                 if s[i] != 0.0 {
                     a.add(row + 1, su_at(i, 0), -4.0 * s[i]);
                 }
@@ -198,7 +232,7 @@ pub fn fit_inverse(
                         a.add(idx, lam_at(k, j), -sqrt2 * mj);
                     }
                 }
-                for i in 0..n_s {
+                for i in 0..r_dim {
                     if s[i] != 0.0 {
                         a.add(idx, su_at(i, r), -sqrt2 * 2.0 * s[i]);
                     }
@@ -223,7 +257,7 @@ pub fn fit_inverse(
     let p = CscMatrix::<f64>::zeros((nvar, nvar));
     let a_mat = a.build();
     let clarabel_settings = DefaultSettingsBuilder::default()
-        .verbose(false)
+        .verbose(settings.verbose)
         .max_iter(settings.max_iter)
         .tol_gap_abs(settings.tol_gap_abs)
         .tol_gap_rel(settings.tol_gap_rel)
@@ -246,7 +280,10 @@ pub fn fit_inverse(
         scale: 1.0,
     };
     let theta = if status.is_solved() {
-        let su: Vec<Vec<f64>> = (0..n_s).map(|i| (0..m).map(|j| sol.x[su_at(i, j)]).collect()).collect();
+        // θ_su = U θ̃_su.
+        let su: Vec<Vec<f64>> = (0..n_s)
+            .map(|i| (0..m).map(|j| (0..r_dim).map(|k| basis[(i, k)] * sol.x[su_at(k, j)]).sum()).collect())
+            .collect();
         let uu: Vec<Vec<f64>> = (0..m).map(|r| (0..m).map(|c| sol.x[uu_at(r, c)]).collect()).collect();
         let (theta, scale) = into_theta_space(&su, &uu)?;
         report.scale = scale;

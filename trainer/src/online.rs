@@ -146,3 +146,68 @@ impl OnlineLearner {
         OnlineStep { status: rep.status, loss, eta }
     }
 }
+
+/// Settings of an offline online-learning fit ([`fit_online`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OnlineSettings {
+    /// η₀ of η_t = η₀/√t.
+    pub eta0: f64,
+    /// Passes over the data.
+    pub passes: u32,
+}
+
+impl Default for OnlineSettings {
+    fn default() -> Self {
+        OnlineSettings { eta0: 0.5, passes: 20 }
+    }
+}
+
+/// Runs `passes` passes of [`OnlineLearner::step`] over the expert samples, from the neutral θ.
+/// The objective reported is the mean ℓ_sub of the last pass (at the θ before each step).
+///
+/// # Errors
+/// [`crate::FitError`] for no expert samples or dimensions that disagree.
+pub fn fit_online(
+    data: &crate::Dataset,
+    constraints: LearnerConstraints,
+    settings: &OnlineSettings,
+) -> Result<crate::FitResult, crate::FitError> {
+    use crate::fit::{FitError, FitReport, FitResult};
+    let start = std::time::Instant::now();
+    if data.m() != constraints.m() {
+        return Err(FitError::Mismatch { what: "m", data: data.m(), constraints: constraints.m() });
+    }
+    if data.n_s() != constraints.n_s() {
+        return Err(FitError::Mismatch { what: "n_s", data: data.n_s(), constraints: constraints.n_s() });
+    }
+    let samples: Vec<usize> = (0..data.len()).filter(|&t| data.is_expert(t)).collect();
+    if samples.is_empty() {
+        return Err(FitError::NoData("the dataset has no expert samples".into()));
+    }
+    let theta0 = OnlineLearner::neutral_theta(data.n_s(), data.m())?;
+    let mut learner = OnlineLearner::new(constraints, theta0, settings.eta0)
+        .map_err(|e| FitError::NoData(format!("cannot start the online learner: {e}")))?;
+    let mut last_pass = 0.0;
+    for _ in 0..settings.passes.max(1) {
+        let mut total = 0.0;
+        let mut counted = 0usize;
+        for &t in &samples {
+            let step = learner.step(data.s(t), data.u(t));
+            if step.status.is_optimal() {
+                total += step.loss;
+                counted += 1;
+            }
+        }
+        last_pass = total / counted.max(1) as f64;
+    }
+    let report = FitReport {
+        method: "online",
+        status: crate::SolveOutcome::Optimal,
+        objective: last_pass,
+        solve_time: start.elapsed().as_secs_f64(),
+        iterations: learner.steps().min(u32::MAX as u64) as u32,
+        samples: samples.len(),
+        scale: 1.0,
+    };
+    Ok(FitResult { report, theta: Some(*learner.theta()) })
+}

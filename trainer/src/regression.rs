@@ -22,7 +22,7 @@
 
 use crate::clarabel_util::{ColumnBuilder, SolveOutcome};
 use crate::dataset::Dataset;
-use crate::fit::{into_theta_space, FitError, FitReport, FitResult};
+use crate::fit::{feature_basis, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 use std::time::Instant;
 
@@ -95,9 +95,13 @@ impl Layout {
 /// θ_uu is not positive definite (cannot happen with ε > 0 unless the solve is inaccurate).
 pub fn fit_regression(data: &Dataset, settings: &RegressionSettings) -> Result<FitResult, FitError> {
     let start = Instant::now();
-    let layout = Layout { n_s: data.n_s(), m: data.m() };
-    let (n_s, m) = (layout.n_s, layout.m);
+    let (n_s, m) = (data.n_s(), data.m());
+    // Reduced features s̃ = Uᵀs (see `feature_basis`); θ_su = U θ̃_su at the end.
+    let basis = feature_basis(n_s, (0..data.len()).map(|t| data.s(t)));
+    let r_dim = basis.ncols();
+    let layout = Layout { n_s: r_dim, m };
     let p = layout.len();
+    let mut sr = vec![0.0; r_dim];
     if let Some(t) = (0..data.len()).find(|&t| data.value(t).is_nan()) {
         return Err(FitError::NoData(format!(
             "sample {t} (data line {}) has no value; the regression needs J(s, u) on every row",
@@ -114,7 +118,11 @@ pub fn fit_regression(data: &Dataset, settings: &RegressionSettings) -> Result<F
     let mut yy = 0.0;
     let mut phi = vec![0.0; p];
     for t in 0..data.len() {
-        layout.features(data.s(t), data.u(t), &mut phi);
+        let st = data.s(t);
+        for k in 0..r_dim {
+            sr[k] = (0..n_s).map(|i| basis[(i, k)] * st[i]).sum();
+        }
+        layout.features(&sr, data.u(t), &mut phi);
         let y = data.value(t) / y_rms;
         yy += y * y;
         for a in 0..p {
@@ -179,7 +187,13 @@ pub fn fit_regression(data: &Dataset, settings: &RegressionSettings) -> Result<F
         scale: 1.0,
     };
     let theta = if status.is_solved() {
-        let su: Vec<Vec<f64>> = (0..n_s).map(|i| (0..m).map(|j| sol.x[layout.su(i, j)] * y_rms).collect()).collect();
+        let su: Vec<Vec<f64>> = (0..n_s)
+            .map(|i| {
+                (0..m)
+                    .map(|j| (0..r_dim).map(|k| basis[(i, k)] * sol.x[layout.su(k, j)]).sum::<f64>() * y_rms)
+                    .collect()
+            })
+            .collect();
         let uu: Vec<Vec<f64>> = (0..m).map(|r| (0..m).map(|c| sol.x[layout.uu(r, c)] * y_rms).collect()).collect();
         let (theta, scale) = into_theta_space(&su, &uu)?;
         report.scale = scale;

@@ -1,0 +1,268 @@
+//! The offline commands of the `trainer` binary, as library functions (so tests call them
+//! directly and `main` stays a thin clap wrapper).
+//!
+//! - [`run_fit`]: `trainer fit --data D.csv --constraints C.toml --out THETA.json [--method M]`.
+//! - [`run_expert`]: `trainer expert [--config FILE] --states X.csv --out D.csv`.
+//!
+//! Every failure is a [`CliError`] whose message names the file, the line and the column where
+//! that applies. Output files are written to a temporary file in the same directory and renamed
+//! over the target only when everything succeeded, so a failed run never leaves a partial file
+//! and never replaces a previous one.
+
+use crate::dataset::{learner_constraint_spec, Dataset};
+use crate::fit::{FitError, FitReport};
+use crate::lmi::{fit_inverse, LmiSettings};
+use crate::online::{fit_online, OnlineSettings};
+use crate::regression::{fit_regression, RegressionSettings};
+use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
+use shared::config::Config;
+use shared::limits::{MAX_INPUTS, MAX_ROWS};
+use shared::linalg::ZERO_MAT;
+use shared::{ActiveSetSolver, ConstraintSpec, LearnerConstraints, SolverSettings};
+use std::io::Write;
+use std::path::Path;
+
+/// A command failed; the message says where and why.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct CliError(pub String);
+
+impl From<FitError> for CliError {
+    fn from(e: FitError) -> Self {
+        CliError(e.to_string())
+    }
+}
+
+/// How `trainer fit` learns θ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// The LMI (17).
+    Inverse,
+    /// Least squares on values (14).
+    Regression,
+    /// Passes of projected subgradient steps.
+    Online,
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same directory, then a rename.
+///
+/// # Errors
+/// A message naming the file.
+pub fn write_atomically(
+    path: &Path,
+    write: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+) -> Result<(), CliError> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let err = |e: &dyn std::fmt::Display| CliError(format!("{}: {e}", path.display()));
+    let mut tmp = tempfile::NamedTempFile::new_in(&dir).map_err(|e| err(&e))?;
+    write(tmp.as_file_mut()).map_err(|e| err(&e))?;
+    tmp.as_file_mut().sync_all().map_err(|e| err(&e))?;
+    tmp.persist(path).map_err(|e| err(&e.error))?;
+    Ok(())
+}
+
+/// Checks that U(ŝ_t) is non-empty for every sample (an empty one makes the LMI unbounded).
+fn check_feasible(data: &Dataset, constraints: &LearnerConstraints, data_name: &str) -> Result<(), CliError> {
+    let (m, d) = (constraints.m(), constraints.d());
+    if d == 0 {
+        return Ok(());
+    }
+    let mut solver = ActiveSetSolver::new(SolverSettings::default());
+    let mut hessian = ZERO_MAT;
+    for i in 0..m {
+        hessian[i][i] = 1.0;
+    }
+    let rows: Vec<[f64; MAX_INPUTS]> = (0..d).map(|j| *constraints.row(j)).collect();
+    solver.set_problem(&hessian, m, &rows).map_err(|e| CliError(format!("constraints: {e}")))?;
+    let (mut w, mut u, f) = ([0.0; MAX_ROWS], [0.0; MAX_INPUTS], [0.0; MAX_INPUTS]);
+    for t in 0..data.len() {
+        constraints.write_rhs(data.s(t), &mut w);
+        let rep = solver.solve_qp(&f[..m], &w[..d], &mut u[..m]);
+        if rep.status == shared::SolveStatus::Infeasible {
+            return Err(CliError(format!(
+                "{data_name}:{}: the constraints admit no input at this row's features (U(s) is empty)",
+                t + 2
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// `trainer fit`: reads D.csv and C.toml, fits θ, writes THETA.json, returns the report.
+///
+/// # Errors
+/// Bad data or constraints (file, line, column), a fit that does not solve (its status), or a
+/// write failure. THETA.json is then untouched.
+pub fn run_fit(data_path: &Path, constraints_path: &Path, out: &Path, method: Method) -> Result<FitReport, CliError> {
+    let data = Dataset::read_csv(data_path).map_err(|e| CliError(e.to_string()))?;
+    let spec = ConstraintSpec::read_toml_file(constraints_path).map_err(|e| CliError(e.to_string()))?;
+    let cname = constraints_path.display().to_string();
+    let constraints = LearnerConstraints::compile(&spec, Some(data.m()), data.n_s())
+        .map_err(|e| CliError(format!("{cname}: {e}")))?;
+    let dname = data_path.display().to_string();
+    if data.is_empty() {
+        return Err(CliError(format!("{dname}: no data rows")));
+    }
+    check_feasible(&data, &constraints, &dname)?;
+    let result = match method {
+        Method::Inverse => fit_inverse(&data, &constraints, &LmiSettings::default()),
+        Method::Regression => fit_regression(&data, &RegressionSettings::default()).map_err(|e| match e {
+            FitError::NoData(msg) => FitError::NoData(format!("{dname}: {msg}")),
+            other => other,
+        }),
+        Method::Online => fit_online(&data, constraints, &OnlineSettings::default()),
+    }?;
+    let Some(theta) = result.theta else {
+        return Err(CliError(format!(
+            "the {} fit did not solve: status {} after {} iterations (objective {}); no theta written",
+            result.report.method, result.report.status, result.report.iterations, result.report.objective
+        )));
+    };
+    let json = serde_json::to_string_pretty(&theta.to_file(None)).map_err(|e| CliError(e.to_string()))?;
+    write_atomically(out, |f| {
+        f.write_all(json.as_bytes())?;
+        f.write_all(b"\n")
+    })?;
+    Ok(result.report)
+}
+
+/// What `trainer expert` reports.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ExpertSummary {
+    /// States labelled.
+    pub states: usize,
+    /// Rows written (states plus applied-action rows).
+    pub rows: usize,
+    /// Median clarabel solve time of the expert MPC, seconds.
+    pub solve_time_p50: f64,
+    /// Largest clarabel solve time, seconds.
+    pub solve_time_max: f64,
+}
+
+/// `trainer expert`: labels the states of X.csv with the expert's action u₀*, its value
+/// J(x, u₀*) = V_N*(x) and the features s = [x; x − x_r; x_r], and writes D.csv.
+///
+/// X.csv has the header `x0,…,x{n−1},r[,u0,…,u{m−1}]`: a state and the output reference r (the
+/// steady state (x_r, u_r) is the nominal model's for r). With the optional `u` columns (an
+/// action actually applied, e.g. the learner's in setting (1b)), a second row with that action,
+/// its cost J(x, u) and `expert = 0` is written for the regression.
+///
+/// # Errors
+/// A bad config, a bad X.csv (file, line, column), a state from which the MPC is infeasible or
+/// fails (line), or a write failure; D.csv is then untouched.
+///
+/// With `constraints_out`, also writes the learner's constraints for this expert (its input
+/// box, and its state box pulled back through the nominal model) as a C.toml for `trainer fit`.
+pub fn run_expert(
+    config: Option<&Path>,
+    states: &Path,
+    out: &Path,
+    constraints_out: Option<&Path>,
+) -> Result<ExpertSummary, CliError> {
+    let config = Config::load(config).map_err(|e| CliError(e.to_string()))?;
+    let model = shared::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
+    let (n, m) = (model.n(), model.m());
+    let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
+    let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).map_err(|e| CliError(e.to_string()))?;
+
+    let sname = states.display().to_string();
+    let err = |line: u64, msg: String| CliError(format!("{sname}:{line}: {msg}"));
+    let mut reader = csv::ReaderBuilder::new()
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_path(states)
+        .map_err(|e| CliError(format!("{sname}: {e}")))?;
+    let header: Vec<String> = reader.headers().map_err(|e| err(1, e.to_string()))?.iter().map(str::to_string).collect();
+    let mut expected: Vec<String> = (0..n).map(|i| format!("x{i}")).collect();
+    expected.push("r".into());
+    let with_u = header.len() == n + 1 + m;
+    if with_u {
+        expected.extend((0..m).map(|i| format!("u{i}")));
+    }
+    if header != expected {
+        return Err(err(
+            1,
+            format!(
+                "the header must be {} (optionally followed by u0,…,u{}); found {}",
+                expected[..n + 1].join(","),
+                m - 1,
+                header.join(",")
+            ),
+        ));
+    }
+    let records: Vec<csv::StringRecord> = reader
+        .records()
+        .enumerate()
+        .map(|(i, r)| r.map_err(|e| err(i as u64 + 2, e.to_string())))
+        .collect::<Result<_, _>>()?;
+    let n_s = shared::features::feature_dim(n);
+    let mut data = Dataset::with_capacity(n_s, m, records.len() * if with_u { 2 } else { 1 });
+    let mut times = Vec::with_capacity(records.len());
+    let (mut x, mut u_applied, mut u, mut s) = (vec![0.0; n], vec![0.0; m], vec![0.0; m], vec![0.0; n_s]);
+    for (i, rec) in records.iter().enumerate() {
+        let line = rec.position().map_or(i as u64 + 2, |p| p.line());
+        if rec.len() != header.len() {
+            return Err(err(line, format!("{} fields where the header has {}", rec.len(), header.len())));
+        }
+        let number = |c: usize| -> Result<f64, CliError> {
+            let v: f64 = rec[c]
+                .parse()
+                .map_err(|_| err(line, format!("column {}: {:?} is not a number", header[c], &rec[c])))?;
+            if !v.is_finite() {
+                return Err(err(line, format!("column {}: {} is not finite", header[c], &rec[c])));
+            }
+            Ok(v)
+        };
+        for j in 0..n {
+            x[j] = number(j)?;
+        }
+        let r = number(n)?;
+        if with_u {
+            for j in 0..m {
+                u_applied[j] = number(n + 1 + j)?;
+            }
+        }
+        let (x_r, u_r) = model.steady_state(r).map_err(|e| err(line, format!("column r: {e}")))?;
+        let rep = mpc.solve(&x, x_r.as_slice(), u_r.as_slice(), &mut u);
+        if !rep.outcome.is_solved() {
+            return Err(err(line, format!("the expert MPC did not solve from this state: {}", rep.outcome)));
+        }
+        times.push(rep.solve_time);
+        shared::features::write_features(&x, x_r.as_slice(), &mut s);
+        data.push_sample(&s, &u, rep.value, true).map_err(|e| err(line, e.to_string()))?;
+        if with_u {
+            let j = mpc.cost_with_first_input(&x, &u_applied, x_r.as_slice(), u_r.as_slice());
+            if !j.outcome.is_solved() {
+                return Err(err(line, format!("J(x, u) for the applied action: {}", j.outcome)));
+            }
+            data.push_sample(&s, &u_applied, j.value, false).map_err(|e| err(line, e.to_string()))?;
+        }
+    }
+    if data.is_empty() {
+        return Err(CliError(format!("{sname}: no state rows")));
+    }
+    // Write through a temporary file in the target's directory.
+    let dir = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let oname = out.display().to_string();
+    let tmp = tempfile::NamedTempFile::new_in(&dir).map_err(|e| CliError(format!("{oname}: {e}")))?;
+    data.write_csv(tmp.path()).map_err(|e| CliError(format!("{oname}: {e}")))?;
+    tmp.persist(out).map_err(|e| CliError(format!("{oname}: {}", e.error)))?;
+    if let Some(c_out) = constraints_out {
+        let spec = learner_constraint_spec(mpc.problem(), true);
+        let text = toml::to_string(&spec).map_err(|e| CliError(format!("{}: {e}", c_out.display())))?;
+        write_atomically(c_out, |f| f.write_all(text.as_bytes()))?;
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(ExpertSummary {
+        states: records.len(),
+        rows: data.len(),
+        solve_time_p50: times[times.len() / 2],
+        solve_time_max: *times.last().expect("non-empty"),
+    })
+}

@@ -1,0 +1,174 @@
+//! The offline commands, run as the real binary: what they print, what they write, and that a
+//! failure names the file, line and column and leaves no (or the previous) θ file.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn trainer(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_trainer")).args(args).output().expect("the binary runs")
+}
+
+fn path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(name)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// States around the references ±0.2 rad, some far enough to saturate the input.
+fn write_states(dir: &Path, with_u: bool) -> PathBuf {
+    let mut text = String::from(if with_u { "x0,x1,r,u0\n" } else { "x0,x1,r\n" });
+    for k in 0..40 {
+        let r = if k % 2 == 0 { 0.2 } else { -0.2 };
+        let x0 = -0.25 + 0.0125 * k as f64;
+        let x1 = 0.3 * ((k as f64) * 0.7).sin();
+        if with_u {
+            text.push_str(&format!("{x0},{x1},{r},{}\n", 5.0 * ((k as f64) * 0.3).cos()));
+        } else {
+            text.push_str(&format!("{x0},{x1},{r}\n"));
+        }
+    }
+    let p = path(dir, "X.csv");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn write_box(dir: &Path) -> PathBuf {
+    let p = path(dir, "C.toml");
+    std::fs::write(&p, "u_min = [-24.0]\nu_max = [24.0]\n").unwrap();
+    p
+}
+
+#[test]
+fn expert_then_fit_writes_a_theta_that_reproduces_the_expert_and_prints_one_json_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let states = write_states(dir.path(), false);
+    let data = path(dir.path(), "D.csv");
+    let out = trainer(&["expert", "--states", s(&states), "--out", s(&data)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["rows"], 40);
+    let header = std::fs::read_to_string(&data).unwrap();
+    assert!(header.starts_with("s0,s1,s2,s3,s4,s5,u0,value,expert\n"), "{header}");
+
+    let theta = path(dir.path(), "THETA.json");
+    let out = trainer(&["fit", "--data", s(&data), "--constraints", s(&write_box(dir.path())), "--out", s(&theta)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(stdout.lines().count(), 1);
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    // The helicopter MPC is (nearly) inside the class: the optimal loss is ~0, which clarabel
+    // reaches to its reduced tolerances on this small, badly scaled set.
+    assert!(report["status"] == "optimal" || report["status"] == "reduced_accuracy", "{stdout}");
+    for key in ["objective", "solve_time", "iterations"] {
+        assert!(report[key].is_number(), "{key} in {stdout}");
+    }
+    let theta = shared::Theta::read_json_file(&theta).unwrap();
+    assert_eq!((theta.n_s(), theta.m()), (6, 1));
+    // The learned policy reproduces the expert's actions on its data.
+    let rows = trainer::Dataset::read_csv(&data).unwrap();
+    let c =
+        shared::LearnerConstraints::compile(&shared::ConstraintSpec::input_box(&[-24.0], &[24.0]), Some(1), 6).unwrap();
+    let mut policy = shared::Policy::new(c, shared::SolverSettings::default());
+    policy.set_theta(&theta).unwrap();
+    let mut worst = 0.0f64;
+    for t in 0..rows.len() {
+        let mut u = [0.0];
+        policy.evaluate(rows.s(t), &mut u);
+        worst = worst.max((u[0] - rows.u(t)[0]).abs());
+    }
+    assert!(worst < 1e-3, "largest input error {worst} V");
+}
+
+#[test]
+fn regression_and_online_fits_run_from_the_same_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let states = write_states(dir.path(), true);
+    let data = path(dir.path(), "D.csv");
+    let c_out = path(dir.path(), "C.toml");
+    let out = trainer(&["expert", "--states", s(&states), "--out", s(&data), "--constraints-out", s(&c_out)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["rows"], 80, "one expert row and one applied-action row per state");
+    for method in ["regression", "online", "inverse"] {
+        let theta = path(dir.path(), &format!("{method}.json"));
+        let out =
+            trainer(&["fit", "--data", s(&data), "--constraints", s(&c_out), "--out", s(&theta), "--method", method]);
+        assert!(out.status.success(), "{method}: {}", String::from_utf8_lossy(&out.stderr));
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(report["method"], method);
+        shared::Theta::read_json_file(&theta).unwrap();
+    }
+}
+
+/// Runs a fit that must fail: checks the message and that the previous θ file is untouched.
+fn fit_fails_with(data_text: &str, constraints_text: &str, method: &str, expected: &[&str]) {
+    let dir = tempfile::tempdir().unwrap();
+    let data = path(dir.path(), "D.csv");
+    std::fs::write(&data, data_text).unwrap();
+    let c = path(dir.path(), "C.toml");
+    std::fs::write(&c, constraints_text).unwrap();
+    let theta = path(dir.path(), "THETA.json");
+    std::fs::write(&theta, "previous").unwrap();
+    let out = trainer(&["fit", "--data", s(&data), "--constraints", s(&c), "--out", s(&theta), "--method", method]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for e in expected {
+        assert!(stderr.contains(e), "expected {e:?} in {stderr:?}");
+    }
+    assert_eq!(std::fs::read_to_string(&theta).unwrap(), "previous", "a failed fit never replaces THETA.json");
+    let files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    assert_eq!(files.len(), 3, "no temporary file is left behind");
+}
+
+const BOX: &str = "u_min = [-1.0]\nu_max = [1.0]\n";
+
+#[test]
+fn a_nan_names_the_file_line_and_column() {
+    fit_fails_with("s0,s1,u0,value\n0.1,0.2,0.3,1\n0.1,NaN,0.3,1\n", BOX, "inverse", &["D.csv:3:", "column s1", "NaN"]);
+}
+
+#[test]
+fn a_wrong_field_count_names_the_line() {
+    fit_fails_with(
+        "s0,s1,u0\n0.1,0.2,0.3\n0.1,0.2\n",
+        BOX,
+        "inverse",
+        &["D.csv:3:", "2 fields where the header has 3"],
+    );
+}
+
+#[test]
+fn a_header_without_features_is_refused() {
+    fit_fails_with("a,b\n1,2\n", BOX, "inverse", &["D.csv:1:", "s0"]);
+}
+
+#[test]
+fn an_empty_input_box_is_refused_with_its_field() {
+    fit_fails_with("s0,u0\n0.1,0.2\n", "u_min = [1.0]\nu_max = [-1.0]\n", "inverse", &["C.toml", "u_min[0]/u_max[0]"]);
+}
+
+#[test]
+fn constraints_that_admit_no_input_at_a_row_are_refused() {
+    let spec = "u_min = [-1.0]\nu_max = [1.0]\nM = [[1.0]]\nW = [-2.0]\n";
+    fit_fails_with("s0,u0\n0.1,0.2\n", spec, "inverse", &["D.csv:2:", "admit no input"]);
+}
+
+#[test]
+fn regression_without_the_value_column_is_refused() {
+    fit_fails_with("s0,u0\n0.1,0.2\n", BOX, "regression", &["D.csv", "no value"]);
+}
+
+#[test]
+fn a_bad_states_file_names_its_header() {
+    let dir = tempfile::tempdir().unwrap();
+    let states = path(dir.path(), "X.csv");
+    std::fs::write(&states, "x0,r\n0.1,0.2\n").unwrap();
+    let data = path(dir.path(), "D.csv");
+    let out = trainer(&["expert", "--states", s(&states), "--out", s(&data)]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("X.csv:1:") && stderr.contains("x0,x1,r"), "{stderr}");
+    assert!(!data.exists());
+}

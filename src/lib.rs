@@ -1,0 +1,5 @@
+//! The `mimic` launcher: starts, supervises and stops the three processes of a running system
+//! (plant_sim, controller, trainer) and runs experiments with them.
+#![warn(missing_docs)]
+
+pub mod supervisor;

@@ -1,1 +1,50 @@
-fn main() {}
+//! Online projected subgradient step time (m = 1 and m = 3, n_s = 6, input box).
+//! Run: `cargo bench -p trainer --bench online_step`.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shared::{ConstraintSpec, LearnerConstraints, Policy, SolverSettings, Theta};
+use std::time::Instant;
+use trainer::online::OnlineLearner;
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn main() {
+    let n_s = 6;
+    let steps = 100_000;
+    for m in [1usize, 3] {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let su: Vec<Vec<f64>> = (0..n_s).map(|_| (0..m).map(|_| rng.gen_range(-2.0..2.0)).collect()).collect();
+        let uu: Vec<Vec<f64>> = (0..m).map(|i| (0..m).map(|j| if i == j { 1.5 } else { 0.2 }).collect()).collect();
+        let constraints =
+            LearnerConstraints::compile(&ConstraintSpec::input_box(&vec![-1.0; m], &vec![1.0; m]), Some(m), n_s)
+                .unwrap();
+        let mut expert = Policy::new(constraints.clone(), SolverSettings::default());
+        expert.set_theta(&Theta::new(&su, &uu).unwrap()).unwrap();
+        let mut learner = OnlineLearner::new(constraints, OnlineLearner::neutral_theta(n_s, m).unwrap(), 0.5).unwrap();
+        let stream: Vec<(Vec<f64>, Vec<f64>)> = (0..steps)
+            .map(|_| {
+                let s: Vec<f64> = (0..n_s).map(|_| rng.gen_range(-1.0..1.0)).collect();
+                let mut u = vec![0.0; m];
+                expert.evaluate(&s, &mut u);
+                (s, u)
+            })
+            .collect();
+        let mut times = Vec::with_capacity(steps);
+        for (s, u) in &stream {
+            let start = Instant::now();
+            let step = learner.step(s, u);
+            times.push(start.elapsed().as_secs_f64() * 1e6);
+            std::hint::black_box(step);
+        }
+        times.sort_by(f64::total_cmp);
+        println!(
+            "m = {m}  steps {steps}  p50 {:.2} µs  p99 {:.2} µs  max {:.1} µs",
+            percentile(&times, 0.5),
+            percentile(&times, 0.99),
+            times[times.len() - 1]
+        );
+    }
+}

@@ -2,4 +2,6 @@
 //! (plant_sim, controller, trainer) and runs experiments with them.
 #![warn(missing_docs)]
 
+pub mod binaries;
+pub mod offline;
 pub mod supervisor;

@@ -1,0 +1,344 @@
+//! Typed publisher and subscriber of one topic.
+
+use super::{hint_for, service_name, IpcError, IpcNode, IpcService, Namespace, Topic, TopicMessage};
+use crate::messages::{monotonic_ns, Continuity, MessageError, MessageHeader, SequenceTracker};
+use iceoryx2::port::event_id::EventId;
+use iceoryx2::port::notifier::{Notifier, NotifierNotifyError};
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use iceoryx2::sample::Sample;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+type PubSubFactory<T> = publish_subscribe::PortFactory<IpcService, T, ()>;
+
+/// Opens or creates the topic's publish-subscribe service with its [`super::Qos`].
+fn open_pubsub<T: TopicMessage>(node: &IpcNode, ns: &Namespace) -> Result<PubSubFactory<T>, IpcError> {
+    let name = ns.service_name(T::TOPIC);
+    let qos = T::TOPIC.qos();
+    node.service_builder(&service_name(&name)?)
+        .publish_subscribe::<T>()
+        .history_size(qos.history_size)
+        .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
+        .subscriber_max_borrowed_samples(qos.subscriber_max_borrowed_samples)
+        .enable_safe_overflow(true)
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .max_nodes(qos.max_nodes)
+        .open_or_create()
+        .map_err(|e| {
+            let detail = e.to_string();
+            IpcError::Service { service: name, hint: hint_for(&detail), detail }
+        })
+}
+
+/// Opens or creates the topic's event service.
+pub(super) fn open_event(node: &IpcNode, ns: &Namespace, topic: Topic) -> Result<event::PortFactory<IpcService>, IpcError> {
+    let name = ns.event_service_name(topic);
+    let qos = topic.qos();
+    node.service_builder(&service_name(&name)?)
+        .event()
+        .max_notifiers(qos.max_notifiers)
+        .max_listeners(qos.max_listeners)
+        .max_nodes(qos.max_nodes)
+        .open_or_create()
+        .map_err(|e| {
+            let detail = e.to_string();
+            IpcError::Service { service: name, hint: hint_for(&detail), detail }
+        })
+}
+
+fn port_error(ns: &Namespace, topic: Topic, port: &'static str, detail: String) -> IpcError {
+    let service = if port == "notifier" || port == "listener" { ns.event_service_name(topic) } else { ns.service_name(topic) };
+    IpcError::Port { service, port, hint: hint_for(&detail), detail }
+}
+
+/// Why a publish failed. `Copy`, allocation-free: the hard loop can count it and log it later.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum PublishError {
+    /// No sample could be loaned (all in flight: subscribers hold too many).
+    #[error("cannot loan a sample: {0:?}")]
+    Loan(LoanError),
+    /// The fill closure refused; nothing was sent.
+    #[error("message not sent: {0}")]
+    Fill(MessageError),
+    /// The sample could not be delivered.
+    #[error("cannot send: {0:?}")]
+    Send(SendError),
+    /// The sample was sent but the wake-up notification failed; readers that wait on the event
+    /// see it at their next wake-up or timeout.
+    #[error("sent, but the wake-up notification failed: {0:?}")]
+    Notify(NotifierNotifyError),
+}
+
+/// The publisher of one topic plus the notifier of its event service.
+///
+/// Not `Send` (iceoryx2 ports are single-threaded): create it on the thread that uses it.
+pub struct Publisher<T: TopicMessage> {
+    publisher: iceoryx2::port::publisher::Publisher<IpcService, T, ()>,
+    notifier: Notifier<IpcService>,
+    session: u64,
+    _pubsub: PubSubFactory<T>,
+    _event: event::PortFactory<IpcService>,
+}
+
+impl<T: TopicMessage> core::fmt::Debug for Publisher<T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Publisher").field("topic", &T::TOPIC).field("session", &self.session).finish()
+    }
+}
+
+impl<T: TopicMessage> Publisher<T> {
+    /// Opens or creates the topic's services and creates the publisher and notifier. Set-up only.
+    ///
+    /// # Errors
+    /// [`IpcError::Service`] (e.g. incompatible QoS or layout), [`IpcError::Port`] (e.g. a second
+    /// publisher on the topic: each topic allows one).
+    pub fn create(node: &IpcNode, ns: &Namespace) -> Result<Self, IpcError> {
+        let pubsub = open_pubsub::<T>(node, ns)?;
+        let event = open_event(node, ns, T::TOPIC)?;
+        let publisher = pubsub
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| port_error(ns, T::TOPIC, "publisher", e.to_string()))?;
+        let notifier = event
+            .notifier_builder()
+            .default_event_id(EventId::new(T::KIND as usize))
+            .create()
+            .map_err(|e| port_error(ns, T::TOPIC, "notifier", e.to_string()))?;
+        // The session id only has to differ between publisher instances; the creation stamp does.
+        let session = monotonic_ns() ^ (u64::from(std::process::id()) << 40);
+        Ok(Publisher { publisher, notifier, session, _pubsub: pubsub, _event: event })
+    }
+
+    /// This publisher's session id (see [`MessageHeader::session`]).
+    pub fn session(&self) -> u64 {
+        self.session
+    }
+
+    /// Loans a sample in shared memory, zeroes it, writes the header (magic, layout version, kind,
+    /// `sequence`, session), lets `fill` write the payload in place, stamps `publish_ns` with
+    /// CLOCK_MONOTONIC, sends it, and notifies the event service. Returns the number of
+    /// subscribers reached.
+    ///
+    /// Tick-safe: no allocation, no copy of the payload beyond the closure's own writes.
+    ///
+    /// # Errors
+    /// [`PublishError::Fill`] if `fill` refuses (nothing is sent), [`PublishError::Loan`] /
+    /// [`PublishError::Send`] from iceoryx2, [`PublishError::Notify`] if the sample went out but
+    /// the wake-up did not.
+    pub fn publish<F>(&self, sequence: u64, fill: F) -> Result<usize, PublishError>
+    where
+        F: FnOnce(&mut T) -> Result<(), MessageError>,
+    {
+        let mut uninit = self.publisher.loan_uninit().map_err(PublishError::Loan)?;
+        // SAFETY: every payload is a repr(C) struct of integers and floats (and arrays of them),
+        // for which all-zero bytes are a valid value; the memory is then initialized.
+        let mut sample = unsafe {
+            uninit.payload_mut().as_mut_ptr().write_bytes(0, 1);
+            uninit.assume_init()
+        };
+        let msg = sample.payload_mut();
+        *msg.header_mut() = MessageHeader { sequence, session: self.session, ..MessageHeader::new(T::KIND) };
+        fill(msg).map_err(PublishError::Fill)?;
+        // The closure may not change the header's identity fields.
+        let h = msg.header_mut();
+        h.magic = crate::messages::MESSAGE_MAGIC;
+        h.layout_version = crate::messages::LAYOUT_VERSION;
+        h.kind = T::KIND;
+        h.session = self.session;
+        h.sequence = sequence;
+        h.publish_ns = monotonic_ns();
+        let delivered = sample.send().map_err(PublishError::Send)?;
+        self.notifier.notify().map_err(PublishError::Notify)?;
+        Ok(delivered)
+    }
+
+    /// Delivers the history sample to subscribers that connected since the last send, and wakes
+    /// them. Call periodically on a topic whose readers may start late (θ, and the state while
+    /// the plant waits in lockstep). Not for the tick: it may map new segments.
+    ///
+    /// # Errors
+    /// iceoryx2's connection failure, as text.
+    pub fn update_connections(&self) -> Result<(), String> {
+        self.publisher.update_connections().map_err(|e| e.to_string())?;
+        self.notifier.notify().map(|_| ()).map_err(|e| e.to_string())
+    }
+}
+
+/// Why a receive failed. `Copy`, allocation-free.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ReceiveFailure {
+    /// iceoryx2 could not receive (too many samples held, or a connection failure).
+    #[error("cannot receive: {0:?}")]
+    Receive(ReceiveError),
+    /// A sample arrived and was refused by validation (it is released, the tracker unchanged).
+    #[error("sample {sequence} refused: {error}")]
+    Invalid {
+        /// Its header's sequence number (as read; may itself be garbage).
+        sequence: u64,
+        /// What is wrong.
+        error: MessageError,
+    },
+}
+
+/// A validated sample, borrowed in place from shared memory (zero-copy). Dereferences to the
+/// payload. Release it (drop) before the next receive that could exceed the borrow limit.
+pub struct Received<T: TopicMessage> {
+    sample: Sample<IpcService, T, ()>,
+    continuity: Continuity,
+    skipped: usize,
+    receive_ns: u64,
+}
+
+impl<T: TopicMessage> Received<T> {
+    /// How its sequence number follows the previous accepted one (gaps are reported here).
+    pub fn continuity(&self) -> Continuity {
+        self.continuity
+    }
+    /// Older samples drained and released unread by [`Subscriber::latest`] (0 for
+    /// [`Subscriber::next`]).
+    pub fn skipped(&self) -> usize {
+        self.skipped
+    }
+    /// CLOCK_MONOTONIC when it was taken from the queue.
+    pub fn receive_ns(&self) -> u64 {
+        self.receive_ns
+    }
+    /// Nanoseconds from its publish stamp to [`Received::receive_ns`].
+    pub fn latency_ns(&self) -> u64 {
+        self.receive_ns.saturating_sub(self.sample.payload().header().publish_ns)
+    }
+}
+
+impl<T: TopicMessage> core::ops::Deref for Received<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        self.sample.payload()
+    }
+}
+
+impl<T: TopicMessage> core::fmt::Debug for Received<T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Received")
+            .field("continuity", &self.continuity)
+            .field("skipped", &self.skipped)
+            .field("payload", self.sample.payload())
+            .finish()
+    }
+}
+
+/// The subscriber of one topic, validating every sample against configured dimensions and
+/// tracking sequence continuity. Wake-ups come from a [`super::Waiter`] on the same topic.
+///
+/// Not `Send`: create it on the thread that uses it.
+pub struct Subscriber<T: TopicMessage> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<IpcService, T, ()>,
+    dims: T::Dims,
+    tracker: SequenceTracker,
+    _pubsub: PubSubFactory<T>,
+}
+
+impl<T: TopicMessage> core::fmt::Debug for Subscriber<T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Subscriber").field("topic", &T::TOPIC).field("dims", &self.dims).field("tracker", &self.tracker).finish()
+    }
+}
+
+impl<T: TopicMessage> Subscriber<T> {
+    /// Opens or creates the topic's service and creates a subscriber with a receive buffer of
+    /// `buffer_size` samples (1 to the topic's `subscriber_max_buffer_size`; the controller wants
+    /// few, the trainer many). When the buffer is full the oldest sample is overwritten.
+    /// `tracker` is [`SequenceTracker::allowing_restarts`] for samples and
+    /// [`SequenceTracker::strict`] for θ versions. Set-up only.
+    ///
+    /// # Errors
+    /// [`IpcError::Service`], or [`IpcError::Port`] (e.g. a buffer above the topic's maximum).
+    pub fn create(
+        node: &IpcNode,
+        ns: &Namespace,
+        buffer_size: usize,
+        dims: T::Dims,
+        tracker: SequenceTracker,
+    ) -> Result<Self, IpcError> {
+        let pubsub = open_pubsub::<T>(node, ns)?;
+        let subscriber = pubsub
+            .subscriber_builder()
+            .buffer_size(buffer_size)
+            .create()
+            .map_err(|e| port_error(ns, T::TOPIC, "subscriber", e.to_string()))?;
+        Ok(Subscriber { subscriber, dims, tracker, _pubsub: pubsub })
+    }
+
+    /// The dimensions every sample must have.
+    pub fn dims(&self) -> T::Dims {
+        self.dims
+    }
+
+    /// The sequence tracker (last accepted number).
+    pub fn tracker(&self) -> &SequenceTracker {
+        &self.tracker
+    }
+
+    /// Changes the expected dimensions (e.g. after reading the configuration).
+    pub fn set_dims(&mut self, dims: T::Dims) {
+        self.dims = dims;
+    }
+
+    fn accept(&mut self, sample: Sample<IpcService, T, ()>, skipped: usize) -> Result<Received<T>, ReceiveFailure> {
+        let receive_ns = monotonic_ns();
+        let msg = sample.payload();
+        let header = *msg.header();
+        let checked = msg.validate(&self.dims).and_then(|()| self.tracker.observe(&header));
+        match checked {
+            Ok(continuity) => Ok(Received { sample, continuity, skipped, receive_ns }),
+            Err(error) => Err(ReceiveFailure::Invalid { sequence: header.sequence, error }),
+        }
+    }
+
+    /// Drains the receive buffer and returns the newest sample, validated, borrowed in place;
+    /// the older ones are released unread (counted in [`Received::skipped`]; their numbers show
+    /// as a [`Continuity::Gap`]). `Ok(None)`: nothing new.
+    ///
+    /// Tick-safe: no allocation; at most two samples are held at once.
+    ///
+    /// # Errors
+    /// [`ReceiveFailure::Receive`] from iceoryx2; [`ReceiveFailure::Invalid`] if the newest
+    /// sample fails validation (it is released; older ones were already dropped).
+    pub fn latest(&mut self) -> Result<Option<Received<T>>, ReceiveFailure> {
+        let mut newest = None;
+        let mut drained = 0usize;
+        while let Some(sample) = self.subscriber.receive().map_err(ReceiveFailure::Receive)? {
+            drained += 1;
+            newest = Some(sample); // drops (releases) the previous one
+        }
+        match newest {
+            None => Ok(None),
+            Some(sample) => self.accept(sample, drained - 1).map(Some),
+        }
+    }
+
+    /// Returns the oldest unread sample, validated, borrowed in place (for readers that need
+    /// every sample, like the trainer's dataset). `Ok(None)`: nothing new.
+    ///
+    /// Tick-safe: no allocation.
+    ///
+    /// # Errors
+    /// As [`Subscriber::latest`].
+    pub fn next(&mut self) -> Result<Option<Received<T>>, ReceiveFailure> {
+        match self.subscriber.receive().map_err(ReceiveFailure::Receive)? {
+            None => Ok(None),
+            Some(sample) => self.accept(sample, 0).map(Some),
+        }
+    }
+
+    /// Whether samples are waiting. Tick-safe.
+    ///
+    /// # Errors
+    /// iceoryx2's connection failure.
+    pub fn has_samples(&self) -> Result<bool, ReceiveFailure> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| ReceiveFailure::Receive(ReceiveError::ConnectionFailure(e)))
+    }
+}

@@ -1,0 +1,167 @@
+//! Event-driven waiting: a Listener on one topic's event service, with a timeout, that stops on
+//! SIGINT/SIGTERM.
+//!
+//! Why a Listener and not a WaitSet: iceoryx2 0.10's `WaitSet::wait_and_process_once_with_timeout`
+//! allocates a `Vec` of triggered descriptors per call, which the hard loop must not do. A
+//! `Listener::timed_wait` is one socket receive with a timeout. A process that must wait for two
+//! topics (the plant in lockstep: the action, then the expert's acknowledgement) waits on them
+//! one after the other: notifications are latched in each listener, so none is lost and the total
+//! wait is the later of the two.
+
+use super::endpoints::open_event;
+use super::signal::{termination_requested, termination_signal};
+use super::{IpcError, IpcNode, IpcService, Namespace, Topic};
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use std::time::Duration;
+
+/// Why [`Waiter::wait`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// One or more notifications arrived (`count` of them since the last wait): read the
+    /// subscriber. It may hold nothing new (a notification for a sample already read), which is
+    /// harmless.
+    Notified {
+        /// Notifications collected.
+        count: u64,
+    },
+    /// The timeout passed without a notification.
+    Timeout,
+    /// Spin mode ([`Waiter::spin`]): no waiting was done; poll the subscriber.
+    Poll,
+}
+
+/// Why a [`Waiter`] stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// SIGINT or SIGTERM (the number), or [`super::request_termination`] (reads as SIGTERM).
+    Signal(i32),
+    /// The listener failed; iceoryx2's reason.
+    Failed(ListenerWaitError),
+}
+
+/// Waits for a topic's wake-ups, with a timeout, and ends on a termination signal:
+///
+/// ```ignore
+/// while let Some(wake) = waiter.wait(Duration::from_millis(100)) {
+///     if let Some(state) = states.latest()? { /* tick */ }
+/// }
+/// log::info!("stopped: {:?}", waiter.stop_reason());
+/// ```
+pub struct Waiter {
+    listener: Option<Listener<IpcService>>,
+    _event: Option<iceoryx2::service::port_factory::event::PortFactory<IpcService>>,
+    stop: Option<StopReason>,
+    signal_slot: Option<usize>,
+}
+
+impl Drop for Waiter {
+    fn drop(&mut self) {
+        if let Some(slot) = self.signal_slot {
+            super::signal::unregister_waiter_thread(slot);
+        }
+    }
+}
+
+impl core::fmt::Debug for Waiter {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Waiter").field("spin", &self.listener.is_none()).field("stop", &self.stop).finish()
+    }
+}
+
+impl Waiter {
+    /// A waiter on `topic`'s event service (opened or created). Set-up only.
+    ///
+    /// # Errors
+    /// [`IpcError::Service`] or [`IpcError::Port`] (too many listeners on the topic).
+    pub fn create(node: &IpcNode, ns: &Namespace, topic: Topic) -> Result<Self, IpcError> {
+        let event = open_event(node, ns, topic)?;
+        let listener = event.listener_builder().create().map_err(|e| {
+            let detail = e.to_string();
+            IpcError::Port {
+                service: ns.event_service_name(topic),
+                port: "listener",
+                hint: super::hint_for(&detail),
+                detail,
+            }
+        })?;
+        // Waiter is not Send (the listener is not), so this thread is the one that will wait.
+        let signal_slot = super::signal::register_waiter_thread();
+        Ok(Waiter { listener: Some(listener), _event: Some(event), stop: None, signal_slot })
+    }
+
+    /// A busy-poll waiter (the controller's `--spin` mode): [`Waiter::wait`] returns
+    /// [`Wake::Poll`] at once, after checking for termination, and never sleeps. The caller polls
+    /// the subscriber in its loop; lowest latency, one core at 100 %.
+    pub fn spin() -> Self {
+        Waiter { listener: None, _event: None, stop: None, signal_slot: None }
+    }
+
+    /// Blocks until a notification arrives or `timeout` passes; `None` once SIGINT/SIGTERM was
+    /// received or the listener failed (see [`Waiter::stop_reason`]), and from then on.
+    ///
+    /// Tick-safe: no allocation; one `recv` with timeout on the event socket (none in spin
+    /// mode). SIGINT/SIGTERM interrupt the wait at once, whichever thread the kernel delivered
+    /// them to (the handler forwards the signal to every thread that owns a `Waiter`, up to 16);
+    /// [`super::request_termination`] is seen at the latest after `timeout`.
+    pub fn wait(&mut self, timeout: Duration) -> Option<Wake> {
+        if self.stop.is_some() {
+            return None;
+        }
+        if let Some(signal) = termination_signal() {
+            self.stop = Some(StopReason::Signal(signal));
+            return None;
+        }
+        let Some(listener) = &self.listener else {
+            core::hint::spin_loop();
+            return Some(Wake::Poll);
+        };
+        let mut count = 0u64;
+        match listener.timed_wait(|activation| count += activation.count.max(1), timeout) {
+            Ok(_) if count > 0 => Some(Wake::Notified { count }),
+            Ok(_) => {
+                if termination_requested() {
+                    return self.wait(Duration::ZERO);
+                }
+                Some(Wake::Timeout)
+            }
+            Err(ListenerWaitError::InterruptSignal) => {
+                // A signal that is not ours to act on (SIGCHLD, SIGWINCH, …) just ends this wait.
+                if let Some(signal) = termination_signal() {
+                    self.stop = Some(StopReason::Signal(signal));
+                    return None;
+                }
+                Some(Wake::Timeout)
+            }
+            Err(e) => {
+                self.stop = Some(StopReason::Failed(e));
+                None
+            }
+        }
+    }
+
+    /// Collects pending notifications without blocking: `Some(count)` of them (0 if none), `None`
+    /// as [`Waiter::wait`] when stopping. Tick-safe.
+    pub fn drain(&mut self) -> Option<u64> {
+        if self.stop.is_some() {
+            return None;
+        }
+        if let Some(signal) = termination_signal() {
+            self.stop = Some(StopReason::Signal(signal));
+            return None;
+        }
+        let Some(listener) = &self.listener else { return Some(0) };
+        let mut count = 0u64;
+        match listener.try_wait(|activation| count += activation.count.max(1)) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Some(count),
+            Err(e) => {
+                self.stop = Some(StopReason::Failed(e));
+                None
+            }
+        }
+    }
+
+    /// Why the waiter stopped, once [`Waiter::wait`] returned `None`.
+    pub fn stop_reason(&self) -> Option<StopReason> {
+        self.stop
+    }
+}

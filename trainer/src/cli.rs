@@ -33,6 +33,45 @@ impl From<FitError> for CliError {
     }
 }
 
+/// Why `trainer fit` failed: bad input (nothing was solved), or a solve that did not succeed,
+/// with its report (printed as the JSON line all the same).
+#[derive(Debug, thiserror::Error)]
+pub enum FitCommandError {
+    /// Bad data, constraints or output path; the message says where.
+    #[error(transparent)]
+    Input(#[from] CliError),
+    /// The solver ran but did not solve; THETA.json was not written.
+    #[error(
+        "the {} fit did not solve: status {} after {} iterations (objective {}); no theta written",
+        .0.method, .0.status, .0.iterations, .0.objective
+    )]
+    NotSolved(FitReport),
+}
+
+impl From<FitError> for FitCommandError {
+    fn from(e: FitError) -> Self {
+        FitCommandError::Input(e.into())
+    }
+}
+
+impl FitCommandError {
+    /// The fit's report, when a solve was attempted.
+    pub fn report(&self) -> Option<&FitReport> {
+        match self {
+            FitCommandError::Input(_) => None,
+            FitCommandError::NotSolved(r) => Some(r),
+        }
+    }
+}
+
+/// Options of `trainer fit` beyond the files and the method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FitOptions {
+    /// Interior-point iteration bound for the inverse and regression fits (their defaults when
+    /// `None`).
+    pub max_iter: Option<u32>,
+}
+
 /// How `trainer fit` learns θ.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
@@ -94,9 +133,16 @@ fn check_feasible(data: &Dataset, constraints: &LearnerConstraints, data_name: &
 /// `trainer fit`: reads D.csv and C.toml, fits θ, writes THETA.json, returns the report.
 ///
 /// # Errors
-/// Bad data or constraints (file, line, column), a fit that does not solve (its status), or a
-/// write failure. THETA.json is then untouched.
-pub fn run_fit(data_path: &Path, constraints_path: &Path, out: &Path, method: Method) -> Result<FitReport, CliError> {
+/// Bad data or constraints (file, line, column) or a write failure ([`FitCommandError::Input`]),
+/// or a fit that does not solve ([`FitCommandError::NotSolved`], with its report). THETA.json is
+/// then untouched.
+pub fn run_fit(
+    data_path: &Path,
+    constraints_path: &Path,
+    out: &Path,
+    method: Method,
+    options: FitOptions,
+) -> Result<FitReport, FitCommandError> {
     let data = Dataset::read_csv(data_path).map_err(|e| CliError(e.to_string()))?;
     let spec = ConstraintSpec::read_toml_file(constraints_path).map_err(|e| CliError(e.to_string()))?;
     let cname = constraints_path.display().to_string();
@@ -104,22 +150,27 @@ pub fn run_fit(data_path: &Path, constraints_path: &Path, out: &Path, method: Me
         .map_err(|e| CliError(format!("{cname}: {e}")))?;
     let dname = data_path.display().to_string();
     if data.is_empty() {
-        return Err(CliError(format!("{dname}: no data rows")));
+        return Err(CliError(format!("{dname}: no data rows")).into());
     }
     check_feasible(&data, &constraints, &dname)?;
     let result = match method {
-        Method::Inverse => fit_inverse(&data, &constraints, &LmiSettings::default()),
-        Method::Regression => fit_regression(&data, &RegressionSettings::default()).map_err(|e| match e {
-            FitError::NoData(msg) => FitError::NoData(format!("{dname}: {msg}")),
-            other => other,
-        }),
+        Method::Inverse => {
+            let defaults = LmiSettings::default();
+            let settings = LmiSettings { max_iter: options.max_iter.unwrap_or(defaults.max_iter), ..defaults };
+            fit_inverse(&data, &constraints, &settings)
+        }
+        Method::Regression => {
+            let defaults = RegressionSettings::default();
+            let settings = RegressionSettings { max_iter: options.max_iter.unwrap_or(defaults.max_iter), ..defaults };
+            fit_regression(&data, &settings).map_err(|e| match e {
+                FitError::NoData(msg) => FitError::NoData(format!("{dname}: {msg}")),
+                other => other,
+            })
+        }
         Method::Online => fit_online(&data, constraints, &OnlineSettings::default()),
     }?;
     let Some(theta) = result.theta else {
-        return Err(CliError(format!(
-            "the {} fit did not solve: status {} after {} iterations (objective {}); no theta written",
-            result.report.method, result.report.status, result.report.iterations, result.report.objective
-        )));
+        return Err(FitCommandError::NotSolved(result.report));
     };
     let json = serde_json::to_string_pretty(&theta.to_file(None)).map_err(|e| CliError(e.to_string()))?;
     write_atomically(out, |f| {

@@ -5,16 +5,17 @@
 //!   s.t. θ_uu − I ⪰ 0,   λ_t ≥ 0,   [[θ_uu, g_t], [g_tᵀ, γ_t]] ⪰ 0,   g_t = M(ŝ_t)ᵀλ_t + 2θ_suᵀŝ_t
 //! ```
 //!
-//! In clarabel's form (min qᵀz s.t. A z + s = b, s ∈ K), the variables are
-//! z = [θ_su (n_s·m, row-major), θ_uu (upper triangle, column by column), (λ_t (d), γ_t) per t].
-//! The cones:
-//! - λ_t ≥ 0 and, for m = 1, θ_uu − 1 ≥ 0: one nonnegative cone;
-//! - for m > 1, θ_uu − I in a PSD triangle cone of size m;
-//! - per sample, the (m+1)×(m+1) block: for m = 1 the rotated second-order cone θ_uu·γ ≥ g²,
-//!   written ‖(2g, θ_uu − γ)‖ ≤ θ_uu + γ (a 3-dimensional SecondOrderConeT, far cheaper than a
-//!   PSD cone); for m > 1 (or when asked) a PSDTriangleConeT(m+1). clarabel's triangle takes the
-//!   upper triangle column by column, entry (r, c), r ≤ c, at c(c+1)/2 + r, off-diagonal entries
-//!   multiplied by √2 (DESIGN.md §2).
+//! In clarabel's form (min ½zᵀPz + qᵀz s.t. A z + s = b, s ∈ K) three forms are built (see
+//! [`fit_inverse`] for the shifted objective γ'_t/4 + (W − Mû)ᵀλ_t they share):
+//! - m = 1 ([`BlockForm::Auto`]): θ_uu = 1 by homogeneity, and the block's Schur complement
+//!   makes the problem a QP: one zero row and d nonnegative rows per sample, no cones.
+//! - m = 1, [`BlockForm::Soc`]: the rotated second-order cone θ_uu·γ' ≥ h², written
+//!   ‖(2h, θ_uu − γ')‖ ≤ θ_uu + γ' (a 3-dimensional SecondOrderConeT).
+//! - m > 1 (or [`BlockForm::Psd`]): z = [θ_su (r·m, row-major), θ_uu (upper triangle, column by
+//!   column), (λ_t (d), γ'_t) per t]; λ_t ≥ 0 (and θ_uu − 1 ≥ 0 for m = 1) in one nonnegative
+//!   cone, θ_uu − I in a PSD triangle cone of size m, per sample a PSDTriangleConeT(m+1).
+//!   clarabel's triangle takes the upper triangle column by column, entry (r, c), r ≤ c, at
+//!   c(c+1)/2 + r, off-diagonal entries multiplied by √2 (DESIGN.md §2).
 //!
 //! At the optimum the objective equals Σ_t ℓ_sub(ŝ_t, û_t) of (12) (strong duality, Theorem 2);
 //! the tests check exactly that with the learner's own QP.
@@ -36,32 +37,44 @@ use std::time::Instant;
 /// How the per-sample block is posed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BlockForm {
-    /// Second-order cone for m = 1, PSD triangle otherwise (the default).
+    /// For m = 1 the quadratic program with θ_uu = 1 (see the module notes), for m > 1 the PSD
+    /// triangle cones (the default).
     Auto,
-    /// Always a PSD triangle cone (for checks; slower for m = 1).
+    /// For m = 1 the rotated second-order cone θ_uu·γ ≥ h², θ_uu free (checks; slower).
+    Soc,
+    /// Always a PSD triangle cone (checks; slowest for m = 1).
     Psd,
 }
 
 /// Tuning of the LMI solve.
+///
+/// The objective is a sum of T nonnegative terms ℓ_sub(ŝ_t, û_t) whose optimum is 0 for an
+/// in-class expert, so a relative gap test cannot apply there and a fixed absolute one asks for
+/// ever smaller per-sample accuracy as T grows. The absolute gap tolerance is therefore
+/// `tol_gap_abs_per_sample · T` (at least `tol_gap_abs_min`): Σ_t e_t² ≤ gap gives an RMS
+/// first-order residual e_t = û_t − h_θ(ŝ_t)-like of at most √(tol_gap_abs_per_sample).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LmiSettings {
     /// Interior-point iteration bound.
     pub max_iter: u32,
-    /// Absolute duality-gap tolerance.
-    pub tol_gap_abs: f64,
+    /// Absolute duality-gap tolerance per sample.
+    pub tol_gap_abs_per_sample: f64,
+    /// Lower bound on the absolute duality-gap tolerance.
+    pub tol_gap_abs_min: f64,
     /// Relative duality-gap tolerance.
     pub tol_gap_rel: f64,
     /// Feasibility tolerance.
     pub tol_feas: f64,
-    /// The per-sample block's cone.
+    /// The per-sample block's form.
     pub block: BlockForm,
-    /// Upper bound τ on trace(θ_uu). The suboptimality loss is positively homogeneous in θ, so
-    /// for an expert inside the class (optimal loss 0) the optimal set is a ray and an
-    /// interior-point method drifts along it; any bound fixes the scale without changing the
-    /// policy. When the optimal loss is positive the optimum has λ_min(θ_uu) = 1 and the bound
-    /// is inactive unless θ_uu's condition number exceeds τ/m. `None` leaves Θ as in (10).
+    /// Upper bound τ on trace(θ_uu) (conic forms only). The suboptimality loss is positively
+    /// homogeneous in θ, so for an expert inside the class (optimal loss 0) the optimal set is a
+    /// ray and an interior-point method drifts along it; any bound fixes the scale without
+    /// changing the policy. When the optimal loss is positive the optimum has λ_min(θ_uu) = 1 and
+    /// the bound is inactive unless θ_uu's condition number exceeds τ/m. `None` leaves Θ as in
+    /// (10).
     pub trace_bound: Option<f64>,
-    /// Print clarabel's iteration log.
+    /// Print clarabel's iteration log and timers.
     pub verbose: bool,
 }
 
@@ -69,13 +82,21 @@ impl Default for LmiSettings {
     fn default() -> Self {
         LmiSettings {
             max_iter: 200,
-            tol_gap_abs: 1e-10,
+            tol_gap_abs_per_sample: 1e-13,
+            tol_gap_abs_min: 1e-10,
             tol_gap_rel: 1e-10,
             tol_feas: 1e-10,
             block: BlockForm::Auto,
             trace_bound: Some(1e4),
             verbose: false,
         }
+    }
+}
+
+impl LmiSettings {
+    /// The absolute gap tolerance for `samples` samples.
+    pub fn tol_gap_abs(&self, samples: usize) -> f64 {
+        (self.tol_gap_abs_per_sample * samples as f64).max(self.tol_gap_abs_min)
     }
 }
 
@@ -86,8 +107,52 @@ fn tri(r: usize, c: usize) -> usize {
     c * (c + 1) / 2 + r
 }
 
+/// The per-sample data every form needs: reduced features s̃_t, the expert's input û_t and the
+/// slack W(ŝ_t) − M û_t ≥ 0 of the expert's input in each row.
+struct Samples {
+    t: usize,
+    r_dim: usize,
+    m: usize,
+    d: usize,
+    reduced: Vec<f64>,
+    u: Vec<f64>,
+    slack: Vec<f64>,
+}
+
+impl Samples {
+    fn s(&self, k: usize) -> &[f64] {
+        &self.reduced[k * self.r_dim..(k + 1) * self.r_dim]
+    }
+    fn u(&self, k: usize) -> &[f64] {
+        &self.u[k * self.m..(k + 1) * self.m]
+    }
+    fn slack(&self, k: usize) -> &[f64] {
+        &self.slack[k * self.d..(k + 1) * self.d]
+    }
+}
+
 /// Solves the LMI (17) on the expert samples of `data` with the learner's constraints
 /// (M constant, W(s) = w₀ + W_s s). Non-expert samples (flag 0) are skipped.
+///
+/// # The objective, shifted
+/// With h_t = g_t + 2θ_uu û_t = M(ŝ_t)ᵀλ_t + 2θ_suᵀŝ_t + 2θ_uu û_t and γ'_t = γ_t + 4g_tᵀû_t +
+/// 4û_tᵀθ_uu û_t (an affine change of variables), the block [[θ_uu, g_t], [g_tᵀ, γ_t]] ⪰ 0 is
+/// [[θ_uu, h_t], [h_tᵀ, γ'_t]] ⪰ 0 and the summand of (17) is γ'_t/4 + (W(ŝ_t) − M û_t)ᵀλ_t: a
+/// sum of nonnegative terms (the expert's input is feasible) without the large cancelling
+/// terms ûᵀθ_uu û + 2ŝᵀθ_su û, so the gap tolerances are relative to the loss itself.
+///
+/// # m = 1: a quadratic program
+/// ℓ_sub is positively homogeneous in θ, and for m = 1 θ_uu is a scalar ≥ 1: any feasible θ
+/// divided by θ_uu stays feasible with a loss no larger, so θ_uu = 1 at an optimum, exactly,
+/// and the policy is unchanged (h_{cθ} = h_θ). Then γ'_t = h_t² (Schur complement), and with
+/// e_t = h_t/2 the problem is the QP
+///
+/// ```text
+///   min Σ_t e_t² + (W(ŝ_t) − M û_t)ᵀλ_t   s.t.  e_t = û_t + s̃_tᵀθ̃_su + ½ Σ_j M_j λ_tj,  λ_t ≥ 0
+/// ```
+///
+/// (T zero rows, dT nonnegative rows, r + (d+1)T variables), far cheaper than the T
+/// three-dimensional cones of [`BlockForm::Soc`], and free of the trace bound.
 ///
 /// θ is mapped into Θ by [`into_theta_space`] (a positive scaling, which does not change the
 /// policy) in case the solver's θ_uu is a rounding error below I.
@@ -113,47 +178,174 @@ pub fn fit_inverse(
     if big_t == 0 {
         return Err(FitError::NoData("the dataset has no expert samples".into()));
     }
-    let use_soc = m == 1 && settings.block == BlockForm::Auto;
     // Reduced features s̃ = Uᵀŝ (see `feature_basis`): r ≤ n_s coordinates.
     let basis = feature_basis(n_s, samples.iter().map(|&t| data.s(t)));
     let r_dim = basis.ncols();
-    let mut reduced: Vec<f64> = Vec::with_capacity(big_t * r_dim);
-    for &t in &samples {
-        let s = data.s(t);
-        for k in 0..r_dim {
-            reduced.push((0..n_s).map(|i| basis[(i, k)] * s[i]).sum::<f64>());
-        }
-    }
-    let n_su = r_dim * m;
-    let n_uu = m * (m + 1) / 2;
-    let per_t = d + 1;
-    let nvar = n_su + n_uu + big_t * per_t;
-    let su_at = |i: usize, j: usize| i * m + j;
-    let uu_at = |r: usize, c: usize| n_su + tri(r.min(c), r.max(c));
-    let lam_at = |k: usize, j: usize| n_su + n_uu + k * per_t + j;
-    let gam_at = |k: usize| n_su + n_uu + k * per_t + d;
-
-    // Objective.
-    let mut q = vec![0.0; nvar];
+    let mut sm = Samples {
+        t: big_t,
+        r_dim,
+        m,
+        d,
+        reduced: Vec::with_capacity(big_t * r_dim),
+        u: Vec::with_capacity(big_t * m),
+        slack: Vec::with_capacity(big_t * d),
+    };
     let mut w = [0.0; MAX_ROWS];
-    for (k, &t) in samples.iter().enumerate() {
-        let (s, u, sr) = (data.s(t), data.u(t), &reduced[k * r_dim..(k + 1) * r_dim]);
-        for i in 0..r_dim {
-            for j in 0..m {
-                q[su_at(i, j)] += 2.0 * sr[i] * u[j];
-            }
+    for &t in &samples {
+        let (s, u) = (data.s(t), data.u(t));
+        for k in 0..r_dim {
+            sm.reduced.push((0..n_s).map(|i| basis[(i, k)] * s[i]).sum::<f64>());
         }
-        for c in 0..m {
-            for r in 0..=c {
-                q[uu_at(r, c)] += if r == c { u[r] * u[r] } else { 2.0 * u[r] * u[c] };
-            }
-        }
+        sm.u.extend_from_slice(u);
         constraints.write_rhs(s, &mut w);
         if w[..d].iter().any(|x| !x.is_finite()) {
             return Err(FitError::NonFinite { t });
         }
         for j in 0..d {
-            q[lam_at(k, j)] = w[j];
+            let row = constraints.row(j);
+            // A rounding error can leave the expert a hair outside its own constraints.
+            sm.slack.push((w[j] - (0..m).map(|i| row[i] * u[i]).sum::<f64>()).max(0.0));
+        }
+    }
+    let (problem, layout) = if m == 1 && settings.block == BlockForm::Auto {
+        qp_one_input(&sm, constraints)
+    } else {
+        conic(&sm, constraints, settings)
+    };
+    let clarabel_settings = DefaultSettingsBuilder::default()
+        .verbose(settings.verbose)
+        .max_iter(settings.max_iter)
+        .tol_gap_abs(settings.tol_gap_abs(big_t))
+        .tol_gap_rel(settings.tol_gap_rel)
+        .tol_feas(settings.tol_feas)
+        .chordal_decomposition_enable(false)
+        .build()
+        .map_err(|e| FitError::Clarabel(e.to_string()))?;
+    let mut solver =
+        DefaultSolver::new(&problem.p, &problem.q, &problem.a, &problem.b, &problem.cones, clarabel_settings)
+            .map_err(|e| FitError::Clarabel(e.to_string()))?;
+    solver.solve();
+    if settings.verbose {
+        if let Some(timers) = &solver.timers {
+            timers.print();
+        }
+    }
+    let sol = &solver.solution;
+    let status = SolveOutcome::from_clarabel(sol.status);
+    let mut report = FitReport {
+        method: "inverse",
+        status,
+        objective: sol.obj_val,
+        solve_time: 0.0,
+        iterations: sol.iterations,
+        samples: big_t,
+        scale: 1.0,
+    };
+    let theta = if status.is_solved() {
+        // θ_su = U θ̃_su.
+        let su: Vec<Vec<f64>> = (0..n_s)
+            .map(|i| (0..m).map(|j| (0..r_dim).map(|k| basis[(i, k)] * sol.x[layout.su(k, j)]).sum()).collect())
+            .collect();
+        let uu_entry = |r: usize, c: usize| match layout.uu_fixed {
+            Some(diag) => diag * (r == c) as u8 as f64,
+            None => sol.x[layout.uu(r, c)],
+        };
+        let uu: Vec<Vec<f64>> = (0..m).map(|r| (0..m).map(|c| uu_entry(r, c)).collect()).collect();
+        let (theta, scale) = into_theta_space(&su, &uu)?;
+        report.scale = scale;
+        Some(theta)
+    } else {
+        None
+    };
+    report.solve_time = start.elapsed().as_secs_f64();
+    Ok(FitResult { report, theta })
+}
+
+/// A problem in clarabel's form: min ½zᵀPz + qᵀz s.t. A z + s = b, s ∈ K.
+struct Problem {
+    p: CscMatrix<f64>,
+    q: Vec<f64>,
+    a: CscMatrix<f64>,
+    b: Vec<f64>,
+    cones: Vec<SupportedConeT<f64>>,
+}
+
+/// Where θ sits in z: θ̃_su (r×m, row-major) first, then θ_uu's upper triangle (conic forms) or
+/// nothing (θ_uu fixed to the identity).
+struct Layout {
+    m: usize,
+    n_su: usize,
+    uu_fixed: Option<f64>,
+}
+
+impl Layout {
+    fn su(&self, i: usize, j: usize) -> usize {
+        i * self.m + j
+    }
+    fn uu(&self, r: usize, c: usize) -> usize {
+        self.n_su + tri(r.min(c), r.max(c))
+    }
+}
+
+/// The m = 1 QP (see [`fit_inverse`]): z = [θ̃_su (r), (λ_t (d), e_t) per t].
+fn qp_one_input(sm: &Samples, constraints: &LearnerConstraints) -> (Problem, Layout) {
+    let (big_t, r_dim, d) = (sm.t, sm.r_dim, sm.d);
+    let layout = Layout { m: 1, n_su: r_dim, uu_fixed: Some(1.0) };
+    let per_t = d + 1;
+    let nvar = r_dim + big_t * per_t;
+    let lam_at = |k: usize, j: usize| r_dim + k * per_t + j;
+    let e_at = |k: usize| r_dim + k * per_t + d;
+    let mut q = vec![0.0; nvar];
+    let mut p = ColumnBuilder::new(nvar, nvar);
+    let n_rows = big_t * (1 + d);
+    let mut a = ColumnBuilder::new(n_rows, nvar);
+    let mut b = vec![0.0; n_rows];
+    let mj: Vec<f64> = (0..d).map(|j| constraints.row(j)[0]).collect();
+    for k in 0..big_t {
+        // Zero row k: e_t − s̃ᵀθ̃ − ½ Σ_j M_j λ_j = û.
+        a.add(k, e_at(k), 1.0);
+        for (i, &si) in sm.s(k).iter().enumerate() {
+            if si != 0.0 {
+                a.add(k, layout.su(i, 0), -si);
+            }
+        }
+        for j in 0..d {
+            if mj[j] != 0.0 {
+                a.add(k, lam_at(k, j), -0.5 * mj[j]);
+            }
+        }
+        b[k] = sm.u(k)[0];
+        // Nonnegative rows: λ ≥ 0.
+        for j in 0..d {
+            a.add(big_t + k * d + j, lam_at(k, j), -1.0);
+            q[lam_at(k, j)] = sm.slack(k)[j];
+        }
+        p.add(e_at(k), e_at(k), 2.0);
+    }
+    let mut cones = vec![SupportedConeT::ZeroConeT(big_t)];
+    if d > 0 {
+        cones.push(SupportedConeT::NonnegativeConeT(big_t * d));
+    }
+    (Problem { p: p.build(), q, a: a.build(), b, cones }, layout)
+}
+
+/// The conic forms: z = [θ̃_su, θ_uu (upper triangle, column by column), (λ_t (d), γ'_t) per t].
+fn conic(sm: &Samples, constraints: &LearnerConstraints, settings: &LmiSettings) -> (Problem, Layout) {
+    let (big_t, r_dim, m, d) = (sm.t, sm.r_dim, sm.m, sm.d);
+    let use_soc = m == 1 && settings.block != BlockForm::Psd;
+    let n_su = r_dim * m;
+    let n_uu = m * (m + 1) / 2;
+    let layout = Layout { m, n_su, uu_fixed: None };
+    let per_t = d + 1;
+    let nvar = n_su + n_uu + big_t * per_t;
+    let lam_at = |k: usize, j: usize| n_su + n_uu + k * per_t + j;
+    let gam_at = |k: usize| n_su + n_uu + k * per_t + d;
+
+    // Objective: Σ γ'_t/4 + (W − Mû)ᵀλ_t.
+    let mut q = vec![0.0; nvar];
+    for k in 0..big_t {
+        for j in 0..d {
+            q[lam_at(k, j)] = sm.slack(k)[j];
         }
         q[gam_at(k)] = 0.25;
     }
@@ -176,7 +368,7 @@ pub fn fit_inverse(
     // trace(θ_uu) ≤ τ.
     if let Some(tau) = settings.trace_bound {
         for r in 0..m {
-            a.add(row, uu_at(r, r), 1.0);
+            a.add(row, layout.uu(r, r), 1.0);
         }
         b[row] = tau;
         row += 1;
@@ -184,25 +376,25 @@ pub fn fit_inverse(
     // θ_uu ⪰ I.
     let sqrt2 = std::f64::consts::SQRT_2;
     if m == 1 {
-        a.add(row, uu_at(0, 0), -1.0);
+        a.add(row, layout.uu(0, 0), -1.0);
         b[row] = -1.0;
         row += 1;
     } else {
         for c in 0..m {
             for r in 0..=c {
                 let scale = if r == c { 1.0 } else { sqrt2 };
-                a.add(row + tri(r, c), uu_at(r, c), -scale);
+                a.add(row + tri(r, c), layout.uu(r, c), -scale);
                 b[row + tri(r, c)] = if r == c { -1.0 } else { 0.0 };
             }
         }
         row += n_uu;
     }
-    // Per-sample blocks.
+    // Per-sample blocks, h = Σ_j M_j λ_j + 2 θ̃_suᵀ s̃ + 2 θ_uu û.
     for k in 0..big_t {
-        let s = &reduced[k * r_dim..(k + 1) * r_dim];
+        let (s, u) = (sm.s(k), sm.u(k));
         if use_soc {
-            // s = [θ_uu + γ, 2g, θ_uu − γ], g = Σ_j M_j λ_j + 2 Σ_i ŝ_i θ_su[i].
-            a.add(row, uu_at(0, 0), -1.0);
+            // s = [θ_uu + γ', 2h, θ_uu − γ'].
+            a.add(row, layout.uu(0, 0), -1.0);
             a.add(row, gam_at(k), -1.0);
             for j in 0..d {
                 let mj = constraints.row(j)[0];
@@ -212,16 +404,17 @@ pub fn fit_inverse(
             }
             for i in 0..r_dim {
                 if s[i] != 0.0 {
-                    a.add(row + 1, su_at(i, 0), -4.0 * s[i]);
+                    a.add(row + 1, layout.su(i, 0), -4.0 * s[i]);
                 }
             }
-            a.add(row + 2, uu_at(0, 0), -1.0);
+            a.add(row + 1, layout.uu(0, 0), -4.0 * u[0]);
+            a.add(row + 2, layout.uu(0, 0), -1.0);
             a.add(row + 2, gam_at(k), 1.0);
         } else {
             for c in 0..m {
                 for r in 0..=c {
                     let scale = if r == c { 1.0 } else { sqrt2 };
-                    a.add(row + tri(r, c), uu_at(r, c), -scale);
+                    a.add(row + tri(r, c), layout.uu(r, c), -scale);
                 }
             }
             for r in 0..m {
@@ -234,8 +427,11 @@ pub fn fit_inverse(
                 }
                 for i in 0..r_dim {
                     if s[i] != 0.0 {
-                        a.add(idx, su_at(i, r), -sqrt2 * 2.0 * s[i]);
+                        a.add(idx, layout.su(i, r), -sqrt2 * 2.0 * s[i]);
                     }
+                }
+                for c in 0..m {
+                    a.add(idx, layout.uu(r, c), -sqrt2 * 2.0 * u[c]);
                 }
             }
             a.add(row + tri(m, m), gam_at(k), -1.0);
@@ -255,42 +451,5 @@ pub fn fit_inverse(
         cones.push(if use_soc { SupportedConeT::SecondOrderConeT(3) } else { SupportedConeT::PSDTriangleConeT(m + 1) });
     }
     let p = CscMatrix::<f64>::zeros((nvar, nvar));
-    let a_mat = a.build();
-    let clarabel_settings = DefaultSettingsBuilder::default()
-        .verbose(settings.verbose)
-        .max_iter(settings.max_iter)
-        .tol_gap_abs(settings.tol_gap_abs)
-        .tol_gap_rel(settings.tol_gap_rel)
-        .tol_feas(settings.tol_feas)
-        .chordal_decomposition_enable(false)
-        .build()
-        .map_err(|e| FitError::Clarabel(e.to_string()))?;
-    let mut solver = DefaultSolver::new(&p, &q, &a_mat, &b, &cones, clarabel_settings)
-        .map_err(|e| FitError::Clarabel(e.to_string()))?;
-    solver.solve();
-    let sol = &solver.solution;
-    let status = SolveOutcome::from_clarabel(sol.status);
-    let mut report = FitReport {
-        method: "inverse",
-        status,
-        objective: sol.obj_val,
-        solve_time: 0.0,
-        iterations: sol.iterations,
-        samples: big_t,
-        scale: 1.0,
-    };
-    let theta = if status.is_solved() {
-        // θ_su = U θ̃_su.
-        let su: Vec<Vec<f64>> = (0..n_s)
-            .map(|i| (0..m).map(|j| (0..r_dim).map(|k| basis[(i, k)] * sol.x[su_at(k, j)]).sum()).collect())
-            .collect();
-        let uu: Vec<Vec<f64>> = (0..m).map(|r| (0..m).map(|c| sol.x[uu_at(r, c)]).collect()).collect();
-        let (theta, scale) = into_theta_space(&su, &uu)?;
-        report.scale = scale;
-        Some(theta)
-    } else {
-        None
-    };
-    report.solve_time = start.elapsed().as_secs_f64();
-    Ok(FitResult { report, theta })
+    (Problem { p, q, a: a.build(), b, cones }, layout)
 }

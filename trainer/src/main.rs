@@ -3,7 +3,7 @@
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use trainer::cli::{run_expert, run_fit, Method};
+use trainer::cli::{run_expert, run_fit, FitOptions, Method};
 
 #[derive(Parser)]
 #[command(name = "trainer", about = "mimic's teacher: the expert MPC and the learning of theta")]
@@ -24,7 +24,8 @@ enum MethodArg {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Fit theta to a dataset; prints one JSON line (objective, solve time, iterations, status).
+    /// Fit theta to a dataset; prints one JSON line (objective, solve time, iterations, status),
+    /// also when the solve fails (then the exit status is 1 and no theta is written).
     Fit {
         /// D.csv: header s0,…,u0,…[,value][,expert].
         #[arg(long)]
@@ -37,6 +38,9 @@ enum Command {
         out: PathBuf,
         #[arg(long, value_enum, default_value = "inverse")]
         method: MethodArg,
+        /// Interior-point iteration bound (inverse and regression; default 200).
+        #[arg(long)]
+        max_iter: Option<u32>,
     },
     /// Label states with the expert MPC's actions, values and features.
     Expert {
@@ -59,18 +63,27 @@ fn main() -> ExitCode {
     env_logger::init();
     let args = Args::parse();
     let result = match args.command {
-        Command::Fit { data, constraints, out, method } => {
+        Command::Fit { data, constraints, out, method, max_iter } => {
             let method = match method {
                 MethodArg::Inverse => Method::Inverse,
                 MethodArg::Regression => Method::Regression,
                 MethodArg::Online => Method::Online,
             };
-            run_fit(&data, &constraints, &out, method)
-                .map(|r| serde_json::to_string(&r).expect("the report serializes"))
+            match run_fit(&data, &constraints, &out, method, FitOptions { max_iter }) {
+                Ok(r) => Ok(serde_json::to_string(&r).expect("the report serializes")),
+                Err(e) => {
+                    // A solve that ran still reports, as the one JSON line on stdout.
+                    if let Some(report) = e.report() {
+                        println!("{}", serde_json::to_string(report).expect("the report serializes"));
+                    }
+                    Err(e.to_string())
+                }
+            }
         }
         Command::Expert { config, states, out, constraints_out } => {
             run_expert(config.as_deref(), &states, &out, constraints_out.as_deref())
                 .map(|r| serde_json::to_string(&r).expect("the summary serializes"))
+                .map_err(|e| e.to_string())
         }
     };
     match result {

@@ -58,9 +58,9 @@ fn expert_then_fit_writes_a_theta_that_reproduces_the_expert_and_prints_one_json
     let stdout = String::from_utf8(out.stdout).unwrap();
     assert_eq!(stdout.lines().count(), 1);
     let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
-    // The helicopter MPC is (nearly) inside the class: the optimal loss is ~0, which clarabel
-    // reaches to its reduced tolerances on this small, badly scaled set.
-    assert!(report["status"] == "optimal" || report["status"] == "reduced_accuracy", "{stdout}");
+    // The helicopter MPC is (nearly) inside the class: the optimal loss is ~0, reached to the
+    // full tolerances.
+    assert_eq!(report["status"], "optimal", "{stdout}");
     for key in ["objective", "solve_time", "iterations"] {
         assert!(report[key].is_number(), "{key} in {stdout}");
     }
@@ -100,6 +100,27 @@ fn regression_and_online_fits_run_from_the_same_files() {
         assert_eq!(report["method"], method);
         shared::Theta::read_json_file(&theta).unwrap();
     }
+}
+
+#[test]
+fn a_fit_that_does_not_solve_still_prints_its_json_line_exits_non_zero_and_writes_no_theta() {
+    let dir = tempfile::tempdir().unwrap();
+    let states = write_states(dir.path(), false);
+    let data = path(dir.path(), "D.csv");
+    assert!(trainer(&["expert", "--states", s(&states), "--out", s(&data)]).status.success());
+    let theta = path(dir.path(), "THETA.json");
+    std::fs::write(&theta, "previous").unwrap();
+    let c = write_box(dir.path());
+    let out = trainer(&["fit", "--data", s(&data), "--constraints", s(&c), "--out", s(&theta), "--max-iter", "1"]);
+    assert!(!out.status.success());
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(stdout.lines().count(), 1, "{stdout}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(report["status"], "iteration_limit", "{stdout}");
+    assert_eq!(report["iterations"], 1, "{stdout}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("did not solve: status iteration_limit"), "{stderr}");
+    assert_eq!(std::fs::read_to_string(&theta).unwrap(), "previous");
 }
 
 /// Runs a fit that must fail: checks the message and that the previous θ file is untouched.

@@ -1,5 +1,5 @@
 //! Inverse learning through the LMI (17): recovery of an in-class expert, strong duality with
-//! the suboptimality loss (12), and the agreement of the SOC and PSD forms for m = 1.
+//! the suboptimality loss (12), and the agreement of the QP, SOC and PSD forms for m = 1.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -127,22 +127,27 @@ fn at_the_optimum_the_lmi_objective_is_the_summed_suboptimality_loss_for_two_inp
 }
 
 #[test]
-fn for_one_input_the_second_order_cone_and_the_psd_block_agree() {
+fn for_one_input_the_qp_the_second_order_cone_and_the_psd_block_agree() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let data = out_of_class_data(&mut rng, 1, 150);
     let constraints = input_box(1, 1.0);
-    let soc = fit_inverse(&data, &constraints, &LmiSettings::default()).unwrap();
-    let psd =
-        fit_inverse(&data, &constraints, &LmiSettings { block: BlockForm::Psd, ..LmiSettings::default() }).unwrap();
-    assert!(soc.report.status.is_solved() && psd.report.status.is_solved());
-    let (a, b) = (soc.report.objective * soc.report.scale, psd.report.objective * psd.report.scale);
-    assert!((a - b).abs() <= 1e-7 * (1.0 + a.abs()), "objectives {a} vs {b}");
-    let mut pa = Policy::new(constraints.clone(), SolverSettings::default());
-    let mut pb = Policy::new(constraints, SolverSettings::default());
-    pa.set_theta(soc.theta.as_ref().unwrap()).unwrap();
-    pb.set_theta(psd.theta.as_ref().unwrap()).unwrap();
-    let err = max_policy_error(&mut pa, &mut pb, &random_states(&mut rng, 200), 1);
-    assert!(err <= 1e-5, "policies differ by {err:e}");
+    let fits: Vec<_> = [BlockForm::Auto, BlockForm::Soc, BlockForm::Psd]
+        .into_iter()
+        .map(|block| fit_inverse(&data, &constraints, &LmiSettings { block, ..LmiSettings::default() }).unwrap())
+        .collect();
+    let held_out = random_states(&mut rng, 200);
+    let mut reference = Policy::new(constraints.clone(), SolverSettings::default());
+    reference.set_theta(fits[0].theta.as_ref().unwrap()).unwrap();
+    let a = fits[0].report.objective * fits[0].report.scale;
+    for fit in &fits {
+        assert_eq!(fit.report.status, SolveOutcome::Optimal, "{:?}", fit.report);
+        let b = fit.report.objective * fit.report.scale;
+        assert!((a - b).abs() <= 1e-7 * (1.0 + a.abs()), "objectives {a} vs {b}");
+        let mut other = Policy::new(constraints.clone(), SolverSettings::default());
+        other.set_theta(fit.theta.as_ref().unwrap()).unwrap();
+        let err = max_policy_error(&mut reference, &mut other, &held_out, 1);
+        assert!(err <= 1e-5, "policies differ by {err:e}");
+    }
 }
 
 #[test]

@@ -90,7 +90,9 @@ impl std::fmt::Display for SupervisorEvent {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             SupervisorEvent::Started { name, pid, attempt: 0 } => write!(f, "{name}: started (pid {pid})"),
-            SupervisorEvent::Started { name, pid, attempt } => write!(f, "{name}: restarted (pid {pid}, restart {attempt})"),
+            SupervisorEvent::Started { name, pid, attempt } => {
+                write!(f, "{name}: restarted (pid {pid}, restart {attempt})")
+            }
             SupervisorEvent::Exited { name, status, .. } => write!(f, "{name}: exited ({status})"),
             SupervisorEvent::RestartScheduled { name, after } => {
                 write!(f, "{name}: restarting in {} ms", after.as_millis())
@@ -301,7 +303,11 @@ impl Supervisor {
             if Instant::now() >= deadline {
                 for s in &mut self.children {
                     if let Some(child) = &mut s.child {
-                        log::warn!("{}: did not stop within {} ms of SIGTERM, killing it", s.spec.name, grace.as_millis());
+                        log::warn!(
+                            "{}: did not stop within {} ms of SIGTERM, killing it",
+                            s.spec.name,
+                            grace.as_millis()
+                        );
                         let _ = child.kill();
                     }
                 }
@@ -397,7 +403,8 @@ mod tests {
         let events = sup.shutdown(Duration::from_millis(300));
         assert!(!sup.any_alive());
         assert!(started.elapsed() < Duration::from_secs(5));
-        let exits: Vec<&SupervisorEvent> = events.iter().filter(|e| matches!(e, SupervisorEvent::Exited { .. })).collect();
+        let exits: Vec<&SupervisorEvent> =
+            events.iter().filter(|e| matches!(e, SupervisorEvent::Exited { .. })).collect();
         assert_eq!(exits.len(), 2, "{events:?}");
         assert_eq!(sup.restarts("polite"), 0, "no restart while stopping");
     }

@@ -1,4 +1,4 @@
-//! LMI (17) fit time against T for m = 1 (second-order cones) and m = 3 (PSD blocks), n_s = 6,
+//! LMI (17) fit time against T for m = 1 (the exact QP with θ_uu = 1) and m = 3 (PSD blocks), n_s = 6,
 //! input box, data from an in-class expert on random features.
 //! Run: `cargo bench -p trainer --bench lmi_fit` (add `-- quick` to skip T = 20000 for m = 3).
 

@@ -182,6 +182,27 @@ impl ConstraintSpec {
             .or(self.state.as_ref().and_then(|s| s.b.first().map(|v| ("state.B row 0", v.len()))))
     }
 
+    /// The learner's constraints of a configured system: the plant's input box and, when the
+    /// expert has a state box (`expert.x_min`/`expert.x_max`), that box on the next state pulled
+    /// back through the nominal model (DESIGN.md §2). The trainer's learning and the controller's
+    /// policy both use this, so they agree on U(s).
+    pub fn for_config(config: &crate::config::Config, model: &crate::plant::DiscreteModel) -> ConstraintSpec {
+        let rows = |m: &nalgebra::DMatrix<f64>| -> Vec<Vec<f64>> {
+            (0..m.nrows()).map(|i| m.row(i).iter().copied().collect()).collect()
+        };
+        let mut spec = ConstraintSpec::input_box(&config.plant.u_min, &config.plant.u_max);
+        if config.expert.x_min.is_some() || config.expert.x_max.is_some() {
+            spec.state = Some(StateConstraintSpec {
+                a: rows(&model.a),
+                b: rows(&model.b),
+                x_min: config.expert.x_min.clone(),
+                x_max: config.expert.x_max.clone(),
+                ..StateConstraintSpec::default()
+            });
+        }
+        spec
+    }
+
     /// An input box only.
     pub fn input_box(u_min: &[f64], u_max: &[f64]) -> ConstraintSpec {
         ConstraintSpec { u_min: Some(u_min.to_vec()), u_max: Some(u_max.to_vec()), ..ConstraintSpec::default() }
@@ -522,6 +543,20 @@ mod tests {
             LearnerConstraints::compile(&ConstraintSpec::default(), None, 2).unwrap_err(),
             ConstraintError::UnknownInputDimension
         );
+    }
+
+    #[test]
+    fn the_configured_system_gets_its_input_box_and_the_experts_state_box() {
+        let mut config = crate::config::Config::default_config();
+        let model = crate::plant::nominal_model(&config.plant).unwrap();
+        let spec = ConstraintSpec::for_config(&config, &model);
+        assert_eq!((spec.u_min.as_deref(), spec.u_max.as_deref()), (Some(&[-24.0][..]), Some(&[24.0][..])));
+        assert!(spec.state.is_none());
+        config.expert.x_max = Some(vec![0.5, 2.0]);
+        let spec = ConstraintSpec::for_config(&config, &model);
+        let c = LearnerConstraints::compile(&spec, Some(1), 6).unwrap();
+        assert_eq!(c.d(), 4);
+        assert!(c.depends_on_state());
     }
 
     #[test]

@@ -206,7 +206,14 @@ pub struct MessageHeader {
 impl MessageHeader {
     /// A header of the given kind with everything else zero.
     pub const fn new(kind: u16) -> Self {
-        MessageHeader { magic: MESSAGE_MAGIC, layout_version: LAYOUT_VERSION, kind, sequence: 0, session: 0, publish_ns: 0 }
+        MessageHeader {
+            magic: MESSAGE_MAGIC,
+            layout_version: LAYOUT_VERSION,
+            kind,
+            sequence: 0,
+            session: 0,
+            publish_ns: 0,
+        }
     }
 
     /// Checks magic, layout version, kind and that a publish stamp is present.
@@ -977,7 +984,10 @@ mod tests {
         let mut action = stamped(ActionMsg::zeroed(), 1);
         action.set_u(&[1.0, 2.0]).unwrap();
         assert!(matches!(action.validate(&InputDims { m: 1 }), Err(MessageError::Dimension { what: "action.m", .. })));
-        assert!(matches!(action.set_u(&[0.0; 9]), Err(MessageError::TooLong { what: "action.u", len: 9, capacity: 8 })));
+        assert!(matches!(
+            action.set_u(&[0.0; 9]),
+            Err(MessageError::TooLong { what: "action.u", len: 9, capacity: 8 })
+        ));
     }
 
     #[test]

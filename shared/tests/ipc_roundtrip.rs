@@ -3,8 +3,8 @@
 //! whole machine. Publisher and subscriber live on one thread, each with its own node.
 
 use shared::ipc::{
-    create_node, list_nodes, IpcError, Namespace, NodeLiveness, Publisher, ReceiveFailure, Subscriber, Topic, Wake,
-    Waiter,
+    create_node, list_nodes, IpcError, Namespace, NodeLiveness, Publisher, ReceiveFailure, Subscriber, Topic, Waiter,
+    Wake,
 };
 use shared::messages::{
     monotonic_ns, ActionMsg, Continuity, InputDims, MessageError, SequenceTracker, StateDims, StateMsg, ThetaDims,
@@ -44,7 +44,7 @@ fn states_arrive_in_order_and_validated() {
         publish_state(&publisher, k);
     }
     for k in 0..5 {
-        let got = subscriber.next().unwrap().expect("a sample per publish");
+        let got = subscriber.oldest().unwrap().expect("a sample per publish");
         assert_eq!(got.k(), k);
         assert_eq!(got.x(), &[0.01 * k as f64, -0.5]);
         assert_eq!(got.y(), &[0.01 * k as f64]);
@@ -52,7 +52,7 @@ fn states_arrive_in_order_and_validated() {
         assert!(got.header.publish_ns >= before && got.receive_ns() >= got.header.publish_ns);
         assert_eq!(got.header.session, publisher.session());
     }
-    assert!(subscriber.next().unwrap().is_none());
+    assert!(subscriber.oldest().unwrap().is_none());
 }
 
 #[test]
@@ -85,20 +85,23 @@ fn invalid_samples_are_refused_with_the_reason() {
     let mut subscriber = state_subscriber(&controller, &ns, 16);
 
     publisher.publish(1, |m| m.fill(0.0, &[f64::NAN, 0.0], &[0.0, 0.0], &[0.0], &[0.0])).unwrap();
-    let err = subscriber.next().unwrap_err();
+    let err = subscriber.oldest().unwrap_err();
     assert!(
-        matches!(err, ReceiveFailure::Invalid { sequence: 1, error: MessageError::NonFinite { what: "state.x", index: 0, .. } }),
+        matches!(
+            err,
+            ReceiveFailure::Invalid { sequence: 1, error: MessageError::NonFinite { what: "state.x", index: 0, .. } }
+        ),
         "{err:?}"
     );
 
     publisher.publish(2, |m| m.fill(0.0, &[0.0; 3], &[0.0; 3], &[0.0], &[0.0])).unwrap();
-    let err = subscriber.next().unwrap_err();
+    let err = subscriber.oldest().unwrap_err();
     assert!(matches!(err, ReceiveFailure::Invalid { error: MessageError::Dimension { what: "state.n", .. }, .. }));
 
     publish_state(&publisher, 5);
-    assert_eq!(subscriber.next().unwrap().unwrap().continuity(), Continuity::First);
+    assert_eq!(subscriber.oldest().unwrap().unwrap().continuity(), Continuity::First);
     publish_state(&publisher, 3);
-    let err = subscriber.next().unwrap_err();
+    let err = subscriber.oldest().unwrap_err();
     assert_eq!(
         err,
         ReceiveFailure::Invalid {
@@ -107,12 +110,12 @@ fn invalid_samples_are_refused_with_the_reason() {
         }
     );
     publish_state(&publisher, 8);
-    assert_eq!(subscriber.next().unwrap().unwrap().continuity(), Continuity::Gap { missed: 2 });
+    assert_eq!(subscriber.oldest().unwrap().unwrap().continuity(), Continuity::Gap { missed: 2 });
 
     // A closure that refuses sends nothing.
     let refused = publisher.publish(9, |m| m.fill(0.0, &[0.0; 20], &[0.0; 20], &[], &[]));
     assert!(matches!(refused, Err(shared::ipc::PublishError::Fill(MessageError::TooLong { .. }))));
-    assert!(subscriber.next().unwrap().is_none());
+    assert!(subscriber.oldest().unwrap().is_none());
 }
 
 #[test]
@@ -133,7 +136,8 @@ fn a_late_theta_subscriber_gets_the_current_theta_from_history() {
     // The controller starts after three versions were published.
     let (controller, _) = create_node(&ns, "controller").unwrap();
     let dims = ThetaDims { n_s: 3, m: 1 };
-    let mut subscriber = Subscriber::<ThetaMsg>::create(&controller, &ns, 2, dims, SequenceTracker::strict("theta")).unwrap();
+    let mut subscriber =
+        Subscriber::<ThetaMsg>::create(&controller, &ns, 2, dims, SequenceTracker::strict("theta")).unwrap();
     let mut waiter = Waiter::create(&controller, &ns, Topic::Theta).unwrap();
     // Nothing until the publisher sends again or updates its connections (DESIGN.md §4).
     assert!(subscriber.latest().unwrap().is_none());
@@ -145,12 +149,22 @@ fn a_late_theta_subscriber_gets_the_current_theta_from_history() {
     assert_eq!(got.to_theta().unwrap(), theta(3.0));
     drop(got);
     // A backwards version is refused, a skipped one reported.
-    publisher.publish(2, |m| Ok(m.write_theta(&theta(2.0)))).unwrap();
+    publisher
+        .publish(2, |m| {
+            m.write_theta(&theta(2.0));
+            Ok(())
+        })
+        .unwrap();
     assert!(matches!(
         subscriber.latest().unwrap_err(),
         ReceiveFailure::Invalid { error: MessageError::SequenceBackwards { what: "theta", last: 3, found: 2 }, .. }
     ));
-    publisher.publish(5, |m| Ok(m.write_theta(&theta(5.0)))).unwrap();
+    publisher
+        .publish(5, |m| {
+            m.write_theta(&theta(5.0));
+            Ok(())
+        })
+        .unwrap();
     assert_eq!(subscriber.latest().unwrap().unwrap().continuity(), Continuity::Gap { missed: 1 });
 }
 
@@ -328,7 +342,8 @@ fn a_new_node_cleans_up_after_a_killed_one() {
     assert!(stale.iter().all(|n| n.liveness == NodeLiveness::Dead), "{stale:?}");
     let (_node, report) = create_node(&ns, "plant").unwrap();
     eprintln!("stale nodes before: {}, start report: {report:?}", stale.len());
-    let left: Vec<_> = list_nodes(Some(&ns)).unwrap().into_iter().filter(|n| n.liveness == NodeLiveness::Dead).collect();
+    let left: Vec<_> =
+        list_nodes(Some(&ns)).unwrap().into_iter().filter(|n| n.liveness == NodeLiveness::Dead).collect();
     assert!(left.is_empty(), "dead nodes left: {left:?}");
     // The killed process's publisher slot is free again (each topic allows one publisher).
     let (node, _) = create_node(&ns, "plant-restarted").unwrap();

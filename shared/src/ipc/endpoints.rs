@@ -32,7 +32,11 @@ fn open_pubsub<T: TopicMessage>(node: &IpcNode, ns: &Namespace) -> Result<PubSub
 }
 
 /// Opens or creates the topic's event service.
-pub(super) fn open_event(node: &IpcNode, ns: &Namespace, topic: Topic) -> Result<event::PortFactory<IpcService>, IpcError> {
+pub(super) fn open_event(
+    node: &IpcNode,
+    ns: &Namespace,
+    topic: Topic,
+) -> Result<event::PortFactory<IpcService>, IpcError> {
     let name = ns.event_service_name(topic);
     let qos = topic.qos();
     node.service_builder(&service_name(&name)?)
@@ -48,7 +52,8 @@ pub(super) fn open_event(node: &IpcNode, ns: &Namespace, topic: Topic) -> Result
 }
 
 fn port_error(ns: &Namespace, topic: Topic, port: &'static str, detail: String) -> IpcError {
-    let service = if port == "notifier" || port == "listener" { ns.event_service_name(topic) } else { ns.service_name(topic) };
+    let service =
+        if port == "notifier" || port == "listener" { ns.event_service_name(topic) } else { ns.service_name(topic) };
     IpcError::Port { service, port, hint: hint_for(&detail), detail }
 }
 
@@ -197,7 +202,7 @@ impl<T: TopicMessage> Received<T> {
         self.continuity
     }
     /// Older samples drained and released unread by [`Subscriber::latest`] (0 for
-    /// [`Subscriber::next`]).
+    /// [`Subscriber::oldest`]).
     pub fn skipped(&self) -> usize {
         self.skipped
     }
@@ -241,7 +246,11 @@ pub struct Subscriber<T: TopicMessage> {
 
 impl<T: TopicMessage> core::fmt::Debug for Subscriber<T> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("Subscriber").field("topic", &T::TOPIC).field("dims", &self.dims).field("tracker", &self.tracker).finish()
+        f.debug_struct("Subscriber")
+            .field("topic", &T::TOPIC)
+            .field("dims", &self.dims)
+            .field("tracker", &self.tracker)
+            .finish()
     }
 }
 
@@ -325,7 +334,7 @@ impl<T: TopicMessage> Subscriber<T> {
     ///
     /// # Errors
     /// As [`Subscriber::latest`].
-    pub fn next(&mut self) -> Result<Option<Received<T>>, ReceiveFailure> {
+    pub fn oldest(&mut self) -> Result<Option<Received<T>>, ReceiveFailure> {
         match self.subscriber.receive().map_err(ReceiveFailure::Receive)? {
             None => Ok(None),
             Some(sample) => self.accept(sample, 0).map(Some),
@@ -337,8 +346,6 @@ impl<T: TopicMessage> Subscriber<T> {
     /// # Errors
     /// iceoryx2's connection failure.
     pub fn has_samples(&self) -> Result<bool, ReceiveFailure> {
-        self.subscriber
-            .has_samples()
-            .map_err(|e| ReceiveFailure::Receive(ReceiveError::ConnectionFailure(e)))
+        self.subscriber.has_samples().map_err(|e| ReceiveFailure::Receive(ReceiveError::ConnectionFailure(e)))
     }
 }

@@ -46,7 +46,7 @@
 //! mimic segments at run time.
 //!
 //! # Tick safety
-//! [`Publisher::publish`], [`Subscriber::latest`], [`Subscriber::next`], [`Waiter::wait`] and
+//! [`Publisher::publish`], [`Subscriber::latest`], [`Subscriber::oldest`], [`Waiter::wait`] and
 //! [`termination_requested`] allocate nothing in steady state and make no system call other than
 //! the IPC's own (the event's socket send/receive); `shared/benches/ipc_latency.rs` counts
 //! allocations to check. Everything that creates nodes, services or ports allocates and is for
@@ -58,7 +58,7 @@ mod wait;
 
 pub use endpoints::{PublishError, Publisher, ReceiveFailure, Received, Subscriber};
 pub use signal::{request_termination, termination_requested, termination_signal};
-pub use wait::{StopReason, Wake, Waiter};
+pub use wait::{StopReason, Waiter, Wake};
 
 use crate::messages::{ActionMsg, ExpertMsg, Message, StateMsg, TelemetryMsg, ThetaMsg};
 use iceoryx2::config::Config;
@@ -312,6 +312,9 @@ pub enum IpcError {
     },
 }
 
+/// How long [`create_node`] waits for another process that is cleaning the same dead node.
+pub const DEAD_NODE_CLEANUP_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(500);
+
 /// What [`create_node`] did at start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct NodeStartReport {
@@ -352,7 +355,10 @@ pub fn create_node(ns: &Namespace, role: &str) -> Result<(IpcNode, NodeStartRepo
         .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
         .create::<IpcService>()
         .map_err(|e| IpcError::Node { name: name.clone(), detail: e.to_string() })?;
-    let cleanup = node.try_cleanup_dead_nodes();
+    // Blocking (bounded): if another process is cleaning the same dead node right now, wait for
+    // it, so that when this returns no dead node's resources are left (a killed process's
+    // publisher slot is free again).
+    let cleanup = node.blocking_cleanup_dead_nodes(DEAD_NODE_CLEANUP_TIMEOUT);
     if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
         log::info!(
             "node {name}: removed stale resources of {} dead node(s), {} could not be cleaned",
@@ -484,7 +490,13 @@ mod tests {
         let names: Vec<String> = Topic::ALL.iter().map(|&t| ns.service_name(t)).collect();
         assert_eq!(
             names,
-            ["lab/plant/state", "lab/controller/action", "lab/trainer/expert", "lab/trainer/theta", "lab/controller/telemetry"]
+            [
+                "lab/plant/state",
+                "lab/controller/action",
+                "lab/trainer/expert",
+                "lab/trainer/theta",
+                "lab/controller/telemetry"
+            ]
         );
         assert_eq!(ns.event_service_name(Topic::Theta), "lab/trainer/theta/event");
         // The longest namespace still gives names iceoryx2 accepts.

@@ -12,7 +12,7 @@
 //! reported separately as `timer_overhead_ns`.
 
 use crate::csv_io::{self, InputFileError, StateFileError};
-use crate::latency::LatencyRecorder;
+use shared::stats::LatencyRecorder;
 use serde::Serialize;
 use shared::constraints::ConstraintSpec;
 use shared::limits::MAX_INPUTS;

@@ -4,8 +4,6 @@
 //! - [`eval`]: `controller eval`, the policy evaluated offline on a file of states, with an
 //!   optional per-solve benchmark;
 //! - [`csv_io`]: the state (`s0,…`) and input (`u0,…,status`) CSV files;
-//! - [`latency`]: a preallocated latency histogram (p50/p99/p99.9/max) for the benchmark and,
-//!   later, the hard loop's per-tick statistics.
 //!
 //! The mathematics (θ, constraints, the active-set solver, the policy) is in `shared`; this
 //! crate links neither clarabel nor BLAS.
@@ -13,7 +11,6 @@
 
 pub mod csv_io;
 pub mod eval;
-pub mod latency;
 
 pub use eval::{run_eval, BenchReport, EvalArgs, EvalError, EvalSummary};
-pub use latency::{LatencyRecorder, LatencySummary};
+pub use shared::stats::{LatencyRecorder, LatencySummary};

@@ -4,7 +4,7 @@
 //! = 10 s; 1 000 000 ticks = 16.7 min).
 
 use plant_sim::clock::{monotonic_ns, Ticker};
-use plant_sim::{LatencyHistogram, Simulator};
+use plant_sim::{LatencyRecorder, Simulator};
 use shared::config::Config;
 use std::time::{Duration, Instant};
 
@@ -21,7 +21,7 @@ fn main() {
         }
     };
     let substeps = config.plant.helicopter.rk4_substeps;
-    let mut per_step = LatencyHistogram::new();
+    let mut per_step = LatencyRecorder::new();
     let batch = 100u32;
     let mut k = 0u64;
     let t_all = Instant::now();

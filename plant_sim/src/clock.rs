@@ -10,9 +10,9 @@
 //! A tick whose deadline has already passed returns at once (catch-up): after a pause the caller
 //! sees a burst of late ticks, each with its lateness, unless it calls [`Ticker::skip_missed`].
 //! Every wake-up's lateness (now − deadline after waking) is recorded in a preallocated
-//! [`LatencyHistogram`]; [`Ticker::wait_next`] never allocates.
+//! [`LatencyRecorder`]; [`Ticker::wait_next`] never allocates.
 
-use crate::histogram::LatencyHistogram;
+use shared::stats::LatencyRecorder;
 use std::time::Duration;
 
 /// One tick.
@@ -85,7 +85,7 @@ pub struct Ticker {
     epoch_ns: u64,
     period_ns: u64,
     next: u64,
-    lateness: LatencyHistogram,
+    lateness: LatencyRecorder,
     overruns: u64,
     skipped: u64,
 }
@@ -109,7 +109,7 @@ impl Ticker {
         if period_ns == 0 {
             return Err(ClockError::BadPeriod(period));
         }
-        Ok(Ticker { epoch_ns, period_ns, next: 0, lateness: LatencyHistogram::new(), overruns: 0, skipped: 0 })
+        Ok(Ticker { epoch_ns, period_ns, next: 0, lateness: LatencyRecorder::new(), overruns: 0, skipped: 0 })
     }
 
     /// The period.
@@ -166,7 +166,7 @@ impl Ticker {
     }
 
     /// The wake-up lateness of every tick so far, nanoseconds.
-    pub fn lateness(&self) -> &LatencyHistogram {
+    pub fn lateness(&self) -> &LatencyRecorder {
         &self.lateness
     }
 

@@ -8,10 +8,9 @@
 #![warn(missing_docs)]
 
 pub mod clock;
-pub mod histogram;
 pub mod replay;
 pub mod sim;
 
 pub use clock::{TickInfo, Ticker};
-pub use histogram::LatencyHistogram;
+pub use shared::stats::LatencyRecorder;
 pub use sim::{Simulator, StepError};

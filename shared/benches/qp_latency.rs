@@ -39,7 +39,11 @@ fn make_policy(case: &Case, warm: bool, rng: &mut ChaCha8Rng) -> Policy {
     let theta_su: Vec<Vec<f64>> = (0..n_s).map(|_| (0..m).map(|_| normal(rng)).collect()).collect();
     let a: Vec<Vec<f64>> = (0..m).map(|_| (0..m).map(|_| normal(rng)).collect()).collect();
     let theta_uu: Vec<Vec<f64>> = (0..m)
-        .map(|i| (0..m).map(|j| f64::from(u8::from(i == j)) + (0..m).map(|k| a[k][i] * a[k][j]).sum::<f64>() / m as f64).collect())
+        .map(|i| {
+            (0..m)
+                .map(|j| f64::from(u8::from(i == j)) + (0..m).map(|k| a[k][i] * a[k][j]).sum::<f64>() / m as f64)
+                .collect()
+        })
         .collect();
     let theta = Theta::new(&theta_su, &theta_uu).expect("θ in Θ");
     let mut spec = ConstraintSpec::input_box(&vec![-1.0; m], &vec![1.0; m]);
@@ -188,5 +192,7 @@ fn main() {
             );
         }
     }
-    println!("(ns per policy evaluation; active = share of solves with at least one active row; iters = mean iterations)");
+    println!(
+        "(ns per policy evaluation; active = share of solves with at least one active row; iters = mean iterations)"
+    );
 }

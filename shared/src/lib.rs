@@ -19,6 +19,7 @@ pub mod plant;
 pub mod policy;
 pub mod qp;
 pub mod reference;
+pub mod stats;
 pub mod theta;
 
 pub use constraints::{ConstraintError, ConstraintSpec, LearnerConstraints};

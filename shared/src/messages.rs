@@ -32,7 +32,7 @@ pub const MESSAGE_MAGIC: u32 = u32::from_le_bytes(*b"MIMC");
 
 /// Version of the message layout. Bump it whenever any payload's field order, size or meaning
 /// changes; a receiver refuses messages of another layout version.
-pub const LAYOUT_VERSION: u16 = 1;
+pub const LAYOUT_VERSION: u16 = 2;
 
 /// Largest number of plant outputs y (and of reference entries r, which track outputs).
 pub const MAX_OUTPUTS: usize = MAX_STATES;
@@ -318,6 +318,9 @@ pub struct StateMsg {
     pub header: MessageHeader,
     /// Simulated time t_k in seconds.
     pub sim_time: f64,
+    /// CLOCK_MONOTONIC time by which the action for this sample must be published, i.e. when
+    /// the plant samples it (realtime); 0 in lockstep, where there is no deadline.
+    pub deadline_ns: u64,
     /// Number of states n used in `x` and `x_r`.
     pub n: u32,
     /// Number of outputs used in `y` and `r`.
@@ -338,6 +341,7 @@ impl StateMsg {
         StateMsg {
             header: MessageHeader::new(kind::STATE),
             sim_time: 0.0,
+            deadline_ns: 0,
             n: 0,
             ny: 0,
             x: [0.0; MAX_STATES],
@@ -915,7 +919,7 @@ mod tests {
     #[test]
     fn payload_layouts_are_fixed() {
         // Sizes are part of the wire contract: a change here needs a LAYOUT_VERSION bump.
-        assert_eq!(size_of::<StateMsg>(), 32 + 8 + 8 + 4 * 16 * 8);
+        assert_eq!(size_of::<StateMsg>(), 32 + 8 + 8 + 8 + 4 * 16 * 8);
         assert_eq!(size_of::<ActionMsg>(), 32 + 4 * 8 + 8 + 8 * 8);
         assert_eq!(size_of::<ExpertMsg>(), 32 + 2 * 8 + 8 + 8 * 8);
         assert_eq!(size_of::<ThetaMsg>(), 32 + 8 + 8 + 48 * 8 * 8 + 8 * 8 * 8);
@@ -930,7 +934,8 @@ mod tests {
             assert_eq!(align, 8);
         }
         assert_eq!(offset_of!(StateMsg, header), 0);
-        assert_eq!(offset_of!(StateMsg, x), 48);
+        assert_eq!(offset_of!(StateMsg, deadline_ns), 40);
+        assert_eq!(offset_of!(StateMsg, x), 56);
         assert_eq!(offset_of!(ActionMsg, u), 72);
         assert_eq!(offset_of!(ThetaMsg, theta_su), 48);
         assert_eq!(offset_of!(ThetaMsg, theta_uu), 48 + 48 * 64);

@@ -35,7 +35,8 @@ fn clarabel_solve(qp: &Qp) -> Reference {
 
 fn clarabel_solve_with(qp: &Qp, tol: f64) -> Reference {
     let m = qp.m;
-    let p_rows: Vec<Vec<f64>> = (0..m).map(|i| (0..m).map(|j| if j >= i { qp.h[i][j] } else { 0.0 }).collect()).collect();
+    let p_rows: Vec<Vec<f64>> =
+        (0..m).map(|i| (0..m).map(|j| if j >= i { qp.h[i][j] } else { 0.0 }).collect()).collect();
     let p = CscMatrix::from(p_rows.iter().map(|r| r.iter()));
     let a_rows: Vec<Vec<f64>> = qp.rows.iter().map(|r| r[..m].to_vec()).collect();
     let a = CscMatrix::from(a_rows.iter().map(|r| r.iter()));
@@ -80,7 +81,12 @@ fn check_family(name: &str, seed: u64, count: usize, make: fn(&mut ChaCha8Rng, u
         let qp = make(&mut rng, m, d);
         let (status, u, mu) = solve_ours(&mut solver, &qp);
         let reference = clarabel_solve(&qp);
-        assert_eq!(status, SolveStatus::Optimal, "{name} case {case} (m={m}, d={d}): {status:?}, clarabel {:?}", reference.status);
+        assert_eq!(
+            status,
+            SolveStatus::Optimal,
+            "{name} case {case} (m={m}, d={d}): {status:?}, clarabel {:?}",
+            reference.status
+        );
         let residual = kkt(&qp, &u, &mu);
         assert!(residual.worst() <= KKT_TOLERANCE, "{name} case {case} (m={m}, d={d}): KKT {residual:?}");
         worst = worst.max(residual.worst());
@@ -95,10 +101,16 @@ fn check_family(name: &str, seed: u64, count: usize, make: fn(&mut ChaCha8Rng, u
         assert!(diff <= 1e-5 * scale, "{name} case {case} (m={m}, d={d}): |u − u_clarabel| = {diff:e}");
         // And ours is at least as good (clarabel stops at a tolerance, we at a vertex).
         let (ours, theirs) = (objective(&qp, &u), objective(&qp, &reference.u));
-        assert!(ours <= theirs + 1e-7 * (1.0 + theirs.abs()), "{name} case {case}: objective {ours} vs clarabel {theirs}");
+        assert!(
+            ours <= theirs + 1e-7 * (1.0 + theirs.abs()),
+            "{name} case {case}: objective {ours} vs clarabel {theirs}"
+        );
         if let Some(known) = &qp.known_solution {
             let err = u.iter().zip(known).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-            assert!(err <= 1e-8 * (1.0 + known.iter().map(|x| x.abs()).fold(0.0, f64::max)), "{name} case {case}: known vertex missed by {err:e}");
+            assert!(
+                err <= 1e-8 * (1.0 + known.iter().map(|x| x.abs()).fold(0.0, f64::max)),
+                "{name} case {case}: known vertex missed by {err:e}"
+            );
         }
     }
     eprintln!("{name}: {count} QPs, worst relative KKT residual {worst:.2e}, clarabel unsolved {clarabel_unsolved}");

@@ -23,6 +23,80 @@ pub struct Config {
     pub expert: ExpertConfig,
     /// The learner.
     pub learner: LearnerConfig,
+    /// How a live run goes: clock, duration, who drives, t_cut, safe action.
+    pub run: RunConfig,
+}
+
+/// `[run]`: the live system.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The clock.
+    pub mode: RunMode,
+    /// Simulated seconds.
+    pub duration: f64,
+    /// Who drives the plant.
+    pub driver: Driver,
+    /// Seconds after which the expert's advice ends and θ freezes; 0 = never.
+    pub t_cut: f64,
+    /// Realtime tick rate, Hz; 0 = 1/Ts.
+    pub rate_hz: f64,
+    /// What the plant applies during a controller outage.
+    pub safe_action: SafeAction,
+    /// The fixed safe input (m numbers), for `safe_action = "fixed"`.
+    pub safe_input: Vec<f64>,
+    /// Ticks without an action after which the plant applies the safe action.
+    pub outage_ticks: u32,
+    /// Longest lockstep wait, seconds.
+    pub lockstep_timeout: f64,
+    /// New samples between LMI re-solves.
+    pub refit_every: usize,
+}
+
+/// The clock of a live run (DESIGN.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RunMode {
+    /// Fixed rate on absolute deadlines.
+    Realtime,
+    /// Each sample waits for the action (and the trainer's acknowledgement).
+    Lockstep,
+}
+
+/// Who drives the plant (Figure 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Driver {
+    /// Setting (1b): the learner's action is applied.
+    Learner,
+    /// Setting (1a): the expert's action is applied.
+    Expert,
+}
+
+/// The plant's input while the controller is silent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SafeAction {
+    /// The last action applied.
+    Hold,
+    /// `run.safe_input`.
+    Fixed,
+}
+
+impl RunConfig {
+    /// The realtime tick period in seconds: 1/rate_hz, or Ts when rate_hz = 0.
+    pub fn tick_period(&self, sample_period: f64) -> f64 {
+        if self.rate_hz > 0.0 {
+            1.0 / self.rate_hz
+        } else {
+            sample_period
+        }
+    }
+
+    /// t_cut, if the expert leaves.
+    pub fn t_cut(&self) -> Option<f64> {
+        (self.t_cut > 0.0).then_some(self.t_cut)
+    }
 }
 
 /// `[plant]`.
@@ -297,6 +371,44 @@ impl Config {
         }
         crate::plant::validate_plant_config(p, origin)?;
         crate::reference::validate_reference_config(&self.reference, origin)?;
+        let r = &self.run;
+        if !(r.duration.is_finite() && r.duration > 0.0) {
+            return Err(bad("run.duration", format!("{} is not a positive number of seconds", r.duration)));
+        }
+        if !(r.t_cut.is_finite() && r.t_cut >= 0.0) {
+            return Err(bad("run.t_cut", format!("{} is not a non-negative number of seconds", r.t_cut)));
+        }
+        if !(r.rate_hz.is_finite() && r.rate_hz >= 0.0) {
+            return Err(bad("run.rate_hz", format!("{} is not a non-negative rate in Hz", r.rate_hz)));
+        }
+        if !(r.lockstep_timeout.is_finite() && r.lockstep_timeout > 0.0) {
+            return Err(bad(
+                "run.lockstep_timeout",
+                format!("{} is not a positive number of seconds", r.lockstep_timeout),
+            ));
+        }
+        if r.refit_every == 0 {
+            return Err(bad("run.refit_every", "0: must be at least 1".to_string()));
+        }
+        if r.outage_ticks == 0 {
+            return Err(bad("run.outage_ticks", "0: must be at least 1".to_string()));
+        }
+        if r.safe_action == SafeAction::Fixed {
+            if r.safe_input.len() != m {
+                return Err(bad(
+                    "run.safe_input",
+                    format!("{} numbers but the plant has {m} inputs", r.safe_input.len()),
+                ));
+            }
+            for (i, &v) in r.safe_input.iter().enumerate() {
+                if !(v.is_finite() && v >= p.u_min[i] && v <= p.u_max[i]) {
+                    return Err(bad(
+                        &format!("run.safe_input[{i}]"),
+                        format!("{v} is not inside the input box [{}, {}]", p.u_min[i], p.u_max[i]),
+                    ));
+                }
+            }
+        }
         if self.expert.horizon == 0 {
             return Err(bad("expert.horizon", "0: the horizon must be at least 1".to_string()));
         }
@@ -331,6 +443,22 @@ mod tests {
         assert_eq!(c.reference.kind, ReferenceKind::Square);
         assert_eq!(c.reference.amplitude, 0.2);
         assert_eq!(c.plant.u_max, vec![24.0]);
+        assert_eq!(c.run.mode, RunMode::Lockstep);
+        assert_eq!(c.run.duration, 200.0);
+        assert_eq!(c.run.t_cut(), None);
+        assert_eq!(c.run.tick_period(0.02), 0.02);
+    }
+
+    #[test]
+    fn run_settings_are_checked() {
+        let e = Config::from_toml_str("[run]\nt_cut = -1.0\n", "r.toml").unwrap_err().to_string();
+        assert_eq!(e, "r.toml: run.t_cut: -1 is not a non-negative number of seconds");
+        let e = Config::from_toml_str("[run]\nsafe_action = \"fixed\"\nsafe_input = [30.0]\n", "r.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("run.safe_input[0]: 30 is not inside the input box [-24, 24]"), "{e}");
+        let e = Config::from_toml_str("[run]\nmode = \"fast\"\n", "r.toml").unwrap_err().to_string();
+        assert!(e.contains("fast"), "{e}");
     }
 
     #[test]

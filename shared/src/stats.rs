@@ -163,6 +163,22 @@ impl LatencyRecorder {
         Some(self.max)
     }
 
+    /// `n=… p50=…us p99=…us p99.9=…us max=…us mean=…us`, for logs and bench output (formats, so
+    /// never call it in a hard loop).
+    pub fn summary_us(&self) -> String {
+        let s = self.summary();
+        let us = |v: u64| v as f64 / 1e3;
+        format!(
+            "n={} p50={:.2}us p99={:.2}us p99.9={:.2}us max={:.2}us mean={:.2}us",
+            s.count,
+            us(s.p50_ns),
+            us(s.p99_ns),
+            us(s.p999_ns),
+            us(s.max_ns),
+            s.mean_ns / 1e3
+        )
+    }
+
     /// Count, min, p50, p99, p99.9, max and mean; zeros when empty.
     pub fn summary(&self) -> LatencySummary {
         LatencySummary {

@@ -26,3 +26,4 @@ pub use fit::{FitError, FitReport, FitResult};
 pub mod cli;
 pub mod online;
 pub mod regression;
+pub mod run;

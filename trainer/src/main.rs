@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use trainer::cli::{run_expert, run_fit, FitOptions, Method};
+use trainer::run::{run_trainer, RunOptions};
 
 #[derive(Parser)]
 #[command(name = "trainer", about = "mimic's teacher: the expert MPC and the learning of theta")]
@@ -22,8 +23,48 @@ enum MethodArg {
     Online,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum ModeArg {
+    /// Every state in order; refits finish before the ack (deterministic).
+    Lockstep,
+    /// Skip to the newest state; refits in the background.
+    Realtime,
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// The live trainer: expert advice per state, the dataset, refits, theta publication,
+    /// lockstep acknowledgements. Runs until SIGINT/SIGTERM, then writes the report and log.
+    Run {
+        /// IPC namespace of the running system.
+        #[arg(long)]
+        namespace: shared::ipc::Namespace,
+        /// Configuration file (merged over the embedded default, the helicopter).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Learning method (default: learner.method of the configuration).
+        #[arg(long, value_enum)]
+        method: Option<MethodArg>,
+        /// Clock (default: run.mode of the configuration).
+        #[arg(long, value_enum)]
+        mode: Option<ModeArg>,
+        /// The expert leaves at S seconds of simulated time and theta freezes (0 = never;
+        /// default: run.t_cut).
+        #[arg(long, value_name = "S")]
+        t_cut: Option<f64>,
+        /// Initial theta, published as version 1 when no theta exists yet.
+        #[arg(long, value_name = "FILE")]
+        theta: Option<PathBuf>,
+        /// JSON report written at exit.
+        #[arg(long, value_name = "FILE")]
+        report: Option<PathBuf>,
+        /// CSV log of every sample, written at exit.
+        #[arg(long, value_name = "FILE.csv")]
+        log: Option<PathBuf>,
+        /// New samples between fits (default: run.refit_every).
+        #[arg(long, value_name = "N")]
+        refit_every: Option<usize>,
+    },
     /// Fit theta to a dataset; prints one JSON line (objective, solve time, iterations, status),
     /// also when the solve fails (then the exit status is 1 and no theta is written).
     Fit {
@@ -63,6 +104,29 @@ fn main() -> ExitCode {
     env_logger::init();
     let args = Args::parse();
     let result = match args.command {
+        Command::Run { namespace, config, method, mode, t_cut, theta, report, log, refit_every } => {
+            let options = RunOptions {
+                namespace,
+                config,
+                method: method.map(|m| match m {
+                    MethodArg::Inverse => shared::config::LearnMethod::Inverse,
+                    MethodArg::Regression => shared::config::LearnMethod::Regression,
+                    MethodArg::Online => shared::config::LearnMethod::Online,
+                }),
+                mode: mode.map(|m| match m {
+                    ModeArg::Lockstep => shared::config::RunMode::Lockstep,
+                    ModeArg::Realtime => shared::config::RunMode::Realtime,
+                }),
+                t_cut,
+                theta,
+                report,
+                log,
+                refit_every,
+            };
+            run_trainer(&options)
+                .map(|r| serde_json::to_string(&r).expect("the report serializes"))
+                .map_err(|e| e.to_string())
+        }
         Command::Fit { data, constraints, out, method, max_iter } => {
             let method = match method {
                 MethodArg::Inverse => Method::Inverse,

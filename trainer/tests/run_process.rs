@@ -1,0 +1,540 @@
+//! End-to-end tests of `trainer run` and `trainer push`: the real `trainer` binary under a
+//! unique namespace, with a fake plant (this test's thread) and a fake controller (a thread with
+//! its own node) speaking the live protocol over iceoryx2 (ARCHITECTURE.md "The live protocol").
+//!
+//! No timed assertions: every wait is bounded only to turn a hang into a clear failure.
+
+use shared::config::Config;
+use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter};
+use shared::messages::{
+    expert_flags, ActionMsg, ExpertMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaDims, ThetaMsg,
+};
+use shared::plant::DiscreteModel;
+use shared::{ConstraintSpec, LearnerConstraints, Policy, SolverSettings, Theta};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use trainer::{ExpertMpc, ExpertProblem, ExpertSettings};
+
+/// Longest any single wait may take before the test fails with a message (not a timing check).
+const HANG: Duration = Duration::from_secs(60);
+
+fn trainer_bin() -> &'static str {
+    env!("CARGO_BIN_EXE_trainer")
+}
+
+struct Fixture {
+    config: Config,
+    model: DiscreteModel,
+    n_s: usize,
+}
+
+fn fixture() -> Fixture {
+    let config = Config::default_config();
+    let model = shared::plant::nominal_model(&config.plant).unwrap();
+    let n_s = shared::features::feature_dim(model.n());
+    Fixture { config, model, n_s }
+}
+
+fn expert(f: &Fixture) -> ExpertMpc {
+    let problem = ExpertProblem::from_config(&f.model.a, &f.model.b, &f.config.expert, &f.config.plant);
+    ExpertMpc::new(problem, ExpertSettings::default()).unwrap()
+}
+
+fn constraints(f: &Fixture) -> LearnerConstraints {
+    LearnerConstraints::compile(&ConstraintSpec::for_config(&f.config, &f.model), Some(1), f.n_s).unwrap()
+}
+
+/// The reference of sample k: a square wave of ±0.2 rad switching every 40 samples.
+fn reference(k: u64) -> f64 {
+    if (k / 40) & 1 == 0 {
+        0.2
+    } else {
+        -0.2
+    }
+}
+
+/// A deterministic small perturbation of the measured state (stands in for sensor noise, so
+/// the data are not on one trajectory only).
+fn wiggle(k: u64) -> [f64; 2] {
+    let a = (k as f64 * 1.7).sin();
+    let b = (k as f64 * 2.3).cos();
+    [0.01 * a, 0.05 * b]
+}
+
+/// A running `trainer run`, killed on drop if still alive.
+struct TrainerProcess {
+    child: Option<Child>,
+    dir: tempfile::TempDir,
+}
+
+impl TrainerProcess {
+    fn start(ns: &Namespace, extra: &[&str]) -> TrainerProcess {
+        let dir = tempfile::tempdir().unwrap();
+        let report = dir.path().join("report.json");
+        let log = dir.path().join("log.csv");
+        let stderr = std::fs::File::create(dir.path().join("stderr.txt")).unwrap();
+        let mut cmd = Command::new(trainer_bin());
+        cmd.args(["run", "--namespace", ns.as_str(), "--report"])
+            .arg(&report)
+            .arg("--log")
+            .arg(&log)
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(stderr);
+        TrainerProcess { child: Some(cmd.spawn().unwrap()), dir }
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+
+    fn stderr(&self) -> String {
+        std::fs::read_to_string(self.path("stderr.txt")).unwrap_or_default()
+    }
+
+    /// Sends SIGTERM and waits for the exit; returns (status success, stdout).
+    fn terminate(&mut self) -> (bool, String) {
+        let mut child = self.child.take().expect("running");
+        let killed = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().unwrap();
+        assert!(killed.success());
+        let start = Instant::now();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                let mut out = String::new();
+                use std::io::Read;
+                child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+                return (status.success(), out);
+            }
+            assert!(start.elapsed() < HANG, "trainer did not end after SIGTERM; stderr:\n{}", self.stderr());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn report(&self) -> serde_json::Value {
+        let text = std::fs::read_to_string(self.path("report.json"))
+            .unwrap_or_else(|e| panic!("no report: {e}; stderr:\n{}", self.stderr()));
+        serde_json::from_str(&text).unwrap()
+    }
+}
+
+impl Drop for TrainerProcess {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// A fake controller: answers every state k with ActionMsg k, u = h_θ(s) with the newest θ it
+/// received (u = 0 before the first), until `stop` is set.
+fn spawn_controller(ns: Namespace, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let f = fixture();
+        let (node, _) = create_node(&ns, "controller").unwrap();
+        let mut states = Subscriber::<StateMsg>::create(
+            &node,
+            &ns,
+            16,
+            StateDims { n: 2, ny: 1 },
+            SequenceTracker::allowing_restarts("state"),
+        )
+        .unwrap();
+        let mut thetas = Subscriber::<ThetaMsg>::create(
+            &node,
+            &ns,
+            4,
+            ThetaDims { n_s: f.n_s, m: 1 },
+            SequenceTracker::strict("theta"),
+        )
+        .unwrap();
+        let actions = Publisher::<ActionMsg>::create(&node, &ns).unwrap();
+        let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
+        let mut policy = Policy::new(constraints(&f), SolverSettings::default());
+        let mut version = 0u64;
+        let mut s = vec![0.0; f.n_s];
+        while !stop.load(Ordering::Relaxed) {
+            if let Ok(Some(t)) = thetas.latest() {
+                if let Ok(theta) = t.to_theta() {
+                    policy.set_theta(&theta).unwrap();
+                    version = t.version();
+                }
+            }
+            match states.oldest() {
+                Ok(Some(state)) => {
+                    shared::features::write_features(state.x(), state.x_r(), &mut s);
+                    let mut u = [0.0];
+                    if version > 0 {
+                        policy.evaluate(&s, &mut u);
+                    }
+                    let k = state.k();
+                    drop(state);
+                    actions
+                        .publish(k, |a| {
+                            a.theta_version = version;
+                            a.set_u(&u)
+                        })
+                        .unwrap();
+                }
+                Ok(None) => {
+                    let _ = waiter.wait(Duration::from_millis(20));
+                }
+                Err(e) => panic!("controller: invalid state {e}"),
+            }
+        }
+    })
+}
+
+/// What the fake plant saw for sample k.
+#[derive(Debug, Clone, Copy)]
+struct Ack {
+    k: u64,
+    u: Option<f64>,
+    flags: u32,
+    theta_version: u64,
+}
+
+/// The fake plant in lockstep, setting (1a): publishes state k, waits for ActionMsg k and
+/// ExpertMsg k (calling update_connections while it waits, as the real plant does), applies
+/// u^et_k to the nominal model. Collects every θ message on the way (checked strictly
+/// increasing by the subscriber's tracker). Returns the states sent, the acks, and the θs with
+/// the ack index after which each was seen.
+struct Plant {
+    node: shared::ipc::IpcNode,
+    states: Publisher<StateMsg>,
+    experts: Subscriber<ExpertMsg>,
+    actions: Subscriber<ActionMsg>,
+    thetas: Subscriber<ThetaMsg>,
+    expert_waiter: Waiter,
+    action_waiter: Waiter,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct SentState {
+    x: [f64; 2],
+    x_r: [f64; 2],
+    u_r: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct SeenTheta {
+    theta: Theta,
+    version: u64,
+    trained_through_k: u64,
+    /// Number of acks received when it was read.
+    acks_before: usize,
+}
+
+impl Plant {
+    fn new(ns: &Namespace, n_s: usize) -> Plant {
+        let (node, _) = create_node(ns, "plant").unwrap();
+        let states = Publisher::<StateMsg>::create(&node, ns).unwrap();
+        let experts = Subscriber::<ExpertMsg>::create(
+            &node,
+            ns,
+            64,
+            InputDims { m: 1 },
+            SequenceTracker::allowing_restarts("expert"),
+        )
+        .unwrap();
+        let actions = Subscriber::<ActionMsg>::create(
+            &node,
+            ns,
+            64,
+            InputDims { m: 1 },
+            SequenceTracker::allowing_restarts("action"),
+        )
+        .unwrap();
+        let thetas =
+            Subscriber::<ThetaMsg>::create(&node, ns, 4, ThetaDims { n_s, m: 1 }, SequenceTracker::strict("theta"))
+                .unwrap();
+        let expert_waiter = Waiter::create(&node, ns, Topic::Expert).unwrap();
+        let action_waiter = Waiter::create(&node, ns, Topic::Action).unwrap();
+        Plant { node, states, experts, actions, thetas, expert_waiter, action_waiter }
+    }
+
+    fn collect_thetas(&mut self, seen: &mut Vec<SeenTheta>, acks_before: usize) {
+        loop {
+            match self.thetas.oldest() {
+                Ok(Some(t)) => seen.push(SeenTheta {
+                    theta: t.to_theta().expect("every published theta is in Θ"),
+                    version: t.version(),
+                    trained_through_k: t.trained_through_k,
+                    acks_before,
+                }),
+                Ok(None) => return,
+                Err(e) => panic!("theta refused by the strict tracker or validation: {e}"),
+            }
+        }
+    }
+
+    fn wait_expert(&mut self, k: u64, thetas: &mut Vec<SeenTheta>, acks: usize) -> Ack {
+        let start = Instant::now();
+        loop {
+            self.collect_thetas(thetas, acks);
+            match self.experts.oldest() {
+                Ok(Some(e)) if e.k() == k => {
+                    let ack = Ack { k, u: e.u().first().copied(), flags: e.flags, theta_version: e.theta_version };
+                    drop(e);
+                    // θ published before the ack is already in our buffer.
+                    self.collect_thetas(thetas, acks);
+                    return ack;
+                }
+                Ok(Some(e)) => panic!("expert message {} while waiting for {k}", e.k()),
+                Ok(None) => {
+                    assert!(start.elapsed() < HANG, "no ExpertMsg {k}");
+                    self.states.update_connections().unwrap();
+                    let _ = self.expert_waiter.wait(Duration::from_millis(100));
+                }
+                Err(e) => panic!("invalid expert message: {e}"),
+            }
+        }
+    }
+
+    fn wait_action(&mut self, k: u64) -> f64 {
+        let start = Instant::now();
+        loop {
+            match self.actions.oldest() {
+                Ok(Some(a)) if a.k() == k => return a.u()[0],
+                Ok(Some(_)) => {}
+                Ok(None) => {
+                    assert!(start.elapsed() < HANG, "no ActionMsg {k}");
+                    self.states.update_connections().unwrap();
+                    let _ = self.action_waiter.wait(Duration::from_millis(100));
+                }
+                Err(e) => panic!("invalid action: {e}"),
+            }
+        }
+    }
+
+    /// Runs samples `k0..k1` from `x`; returns the states sent and the acks.
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &mut self,
+        f: &Fixture,
+        x: &mut [f64; 2],
+        k0: u64,
+        k1: u64,
+        with_controller: bool,
+        thetas: &mut Vec<SeenTheta>,
+        sent: &mut Vec<SentState>,
+        acks: &mut Vec<Ack>,
+    ) {
+        let _ = &self.node;
+        for k in k0..k1 {
+            let r = reference(k);
+            let (x_r, u_r) = f.model.steady_state(r).unwrap();
+            let w = wiggle(k);
+            let measured = [x[0] + w[0], x[1] + w[1]];
+            let xr = [x_r[0], x_r[1]];
+            self.states
+                .publish(k, |m| m.fill(k as f64 * f.config.plant.sample_period, &measured, &xr, &[r], &measured[..1]))
+                .unwrap();
+            sent.push(SentState { x: measured, x_r: xr, u_r: u_r[0] });
+            if with_controller {
+                self.wait_action(k);
+            }
+            let ack = self.wait_expert(k, thetas, acks.len());
+            acks.push(ack);
+            // Setting (1a): the expert drives the nominal model.
+            let u = ack.u.expect("ACTION_VALID").clamp(-24.0, 24.0);
+            let next =
+                f.model.step(&nalgebra::DVector::from_column_slice(&x[..]), &nalgebra::DVector::from_element(1, u));
+            *x = [next[0], next[1]];
+        }
+    }
+}
+
+/// Offline expert actions for the same states, in the same order (the MPC is deterministic).
+fn offline_expert(f: &Fixture, sent: &[SentState]) -> Vec<f64> {
+    let mut mpc = expert(f);
+    sent.iter()
+        .map(|st| {
+            let mut u = [0.0];
+            let rep = mpc.solve(&st.x, &st.x_r, &[st.u_r], &mut u);
+            assert!(rep.outcome.is_solved());
+            u[0]
+        })
+        .collect()
+}
+
+/// Held-out states: a closed-loop run of the offline expert on the nominal model from another
+/// initial state, with another reference phase and other perturbations than the training run.
+/// Returns the largest |h_θ(s) − u^et(s)|.
+fn held_out_error(f: &Fixture, theta: &Theta) -> f64 {
+    let mut mpc = expert(f);
+    let mut policy = Policy::new(constraints(f), SolverSettings::default());
+    policy.set_theta(theta).unwrap();
+    let mut worst = 0.0f64;
+    let mut s = vec![0.0; f.n_s];
+    let mut x = [0.05, -0.1];
+    for k in 0..200u64 {
+        let r = reference(k + 20);
+        let (x_r, u_r) = f.model.steady_state(r).unwrap();
+        let w = wiggle(k + 777);
+        let measured = [x[0] + w[0], x[1] + w[1]];
+        let mut u_e = [0.0];
+        assert!(mpc.solve(&measured, x_r.as_slice(), u_r.as_slice(), &mut u_e).outcome.is_solved());
+        shared::features::write_features(&measured, x_r.as_slice(), &mut s);
+        let mut u_l = [0.0];
+        policy.evaluate(&s, &mut u_l);
+        worst = worst.max((u_l[0] - u_e[0]).abs());
+        let next =
+            f.model.step(&nalgebra::DVector::from_column_slice(&x[..]), &nalgebra::DVector::from_element(1, u_e[0]));
+        x = [next[0], next[1]];
+    }
+    worst
+}
+
+fn write_theta_file(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns_the_expert() {
+    let f = fixture();
+    let ns = Namespace::unique("test").unwrap();
+    let mut plant = Plant::new(&ns, f.n_s);
+    let stop = Arc::new(AtomicBool::new(false));
+    let controller = spawn_controller(ns.clone(), stop.clone());
+    let mut trainer = TrainerProcess::start(&ns, &["--refit-every", "40", "--method", "inverse"]);
+
+    let (mut thetas, mut sent, mut acks) = (Vec::new(), Vec::new(), Vec::new());
+    let mut x = [0.0, 0.0];
+    let n = 160;
+    plant.run(&f, &mut x, 0, n, true, &mut thetas, &mut sent, &mut acks);
+
+    // u^et_k equals an offline solve of the same state.
+    let offline = offline_expert(&f, &sent);
+    for (ack, u) in acks.iter().zip(&offline) {
+        assert!(ack.flags & expert_flags::ACTION_VALID != 0, "k = {}", ack.k);
+        let got = ack.u.unwrap();
+        assert!((got - u).abs() <= 1e-9, "k = {}: trainer {got}, offline {u}", ack.k);
+    }
+    // A fit every 40 samples; θ_k published before the ack for k (paper semantics).
+    let refits: Vec<u64> = acks.iter().filter(|a| a.flags & expert_flags::THETA_PUBLISHED != 0).map(|a| a.k).collect();
+    assert_eq!(refits, vec![39, 79, 119, 159], "stderr:\n{}", trainer.stderr());
+    for &k in &refits {
+        let t = thetas.iter().find(|t| t.trained_through_k == k).expect("a theta trained through k");
+        assert!(t.acks_before <= k as usize, "theta through {k} seen only after ack {}", t.acks_before);
+        assert_eq!(acks[k as usize].theta_version, t.version);
+    }
+    let versions: Vec<u64> = thetas.iter().map(|t| t.version).collect();
+    assert_eq!(versions, vec![1, 2, 3, 4]);
+    // The learned θ reproduces the expert on held-out states.
+    let last = thetas.last().unwrap();
+    let worst = held_out_error(&f, &last.theta);
+    assert!(worst <= 1e-4, "held-out |h_theta - u_expert| max {worst}");
+
+    let (ok, stdout) = trainer.terminate();
+    stop.store(true, Ordering::Relaxed);
+    controller.join().unwrap();
+    assert!(ok, "trainer exit; stderr:\n{}", trainer.stderr());
+    let report = trainer.report();
+    assert_eq!(report["stop"], "SIGTERM");
+    assert_eq!(report["samples"], n);
+    assert_eq!(report["expert_solves"], n);
+    assert_eq!(report["skipped_states"], 0);
+    assert_eq!(report["fits"]["count"], 4);
+    assert_eq!(report["fits"]["last_status"], "optimal");
+    assert_eq!(report["theta_versions"]["first"], 1);
+    assert_eq!(report["theta_versions"]["last"], 4);
+    // The trainer waits (bounded) for ActionMsg k; only a stalled machine could make it miss one.
+    let matched = report["actions_matched"].as_u64().unwrap();
+    assert!(matched + 5 >= n && matched + report["actions_missing"].as_u64().unwrap() == n, "{report}");
+    assert_eq!(report["invalid_messages"]["total"], 0);
+    assert!(report["expert_solve_ns"]["p50_ns"].as_u64().unwrap() > 0);
+    assert!(stdout.contains("\"samples\":160"), "{stdout}");
+    // The log has one row per sample, with the learner's action and the input error.
+    let log = std::fs::read_to_string(trainer.path("log.csv")).unwrap();
+    let lines: Vec<&str> = log.lines().collect();
+    assert_eq!(
+        lines[0],
+        "k,t,u_expert0,u_learner0,input_error,theta_version_used_by_learner,theta_version_published,expert_solve_ns"
+    );
+    assert_eq!(lines.len(), n as usize + 1);
+    // Between the refits at 119 and 159 the controller used θ version 3 (θ_119), and the
+    // trainer had published 3 until it published 4 before the ack of 159.
+    for k in 120..160usize {
+        let row: Vec<&str> = lines[k + 1].split(',').collect();
+        assert_eq!(row[0], k.to_string());
+        assert!(row[5].is_empty() || row[5] == "3", "k = {k}: {}", lines[k + 1]);
+        assert_eq!(row[6], if k == 159 { "4" } else { "3" });
+        assert!(
+            row[5].is_empty() || row[4].parse::<f64>().unwrap() <= 1e-3,
+            "input error at k = {k}: {}",
+            lines[k + 1]
+        );
+    }
+}
+
+#[test]
+fn t_cut_stops_theta_publication_but_keeps_expert_acks() {
+    let f = fixture();
+    let ns = Namespace::unique("test").unwrap();
+    let mut plant = Plant::new(&ns, f.n_s);
+    // Ts = 0.02 s: t_cut = 1 s is sample 50; the last sample before it (49) gets a final fit.
+    let mut trainer = TrainerProcess::start(&ns, &["--refit-every", "30", "--t-cut", "1.0"]);
+    let (mut thetas, mut sent, mut acks) = (Vec::new(), Vec::new(), Vec::new());
+    let mut x = [0.0, 0.0];
+    plant.run(&f, &mut x, 0, 90, false, &mut thetas, &mut sent, &mut acks);
+    let offline = offline_expert(&f, &sent);
+    for (ack, u) in acks.iter().zip(&offline) {
+        assert!((ack.u.expect("ACTION_VALID after t_cut too") - u).abs() <= 1e-9, "k = {}", ack.k);
+    }
+    let refits: Vec<u64> = acks.iter().filter(|a| a.flags & expert_flags::THETA_PUBLISHED != 0).map(|a| a.k).collect();
+    assert_eq!(refits, vec![29, 49]);
+    assert_eq!(thetas.iter().map(|t| t.trained_through_k).collect::<Vec<_>>(), vec![29, 49]);
+    assert!(thetas.iter().all(|t| t.acks_before <= 49), "no theta after t_cut");
+    assert!(acks[50..].iter().all(|a| a.theta_version == 2));
+    let (ok, _) = trainer.terminate();
+    assert!(ok, "stderr:\n{}", trainer.stderr());
+    let report = trainer.report();
+    assert_eq!(report["samples"], 50);
+    assert_eq!(report["expert_solves"], 90);
+    assert_eq!(report["t_cut_k"], 50);
+    assert_eq!(report["theta_versions"]["last"], 2);
+}
+
+#[test]
+fn sigterm_ends_an_idle_trainer_cleanly_with_its_report() {
+    let ns = Namespace::unique("test").unwrap();
+    let mut trainer = TrainerProcess::start(&ns, &[]);
+    // Wait (bounded) for the trainer's node to appear, so the signal reaches a running loop.
+    let start = Instant::now();
+    while !shared::ipc::list_nodes(Some(&ns))
+        .unwrap()
+        .iter()
+        .any(|n| n.name.as_deref() == Some(&format!("{ns}/trainer")))
+    {
+        assert!(start.elapsed() < HANG, "the trainer node never appeared; stderr:\n{}", trainer.stderr());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let (ok, _) = trainer.terminate();
+    assert!(ok, "stderr:\n{}", trainer.stderr());
+    let report = trainer.report();
+    assert_eq!(report["stop"], "SIGTERM");
+    assert_eq!(report["samples"], 0);
+    assert!(report["theta_versions"]["last"].is_null());
+}
+
+#[test]
+fn a_bad_initial_theta_is_refused_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad =
+        write_theta_file(dir.path(), "bad.json", r#"{"theta_su": [[0],[0],[0],[0],[0],[0]], "theta_uu": [[0.5]]}"#);
+    let ns = Namespace::unique("test").unwrap();
+    let out =
+        Command::new(trainer_bin()).args(["run", "--namespace", ns.as_str(), "--theta"]).arg(&bad).output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("bad.json"), "{stderr}");
+}

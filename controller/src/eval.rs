@@ -12,11 +12,11 @@
 //! reported separately as `timer_overhead_ns`.
 
 use crate::csv_io::{self, InputFileError, StateFileError};
-use shared::stats::LatencyRecorder;
 use serde::Serialize;
 use shared::constraints::ConstraintSpec;
 use shared::limits::MAX_INPUTS;
 use shared::policy::PolicyError;
+use shared::stats::LatencyRecorder;
 use shared::theta::ThetaFileError;
 use shared::{ConstraintError, LearnerConstraints, Policy, SolveStatus, SolverSettings, Theta};
 use std::hint::black_box;

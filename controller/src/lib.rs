@@ -4,13 +4,20 @@
 //! - [`eval`]: `controller eval`, the policy evaluated offline on a file of states, with an
 //!   optional per-solve benchmark;
 //! - [`csv_io`]: the state (`s0,…`) and input (`u0,…,status`) CSV files;
+//! - [`run`]: `controller run`, the hard loop of a running system, with [`learned`] (the
+//!   double-buffered policy), [`rt`] (real-time set-up) and [`alloc`] (the allocator that counts
+//!   what the tick allocates);
 //!
 //! The mathematics (θ, constraints, the active-set solver, the policy) is in `shared`; this
 //! crate links neither clarabel nor BLAS.
 #![warn(missing_docs)]
 
+pub mod alloc;
 pub mod csv_io;
 pub mod eval;
+pub mod learned;
+pub mod rt;
+pub mod run;
 
 pub use eval::{run_eval, BenchReport, EvalArgs, EvalError, EvalSummary};
 pub use shared::stats::{LatencyRecorder, LatencySummary};

@@ -2,9 +2,17 @@
 //! library. Exit codes: 0 success, 2 bad input or usage (message `error: …` on stderr).
 
 use clap::{Args, Parser, Subcommand};
+use controller::rt::RtOptions;
+use controller::run::{run, RunArgs};
 use controller::{run_eval, EvalArgs, EvalSummary};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
+
+// Counts what the hard loop's ticks allocate and serves iceoryx2's per-publish block from a
+// preallocated pool (controller::alloc).
+#[global_allocator]
+static ALLOCATOR: controller::alloc::TickAllocator = controller::alloc::TickAllocator;
 
 /// mimic's controller: the learned one-step QP policy.
 #[derive(Debug, Parser)]
@@ -19,6 +27,45 @@ struct Cli {
 enum Command {
     /// Evaluate a learned cost θ offline on a file of states and write the inputs.
     Eval(EvalCli),
+    /// Run the hard loop of a live system: answer every plant state with u = h_θ(s).
+    Run(RunCli),
+}
+
+#[derive(Debug, Args)]
+struct RunCli {
+    /// Namespace of the running system (prefix of every service).
+    #[arg(long, default_value = "mimic")]
+    namespace: String,
+    /// Configuration file (merged over the embedded helicopter default).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Start from this θ (version 0: any θ from the trainer replaces it).
+    #[arg(long, value_name = "THETA.json")]
+    theta: Option<PathBuf>,
+    /// Busy-poll for states instead of sleeping until the state event (lowest latency, one core).
+    #[arg(long)]
+    spin: bool,
+    /// Write a JSON report here at exit.
+    #[arg(long, value_name = "FILE")]
+    report: Option<PathBuf>,
+    /// Real-time: SCHED_FIFO priority (1-99).
+    #[arg(long, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=99))]
+    rt_priority: Option<i32>,
+    /// Real-time: lock all memory (mlockall).
+    #[arg(long)]
+    lock_memory: bool,
+    /// Real-time: pin to this CPU.
+    #[arg(long, value_name = "N")]
+    cpu: Option<usize>,
+    /// Real-time: pre-fault this many KiB of stack at start.
+    #[arg(long, value_name = "KIB", default_value_t = 256)]
+    prefault_kib: usize,
+    /// Stop after this many ticks.
+    #[arg(long, value_name = "N")]
+    max_ticks: Option<u64>,
+    /// Stop when no state arrived for this many seconds.
+    #[arg(long, value_name = "S")]
+    idle_exit: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -44,6 +91,49 @@ fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Run(r) => {
+            let idle_exit = match r.idle_exit {
+                Some(s) if !(s.is_finite() && s > 0.0) => {
+                    eprintln!("error: --idle-exit {s}: must be a positive number of seconds");
+                    return ExitCode::from(2);
+                }
+                s => s.map(Duration::from_secs_f64),
+            };
+            let args = RunArgs {
+                namespace: r.namespace,
+                config: r.config,
+                theta: r.theta,
+                spin: r.spin,
+                report: r.report,
+                rt: RtOptions {
+                    fifo_priority: r.rt_priority,
+                    lock_memory: r.lock_memory,
+                    cpu: r.cpu,
+                    prefault_stack_kib: r.prefault_kib,
+                },
+                max_ticks: r.max_ticks,
+                idle_exit,
+            };
+            match run(&args) {
+                Ok(report) => {
+                    eprintln!(
+                        "controller: {} ticks, compute p50 {} ns p99.9 {} ns, θ version {} ({} swaps, {} rejected), stop: {}",
+                        report.ticks,
+                        report.compute_ns.p50_ns,
+                        report.compute_ns.p999_ns,
+                        report.theta_version,
+                        report.theta_swaps,
+                        report.theta_rejected,
+                        report.stop_reason
+                    );
+                    ExitCode::SUCCESS
+                }
+                Err(err) => {
+                    eprintln!("error: {err}");
+                    ExitCode::from(2)
+                }
+            }
+        }
         Command::Eval(e) => {
             let args =
                 EvalArgs { theta: e.theta, constraints: e.constraints, states: e.states, out: e.out, bench: e.bench };

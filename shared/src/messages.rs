@@ -179,6 +179,27 @@ pub enum MessageError {
     Theta(ThetaError),
 }
 
+impl MessageError {
+    /// A short, stable name of the kind of problem (`non_finite`, `dimension`, …) for counters
+    /// in reports. Allocation-free.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            MessageError::BadMagic { .. } => "bad_magic",
+            MessageError::LayoutVersion { .. } => "layout_version",
+            MessageError::WrongKind { .. } => "wrong_kind",
+            MessageError::Dimension { .. } => "dimension",
+            MessageError::NonFinite { .. } => "non_finite",
+            MessageError::MissingStamp { .. } => "missing_stamp",
+            MessageError::UnknownFlags { .. } => "unknown_flags",
+            MessageError::SequenceBackwards { .. } => "sequence_backwards",
+            MessageError::SequenceRepeated { .. } => "sequence_repeated",
+            MessageError::SessionRestartBackwards { .. } => "session_restart_backwards",
+            MessageError::TooLong { .. } => "too_long",
+            MessageError::Theta(_) => "theta_invalid",
+        }
+    }
+}
+
 /// The common first field of every payload. Written by [`crate::ipc::Publisher::publish`].
 ///
 /// Layout (tested): `magic` @0, `layout_version` @4, `kind` @6, `sequence` @8, `session` @16,

@@ -169,6 +169,19 @@ impl<T: TopicMessage> Publisher<T> {
         self.publisher.update_connections().map_err(|e| e.to_string())?;
         self.notifier.notify().map(|_| ()).map_err(|e| e.to_string())
     }
+
+    /// Connects to subscribers that appeared since the last call, without sending or waking
+    /// anyone. iceoryx2 does this inside `send` otherwise, and connecting maps segments and
+    /// allocates: a hard loop calls this *before* its tick, so the tick's own send finds nothing
+    /// to connect. Cheap when nothing changed (a counter compare).
+    ///
+    /// # Errors
+    /// iceoryx2's connection failure, as a static description.
+    pub fn refresh_connections(&self) -> Result<(), &'static str> {
+        self.publisher.update_connections().map_err(|_| "publisher could not connect to a new subscriber")?;
+        // The wake-up side too: a new listener is connected on the notifier's next notify.
+        self.notifier.update_connections().map_err(|_| "notifier could not connect to a new listener")
+    }
 }
 
 /// Why a receive failed. `Copy`, allocation-free.
@@ -339,6 +352,16 @@ impl<T: TopicMessage> Subscriber<T> {
             None => Ok(None),
             Some(sample) => self.accept(sample, 0).map(Some),
         }
+    }
+
+    /// Connects to publishers that appeared since the last call (see
+    /// [`Publisher::refresh_connections`]): call it before a tick, so the tick's receive has
+    /// nothing to connect (connecting allocates). Cheap when nothing changed.
+    ///
+    /// # Errors
+    /// iceoryx2's connection failure, as a static description.
+    pub fn refresh_connections(&self) -> Result<(), &'static str> {
+        self.subscriber.update_connections().map_err(|_| "subscriber could not connect to a new publisher")
     }
 
     /// Whether samples are waiting. Tick-safe.

@@ -1,0 +1,195 @@
+//! The learned controller: h_θ(s) with double-buffered θ for hot swaps.
+//!
+//! Two policies share the constraints: the *active* one serves ticks; a new θ is validated and
+//! factorized into the *standby* one off the tick ([`LearnedController::stage_theta`]), and
+//! [`LearnedController::swap_if_staged`] makes it active at the next tick boundary by flipping
+//! an index. So the tick never pays for a factorization, and a rejected θ never disturbs the one
+//! in use.
+
+use shared::constraints::LearnerConstraints;
+use shared::features::write_features;
+use shared::limits::MAX_FEATURES;
+use shared::policy::PolicyError;
+use shared::qp::SolveReport;
+use shared::{Policy, SolverSettings, Theta};
+
+/// Why a θ was not staged.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum StageError {
+    /// The version is not above the one in use (or staged): θ versions only go up.
+    #[error("theta version {version} is not above the current version {current}")]
+    VersionNotIncreasing {
+        /// The offered version.
+        version: u64,
+        /// The newest version in use or staged.
+        current: u64,
+    },
+    /// θ is not in Θ, or does not fit the constraints' dimensions.
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+}
+
+/// The learned controller. See the module documentation.
+pub struct LearnedController {
+    policies: [Policy; 2],
+    versions: [u64; 2],
+    active: usize,
+    staged: bool,
+    has_theta: bool,
+    n: usize,
+    s: [f64; MAX_FEATURES],
+}
+
+impl LearnedController {
+    /// A controller for n states over `constraints` (built for n_s = 3n), with no θ yet: until
+    /// one is staged and swapped in, ticks return the policy's `NotReady` fallback.
+    ///
+    /// # Errors
+    /// When the constraints were not built for n_s = 3n.
+    pub fn new(constraints: LearnerConstraints, n: usize, settings: SolverSettings) -> Result<Self, String> {
+        if constraints.n_s() != shared::features::feature_dim(n) {
+            return Err(format!(
+                "the constraints are for n_s = {} features but {n} states give n_s = {}",
+                constraints.n_s(),
+                shared::features::feature_dim(n)
+            ));
+        }
+        Ok(LearnedController {
+            policies: [Policy::new(constraints.clone(), settings), Policy::new(constraints, settings)],
+            versions: [0, 0],
+            active: 0,
+            staged: false,
+            has_theta: false,
+            n,
+            s: [0.0; MAX_FEATURES],
+        })
+    }
+
+    /// Off the tick: validates θ and does all per-θ work in the standby policy. A θ staged but
+    /// not yet swapped in is replaced. Allocation-free.
+    ///
+    /// # Errors
+    /// [`StageError`] naming the reason; the θ in use is untouched.
+    pub fn stage_theta(&mut self, theta: &Theta, version: u64) -> Result<(), StageError> {
+        let current = if self.staged { self.versions[1 - self.active] } else { self.versions[self.active] };
+        if self.has_theta && version <= current {
+            return Err(StageError::VersionNotIncreasing { version, current });
+        }
+        let standby = 1 - self.active;
+        self.policies[standby].set_theta(theta)?;
+        self.versions[standby] = version;
+        self.staged = true;
+        Ok(())
+    }
+
+    /// At a tick boundary: makes a staged θ active. Returns its version when it swapped.
+    #[inline]
+    pub fn swap_if_staged(&mut self) -> Option<u64> {
+        if !self.staged {
+            return None;
+        }
+        self.active = 1 - self.active;
+        self.staged = false;
+        self.has_theta = true;
+        // The new policy starts warm from its own last active set, which belongs to its old θ.
+        self.policies[self.active].solver_mut().reset_warm_start();
+        Some(self.versions[self.active])
+    }
+
+    /// The tick's work: s = [x; x − x_r; x_r], u = h_θ(s). `x` and `x_r` need n entries, `u` m.
+    /// Never panics and never writes NaN (non-optimal outcomes carry the policy's fallback).
+    #[inline]
+    pub fn compute(&mut self, x: &[f64], x_r: &[f64], u: &mut [f64]) -> SolveReport {
+        let n = self.n;
+        let n_s = 3 * n;
+        if x.len() < n || x_r.len() < n {
+            // Dimensions are validated on receipt; this only keeps the slicing total.
+            return self.policies[self.active].evaluate(&[], u);
+        }
+        write_features(&x[..n], &x_r[..n], &mut self.s[..n_s]);
+        self.policies[self.active].evaluate(&self.s[..n_s], u)
+    }
+
+    /// The version of the θ in use (0 before any).
+    pub fn version(&self) -> u64 {
+        if self.has_theta {
+            self.versions[self.active]
+        } else {
+            0
+        }
+    }
+
+    /// Whether a θ is in use.
+    pub fn has_theta(&self) -> bool {
+        self.has_theta
+    }
+
+    /// Inputs m.
+    pub fn m(&self) -> usize {
+        self.policies[0].constraints().m()
+    }
+
+    /// States n.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::constraints::ConstraintSpec;
+    use shared::qp::SolveStatus;
+
+    fn controller() -> LearnedController {
+        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 6).unwrap();
+        LearnedController::new(c, 2, SolverSettings::default()).unwrap()
+    }
+
+    fn theta(gain: f64) -> Theta {
+        // θ_uu = 1, θ_su on the error features: u = −gain·(x − x_r)₀.
+        Theta::new(&[vec![0.0], vec![0.0], vec![gain], vec![0.0], vec![0.0], vec![0.0]], &[vec![1.0]]).unwrap()
+    }
+
+    #[test]
+    fn before_any_theta_the_tick_gives_the_fallback() {
+        let mut c = controller();
+        let mut u = [5.0];
+        assert_eq!(c.compute(&[0.3, 0.0], &[0.0, 0.0], &mut u).status, SolveStatus::NotReady);
+        assert_eq!(u[0], 0.0);
+        assert_eq!(c.version(), 0);
+    }
+
+    #[test]
+    fn a_staged_theta_takes_effect_only_at_the_swap() {
+        let mut c = controller();
+        c.stage_theta(&theta(1.0), 1).unwrap();
+        assert_eq!(c.swap_if_staged(), Some(1));
+        let mut u = [0.0];
+        c.compute(&[0.5, 0.0], &[0.2, 0.0], &mut u);
+        assert!((u[0] + 0.3).abs() < 1e-15);
+        c.stage_theta(&theta(2.0), 2).unwrap();
+        c.compute(&[0.5, 0.0], &[0.2, 0.0], &mut u);
+        assert!((u[0] + 0.3).abs() < 1e-15, "still the old θ until the swap");
+        assert_eq!(c.swap_if_staged(), Some(2));
+        assert_eq!(c.swap_if_staged(), None);
+        c.compute(&[0.5, 0.0], &[0.2, 0.0], &mut u);
+        assert!((u[0] + 0.6).abs() < 1e-15);
+        assert_eq!(c.version(), 2);
+    }
+
+    #[test]
+    fn versions_only_go_up_and_a_rejected_theta_leaves_the_active_one() {
+        let mut c = controller();
+        c.stage_theta(&theta(1.0), 5).unwrap();
+        c.swap_if_staged();
+        assert_eq!(c.stage_theta(&theta(2.0), 5), Err(StageError::VersionNotIncreasing { version: 5, current: 5 }));
+        assert_eq!(c.stage_theta(&theta(2.0), 3), Err(StageError::VersionNotIncreasing { version: 3, current: 5 }));
+        let wrong_dims = Theta::new(&[vec![1.0]], &[vec![1.0]]).unwrap();
+        assert!(matches!(c.stage_theta(&wrong_dims, 6), Err(StageError::Policy(_))));
+        assert_eq!(c.swap_if_staged(), None);
+        let mut u = [0.0];
+        c.compute(&[0.5, 0.0], &[0.2, 0.0], &mut u);
+        assert!((u[0] + 0.3).abs() < 1e-15);
+    }
+}

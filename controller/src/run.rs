@@ -1,0 +1,407 @@
+//! `controller run`: the hard loop of a running system.
+//!
+//! ```text
+//! loop {
+//!     wait for the state event (or poll, with --spin)      ← the only blocking point
+//!     ── tick ──────────────────────────────────────────────────────────────────────
+//!     newest state, validated, read in place (zero-copy)
+//!     swap in a staged θ (an index flip)
+//!     s = [x; x − x_r; x_r], u = h_θ(s)                       (LearnedController::compute)
+//!     publish u (loaned, written in place, sent)
+//!     record compute, latency, wake-up into preallocated histograms
+//!     ── off the tick ──────────────────────────────────────────────────────────────
+//!     new θ? validate + factorize into the standby policy
+//!     once a second: log a summary line
+//! }
+//! ```
+//!
+//! Nothing in the tick allocates, locks, formats or makes a syscall other than the IPC and the
+//! CLOCK_MONOTONIC reads (vDSO). Allocations inside the tick are counted by
+//! [`crate::alloc::TickAllocator`]; iceoryx2's one small block per publish comes from its pool.
+
+use crate::alloc::{self, TickGuard};
+use crate::learned::LearnedController;
+use crate::rt::{self, RtOptions, RtStep};
+use serde::Serialize;
+use shared::config::Config;
+use shared::constraints::{ConstraintSpec, LearnerConstraints};
+use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
+use shared::messages::{monotonic_ns, ActionMsg, SequenceTracker, StateDims, StateMsg, ThetaDims, ThetaMsg};
+use shared::qp::SolveStatus;
+use shared::stats::{LatencyRecorder, LatencySummary};
+use shared::{SolverSettings, Theta};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Options of `controller run`.
+#[derive(Debug, Clone)]
+pub struct RunArgs {
+    /// The system's namespace.
+    pub namespace: String,
+    /// Configuration (the embedded default otherwise).
+    pub config: Option<PathBuf>,
+    /// A θ file to start from (version 0: any trainer θ replaces it).
+    pub theta: Option<PathBuf>,
+    /// Busy-poll instead of waiting for the state event.
+    pub spin: bool,
+    /// JSON report written at exit.
+    pub report: Option<PathBuf>,
+    /// Real-time set-up.
+    pub rt: RtOptions,
+    /// Stop after this many ticks (for tests and benchmarks); run until SIGINT/SIGTERM otherwise.
+    pub max_ticks: Option<u64>,
+    /// Stop when no state arrived for this long (the plant is gone for good); `None`: wait forever.
+    pub idle_exit: Option<Duration>,
+}
+
+/// Status codes written into [`ActionMsg::status`].
+pub fn status_code(status: SolveStatus) -> u32 {
+    match status {
+        SolveStatus::Optimal => 0,
+        SolveStatus::IterationLimit => 1,
+        SolveStatus::Infeasible => 2,
+        SolveStatus::InvalidInput => 3,
+        SolveStatus::NotReady => 4,
+    }
+}
+
+/// Counts by reason, in fixed storage (no allocation when counting).
+#[derive(Debug, Clone, Default)]
+struct ReasonCounts {
+    entries: [(&'static str, u64); 16],
+    len: usize,
+}
+
+impl ReasonCounts {
+    fn add(&mut self, reason: &'static str) {
+        for e in &mut self.entries[..self.len] {
+            if e.0 == reason {
+                e.1 += 1;
+                return;
+            }
+        }
+        if self.len < self.entries.len() {
+            self.entries[self.len] = (reason, 1);
+            self.len += 1;
+        }
+    }
+
+    fn to_map(&self) -> serde_json::Map<String, serde_json::Value> {
+        self.entries[..self.len].iter().map(|(k, v)| (k.to_string(), serde_json::Value::from(*v))).collect()
+    }
+
+    fn total(&self) -> u64 {
+        self.entries[..self.len].iter().map(|e| e.1).sum()
+    }
+}
+
+/// Deadline misses, split by cause.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Misses {
+    /// All actions published after their deadline.
+    pub total: u64,
+    /// Our own time (receive → publish) exceeded the time the deadline left after the state's
+    /// publication: the controller's fault.
+    pub controller_late: u64,
+    /// Our own time fitted, but the wake-up came too late: the scheduler's fault.
+    pub scheduler_late: u64,
+}
+
+/// The JSON report of `controller run`.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    /// Ticks (actions published).
+    pub ticks: u64,
+    /// Forming s and solving, per tick.
+    pub compute_ns: LatencySummary,
+    /// State publish (plant) → action publish (controller).
+    pub latency_ns: LatencySummary,
+    /// State publish → the controller has it (wake-up lateness plus transport).
+    pub wakeup_ns: LatencySummary,
+    /// θ publish (trainer) → the first tick that uses it.
+    pub theta_to_use_ns: LatencySummary,
+    /// θ swaps made.
+    pub theta_swaps: u64,
+    /// θ messages refused (validation or versions).
+    pub theta_rejected: u64,
+    /// Why, by reason.
+    pub theta_rejected_reasons: serde_json::Map<String, serde_json::Value>,
+    /// Version of the θ in use at exit.
+    pub theta_version: u64,
+    /// Deadline misses (realtime only; lockstep states carry no deadline).
+    pub deadline_misses: Misses,
+    /// Tick outcomes by solver status.
+    pub status_counts: serde_json::Map<String, serde_json::Value>,
+    /// State messages refused, by reason.
+    pub invalid_states: serde_json::Map<String, serde_json::Value>,
+    /// States that arrived while a newer one was already there (skipped, never answered).
+    pub skipped_states: u64,
+    /// Actions that could not be published.
+    pub publish_failures: u64,
+    /// Allocations inside ticks that reached the system allocator (target 0).
+    pub tick_heap_allocations: u64,
+    /// The same, by step of the tick: receive, compute, publish.
+    pub tick_heap_allocations_by_step: [u64; 3],
+    /// iceoryx2's per-publish blocks served from the preallocated pool.
+    pub tick_pool_allocations: u64,
+    /// Whether the allocation counters are live in this binary.
+    pub allocation_counting: bool,
+    /// Real-time set-up, step by step.
+    pub realtime_setup: Vec<RtStep>,
+    /// Dead nodes of earlier runs cleaned at start.
+    pub dead_nodes_cleaned: u64,
+    /// Why the loop ended.
+    pub stop_reason: String,
+    /// Peak resident memory (VmHWM), KiB.
+    pub peak_rss_kib: Option<u64>,
+}
+
+fn peak_rss_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// Runs the hard loop until SIGINT/SIGTERM (or `max_ticks`, or `idle_exit`).
+///
+/// # Errors
+/// Set-up failures (config, θ file, IPC), each naming what failed; the loop itself never fails.
+pub fn run(args: &RunArgs) -> Result<RunReport, String> {
+    let config = Config::load(args.config.as_deref()).map_err(|e| e.to_string())?;
+    let model = shared::plant::nominal_model(&config.plant).map_err(|e| e.to_string())?;
+    let (n, m) = (model.n(), model.m());
+    let n_s = shared::features::feature_dim(n);
+    let ny = model.c.nrows();
+    let spec = ConstraintSpec::for_config(&config, &model);
+    let constraints =
+        LearnerConstraints::compile(&spec, Some(m), n_s).map_err(|e| format!("learner constraints: {e}"))?;
+    let mut controller = LearnedController::new(constraints, n, SolverSettings::default())?;
+    if let Some(path) = &args.theta {
+        let theta = Theta::read_json_file(path).map_err(|e| e.to_string())?;
+        controller.stage_theta(&theta, 0).map_err(|e| format!("{}: {e}", path.display()))?;
+        controller.swap_if_staged();
+    }
+
+    let ns = Namespace::new(&args.namespace).map_err(|e| format!("--namespace {}: {e}", args.namespace))?;
+    let (node, start) = create_node(&ns, "controller").map_err(|e| e.to_string())?;
+    let mut states =
+        Subscriber::<StateMsg>::create(&node, &ns, 2, StateDims { n, ny }, SequenceTracker::allowing_restarts("state"))
+            .map_err(|e| e.to_string())?;
+    let mut thetas =
+        Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s, m }, SequenceTracker::strict("theta"))
+            .map_err(|e| e.to_string())?;
+    let actions = Publisher::<ActionMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
+    let mut waiter =
+        if args.spin { Waiter::spin() } else { Waiter::create(&node, &ns, Topic::State).map_err(|e| e.to_string())? };
+
+    let realtime_setup = rt::apply(&args.rt);
+    for step in &realtime_setup {
+        match &step.reason {
+            None => log::info!("real-time set-up: {}: granted", step.step),
+            Some(r) => log::warn!("real-time set-up: {}: refused ({r})", step.step),
+        }
+    }
+    alloc::init_pool();
+    let allocation_counting = alloc::counting_is_active();
+    let (heap0, pool0) = (alloc::tick_system_allocations(), alloc::tick_pool_allocations());
+
+    // Everything the loop touches is allocated here.
+    let mut compute = LatencyRecorder::new();
+    let mut latency = LatencyRecorder::new();
+    let mut wakeup = LatencyRecorder::new();
+    let mut theta_to_use = LatencyRecorder::new();
+    let mut misses = Misses::default();
+    let mut status_counts = [0u64; 5];
+    let mut invalid_states = ReasonCounts::default();
+    let mut theta_rejected = ReasonCounts::default();
+    let mut theta_swaps = 0u64;
+    let mut skipped_states = 0u64;
+    let mut publish_failures = 0u64;
+    let mut ticks = 0u64;
+    // Heap allocations inside ticks by step: receive, compute, publish.
+    let mut alloc_where = [0u64; 3];
+    let mut u = [0.0f64; shared::limits::MAX_INPUTS];
+    let mut staged_publish_ns = 0u64;
+    let mut last_invalid: Option<shared::ipc::ReceiveFailure> = None;
+    let mut last_state = Instant::now();
+    let mut last_log = Instant::now();
+    let wait_timeout = Duration::from_millis(50);
+    log::info!(
+        "controller: namespace {}, n = {n}, m = {m}, n_s = {n_s}, {} wake-up, θ version {}",
+        ns.as_str(),
+        if args.spin { "busy-poll" } else { "event" },
+        controller.version()
+    );
+
+    let stop_reason = loop {
+        let Some(wake) = waiter.wait(wait_timeout) else {
+            break match waiter.stop_reason() {
+                Some(r) => format!("{r:?}"),
+                None => "stopped".to_string(),
+            };
+        };
+        // ── tick ──
+        if !matches!(wake, Wake::Timeout) {
+            // Connection set-up (a plant or trainer that just started) maps segments and
+            // allocates: do it here, before the tick, so the tick's receive and send find it done.
+            if states.refresh_connections().is_err() || actions.refresh_connections().is_err() {
+                invalid_states.add("connection_failed");
+            }
+            let tick = TickGuard::enter();
+            let heap_before = alloc::tick_system_allocations();
+            let received = states.latest();
+            alloc_where[0] += alloc::tick_system_allocations() - heap_before;
+            match received {
+                Ok(Some(state)) => {
+                    if let Some(_version) = controller.swap_if_staged() {
+                        theta_swaps += 1;
+                        theta_to_use.record(monotonic_ns().saturating_sub(staged_publish_ns));
+                    }
+                    let heap_before = alloc::tick_system_allocations();
+                    let t0 = monotonic_ns();
+                    let report = controller.compute(state.x(), state.x_r(), &mut u[..m]);
+                    let t1 = monotonic_ns();
+                    alloc_where[1] += alloc::tick_system_allocations() - heap_before;
+                    let compute_ns = t1 - t0;
+                    let k = state.k();
+                    let (state_publish_ns, receive_ns, deadline_ns) =
+                        (state.header.publish_ns, state.receive_ns(), state.deadline_ns);
+                    skipped_states += state.skipped() as u64;
+                    drop(state);
+                    let version = controller.version();
+                    let code = status_code(report.status);
+                    let heap_before = alloc::tick_system_allocations();
+                    let sent = actions.publish(k, |msg| {
+                        msg.state_publish_ns = state_publish_ns;
+                        msg.state_receive_ns = receive_ns;
+                        msg.compute_ns = compute_ns;
+                        msg.theta_version = version;
+                        msg.status = code;
+                        msg.set_u(&u[..m])
+                    });
+                    let t2 = monotonic_ns();
+                    alloc_where[2] += alloc::tick_system_allocations() - heap_before;
+                    if sent.is_err() {
+                        publish_failures += 1;
+                    }
+                    ticks += 1;
+                    status_counts[code as usize] += 1;
+                    compute.record(compute_ns);
+                    latency.record(t2.saturating_sub(state_publish_ns));
+                    wakeup.record(receive_ns.saturating_sub(state_publish_ns));
+                    if deadline_ns != 0 && t2 > deadline_ns {
+                        misses.total += 1;
+                        let available = deadline_ns.saturating_sub(state_publish_ns);
+                        if t2 - receive_ns > available {
+                            misses.controller_late += 1;
+                        } else {
+                            misses.scheduler_late += 1;
+                        }
+                    }
+                    last_state = Instant::now();
+                }
+                Ok(None) => {}
+                Err(failure) => {
+                    if let shared::ipc::ReceiveFailure::Invalid { error, .. } = failure {
+                        invalid_states.add(error.reason());
+                    } else {
+                        invalid_states.add("receive_failed");
+                    }
+                    last_invalid = Some(failure);
+                }
+            }
+            drop(tick);
+        }
+        // ── off the tick ──
+        loop {
+            match thetas.latest() {
+                Ok(Some(msg)) => {
+                    let version = msg.version();
+                    let publish_ns = msg.header.publish_ns;
+                    match msg
+                        .to_theta()
+                        .map_err(|e| e.to_string())
+                        .and_then(|theta| controller.stage_theta(&theta, version).map_err(|e| e.to_string()))
+                    {
+                        Ok(()) => {
+                            staged_publish_ns = publish_ns;
+                            log::debug!("θ version {version} staged");
+                        }
+                        Err(reason) => {
+                            theta_rejected.add("refused");
+                            log::warn!(
+                                "θ version {version} rejected: {reason}; keeping version {}",
+                                controller.version()
+                            );
+                        }
+                    }
+                }
+                Ok(None) => break,
+                Err(failure) => {
+                    if let shared::ipc::ReceiveFailure::Invalid { error, .. } = &failure {
+                        theta_rejected.add(error.reason());
+                    } else {
+                        theta_rejected.add("receive_failed");
+                    }
+                    log::warn!("θ message rejected: {failure}; keeping version {}", controller.version());
+                    break;
+                }
+            }
+        }
+        if let Some(failure) = last_invalid.take() {
+            log::warn!("state rejected: {failure}");
+        }
+        if last_log.elapsed() >= Duration::from_secs(1) {
+            last_log = Instant::now();
+            log::info!(
+                "ticks {ticks}, θ v{}, compute p50 {} ns p99.9 {} ns, latency p50 {} ns, misses {}",
+                controller.version(),
+                compute.quantile(0.5).unwrap_or(0),
+                compute.quantile(0.999).unwrap_or(0),
+                latency.quantile(0.5).unwrap_or(0),
+                misses.total
+            );
+        }
+        if args.max_ticks.is_some_and(|max| ticks >= max) {
+            break "max_ticks reached".to_string();
+        }
+        if args.idle_exit.is_some_and(|idle| last_state.elapsed() >= idle) {
+            break format!("no state for {} ms", args.idle_exit.map_or(0, |d| d.as_millis()));
+        }
+    };
+
+    let statuses = ["optimal", "iteration_limit", "infeasible", "invalid_input", "not_ready"];
+    let report = RunReport {
+        ticks,
+        compute_ns: compute.summary(),
+        latency_ns: latency.summary(),
+        wakeup_ns: wakeup.summary(),
+        theta_to_use_ns: theta_to_use.summary(),
+        theta_swaps,
+        theta_rejected: theta_rejected.total(),
+        theta_rejected_reasons: theta_rejected.to_map(),
+        theta_version: controller.version(),
+        deadline_misses: misses,
+        status_counts: statuses.iter().zip(status_counts).map(|(k, v)| (k.to_string(), v.into())).collect(),
+        invalid_states: invalid_states.to_map(),
+        skipped_states,
+        publish_failures,
+        tick_heap_allocations: alloc::tick_system_allocations() - heap0,
+        tick_heap_allocations_by_step: alloc_where,
+        tick_pool_allocations: alloc::tick_pool_allocations() - pool0,
+        allocation_counting,
+        realtime_setup,
+        dead_nodes_cleaned: start.dead_nodes_cleaned,
+        stop_reason,
+        peak_rss_kib: peak_rss_kib(),
+    };
+    drop(actions);
+    drop(states);
+    drop(thetas);
+    drop(waiter);
+    drop(node);
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        std::fs::write(path, json + "\n").map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(report)
+}

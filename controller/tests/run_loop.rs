@@ -1,0 +1,206 @@
+//! `controller run` end to end: the real binary answers a fake plant's states over iceoryx2,
+//! swaps θ between ticks, and allocates nothing in its ticks.
+
+use shared::constraints::{ConstraintSpec, LearnerConstraints};
+use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
+use shared::messages::{ActionMsg, InputDims, SequenceTracker, StateMsg, ThetaMsg};
+use shared::{Policy, SolverSettings, Theta};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn theta(gain: f64) -> Theta {
+    // u = −gain·(θ − r)/θ_uu − 0.1·θ̇ on the helicopter's features [x; x − x_r; x_r].
+    Theta::new(&[vec![0.0], vec![0.1], vec![gain], vec![0.0], vec![0.0], vec![0.0]], &[vec![1.0]]).unwrap()
+}
+
+fn reference_policy(theta: &Theta) -> Policy {
+    let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-24.0], &[24.0]), Some(1), 6).unwrap();
+    let mut p = Policy::new(c, SolverSettings::default());
+    p.set_theta(theta).unwrap();
+    p
+}
+
+fn start_controller(ns: &Namespace, dir: &Path, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_controller"))
+        .args(["run", "--namespace", ns.as_str(), "--report"])
+        .arg(dir.join("report.json"))
+        .args(extra)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the controller binary starts")
+}
+
+/// A fake lockstep plant: publishes state k, waits for action k.
+struct FakePlant {
+    states: Publisher<StateMsg>,
+    actions: Subscriber<ActionMsg>,
+    waiter: Waiter,
+}
+
+impl FakePlant {
+    fn new(node: &shared::ipc::IpcNode, ns: &Namespace) -> FakePlant {
+        FakePlant {
+            states: Publisher::create(node, ns).unwrap(),
+            actions: Subscriber::create(node, ns, 16, InputDims { m: 1 }, SequenceTracker::allowing_restarts("action"))
+                .unwrap(),
+            waiter: Waiter::create(node, ns, Topic::Action).unwrap(),
+        }
+    }
+
+    /// Sends x, r as sample k and returns the controller's (u, θ version); retries delivery
+    /// while the controller is still connecting.
+    fn exchange(&mut self, k: u64, x: [f64; 2], r: f64) -> (f64, u64) {
+        self.states.publish(k, |msg| msg.fill(k as f64 * 0.02, &x, &[r, 0.0], &[r], &[x[0]])).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            assert!(Instant::now() < deadline, "no action for sample {k}");
+            if let Some(a) = self.actions.latest().unwrap() {
+                if a.k() == k {
+                    return (a.u()[0], a.theta_version);
+                }
+            }
+            match self.waiter.wait(Duration::from_millis(100)) {
+                Some(Wake::Timeout) => {
+                    // A controller that connected after the send gets the history sample now.
+                    self.states.update_connections().unwrap();
+                }
+                Some(_) => {}
+                None => panic!("test interrupted"),
+            }
+        }
+    }
+}
+
+fn finish(mut child: Child, dir: &Path) -> serde_json::Value {
+    let status = child.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "controller failed: {stderr}");
+    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn the_loop_answers_every_state_with_the_policy_and_swaps_theta_between_ticks() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("ctl-loop").unwrap();
+    let (t1, t2) = (theta(30.0), theta(60.0));
+    std::fs::write(dir.path().join("theta.json"), serde_json::to_string(&t1.to_file(None)).unwrap()).unwrap();
+    let child = start_controller(
+        &ns,
+        dir.path(),
+        &["--max-ticks", "300", "--theta", dir.path().join("theta.json").to_str().unwrap()],
+    );
+    let (node, _) = create_node(&ns, "fake-plant").unwrap();
+    let mut plant = FakePlant::new(&node, &ns);
+    let thetas = Publisher::<ThetaMsg>::create(&node, &ns).unwrap();
+    let mut p1 = reference_policy(&t1);
+    let mut p2 = reference_policy(&t2);
+    let mut swapped_at = None;
+    for k in 0..300u64 {
+        let x = [0.3 * (k as f64 * 0.05).sin(), 0.5 * (k as f64 * 0.07).cos()];
+        let r = if (k / 50) % 2 == 0 { 0.2 } else { -0.2 };
+        if k == 150 {
+            thetas
+                .publish(7, |msg| {
+                    msg.write_theta(&t2);
+                    Ok(())
+                })
+                .unwrap();
+        }
+        let (u, version) = plant.exchange(k, x, r);
+        let s = [x[0], x[1], x[0] - r, x[1], r, 0.0];
+        let mut expected = [0.0];
+        let policy = if version == 7 { &mut p2 } else { &mut p1 };
+        policy.evaluate(&s, &mut expected);
+        assert_eq!(u, expected[0], "sample {k}: the controller's u is h_θ(s) of θ version {version}");
+        if version == 7 && swapped_at.is_none() {
+            swapped_at = Some(k);
+        }
+        assert!(version == 0 || version == 7);
+    }
+    // θ published just before sample 150 is in use at sample 150 or, at the latest, 151.
+    let at = swapped_at.expect("θ version 7 was swapped in");
+    assert!((150..=151).contains(&at), "swapped at {at}");
+    let report = finish(child, dir.path());
+    assert_eq!(report["ticks"], 300);
+    assert_eq!(report["theta_swaps"], 1, "version 7 replaced the θ from the file (loaded before the loop)");
+    assert_eq!(report["theta_version"], 7);
+    assert_eq!(report["status_counts"]["optimal"], 300);
+    assert_eq!(report["tick_heap_allocations"], 0, "{report}");
+}
+
+#[test]
+fn a_bad_theta_is_rejected_and_the_previous_one_stays() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("ctl-bad").unwrap();
+    let t1 = theta(30.0);
+    std::fs::write(dir.path().join("theta.json"), serde_json::to_string(&t1.to_file(None)).unwrap()).unwrap();
+    let child = start_controller(
+        &ns,
+        dir.path(),
+        &["--max-ticks", "40", "--theta", dir.path().join("theta.json").to_str().unwrap()],
+    );
+    let (node, _) = create_node(&ns, "fake-plant").unwrap();
+    let mut plant = FakePlant::new(&node, &ns);
+    let thetas = Publisher::<ThetaMsg>::create(&node, &ns).unwrap();
+    let mut p1 = reference_policy(&t1);
+    for k in 0..40u64 {
+        if k == 10 {
+            // θ_uu = 0.5 is outside Θ (θ_uu ⪰ I): written raw, as a faulty trainer would.
+            thetas
+                .publish(3, |msg| {
+                    msg.write_theta(&t1);
+                    msg.theta_uu[0][0] = 0.5;
+                    Ok(())
+                })
+                .unwrap();
+        }
+        if k == 20 {
+            thetas
+                .publish(4, |msg| {
+                    msg.write_theta(&t1);
+                    msg.theta_su[2][0] = f64::NAN;
+                    Ok(())
+                })
+                .unwrap();
+        }
+        let x = [0.1, 0.0];
+        let (u, version) = plant.exchange(k, x, 0.2);
+        assert_eq!(version, 0);
+        let mut expected = [0.0];
+        p1.evaluate(&[0.1, 0.0, -0.1, 0.0, 0.2, 0.0], &mut expected);
+        assert_eq!(u, expected[0]);
+    }
+    let report = finish(child, dir.path());
+    assert_eq!(report["theta_rejected"], 2, "{report}");
+    assert_eq!(report["theta_version"], 0);
+}
+
+#[test]
+fn the_tick_allocates_nothing_from_the_heap_over_a_hundred_thousand_ticks() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("ctl-alloc").unwrap();
+    let t1 = theta(30.0);
+    std::fs::write(dir.path().join("theta.json"), serde_json::to_string(&t1.to_file(None)).unwrap()).unwrap();
+    let ticks = 100_000u64;
+    let child = start_controller(
+        &ns,
+        dir.path(),
+        &["--max-ticks", &ticks.to_string(), "--theta", dir.path().join("theta.json").to_str().unwrap()],
+    );
+    let (node, _) = create_node(&ns, "fake-plant").unwrap();
+    let mut plant = FakePlant::new(&node, &ns);
+    for k in 0..ticks {
+        // Saturating and unsaturated states alternate, so the active set changes.
+        let x = [0.5 * (k as f64 * 0.01).sin(), 0.0];
+        plant.exchange(k, x, 0.0);
+    }
+    let report = finish(child, dir.path());
+    assert_eq!(report["ticks"], ticks);
+    assert_eq!(report["allocation_counting"], true, "the counting allocator is installed");
+    assert_eq!(report["tick_heap_allocations"], 0, "{report}");
+    // iceoryx2 0.10 makes one small allocation per loan; it comes from the pool.
+    assert!(report["tick_pool_allocations"].as_u64().unwrap() <= ticks + 1);
+}

@@ -1,7 +1,7 @@
 //! plant_sim: the plant emulator's command line. `replay` simulates a recorded input sequence
-//! open loop; the realtime and lockstep run modes (IPC) will be further subcommands.
+//! open loop; `run` is the live plant (lockstep or realtime) over iceoryx2.
 
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -12,8 +12,50 @@ struct Cli {
     command: Command,
 }
 
+/// The clock of a live run.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Mode {
+    /// A fixed rate on absolute deadlines; a late action is a miss.
+    Realtime,
+    /// Each sample waits for its action (deterministic, as fast as the controller).
+    Lockstep,
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// Run the plant live: publish each sample on <ns>/plant/state, apply the actions from
+    /// <ns>/controller/action (and <ns>/trainer/expert), on a realtime or lockstep clock.
+    Run {
+        /// Config file merged over the embedded default (`[run]` gives the defaults below).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// IPC namespace: the services are <NS>/plant/state, … (default "mimic").
+        #[arg(long, value_name = "NS")]
+        namespace: Option<String>,
+        /// The clock (overrides run.mode).
+        #[arg(long, value_enum)]
+        mode: Option<Mode>,
+        /// Realtime tick rate in Hz (overrides run.rate_hz; default 1/Ts). Simulated time still
+        /// advances Ts per tick.
+        #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+        rate: Option<f64>,
+        /// Simulated seconds to run (overrides run.duration): round(S / Ts) samples.
+        #[arg(long, value_name = "S", allow_negative_numbers = true)]
+        duration: Option<f64>,
+        /// Seconds after which the expert's advice ends (overrides run.t_cut; 0 = never).
+        #[arg(long = "t-cut", value_name = "S", allow_negative_numbers = true)]
+        t_cut: Option<f64>,
+        /// Lockstep: also wait for the trainer's message for each sample.
+        #[arg(long)]
+        wait_trainer: bool,
+        /// Write a JSON report here at exit (ticks, misses, outages, lateness, …).
+        #[arg(long, value_name = "FILE")]
+        report: Option<PathBuf>,
+        /// Write the per-sample CSV log here at exit
+        /// (k,t,x…,r…,y…,u_applied…,u_learner…,u_expert…,source).
+        #[arg(long, value_name = "FILE.csv")]
+        log: Option<PathBuf>,
+    },
     /// Simulate a recorded input sequence open loop and write the trajectory.
     Replay {
         /// Recorded inputs: CSV with header `u0,…` and one row per sample.
@@ -35,6 +77,35 @@ fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Run { config, namespace, mode, rate, duration, t_cut, wait_trainer, report, log } => {
+            let opts = plant_sim::run::RunOptions {
+                config,
+                namespace,
+                mode: mode.map(|m| match m {
+                    Mode::Realtime => shared::config::RunMode::Realtime,
+                    Mode::Lockstep => shared::config::RunMode::Lockstep,
+                }),
+                rate_hz: rate,
+                duration,
+                t_cut,
+                wait_trainer,
+                report,
+                log,
+            };
+            match plant_sim::run::run(&opts) {
+                Ok(r) => {
+                    eprintln!(
+                        "plant_sim run: {} {:?}: {} ticks, {} misses, {} outage episode(s), {:.3} s wall",
+                        r.mode, r.stopped_by, r.ticks, r.misses, r.outage_episodes, r.wall_s
+                    );
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("plant_sim run: error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Replay { inputs, out, config, ts } => {
             let opts = plant_sim::replay::ReplayOptions { inputs, out, config, ts };
             match plant_sim::replay::run(&opts) {

@@ -1,0 +1,426 @@
+//! `plant_sim run`: the live plant on one of the two clocks of DESIGN.md §5, talking to the
+//! controller and the trainer over iceoryx2 (DESIGN.md §4).
+//!
+//! - [`lockstep`]: each sample waits for the controller's action (and, with `--wait-trainer` or
+//!   while the expert drives, the trainer's message), with `run.lockstep_timeout`;
+//! - [`realtime`]: a fixed rate on absolute deadlines, zero-order hold of the latest action that
+//!   arrived in time, misses, outages and the safe action.
+//!
+//! # Samples and answers
+//! The run has `ticks = round(duration / Ts)` samples k = 0 … ticks − 1 (the duration is
+//! simulated time, in both modes). State k (`<ns>/plant/state`, sequence k, simulated time
+//! k·Ts, the measured x, x_r, r, y, a CLOCK_MONOTONIC publish stamp and, in realtime, the
+//! action's deadline) is answered by an [`ActionMsg`] with sequence k on
+//! `<ns>/controller/action`, and optionally by an [`ExpertMsg`] with sequence k on
+//! `<ns>/trainer/expert`. The input applied over [k·Ts, (k+1)·Ts) is the expert's while it
+//! drives (`run.driver = "expert"` and t < t_cut), else the controller's; without either in
+//! time, the last input is held (a miss), and after more than `run.outage_ticks` misses in a
+//! row the safe action (`run.safe_action`: hold, or the fixed `run.safe_input`) applies until an
+//! action arrives in time again (an outage episode).
+//!
+//! # Exit
+//! SIGINT/SIGTERM end the run at the next tick (or wait slice); the report and the log are
+//! written, the iceoryx2 node is dropped (its shared memory removed) and the exit status is 0.
+//! A lockstep timeout writes them too, then fails with a message naming the sample, what was
+//! awaited, the service and the timeout.
+
+mod core;
+pub mod lockstep;
+pub mod realtime;
+pub mod report;
+pub mod rows;
+
+pub use report::{Quantiles, RunReport, StopReason};
+pub use rows::{SampleLog, Source};
+
+use self::core::{Core, Safe};
+use shared::config::{Config, ConfigError, Driver, RunMode, SafeAction};
+use shared::ipc::{self, IpcError, Namespace, Publisher, Subscriber, Topic, Waiter};
+use shared::limits::MAX_INPUTS;
+use shared::messages::{ActionMsg, ExpertMsg, InputDims, SequenceTracker, StateMsg};
+use shared::reference::Reference;
+use shared::stats::LatencyRecorder;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Default IPC namespace.
+pub const DEFAULT_NAMESPACE: &str = "mimic";
+
+/// Largest number of samples a run may have (a realtime log row is ≈ 100 bytes: 10⁸ rows would
+/// be 10 GB; refuse instead of failing to allocate).
+pub const MAX_SAMPLES: u64 = 50_000_000;
+
+/// What `plant_sim run` needs. `None` fields take the config's `[run]` value.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Config file merged over the embedded default.
+    pub config: Option<PathBuf>,
+    /// IPC namespace (default [`DEFAULT_NAMESPACE`]).
+    pub namespace: Option<String>,
+    /// Overrides `run.mode`.
+    pub mode: Option<RunMode>,
+    /// Overrides `run.rate_hz` (realtime tick rate).
+    pub rate_hz: Option<f64>,
+    /// Overrides `run.duration` (simulated seconds).
+    pub duration: Option<f64>,
+    /// Overrides `run.t_cut`.
+    pub t_cut: Option<f64>,
+    /// Lockstep: also wait for the trainer's message k.
+    pub wait_trainer: bool,
+    /// Where to write the JSON report.
+    pub report: Option<PathBuf>,
+    /// Where to write the CSV log.
+    pub log: Option<PathBuf>,
+}
+
+/// Why a run failed. Every variant names the flag, file, field or service concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The configuration could not be used.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A command-line option has a bad value.
+    #[error("{option}: {message}")]
+    Option {
+        /// The option (`--rate`).
+        option: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// iceoryx2 set-up failed.
+    #[error("IPC set-up: {0}")]
+    Ipc(#[from] IpcError),
+    /// A lockstep wait ran out of time.
+    #[error(
+        "lockstep: waited {timeout_s} s (run.lockstep_timeout) for {awaited} for sample {k} (t = {t} s) on \
+         {service} and none came; is that process running in this namespace? (the report and log, if asked for, \
+         were written)"
+    )]
+    LockstepTimeout {
+        /// The sample.
+        k: u64,
+        /// Its simulated time.
+        t: f64,
+        /// What was awaited.
+        awaited: &'static str,
+        /// The service.
+        service: String,
+        /// The timeout, seconds.
+        timeout_s: f64,
+    },
+    /// The plant state diverged.
+    #[error("the plant: {0}")]
+    Diverged(crate::sim::StepError),
+    /// The IPC wait failed.
+    #[error("waiting on {service}: {detail}")]
+    Wait {
+        /// The service.
+        service: String,
+        /// iceoryx2's reason.
+        detail: String,
+    },
+    /// The reference cannot be tracked.
+    #[error("{origin}: reference: {message}")]
+    Reference {
+        /// The config file.
+        origin: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// An output file could not be written.
+    #[error("{path}: cannot write: {source}")]
+    Write {
+        /// The file.
+        path: String,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+/// The iceoryx2 ports of the plant (all on the calling thread: they are not `Send`).
+pub(crate) struct Ports {
+    state: Publisher<StateMsg>,
+    action: Subscriber<ActionMsg>,
+    expert: Subscriber<ExpertMsg>,
+    action_waiter: Waiter,
+    expert_waiter: Waiter,
+    action_service: String,
+    expert_service: String,
+}
+
+pub(crate) fn stop_reason_of(reason: Option<ipc::StopReason>) -> StopReason {
+    match reason {
+        Some(ipc::StopReason::Signal(libc::SIGINT)) => StopReason::Sigint,
+        Some(ipc::StopReason::Signal(_)) => StopReason::Sigterm,
+        Some(ipc::StopReason::Failed(_)) | None => StopReason::WaitFailed,
+    }
+}
+
+/// The settings of a run, after the flags were applied over the config.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    /// The merged configuration.
+    pub config: Config,
+    /// Where it came from (for messages).
+    pub origin: String,
+    /// The namespace.
+    pub namespace: Namespace,
+    /// The clock.
+    pub mode: RunMode,
+    /// Samples (ticks).
+    pub samples: u64,
+    /// Realtime tick period.
+    pub period: Duration,
+}
+
+fn bad(option: &str, message: String) -> RunError {
+    RunError::Option { option: option.to_string(), message }
+}
+
+/// Loads the config and applies the flags.
+///
+/// # Errors
+/// [`RunError::Config`] naming the file and field, [`RunError::Option`] naming the flag.
+pub fn settings(opts: &RunOptions) -> Result<Settings, RunError> {
+    let mut config = Config::load(opts.config.as_deref())?;
+    let origin = opts.config.as_ref().map_or("<embedded default config>".to_string(), |p| p.display().to_string());
+    let ns_text = opts.namespace.as_deref().unwrap_or(DEFAULT_NAMESPACE);
+    let namespace = Namespace::new(ns_text).map_err(|e| bad("--namespace", format!("{ns_text:?}: {e}")))?;
+    if let Some(mode) = opts.mode {
+        config.run.mode = mode;
+    }
+    if let Some(rate) = opts.rate_hz {
+        if !(rate.is_finite() && rate > 0.0) {
+            return Err(bad("--rate", format!("{rate} is not a positive rate in Hz")));
+        }
+        config.run.rate_hz = rate;
+    }
+    if let Some(d) = opts.duration {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(bad("--duration", format!("{d} is not a positive number of seconds")));
+        }
+        config.run.duration = d;
+    }
+    if let Some(t) = opts.t_cut {
+        if !(t.is_finite() && t >= 0.0) {
+            return Err(bad("--t-cut", format!("{t} is not a non-negative number of seconds (0 = never)")));
+        }
+        config.run.t_cut = t;
+    }
+    let ts = config.plant.sample_period;
+    let samples_f = (config.run.duration / ts).round();
+    let duration_flag = if opts.duration.is_some() { "--duration" } else { "run.duration" };
+    if samples_f < 1.0 {
+        return Err(bad(
+            duration_flag,
+            format!("{} s is shorter than one sample period Ts = {ts} s", config.run.duration),
+        ));
+    }
+    if samples_f > MAX_SAMPLES as f64 {
+        return Err(bad(
+            duration_flag,
+            format!(
+                "{} s is {samples_f} samples of Ts = {ts} s; at most {MAX_SAMPLES} are supported",
+                config.run.duration
+            ),
+        ));
+    }
+    let period_s = config.run.tick_period(ts);
+    let period_ns = (period_s * 1e9).round();
+    if !(period_ns >= 1.0 && period_ns < u64::MAX as f64) {
+        let flag = if opts.rate_hz.is_some() { "--rate" } else { "run.rate_hz" };
+        return Err(bad(flag, format!("a tick period of {period_s} s is not in 1 ns ..= 584 years")));
+    }
+    let mode = config.run.mode;
+    Ok(Settings {
+        config,
+        origin,
+        namespace,
+        mode,
+        samples: samples_f as u64,
+        period: Duration::from_nanos(period_ns as u64),
+    })
+}
+
+fn open_ports(node: &ipc::IpcNode, ns: &Namespace, m: usize) -> Result<Ports, RunError> {
+    let dims = InputDims { m };
+    // Subscribers and waiters first, so no answer to state 0 can be missed.
+    let action = Subscriber::<ActionMsg>::create(node, ns, 16, dims, SequenceTracker::allowing_restarts("action"))?;
+    let expert = Subscriber::<ExpertMsg>::create(node, ns, 16, dims, SequenceTracker::allowing_restarts("expert"))?;
+    let action_waiter = Waiter::create(node, ns, Topic::Action)?;
+    let expert_waiter = Waiter::create(node, ns, Topic::Expert)?;
+    let state = Publisher::<StateMsg>::create(node, ns)?;
+    Ok(Ports {
+        state,
+        action,
+        expert,
+        action_waiter,
+        expert_waiter,
+        action_service: ns.service_name(Topic::Action),
+        expert_service: ns.service_name(Topic::Expert),
+    })
+}
+
+fn build_core(s: &Settings, log_rows: usize) -> Result<Core, RunError> {
+    let c = &s.config;
+    let sim = crate::sim::Simulator::from_config(&c.plant, &s.origin)?;
+    let reference = Reference::from_config_with_origin(&c.reference, &s.origin)?;
+    let model = shared::plant::nominal_model_with_origin(&c.plant, &s.origin)?;
+    let (n, m, p, ts) = (sim.n(), sim.m(), sim.p(), sim.ts());
+    let xr_gain: Vec<f64> = match model.steady_state_gain() {
+        Ok((x, _)) => x.as_slice().to_vec(),
+        Err(e) => {
+            // Only a problem if the reference is ever non-zero.
+            if let Some(k) = (0..s.samples).find(|&k| reference.value(k as f64 * ts) != 0.0) {
+                return Err(RunError::Reference {
+                    origin: s.origin.clone(),
+                    message: format!("r({} s) = {}: {e}", k as f64 * ts, reference.value(k as f64 * ts)),
+                });
+            }
+            vec![0.0; n]
+        }
+    };
+    let safe = match c.run.safe_action {
+        SafeAction::Hold => Safe::Hold,
+        SafeAction::Fixed => {
+            let mut u = [0.0; MAX_INPUTS];
+            u[..m].copy_from_slice(&c.run.safe_input[..m]);
+            Safe::Fixed(u)
+        }
+    };
+    let expert_until = match c.run.driver {
+        Driver::Learner => None,
+        Driver::Expert => Some(c.run.t_cut().unwrap_or(f64::INFINITY)),
+    };
+    let log = SampleLog::with_capacity(log_rows, n, p, m, ts);
+    Ok(Core::new(sim, reference, &xr_gain, safe, c.run.outage_ticks, expert_until, log))
+}
+
+/// Runs the plant live. Returns the report (also written to `--report`, with the log to
+/// `--log`).
+///
+/// # Errors
+/// [`RunError`] for bad flags, config or IPC set-up (nothing is written then), and for a
+/// lockstep timeout or a diverged plant (after the report and log were written).
+pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
+    let s = settings(opts)?;
+    let log_rows = if opts.log.is_some() { s.samples as usize } else { 0 };
+    let mut core = build_core(&s, log_rows)?;
+    // Check the output locations before running, not after a long run.
+    for (flag, path) in [("--report", &opts.report), ("--log", &opts.log)] {
+        if let Some(p) = path {
+            check_writable_dir(flag, p)?;
+        }
+    }
+    let (node, _start) = ipc::create_node(&s.namespace, "plant")?;
+    let mut ports = open_ports(&node, &s.namespace, core_m(&s))?;
+    let mut work = LatencyRecorder::new();
+    let mut waits = LatencyRecorder::new();
+    let wall = Instant::now();
+    let rc = &s.config.run;
+    let (stopped_by, failure, figures) = match s.mode {
+        RunMode::Lockstep => {
+            let timeout = Duration::from_secs_f64(rc.lockstep_timeout);
+            let (stop, err) =
+                lockstep::run(&mut core, &mut ports, s.samples, opts.wait_trainer, timeout, &mut work, &mut waits);
+            (stop, err, None)
+        }
+        RunMode::Realtime => {
+            let (stop, err, fig) = realtime::run(&mut core, &mut ports, s.samples, s.period, &mut work)?;
+            (stop, err, Some(fig))
+        }
+    };
+    let wall_s = wall.elapsed().as_secs_f64();
+    // Drop the ports and the node now: the shared memory is gone before the files are written.
+    drop(ports);
+    drop(node);
+    for line in core.invalid.describe() {
+        log::warn!("{line}");
+    }
+    let c = core.counters;
+    let report = RunReport {
+        mode: match s.mode {
+            RunMode::Lockstep => "lockstep",
+            RunMode::Realtime => "realtime",
+        },
+        stopped_by,
+        namespace: s.namespace.to_string(),
+        driver: match rc.driver {
+            Driver::Learner => "learner",
+            Driver::Expert => "expert",
+        },
+        wait_trainer: opts.wait_trainer,
+        samples_planned: s.samples,
+        ticks: c.ticks,
+        misses: c.misses,
+        on_time: c.on_time,
+        late_actions: c.late_actions,
+        outage_ticks: c.outage_ticks,
+        outage_episodes: c.outage_episodes,
+        safe_action_ticks: c.safe_action_ticks,
+        hold_ticks: c.hold_ticks,
+        learner_ticks: c.learner_ticks,
+        expert_ticks: c.expert_ticks,
+        invalid_messages: core.invalid.to_json(),
+        states_published: c.states_published,
+        publish_errors: c.publish_errors,
+        lateness_ns: figures.as_ref().map(|f| Quantiles::of(f.ticker.lateness())),
+        drift_ns: figures.as_ref().and_then(|f| f.drift_ns),
+        work_ns: Quantiles::of(&work),
+        wait_ns: (s.mode == RunMode::Lockstep).then(|| Quantiles::of(&waits)),
+        duration_s: c.ticks as f64 * core.ts(),
+        wall_s,
+        sample_period_s: core.ts(),
+        rate_hz: (s.mode == RunMode::Realtime).then(|| 1e9 / s.period.as_nanos() as f64),
+        t_cut_s: rc.t_cut(),
+        log_rows_dropped: core.log.dropped(),
+    };
+    if let Some(path) = &opts.log {
+        core.log.write_csv(path).map_err(|source| RunError::Write { path: path.display().to_string(), source })?;
+    }
+    if let Some(path) = &opts.report {
+        write_report(path, &report)?;
+    }
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(report),
+    }
+}
+
+fn core_m(s: &Settings) -> usize {
+    s.config.plant.u_min.len()
+}
+
+fn check_writable_dir(flag: &str, path: &Path) -> Result<(), RunError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !dir.is_dir() {
+        return Err(bad(flag, format!("{}: the directory {} does not exist", path.display(), dir.display())));
+    }
+    if path.is_dir() {
+        return Err(bad(flag, format!("{} is a directory", path.display())));
+    }
+    Ok(())
+}
+
+/// Writes the report as pretty JSON, atomically (temporary file renamed into place).
+///
+/// # Errors
+/// [`RunError::Write`] naming the file.
+pub fn write_report(path: &Path, report: &RunReport) -> Result<(), RunError> {
+    use std::io::Write;
+    let werr = |source: std::io::Error| RunError::Write { path: path.display().to_string(), source };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let text = serde_json::to_string_pretty(report).map_err(|e| werr(std::io::Error::other(e)))?;
+    let mut tmp =
+        tempfile::Builder::new().prefix(".plant_sim-report-").suffix(".tmp").tempfile_in(dir).map_err(werr)?;
+    writeln!(tmp, "{text}").map_err(werr)?;
+    tmp.as_file().sync_all().map_err(werr)?;
+    tmp.persist(path).map_err(|e| werr(e.error))?;
+    Ok(())
+}

@@ -1,0 +1,86 @@
+//! The realtime clock (DESIGN.md §5): a fixed rate on absolute deadlines.
+//!
+//! Tick j wakes at `epoch + j·period` (CLOCK_MONOTONIC, integer nanoseconds, `clock_nanosleep`
+//! with TIMER_ABSTIME: no drift, however many ticks). Tick 0 publishes state 0. Tick k ≥ 1:
+//!
+//! 1. drains the action subscriber and keeps the newest [`ActionMsg`](shared::messages::ActionMsg)
+//!    with sequence k − 1 published no later than this tick's deadline — the `deadline_ns` that
+//!    state k − 1 carried (zero-order hold: the plant samples the action at the deadline). None:
+//!    a miss, the last input is held; more than `run.outage_ticks` misses in a row: an outage,
+//!    the safe action. Answers published after their deadline are counted as late actions;
+//! 2. steps the simulation by Ts with that input (whatever the tick rate: `--rate` only sets the
+//!    wall-clock pacing);
+//! 3. publishes state k with `deadline_ns` = the next tick's deadline;
+//! 4. appends the finished row of sample k − 1 to the preallocated log (after the publish, so
+//!    nothing sits between receiving the action and stepping).
+//!
+//! The loop never allocates and never spins: between ticks the thread sleeps in
+//! `clock_nanosleep`. A tick that wakes after a later deadline has passed (the VM paused) runs
+//! at once, so the grid is kept and a burst of catch-up ticks follows.
+
+use super::core::{drain, Core, Slot};
+use super::report::StopReason;
+use super::{Ports, RunError};
+use crate::clock::{monotonic_ns, Ticker};
+use shared::ipc;
+use shared::stats::LatencyRecorder;
+use std::time::Duration;
+
+/// What the realtime loop measured besides the counters.
+pub(super) struct Figures {
+    /// The ticker (its lateness recorder).
+    pub ticker: Ticker,
+    /// Last tick's wake-up minus its ideal time, nanoseconds.
+    pub drift_ns: Option<i64>,
+}
+
+/// Runs `samples` realtime ticks at `period`.
+pub(super) fn run(
+    core: &mut Core,
+    ports: &mut Ports,
+    samples: u64,
+    period: Duration,
+    work: &mut LatencyRecorder,
+) -> Result<(StopReason, Option<RunError>, Figures), RunError> {
+    let period_ns = u64::try_from(period.as_nanos()).unwrap_or(u64::MAX);
+    // The first deadline one period from now; the Ticker's tick j is at epoch' + (j + 1)·period,
+    // so epoch' = epoch − period gives tick j at epoch + j·period.
+    let epoch = monotonic_ns() + period_ns;
+    let mut ticker = Ticker::with_epoch(epoch - period_ns, period)
+        .map_err(|e| RunError::Option { option: "--rate".to_string(), message: e.to_string() })?;
+    let tick0 = ticker.wait_next();
+    core.take_sample(0);
+    let _ = core.publish(&ports.state, 0, ticker.deadline_ns(1));
+    let mut learner = Slot::EMPTY;
+    let mut expert = Slot::EMPTY;
+    let mut last_wake = (tick0.deadline_ns, tick0.deadline_ns + tick0.lateness.as_nanos() as u64);
+    let mut outcome = (StopReason::Completed, None);
+    for k in 1..=samples {
+        let tick = ticker.wait_next();
+        let wake = monotonic_ns();
+        last_wake = (tick.deadline_ns, wake);
+        if let Some(sig) = ipc::termination_signal() {
+            outcome = (super::stop_reason_of(Some(ipc::StopReason::Signal(sig))), None);
+            break;
+        }
+        learner.received = false;
+        expert.received = false;
+        let c = &mut core.counters;
+        drain(&mut ports.action, k - 1, tick.deadline_ns, &mut learner, &mut c.late_actions, &mut core.invalid);
+        drain(&mut ports.expert, k - 1, tick.deadline_ns, &mut expert, &mut c.late_expert, &mut core.invalid);
+        if let Err(e) = core.apply(k - 1, &learner, &expert) {
+            core.commit_row();
+            outcome = (StopReason::Diverged, Some(RunError::Diverged(e)));
+            break;
+        }
+        if k < samples {
+            core.take_sample(k);
+            let _ = core.publish(&ports.state, k, ticker.deadline_ns(k + 1));
+        }
+        work.record(monotonic_ns().saturating_sub(wake));
+        core.commit_row();
+    }
+    let (deadline, wake) = last_wake;
+    let drift_ns = Some(i64::try_from(i128::from(wake) - i128::from(deadline)).unwrap_or(i64::MAX));
+    Ok((outcome.0, outcome.1, Figures { ticker, drift_ns }))
+}

@@ -1,0 +1,276 @@
+//! What a live run counts during its ticks (allocation-free counters) and the JSON report
+//! written at exit (`--report FILE`).
+
+use serde::Serialize;
+use shared::ipc::ReceiveFailure;
+use shared::messages::MessageError;
+use shared::stats::LatencyRecorder;
+
+/// Why a received message was refused, as a counter index.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(usize)]
+pub enum InvalidReason {
+    /// Not a mimic message (magic).
+    BadMagic,
+    /// Another build's message layout.
+    LayoutVersion,
+    /// Header kind does not match the topic.
+    WrongKind,
+    /// A dimension differs from the configured one.
+    Dimension,
+    /// NaN or infinity in a used entry.
+    NonFinite,
+    /// No publish stamp.
+    MissingStamp,
+    /// Unknown flag bits.
+    UnknownFlags,
+    /// The sequence number went backwards within a session.
+    SequenceBackwards,
+    /// The same sequence number twice.
+    SequenceRepeated,
+    /// A restarted publisher went backwards (strict streams).
+    SessionRestartBackwards,
+    /// An answer to a sample the plant has not published yet.
+    SequenceAhead,
+    /// iceoryx2 could not receive.
+    Receive,
+    /// Anything else.
+    Other,
+}
+
+impl InvalidReason {
+    /// Number of reasons.
+    pub const COUNT: usize = 13;
+    /// Every reason, in index order.
+    pub const ALL: [InvalidReason; Self::COUNT] = [
+        InvalidReason::BadMagic,
+        InvalidReason::LayoutVersion,
+        InvalidReason::WrongKind,
+        InvalidReason::Dimension,
+        InvalidReason::NonFinite,
+        InvalidReason::MissingStamp,
+        InvalidReason::UnknownFlags,
+        InvalidReason::SequenceBackwards,
+        InvalidReason::SequenceRepeated,
+        InvalidReason::SessionRestartBackwards,
+        InvalidReason::SequenceAhead,
+        InvalidReason::Receive,
+        InvalidReason::Other,
+    ];
+
+    /// The key in the report's `invalid_messages`.
+    pub fn key(self) -> &'static str {
+        match self {
+            InvalidReason::BadMagic => "bad_magic",
+            InvalidReason::LayoutVersion => "layout_version",
+            InvalidReason::WrongKind => "wrong_kind",
+            InvalidReason::Dimension => "dimension",
+            InvalidReason::NonFinite => "non_finite",
+            InvalidReason::MissingStamp => "missing_stamp",
+            InvalidReason::UnknownFlags => "unknown_flags",
+            InvalidReason::SequenceBackwards => "sequence_backwards",
+            InvalidReason::SequenceRepeated => "sequence_repeated",
+            InvalidReason::SessionRestartBackwards => "session_restart_backwards",
+            InvalidReason::SequenceAhead => "sequence_ahead",
+            InvalidReason::Receive => "receive_failure",
+            InvalidReason::Other => "other",
+        }
+    }
+
+    /// The reason of a receive failure.
+    pub fn of(failure: &ReceiveFailure) -> InvalidReason {
+        match failure {
+            ReceiveFailure::Receive(_) => InvalidReason::Receive,
+            ReceiveFailure::Invalid { error, .. } => match error {
+                MessageError::BadMagic { .. } => InvalidReason::BadMagic,
+                MessageError::LayoutVersion { .. } => InvalidReason::LayoutVersion,
+                MessageError::WrongKind { .. } => InvalidReason::WrongKind,
+                MessageError::Dimension { .. } | MessageError::TooLong { .. } => InvalidReason::Dimension,
+                MessageError::NonFinite { .. } => InvalidReason::NonFinite,
+                MessageError::MissingStamp { .. } => InvalidReason::MissingStamp,
+                MessageError::UnknownFlags { .. } => InvalidReason::UnknownFlags,
+                MessageError::SequenceBackwards { .. } => InvalidReason::SequenceBackwards,
+                MessageError::SequenceRepeated { .. } => InvalidReason::SequenceRepeated,
+                MessageError::SessionRestartBackwards { .. } => InvalidReason::SessionRestartBackwards,
+                _ => InvalidReason::Other,
+            },
+        }
+    }
+}
+
+/// Refused messages by reason, with the first failure of each kept for the log after the run.
+/// `Copy`-only data: counting never allocates.
+#[derive(Debug, Clone, Default)]
+pub struct InvalidCounts {
+    counts: [u64; InvalidReason::COUNT],
+    first: [Option<(&'static str, ReceiveFailure)>; InvalidReason::COUNT],
+    first_ahead: Option<(&'static str, u64, u64)>,
+}
+
+impl InvalidCounts {
+    /// Counts a refused message on `topic` (`"action"`, `"expert"`).
+    pub fn count(&mut self, topic: &'static str, failure: ReceiveFailure) {
+        let i = InvalidReason::of(&failure) as usize;
+        self.counts[i] += 1;
+        if self.first[i].is_none() {
+            self.first[i] = Some((topic, failure));
+        }
+    }
+
+    /// Counts an answer to sample `found` while the plant waits for `expected`.
+    pub fn count_ahead(&mut self, topic: &'static str, found: u64, expected: u64) {
+        self.counts[InvalidReason::SequenceAhead as usize] += 1;
+        if self.first_ahead.is_none() {
+            self.first_ahead = Some((topic, found, expected));
+        }
+    }
+
+    /// All refused messages.
+    pub fn total(&self) -> u64 {
+        self.counts.iter().sum()
+    }
+
+    /// The count for one reason.
+    pub fn get(&self, reason: InvalidReason) -> u64 {
+        self.counts[reason as usize]
+    }
+
+    /// One line per reason seen, with its first occurrence (for the log, after the run).
+    pub fn describe(&self) -> Vec<String> {
+        let mut lines = Vec::new();
+        for reason in InvalidReason::ALL {
+            let c = self.counts[reason as usize];
+            if c == 0 {
+                continue;
+            }
+            let first = match (reason, self.first[reason as usize], self.first_ahead) {
+                (InvalidReason::SequenceAhead, _, Some((topic, found, expected))) => {
+                    format!("{topic}: answer to sample {found} while waiting for {expected}")
+                }
+                (_, Some((topic, failure)), _) => format!("{topic}: {failure}"),
+                _ => String::new(),
+            };
+            lines.push(format!("{} refused message(s) ({}); first: {first}", c, reason.key()));
+        }
+        lines
+    }
+
+    /// The report's `invalid_messages` object: `total` and one key per reason.
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut map = serde_json::Map::new();
+        map.insert("total".into(), self.total().into());
+        for reason in InvalidReason::ALL {
+            map.insert(reason.key().into(), self.counts[reason as usize].into());
+        }
+        serde_json::Value::Object(map)
+    }
+}
+
+/// p50/p99/p99.9/max (and count, mean) of a latency recorder, nanoseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Quantiles {
+    /// Samples.
+    pub count: u64,
+    /// Median.
+    pub p50: u64,
+    /// 99th percentile.
+    pub p99: u64,
+    /// 99.9th percentile.
+    pub p999: u64,
+    /// Maximum (exact).
+    pub max: u64,
+    /// Mean.
+    pub mean: f64,
+}
+
+impl Quantiles {
+    /// From a recorder (zeros when it is empty).
+    pub fn of(rec: &LatencyRecorder) -> Quantiles {
+        let s = rec.summary();
+        Quantiles { count: s.count, p50: s.p50_ns, p99: s.p99_ns, p999: s.p999_ns, max: s.max_ns, mean: s.mean_ns }
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// Every sample of the duration ran.
+    Completed,
+    /// SIGINT.
+    Sigint,
+    /// SIGTERM (or a termination requested in-process).
+    Sigterm,
+    /// A lockstep wait ran out of time.
+    LockstepTimeout,
+    /// The IPC wait failed.
+    WaitFailed,
+    /// The plant state diverged.
+    Diverged,
+}
+
+/// The JSON report of a run (`--report FILE`). See the README for the meaning of each key.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    /// `realtime` or `lockstep`.
+    pub mode: &'static str,
+    /// How the run ended.
+    pub stopped_by: StopReason,
+    /// The IPC namespace.
+    pub namespace: String,
+    /// `learner` or `expert`.
+    pub driver: &'static str,
+    /// Lockstep waited for the trainer's acknowledgement too.
+    pub wait_trainer: bool,
+    /// Samples the duration asks for (duration / Ts).
+    pub samples_planned: u64,
+    /// Samples stepped: each applied one input for Ts (= rows in the log).
+    pub ticks: u64,
+    /// Ticks whose action for the previous sample was not there in time (realtime; 0 in lockstep).
+    pub misses: u64,
+    /// Ticks that applied an action that arrived in time (learner or expert).
+    pub on_time: u64,
+    /// Actions (and expert actions) that arrived after their deadline.
+    pub late_actions: u64,
+    /// Missed ticks that belonged to a controller outage (more than `run.outage_ticks` missed
+    /// ticks in a row), including the first `run.outage_ticks` of each.
+    pub outage_ticks: u64,
+    /// Outages (an episode starts when the safe action is first applied).
+    pub outage_episodes: u64,
+    /// Ticks that applied the safe action.
+    pub safe_action_ticks: u64,
+    /// Ticks that held the last input (a miss, not yet an outage).
+    pub hold_ticks: u64,
+    /// Ticks driven by the controller's action.
+    pub learner_ticks: u64,
+    /// Ticks driven by the expert's action.
+    pub expert_ticks: u64,
+    /// Refused messages, `total` and by reason.
+    pub invalid_messages: serde_json::Value,
+    /// States published (one per sample, k = 0 … ticks − 1).
+    pub states_published: u64,
+    /// State publishes that failed.
+    pub publish_errors: u64,
+    /// Wake-up lateness of the ticks (realtime; null in lockstep), nanoseconds.
+    pub lateness_ns: Option<Quantiles>,
+    /// The last tick's wake-up time minus its ideal time epoch + k·period (realtime; null in
+    /// lockstep), nanoseconds.
+    pub drift_ns: Option<i64>,
+    /// Plant work per tick, wake-up (or the action's arrival) to the next state published:
+    /// receive, step, publish, nanoseconds.
+    pub work_ns: Quantiles,
+    /// Lockstep: time spent waiting for the answers to each sample, nanoseconds (null in realtime).
+    pub wait_ns: Option<Quantiles>,
+    /// Simulated seconds run (ticks · Ts).
+    pub duration_s: f64,
+    /// Wall-clock seconds of the loop.
+    pub wall_s: f64,
+    /// Ts, seconds.
+    pub sample_period_s: f64,
+    /// Realtime tick rate, Hz (null in lockstep).
+    pub rate_hz: Option<f64>,
+    /// t_cut, seconds (null: never).
+    pub t_cut_s: Option<f64>,
+    /// Log rows that did not fit the buffer (0 unless something is wrong).
+    pub log_rows_dropped: u64,
+}

@@ -1,0 +1,209 @@
+//! Helpers for the `plant_sim run` tests: the real binary, and tiny fake controller and trainer
+//! threads (each with its own iceoryx2 node; ports are created inside the thread, they are not
+//! `Send`).
+#![allow(dead_code)]
+
+use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter};
+use shared::messages::{expert_flags, ActionMsg, ExpertMsg, SequenceTracker, StateDims, StateMsg};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// The helicopter's dimensions.
+pub const HELI: StateDims = StateDims { n: 2, ny: 1 };
+
+/// A control law u = f(x) for one input.
+pub type Law = fn(&[f64]) -> f64;
+
+/// Which samples a fake controller answers.
+#[derive(Debug, Clone, Copy)]
+pub enum Answering {
+    /// Every sample.
+    All,
+    /// Samples k < K only (then silent, ports dropped: the controller "died").
+    Until(u64),
+    /// Samples k < K1, then silent, then from K2 on with a new publisher (a restart).
+    Restart(u64, u64),
+}
+
+/// A fake process running in a thread.
+pub struct Fake {
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<u64>>,
+}
+
+impl Fake {
+    /// Stops it and returns how many messages it sent.
+    pub fn finish(mut self) -> u64 {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.take().map(|h| h.join().unwrap()).unwrap_or(0)
+    }
+}
+
+impl Drop for Fake {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// A fake controller answering states with `law`; returns once its subscriber exists.
+pub fn spawn_controller(ns: &Namespace, law: Law, answering: Answering) -> Fake {
+    let ns = ns.clone();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let handle = std::thread::spawn(move || {
+        let (node, _) = create_node(&ns, "controller").unwrap();
+        let mut states =
+            Subscriber::<StateMsg>::create(&node, &ns, 16, HELI, SequenceTracker::allowing_restarts("state")).unwrap();
+        let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
+        let mut actions = Some(Publisher::<ActionMsg>::create(&node, &ns).unwrap());
+        ready_tx.send(()).unwrap();
+        let mut sent = 0;
+        while !stop2.load(Ordering::Relaxed) {
+            if waiter.wait(Duration::from_millis(20)).is_none() {
+                break;
+            }
+            while let Ok(Some(state)) = states.oldest() {
+                let k = state.header.sequence;
+                let answer = match answering {
+                    Answering::All => true,
+                    Answering::Until(kk) => k < kk,
+                    Answering::Restart(k1, k2) => k < k1 || k >= k2,
+                };
+                if let Answering::Until(kk) | Answering::Restart(kk, _) = answering {
+                    if k >= kk && actions.is_some() && !answer {
+                        actions = None; // "killed": the publisher goes away
+                    }
+                }
+                if !answer {
+                    continue;
+                }
+                if actions.is_none() {
+                    actions = Some(Publisher::<ActionMsg>::create(&node, &ns).unwrap());
+                    // "restarted"
+                }
+                let u = law(state.x());
+                let publish_ns = state.header.publish_ns;
+                actions
+                    .as_ref()
+                    .unwrap()
+                    .publish(k, |a| {
+                        a.state_publish_ns = publish_ns;
+                        a.set_u(&[u])
+                    })
+                    .unwrap();
+                sent += 1;
+            }
+        }
+        sent
+    });
+    ready_rx.recv_timeout(Duration::from_secs(30)).expect("fake controller started");
+    Fake { stop, handle: Some(handle) }
+}
+
+/// A fake trainer answering every state with an expert message carrying `law`'s input and the
+/// θ-published acknowledgement.
+pub fn spawn_trainer(ns: &Namespace, law: Law) -> Fake {
+    let ns = ns.clone();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let handle = std::thread::spawn(move || {
+        let (node, _) = create_node(&ns, "trainer").unwrap();
+        let mut states =
+            Subscriber::<StateMsg>::create(&node, &ns, 64, HELI, SequenceTracker::allowing_restarts("state")).unwrap();
+        let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
+        let experts = Publisher::<ExpertMsg>::create(&node, &ns).unwrap();
+        ready_tx.send(()).unwrap();
+        let mut sent = 0;
+        while !stop2.load(Ordering::Relaxed) {
+            if waiter.wait(Duration::from_millis(20)).is_none() {
+                break;
+            }
+            while let Ok(Some(state)) = states.oldest() {
+                let u = law(state.x());
+                experts
+                    .publish(state.header.sequence, |e| {
+                        e.flags = expert_flags::THETA_PUBLISHED;
+                        e.set_u(&[u])
+                    })
+                    .unwrap();
+                sent += 1;
+            }
+        }
+        sent
+    });
+    ready_rx.recv_timeout(Duration::from_secs(30)).expect("fake trainer started");
+    Fake { stop, handle: Some(handle) }
+}
+
+/// Runs `plant_sim` with `args` in `dir` to the end.
+pub fn plant_sim(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_plant_sim")).args(args).current_dir(dir).output().unwrap()
+}
+
+/// Starts `plant_sim` with `args` in `dir`.
+pub fn spawn_plant_sim(args: &[&str], dir: &Path) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_plant_sim"))
+        .args(args)
+        .current_dir(dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// stderr as text.
+pub fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Writes a config file and returns its path.
+pub fn write_config(dir: &Path, text: &str) -> PathBuf {
+    let p = dir.join("config.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The report as JSON.
+pub fn read_report(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// A parsed log: header names and rows of fields.
+pub struct Log {
+    pub header: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Log {
+    pub fn read(path: &Path) -> Log {
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut lines = text.lines();
+        let header = lines.next().unwrap().split(',').map(str::to_string).collect();
+        let rows = lines.map(|l| l.split(',').map(str::to_string).collect()).collect();
+        Log { header, rows }
+    }
+
+    fn col(&self, name: &str) -> usize {
+        self.header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}"))
+    }
+
+    /// A numeric field.
+    pub fn num(&self, k: usize, name: &str) -> f64 {
+        self.rows[k][self.col(name)].parse().unwrap()
+    }
+
+    /// A text field.
+    pub fn text(&self, k: usize, name: &str) -> &str {
+        &self.rows[k][self.col(name)]
+    }
+}

@@ -25,5 +25,6 @@ pub use dataset::Dataset;
 pub use fit::{FitError, FitReport, FitResult};
 pub mod cli;
 pub mod online;
+pub mod push;
 pub mod regression;
 pub mod run;

@@ -33,6 +33,21 @@ enum ModeArg {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Publish a theta file to a running system: validated first (a bad file is refused and
+    /// nothing published), version max(V, current + 1); prints {"version": v}.
+    Push {
+        /// THETA.json: {"theta_su": [[…]], "theta_uu": [[…]]}.
+        theta: PathBuf,
+        /// IPC namespace of the running system.
+        #[arg(long)]
+        namespace: shared::ipc::Namespace,
+        /// Configuration file (for the dimensions; default: the embedded helicopter).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Smallest version to publish.
+        #[arg(long, value_name = "V")]
+        version: Option<u64>,
+    },
     /// The live trainer: expert advice per state, the dataset, refits, theta publication,
     /// lockstep acknowledgements. Runs until SIGINT/SIGTERM, then writes the report and log.
     Run {
@@ -104,6 +119,11 @@ fn main() -> ExitCode {
     env_logger::init();
     let args = Args::parse();
     let result = match args.command {
+        Command::Push { theta, namespace, config, version } => {
+            trainer::push::run_push(&theta, &namespace, config.as_deref(), version)
+                .map(|r| serde_json::to_string(&r).expect("the report serializes"))
+                .map_err(|e| e.to_string())
+        }
         Command::Run { namespace, config, method, mode, t_cut, theta, report, log, refit_every } => {
             let options = RunOptions {
                 namespace,

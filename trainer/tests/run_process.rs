@@ -538,3 +538,110 @@ fn a_bad_initial_theta_is_refused_before_anything_starts() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("bad.json"), "{stderr}");
 }
+
+const GOOD_THETA: &str = r#"{"theta_su": [[0.5],[0.1],[2.0],[0.0],[0.0],[0.3]], "theta_uu": [[1.5]]}"#;
+
+/// A fake controller that keeps publishing actions made with θ version `version`.
+fn spawn_action_source(ns: Namespace, version: u64, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let (node, _) = create_node(&ns, "controller").unwrap();
+        let actions = Publisher::<ActionMsg>::create(&node, &ns).unwrap();
+        let mut k = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            actions
+                .publish(k, |a| {
+                    a.theta_version = version;
+                    a.set_u(&[0.0])
+                })
+                .unwrap();
+            k += 1;
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    })
+}
+
+#[test]
+fn push_publishes_a_good_file_with_the_version_after_the_current_one() {
+    let f = fixture();
+    let ns = Namespace::unique("test").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let good = write_theta_file(dir.path(), "good.json", GOOD_THETA);
+    let (node, _) = create_node(&ns, "monitor").unwrap();
+    let mut thetas =
+        Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s: f.n_s, m: 1 }, SequenceTracker::strict("theta"))
+            .unwrap();
+    // The running controller uses θ version 7.
+    let stop = Arc::new(AtomicBool::new(false));
+    let source = spawn_action_source(ns.clone(), 7, stop.clone());
+    let mut child = Command::new(trainer_bin())
+        .arg("push")
+        .arg(&good)
+        .args(["--namespace", ns.as_str()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let mut received = None;
+    let status = loop {
+        if let Ok(Some(t)) = thetas.latest() {
+            received = Some((t.version(), t.to_theta().unwrap()));
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(start.elapsed() < HANG, "push did not end");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    stop.store(true, Ordering::Relaxed);
+    source.join().unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), r#"{"version":8}"#);
+    let (version, theta) = received.expect("the pushed theta arrived");
+    assert_eq!(version, 8);
+    assert_eq!(theta, Theta::read_json_file(&good).unwrap());
+
+    // --version V above the current one wins.
+    let out = Command::new(trainer_bin())
+        .arg("push")
+        .arg(&good)
+        .args(["--namespace", ns.as_str(), "--version", "20"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), r#"{"version":20}"#);
+}
+
+#[test]
+fn push_refuses_a_bad_file_and_publishes_nothing() {
+    let f = fixture();
+    let ns = Namespace::unique("test").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (node, _) = create_node(&ns, "monitor").unwrap();
+    let mut thetas =
+        Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s: f.n_s, m: 1 }, SequenceTracker::strict("theta"))
+            .unwrap();
+    let cases = [
+        ("below_identity.json", r#"{"theta_su": [[0],[0],[0],[0],[0],[0]], "theta_uu": [[0.5]]}"#, "theta_uu"),
+        ("nan.json", r#"{"theta_su": [[NaN],[0],[0],[0],[0],[0]], "theta_uu": [[1.0]]}"#, "not a theta file"),
+        ("wrong_dims.json", r#"{"theta_su": [[0],[0],[0]], "theta_uu": [[1.0]]}"#, "3×1"),
+    ];
+    for (name, text, what) in cases {
+        let path = write_theta_file(dir.path(), name, text);
+        let out =
+            Command::new(trainer_bin()).arg("push").arg(&path).args(["--namespace", ns.as_str()]).output().unwrap();
+        assert!(!out.status.success(), "{name} accepted");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(name) && stderr.contains(what), "{name}: {stderr}");
+    }
+    let missing = dir.path().join("missing.json");
+    let out =
+        Command::new(trainer_bin()).arg("push").arg(&missing).args(["--namespace", ns.as_str()]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("missing.json"));
+    assert!(thetas.latest().unwrap().is_none(), "nothing was published");
+    // No process of the pushes ever joined the namespace.
+    let nodes = shared::ipc::list_nodes(Some(&ns)).unwrap();
+    assert!(nodes.iter().all(|n| n.name.as_deref() == Some(&format!("{ns}/monitor"))), "{nodes:?}");
+}

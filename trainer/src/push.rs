@@ -1,0 +1,117 @@
+//! `trainer push THETA.json --namespace NS [--version V]`: publishes a θ file to a running
+//! system (issue 7.2).
+//!
+//! 1. The file is validated first ([`Theta::read_json_file`]: JSON form, finite numbers,
+//!    symmetric θ_uu ⪰ I) and its dimensions checked against the configured plant; a bad file
+//!    is refused with a message naming it, before any IPC is opened, so nothing is published.
+//! 2. The current θ version is read (bounded wait, ~200 ms): the θ topic's history sample when a
+//!    θ publisher is alive, and the `theta_version` of the controller's actions and the trainer's
+//!    acknowledgements, whichever is largest.
+//! 3. θ is published with version max(V, current + 1), then `update_connections()` is called
+//!    for ~200 ms so a late subscriber gets it, and the command prints `{"version": v}`.
+//!
+//! The θ topic allows one publisher (`shared::ipc::Topic::qos`), so while a `trainer run`
+//! publishes θ in the namespace, the publisher cannot be created and the command fails with a
+//! message saying so. History dies with the publisher: a controller started after `push` exits
+//! does not get the pushed θ.
+
+use crate::cli::CliError;
+use shared::config::Config;
+use shared::ipc::{create_node, Namespace, Publisher, Subscriber};
+use shared::messages::{ActionMsg, ExpertMsg, InputDims, SequenceTracker, ThetaDims, ThetaMsg};
+use shared::Theta;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// How long `push` looks for the current version, and then keeps delivering.
+const WAIT: Duration = Duration::from_millis(200);
+
+/// What `trainer push` reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct PushReport {
+    /// The version published.
+    pub version: u64,
+}
+
+/// Runs `trainer push`.
+///
+/// # Errors
+/// A bad θ file (naming it and what is wrong; nothing is published), a bad configuration, or
+/// an IPC failure (e.g. a running trainer owns the θ topic).
+pub fn run_push(
+    theta_path: &Path,
+    namespace: &Namespace,
+    config: Option<&Path>,
+    min_version: Option<u64>,
+) -> Result<PushReport, CliError> {
+    let theta = Theta::read_json_file(theta_path).map_err(|e| CliError(e.to_string()))?;
+    let config = Config::load(config).map_err(|e| CliError(e.to_string()))?;
+    let model = shared::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
+    let (n_s, m) = (shared::features::feature_dim(model.n()), model.m());
+    if theta.n_s() != n_s || theta.m() != m {
+        return Err(CliError(format!(
+            "{}: theta is {}×{} (n_s × m) but the configured plant needs {n_s}×{m}; nothing published",
+            theta_path.display(),
+            theta.n_s(),
+            theta.m()
+        )));
+    }
+    let ipc = |e: &dyn std::fmt::Display| CliError(format!("namespace {namespace}: {e}"));
+    let (node, _) = create_node(namespace, "trainer-push").map_err(|e| ipc(&e))?;
+    let mut thetas =
+        Subscriber::<ThetaMsg>::create(&node, namespace, 4, ThetaDims { n_s, m }, SequenceTracker::strict("theta"))
+            .map_err(|e| ipc(&e))?;
+    let mut actions = Subscriber::<ActionMsg>::create(
+        &node,
+        namespace,
+        4,
+        InputDims { m },
+        SequenceTracker::allowing_restarts("action"),
+    )
+    .map_err(|e| ipc(&e))?;
+    let mut experts = Subscriber::<ExpertMsg>::create(
+        &node,
+        namespace,
+        4,
+        InputDims { m },
+        SequenceTracker::allowing_restarts("expert"),
+    )
+    .map_err(|e| ipc(&e))?;
+    let mut current = 0u64;
+    let start = Instant::now();
+    while start.elapsed() < WAIT {
+        if let Ok(Some(t)) = thetas.latest() {
+            current = current.max(t.version());
+        }
+        if let Ok(Some(a)) = actions.latest() {
+            current = current.max(a.theta_version);
+        }
+        if let Ok(Some(e)) = experts.latest() {
+            current = current.max(e.theta_version);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let version = min_version.unwrap_or(0).max(current + 1);
+    let publisher = Publisher::<ThetaMsg>::create(&node, namespace).map_err(|e| {
+        CliError(format!(
+            "namespace {namespace}: cannot publish theta: {e}. If a `trainer run` is running there, it owns the theta \
+             topic (one publisher per namespace): stop it first; nothing published"
+        ))
+    })?;
+    publisher
+        .publish(version, |msg| {
+            msg.write_theta(&theta);
+            msg.trained_through_k = 0;
+            Ok(())
+        })
+        .map_err(|e| ipc(&e))?;
+    log::info!("{}: published as theta version {version}", theta_path.display());
+    let start = Instant::now();
+    while start.elapsed() < WAIT {
+        if let Err(e) = publisher.update_connections() {
+            log::warn!("update_connections: {e}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(PushReport { version })
+}

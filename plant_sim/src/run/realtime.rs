@@ -34,6 +34,19 @@ pub(super) struct Figures {
     pub drift_ns: Option<i64>,
 }
 
+/// Asks the kernel for 1 ns timer slack on this thread (the default, 50 µs, is added to every
+/// `clock_nanosleep` wake-up of a normal thread). Best effort: a failure only costs lateness.
+fn set_timer_slack() {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: prctl(PR_SET_TIMERSLACK, 1) takes plain integers and affects this thread only.
+        let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+        if rc != 0 {
+            log::info!("prctl(PR_SET_TIMERSLACK, 1) failed: {}", std::io::Error::last_os_error());
+        }
+    }
+}
+
 /// Runs `samples` realtime ticks at `period`.
 pub(super) fn run(
     core: &mut Core,
@@ -43,6 +56,7 @@ pub(super) fn run(
     work: &mut LatencyRecorder,
 ) -> Result<(StopReason, Option<RunError>, Figures), RunError> {
     let period_ns = u64::try_from(period.as_nanos()).unwrap_or(u64::MAX);
+    set_timer_slack();
     // The first deadline one period from now; the Ticker's tick j is at epoch' + (j + 1)·period,
     // so epoch' = epoch − period gives tick j at epoch + j·period.
     let epoch = monotonic_ns() + period_ns;

@@ -5,3 +5,4 @@
 pub mod binaries;
 pub mod offline;
 pub mod supervisor;
+pub mod system;

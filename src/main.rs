@@ -1,10 +1,11 @@
-//! `mimic`: the launcher. For now it runs the offline pipeline (learn the expert MPC's cost
-//! from labelled states, check the learned controller on held-out states) with the real
-//! binaries; the live three-process system is its next subcommand.
+//! `mimic`: the launcher. `mimic run` (the default) starts the live system — trainer,
+//! controller and plant_sim over shared memory — supervises it and prints a summary;
+//! `mimic offline` learns from labelled states without IPC.
 
 use clap::{Parser, Subcommand};
 use mimic::binaries::Binaries;
 use mimic::offline::{run_offline, OfflineOptions};
+use mimic::system::{run_system, SystemOptions, SystemSummary};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -19,8 +20,44 @@ struct Cli {
     command: Option<Command>,
 }
 
+#[derive(clap::Args, Default)]
+struct RunCli {
+    /// Configuration (merged over the embedded helicopter default).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Namespace of the system's services (a unique one by default).
+    #[arg(long)]
+    namespace: Option<String>,
+    /// Where the reports and logs go.
+    #[arg(long, default_value = "out/run")]
+    out: PathBuf,
+    /// Clock: lockstep (deterministic, faster than real time) or realtime.
+    #[arg(long, value_parser = ["lockstep", "realtime"])]
+    mode: Option<String>,
+    /// Simulated seconds.
+    #[arg(long, value_name = "S")]
+    duration: Option<f64>,
+    /// Realtime tick rate, Hz.
+    #[arg(long, value_name = "HZ")]
+    rate: Option<f64>,
+    /// The expert leaves at S seconds and θ freezes.
+    #[arg(long, value_name = "S")]
+    t_cut: Option<f64>,
+    /// How θ is learned.
+    #[arg(long, value_parser = ["inverse", "regression", "online"])]
+    method: Option<String>,
+    /// Initial θ (for the controller, and the trainer's first version).
+    #[arg(long, value_name = "THETA.json")]
+    theta: Option<PathBuf>,
+    /// Print every start, exit and restart of a child.
+    #[arg(long)]
+    verbose: bool,
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// Start trainer, controller and plant_sim, supervise them, and summarize (the default).
+    Run(RunCli),
     /// Label states with the expert MPC, learn θ by the LMI (17), check the learner on held-out states.
     Offline {
         /// Where every intermediate file goes.
@@ -59,6 +96,35 @@ fn main() -> ExitCode {
         }
     };
     match command {
+        Command::Run(r) => {
+            let opts = SystemOptions {
+                config: r.config,
+                namespace: r.namespace,
+                out: r.out,
+                mode: r.mode,
+                duration: r.duration,
+                rate: r.rate,
+                t_cut: r.t_cut,
+                method: r.method,
+                no_trainer: false,
+                theta: r.theta,
+                verbose: r.verbose,
+            };
+            match run_system(&bins, &opts) {
+                Ok(s) => {
+                    print_summary(&s);
+                    if s.failures.is_empty() {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::FAILURE
+                    }
+                }
+                Err(e) => {
+                    eprintln!("mimic run: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Offline { out, train, test, seed, config } => {
             if train == 0 || test == 0 {
                 eprintln!("mimic: --train and --test must be at least 1");
@@ -99,5 +165,38 @@ fn main() -> ExitCode {
                 }
             }
         }
+    }
+}
+
+fn print_summary(s: &SystemSummary) {
+    println!(
+        "mimic run: {} samples in {:.1} s wall time (namespace {}, files in {})",
+        s.samples, s.wall_s, s.namespace, s.out
+    );
+    let errors: Vec<String> = s.input_error_at.iter().map(|(t, e)| format!("t={t:.0}s {e:.2e}")).collect();
+    println!(
+        "  input error |u_learner - u_expert| (V): {}",
+        if errors.is_empty() { "n/a".to_string() } else { errors.join(", ") }
+    );
+    if let Some(e) = s.input_error_last {
+        println!("  last input error:           {e:.3e} V");
+    }
+    if let Some(t) = s.tracking_rms {
+        println!("  tracking error RMS (y - r): {t:.4e} rad");
+    }
+    let q = |v: &[u64; 4]| format!("p50 {} ns, p99 {} ns, p99.9 {} ns, max {} ns", v[0], v[1], v[2], v[3]);
+    println!("  controller compute:         {}", q(&s.compute_ns));
+    println!("  state -> action latency:    {}", q(&s.latency_ns));
+    println!("  theta: version {} in use, {} swaps; plant misses {}", s.theta_version, s.theta_swaps, s.plant_misses);
+    for (name, n) in &s.restarts {
+        if *n > 0 {
+            println!("  {name} restarted {n} times");
+        }
+    }
+    for f in &s.failures {
+        println!("  failure: {f}");
+    }
+    if let Ok(json) = serde_json::to_string(s) {
+        println!("{json}");
     }
 }

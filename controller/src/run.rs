@@ -312,8 +312,10 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             drop(tick);
         }
         // ── off the tick ──
+        // Every θ in arrival order (two publishers may interleave: the trainer and a push); only
+        // the newest valid one ends up staged, the strict tracker refuses versions that go back.
         loop {
-            match thetas.latest() {
+            match thetas.oldest() {
                 Ok(Some(msg)) => {
                     let version = msg.version();
                     let publish_ns = msg.header.publish_ns;

@@ -239,7 +239,8 @@ impl Topic {
             // The trainer keeps every state for its dataset: allow a deep buffer.
             Topic::State => Qos { subscriber_max_buffer_size: 256, ..common },
             Topic::Action | Topic::Expert => Qos { subscriber_max_buffer_size: 64, ..common },
-            Topic::Theta => Qos { subscriber_max_buffer_size: 4, ..common },
+            // Two publishers: the running trainer and a `trainer push` of a θ file.
+            Topic::Theta => Qos { subscriber_max_buffer_size: 8, max_publishers: 2, ..common },
             Topic::Telemetry => common,
         }
     }

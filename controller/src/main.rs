@@ -66,6 +66,9 @@ struct RunCli {
     /// Stop when no state arrived for this many seconds.
     #[arg(long, value_name = "S")]
     idle_exit: Option<f64>,
+    /// At start, wait up to this many milliseconds for the running system's current θ.
+    #[arg(long, value_name = "MS", default_value_t = 300)]
+    theta_wait_ms: u64,
 }
 
 #[derive(Debug, Args)]
@@ -113,6 +116,7 @@ fn main() -> ExitCode {
                 },
                 max_ticks: r.max_ticks,
                 idle_exit,
+                theta_wait: Duration::from_millis(r.theta_wait_ms),
             };
             match run(&args) {
                 Ok(report) => {

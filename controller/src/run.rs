@@ -52,6 +52,8 @@ pub struct RunArgs {
     pub max_ticks: Option<u64>,
     /// Stop when no state arrived for this long (the plant is gone for good); `None`: wait forever.
     pub idle_exit: Option<Duration>,
+    /// At start, wait up to this long for the running system's current θ (0: do not wait).
+    pub theta_wait: Duration,
 }
 
 /// Status codes written into [`ActionMsg::status`].
@@ -198,6 +200,29 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         match &step.reason {
             None => log::info!("real-time set-up: {}: granted", step.step),
             Some(r) => log::warn!("real-time set-up: {}: refused ({r})", step.step),
+        }
+    }
+    // A controller started late, or restarted, takes the current θ before its first tick: the
+    // trainer re-delivers its history sample to new subscribers at least every 100 ms.
+    let theta_wait_until = Instant::now() + args.theta_wait;
+    while Instant::now() < theta_wait_until && !shared::ipc::termination_requested() {
+        let _ = thetas.refresh_connections();
+        match thetas.oldest() {
+            Ok(Some(msg)) => {
+                let version = msg.version();
+                match msg.to_theta().map_err(|e| e.to_string()).and_then(|theta| {
+                    controller.stage_theta(&theta, version).map_err(|e| e.to_string())
+                }) {
+                    Ok(()) => {
+                        controller.swap_if_staged();
+                        log::info!("θ version {version} taken from the running system at start");
+                        break;
+                    }
+                    Err(reason) => log::warn!("θ version {version} rejected at start: {reason}"),
+                }
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(5)),
+            Err(failure) => log::warn!("θ message rejected at start: {failure}"),
         }
     }
     alloc::init_pool();

@@ -1,0 +1,94 @@
+//! The live system end to end: the real trainer, controller and plant_sim over shared memory.
+//! Needs the workspace's binaries built (`cargo test --workspace` builds them).
+
+use mimic::binaries::Binaries;
+use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
+use shared::messages::{ActionMsg, InputDims, SequenceTracker, StateMsg};
+use shared::Theta;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn summary(stdout: &[u8]) -> serde_json::Value {
+    let text = String::from_utf8_lossy(stdout);
+    let line = text.lines().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("no JSON summary in {text}"));
+    serde_json::from_str(line).unwrap()
+}
+
+#[test]
+fn in_lockstep_the_learner_converges_to_the_expert_within_ten_seconds() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(["run", "--mode", "lockstep", "--duration", "20", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let s = summary(&out.stdout);
+    assert_eq!(s["samples"], 1000, "20 s at Ts = 0.02 s");
+    assert_eq!(s["failures"].as_array().unwrap().len(), 0, "{s}");
+    // The unconstrained helicopter MPC is an LQR law, inside the hypothesis class; with the
+    // expert's advice for 10 s (50 LMI refits) the learner must reproduce it to far better than
+    // the paper's 1e-4 V at 10 s. 1e-5 V (the paper's figure at 100 s) leaves room for the
+    // LMI's tolerance while still failing on any real error (a wrong feature, sign or delay).
+    let at_10 = s["input_error_at"].as_array().unwrap().iter().find(|p| p[0] == 10.0).expect("error at t = 10 s")[1]
+        .as_f64()
+        .unwrap();
+    assert!(at_10 < 1e-5, "input error at 10 s: {at_10} V");
+    assert!(s["theta_swaps"].as_u64().unwrap() >= 5, "θ was re-learned and swapped in while running: {s}");
+    assert!(s["tracking_rms"].as_f64().unwrap().is_finite());
+    for file in
+        ["plant_log.csv", "trainer_log.csv", "controller_report.json", "plant_report.json", "trainer_report.json"]
+    {
+        assert!(dir.path().join(file).is_file(), "{file}");
+    }
+}
+
+#[test]
+fn a_late_started_controller_takes_the_current_theta_before_its_first_tick() {
+    let dir = tempfile::tempdir().unwrap();
+    let bins = Binaries::locate().expect("workspace binaries");
+    let ns = Namespace::unique("late").unwrap();
+    // θ of an LQR-like law, as a file the trainer publishes as version 1.
+    let theta = Theta::new(&[vec![0.0], vec![0.0], vec![40.0], vec![2.0], vec![0.0], vec![0.0]], &[vec![1.0]]).unwrap();
+    let theta_path = dir.path().join("theta.json");
+    std::fs::write(&theta_path, serde_json::to_string(&theta.to_file(None)).unwrap()).unwrap();
+    let mut trainer = Command::new(&bins.trainer)
+        .args(["run", "--namespace", ns.as_str(), "--theta"])
+        .arg(&theta_path)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // The trainer has been running for a while when the controller starts.
+    std::thread::sleep(Duration::from_millis(800));
+    let mut controller = Command::new(&bins.controller)
+        .args(["run", "--namespace", ns.as_str(), "--max-ticks", "1", "--theta-wait-ms", "2000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let (node, _) = create_node(&ns, "test-plant").unwrap();
+    let states = Publisher::<StateMsg>::create(&node, &ns).unwrap();
+    let mut actions =
+        Subscriber::<ActionMsg>::create(&node, &ns, 16, InputDims { m: 1 }, SequenceTracker::allowing_restarts("a"))
+            .unwrap();
+    let mut waiter = Waiter::create(&node, &ns, Topic::Action).unwrap();
+    states.publish(0, |m| m.fill(0.0, &[0.1, 0.0], &[0.2, 0.0], &[0.2], &[0.1])).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let version = loop {
+        assert!(Instant::now() < deadline, "no action from the late controller");
+        if let Some(a) = actions.latest().unwrap() {
+            break a.theta_version;
+        }
+        if let Some(Wake::Timeout) = waiter.wait(Duration::from_millis(50)) {
+            states.update_connections().unwrap();
+        }
+    };
+    assert_eq!(version, 1, "the first action already uses the running system's θ");
+    let _ = controller.wait();
+    // SAFETY: a signal to our own child, not yet reaped.
+    unsafe {
+        libc::kill(trainer.id() as libc::pid_t, libc::SIGTERM);
+    }
+    assert!(trainer.wait().unwrap().success(), "the trainer ends cleanly on SIGTERM");
+}

@@ -316,6 +316,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
     let mut ports = open_ports(&node, &s.namespace, core_m(&s))?;
     let mut work = LatencyRecorder::new();
     let mut waits = LatencyRecorder::new();
+    let mut receive_step = LatencyRecorder::new();
     let wall = Instant::now();
     let rc = &s.config.run;
     let (stopped_by, failure, figures) = match s.mode {
@@ -326,7 +327,8 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
             (stop, err, None)
         }
         RunMode::Realtime => {
-            let (stop, err, fig) = realtime::run(&mut core, &mut ports, s.samples, s.period, &mut work)?;
+            let (stop, err, fig) =
+                realtime::run(&mut core, &mut ports, s.samples, s.period, &mut work, &mut receive_step)?;
             (stop, err, Some(fig))
         }
     };
@@ -367,6 +369,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
         lateness_ns: figures.as_ref().map(|f| Quantiles::of(f.ticker.lateness())),
         drift_ns: figures.as_ref().and_then(|f| f.drift_ns),
         work_ns: Quantiles::of(&work),
+        receive_step_ns: (s.mode == RunMode::Realtime).then(|| Quantiles::of(&receive_step)),
         wait_ns: (s.mode == RunMode::Lockstep).then(|| Quantiles::of(&waits)),
         duration_s: c.ticks as f64 * core.ts(),
         wall_s,

@@ -54,6 +54,7 @@ pub(super) fn run(
     samples: u64,
     period: Duration,
     work: &mut LatencyRecorder,
+    receive_step: &mut LatencyRecorder,
 ) -> Result<(StopReason, Option<RunError>, Figures), RunError> {
     let period_ns = u64::try_from(period.as_nanos()).unwrap_or(u64::MAX);
     set_timer_slack();
@@ -87,6 +88,7 @@ pub(super) fn run(
             outcome = (StopReason::Diverged, Some(RunError::Diverged(e)));
             break;
         }
+        receive_step.record(monotonic_ns().saturating_sub(wake));
         if k < samples {
             core.take_sample(k);
             let _ = core.publish(&ports.state, k, ticker.deadline_ns(k + 1));

@@ -259,6 +259,9 @@ pub struct RunReport {
     /// Plant work per tick, wake-up (or the action's arrival) to the next state published:
     /// receive, step, publish, nanoseconds.
     pub work_ns: Quantiles,
+    /// Realtime: the part of `work_ns` before the publish (drain both subscribers, choose the
+    /// input, step the plant), nanoseconds (null in lockstep).
+    pub receive_step_ns: Option<Quantiles>,
     /// Lockstep: time spent waiting for the answers to each sample, nanoseconds (null in realtime).
     pub wait_ns: Option<Quantiles>,
     /// Simulated seconds run (ticks · Ts).

@@ -52,6 +52,12 @@ struct RunCli {
     /// Print every start, exit and restart of a child.
     #[arg(long)]
     verbose: bool,
+    /// Run without the trainer: the controller keeps the --theta it starts with.
+    #[arg(long, requires = "theta")]
+    no_trainer: bool,
+    /// Extra arguments for the controller (e.g. "--spin --cpu 1").
+    #[arg(long, value_name = "ARGS", allow_hyphen_values = true)]
+    controller_args: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -106,7 +112,11 @@ fn main() -> ExitCode {
                 rate: r.rate,
                 t_cut: r.t_cut,
                 method: r.method,
-                no_trainer: false,
+                no_trainer: r.no_trainer,
+                controller_args: r
+                    .controller_args
+                    .map(|a| a.split_whitespace().map(str::to_string).collect())
+                    .unwrap_or_default(),
                 theta: r.theta,
                 verbose: r.verbose,
             };

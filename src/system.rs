@@ -38,6 +38,8 @@ pub struct SystemOptions {
     pub no_trainer: bool,
     /// Initial θ for controller and trainer.
     pub theta: Option<PathBuf>,
+    /// Extra arguments passed to the controller.
+    pub controller_args: Vec<String>,
     /// Print child events as they happen.
     pub verbose: bool,
 }
@@ -140,6 +142,10 @@ pub fn run_system(bins: &Binaries, opts: &SystemOptions) -> Result<SystemSummary
     }
     let mut controller_args = common.clone();
     controller_args.extend(["--report".into(), out("controller_report.json")]);
+    controller_args.extend(opts.controller_args.iter().cloned());
+    let ready_file = opts.out.join(".controller_ready");
+    let _ = std::fs::remove_file(&ready_file);
+    controller_args.extend(["--ready-file".into(), ready_file.display().to_string()]);
     if let Some(theta) = &opts.theta {
         controller_args.extend(["--theta".into(), theta.display().to_string()]);
         trainer_args.extend(["--theta".into(), theta.display().to_string()]);
@@ -188,6 +194,23 @@ pub fn run_system(bins: &Binaries, opts: &SystemOptions) -> Result<SystemSummary
     }
     let e = sup.spawn(spec("controller", &bins.controller, controller_args, restart))?;
     report(&e, &mut failures);
+    // The plant is the clock: start it only when the controller's loop runs (it first takes
+    // the current θ), so a realtime run does not begin with misses of a controller starting up.
+    let ready_deadline = Instant::now() + Duration::from_secs(30);
+    while !ready_file.exists() {
+        for e in sup.poll() {
+            report(&e, &mut failures);
+        }
+        if stop.load(Ordering::Relaxed) || sup.gave_up("controller") || Instant::now() > ready_deadline {
+            sup.shutdown(Duration::from_secs(5));
+            return Err(format!(
+                "the controller did not become ready (see {})",
+                opts.out.join("controller.log").display()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let _ = std::fs::remove_file(&ready_file);
     let e = sup.spawn(spec("plant_sim", &bins.plant_sim, plant_args, RestartPolicy::Never))?;
     report(&e, &mut failures);
 

@@ -92,3 +92,37 @@ fn a_late_started_controller_takes_the_current_theta_before_its_first_tick() {
     }
     assert!(trainer.wait().unwrap().success(), "the trainer ends cleanly on SIGTERM");
 }
+
+#[test]
+fn in_realtime_at_one_kilohertz_theta_is_hot_swapped_while_the_loop_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    // Refits every 10 new samples, so that θ changes often in a short run.
+    let config = dir.path().join("fast_refits.toml");
+    std::fs::write(&config, "[run]\nrefit_every = 10\n").unwrap();
+    // 60 simulated seconds at Ts = 0.02 s, paced at 1 kHz: 3000 ticks in 3 s of wall time.
+    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(["run", "--mode", "realtime", "--rate", "1000", "--duration", "60", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let s = summary(&out.stdout);
+    assert_eq!(s["samples"], 3000);
+    assert!(s["theta_swaps"].as_u64().unwrap() >= 5, "{s}");
+    let controller: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("controller_report.json")).unwrap()).unwrap();
+    // Timing is the machine's business (reported, not asserted); behaviour is ours: every tick
+    // answered with an optimal solve, no heap allocation in any tick, and no miss that the
+    // controller's own computation caused.
+    assert!(controller["ticks"].as_u64().unwrap() > 2000, "{controller}");
+    assert_eq!(controller["tick_heap_allocations"], 0);
+    assert_eq!(controller["deadline_misses"]["controller_late"], 0);
+    // Until the trainer's first fit there is no θ (no --theta given): those ticks are not_ready
+    // and carry the safe fallback; every other tick is solved to optimality.
+    let counts = &controller["status_counts"];
+    let solved_or_waiting = counts["optimal"].as_u64().unwrap() + counts["not_ready"].as_u64().unwrap();
+    assert_eq!(solved_or_waiting, controller["ticks"].as_u64().unwrap(), "{counts}");
+    assert!(counts["optimal"].as_u64().unwrap() > 2000);
+}

@@ -69,6 +69,9 @@ struct RunCli {
     /// At start, wait up to this many milliseconds for the running system's current θ.
     #[arg(long, value_name = "MS", default_value_t = 300)]
     theta_wait_ms: u64,
+    /// Create this file once set-up is done and the loop starts.
+    #[arg(long, value_name = "FILE")]
+    ready_file: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -117,6 +120,7 @@ fn main() -> ExitCode {
                 max_ticks: r.max_ticks,
                 idle_exit,
                 theta_wait: Duration::from_millis(r.theta_wait_ms),
+                ready_file: r.ready_file,
             };
             match run(&args) {
                 Ok(report) => {

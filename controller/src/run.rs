@@ -54,6 +54,9 @@ pub struct RunArgs {
     pub idle_exit: Option<Duration>,
     /// At start, wait up to this long for the running system's current θ (0: do not wait).
     pub theta_wait: Duration,
+    /// Written (empty) once set-up is done and the loop is about to start: a launcher starts
+    /// the plant's clock only then.
+    pub ready_file: Option<PathBuf>,
 }
 
 /// Status codes written into [`ActionMsg::status`].
@@ -107,6 +110,8 @@ pub struct Misses {
     pub controller_late: u64,
     /// Our own time fitted, but the wake-up came too late: the scheduler's fault.
     pub scheduler_late: u64,
+    /// The state was published after its action's deadline (the plant's tick was late).
+    pub plant_late: u64,
 }
 
 /// The JSON report of `controller run`.
@@ -138,6 +143,9 @@ pub struct RunReport {
     pub invalid_states: serde_json::Map<String, serde_json::Value>,
     /// States that arrived while a newer one was already there (skipped, never answered).
     pub skipped_states: u64,
+    /// States never answered, from gaps in the sequence numbers (skipped ones, and those
+    /// overwritten in the receive buffer while the controller was not running).
+    pub missed_states: u64,
     /// Actions that could not be published.
     pub publish_failures: u64,
     /// Allocations inside ticks that reached the system allocator (target 0).
@@ -210,9 +218,11 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         match thetas.oldest() {
             Ok(Some(msg)) => {
                 let version = msg.version();
-                match msg.to_theta().map_err(|e| e.to_string()).and_then(|theta| {
-                    controller.stage_theta(&theta, version).map_err(|e| e.to_string())
-                }) {
+                match msg
+                    .to_theta()
+                    .map_err(|e| e.to_string())
+                    .and_then(|theta| controller.stage_theta(&theta, version).map_err(|e| e.to_string()))
+                {
                     Ok(()) => {
                         controller.swap_if_staged();
                         log::info!("θ version {version} taken from the running system at start");
@@ -240,6 +250,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut theta_rejected = ReasonCounts::default();
     let mut theta_swaps = 0u64;
     let mut skipped_states = 0u64;
+    let mut missed_states = 0u64;
     let mut publish_failures = 0u64;
     let mut ticks = 0u64;
     // Heap allocations inside ticks by step: receive, compute, publish.
@@ -257,6 +268,9 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         controller.version()
     );
 
+    if let Some(path) = &args.ready_file {
+        std::fs::write(path, b"").map_err(|e| format!("--ready-file {}: {e}", path.display()))?;
+    }
     let stop_reason = loop {
         let Some(wake) = waiter.wait(wait_timeout) else {
             break match waiter.stop_reason() {
@@ -291,6 +305,9 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                     let (state_publish_ns, receive_ns, deadline_ns) =
                         (state.header.publish_ns, state.receive_ns(), state.deadline_ns);
                     skipped_states += state.skipped() as u64;
+                    if let shared::messages::Continuity::Gap { missed } = state.continuity() {
+                        missed_states += missed;
+                    }
                     drop(state);
                     let version = controller.version();
                     let code = status_code(report.status);
@@ -315,8 +332,11 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                     wakeup.record(receive_ns.saturating_sub(state_publish_ns));
                     if deadline_ns != 0 && t2 > deadline_ns {
                         misses.total += 1;
-                        let available = deadline_ns.saturating_sub(state_publish_ns);
-                        if t2 - receive_ns > available {
+                        if state_publish_ns >= deadline_ns {
+                            // The state itself came after its action's deadline.
+                            misses.plant_late += 1;
+                        } else if state_publish_ns + (t2 - receive_ns) > deadline_ns {
+                            // Even a wake-up at the state's publication would have been late.
                             misses.controller_late += 1;
                         } else {
                             misses.scheduler_late += 1;
@@ -411,6 +431,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         status_counts: statuses.iter().zip(status_counts).map(|(k, v)| (k.to_string(), v.into())).collect(),
         invalid_states: invalid_states.to_map(),
         skipped_states,
+        missed_states,
         publish_failures,
         tick_heap_allocations: alloc::tick_system_allocations() - heap0,
         tick_heap_allocations_by_step: alloc_where,

@@ -10,10 +10,11 @@
 //! 3. θ is published with version max(V, current + 1), then `update_connections()` is called
 //!    for ~200 ms so a late subscriber gets it, and the command prints `{"version": v}`.
 //!
-//! The θ topic allows one publisher (`shared::ipc::Topic::qos`), so while a `trainer run`
-//! publishes θ in the namespace, the publisher cannot be created and the command fails with a
-//! message saying so. History dies with the publisher: a controller started after `push` exits
-//! does not get the pushed θ.
+//! The θ topic allows two publishers (`shared::ipc::Topic::qos`): a running `trainer run` and
+//! one `push`. A running trainer watches the topic and continues its versions above a pushed
+//! one, so its next θ still reaches the controller (whose versions only go up). History dies
+//! with the publisher: a controller started after `push` exits does not get the pushed θ from
+//! it (it gets the trainer's current one).
 
 use crate::cli::CliError;
 use shared::config::Config;
@@ -94,8 +95,8 @@ pub fn run_push(
     let version = min_version.unwrap_or(0).max(current + 1);
     let publisher = Publisher::<ThetaMsg>::create(&node, namespace).map_err(|e| {
         CliError(format!(
-            "namespace {namespace}: cannot publish theta: {e}. If a `trainer run` is running there, it owns the theta \
-             topic (one publisher per namespace): stop it first; nothing published"
+            "namespace {namespace}: cannot publish theta: {e}. The theta topic takes two publishers (a running \
+             trainer and one push): is another push running? Nothing published"
         ))
     })?;
     publisher

@@ -645,3 +645,55 @@ fn push_refuses_a_bad_file_and_publishes_nothing() {
     let nodes = shared::ipc::list_nodes(Some(&ns)).unwrap();
     assert!(nodes.iter().all(|n| n.name.as_deref() == Some(&format!("{ns}/monitor"))), "{nodes:?}");
 }
+
+#[test]
+fn a_theta_pushed_into_a_running_system_is_delivered_and_the_trainer_continues_above_it() {
+    let f = fixture();
+    let ns = Namespace::unique("test").unwrap();
+    let mut plant = Plant::new(&ns, f.n_s);
+    let mut trainer = TrainerProcess::start(&ns, &["--refit-every", "20", "--method", "inverse"]);
+    let (mut thetas, mut sent, mut acks) = (Vec::new(), Vec::new(), Vec::new());
+    let mut x = [0.0, 0.0];
+    plant.run(&f, &mut x, 0, 20, false, &mut thetas, &mut sent, &mut acks);
+    assert_eq!(thetas.iter().map(|t| t.version).collect::<Vec<_>>(), vec![1], "the first fit");
+
+    // A user pushes a θ file while the trainer runs.
+    let pushed = thetas[0].theta;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("pushed.json");
+    std::fs::write(&path, serde_json::to_string(&pushed.to_file(None)).unwrap()).unwrap();
+    // The controller reads θ every tick; so does this fake plant while the push runs (a θ
+    // reaches readers that are connected while its publisher lives).
+    let mut push = Command::new(trainer_bin())
+        .args(["push"])
+        .arg(&path)
+        .args(["--namespace", ns.as_str(), "--version", "50"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        plant.collect_thetas(&mut thetas, acks.len());
+        if let Some(status) = push.try_wait().unwrap() {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "push did not finish");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    plant.collect_thetas(&mut thetas, acks.len());
+    assert!(status.success(), "push failed");
+    assert!(
+        thetas.iter().any(|t| t.version == 50),
+        "the pushed θ arrived: {:?}",
+        thetas.iter().map(|t| t.version).collect::<Vec<_>>()
+    );
+
+    // The trainer's next fit is published above the pushed version, so a controller (whose
+    // versions only go up; the plant's strict tracker checks the same) still takes it.
+    plant.run(&f, &mut x, 20, 40, false, &mut thetas, &mut sent, &mut acks);
+    let versions: Vec<u64> = thetas.iter().map(|t| t.version).collect();
+    assert_eq!(versions, vec![1, 50, 51], "stderr:\n{}", trainer.stderr());
+    let (ok, _) = trainer.terminate();
+    assert!(ok, "trainer exit; stderr:\n{}", trainer.stderr());
+}

@@ -98,6 +98,9 @@ struct SeenAction {
 /// The θ publisher with the version counter.
 struct ThetaOut {
     publisher: Publisher<ThetaMsg>,
+    /// The θ topic as a reader: a `trainer push` publishes on it too, and the next version must
+    /// stay above whatever the controller has seen.
+    watch: Subscriber<ThetaMsg>,
     next_version: u64,
     continued_from: Option<u64>,
     first: Option<u64>,
@@ -110,6 +113,7 @@ struct ThetaOut {
 
 impl ThetaOut {
     fn publish(&mut self, theta: &Theta, trained_through: Option<u64>) -> bool {
+        self.observe();
         let version = self.next_version;
         let through = trained_through.unwrap_or(0);
         match self.publisher.publish(version, |msg| {
@@ -133,6 +137,28 @@ impl ThetaOut {
             }
         }
     }
+    /// Reads θs published by others on the topic (a `trainer push`) and keeps the next version
+    /// above them. Called every loop iteration: a pushed θ is readable only while its
+    /// publisher lives.
+    fn observe(&mut self) {
+        loop {
+            match self.watch.oldest() {
+                Ok(Some(msg)) => {
+                    if msg.version() >= self.next_version {
+                        log::info!(
+                            "theta version {} was published by someone else (trainer push); continuing above it",
+                            msg.version()
+                        );
+                        self.next_version = msg.version() + 1;
+                    }
+                }
+                // An invalid sample is released and counted by nobody here; the next publish
+                // looks again.
+                Ok(None) | Err(_) => break,
+            }
+        }
+    }
+
     fn current(&self) -> u64 {
         self.last.or(self.continued_from).unwrap_or(0)
     }
@@ -227,8 +253,12 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     let mut invalid = InvalidCounts::default();
     let history = read_theta_history(&node, ns, ThetaDims { n_s, m }, &mut invalid)?;
     let publisher = Publisher::<ThetaMsg>::create(&node, ns).map_err(|e| CliError(e.to_string()))?;
+    let watch =
+        Subscriber::<ThetaMsg>::create(&node, ns, 8, ThetaDims { n_s, m }, SequenceTracker::allowing_restarts("theta"))
+            .map_err(|e| CliError(e.to_string()))?;
     let mut theta_out = ThetaOut {
         publisher,
+        watch,
         next_version: history.as_ref().map_or(1, |(v, _)| v + 1),
         continued_from: history.as_ref().map(|(v, _)| *v),
         first: None,
@@ -366,6 +396,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     };
 
     'run: loop {
+        theta_out.observe();
         if let Some(signal) = termination_signal() {
             stop = signal_name(signal);
             break;

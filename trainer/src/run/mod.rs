@@ -141,20 +141,14 @@ impl ThetaOut {
     /// above them. Called every loop iteration: a pushed θ is readable only while its
     /// publisher lives.
     fn observe(&mut self) {
-        loop {
-            match self.watch.oldest() {
-                Ok(Some(msg)) => {
-                    if msg.version() >= self.next_version {
-                        log::info!(
-                            "theta version {} was published by someone else (trainer push); continuing above it",
-                            msg.version()
-                        );
-                        self.next_version = msg.version() + 1;
-                    }
-                }
-                // An invalid sample is released and counted by nobody here; the next publish
-                // looks again.
-                Ok(None) | Err(_) => break,
+        // An invalid sample ends the loop (it is released); the next call looks again.
+        while let Ok(Some(msg)) = self.watch.oldest() {
+            if msg.version() >= self.next_version {
+                log::info!(
+                    "theta version {} was published by someone else (trainer push); continuing above it",
+                    msg.version()
+                );
+                self.next_version = msg.version() + 1;
             }
         }
     }

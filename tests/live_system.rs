@@ -41,6 +41,11 @@ fn in_lockstep_the_learner_converges_to_the_expert_within_ten_seconds() {
     {
         assert!(dir.path().join(file).is_file(), "{file}");
     }
+    // A clean end leaves nothing behind: every process dropped its node (and with it its
+    // services' shared memory).
+    let ns = Namespace::new(s["namespace"].as_str().unwrap()).unwrap();
+    let left = shared::ipc::list_nodes(Some(&ns)).unwrap();
+    assert!(left.is_empty(), "nodes left in {ns:?} after the run: {left:?}");
 }
 
 #[test]

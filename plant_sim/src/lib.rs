@@ -5,7 +5,7 @@
 //! - [`replay`]: open-loop simulation of a recorded input sequence (`plant_sim replay`);
 //! - [`run`]: the live run (`plant_sim run`): lockstep or realtime, over iceoryx2;
 //! - [`clock`]: the fixed-rate ticker on absolute CLOCK_MONOTONIC deadlines, with a
-//!   preallocated lateness histogram ([`histogram`]).
+//!   preallocated lateness histogram ([`shared::stats::LatencyRecorder`]).
 #![warn(missing_docs)]
 
 pub mod clock;

@@ -62,9 +62,9 @@ pub enum ThetaError {
         row: usize,
         /// Column index of the upper entry.
         col: usize,
-        /// θ_uu[row][col].
+        /// θ_uu\[row\]\[col\].
         upper: f64,
-        /// θ_uu[col][row].
+        /// θ_uu\[col\]\[row\].
         lower: f64,
     },
     /// θ_uu ⪰ I fails: its smallest eigenvalue is below 1 (beyond the tolerance).
@@ -278,12 +278,12 @@ impl Theta {
         self.m
     }
 
-    /// θ_su[i][j], i < n_s, j < m.
+    /// θ_su\[i\]\[j\], i < n_s, j < m.
     pub fn theta_su(&self, i: usize, j: usize) -> f64 {
         self.theta_su[i][j]
     }
 
-    /// θ_uu[i][j], i, j < m.
+    /// θ_uu\[i\]\[j\], i, j < m.
     pub fn theta_uu(&self, i: usize, j: usize) -> f64 {
         self.theta_uu[i][j]
     }

@@ -6,11 +6,11 @@
 //!
 //! | service                     | payload                                    | publisher  | subscribers          |
 //! |-----------------------------|--------------------------------------------|------------|----------------------|
-//! | `<ns>/plant/state`          | [`StateMsg`](crate::messages::StateMsg)    | plant_sim  | controller, trainer  |
-//! | `<ns>/controller/action`    | [`ActionMsg`](crate::messages::ActionMsg)  | controller | plant_sim, trainer   |
-//! | `<ns>/trainer/expert`       | [`ExpertMsg`](crate::messages::ExpertMsg)  | trainer    | plant_sim            |
-//! | `<ns>/trainer/theta`        | [`ThetaMsg`](crate::messages::ThetaMsg)    | trainer    | controller           |
-//! | `<ns>/controller/telemetry` | [`TelemetryMsg`](crate::messages::TelemetryMsg) | controller | launcher, monitors |
+//! | `<ns>/plant/state`          | [`StateMsg`]    | plant_sim  | controller, trainer  |
+//! | `<ns>/controller/action`    | [`ActionMsg`]  | controller | plant_sim, trainer   |
+//! | `<ns>/trainer/expert`       | [`ExpertMsg`]  | trainer    | plant_sim            |
+//! | `<ns>/trainer/theta`        | [`ThetaMsg`]    | trainer    | controller           |
+//! | `<ns>/controller/telemetry` | [`TelemetryMsg`] | controller | launcher, monitors |
 //!
 //! Each has an event service `<name>/event` on which its [`Publisher`] notifies after every send,
 //! so a reader can sleep in a [`Waiter`] instead of spinning.

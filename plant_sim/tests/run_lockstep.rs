@@ -5,6 +5,7 @@ mod common;
 
 use common::*;
 use shared::ipc::Namespace;
+use std::time::Duration;
 
 /// Saturates at first (30 V > 24 V), then regulates the pitch.
 fn law(x: &[f64]) -> f64 {
@@ -204,4 +205,120 @@ fn bad_flags_and_files_are_named() {
         let err = stderr(&out);
         assert!(err.contains(want), "{args:?}: {want:?} not in {err}");
     }
+}
+
+/// The fake controller process of the restart tests (run by them, not on its own).
+#[test]
+#[ignore = "helper process: started and SIGKILLed by the controller-restart tests"]
+fn controller_process() {
+    controller_process_main();
+}
+
+const HELPER: &str = "controller_process";
+
+#[test]
+fn a_sigkilled_and_restarted_controller_continues_the_lockstep_run_without_losing_or_doubling_samples() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("test").unwrap();
+    let plant = spawn_plant_sim(
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--namespace",
+            ns.as_str(),
+            "--duration",
+            "2",
+            "--log",
+            "log.csv",
+            "--report",
+            "report.json",
+        ],
+        dir.path(),
+    );
+    // The first controller answers samples 0..40 and hangs on sample 40; it is then SIGKILLed,
+    // leaving its node, its publisher (the action topic's only one) and its listener behind.
+    let mut first = ControllerProcess::start(HELPER, &ns, 1, Some(40));
+    assert_eq!(first.wait_for_line("stalled at"), "stalled at 40");
+    first.kill();
+    // The plant keeps waiting for action 40 (default run.lockstep_timeout 10 s), refreshing its
+    // state publisher's connections every wait slice.
+    std::thread::sleep(Duration::from_millis(300));
+    // The new controller cleans the dead node up at start, takes its publisher slot, receives
+    // the pending state 40 from the history and answers it with the second law.
+    let second = ControllerProcess::start(HELPER, &ns, 2, None);
+    let out = wait_with_limit(plant, Duration::from_secs(60));
+    second.terminate();
+    assert!(out.status.success(), "{}", stderr(&out));
+
+    let report = read_report(&dir.path().join("report.json"));
+    assert_eq!(report["stopped_by"], "completed");
+    assert_eq!(report["ticks"], 100);
+    assert_eq!(report["misses"], 0, "lockstep waits: no sample goes without its action");
+    assert_eq!(report["learner_ticks"], 100);
+    assert_eq!(report["states_published"], 100, "no state published twice");
+    assert_eq!(report["late_actions"], 0, "no action for a past sample (none answered twice)");
+    assert_eq!(report["invalid_messages"]["total"], 0, "the new session is not an error");
+
+    let log = Log::read(&dir.path().join("log.csv"));
+    assert_eq!(log.rows.len(), 100);
+    let (law1, law2) = (process_law(1), process_law(2));
+    let config = shared::config::Config::default_config();
+    let mut sim = plant_sim::Simulator::from_config(&config.plant, "default").unwrap();
+    for k in 0..100 {
+        assert_eq!(log.num(k, "k"), k as f64, "one row per sample, in order");
+        let x = [log.num(k, "x0"), log.num(k, "x1")];
+        for (i, (a, b)) in x.iter().zip(sim.state()).enumerate() {
+            assert!((a - b).abs() <= 1e-12, "sample {k}: x{i} = {a}, offline {b}");
+        }
+        // Samples before the kill answered by the first controller, from 40 on by the second,
+        // each for exactly this sample's state.
+        let law = if k < 40 { law1 } else { law2 };
+        assert_eq!(log.num(k, "u_learner0"), law(&x), "sample {k}");
+        assert_eq!(log.num(k, "u_applied0"), law(&x).clamp(-24.0, 24.0), "sample {k}");
+        assert_eq!(log.text(k, "source"), "learner", "sample {k}");
+        sim.step(&[law(sim.state())]).unwrap();
+    }
+}
+
+#[test]
+fn a_controller_outage_longer_than_the_lockstep_timeout_ends_the_run_naming_the_action_awaited() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("test").unwrap();
+    let config = write_config(dir.path(), "[run]\nlockstep_timeout = 0.5\n");
+    let plant = spawn_plant_sim(
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--namespace",
+            ns.as_str(),
+            "--config",
+            config.to_str().unwrap(),
+            "--duration",
+            "2",
+            "--log",
+            "log.csv",
+            "--report",
+            "report.json",
+        ],
+        dir.path(),
+    );
+    let mut first = ControllerProcess::start(HELPER, &ns, 1, Some(30));
+    assert_eq!(first.wait_for_line("stalled at"), "stalled at 30");
+    first.kill();
+    let out = wait_with_limit(plant, Duration::from_secs(60));
+    assert!(!out.status.success(), "the run must fail when the controller never comes back");
+    let err = stderr(&out);
+    for needle in ["lockstep", "0.5 s", "run.lockstep_timeout", "the controller's action", "sample 30", "t = 0.6 s"] {
+        assert!(err.contains(needle), "{needle:?} missing from: {err}");
+    }
+    assert!(err.contains(&format!("{ns}/controller/action")), "{err}");
+    let report = read_report(&dir.path().join("report.json"));
+    assert_eq!(report["stopped_by"], "lockstep_timeout");
+    assert_eq!(report["ticks"], 30, "samples 0..30 were stepped, 30 was not");
+    assert_eq!(report["states_published"], 31);
+    let log = Log::read(&dir.path().join("log.csv"));
+    assert_eq!(log.rows.len(), 30, "the log holds every stepped sample");
+    assert_eq!(log.num(29, "k"), 29.0);
 }

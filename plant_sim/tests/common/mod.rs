@@ -207,3 +207,156 @@ impl Log {
         &self.rows[k][self.col(name)]
     }
 }
+
+/// Environment of a fake controller *process* (see [`ControllerProcess`]).
+pub const PROCESS_NS_VAR: &str = "MIMIC_TEST_CONTROLLER_NS";
+/// Which law the process answers with: "1" or "2" (see [`process_law`]).
+pub const PROCESS_LAW_VAR: &str = "MIMIC_TEST_CONTROLLER_LAW";
+/// The process stops answering at this sample (and prints `stalled at K`), if set.
+pub const PROCESS_STALL_VAR: &str = "MIMIC_TEST_CONTROLLER_STALL_AT";
+
+/// The two laws of the fake controller process: the log shows which process answered a sample.
+pub fn process_law(which: u32) -> Law {
+    fn first(x: &[f64]) -> f64 {
+        30.0 - 100.0 * x[0] - 5.0 * x[1]
+    }
+    fn second(x: &[f64]) -> f64 {
+        5.0 - 40.0 * x[0] - 2.0 * x[1]
+    }
+    if which == 2 {
+        second
+    } else {
+        first
+    }
+}
+
+/// The body of the fake controller process: the test binary re-executed on its ignored helper
+/// test (`--ignored --exact <name>`), with the namespace, the law and the optional stall sample in
+/// its environment. Answers each state with its law, prints `ready` once its ports exist and
+/// `stalled at K` when it reaches the stall sample (from then on it answers nothing, as a hung
+/// controller would, until it is killed). Ends cleanly on SIGTERM.
+pub fn controller_process_main() {
+    let Ok(ns) = std::env::var(PROCESS_NS_VAR) else {
+        eprintln!("{PROCESS_NS_VAR} is not set: this helper only runs as a process started by a test");
+        return;
+    };
+    let ns = Namespace::new(&ns).unwrap();
+    let law = process_law(std::env::var(PROCESS_LAW_VAR).ok().and_then(|v| v.parse().ok()).unwrap_or(1));
+    let stall_at: Option<u64> = std::env::var(PROCESS_STALL_VAR).ok().and_then(|v| v.parse().ok());
+    let (node, _) = create_node(&ns, "controller").unwrap();
+    let mut states =
+        Subscriber::<StateMsg>::create(&node, &ns, 16, HELI, SequenceTracker::allowing_restarts("state")).unwrap();
+    let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
+    let actions = Publisher::<ActionMsg>::create(&node, &ns).unwrap();
+    println!("ready");
+    let mut stalled = false;
+    while waiter.wait(Duration::from_millis(20)).is_some() {
+        while let Ok(Some(state)) = states.oldest() {
+            let k = state.header.sequence;
+            if stall_at.is_some_and(|s| k >= s) {
+                if !stalled {
+                    stalled = true;
+                    println!("stalled at {k}");
+                }
+                continue;
+            }
+            let u = law(state.x());
+            let publish_ns = state.header.publish_ns;
+            actions
+                .publish(k, |a| {
+                    a.state_publish_ns = publish_ns;
+                    a.set_u(&[u])
+                })
+                .unwrap();
+        }
+    }
+}
+
+/// A fake controller in its own process, so a test can SIGKILL it as a rig engineer's crash would
+/// (a thread cannot be killed that way). Its stdout lines arrive on a channel.
+pub struct ControllerProcess {
+    child: Child,
+    lines: mpsc::Receiver<String>,
+}
+
+impl ControllerProcess {
+    /// Starts the current test binary on `helper_test` (an ignored test calling
+    /// [`controller_process_main`]) and waits for its `ready` line.
+    pub fn start(helper_test: &str, ns: &Namespace, law: u32, stall_at: Option<u64>) -> ControllerProcess {
+        let mut cmd = Command::new(std::env::current_exe().unwrap());
+        cmd.args(["--ignored", "--exact", helper_test, "--nocapture", "--test-threads=1"])
+            .env(PROCESS_NS_VAR, ns.as_str())
+            .env(PROCESS_LAW_VAR, law.to_string())
+            .env_remove(PROCESS_STALL_VAR)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
+        if let Some(s) = stall_at {
+            cmd.env(PROCESS_STALL_VAR, s.to_string());
+        }
+        let mut child = cmd.spawn().unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut p = ControllerProcess { child, lines };
+        p.wait_for_line("ready");
+        p
+    }
+
+    /// Waits (up to 60 s) for a stdout line containing `prefix` and returns the line from there
+    /// (libtest may print its `test NAME ... ` before the helper's first line).
+    pub fn wait_for_line(&mut self, prefix: &str) -> String {
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    if let Some(at) = line.find(prefix) {
+                        return line[at..].to_string();
+                    }
+                }
+                Err(e) => panic!("the controller process printed no {prefix:?} line: {e}"),
+            }
+        }
+    }
+
+    /// SIGKILL: no clean-up, its iceoryx2 resources stay behind (a dead node).
+    pub fn kill(mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+
+    /// SIGTERM and wait: it ends cleanly.
+    pub fn terminate(mut self) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM) };
+        self.child.wait().unwrap();
+    }
+}
+
+impl Drop for ControllerProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Waits for `child` to exit (up to `limit`), killing it and failing otherwise.
+pub fn wait_with_limit(mut child: Child, limit: Duration) -> Output {
+    let deadline = std::time::Instant::now() + limit;
+    while child.try_wait().unwrap().is_none() {
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!("plant_sim did not end within {limit:?}; stderr: {}", String::from_utf8_lossy(&out.stderr));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.wait_with_output().unwrap()
+}

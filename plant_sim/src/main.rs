@@ -45,6 +45,10 @@ enum Command {
         /// Seconds after which the expert's advice ends (overrides run.t_cut; 0 = never).
         #[arg(long = "t-cut", value_name = "S", allow_negative_numbers = true)]
         t_cut: Option<f64>,
+        /// Whose action is applied (overrides run.driver): learner (setting (1b)) or expert
+        /// (setting (1a): the trainer's expert action until t_cut; lockstep then waits for it).
+        #[arg(long, value_name = "learner|expert")]
+        driver: Option<String>,
         /// Lockstep: also wait for the trainer's message for each sample.
         #[arg(long)]
         wait_trainer: bool,
@@ -77,7 +81,7 @@ fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Run { config, namespace, mode, rate, duration, t_cut, wait_trainer, report, log } => {
+        Command::Run { config, namespace, mode, rate, duration, t_cut, driver, wait_trainer, report, log } => {
             let opts = plant_sim::run::RunOptions {
                 config,
                 namespace,
@@ -88,6 +92,7 @@ fn main() -> ExitCode {
                 rate_hz: rate,
                 duration,
                 t_cut,
+                driver,
                 wait_trainer,
                 report,
                 log,

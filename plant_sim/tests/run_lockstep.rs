@@ -131,6 +131,41 @@ fn the_expert_drives_until_t_cut_when_the_trainer_is_awaited() {
 }
 
 #[test]
+fn the_driver_flag_overrides_the_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let expert_config = write_config(dir.path(), "[run]\ndriver = \"expert\"\n");
+    // --driver learner over a config where the expert drives; --driver expert over the default
+    // (learner). The trainer answers in both runs, so only the driver decides the source.
+    for (flag, config) in [("learner", Some(&expert_config)), ("expert", None)] {
+        let ns = Namespace::unique("test").unwrap();
+        let controller = spawn_controller(&ns, law, Answering::All);
+        let trainer = spawn_trainer(&ns, expert_law);
+        let mut args = vec!["run", "--mode", "lockstep", "--wait-trainer", "--namespace", ns.as_str()];
+        if let Some(c) = config {
+            args.extend(["--config", c.to_str().unwrap()]);
+        }
+        args.extend(["--driver", flag, "--duration", "1", "--log", "log.csv", "--report", "report.json"]);
+        let out = plant_sim(&args, dir.path());
+        assert!(out.status.success(), "--driver {flag}: {}", stderr(&out));
+        controller.finish();
+        trainer.finish();
+        let report = read_report(&dir.path().join("report.json"));
+        let want_expert_ticks = if flag == "expert" { 50 } else { 0 };
+        assert_eq!(report["driver"], flag);
+        assert_eq!(report["expert_ticks"], want_expert_ticks, "--driver {flag}");
+        assert_eq!(report["learner_ticks"], 50 - want_expert_ticks, "--driver {flag}");
+        let log = Log::read(&dir.path().join("log.csv"));
+        assert_eq!(log.rows.len(), 50);
+        for k in 0..50 {
+            let x = [log.num(k, "x0"), log.num(k, "x1")];
+            let u = if flag == "expert" { expert_law(&x) } else { law(&x) };
+            assert_eq!(log.text(k, "source"), flag, "--driver {flag}, sample {k}");
+            assert_eq!(log.num(k, "u_applied0"), u.clamp(-24.0, 24.0), "--driver {flag}, sample {k}");
+        }
+    }
+}
+
+#[test]
 fn a_lockstep_wait_without_controller_times_out_with_a_clear_message() {
     let dir = tempfile::tempdir().unwrap();
     let ns = Namespace::unique("test").unwrap();
@@ -198,6 +233,8 @@ fn bad_flags_and_files_are_named() {
         (&["run", "--config", "missing.toml"], "missing.toml"),
         (&["run", "--report", "no/such/dir/r.json"], "--report: no/such/dir/r.json"),
         (&["run", "--mode", "fast"], "fast"),
+        (&["run", "--driver", "boss"], "--driver: \"boss\" is not a driver; use \"learner\""),
+        (&["run", "--driver", "Expert"], "--driver: \"Expert\" is not a driver"),
     ];
     for (args, want) in cases {
         let out = plant_sim(args, dir.path());

@@ -65,6 +65,8 @@ pub struct RunOptions {
     pub duration: Option<f64>,
     /// Overrides `run.t_cut`.
     pub t_cut: Option<f64>,
+    /// Overrides `run.driver`: `"learner"` or `"expert"` (checked by [`settings`]).
+    pub driver: Option<String>,
     /// Lockstep: also wait for the trainer's message k.
     pub wait_trainer: bool,
     /// Where to write the JSON report.
@@ -177,6 +179,24 @@ fn bad(option: &str, message: String) -> RunError {
     RunError::Option { option: option.to_string(), message }
 }
 
+/// Parses the value of `--driver`.
+///
+/// # Errors
+/// [`RunError::Option`] naming `--driver` and the value, listing the two accepted ones.
+pub fn parse_driver(text: &str) -> Result<Driver, RunError> {
+    match text {
+        "learner" => Ok(Driver::Learner),
+        "expert" => Ok(Driver::Expert),
+        _ => Err(bad(
+            "--driver",
+            format!(
+                "{text:?} is not a driver; use \"learner\" (setting (1b): the controller's action is applied) or \
+                 \"expert\" (setting (1a): the trainer's expert action is applied until t_cut)"
+            ),
+        )),
+    }
+}
+
 /// Loads the config and applies the flags.
 ///
 /// # Errors
@@ -200,6 +220,9 @@ pub fn settings(opts: &RunOptions) -> Result<Settings, RunError> {
             return Err(bad("--duration", format!("{d} is not a positive number of seconds")));
         }
         config.run.duration = d;
+    }
+    if let Some(d) = &opts.driver {
+        config.run.driver = parse_driver(d)?;
     }
     if let Some(t) = opts.t_cut {
         if !(t.is_finite() && t >= 0.0) {

@@ -4,5 +4,6 @@
 
 pub mod binaries;
 pub mod offline;
+pub mod reproduce;
 pub mod supervisor;
 pub mod system;

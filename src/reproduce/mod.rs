@@ -1,0 +1,2 @@
+//! `mimic reproduce` (issue 6).
+pub mod plot;

@@ -219,6 +219,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     if refit_every == 0 {
         return Err(CliError("--refit-every / run.refit_every: 0 samples; give at least 1".into()));
     }
+    let refit_growth = config.run.refit_growth;
     let ts = config.plant.sample_period;
     let spec = ConstraintSpec::for_config(&config, &model);
     let constraints =
@@ -322,7 +323,8 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
         }
     };
     log::info!(
-        "trainer run: namespace {ns}, {mode:?}, method {method:?}, refit every {refit_every} samples, t_cut {t_cut:?}, theta versions from {}",
+        "trainer run: namespace {ns}, {mode:?}, method {method:?}, refit every {refit_every} samples (or {:.1} % growth), t_cut {t_cut:?}, theta versions from {}",
+        100.0 * refit_growth,
         theta_out.next_version
     );
 
@@ -555,9 +557,9 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
                     }
                 }
             }
-            // A refit every `refit_every` samples, and at the last sample before t_cut.
+            // A refit on the schedule, and at the last sample before t_cut.
             let last_before_cut = t_cut.is_some_and(|cut| t + ts >= cut - 1e-9 * cut.abs().max(1.0));
-            if since_fit >= refit_every || last_before_cut {
+            if refit_due(since_fit, samples, refit_every, refit_growth) || last_before_cut {
                 since_fit = 0;
                 match method {
                     LearnMethod::Online => {
@@ -735,6 +737,16 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     Ok(report)
 }
 
+/// Whether a fit is due after `since_fit` new samples, `samples` in all: every `refit_every`
+/// samples, or sooner once the dataset grew by the fraction `growth` since the last fit (at
+/// least one sample; `growth` = 0 turns this off). Early on, when each sample moves θ most,
+/// this refits after every sample, as the paper's θ_{t−1} at time t does, at a fraction of the
+/// cost of refitting always (a fit costs about linearly in the dataset's size).
+fn refit_due(since_fit: usize, samples: u64, refit_every: usize, growth: f64) -> bool {
+    let at_last_fit = samples.saturating_sub(since_fit as u64) as f64;
+    since_fit >= refit_every || (growth > 0.0 && since_fit as f64 >= (growth * at_last_fit).max(1.0))
+}
+
 fn find_action(ring: &[SeenAction; ACTION_RING], k: u64) -> Option<SeenAction> {
     let a = ring[(k % ACTION_RING as u64) as usize];
     (a.k == k).then_some(a)
@@ -753,5 +765,43 @@ fn stop_text(waiter: &Waiter) -> String {
         Some(shared::ipc::StopReason::Signal(s)) => signal_name(s),
         Some(shared::ipc::StopReason::Failed(e)) => format!("listener failed: {e:?}"),
         None => "stopped".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::refit_due;
+
+    /// The fit points of a run of `samples` samples under a schedule.
+    fn fit_points(samples: u64, every: usize, growth: f64) -> Vec<u64> {
+        let mut since = 0;
+        let mut points = Vec::new();
+        for k in 1..=samples {
+            since += 1;
+            if refit_due(since, k, every, growth) {
+                points.push(k);
+                since = 0;
+            }
+        }
+        points
+    }
+
+    #[test]
+    fn without_growth_a_fit_comes_every_refit_every_samples() {
+        assert_eq!(fit_points(200, 50, 0.0), vec![50, 100, 150, 200]);
+    }
+
+    #[test]
+    fn with_growth_every_sample_is_fitted_early_and_the_interval_grows_to_refit_every() {
+        let points = fit_points(10_000, 10, 0.02);
+        // Every sample while fewer than 50 are known (2 % of < 50 is under one sample).
+        assert_eq!(&points[..50], &(1..=50).collect::<Vec<u64>>()[..]);
+        let gaps: Vec<u64> = points.windows(2).map(|w| w[1] - w[0]).collect();
+        assert!(gaps.windows(2).all(|g| g[1] >= g[0]), "intervals never shrink");
+        assert_eq!(*gaps.last().unwrap(), 10, "then every refit_every samples");
+        // In between, the interval is the 2 % growth of the dataset, rounded up.
+        for w in points.windows(2).filter(|w| (50..400).contains(&w[0])) {
+            assert_eq!(w[1] - w[0], (0.02 * w[0] as f64).ceil() as u64, "after the fit at {}", w[0]);
+        }
     }
 }

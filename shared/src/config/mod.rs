@@ -49,8 +49,11 @@ pub struct RunConfig {
     pub outage_ticks: u32,
     /// Longest lockstep wait, seconds.
     pub lockstep_timeout: f64,
-    /// New samples between LMI re-solves.
+    /// New samples between LMI re-solves, at most.
     pub refit_every: usize,
+    /// Also re-solve once the dataset has grown by this fraction since the last fit (0 = only
+    /// `refit_every`): early on, when every sample changes θ most, that is every sample.
+    pub refit_growth: f64,
 }
 
 /// The clock of a live run (DESIGN.md §5).
@@ -389,6 +392,9 @@ impl Config {
         }
         if r.refit_every == 0 {
             return Err(bad("run.refit_every", "0: must be at least 1".to_string()));
+        }
+        if !(r.refit_growth.is_finite() && (0.0..=1.0).contains(&r.refit_growth)) {
+            return Err(bad("run.refit_growth", format!("{} is not a fraction in [0, 1]", r.refit_growth)));
         }
         if r.outage_ticks == 0 {
             return Err(bad("run.outage_ticks", "0: must be at least 1".to_string()));

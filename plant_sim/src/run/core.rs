@@ -9,8 +9,10 @@ use super::rows::{SampleLog, Source};
 use crate::sim::{Simulator, StepError};
 use shared::ipc::{PublishError, Publisher, Subscriber, TopicMessage};
 use shared::limits::{MAX_INPUTS, MAX_STATES};
+use shared::messages::monotonic_ns;
 use shared::messages::{ActionMsg, ExpertMsg, StateMsg, MAX_OUTPUTS};
 use shared::reference::Reference;
+use shared::stats::LatencyRecorder;
 
 /// A received answer that carries (or may carry) an input.
 pub trait Answer: TopicMessage {
@@ -144,8 +146,11 @@ pub struct Counters {
     pub expert_ticks: u64,
     /// States published.
     pub states_published: u64,
-    /// Failed state publishes.
+    /// Failed state publishes (or wake-ups).
     pub publish_errors: u64,
+    /// Listeners woken by the state publishes, summed (per publish: the controller's and the
+    /// trainer's Waiters; 0 for spinning readers).
+    pub listeners_notified: u64,
 }
 
 /// The plant of a live run and its bookkeeping.
@@ -174,6 +179,8 @@ pub struct Core {
     pub invalid: InvalidCounts,
     /// The log rows.
     pub log: SampleLog,
+    /// Duration of each state publish's wake-up of the listeners (part of the tick's work).
+    pub notify_ns: LatencyRecorder,
 }
 
 impl Core {
@@ -215,6 +222,7 @@ impl Core {
             counters: Counters::default(),
             invalid: InvalidCounts::default(),
             log,
+            notify_ns: LatencyRecorder::new(),
         }
     }
 
@@ -253,19 +261,29 @@ impl Core {
     }
 
     /// Publishes sample k (taken by [`Core::take_sample`]) with the action deadline
-    /// `deadline_ns` (0 in lockstep). A failure is counted and returned.
+    /// `deadline_ns` (0 in lockstep), then wakes the topic's listeners, timing that wake-up alone
+    /// into [`Core::notify_ns`] (on a VM it is most of the publish: see `BENCH_NOTES.md`). A
+    /// failure is counted and returned; a failed wake-up still counts the state as published.
     pub fn publish(&mut self, publisher: &Publisher<StateMsg>, k: u64, deadline_ns: u64) -> Result<(), PublishError> {
         let (n, p) = (self.n, self.p);
         let b = &self.bufs[(k % 2) as usize];
         let t = self.time_of(k);
-        let result = publisher.publish(k, |msg| {
+        let sent = publisher.send(k, |msg| {
             msg.fill(t, &b.x_meas[..n], &b.x_r[..n], &b.r[..p], &b.y[..p])?;
             msg.deadline_ns = deadline_ns;
             Ok(())
         });
-        match result {
-            Ok(_) => {
-                self.counters.states_published += 1;
+        if let Err(e) = sent {
+            self.counters.publish_errors += 1;
+            return Err(e);
+        }
+        self.counters.states_published += 1;
+        let before = monotonic_ns();
+        let woken = publisher.notify();
+        self.notify_ns.record(monotonic_ns().saturating_sub(before));
+        match woken {
+            Ok(listeners) => {
+                self.counters.listeners_notified += listeners as u64;
                 Ok(())
             }
             Err(e) => {

@@ -11,8 +11,12 @@
 //! 2. steps the simulation by Ts with that input (whatever the tick rate: `--rate` only sets the
 //!    wall-clock pacing);
 //! 3. publishes state k with `deadline_ns` = the next tick's deadline;
-//! 4. appends the finished row of sample k − 1 to the preallocated log (after the publish, so
-//!    nothing sits between receiving the action and stepping).
+//! 4. appends the finished row of sample k − 1 to the preallocated log (after the publish and
+//!    its wake-up of the listeners, so nothing sits between receiving the action and the state
+//!    reaching the controller).
+//!
+//! Per tick the report has `receive_step_ns` (1–2), `work_ns` (1–3: wake-up to state k sent and
+//! its listeners woken, of which `notify_ns` is the wake-up) and `tick_ns` (1–4: the whole tick).
 //!
 //! The loop never allocates and never spins: between ticks the thread sleeps in
 //! `clock_nanosleep`. A tick that wakes after a later deadline has passed (the VM paused) runs
@@ -32,6 +36,8 @@ pub(super) struct Figures {
     pub ticker: Ticker,
     /// Last tick's wake-up minus its ideal time, nanoseconds.
     pub drift_ns: Option<i64>,
+    /// Each tick's whole work, wake-up to the end of its bookkeeping (log row included).
+    pub tick_ns: LatencyRecorder,
 }
 
 /// Asks the kernel for 1 ns timer slack on this thread (the default, 50 µs, is added to every
@@ -70,6 +76,7 @@ pub(super) fn run(
     let mut expert = Slot::EMPTY;
     let mut last_wake = (tick0.deadline_ns, tick0.deadline_ns + tick0.lateness.as_nanos() as u64);
     let mut outcome = (StopReason::Completed, None);
+    let mut tick_ns = LatencyRecorder::new();
     for k in 1..=samples {
         let tick = ticker.wait_next();
         let wake = monotonic_ns();
@@ -95,8 +102,9 @@ pub(super) fn run(
         }
         work.record(monotonic_ns().saturating_sub(wake));
         core.commit_row();
+        tick_ns.record(monotonic_ns().saturating_sub(wake));
     }
     let (deadline, wake) = last_wake;
     let drift_ns = Some(i64::try_from(i128::from(wake) - i128::from(deadline)).unwrap_or(i64::MAX));
-    Ok((outcome.0, outcome.1, Figures { ticker, drift_ns }))
+    Ok((outcome.0, outcome.1, Figures { ticker, drift_ns, tick_ns }))
 }

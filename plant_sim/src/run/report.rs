@@ -256,12 +256,22 @@ pub struct RunReport {
     /// The last tick's wake-up time minus its ideal time epoch + k·period (realtime; null in
     /// lockstep), nanoseconds.
     pub drift_ns: Option<i64>,
-    /// Plant work per tick, wake-up (or the action's arrival) to the next state published:
-    /// receive, step, publish, nanoseconds.
+    /// Plant work per tick, wake-up (or the action's arrival) to the next state published and
+    /// its listeners woken: receive, step, send, notify, nanoseconds (the critical path).
     pub work_ns: Quantiles,
+    /// Realtime: the whole tick, wake-up to the end of its bookkeeping (`work_ns` plus the log
+    /// row), nanoseconds (null in lockstep).
+    pub tick_ns: Option<Quantiles>,
     /// Realtime: the part of `work_ns` before the publish (drain both subscribers, choose the
     /// input, step the plant), nanoseconds (null in lockstep).
     pub receive_step_ns: Option<Quantiles>,
+    /// The part of `work_ns` spent waking the state topic's listeners after each state was sent
+    /// (one Unix-datagram send per sleeping listener: the controller's and the trainer's
+    /// Waiters), nanoseconds; near 0 when every reader spins.
+    pub notify_ns: Quantiles,
+    /// Listeners woken by the state publishes, summed over the run (divide by
+    /// `states_published` for listeners per state).
+    pub listeners_notified: u64,
     /// Lockstep: time spent waiting for the answers to each sample, nanoseconds (null in realtime).
     pub wait_ns: Option<Quantiles>,
     /// Simulated seconds run (ticks · Ts).

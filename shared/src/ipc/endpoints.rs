@@ -121,10 +121,23 @@ impl<T: TopicMessage> Publisher<T> {
         self.session
     }
 
+    /// Starts a new session: the next samples carry a new session id, so readers with
+    /// [`crate::messages::SequenceTracker::allowing_restarts`] accept sequence numbers that start
+    /// afresh. For a publisher whose numbers echo another process's (actions and expert
+    /// messages echo the plant's k): when the plant restarts at k = 0, the echo must not look
+    /// like a step backwards (nor may a stale history sample of the old run block it).
+    ///
+    /// Tick-safe: no allocation, no system call (a vDSO clock read).
+    pub fn restart_session(&mut self) {
+        let next = monotonic_ns() ^ (u64::from(std::process::id()) << 40);
+        // Two restarts within one clock tick must still differ.
+        self.session = if next == self.session { next.wrapping_add(1) } else { next };
+    }
+
     /// Loans a sample in shared memory, zeroes it, writes the header (magic, layout version, kind,
     /// `sequence`, session), lets `fill` write the payload in place, stamps `publish_ns` with
-    /// CLOCK_MONOTONIC, sends it, and notifies the event service. Returns the number of
-    /// subscribers reached.
+    /// CLOCK_MONOTONIC, sends it, and notifies the event service ([`Publisher::send`], then
+    /// [`Publisher::notify`]). Returns the number of subscribers reached.
     ///
     /// Tick-safe: no allocation, no copy of the payload beyond the closure's own writes.
     ///
@@ -133,6 +146,26 @@ impl<T: TopicMessage> Publisher<T> {
     /// [`PublishError::Send`] from iceoryx2, [`PublishError::Notify`] if the sample went out but
     /// the wake-up did not.
     pub fn publish<F>(&self, sequence: u64, fill: F) -> Result<usize, PublishError>
+    where
+        F: FnOnce(&mut T) -> Result<(), MessageError>,
+    {
+        let delivered = self.send(sequence, fill)?;
+        self.notify()?;
+        Ok(delivered)
+    }
+
+    /// [`Publisher::publish`] without the wake-up: the sample is in every subscriber's queue (a
+    /// spinning reader sees it at once), but a reader sleeping in a [`super::Waiter`] does not
+    /// wake until [`Publisher::notify`] is called (or its wait times out). For a caller that
+    /// measures or orders the two parts itself (the plant times the notification separately).
+    /// Returns the number of subscribers reached.
+    ///
+    /// Tick-safe: no allocation, no system call in steady state (shared memory only).
+    ///
+    /// # Errors
+    /// [`PublishError::Fill`] if `fill` refuses (nothing is sent), [`PublishError::Loan`] /
+    /// [`PublishError::Send`] from iceoryx2.
+    pub fn send<F>(&self, sequence: u64, fill: F) -> Result<usize, PublishError>
     where
         F: FnOnce(&mut T) -> Result<(), MessageError>,
     {
@@ -154,9 +187,22 @@ impl<T: TopicMessage> Publisher<T> {
         h.session = self.session;
         h.sequence = sequence;
         h.publish_ns = monotonic_ns();
-        let delivered = sample.send().map_err(PublishError::Send)?;
-        self.notifier.notify().map_err(PublishError::Notify)?;
-        Ok(delivered)
+        sample.send().map_err(PublishError::Send)
+    }
+
+    /// Wakes every listener of the topic's event service ([`super::Waiter`]s); returns how many
+    /// were signalled. Listeners that have not collected the previous wake-up yet, and a topic
+    /// without listeners (spinning readers only), cost no system call (iceoryx2 skips them);
+    /// waking a sleeping listener is one Unix-datagram send, whose cost on a VM is mostly the
+    /// cross-CPU wake-up (`plant_sim/BENCH_NOTES.md`).
+    ///
+    /// Tick-safe: no allocation.
+    ///
+    /// # Errors
+    /// [`PublishError::Notify`] from iceoryx2 (readers that wait on the event then see the sample
+    /// at their next wake-up or timeout).
+    pub fn notify(&self) -> Result<usize, PublishError> {
+        self.notifier.notify().map_err(PublishError::Notify)
     }
 
     /// Delivers the history sample to subscribers that connected since the last send, and wakes

@@ -12,7 +12,10 @@
 //! report's `tick_ns`; `work_ns` is the same without the log row (the critical path to the
 //! controller), `notify_ns` the wake-up alone. By default the fake controller is event-driven
 //! (it sleeps in a [`Waiter`], as `controller run` does without `--spin`), so every tick pays
-//! one wake-up; `--spin` makes it busy-poll instead (no listener: the notify has nobody to wake).
+//! one wake-up; `--spin` makes it busy-poll instead (no listener: the notify has nobody to wake);
+//! `--time-triggered` makes it sleep until the deadline the last state announced
+//! (`StateMsg::deadline_ns`, [`Waiter::sleep_until`]) and poll from there, keeping its listener
+//! as the fallback, so it is awake when the state comes and the notify finds nobody asleep.
 //!
 //! `--wake-cost` measures instead what one wake-up of a sleeping thread costs the waker on this
 //! machine, by mechanism (a futex, a Unix-datagram send as iceoryx2's event uses, the same send
@@ -20,7 +23,7 @@
 //! under `notify_ns` whatever the event mechanism.
 //!
 //! A program that prints figures, not a test:
-//! `cargo bench -p plant_sim --bench realtime_loop -- [TICKS] [--spin | --wake-cost]` (default
+//! `cargo bench -p plant_sim --bench realtime_loop -- [TICKS] [--spin | --time-triggered | --wake-cost]` (default
 //! 10 000 ticks = 10 s).
 
 use plant_sim::run::{run, RunOptions, RunReport};
@@ -63,17 +66,55 @@ fn allocs() -> u64 {
     ALLOCS.with(Cell::get)
 }
 
-fn fake_controller(ns: Namespace, spin: bool, stop: Arc<AtomicBool>, ready: std::sync::mpsc::Sender<()>) {
+/// How the fake controller waits for states.
+#[derive(Clone, Copy, PartialEq)]
+enum Wait {
+    /// Asleep in its Waiter until the plant's notify wakes it (`controller run`).
+    Event,
+    /// Busy-polls, no listener (`controller run --spin`).
+    Spin,
+    /// Sleeps until [`WAKE_LEAD_NS`] before the deadline the last state announced, then polls
+    /// until [`POLL_BUDGET_NS`] after it; its Waiter stays attached as the fallback for a late
+    /// state.
+    TimeTriggered,
+}
+
+/// How long a time-triggered controller polls after the announced deadline before it falls
+/// back to sleeping on the event.
+const POLL_BUDGET_NS: u64 = 200_000;
+
+/// How early a time-triggered controller wakes before the announced deadline: its own wake-up
+/// is late too (about the plant's lateness), and it must be awake before the plant publishes.
+const WAKE_LEAD_NS: u64 = 50_000;
+
+fn fake_controller(ns: Namespace, mode: Wait, stop: Arc<AtomicBool>, ready: std::sync::mpsc::Sender<()>) {
     let (node, _) = create_node(&ns, "controller").expect("controller node");
     let dims = StateDims { n: 2, ny: 1 };
     let mut states = Subscriber::<StateMsg>::create(&node, &ns, 4, dims, SequenceTracker::allowing_restarts("state"))
         .expect("state subscriber");
-    let mut waiter =
-        if spin { Waiter::spin() } else { Waiter::create(&node, &ns, Topic::State).expect("state waiter") };
+    let mut waiter = if mode == Wait::Spin {
+        Waiter::spin()
+    } else {
+        Waiter::create(&node, &ns, Topic::State).expect("state waiter")
+    };
     let actions = Publisher::<ActionMsg>::create(&node, &ns).expect("action publisher");
     let _ = ready.send(());
+    let mut due: Option<u64> = None;
     while !stop.load(Ordering::Relaxed) {
-        if waiter.wait(Duration::from_millis(20)).is_none() {
+        let polled = match due.take() {
+            Some(deadline) if mode == Wait::TimeTriggered => {
+                if waiter.sleep_until(deadline.saturating_sub(WAKE_LEAD_NS)).is_none() {
+                    break;
+                }
+                let give_up = deadline + POLL_BUDGET_NS;
+                while !states.has_samples().unwrap_or(true) && shared::messages::monotonic_ns() < give_up {
+                    std::hint::spin_loop();
+                }
+                states.has_samples().unwrap_or(true)
+            }
+            _ => false,
+        };
+        if !polled && waiter.wait(Duration::from_millis(20)).is_none() {
             break;
         }
         while let Ok(Some(state)) = states.latest() {
@@ -83,17 +124,18 @@ fn fake_controller(ns: Namespace, spin: bool, stop: Arc<AtomicBool>, ready: std:
                 a.state_publish_ns = publish_ns;
                 a.set_u(&[u])
             });
+            due = (state.deadline_ns != 0).then_some(state.deadline_ns);
         }
     }
 }
 
-fn run_once(ticks: u64, spin: bool) -> (RunReport, u64) {
+fn run_once(ticks: u64, mode: Wait) -> (RunReport, u64) {
     let ns = Namespace::unique("bench-rt").expect("namespace");
     let stop = Arc::new(AtomicBool::new(false));
     let (tx, rx) = std::sync::mpsc::channel();
     let controller = {
         let (ns, stop) = (ns.clone(), stop.clone());
-        std::thread::spawn(move || fake_controller(ns, spin, stop, tx))
+        std::thread::spawn(move || fake_controller(ns, mode, stop, tx))
     };
     if rx.recv_timeout(Duration::from_secs(30)).is_err() {
         eprintln!("realtime_loop: the fake controller did not start");
@@ -261,16 +303,26 @@ fn main() {
         return;
     }
     let ticks: u64 = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(10_000).max(1);
-    let spin = std::env::args().any(|a| a == "--spin");
+    let mode = if std::env::args().any(|a| a == "--spin") {
+        Wait::Spin
+    } else if std::env::args().any(|a| a == "--time-triggered") {
+        Wait::TimeTriggered
+    } else {
+        Wait::Event
+    };
     let short = 1_000.min(ticks);
-    let (_, allocs_short) = run_once(short, spin);
-    let (r, allocs_long) = run_once(ticks, spin);
+    let (_, allocs_short) = run_once(short, mode);
+    let (r, allocs_long) = run_once(ticks, mode);
     let l = r.lateness_ns.expect("realtime reports lateness");
     let w = r.work_ns;
     println!(
         "realtime loop: {} ticks at 1 kHz (Ts = 0.02 s simulated), fake controller in-process, {}",
         r.ticks,
-        if spin { "spinning (no listener)" } else { "event-driven (sleeps in a Waiter)" }
+        match mode {
+            Wait::Event => "event-driven (sleeps in a Waiter)",
+            Wait::Spin => "spinning (no listener)",
+            Wait::TimeTriggered => "time-triggered (sleeps to the announced deadline, polls, Waiter as fallback)",
+        }
     );
     println!(
         "tick wake-up lateness: p50 {:.2} us, p99 {:.2} us, p99.9 {:.2} us, max {:.2} us",

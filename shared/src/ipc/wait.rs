@@ -160,8 +160,60 @@ impl Waiter {
         }
     }
 
+    /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute; at once if it passed),
+    /// without touching the listener: a reader that knows when the next sample is due (the
+    /// plant's `StateMsg::deadline_ns` announces its next tick) can sleep to just before it and
+    /// then poll its subscriber, so it is not asleep on the event when the sample arrives and
+    /// the publisher's notify wakes nobody (no cross-CPU wake-up: see `plant_sim/BENCH_NOTES.md`).
+    /// The listener stays attached, so [`Waiter::wait`] remains the fallback when the sample is
+    /// late; its first call after polling may return at once with the notifications collected
+    /// meanwhile. `None` as [`Waiter::wait`] on SIGINT/SIGTERM (which interrupt the sleep).
+    ///
+    /// Tick-safe: no allocation; one `clock_nanosleep` (none if the deadline passed).
+    pub fn sleep_until(&mut self, deadline_ns: u64) -> Option<()> {
+        let ts = libc::timespec {
+            tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+        };
+        loop {
+            if self.stop.is_some() {
+                return None;
+            }
+            if let Some(signal) = termination_signal() {
+                self.stop = Some(StopReason::Signal(signal));
+                return None;
+            }
+            // SAFETY: an absolute CLOCK_MONOTONIC sleep with a valid timespec and no remainder.
+            let rc = unsafe {
+                libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, core::ptr::null_mut())
+            };
+            // EINTR: a signal; ours ends the sleep above, any other just resumes it.
+            if rc != libc::EINTR {
+                return Some(());
+            }
+        }
+    }
+
     /// Why the waiter stopped, once [`Waiter::wait`] returned `None`.
     pub fn stop_reason(&self) -> Option<StopReason> {
         self.stop
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::monotonic_ns;
+
+    #[test]
+    fn sleep_until_returns_at_or_after_the_deadline_and_at_once_for_a_past_one() {
+        let mut waiter = Waiter::spin();
+        let deadline = monotonic_ns() + 20_000_000;
+        assert_eq!(waiter.sleep_until(deadline), Some(()));
+        assert!(monotonic_ns() >= deadline, "woke before the deadline");
+        // A deadline in the past (and 0) is not an error: no sleep.
+        assert_eq!(waiter.sleep_until(deadline - 10_000_000), Some(()));
+        assert_eq!(waiter.sleep_until(0), Some(()));
+        assert_eq!(waiter.stop_reason(), None);
     }
 }

@@ -1,10 +1,12 @@
 //! `mimic`: the launcher. `mimic run` (the default) starts the live system — trainer,
 //! controller and plant_sim over shared memory — supervises it and prints a summary;
-//! `mimic offline` learns from labelled states without IPC.
+//! `mimic offline` learns from labelled states without IPC; `mimic reproduce` runs the paper's
+//! Section V scenarios and draws its figures.
 
 use clap::{Parser, Subcommand};
 use mimic::binaries::Binaries;
 use mimic::offline::{run_offline, OfflineOptions};
+use mimic::reproduce::{reproduce, ReproduceOptions, SCENARIOS};
 use mimic::system::{run_system, SystemOptions, SystemSummary};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -82,18 +84,51 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Reproduce the paper's Section V (Figures 2 and 3, the timing claim) with the three processes
+    /// in lockstep: figures, summary.json, summary.md and CSV files in --out.
+    Reproduce(ReproduceCli),
+}
+
+#[derive(clap::Args)]
+struct ReproduceCli {
+    /// Where the figures, tables, CSV files and each scenario's logs go.
+    #[arg(long, default_value = "out/reproduce")]
+    out: PathBuf,
+    /// Configuration (merged over the embedded helicopter default); reproduce sets the learner
+    /// method, driver, mode, duration, t_cut and refit interval of each scenario.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Simulated seconds per scenario (the paper's T).
+    #[arg(long, value_name = "S", default_value_t = 200.0)]
+    duration: f64,
+    /// When the expert leaves in the t_cut scenarios.
+    #[arg(long, value_name = "S", default_value_t = 50.0)]
+    t_cut: f64,
+    /// Refit θ at least every this many samples (sooner early on: every sample while fewer than
+    /// 50 are known, then every 2 % growth). 1 = the paper's θ_{t−1} at every t, which takes hours.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    refit_every: usize,
+    /// Comma-separated scenarios to run (default: all).
+    #[arg(long, value_delimiter = ',', value_name = "NAMES")]
+    scenarios: Option<Vec<String>>,
+    /// Also sweep the expert's input weight R over these values (inverse, expert all the run).
+    #[arg(long, value_delimiter = ',', value_name = "R,...")]
+    r_sweep: Vec<f64>,
+    /// Simulated seconds of each sweep run.
+    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    sweep_duration: f64,
 }
 
 fn main() -> ExitCode {
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     let cli = Cli::parse();
-    let command = cli.command.unwrap_or(Command::Offline {
-        out: "out/offline".into(),
-        train: 500,
-        test: 1000,
-        seed: 1,
-        config: None,
-    });
+    // reproduce shows a progress bar and a line per scenario; child starts and stops are noise there.
+    let level = if matches!(cli.command, Some(Command::Reproduce(_))) { "warn" } else { "info" };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level)).init();
+    // `mimic` alone is `mimic run` with the paper's defaults.
+    let command = match cli.command {
+        Some(c) => c,
+        None => Cli::parse_from(["mimic", "run"]).command.expect("`run` parses"),
+    };
     let bins = match Binaries::locate() {
         Ok(b) => b,
         Err(e) => {
@@ -131,6 +166,34 @@ fn main() -> ExitCode {
                 }
                 Err(e) => {
                     eprintln!("mimic run: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Reproduce(r) => {
+            let opts = ReproduceOptions {
+                out: r.out,
+                config: r.config,
+                duration: r.duration,
+                t_cut: r.t_cut,
+                refit_every: r.refit_every,
+                scenarios: r.scenarios.unwrap_or_else(|| SCENARIOS.iter().map(|s| s.name.to_string()).collect()),
+                r_sweep: r.r_sweep,
+                sweep_duration: r.sweep_duration,
+                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            };
+            match reproduce(&bins, &opts) {
+                Ok(report) => {
+                    println!("{}", report.markdown);
+                    println!(
+                        "mimic reproduce: done in {:.0} s; figures, summary.json, summary.md and CSV files in {}",
+                        report.wall_s,
+                        opts.out.display()
+                    );
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("mimic reproduce: {e}");
                     ExitCode::FAILURE
                 }
             }

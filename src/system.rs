@@ -75,14 +75,17 @@ pub struct SystemSummary {
     pub restarts: Vec<(String, u32)>,
     /// Child exits that were failures.
     pub failures: Vec<String>,
+    /// Stopped by SIGINT/SIGTERM before the plant finished.
+    pub interrupted: bool,
 }
 
-fn read_json(path: &Path) -> Option<serde_json::Value> {
+pub(crate) fn read_json(path: &Path) -> Option<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
 }
 
-/// Columns of a CSV file by header name (numbers; empty cells are NaN).
-fn read_columns(path: &Path, names: &[&str]) -> Option<Vec<Vec<f64>>> {
+/// Columns of a CSV file by header name (numbers; empty cells are NaN); `None` when the file
+/// or a column is missing.
+pub(crate) fn read_columns(path: &Path, names: &[&str]) -> Option<Vec<Vec<f64>>> {
     let text = std::fs::read_to_string(path).ok()?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next()?.split(',').collect();
@@ -109,6 +112,19 @@ fn quad(v: &serde_json::Value) -> [u64; 4] {
 /// A child that cannot be started, or a plant that failed, with what it printed (see the log
 /// files in `out`).
 pub fn run_system(bins: &Binaries, opts: &SystemOptions) -> Result<SystemSummary, String> {
+    run_system_observed(bins, opts, &mut || {})
+}
+
+/// [`run_system`], calling `observe` about every 20 ms while the plant runs (e.g. to show
+/// progress).
+///
+/// # Errors
+/// As [`run_system`].
+pub fn run_system_observed(
+    bins: &Binaries,
+    opts: &SystemOptions,
+    observe: &mut dyn FnMut(),
+) -> Result<SystemSummary, String> {
     std::fs::create_dir_all(&opts.out).map_err(|e| format!("{}: {e}", opts.out.display()))?;
     let namespace = opts.namespace.clone().unwrap_or_else(|| {
         let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
@@ -218,6 +234,7 @@ pub fn run_system(bins: &Binaries, opts: &SystemOptions) -> Result<SystemSummary
         for e in sup.poll() {
             report(&e, &mut failures);
         }
+        observe();
         std::thread::sleep(Duration::from_millis(20));
     }
     for e in sup.shutdown(Duration::from_secs(5)) {
@@ -267,5 +284,6 @@ pub fn run_system(bins: &Binaries, opts: &SystemOptions) -> Result<SystemSummary
         plant_misses: get(&plant, "misses"),
         restarts: ["controller", "trainer"].iter().map(|n| (n.to_string(), sup.restarts(n))).collect(),
         failures,
+        interrupted: stop.load(Ordering::Relaxed),
     })
 }

@@ -1,2 +1,750 @@
-//! `mimic reproduce` (issue 6).
+//! `mimic reproduce --out DIR`: the paper's Section V through the three real processes
+//! (issue 6), in lockstep, with the figures, the numbers and the CSV files to redraw them.
+//!
+//! # Scenarios
+//! Each runs as one live system (`mimic run` with its own namespace and a config file written
+//! to `DIR/<name>/config.toml`, so it can be rerun by hand):
+//!
+//! | name              | driver  | learner          | expert's advice      |
+//! |-------------------|---------|------------------|----------------------|
+//! | `inverse`         | learner | LMI (17)         | all the run          |
+//! | `regression`      | learner | regression (14)  | all the run          |
+//! | `inverse_tcut`    | learner | LMI (17)         | until t_cut, θ frozen |
+//! | `regression_tcut` | learner | regression (14)  | until t_cut, θ frozen |
+//! | `online`          | learner | online steps     | all the run          |
+//! | `mpc`             | expert  | LMI (17)         | drives (setting 1a)  |
+//!
+//! The learner's input error ‖u_θ(ŝ_t) − û_t^et‖₂ comes from the trainer's log (the expert's
+//! action is computed for every state, also after t_cut); the tracking error from the plant's
+//! log; the per-input compute times from the `inverse` run's controller and trainer reports.
+//!
+//! # Refits
+//! θ is refitted after every sample while fewer than 50 are known, then after every 2 % of
+//! growth, then every `--refit-every` samples (default 10): the learner's action at t uses θ
+//! trained on data up to t − 1 at every refit point (the paper's θ_{t−1}), and at most 9
+//! samples older between them. Refitting always costs ~45 µs per known sample and fit, which
+//! over 10⁴ samples is ~40 minutes; this schedule keeps the run within minutes.
+
+pub mod analysis;
 pub mod plot;
+
+use crate::binaries::Binaries;
+use crate::system::{read_columns, read_json, run_system_observed, SystemOptions};
+use analysis::{first_time_staying_below, max_from, quantile, rms_between, saturated_share, value_at};
+use plot::Series;
+use serde_json::{json, Map, Value};
+use shared::config::Config;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Times (s) at which the input error is reported.
+pub const ERROR_TIMES: [f64; 5] = [1.0, 10.0, 50.0, 100.0, 200.0];
+/// Thresholds (V) of "first time it stays below".
+pub const THRESHOLDS: [f64; 3] = [1e-3, 1e-4, 1e-5];
+
+/// Options of `mimic reproduce`.
+#[derive(Debug, Clone)]
+pub struct ReproduceOptions {
+    /// Output directory (created).
+    pub out: PathBuf,
+    /// A config merged over the embedded default (the helicopter); the scenario keys
+    /// (`learner.method`, `run.*` below) are set by reproduce.
+    pub config: Option<PathBuf>,
+    /// Simulated seconds per scenario (the paper: 200).
+    pub duration: f64,
+    /// When the expert leaves in the `_tcut` scenarios (the paper: 50).
+    pub t_cut: f64,
+    /// Refit at least every this many samples.
+    pub refit_every: usize,
+    /// The scenarios to run (names as in the module docs), in this order.
+    pub scenarios: Vec<String>,
+    /// Values of the expert's R for the sweep (empty: no sweep).
+    pub r_sweep: Vec<f64>,
+    /// Simulated seconds per sweep run.
+    pub sweep_duration: f64,
+    /// Draw a progress bar on a terminal.
+    pub progress: bool,
+}
+
+/// One scenario of the module docs.
+#[derive(Debug, Clone, Copy)]
+pub struct Scenario {
+    /// Folder and key name.
+    pub name: &'static str,
+    /// Legend label.
+    pub label: &'static str,
+    /// `learner.method`.
+    pub method: &'static str,
+    /// `run.driver`.
+    pub driver: &'static str,
+    /// Whether the expert leaves at t_cut.
+    pub t_cut: bool,
+}
+
+/// Every scenario, in the order they run; Figure 2 draws the five learner-driven ones in the
+/// paper's order (regression, inverse, their t_cut variants, online).
+pub const SCENARIOS: [Scenario; 6] = [
+    Scenario { name: "inverse", label: "inverse (17)", method: "inverse", driver: "learner", t_cut: false },
+    Scenario { name: "regression", label: "regression (14)", method: "regression", driver: "learner", t_cut: false },
+    Scenario { name: "inverse_tcut", label: "inverse, t_cut", method: "inverse", driver: "learner", t_cut: true },
+    Scenario {
+        name: "regression_tcut",
+        label: "regression, t_cut",
+        method: "regression",
+        driver: "learner",
+        t_cut: true,
+    },
+    Scenario { name: "online", label: "online (subgradient)", method: "online", driver: "learner", t_cut: false },
+    Scenario { name: "mpc", label: "MPC drives (1a)", method: "inverse", driver: "expert", t_cut: false },
+];
+
+/// Figure 2's curves, in the colour order of [`plot::input_error_figure`].
+const FIG2_ORDER: [&str; 5] = ["regression", "inverse", "regression_tcut", "inverse_tcut", "online"];
+
+/// The scenario called `name`.
+pub fn scenario(name: &str) -> Option<Scenario> {
+    SCENARIOS.iter().copied().find(|s| s.name == name)
+}
+
+/// What one run left behind, read back from its logs and reports.
+#[derive(Debug, Clone, Default)]
+struct RunData {
+    /// Trainer log: t, ‖u_ln − u_et‖, u_et (first input), expert solve ns.
+    t: Vec<f64>,
+    input_error: Vec<f64>,
+    u_expert: Vec<f64>,
+    expert_ns: Vec<f64>,
+    /// Plant log: t, ‖y − r‖, r₀, y₀, applied u₀.
+    plant_t: Vec<f64>,
+    tracking_error: Vec<f64>,
+    reference: Vec<f64>,
+    output: Vec<f64>,
+    applied: Vec<f64>,
+    /// Controller report: compute p50, p99 (ns).
+    learner_ns: Option<(f64, f64)>,
+    wall_s: f64,
+    samples: u64,
+    theta_version: u64,
+}
+
+/// Errors of `mimic reproduce`: a bad option or file, a run that failed (with where its logs are).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct ReproduceError(String);
+
+fn err<E: std::fmt::Display>(context: impl std::fmt::Display) -> impl Fn(E) -> ReproduceError {
+    move |e| ReproduceError(format!("{context}: {e}"))
+}
+
+/// The config a scenario runs with: the user's file (or nothing) with the scenario's keys set.
+fn scenario_config(
+    base: &toml::Table,
+    sc: &Scenario,
+    duration: f64,
+    t_cut: Option<f64>,
+    refit_every: usize,
+    r: Option<f64>,
+) -> toml::Table {
+    let mut table = base.clone();
+    let section = |table: &mut toml::Table, name: &str| -> toml::Table {
+        match table.remove(name) {
+            Some(toml::Value::Table(t)) => t,
+            _ => toml::Table::new(),
+        }
+    };
+    let mut learner = section(&mut table, "learner");
+    learner.insert("method".into(), sc.method.into());
+    table.insert("learner".into(), learner.into());
+    let mut run = section(&mut table, "run");
+    run.insert("mode".into(), "lockstep".into());
+    run.insert("driver".into(), sc.driver.into());
+    run.insert("duration".into(), duration.into());
+    run.insert("t_cut".into(), t_cut.unwrap_or(0.0).into());
+    run.insert("refit_every".into(), (refit_every as i64).into());
+    table.insert("run".into(), run.into());
+    if let Some(r) = r {
+        let mut expert = section(&mut table, "expert");
+        expert.insert("r".into(), toml::Value::Array(vec![r.into()]));
+        table.insert("expert".into(), expert.into());
+    }
+    table
+}
+
+/// Reads the user's config as a TOML table (checked as a whole config first, so a bad file is
+/// named before anything runs).
+fn base_table(config: Option<&Path>) -> Result<toml::Table, ReproduceError> {
+    let Some(path) = config else { return Ok(toml::Table::new()) };
+    Config::load(Some(path)).map_err(|e| ReproduceError(e.to_string()))?;
+    let text = std::fs::read_to_string(path).map_err(err(path.display()))?;
+    text.parse::<toml::Table>().map_err(err(path.display()))
+}
+
+/// Shows the simulated time of the running scenario, read from the plant's state topic.
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    watcher: Option<(shared::ipc::IpcNode, shared::ipc::Subscriber<shared::messages::StateMsg>)>,
+    duration: f64,
+    started: Instant,
+}
+
+impl Progress {
+    fn new(name: &str, namespace: &str, config: &Config, duration: f64, show: bool) -> Progress {
+        let bar = show.then(|| {
+            let bar = indicatif::ProgressBar::new((duration * 10.0).round() as u64);
+            let style = indicatif::ProgressStyle::with_template("{prefix:>16} [{bar:40}] {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> ");
+            bar.set_style(style);
+            bar.set_prefix(name.to_string());
+            bar
+        });
+        // Progress is cosmetic: without the watcher the bar only shows the wall time.
+        let watcher = (|| {
+            let ns = shared::ipc::Namespace::new(namespace).ok()?;
+            let model = shared::plant::nominal_model(&config.plant).ok()?;
+            let (node, _) = shared::ipc::create_node(&ns, "reproduce").ok()?;
+            let dims = shared::messages::StateDims { n: model.n(), ny: model.p() };
+            let sub = shared::ipc::Subscriber::create(
+                &node,
+                &ns,
+                1,
+                dims,
+                shared::messages::SequenceTracker::allowing_restarts("state"),
+            )
+            .ok()?;
+            Some((node, sub))
+        })();
+        Progress { bar, watcher, duration, started: Instant::now() }
+    }
+
+    fn update(&mut self) {
+        let Some(bar) = &self.bar else { return };
+        let mut t = None;
+        if let Some((_, sub)) = self.watcher.as_mut() {
+            if let Ok(Some(state)) = sub.latest() {
+                t = Some(state.sim_time);
+            }
+        }
+        if let Some(t) = t {
+            bar.set_position((t * 10.0).round() as u64);
+            bar.set_message(format!(
+                "t = {t:.1} / {:.0} s simulated, {:.0} s wall",
+                self.duration,
+                self.started.elapsed().as_secs_f64()
+            ));
+        } else {
+            bar.tick();
+        }
+    }
+
+    fn finish(self) {
+        if let Some(bar) = self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+/// Runs one scenario as a live system and reads its logs back.
+fn run_scenario(
+    bins: &Binaries,
+    dir: &Path,
+    name: &str,
+    table: &toml::Table,
+    duration: f64,
+    show_progress: bool,
+) -> Result<RunData, ReproduceError> {
+    std::fs::create_dir_all(dir).map_err(err(dir.display()))?;
+    let config_path = dir.join("config.toml");
+    let text = toml::to_string(table).map_err(err("scenario config"))?;
+    std::fs::write(&config_path, text).map_err(err(config_path.display()))?;
+    let config = Config::load(Some(&config_path)).map_err(|e| ReproduceError(e.to_string()))?;
+    let namespace = format!("mimic-repro-{}-{}", std::process::id(), name.replace('_', "-"));
+    let opts = SystemOptions {
+        config: Some(config_path.clone()),
+        namespace: Some(namespace.clone()),
+        out: dir.to_path_buf(),
+        mode: None,
+        duration: None,
+        rate: None,
+        t_cut: None,
+        method: None,
+        no_trainer: false,
+        theta: None,
+        controller_args: Vec::new(),
+        verbose: false,
+    };
+    let mut progress = Progress::new(name, &namespace, &config, duration, show_progress);
+    let result = run_system_observed(bins, &opts, &mut || progress.update());
+    progress.finish();
+    let summary = result.map_err(|e| ReproduceError(format!("scenario {name}: {e}")))?;
+    if summary.interrupted {
+        return Err(ReproduceError(format!("interrupted during scenario {name} (its logs are in {})", dir.display())));
+    }
+    if !summary.failures.is_empty() {
+        return Err(ReproduceError(format!(
+            "scenario {name}: {} (logs in {})",
+            summary.failures.join("; "),
+            dir.display()
+        )));
+    }
+    let model = shared::plant::nominal_model(&config.plant).map_err(|e| ReproduceError(e.to_string()))?;
+    read_run(dir, model.p(), summary.wall_s, summary.samples, summary.theta_version)
+}
+
+fn read_run(
+    dir: &Path,
+    outputs: usize,
+    wall_s: f64,
+    samples: u64,
+    theta_version: u64,
+) -> Result<RunData, ReproduceError> {
+    let trainer_log = dir.join("trainer_log.csv");
+    let cols = read_columns(&trainer_log, &["t", "input_error", "u_expert0", "expert_solve_ns"])
+        .ok_or_else(|| ReproduceError(format!("{}: missing or without the expected columns", trainer_log.display())))?;
+    let [t, input_error, u_expert, expert_ns]: [Vec<f64>; 4] =
+        cols.try_into().map_err(|_| ReproduceError("trainer log: wrong column count".into()))?;
+    let plant_log = dir.join("plant_log.csv");
+    let mut names: Vec<String> = vec!["t".into(), "u_applied0".into()];
+    for i in 0..outputs {
+        names.push(format!("y{i}"));
+        names.push(format!("r{i}"));
+    }
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    let pc = read_columns(&plant_log, &refs)
+        .ok_or_else(|| ReproduceError(format!("{}: missing or without the expected columns", plant_log.display())))?;
+    let tracking_error: Vec<f64> = (0..pc[0].len())
+        .map(|k| (0..outputs).map(|i| (pc[2 + 2 * i][k] - pc[3 + 2 * i][k]).powi(2)).sum::<f64>().sqrt())
+        .collect();
+    let learner_ns = read_json(&dir.join("controller_report.json")).and_then(|c| {
+        let q = |k: &str| c["compute_ns"].get(k).and_then(Value::as_f64);
+        Some((q("p50_ns")?, q("p99_ns")?))
+    });
+    Ok(RunData {
+        t,
+        input_error,
+        u_expert,
+        expert_ns,
+        plant_t: pc[0].clone(),
+        applied: pc[1].clone(),
+        output: pc[2].clone(),
+        reference: pc[3].clone(),
+        tracking_error,
+        learner_ns,
+        wall_s,
+        samples,
+        theta_version,
+    })
+}
+
+fn fmt_e(v: Option<f64>) -> String {
+    v.map_or("—".into(), |v| format!("{v:.2e}"))
+}
+
+fn fmt_t(v: Option<f64>) -> String {
+    v.map_or("never".into(), |v| format!("{v:.2} s"))
+}
+
+fn threshold_key(th: f64) -> String {
+    format!("{th:.0e}")
+}
+
+/// Everything `mimic reproduce` concludes, also written as `summary.json`.
+#[derive(Debug, Clone)]
+pub struct ReproduceReport {
+    /// The JSON summary (keys `curves`, `tracking_rms`, `timing`, `targets`, `scenarios`, …).
+    pub summary: Value,
+    /// The Markdown tables (`summary.md`).
+    pub markdown: String,
+    /// Wall-clock seconds of the whole run.
+    pub wall_s: f64,
+}
+
+/// Runs the scenarios, writes figures, CSVs, `summary.json` and `summary.md` into `out`.
+///
+/// # Errors
+/// A bad option or config file (named), a scenario whose system failed (with the folder of its
+/// logs), or a file that cannot be written. The runs finished before a failure stay on disk.
+pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceReport, ReproduceError> {
+    if !(opts.duration.is_finite() && opts.duration > 0.0) {
+        return Err(ReproduceError(format!("--duration: {} is not a positive number of seconds", opts.duration)));
+    }
+    if !(opts.t_cut.is_finite() && opts.t_cut > 0.0 && opts.t_cut < opts.duration) {
+        return Err(ReproduceError(format!(
+            "--t-cut: {} s must lie inside the run (0, {} s)",
+            opts.t_cut, opts.duration
+        )));
+    }
+    if opts.refit_every == 0 {
+        return Err(ReproduceError("--refit-every: 0 samples; give at least 1".into()));
+    }
+    let scenarios: Vec<Scenario> = opts
+        .scenarios
+        .iter()
+        .map(|n| {
+            scenario(n).ok_or_else(|| {
+                let known: Vec<&str> = SCENARIOS.iter().map(|s| s.name).collect();
+                ReproduceError(format!("--scenarios: unknown scenario {n:?} (known: {})", known.join(", ")))
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    if let Some(r) = opts.r_sweep.iter().find(|r| !(r.is_finite() && **r > 0.0)) {
+        return Err(ReproduceError(format!("--r-sweep: {r} is not a positive weight")));
+    }
+    let base = base_table(opts.config.as_deref())?;
+    let config = Config::load(opts.config.as_deref()).map_err(|e| ReproduceError(e.to_string()))?;
+    if config.plant.u_min.len() != 1 && !opts.r_sweep.is_empty() {
+        return Err(ReproduceError("--r-sweep needs a plant with one input".into()));
+    }
+    std::fs::create_dir_all(&opts.out).map_err(err(opts.out.display()))?;
+    let started = Instant::now();
+
+    let mut runs: BTreeMap<&'static str, RunData> = BTreeMap::new();
+    for sc in &scenarios {
+        let table = scenario_config(&base, sc, opts.duration, sc.t_cut.then_some(opts.t_cut), opts.refit_every, None);
+        let data = run_scenario(bins, &opts.out.join(sc.name), sc.name, &table, opts.duration, opts.progress)?;
+        println!(
+            "mimic reproduce: {:<16} {} samples in {:>6.1} s wall, input error at the end {}",
+            sc.name,
+            data.samples,
+            data.wall_s,
+            fmt_e(data.input_error.iter().rev().copied().find(|v| v.is_finite()))
+        );
+        runs.insert(sc.name, data);
+    }
+
+    let mut sweep = Vec::new();
+    for &r in &opts.r_sweep {
+        let sc = scenario("inverse").expect("inverse is a scenario");
+        let name = format!("r_{r:e}");
+        let table = scenario_config(&base, &sc, opts.sweep_duration, None, opts.refit_every, Some(r));
+        let dir = opts.out.join("r_sweep").join(&name);
+        let data = run_scenario(bins, &dir, &name, &table, opts.sweep_duration, opts.progress)?;
+        let (lo, hi) = (config.plant.u_min[0], config.plant.u_max[0]);
+        let after10: Vec<f64> =
+            data.t.iter().zip(&data.input_error).filter(|(t, _)| **t >= 10.0).map(|(_, e)| *e).collect();
+        let row = json!({
+            "r": r,
+            "saturated_share": saturated_share(&data.u_expert, lo, hi, 1e-6 * (hi - lo)),
+            "max_error_from_10s": max_from(&data.t, &data.input_error, 10.0),
+            "median_error_from_10s": quantile(&after10, 0.5),
+            "first_below": THRESHOLDS.iter().map(|&th| (threshold_key(th), json!(first_time_staying_below(&data.t, &data.input_error, th)))).collect::<Map<_, _>>(),
+            "duration_s": opts.sweep_duration,
+        });
+        println!(
+            "mimic reproduce: R = {r:e}: saturated {:.2} %, max error from 10 s {}",
+            100.0 * row["saturated_share"].as_f64().unwrap_or(0.0),
+            fmt_e(row["max_error_from_10s"].as_f64())
+        );
+        sweep.push(row);
+    }
+
+    let wall_s = started.elapsed().as_secs_f64();
+    let report = summarize(opts, &config, &runs, &sweep, wall_s)?;
+    write_outputs(opts, &runs, &report)?;
+    Ok(report)
+}
+
+/// The numbers of the summary from the runs.
+fn summarize(
+    opts: &ReproduceOptions,
+    config: &Config,
+    runs: &BTreeMap<&'static str, RunData>,
+    sweep: &[Value],
+    wall_s: f64,
+) -> Result<ReproduceReport, ReproduceError> {
+    let ts = config.plant.sample_period;
+    let range: f64 =
+        config.plant.u_min.iter().zip(&config.plant.u_max).map(|(lo, hi)| hi - lo).fold(f64::INFINITY, f64::min);
+    let times: Vec<f64> = ERROR_TIMES.iter().copied().filter(|&t| t <= opts.duration + 1e-9).collect();
+    let mut curves = Map::new();
+    for (name, d) in runs {
+        let sc = scenario(name).expect("runs hold only known scenarios");
+        let error_at: Map<String, Value> =
+            times.iter().map(|&at| (format!("{at}"), json!(value_at(&d.t, &d.input_error, at, 1.5 * ts)))).collect();
+        let error_at_relative: Map<String, Value> =
+            error_at.iter().map(|(k, v)| (k.clone(), json!(v.as_f64().map(|e| e / range)))).collect();
+        let first_below: Map<String, Value> = THRESHOLDS
+            .iter()
+            .map(|&th| (threshold_key(th), json!(first_time_staying_below(&d.t, &d.input_error, th))))
+            .collect();
+        curves.insert(
+            name.to_string(),
+            json!({
+                "label": sc.label,
+                "error_at": error_at,
+                "error_at_relative": error_at_relative,
+                "first_below": first_below,
+                "max_error_from_10s": max_from(&d.t, &d.input_error, 10.0),
+                "max_error_from_100s": max_from(&d.t, &d.input_error, 100.0),
+                "missing": d.input_error.iter().filter(|v| !v.is_finite()).count(),
+            }),
+        );
+    }
+
+    let window = (opts.t_cut, opts.duration);
+    let rms = |name: &str| runs.get(name).and_then(|d| rms_between(&d.plant_t, &d.tracking_error, window.0, window.1));
+    let (mpc_rms, learner_rms) = (rms("mpc"), rms("inverse_tcut"));
+    let tracking = json!({
+        "window_s": [window.0, window.1],
+        "mpc": mpc_rms,
+        "learner": learner_rms,
+        "regression_tcut": rms("regression_tcut"),
+        "learner_over_mpc": mpc_rms.zip(learner_rms).map(|(m, l)| l / m),
+    });
+
+    // Timing: the learner's compute and the expert's solve in the same (inverse) run.
+    let timing_run = runs.get("inverse").or_else(|| runs.get("inverse_tcut"));
+    let learner_ns = timing_run.and_then(|d| d.learner_ns);
+    let mpc_ns = timing_run.and_then(|d| Some((quantile(&d.expert_ns, 0.5)?, quantile(&d.expert_ns, 0.99)?)));
+    let ratio = learner_ns.zip(mpc_ns).map(|(l, m)| (m.0 / l.0, m.1 / l.1));
+    let timing = json!({
+        "run": timing_run.map(|_| if runs.contains_key("inverse") { "inverse" } else { "inverse_tcut" }),
+        "learner_ns": learner_ns.map(|(p50, p99)| json!({"p50": p50, "p99": p99})),
+        "mpc_ns": mpc_ns.map(|(p50, p99)| json!({"p50": p50, "p99": p99})),
+        "ratio": ratio.map(|r| r.0),
+        "ratio_p99": ratio.map(|r| r.1),
+    });
+
+    // The issue's targets, each with the figure that decides it.
+    let mut targets = Vec::new();
+    let mut target = |name: &str, value: Option<f64>, met: Option<bool>, detail: String| {
+        targets.push(json!({"target": name, "value": value, "met": met, "detail": detail}));
+    };
+    let inv = runs.get("inverse");
+    let inv_max10 = inv.and_then(|d| max_from(&d.t, &d.input_error, 10.0));
+    target(
+        "inverse ≤ 1e-4 V from t = 10 s",
+        inv_max10,
+        inv_max10.map(|v| v <= 1e-4),
+        format!("largest error from 10 s: {}", fmt_e(inv_max10)),
+    );
+    let inv_max100 = inv.filter(|_| opts.duration > 100.0).and_then(|d| max_from(&d.t, &d.input_error, 100.0));
+    target(
+        "inverse ≤ 1e-5 V from t = 100 s",
+        inv_max100,
+        inv_max100.map(|v| v <= 1e-5),
+        format!("largest error from 100 s: {}", fmt_e(inv_max100)),
+    );
+    let below = |name: &str| runs.get(name).map(|d| first_time_staying_below(&d.t, &d.input_error, 1e-4));
+    let (inv_below, reg_below) = (below("inverse"), below("regression"));
+    let slower = match (inv_below, reg_below) {
+        (Some(Some(i)), Some(Some(r))) => Some(r > i),
+        (Some(Some(_)), Some(None)) => Some(true),
+        (Some(None), Some(_)) => Some(false),
+        _ => None,
+    };
+    target(
+        "regression slower than inverse (first time staying below 1e-4 V)",
+        reg_below.flatten(),
+        slower,
+        format!("inverse {}, regression {}", fmt_t(inv_below.flatten()), fmt_t(reg_below.flatten())),
+    );
+    let over = mpc_rms.zip(learner_rms).map(|(m, l)| l / m);
+    target(
+        "learner's tracking RMS after t_cut within 10 % of the MPC's",
+        over,
+        over.map(|o| o <= 1.10),
+        format!("learner {} rad, MPC {} rad", fmt_e(learner_rms), fmt_e(mpc_rms)),
+    );
+    target(
+        "learner vs MPC compute ratio ≥ 1000 (p50)",
+        ratio.map(|r| r.0),
+        ratio.map(|r| r.0 >= 1000.0),
+        format!(
+            "learner p50 {} ns, MPC p50 {} ns",
+            learner_ns.map_or("—".into(), |l| format!("{:.0}", l.0)),
+            mpc_ns.map_or("—".into(), |m| format!("{:.0}", m.0))
+        ),
+    );
+
+    let scenarios: Vec<Value> = runs
+        .iter()
+        .map(|(name, d)| json!({"name": name, "wall_s": d.wall_s, "samples": d.samples, "theta_version": d.theta_version}))
+        .collect();
+    let summary = json!({
+        "paper_scenario": {
+            "duration_s": opts.duration,
+            "t_cut_s": opts.t_cut,
+            "sample_period_s": ts,
+            "horizon": config.expert.horizon,
+            "q": config.expert.q,
+            "r": config.expert.r,
+            "reference": format!("{:?}", config.reference.kind),
+            "refit_every": opts.refit_every,
+            "refit_growth": config.run.refit_growth,
+        },
+        "input_range_v": range,
+        "curves": curves,
+        "tracking_rms": tracking,
+        "timing": timing,
+        "targets": targets,
+        "scenarios": scenarios,
+        "r_sweep": sweep,
+        "wall_s": wall_s,
+    });
+    let markdown = markdown(&summary, &times, range);
+    Ok(ReproduceReport { summary, markdown, wall_s })
+}
+
+/// The Markdown tables of `summary.md`.
+fn markdown(s: &Value, times: &[f64], range: f64) -> String {
+    let num = |v: &Value| fmt_e(v.as_f64());
+    let mut md = String::new();
+    md.push_str("### Input error ‖u_learner − u_expert‖₂ (V)\n\n| curve |");
+    for t in times {
+        md.push_str(&format!(" t = {t} s |"));
+    }
+    for th in THRESHOLDS {
+        md.push_str(&format!(" stays < {th:.0e} V from |"));
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---:|".repeat(times.len() + THRESHOLDS.len()));
+    md.push('\n');
+    if let Some(curves) = s["curves"].as_object() {
+        let order = FIG2_ORDER.iter().chain(std::iter::once(&"mpc"));
+        for name in order {
+            let Some(c) = curves.get(*name) else { continue };
+            md.push_str(&format!("| {} (`{name}`) |", c["label"].as_str().unwrap_or(name)));
+            for t in times {
+                md.push_str(&format!(" {} |", num(&c["error_at"][format!("{t}")])));
+            }
+            for th in THRESHOLDS {
+                md.push_str(&format!(" {} |", fmt_t(c["first_below"][threshold_key(th)].as_f64())));
+            }
+            md.push('\n');
+        }
+    }
+    md.push_str(&format!(
+        "\nRelative to the input range ({range} V): 1e-3 V = {:.1e}, 1e-4 V = {:.1e}, 1e-5 V = {:.1e}.\n",
+        1e-3 / range,
+        1e-4 / range,
+        1e-5 / range
+    ));
+    let tr = &s["tracking_rms"];
+    md.push_str(&format!(
+        "\n### Tracking error after t_cut (RMS of ‖y − r‖ over {} s to {} s)\n\n| MPC drives (1a) | learner, inverse with t_cut | regression with t_cut | learner / MPC |\n|---:|---:|---:|---:|\n| {} rad | {} rad | {} rad | {} |\n",
+        tr["window_s"][0], tr["window_s"][1], num(&tr["mpc"]), num(&tr["learner"]), num(&tr["regression_tcut"]),
+        tr["learner_over_mpc"].as_f64().map_or("—".into(), |v| format!("{v:.4}"))
+    ));
+    let tm = &s["timing"];
+    let ns = |v: &Value| v.as_f64().map_or("—".into(), |v| format!("{:.0} ns", v));
+    md.push_str(&format!(
+        "\n### Compute time per input (same run: `{}`)\n\n| | p50 | p99 |\n|---|---:|---:|\n| learner (controller, QP (5)) | {} | {} |\n| expert MPC (N = {}) | {} | {} |\n| ratio | {} | {} |\n",
+        tm["run"].as_str().unwrap_or("—"),
+        ns(&tm["learner_ns"]["p50"]), ns(&tm["learner_ns"]["p99"]),
+        s["paper_scenario"]["horizon"], ns(&tm["mpc_ns"]["p50"]), ns(&tm["mpc_ns"]["p99"]),
+        tm["ratio"].as_f64().map_or("—".into(), |v| format!("{v:.0}×")),
+        tm["ratio_p99"].as_f64().map_or("—".into(), |v| format!("{v:.0}×")),
+    ));
+    md.push_str("\n### Targets\n\n| target | met | figure |\n|---|---|---|\n");
+    for t in s["targets"].as_array().into_iter().flatten() {
+        let met = match t["met"].as_bool() {
+            Some(true) => "yes",
+            Some(false) => "**no**",
+            None => "not evaluated",
+        };
+        md.push_str(&format!(
+            "| {} | {met} | {} |\n",
+            t["target"].as_str().unwrap_or(""),
+            t["detail"].as_str().unwrap_or("")
+        ));
+    }
+    if let Some(rows) = s["r_sweep"].as_array().filter(|r| !r.is_empty()) {
+        md.push_str("\n### Sweep over the expert's input weight R (inverse, expert all the run)\n\n| R | inputs saturated | largest error from 10 s | median error from 10 s | stays < 1e-5 V from |\n|---:|---:|---:|---:|---:|\n");
+        for r in rows {
+            md.push_str(&format!(
+                "| {} | {:.2} % | {} | {} | {} |\n",
+                r["r"],
+                100.0 * r["saturated_share"].as_f64().unwrap_or(0.0),
+                num(&r["max_error_from_10s"]),
+                num(&r["median_error_from_10s"]),
+                fmt_t(r["first_below"]["1e-5"].as_f64())
+            ));
+        }
+    }
+    md
+}
+
+/// Writes a CSV of curves sharing one time axis per curve (columns `t_<name>,<name>`), so runs
+/// of different lengths fit in one file.
+fn write_curves_csv(path: &Path, curves: &[(&str, &[f64], &[f64])]) -> Result<(), ReproduceError> {
+    let rows = curves.iter().map(|c| c.1.len()).max().unwrap_or(0);
+    let mut text = String::new();
+    let header: Vec<String> = curves.iter().flat_map(|c| [format!("t_{}", c.0), c.0.to_string()]).collect();
+    text.push_str(&header.join(","));
+    text.push('\n');
+    let cell = |v: Option<&f64>| v.filter(|x| x.is_finite()).map_or(String::new(), |x| format!("{x}"));
+    for k in 0..rows {
+        let cells: Vec<String> = curves.iter().flat_map(|c| [cell(c.1.get(k)), cell(c.2.get(k))]).collect();
+        text.push_str(&cells.join(","));
+        text.push('\n');
+    }
+    write_atomic(path, text.as_bytes())
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReproduceError> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path)).map_err(err(path.display()))
+}
+
+fn write_outputs(
+    opts: &ReproduceOptions,
+    runs: &BTreeMap<&'static str, RunData>,
+    report: &ReproduceReport,
+) -> Result<(), ReproduceError> {
+    let out = &opts.out;
+    let plot_err = |e: plot::PlotError| ReproduceError(e.to_string());
+    let fig2: Vec<(&str, &RunData)> = FIG2_ORDER.iter().filter_map(|n| runs.get(n).map(|d| (*n, d))).collect();
+    if !fig2.is_empty() {
+        let series: Vec<Series> = fig2
+            .iter()
+            .map(|(n, d)| Series {
+                name: scenario(n).map_or(n.to_string(), |s| {
+                    if s.t_cut {
+                        format!("{}, t_cut = {} s", s.label, opts.t_cut)
+                    } else {
+                        s.label.to_string()
+                    }
+                }),
+                t: d.t.clone(),
+                v: d.input_error.clone(),
+            })
+            .collect();
+        let any_cut = fig2.iter().any(|(n, _)| n.ends_with("_tcut"));
+        plot::input_error_figure(&out.join("fig2_input_error.png"), &series, any_cut.then_some(opts.t_cut))
+            .map_err(plot_err)?;
+        let cols: Vec<(&str, &[f64], &[f64])> =
+            fig2.iter().map(|(n, d)| (*n, d.t.as_slice(), d.input_error.as_slice())).collect();
+        write_curves_csv(&out.join("fig2_input_error.csv"), &cols)?;
+    }
+    let fig3: Vec<(&str, &str, &RunData)> =
+        [("mpc", "MPC drives (1a)"), ("inverse_tcut", "learner (inverse), θ frozen at t_cut")]
+            .iter()
+            .filter_map(|(n, label)| runs.get(n).map(|d| (*n, *label, d)))
+            .collect();
+    if !fig3.is_empty() {
+        let series: Vec<Series> = fig3
+            .iter()
+            .map(|(_, label, d)| Series { name: label.to_string(), t: d.plant_t.clone(), v: d.tracking_error.clone() })
+            .collect();
+        plot::tracking_error_figure(&out.join("fig3_tracking_error.png"), &series, Some(opts.t_cut))
+            .map_err(plot_err)?;
+        let cols: Vec<(&str, &[f64], &[f64])> =
+            fig3.iter().map(|(n, _, d)| (*n, d.plant_t.as_slice(), d.tracking_error.as_slice())).collect();
+        write_curves_csv(&out.join("fig3_tracking_error.csv"), &cols)?;
+    }
+    if let Some((name, d)) = ["inverse_tcut", "inverse"].iter().find_map(|n| runs.get(n).map(|d| (*n, d))) {
+        let cut = (name == "inverse_tcut").then_some(opts.t_cut);
+        plot::time_series_figure(&out.join("time_series.png"), &d.plant_t, &d.reference, &d.output, &d.applied, cut)
+            .map_err(plot_err)?;
+        let mut text = String::from("t,r0,y0,u0\n");
+        for k in 0..d.plant_t.len() {
+            text.push_str(&format!("{},{},{},{}\n", d.plant_t[k], d.reference[k], d.output[k], d.applied[k]));
+        }
+        write_atomic(&out.join("time_series.csv"), text.as_bytes())?;
+    }
+    let json = serde_json::to_string_pretty(&report.summary).map_err(err("summary.json"))?;
+    write_atomic(&out.join("summary.json"), json.as_bytes())?;
+    write_atomic(&out.join("summary.md"), report.markdown.as_bytes())
+}

@@ -1,0 +1,96 @@
+//! `mimic reproduce` end to end: the paper's scenarios through the real trainer, controller and
+//! plant_sim (shortened to a few simulated seconds), its figures, tables and CSV files.
+//! Needs the workspace's binaries built (`cargo test --workspace` builds them).
+
+use std::path::Path;
+use std::process::Command;
+
+fn reproduce(out: &Path, extra: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_mimic")).arg("reproduce").arg("--out").arg(out).args(extra).output().unwrap()
+}
+
+/// Width and height from a PNG's IHDR chunk, after checking the signature.
+fn png_size(path: &Path) -> (u32, u32) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", path.display());
+    assert_eq!(&bytes[12..16], b"IHDR");
+    let be = |i: usize| u32::from_be_bytes(bytes[i..i + 4].try_into().unwrap());
+    (be(16), be(20))
+}
+
+#[test]
+fn the_paper_scenarios_run_and_give_figures_numbers_and_csv_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = reproduce(dir.path(), &["--duration", "6", "--t-cut", "3"]);
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+
+    for png in ["fig2_input_error.png", "fig3_tracking_error.png", "time_series.png"] {
+        assert_eq!(png_size(&dir.path().join(png)), (1280, 720), "{png}");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap()).unwrap();
+    let curves = summary["curves"].as_object().unwrap();
+    for name in ["inverse", "regression", "inverse_tcut", "regression_tcut", "online", "mpc"] {
+        let c = &curves[name];
+        assert!(c["error_at"]["1"].as_f64().is_some(), "{name}: error at 1 s: {c}");
+        assert!(c["first_below"].as_object().unwrap().contains_key("1e-4"), "{name}");
+        // Every scenario left its config, to be rerun by hand, and its logs.
+        let config = std::fs::read_to_string(dir.path().join(name).join("config.toml")).unwrap();
+        assert!(config.contains("mode = \"lockstep\""), "{name}: {config}");
+        assert!(dir.path().join(name).join("trainer_log.csv").is_file());
+    }
+    // The unconstrained part of the helicopter MPC is inside the hypothesis class: with a refit
+    // after every early sample the inverse learner is below 1e-4 V within the first second
+    // (the paper: 1e-4 V at 10 s), and stays there while no input saturates (the square wave
+    // switches only at 10 s).
+    let inverse_below = curves["inverse"]["first_below"]["1e-4"].as_f64().expect("inverse stays below 1e-4 V");
+    assert!(inverse_below < 1.0, "inverse below 1e-4 V only from {inverse_below} s");
+    assert!(curves["inverse"]["error_at"]["1"].as_f64().unwrap() < 1e-4);
+    // In the MPC-driven run the plant applied the expert's action.
+    let plant_log = std::fs::read_to_string(dir.path().join("mpc").join("plant_log.csv")).unwrap();
+    assert!(plant_log.lines().skip(1).all(|l| l.ends_with(",expert")), "setting (1a): the expert drives");
+
+    // After t_cut the frozen learner tracks as the MPC does.
+    let ratio = summary["tracking_rms"]["learner_over_mpc"].as_f64().unwrap();
+    assert!((0.9..=1.1).contains(&ratio), "learner / MPC tracking RMS after t_cut: {ratio}");
+    // Both compute times come from the same run; the MPC is the slow one.
+    let learner = summary["timing"]["learner_ns"]["p50"].as_f64().unwrap();
+    let mpc = summary["timing"]["mpc_ns"]["p50"].as_f64().unwrap();
+    assert!(learner > 0.0 && mpc > learner, "learner {learner} ns, MPC {mpc} ns");
+    assert!(summary["targets"].as_array().unwrap().len() >= 5);
+
+    // The CSV files hold every sample of every curve: 6 s at Ts = 0.02 s.
+    let fig2 = std::fs::read_to_string(dir.path().join("fig2_input_error.csv")).unwrap();
+    let header = fig2.lines().next().unwrap();
+    assert_eq!(header, "t_regression,regression,t_inverse,inverse,t_regression_tcut,regression_tcut,t_inverse_tcut,inverse_tcut,t_online,online");
+    assert_eq!(fig2.lines().count(), 1 + 300);
+    let fig3 = std::fs::read_to_string(dir.path().join("fig3_tracking_error.csv")).unwrap();
+    assert_eq!(fig3.lines().next().unwrap(), "t_mpc,mpc,t_inverse_tcut,inverse_tcut");
+    let md = std::fs::read_to_string(dir.path().join("summary.md")).unwrap();
+    assert!(md.contains("| inverse (17) (`inverse`) |") && md.contains("### Targets"), "{md}");
+}
+
+#[test]
+fn bad_options_are_named_before_anything_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    for (args, expected) in [
+        (&["--scenarios", "inverse,bogus"][..], "unknown scenario \"bogus\""),
+        (&["--t-cut", "0"][..], "--t-cut: 0 s must lie inside the run"),
+        (&["--duration", "10", "--t-cut", "20"][..], "--t-cut: 20 s must lie inside the run (0, 10 s)"),
+        (&["--refit-every", "0"][..], "--refit-every: 0 samples"),
+        (&["--r-sweep", "0.01,-1"][..], "--r-sweep: -1 is not a positive weight"),
+    ] {
+        let out = reproduce(&dir.path().join("o"), args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(stderr.contains(expected), "{args:?}: {stderr}");
+        assert!(!dir.path().join("o").exists(), "{args:?}: nothing is written");
+    }
+    // A bad config file is named with its field before any scenario starts.
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[expert]\nhorizon = 0\n").unwrap();
+    let out = reproduce(&dir.path().join("o"), &["--config", bad.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("expert.horizon"), "{stderr}");
+}

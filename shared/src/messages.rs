@@ -16,6 +16,13 @@
 //! reported, a step backwards refused). Validation allocates nothing and returns a `Copy`
 //! [`MessageError`], so the hard loop can count it and log it later.
 //!
+//! A state whose used entries are finite but larger in magnitude than
+//! [`MAX_STATE_MAGNITUDE`] is refused too ([`MessageError::OutOfRange`]): no plant quantity is
+//! that large, so such a message is corrupt, and forming features from it would overflow. What a
+//! receiver does with a refused message is its own rule (the controller skips the state and
+//! answers nothing, so the plant's miss and outage rule applies; the plant refuses the action
+//! and holds or applies its safe action), but it never uses it.
+//!
 //! # Tick safety
 //! Everything in this module except [`ThetaMsg::from_theta`] (a 3.6 kB value on the stack) and
 //! [`ThetaMsg::to_theta`] (an eigenvalue decomposition) is cheap enough for the controller's tick;
@@ -36,6 +43,11 @@ pub const LAYOUT_VERSION: u16 = 2;
 
 /// Largest number of plant outputs y (and of reference entries r, which track outputs).
 pub const MAX_OUTPUTS: usize = MAX_STATES;
+
+/// Largest magnitude accepted for a used entry of a [`StateMsg`] (x, x_r, r, y). Far above any
+/// physical state in SI units and far below the overflow of the features' products; a state
+/// beyond it is refused as corrupt ([`MessageError::OutOfRange`]).
+pub const MAX_STATE_MAGNITUDE: f64 = 1e12;
 
 /// Message kind codes stored in [`MessageHeader::kind`] (a raw integer, never a Rust enum: an
 /// invalid discriminant read from shared memory would be undefined behaviour).
@@ -121,6 +133,18 @@ pub enum MessageError {
         /// The value found.
         value: f64,
     },
+    /// A used entry is finite but beyond the plausible range (states: [`MAX_STATE_MAGNITUDE`]).
+    #[error("{what}[{index}] = {value:e} is out of range (|value| > {limit:e})")]
+    OutOfRange {
+        /// Which vector (`"state.x"`, …).
+        what: &'static str,
+        /// Index of the entry.
+        index: usize,
+        /// The value found.
+        value: f64,
+        /// The largest magnitude accepted.
+        limit: f64,
+    },
     /// The publish stamp is 0: the message was not sent through [`crate::ipc::Publisher`].
     #[error("{what}: publish stamp missing")]
     MissingStamp {
@@ -189,13 +213,14 @@ impl MessageError {
             MessageError::WrongKind { .. } => "wrong_kind",
             MessageError::Dimension { .. } => "dimension",
             MessageError::NonFinite { .. } => "non_finite",
+            MessageError::OutOfRange { .. } => "out_of_range",
             MessageError::MissingStamp { .. } => "missing_stamp",
             MessageError::UnknownFlags { .. } => "unknown_flags",
             MessageError::SequenceBackwards { .. } => "sequence_backwards",
             MessageError::SequenceRepeated { .. } => "sequence_repeated",
             MessageError::SessionRestartBackwards { .. } => "session_restart_backwards",
             MessageError::TooLong { .. } => "too_long",
-            MessageError::Theta(_) => "theta_invalid",
+            MessageError::Theta(e) => e.reason(),
         }
     }
 }
@@ -296,6 +321,17 @@ fn check_finite(what: &'static str, values: &[f64]) -> Result<(), MessageError> 
     for (index, &value) in values.iter().enumerate() {
         if !value.is_finite() {
             return Err(MessageError::NonFinite { what, index, value });
+        }
+    }
+    Ok(())
+}
+
+/// Finite and within `limit` in magnitude (NaN fails both: reported as non-finite).
+fn check_range(what: &'static str, values: &[f64], limit: f64) -> Result<(), MessageError> {
+    check_finite(what, values)?;
+    for (index, &value) in values.iter().enumerate() {
+        if value.abs() > limit {
+            return Err(MessageError::OutOfRange { what, index, value, limit });
         }
     }
     Ok(())
@@ -429,10 +465,10 @@ impl Message for StateMsg {
         if !self.sim_time.is_finite() {
             return Err(MessageError::NonFinite { what: "state.sim_time", index: 0, value: self.sim_time });
         }
-        check_finite("state.x", self.x())?;
-        check_finite("state.x_r", self.x_r())?;
-        check_finite("state.r", self.r())?;
-        check_finite("state.y", self.y())
+        check_range("state.x", self.x(), MAX_STATE_MAGNITUDE)?;
+        check_range("state.x_r", self.x_r(), MAX_STATE_MAGNITUDE)?;
+        check_range("state.r", self.r(), MAX_STATE_MAGNITUDE)?;
+        check_range("state.y", self.y(), MAX_STATE_MAGNITUDE)
     }
 }
 
@@ -995,6 +1031,25 @@ mod tests {
         let mut msg = state();
         msg.x[5] = f64::NAN;
         assert!(msg.validate(&STATE_DIMS).is_ok());
+    }
+
+    #[test]
+    fn implausibly_large_states_are_refused_as_out_of_range() {
+        let mut msg = state();
+        msg.x[0] = 1e300;
+        let err = msg.validate(&STATE_DIMS).unwrap_err();
+        assert!(matches!(err, MessageError::OutOfRange { what: "state.x", index: 0, .. }), "{err:?}");
+        assert_eq!(err.reason(), "out_of_range");
+        assert!(err.to_string().starts_with("state.x[0] = 1e300 is out of range"), "{err}");
+        let mut msg = state();
+        msg.r[0] = -MAX_STATE_MAGNITUDE * 2.0;
+        assert!(matches!(msg.validate(&STATE_DIMS), Err(MessageError::OutOfRange { what: "state.r", .. })));
+        // The bound itself is accepted; NaN stays non-finite.
+        let mut msg = state();
+        msg.x_r[1] = MAX_STATE_MAGNITUDE;
+        msg.validate(&STATE_DIMS).unwrap();
+        msg.y[0] = f64::NAN;
+        assert_eq!(msg.validate(&STATE_DIMS).unwrap_err().reason(), "non_finite");
     }
 
     #[test]

@@ -30,7 +30,7 @@ pub enum ThetaError {
         max: usize,
     },
     /// A row of a matrix has the wrong number of entries, or the matrix the wrong number of rows.
-    #[error("{what}: {found} {unit} where {expected} were expected")]
+    #[error("{what}{}: {found} {unit} where {expected} were expected", .row.map_or(String::new(), |r| format!(" {r}")))]
     Shape {
         /// Which matrix, with the row where it applies (`theta_su row 3`).
         what: &'static str,
@@ -73,6 +73,20 @@ pub enum ThetaError {
         /// The smallest eigenvalue of θ_uu.
         lambda_min: f64,
     },
+}
+
+impl ThetaError {
+    /// A short, stable name of the kind of problem for counters in reports (`theta_not_psd`,
+    /// …). Allocation-free.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            ThetaError::Dimension { .. } => "theta_dimension",
+            ThetaError::Shape { .. } => "theta_shape",
+            ThetaError::NonFinite { .. } => "theta_non_finite",
+            ThetaError::NotSymmetric { .. } => "theta_not_symmetric",
+            ThetaError::NotAboveIdentity { .. } => "theta_not_above_identity",
+        }
+    }
 }
 
 /// The cost parameters θ_su ∈ R^{n_s×m} and θ_uu ∈ S^m (θ_ss = 0).
@@ -403,7 +417,7 @@ mod tests {
     #[test]
     fn ragged_rows_and_bad_dimensions_are_named() {
         let err = Theta::new(&[vec![0.0, 1.0]], &[vec![2.0]]).unwrap_err();
-        assert!(err.to_string().contains("theta_su row: 2 entries where 1 were expected"), "{err}");
+        assert!(err.to_string().contains("theta_su row 0: 2 entries where 1 were expected"), "{err}");
         let err = Theta::new(&[vec![0.0]], &[]).unwrap_err();
         assert!(matches!(err, ThetaError::Dimension { what: "m", value: 0, .. }));
         let too_many = vec![vec![0.0; 9]; 2];

@@ -257,6 +257,15 @@ pub enum LearnMethod {
     Online,
 }
 
+/// Shortest sample period and realtime tick period accepted, seconds (1 µs: no loop of three
+/// processes keeps a faster clock, and the clock's arithmetic stays exact).
+pub const MIN_PERIOD_S: f64 = 1e-6;
+/// Longest sample period, realtime tick period and lockstep timeout accepted, seconds (a day),
+/// so every conversion to a `Duration` is exact and none can overflow.
+pub const MAX_PERIOD_S: f64 = 86_400.0;
+/// Longest expert horizon N accepted: the MPC's QP has N·(n + m) variables.
+pub const MAX_HORIZON: usize = 10_000;
+
 /// Why a configuration could not be used. Names the file and the field.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -345,6 +354,12 @@ impl Config {
         if !(p.sample_period.is_finite() && p.sample_period > 0.0) {
             return Err(bad("plant.sample_period", format!("{} is not a positive number of seconds", p.sample_period)));
         }
+        if !(MIN_PERIOD_S..=MAX_PERIOD_S).contains(&p.sample_period) {
+            return Err(bad(
+                "plant.sample_period",
+                format!("{} s is outside {MIN_PERIOD_S}..={MAX_PERIOD_S} s", p.sample_period),
+            ));
+        }
         let m = p.u_min.len();
         if m == 0 || m > crate::limits::MAX_INPUTS {
             return Err(bad("plant.u_min", format!("{m} inputs; 1..={} are supported", crate::limits::MAX_INPUTS)));
@@ -364,6 +379,17 @@ impl Config {
         if let Some((i, v)) = p.x0.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(bad(&format!("plant.x0[{i}]"), format!("{v} is not finite")));
         }
+        // A state beyond this is refused by every receiver of the plant's messages.
+        let limit = crate::messages::MAX_STATE_MAGNITUDE;
+        if let Some((i, v)) = p.x0.iter().enumerate().find(|(_, v)| v.abs() > limit) {
+            return Err(bad(&format!("plant.x0[{i}]"), format!("{v} is out of range (|x0| <= {limit})")));
+        }
+        if p.kind == PlantKind::Helicopter && !(p.helicopter.dp >= 0.0) {
+            return Err(bad(
+                "plant.helicopter.dp",
+                format!("{} N m s/rad is negative: damping cannot add energy", p.helicopter.dp),
+            ));
+        }
         for (field, v) in [
             ("plant.noise.sensor_std", p.noise.sensor_std),
             ("plant.noise.input_disturbance_std", p.noise.input_disturbance_std),
@@ -373,6 +399,9 @@ impl Config {
             }
         }
         crate::plant::validate_plant_config(p, origin)?;
+        // Finite parameters can still give no usable model (the linearization or its ZOH
+        // overflows, e.g. a damping of 1e308): every process needs it, so refuse it here.
+        crate::plant::nominal_model_with_origin(p, origin)?;
         crate::reference::validate_reference_config(&self.reference, origin)?;
         let r = &self.run;
         if !(r.duration.is_finite() && r.duration > 0.0) {
@@ -384,11 +413,29 @@ impl Config {
         if !(r.rate_hz.is_finite() && r.rate_hz >= 0.0) {
             return Err(bad("run.rate_hz", format!("{} is not a non-negative rate in Hz", r.rate_hz)));
         }
+        if r.rate_hz > 0.0 && !(1.0 / MAX_PERIOD_S..=1.0 / MIN_PERIOD_S).contains(&r.rate_hz) {
+            return Err(bad(
+                "run.rate_hz",
+                format!(
+                    "{} Hz is outside {}..={} Hz (or 0 for 1/Ts)",
+                    r.rate_hz,
+                    1.0 / MAX_PERIOD_S,
+                    1.0 / MIN_PERIOD_S
+                ),
+            ));
+        }
         if !(r.lockstep_timeout.is_finite() && r.lockstep_timeout > 0.0) {
             return Err(bad(
                 "run.lockstep_timeout",
                 format!("{} is not a positive number of seconds", r.lockstep_timeout),
             ));
+        }
+        if r.lockstep_timeout > MAX_PERIOD_S {
+            return Err(bad("run.lockstep_timeout", format!("{} s is above {MAX_PERIOD_S} s", r.lockstep_timeout)));
+        }
+        // Read only with safe_action = "fixed", but never allowed to hold a NaN.
+        if let Some((i, v)) = r.safe_input.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(bad(&format!("run.safe_input[{i}]"), format!("{v} is not finite")));
         }
         if r.refit_every == 0 {
             return Err(bad("run.refit_every", "0: must be at least 1".to_string()));
@@ -415,11 +462,46 @@ impl Config {
                 }
             }
         }
-        if self.expert.horizon == 0 {
+        let e = &self.expert;
+        if e.horizon == 0 {
             return Err(bad("expert.horizon", "0: the horizon must be at least 1".to_string()));
         }
-        if self.expert.r.len() != m {
-            return Err(bad("expert.r", format!("{} numbers but the plant has {m} inputs", self.expert.r.len())));
+        if e.horizon > MAX_HORIZON {
+            return Err(bad("expert.horizon", format!("{} is above {MAX_HORIZON}", e.horizon)));
+        }
+        if e.r.len() != m {
+            return Err(bad("expert.r", format!("{} numbers but the plant has {m} inputs", e.r.len())));
+        }
+        if let Some((i, v)) = e.r.iter().enumerate().find(|(_, v)| !(v.is_finite() && **v > 0.0)) {
+            return Err(bad(
+                &format!("expert.r[{i}]"),
+                format!("{v} is not a positive weight (R must be positive definite)"),
+            ));
+        }
+        // validate_plant_config checked that x0 has the plant's n entries.
+        let n = p.x0.len();
+        if e.q.len() != n {
+            return Err(bad("expert.q", format!("{} numbers but the plant has {n} states", e.q.len())));
+        }
+        if let Some((i, v)) = e.q.iter().enumerate().find(|(_, v)| !(v.is_finite() && **v >= 0.0)) {
+            return Err(bad(&format!("expert.q[{i}]"), format!("{v} is not a non-negative weight")));
+        }
+        for (field, bounds) in [("expert.x_min", &e.x_min), ("expert.x_max", &e.x_max)] {
+            let Some(bounds) = bounds else { continue };
+            if bounds.len() != n {
+                return Err(bad(field, format!("{} numbers but the plant has {n} states", bounds.len())));
+            }
+            if let Some((i, v)) = bounds.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(bad(&format!("{field}[{i}]"), format!("{v} is not finite")));
+            }
+        }
+        if let (Some(lo), Some(hi)) = (&e.x_min, &e.x_max) {
+            if let Some(i) = (0..n).find(|&i| lo[i] > hi[i]) {
+                return Err(bad(
+                    &format!("expert.x_min[{i}]/expert.x_max[{i}]"),
+                    format!("[{}, {}] is empty", lo[i], hi[i]),
+                ));
+            }
         }
         Ok(())
     }
@@ -465,6 +547,74 @@ mod tests {
         assert!(e.contains("run.safe_input[0]: 30 is not inside the input box [-24, 24]"), "{e}");
         let e = Config::from_toml_str("[run]\nmode = \"fast\"\n", "r.toml").unwrap_err().to_string();
         assert!(e.contains("fast"), "{e}");
+    }
+
+    /// Each case: a file, and the exact start of the error (file, field, value).
+    #[test]
+    fn every_field_is_checked_with_its_name_and_value() {
+        let cases: &[(&str, &str)] = &[
+            ("[plant]\nsample_period = nan\n", "c.toml: plant.sample_period: NaN is not a positive"),
+            ("[plant]\nsample_period = 1e-9\n", "c.toml: plant.sample_period: 0.000000001 s is outside"),
+            ("[plant]\nsample_period = 1e6\n", "c.toml: plant.sample_period: 1000000 s is outside"),
+            ("[plant]\nu_min = []\nu_max = []\n", "c.toml: plant.u_min: 0 inputs"),
+            ("[plant]\nu_min = [5.0]\nu_max = [1.0]\n", "c.toml: plant.u_min[0]/plant.u_max[0]: [5, 1] is not"),
+            ("[plant]\nu_max = [inf]\n", "c.toml: plant.u_min[0]/plant.u_max[0]: [-24, inf] is not"),
+            ("[plant]\nx0 = [0.0, nan]\n", "c.toml: plant.x0[1]: NaN is not finite"),
+            ("[plant]\nx0 = [1e13, 0.0]\n", "c.toml: plant.x0[0]: 10000000000000 is out of range"),
+            ("[plant]\nx0 = [0.0]\n", "c.toml: plant.x0: 1 numbers but the plant has 2 states"),
+            ("[plant.helicopter]\njp = 0.0\n", "c.toml: plant.helicopter.jp: 0 kg m² is not positive"),
+            ("[plant.helicopter]\ndp = -1.0\n", "c.toml: plant.helicopter.dp: -1 N m s/rad is negative"),
+            ("[plant.helicopter]\ndp = 1e308\n", "c.toml: plant.helicopter: the ZOH discretization"),
+            ("[plant.helicopter]\nksp = inf\n", "c.toml: plant.helicopter.ksp: inf is not finite"),
+            ("[plant.helicopter]\nkpp = 0.0\n", "c.toml: plant.helicopter.kpp: 0: the input"),
+            ("[plant.helicopter]\nrk4_substeps = 0\n", "c.toml: plant.helicopter.rk4_substeps: 0 is not in"),
+            ("[plant.noise]\nsensor_std = -0.1\n", "c.toml: plant.noise.sensor_std: -0.1 is not"),
+            ("[plant.noise]\ninput_disturbance_std = nan\n", "c.toml: plant.noise.input_disturbance_std: NaN"),
+            ("[reference]\nperiod = -2.0\n", "c.toml: reference.period: -2 is not a positive"),
+            ("[reference]\noffset = inf\n", "c.toml: reference.offset: inf is not finite"),
+            ("[expert]\nhorizon = 0\n", "c.toml: expert.horizon: 0: the horizon"),
+            ("[expert]\nhorizon = 1000000\n", "c.toml: expert.horizon: 1000000 is above 10000"),
+            ("[expert]\nq = [1.0]\n", "c.toml: expert.q: 1 numbers but the plant has 2 states"),
+            ("[expert]\nq = [1.0, -1.0]\n", "c.toml: expert.q[1]: -1 is not a non-negative weight"),
+            ("[expert]\nr = [0.0]\n", "c.toml: expert.r[0]: 0 is not a positive weight"),
+            ("[expert]\nr = [1.0, 1.0]\n", "c.toml: expert.r: 2 numbers but the plant has 1 inputs"),
+            ("[expert]\nx_min = [0.0]\n", "c.toml: expert.x_min: 1 numbers but the plant has 2 states"),
+            ("[expert]\nx_max = [1.0, nan]\n", "c.toml: expert.x_max[1]: NaN is not finite"),
+            (
+                "[expert]\nx_min = [1.0, 0.0]\nx_max = [0.0, 1.0]\n",
+                "c.toml: expert.x_min[0]/expert.x_max[0]: [1, 0] is empty",
+            ),
+            ("[run]\nduration = 0.0\n", "c.toml: run.duration: 0 is not a positive"),
+            ("[run]\nrate_hz = -5.0\n", "c.toml: run.rate_hz: -5 is not a non-negative rate"),
+            ("[run]\nrate_hz = 1e9\n", "c.toml: run.rate_hz: 1000000000 Hz is outside"),
+            ("[run]\nlockstep_timeout = 0.0\n", "c.toml: run.lockstep_timeout: 0 is not a positive"),
+            ("[run]\nlockstep_timeout = 1e300\n", "c.toml: run.lockstep_timeout: 1000000000000000"),
+            ("[run]\nrefit_every = 0\n", "c.toml: run.refit_every: 0: must be at least 1"),
+            ("[run]\nrefit_growth = 1.5\n", "c.toml: run.refit_growth: 1.5 is not a fraction in [0, 1]"),
+            ("[run]\noutage_ticks = 0\n", "c.toml: run.outage_ticks: 0: must be at least 1"),
+            ("[run]\nsafe_input = [nan]\n", "c.toml: run.safe_input[0]: NaN is not finite"),
+            ("[run]\nsafe_action = \"fixed\"\nsafe_input = []\n", "c.toml: run.safe_input: 0 numbers"),
+        ];
+        for (text, want) in cases {
+            let e = Config::from_toml_str(text, "c.toml").unwrap_err().to_string();
+            assert!(e.starts_with(want), "for {text:?}:\n got  {e:?}\n want {want:?}");
+        }
+    }
+
+    /// Wrong types and unknown enum values are named by the parser with their key.
+    #[test]
+    fn wrong_types_and_unknown_names_are_named() {
+        for (text, key) in [
+            ("[plant]\nkind = \"boat\"\n", "boat"),
+            ("[plant]\nsample_period = \"fast\"\n", "sample_period"),
+            ("[expert]\nhorizon = -3\n", "horizon"),
+            ("[run]\ndriver = \"robot\"\n", "robot"),
+            ("[learner]\nmethod = 3\n", "method"),
+            ("[run]\nsafe_action = \"panic\"\n", "panic"),
+        ] {
+            let e = Config::from_toml_str(text, "c.toml").unwrap_err().to_string();
+            assert!(e.starts_with("c.toml:") && e.contains(key), "for {text:?}: {e}");
+        }
     }
 
     #[test]

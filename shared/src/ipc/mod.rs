@@ -41,9 +41,12 @@
 //! `iceoryx2-cal`. Without its `dev_permissions` feature (which we do not enable) every service
 //! and node segment is created owner-only (`0600` shared memory, `0700`/`0750` directories,
 //! owner-only Unix sockets for events). The one exception is iceoryx2's global node-id counter
-//! segment (`GlobalManagementSegment`, one `AtomicU32`), created world read-write by design
-//! (`enable_global_access(true)`); it carries no mimic data. [`owner_only_segments`] checks the
-//! mimic segments at run time.
+//! segment (`GlobalManagementSegment`, one `AtomicU32` in `/dev/shm/<prefix>…global_mgmt`),
+//! created world read-write by design (`enable_global_access(true)`, no option to change it);
+//! another user could reset the counter and make node ids collide. [`create_node`] therefore
+//! narrows that one file to `0600` when this user owns it ([`restrict_global_segment`]): iceoryx2's
+//! root directory (`/tmp/iceoryx2`, `0750`) already keeps other users out of the domain, so no
+//! legitimate reader loses access. [`owner_only_segments`] checks the segments at run time.
 //!
 //! # Tick safety
 //! [`Publisher::publish`], [`Subscriber::latest`], [`Subscriber::oldest`], [`Waiter::wait`] and
@@ -367,6 +370,7 @@ pub fn create_node(ns: &Namespace, role: &str) -> Result<(IpcNode, NodeStartRepo
             cleanup.failed_cleanups
         );
     }
+    restrict_global_segment();
     signal::install(&node);
     Ok((node, NodeStartReport { dead_nodes_cleaned: cleanup.cleanups, dead_nodes_failed: cleanup.failed_cleanups }))
 }
@@ -426,6 +430,34 @@ pub fn list_nodes(ns: Option<&Namespace>) -> Result<Vec<NodeInfo>, String> {
     })
     .map_err(|e| e.to_string())?;
     Ok(nodes)
+}
+
+/// Narrows iceoryx2's world-writable global management segment (see the module docs,
+/// "Permissions") to owner read-write, if this user owns it and it is wider. The one place where
+/// mimic sets a permission. Set-up only; a failure is logged, never fatal (the segment then stays
+/// as iceoryx2 made it).
+pub fn restrict_global_segment() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let config = config();
+    let prefix = config.global.prefix.as_str().to_string();
+    let suffix = config.global.node.global_mgmt_suffix.as_str().to_string();
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let euid = unsafe { libc::geteuid() };
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !(name.starts_with(&prefix) && name.ends_with(&suffix)) {
+            continue;
+        }
+        let Ok(meta) = entry.metadata() else { continue };
+        if meta.uid() != euid || meta.permissions().mode() & 0o077 == 0 {
+            continue;
+        }
+        match std::fs::set_permissions(entry.path(), std::fs::Permissions::from_mode(0o600)) {
+            Ok(()) => log::debug!("{}: narrowed to 0600", entry.path().display()),
+            Err(e) => log::warn!("{}: cannot narrow to 0600: {e}", entry.path().display()),
+        }
+    }
 }
 
 /// Checks that no file in `dir` (normally `/dev/shm`) whose name contains `marker` is

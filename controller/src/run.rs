@@ -18,6 +18,22 @@
 //! Nothing in the tick allocates, locks, formats or makes a syscall other than the IPC and the
 //! CLOCK_MONOTONIC reads (vDSO). Allocations inside the tick are counted by
 //! [`crate::alloc::TickAllocator`]; iceoryx2's one small block per publish comes from its pool.
+//!
+//! # Bad input (issue 7.2)
+//! - **A state that fails validation** (NaN or infinity, |value| above
+//!   [`shared::messages::MAX_STATE_MAGNITUDE`], wrong dimensions, a bad header, a sequence number
+//!   that goes backwards within the plant's session) is skipped: it is never answered, so no
+//!   action is computed from it and none can carry NaN; the plant's miss and outage rule then
+//!   applies its safe action. It is counted by reason in the report's `invalid_states` and
+//!   logged with the reason (`state rejected: …`) off the tick.
+//! - **A sequence gap** (states lost or overwritten) is not an error: the newest state is
+//!   answered and the missed ones are counted in `missed_states`.
+//! - **A θ that fails** (NaN or infinity, wrong dimensions, θ_uu not symmetric or not ⪰ I, a
+//!   version that does not increase) is refused off the tick and counted by reason in
+//!   `theta_rejected_reasons` (also during the start-up wait); the θ in use is kept, and the log
+//!   line names the version, the reason and the version kept.
+//! - Whatever the state, the solver's outcome is a finite action inside the input box
+//!   (non-optimal outcomes carry the documented fallback).
 
 use crate::alloc::{self, TickGuard};
 use crate::learned::LearnedController;
@@ -131,7 +147,9 @@ pub struct RunReport {
     pub theta_swaps: u64,
     /// θ messages refused (validation or versions).
     pub theta_rejected: u64,
-    /// Why, by reason.
+    /// Why, by reason: the message's (`non_finite`, `dimension`, `sequence_backwards`,
+    /// `sequence_repeated`, `session_restart_backwards`, …), θ's (`theta_not_above_identity`,
+    /// `theta_not_symmetric`, …) or the controller's (`version_not_increasing`).
     pub theta_rejected_reasons: serde_json::Map<String, serde_json::Value>,
     /// Version of the θ in use at exit.
     pub theta_version: u64,
@@ -139,7 +157,8 @@ pub struct RunReport {
     pub deadline_misses: Misses,
     /// Tick outcomes by solver status.
     pub status_counts: serde_json::Map<String, serde_json::Value>,
-    /// State messages refused, by reason.
+    /// State messages refused (skipped, never answered), by reason (`non_finite`,
+    /// `out_of_range`, `dimension`, `sequence_backwards`, …).
     pub invalid_states: serde_json::Map<String, serde_json::Value>,
     /// States that arrived while a newer one was already there (skipped, never answered).
     pub skipped_states: u64,
@@ -164,6 +183,29 @@ pub struct RunReport {
     pub stop_reason: String,
     /// Peak resident memory (VmHWM), KiB.
     pub peak_rss_kib: Option<u64>,
+}
+
+/// The report key of a receive failure: the validation reason, or `receive_failed`.
+fn receive_reason(failure: &shared::ipc::ReceiveFailure) -> &'static str {
+    match failure {
+        shared::ipc::ReceiveFailure::Invalid { error, .. } => error.reason(),
+        shared::ipc::ReceiveFailure::Receive(_) => "receive_failed",
+    }
+}
+
+/// Validates a received θ (θ ∈ Θ, [`ThetaMsg::to_theta`]) and stages it with its version.
+///
+/// # Errors
+/// The reason key for the report and the message for the log; the θ in use is untouched.
+fn stage_received(controller: &mut LearnedController, msg: &ThetaMsg) -> Result<(), (&'static str, String)> {
+    let theta = msg.to_theta().map_err(|e| (e.reason(), e.to_string()))?;
+    controller.stage_theta(&theta, msg.version()).map_err(|e| {
+        let reason = match e {
+            crate::learned::StageError::VersionNotIncreasing { .. } => "version_not_increasing",
+            crate::learned::StageError::Policy(_) => "policy_refused",
+        };
+        (reason, e.to_string())
+    })
 }
 
 fn peak_rss_kib() -> Option<u64> {
@@ -210,6 +252,8 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             Some(r) => log::warn!("real-time set-up: {}: refused ({r})", step.step),
         }
     }
+    // θ refusals are counted from here on, the start-up wait included.
+    let mut theta_rejected = ReasonCounts::default();
     // A controller started late, or restarted, takes the current θ before its first tick: the
     // trainer re-delivers its history sample to new subscribers at least every 100 ms.
     let theta_wait_until = Instant::now() + args.theta_wait;
@@ -218,21 +262,23 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         match thetas.oldest() {
             Ok(Some(msg)) => {
                 let version = msg.version();
-                match msg
-                    .to_theta()
-                    .map_err(|e| e.to_string())
-                    .and_then(|theta| controller.stage_theta(&theta, version).map_err(|e| e.to_string()))
-                {
+                match stage_received(&mut controller, &msg) {
                     Ok(()) => {
                         controller.swap_if_staged();
                         log::info!("θ version {version} taken from the running system at start");
                         break;
                     }
-                    Err(reason) => log::warn!("θ version {version} rejected at start: {reason}"),
+                    Err((key, reason)) => {
+                        theta_rejected.add(key);
+                        log::warn!("θ version {version} rejected at start: {reason}");
+                    }
                 }
             }
             Ok(None) => std::thread::sleep(Duration::from_millis(5)),
-            Err(failure) => log::warn!("θ message rejected at start: {failure}"),
+            Err(failure) => {
+                theta_rejected.add(receive_reason(&failure));
+                log::warn!("θ message rejected at start: {failure}");
+            }
         }
     }
     alloc::init_pool();
@@ -247,7 +293,6 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut misses = Misses::default();
     let mut status_counts = [0u64; 5];
     let mut invalid_states = ReasonCounts::default();
-    let mut theta_rejected = ReasonCounts::default();
     let mut theta_swaps = 0u64;
     let mut skipped_states = 0u64;
     let mut missed_states = 0u64;
@@ -346,11 +391,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                 }
                 Ok(None) => {}
                 Err(failure) => {
-                    if let shared::ipc::ReceiveFailure::Invalid { error, .. } = failure {
-                        invalid_states.add(error.reason());
-                    } else {
-                        invalid_states.add("receive_failed");
-                    }
+                    invalid_states.add(receive_reason(&failure));
                     last_invalid = Some(failure);
                 }
             }
@@ -364,17 +405,13 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                 Ok(Some(msg)) => {
                     let version = msg.version();
                     let publish_ns = msg.header.publish_ns;
-                    match msg
-                        .to_theta()
-                        .map_err(|e| e.to_string())
-                        .and_then(|theta| controller.stage_theta(&theta, version).map_err(|e| e.to_string()))
-                    {
+                    match stage_received(&mut controller, &msg) {
                         Ok(()) => {
                             staged_publish_ns = publish_ns;
                             log::debug!("θ version {version} staged");
                         }
-                        Err(reason) => {
-                            theta_rejected.add("refused");
+                        Err((key, reason)) => {
+                            theta_rejected.add(key);
                             log::warn!(
                                 "θ version {version} rejected: {reason}; keeping version {}",
                                 controller.version()
@@ -384,11 +421,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                 }
                 Ok(None) => break,
                 Err(failure) => {
-                    if let shared::ipc::ReceiveFailure::Invalid { error, .. } = &failure {
-                        theta_rejected.add(error.reason());
-                    } else {
-                        theta_rejected.add("receive_failed");
-                    }
+                    theta_rejected.add(receive_reason(&failure));
                     log::warn!("θ message rejected: {failure}; keeping version {}", controller.version());
                     break;
                 }

@@ -69,6 +69,10 @@ struct RunCli {
     /// At start, wait up to this many milliseconds for the running system's current θ.
     #[arg(long, value_name = "MS", default_value_t = 300)]
     theta_wait_ms: u64,
+    /// Hard bound on the QP solver's active-set iterations per tick (default 500); a tick that
+    /// reaches it publishes the safe fallback with status `iteration_limit`.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    max_iterations: Option<u32>,
     /// Create this file once set-up is done and the loop starts.
     #[arg(long, value_name = "FILE")]
     ready_file: Option<PathBuf>,
@@ -121,6 +125,7 @@ fn main() -> ExitCode {
                 idle_exit,
                 theta_wait: Duration::from_millis(r.theta_wait_ms),
                 ready_file: r.ready_file,
+                max_iterations: r.max_iterations,
             };
             match run(&args) {
                 Ok(report) => {

@@ -73,6 +73,10 @@ pub struct RunArgs {
     /// Written (empty) once set-up is done and the loop is about to start: a launcher starts
     /// the plant's clock only then.
     pub ready_file: Option<PathBuf>,
+    /// Overrides the solver's hard bound on active-set iterations per tick
+    /// ([`SolverSettings::max_iterations`]); a tick that reaches it publishes the fallback with
+    /// status `iteration_limit` (counted in the report's `status_counts`).
+    pub max_iterations: Option<u32>,
 }
 
 /// Status codes written into [`ActionMsg::status`].
@@ -165,6 +169,9 @@ pub struct RunReport {
     /// States never answered, from gaps in the sequence numbers (skipped ones, and those
     /// overwritten in the receive buffer while the controller was not running).
     pub missed_states: u64,
+    /// Plant restarts seen (a new session of the state publisher after the first): each is
+    /// answered from its k = 0 on in a new action session.
+    pub plant_restarts: u64,
     /// Actions that could not be published.
     pub publish_failures: u64,
     /// Allocations inside ticks that reached the system allocator (target 0).
@@ -226,7 +233,11 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let spec = ConstraintSpec::for_config(&config, &model);
     let constraints =
         LearnerConstraints::compile(&spec, Some(m), n_s).map_err(|e| format!("learner constraints: {e}"))?;
-    let mut controller = LearnedController::new(constraints, n, SolverSettings::default())?;
+    let mut settings = SolverSettings::default();
+    if let Some(limit) = args.max_iterations {
+        settings.max_iterations = limit;
+    }
+    let mut controller = LearnedController::new(constraints, n, settings)?;
     if let Some(path) = &args.theta {
         let theta = Theta::read_json_file(path).map_err(|e| e.to_string())?;
         controller.stage_theta(&theta, 0).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -241,7 +252,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut thetas =
         Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s, m }, SequenceTracker::strict("theta"))
             .map_err(|e| e.to_string())?;
-    let actions = Publisher::<ActionMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
+    let mut actions = Publisher::<ActionMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
     let mut waiter =
         if args.spin { Waiter::spin() } else { Waiter::create(&node, &ns, Topic::State).map_err(|e| e.to_string())? };
 
@@ -296,6 +307,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut theta_swaps = 0u64;
     let mut skipped_states = 0u64;
     let mut missed_states = 0u64;
+    let mut plant_restarts = 0u64;
     let mut publish_failures = 0u64;
     let mut ticks = 0u64;
     // Heap allocations inside ticks by step: receive, compute, publish.
@@ -325,6 +337,8 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         };
         // ── tick ──
         if !matches!(wake, Wake::Timeout) {
+            // Start the solve's cache misses now; they complete while the state is received.
+            controller.prefetch();
             // Connection set-up (a plant or trainer that just started) maps segments and
             // allocates: do it here, before the tick, so the tick's receive and send find it done.
             if states.refresh_connections().is_err() || actions.refresh_connections().is_err() {
@@ -350,8 +364,16 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                     let (state_publish_ns, receive_ns, deadline_ns) =
                         (state.header.publish_ns, state.receive_ns(), state.deadline_ns);
                     skipped_states += state.skipped() as u64;
-                    if let shared::messages::Continuity::Gap { missed } = state.continuity() {
-                        missed_states += missed;
+                    match state.continuity() {
+                        shared::messages::Continuity::Gap { missed } => missed_states += missed,
+                        // A restarted plant counts k from 0 again: answer it in a new session
+                        // of our own, or its tracker would take the echoed k as going backwards
+                        // (after our answers to the old run, or their history sample).
+                        shared::messages::Continuity::NewSession => {
+                            actions.restart_session();
+                            plant_restarts += 1;
+                        }
+                        shared::messages::Continuity::First | shared::messages::Continuity::Next => {}
                     }
                     drop(state);
                     let version = controller.version();
@@ -396,6 +418,11 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                 }
             }
             drop(tick);
+        } else {
+            // Idle (no state for a wait slice): connect late subscribers and deliver our last
+            // action to them. A restarted trainer reads the θ version in use from it (the dead
+            // trainer's θ history is gone), also in lockstep while the plant waits for it.
+            let _ = actions.refresh_connections();
         }
         // ── off the tick ──
         // Every θ in arrival order (two publishers may interleave: the trainer and a push); only
@@ -465,6 +492,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         invalid_states: invalid_states.to_map(),
         skipped_states,
         missed_states,
+        plant_restarts,
         publish_failures,
         tick_heap_allocations: alloc::tick_system_allocations() - heap0,
         tick_heap_allocations_by_step: alloc_where,

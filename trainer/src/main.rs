@@ -79,6 +79,11 @@ enum Command {
         /// New samples between fits (default: run.refit_every).
         #[arg(long, value_name = "N")]
         refit_every: Option<usize>,
+        /// Interior-point iteration bound of each LMI (17) / regression fit (default 200). A fit
+        /// that reaches it publishes nothing: the θ in use stays (counted in the report's
+        /// `fits.failed`, reason in `fits.last_error`).
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+        lmi_max_iter: Option<u32>,
     },
     /// Fit theta to a dataset; prints one JSON line (objective, solve time, iterations, status),
     /// also when the solve fails (then the exit status is 1 and no theta is written).
@@ -124,7 +129,7 @@ fn main() -> ExitCode {
                 .map(|r| serde_json::to_string(&r).expect("the report serializes"))
                 .map_err(|e| e.to_string())
         }
-        Command::Run { namespace, config, method, mode, t_cut, theta, report, log, refit_every } => {
+        Command::Run { namespace, config, method, mode, t_cut, theta, report, log, refit_every, lmi_max_iter } => {
             let options = RunOptions {
                 namespace,
                 config,
@@ -142,6 +147,7 @@ fn main() -> ExitCode {
                 report,
                 log,
                 refit_every,
+                lmi_max_iter,
             };
             run_trainer(&options)
                 .map(|r| serde_json::to_string(&r).expect("the report serializes"))

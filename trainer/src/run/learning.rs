@@ -56,18 +56,29 @@ pub struct FitDone {
 
 /// Runs the learning thread until the sender is dropped. Fit requests that queue up while a
 /// fit runs are coalesced into one fit on all the data received (the newest `through_k`).
+/// `max_iter` overrides the solvers' interior-point iteration bound.
+///
+/// A fit that fails (clarabel's iteration limit, a numerical failure, no usable data) is sent
+/// back as a [`FitDone`] without θ and with the status and reason: the IPC thread keeps the θ
+/// in use, counts it and goes on; the next fit runs on all the data, failed fits' included.
+#[allow(clippy::too_many_arguments)]
 pub fn learning_loop(
     method: BatchMethod,
     constraints: LearnerConstraints,
     n_s: usize,
     m: usize,
     initial_capacity: usize,
+    max_iter: Option<u32>,
     inbox: Receiver<ToLearner>,
     outbox: Sender<FitDone>,
 ) {
     let mut data = Dataset::with_capacity(n_s, m, initial_capacity.max(64));
-    let lmi = LmiSettings::default();
-    let regression = RegressionSettings::default();
+    let mut lmi = LmiSettings::default();
+    let mut regression = RegressionSettings::default();
+    if let Some(limit) = max_iter {
+        lmi.max_iter = limit;
+        regression.max_iter = limit;
+    }
     while let Ok(first) = inbox.recv() {
         // Take everything that is queued: samples in order, and the newest fit request.
         let mut fit_through: Option<u64> = None;

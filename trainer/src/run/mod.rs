@@ -29,6 +29,10 @@
 //! # θ versions
 //! At start the trainer reads the θ topic's history (≤ 200 ms) and continues from its
 //! version + 1; without one it starts at 1, and publishes the `--theta` file as version 1.
+//! A trainer restarted after a SIGKILL finds no history (a dead publisher delivers none): it
+//! takes the version in use from the controller's actions instead (their `theta_version`, read
+//! in the same 200 ms and on every action later), so its versions continue strictly above the
+//! ones before the kill and its `--theta` file is not published over a learned θ.
 
 pub mod learning;
 pub mod report;
@@ -51,8 +55,10 @@ use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-/// How often the θ (and expert) publisher delivers its history to late subscribers.
-const UPDATE_CONNECTIONS_EVERY: Duration = Duration::from_millis(100);
+/// How often the θ (and expert) publisher delivers its history to late subscribers: a
+/// (re)started controller waits for it before its first tick, so this bounds that part of its
+/// restart time (a check of a counter when nobody new connected).
+const UPDATE_CONNECTIONS_EVERY: Duration = Duration::from_millis(20);
 /// How long the start waits for the θ topic's history sample.
 const HISTORY_WAIT: Duration = Duration::from_millis(200);
 /// In lockstep, how long the trainer waits for the controller's action k before logging the
@@ -85,6 +91,8 @@ pub struct RunOptions {
     pub log: Option<PathBuf>,
     /// New samples between fits (default: `run.refit_every`).
     pub refit_every: Option<usize>,
+    /// Interior-point iteration bound of each batch fit (default: [`crate::lmi::LmiSettings`]'s).
+    pub lmi_max_iter: Option<u32>,
 }
 
 /// One action of the controller, kept for matching with the state of the same k.
@@ -109,11 +117,17 @@ struct ThetaOut {
     /// The sample index the newest published θ was trained through (None: initial θ or none).
     trained_through: Option<u64>,
     publish_failures: u64,
+    /// The newest θ version the controller's actions said it used (0: none seen).
+    in_use: u64,
 }
 
 impl ThetaOut {
     fn publish(&mut self, theta: &Theta, trained_through: Option<u64>) -> bool {
         self.observe();
+        if self.in_use >= self.next_version {
+            log::info!("the controller uses theta version {}; continuing above it", self.in_use);
+            self.next_version = self.in_use + 1;
+        }
         let version = self.next_version;
         let through = trained_through.unwrap_or(0);
         match self.publisher.publish(version, |msg| {
@@ -165,6 +179,7 @@ struct FitStats {
     failed: u64,
     discarded_after_t_cut: u64,
     last: Option<crate::FitReport>,
+    /// The last failed fit: its sample, status and reason (kept after later successes).
     last_error: Option<String>,
 }
 
@@ -173,6 +188,8 @@ fn err(context: &str) -> impl Fn(&dyn std::fmt::Display) -> CliError + '_ {
 }
 
 /// Reads the θ topic's history sample (bounded wait): the version to continue from, and θ.
+/// Without one (a restarted trainer: its dead predecessor's history is not delivered), the
+/// version the controller's actions report in use, if any (θ unknown then).
 fn read_theta_history(
     node: &shared::ipc::IpcNode,
     ns: &Namespace,
@@ -181,9 +198,21 @@ fn read_theta_history(
 ) -> Result<Option<(u64, Option<Theta>)>, CliError> {
     let mut sub = Subscriber::<ThetaMsg>::create(node, ns, 4, dims, SequenceTracker::strict("theta"))
         .map_err(|e| err("theta subscriber")(&e))?;
+    let mut actions = Subscriber::<ActionMsg>::create(
+        node,
+        ns,
+        16,
+        InputDims { m: dims.m },
+        SequenceTracker::allowing_restarts("action"),
+    )
+    .map_err(|e| err("action subscriber")(&e))?;
     let start = Instant::now();
     let mut found = None;
+    let mut in_use = 0u64;
     while start.elapsed() < HISTORY_WAIT {
+        while let Ok(Some(a)) = actions.oldest() {
+            in_use = in_use.max(a.theta_version);
+        }
         match sub.latest() {
             Ok(Some(msg)) => {
                 let theta = msg.to_theta().ok();
@@ -195,7 +224,14 @@ fn read_theta_history(
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    Ok(found)
+    Ok(match found {
+        Some((v, theta)) if v >= in_use => Some((v, theta)),
+        Some(_) | None if in_use > 0 => {
+            log::info!("no theta history; the controller's actions use version {in_use}: continuing above it");
+            Some((in_use, None))
+        }
+        other => other,
+    })
 }
 
 /// Runs the trainer until SIGINT/SIGTERM; writes the report and the log; returns the report.
@@ -261,8 +297,9 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
         published: 0,
         trained_through: None,
         publish_failures: 0,
+        in_use: 0,
     };
-    let expert_pub = Publisher::<ExpertMsg>::create(&node, ns).map_err(|e| CliError(e.to_string()))?;
+    let mut expert_pub = Publisher::<ExpertMsg>::create(&node, ns).map_err(|e| CliError(e.to_string()))?;
     let mut states = Subscriber::<StateMsg>::create(
         &node,
         ns,
@@ -311,13 +348,16 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
         LearnMethod::Inverse | LearnMethod::Regression => {
             let batch = if method == LearnMethod::Inverse { BatchMethod::Inverse } else { BatchMethod::Regression };
             let c = constraints.clone();
+            let max_iter = opts.lmi_max_iter;
             let horizon_samples = t_cut.unwrap_or(config.run.duration) / ts;
             let capacity =
                 (horizon_samples.clamp(64.0, 20_000.0) as usize) * if batch == BatchMethod::Regression { 2 } else { 1 };
             Some(
                 std::thread::Builder::new()
                     .name("trainer-learning".into())
-                    .spawn(move || learning::learning_loop(batch, c, n_s, m, capacity, learner_inbox, learner_outbox))
+                    .spawn(move || {
+                        learning::learning_loop(batch, c, n_s, m, capacity, max_iter, learner_inbox, learner_outbox)
+                    })
                     .map_err(|e| err("cannot start the learning thread")(&e))?,
             )
         }
@@ -349,16 +389,19 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     let (mut s, mut u_et) = (vec![0.0; n_s], vec![0.0; m]);
 
     // Drains the action subscriber into the ring.
+    // Also keeps the newest θ version the controller reports in use (`in_use`).
     let drain_actions = |actions: &mut Subscriber<ActionMsg>,
                          ring: &mut [SeenAction; ACTION_RING],
                          invalid: &mut InvalidCounts,
-                         seen: &mut bool| loop {
+                         seen: &mut bool,
+                         in_use: &mut u64| loop {
         match actions.oldest() {
             Ok(Some(a)) => {
                 let slot = &mut ring[(a.k() % ACTION_RING as u64) as usize];
                 slot.k = a.k();
                 slot.u[..m].copy_from_slice(&a.u()[..m]);
                 slot.theta_version = a.theta_version;
+                *in_use = (*in_use).max(a.theta_version);
                 *seen = true;
             }
             Ok(None) => break,
@@ -370,7 +413,6 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     let handle_fit = |done: FitDone, fits: &mut FitStats, theta_out: &mut ThetaOut, frozen: bool| {
         fits.count += 1;
         fits.last = Some(done.report);
-        fits.last_error = done.error.clone();
         match (done.theta, frozen) {
             (Some(_), true) => {
                 fits.discarded_after_t_cut += 1;
@@ -380,13 +422,16 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
                 theta_out.publish(&theta, Some(done.through_k));
             }
             (None, _) => {
+                // The θ in use stays; the next scheduled fit tries again on more data.
                 fits.failed += 1;
-                log::warn!(
+                let reason = format!(
                     "fit through k = {} gave no theta: status {}{}",
                     done.through_k,
                     done.report.status,
                     done.error.as_deref().map(|e| format!(" ({e})")).unwrap_or_default()
                 );
+                log::warn!("{reason}; keeping theta version {}", theta_out.current());
+                fits.last_error = Some(reason);
             }
         }
     };
@@ -425,7 +470,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
                 }
             }
         }
-        drain_actions(&mut actions, &mut ring, &mut invalid, &mut controller_seen);
+        drain_actions(&mut actions, &mut ring, &mut invalid, &mut controller_seen, &mut theta_out.in_use);
         let next = match mode {
             RunMode::Lockstep => states.oldest(),
             RunMode::Realtime => states.latest(),
@@ -447,6 +492,8 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
                     Continuity::Gap { missed } => skipped_states += missed,
                     Continuity::NewSession => {
                         plant_restarts += 1;
+                        // Our acks echo the plant's k, which starts at 0 again.
+                        expert_pub.restart_session();
                         log::info!("the plant restarted (new session) at k = {}", rec.k());
                     }
                     Continuity::First | Continuity::Next => {}
@@ -485,7 +532,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
         }
 
         // ---- the learner's action for k (input error; regression's applied-action row) ----
-        drain_actions(&mut actions, &mut ring, &mut invalid, &mut controller_seen);
+        drain_actions(&mut actions, &mut ring, &mut invalid, &mut controller_seen, &mut theta_out.in_use);
         let mut action = find_action(&ring, k);
         if action.is_none()
             && mode == RunMode::Lockstep
@@ -500,7 +547,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
                 if action_waiter.wait(deadline - now).is_none() {
                     break;
                 }
-                drain_actions(&mut actions, &mut ring, &mut invalid, &mut controller_seen);
+                drain_actions(&mut actions, &mut ring, &mut invalid, &mut controller_seen, &mut theta_out.in_use);
                 action = find_action(&ring, k);
             }
         }

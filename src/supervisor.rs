@@ -7,6 +7,10 @@
 //! after `--duration`). [`Supervisor::shutdown`] sends SIGTERM, waits a grace period, then sends
 //! SIGKILL to whatever is left.
 //!
+//! A child that ran for at least [`STABLE_RUN`] before it died starts a fresh streak: its backoff
+//! is back to the initial wait and its restart allowance is renewed, so a system that runs for
+//! hours is not given up after a few faults spread over that time. `restarts` still counts all.
+//!
 //! Children get `PR_SET_PDEATHSIG = SIGTERM`, so they stop even when the launcher itself is
 //! killed with SIGKILL and cannot clean up.
 
@@ -17,13 +21,18 @@ use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+/// A child that ran this long before it died counts as having been stable: the failure starts
+/// a new streak (initial backoff, full restart allowance).
+pub const STABLE_RUN: Duration = Duration::from_secs(30);
+
 /// When a child that stopped is started again.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RestartPolicy {
     /// Never: its exit is reported and it stays down.
     Never,
-    /// After an abnormal exit (a signal or a non-zero code), up to `max_restarts` times, waiting
-    /// `initial_backoff`, doubled after each restart up to `max_backoff`.
+    /// After an abnormal exit (a signal or a non-zero code), up to `max_restarts` times in a row
+    /// (see [`STABLE_RUN`]), waiting `initial_backoff`, doubled after each restart up to
+    /// `max_backoff`.
     OnFailure {
         /// Restarts allowed before giving up.
         max_restarts: u32,
@@ -105,7 +114,11 @@ impl std::fmt::Display for SupervisorEvent {
 struct Supervised {
     spec: ChildSpec,
     child: Option<Child>,
+    /// When the running child was started.
+    started_at: Instant,
     restarts: u32,
+    /// Restarts since the last stable run (what `max_restarts` limits).
+    streak: u32,
     backoff: Duration,
     restart_at: Option<Instant>,
     finished: Option<ExitStatus>,
@@ -116,6 +129,7 @@ struct Supervised {
 pub struct Supervisor {
     children: Vec<Supervised>,
     stopping: bool,
+    stable_run: Duration,
 }
 
 fn describe(status: &ExitStatus) -> String {
@@ -156,7 +170,13 @@ impl Default for Supervisor {
 impl Supervisor {
     /// No children yet.
     pub fn new() -> Supervisor {
-        Supervisor { children: Vec::new(), stopping: false }
+        Supervisor { children: Vec::new(), stopping: false, stable_run: STABLE_RUN }
+    }
+
+    /// The same with another stable-run period than [`STABLE_RUN`] (tests).
+    pub fn with_stable_run(mut self, stable_run: Duration) -> Supervisor {
+        self.stable_run = stable_run;
+        self
     }
 
     /// Starts a child.
@@ -173,7 +193,9 @@ impl Supervisor {
         self.children.push(Supervised {
             spec,
             child: Some(child),
+            started_at: Instant::now(),
             restarts: 0,
+            streak: 0,
             backoff,
             restart_at: None,
             finished: None,
@@ -186,7 +208,7 @@ impl Supervisor {
     pub fn poll(&mut self) -> Vec<SupervisorEvent> {
         let mut events = Vec::new();
         let now = Instant::now();
-        let stopping = self.stopping;
+        let (stopping, stable_run) = (self.stopping, self.stable_run);
         for s in &mut self.children {
             if let Some(child) = &mut s.child {
                 match child.try_wait() {
@@ -198,15 +220,19 @@ impl Supervisor {
                             success: status.success(),
                         });
                         match s.spec.restart {
-                            RestartPolicy::OnFailure { max_restarts, max_backoff, .. }
+                            RestartPolicy::OnFailure { max_restarts, initial_backoff, max_backoff }
                                 if !status.success() && !stopping =>
                             {
-                                if s.restarts >= max_restarts {
+                                if now.duration_since(s.started_at) >= stable_run {
+                                    s.streak = 0;
+                                    s.backoff = initial_backoff;
+                                }
+                                if s.streak >= max_restarts {
                                     s.gave_up = true;
                                     s.finished = Some(status);
                                     events.push(SupervisorEvent::GaveUp {
                                         name: s.spec.name.clone(),
-                                        reason: format!("{} restarts used", s.restarts),
+                                        reason: format!("{} restarts in a row used", s.streak),
                                     });
                                 } else {
                                     s.restart_at = Some(now + s.backoff);
@@ -233,6 +259,8 @@ impl Supervisor {
                     match start(&s.spec) {
                         Ok(child) => {
                             s.restarts += 1;
+                            s.streak += 1;
+                            s.started_at = Instant::now();
                             events.push(SupervisorEvent::Started {
                                 name: s.spec.name.clone(),
                                 pid: child.id(),
@@ -376,6 +404,25 @@ mod tests {
             .collect();
         assert_eq!(waits, vec![Duration::from_millis(10), Duration::from_millis(20)]);
         assert!(events.iter().any(|e| matches!(e, SupervisorEvent::Exited { status, .. } if status == "exit 3")));
+    }
+
+    #[test]
+    fn a_child_that_ran_stably_before_dying_starts_a_fresh_streak() {
+        // Each run lasts 150 ms, longer than the 50 ms stable period: every failure restarts
+        // with the initial backoff, and the two-restart allowance never runs out.
+        let mut sup = Supervisor::new().with_stable_run(Duration::from_millis(50));
+        sup.spawn(sh("flaky", "sleep 0.15; exit 3", QUICK)).unwrap();
+        let events = wait_until(&mut sup, |s| s.restarts("flaky") >= 4);
+        assert!(!sup.gave_up("flaky"), "{events:?}");
+        let waits: Vec<Duration> = events
+            .iter()
+            .filter_map(|e| match e {
+                SupervisorEvent::RestartScheduled { after, .. } => Some(*after),
+                _ => None,
+            })
+            .collect();
+        assert!(waits.len() >= 4 && waits.iter().all(|w| *w == Duration::from_millis(10)), "{waits:?}");
+        sup.shutdown(Duration::from_secs(2));
     }
 
     #[test]

@@ -110,6 +110,16 @@ impl LearnedController {
         self.policies[self.active].evaluate(&self.s[..n_s], u)
     }
 
+    /// Prefetches what the next [`compute`](Self::compute) reads (the features buffer and the
+    /// active policy): called at wake-up, before the receive, so the solve does not stall on
+    /// the cache misses a sleep leaves behind (see `shared::prefetch`).
+    pub fn prefetch(&self) {
+        shared::prefetch::prefetch(&self.s[..(3 * self.n).min(self.s.len())]);
+        shared::prefetch::prefetch(&self.n);
+        shared::prefetch::prefetch(&self.active);
+        self.policies[self.active].prefetch();
+    }
+
     /// The version of the θ in use (0 before any).
     pub fn version(&self) -> u64 {
         if self.has_theta {

@@ -458,6 +458,20 @@ impl LearnerConstraints {
         self.first_state_row < self.d
     }
 
+    /// Prefetches what [`write_rhs`](Self::write_rhs) and [`clamp_to_box`](Self::clamp_to_box)
+    /// read (see [`crate::prefetch`]).
+    pub fn prefetch(&self) {
+        use crate::prefetch::prefetch;
+        let d = self.d.min(MAX_ROWS);
+        prefetch(&self.m);
+        prefetch(&self.w0[..d]);
+        for j in self.first_state_row.min(d)..d {
+            prefetch(&self.w_s[j][..self.n_w.min(MAX_STATES)]);
+        }
+        prefetch(&self.u_lo[..self.m.min(MAX_INPUTS)]);
+        prefetch(&self.u_hi[..self.m.min(MAX_INPUTS)]);
+    }
+
     /// W(s) = w₀ + W_s s into `w` (length ≥ d). Allocation-free; O(d) plus O(n·rows) for the
     /// state rows.
     #[inline]

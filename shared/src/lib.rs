@@ -17,6 +17,7 @@ pub mod linalg;
 pub mod messages;
 pub mod plant;
 pub mod policy;
+pub mod prefetch;
 pub mod qp;
 pub mod reference;
 pub mod stats;

@@ -141,6 +141,24 @@ impl Policy {
         self.solver.solve(&self.u0[..m], &self.w[..d], u)
     }
 
+    /// Prefetches what the next [`evaluate`](Self::evaluate) reads: the gain K, the
+    /// constraints and the solver's current problem (see [`crate::prefetch`]). An event-driven
+    /// tick calls it at wake-up, before its receive.
+    pub fn prefetch(&self) {
+        use crate::prefetch::prefetch;
+        // The struct's own fields (the boxes' pointers among them) first, then what they point to.
+        prefetch(&self.constraints);
+        prefetch(&self.gain);
+        let (m, n_s) = (self.constraints.m().min(MAX_INPUTS), self.constraints.n_s().min(MAX_FEATURES));
+        for row in self.gain.iter().take(m) {
+            prefetch(&row[..n_s]);
+        }
+        prefetch(&self.u0[..m]);
+        prefetch(&self.w[..self.constraints.d().min(MAX_ROWS)]);
+        self.constraints.prefetch();
+        self.solver.prefetch();
+    }
+
     fn fallback(&mut self, u: &mut [f64], status: SolveStatus) -> SolveReport {
         let m = self.constraints.m().min(u.len());
         for x in u.iter_mut().take(m) {

@@ -377,6 +377,33 @@ impl ActiveSetSolver {
         self.solve_prepared(w, u)
     }
 
+    /// Prefetches what the next [`solve`](Self::solve) reads (the rows, the factorization and
+    /// the active set of the current problem, not the whole workspace), so an event-driven tick
+    /// can overlap those cache misses with its receive. No allocation, no effect on results.
+    pub fn prefetch(&self) {
+        use crate::prefetch::prefetch;
+        let ws = &*self.ws;
+        let (m, d) = (ws.m.min(MAX_INPUTS), ws.d.min(MAX_ROWS));
+        prefetch(&ws.m);
+        prefetch(&ws.k);
+        for j in 0..d {
+            prefetch(&ws.m_rows[j][..m]);
+            prefetch(&ws.g[j][..m]);
+        }
+        for i in 0..m {
+            prefetch(&ws.r_inv[i][..m]);
+            prefetch(&ws.j[i][..m]);
+            prefetch(&ws.r[i][..m]);
+        }
+        prefetch(&ws.g_scale[..d]);
+        prefetch(&ws.h[..d]);
+        prefetch(&ws.is_active[..d]);
+        for small in [&ws.v, &ws.u0, &ws.lambda, &ws.dvec, &ws.z, &ws.rdir, &ws.u_lo, &ws.u_hi] {
+            prefetch(&small[..m]);
+        }
+        prefetch(&ws.active[..m]);
+    }
+
     /// Solves the QP in its original form, ½uᵀHu + fᵀu subject to M u ≤ W: computes
     /// u₀ = −H⁻¹f (O(m²)) and calls [`solve`](Self::solve).
     pub fn solve_qp(&mut self, f: &[f64], w: &[f64], u: &mut [f64]) -> SolveReport {

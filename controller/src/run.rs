@@ -339,8 +339,6 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         if !matches!(wake, Wake::Timeout) {
             // Start the solve's cache misses now; they complete while the state is received.
             controller.prefetch();
-            // Start the solve's cache misses now; they complete while the state is received.
-            controller.prefetch();
             // Connection set-up (a plant or trainer that just started) maps segments and
             // allocates: do it here, before the tick, so the tick's receive and send find it done.
             if states.refresh_connections().is_err() || actions.refresh_connections().is_err() {

@@ -121,8 +121,9 @@ struct ReproduceCli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    // reproduce shows a progress bar and a line per scenario; child starts and stops are noise there.
-    let level = if matches!(cli.command, Some(Command::Reproduce(_))) { "warn" } else { "info" };
+    // reproduce shows a progress bar and a line per scenario, and returns what failed as its error;
+    // child starts and stops (and iceoryx2's note that it found no config file) are noise there.
+    let level = if matches!(cli.command, Some(Command::Reproduce(_))) { "error" } else { "info" };
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level)).init();
     // `mimic` alone is `mimic run` with the paper's defaults.
     let command = match cli.command {

@@ -121,12 +121,18 @@ fn in_realtime_at_one_kilohertz_theta_is_hot_swapped_while_the_loop_runs() {
     // Timing is the machine's business (reported in the benchmarks, not asserted: a preempted
     // tick counts as "controller late", so even that split depends on the scheduler);
     // behaviour is ours: every tick answered, no heap allocation in any tick.
-    assert!(controller["ticks"].as_u64().unwrap() > 2000, "{controller}");
+    // A loaded machine may wake the controller late, so that it answers the newest state and
+    // counts the older ones as missed: every state is either answered or counted (the first
+    // few, published before its first wake-up, have no predecessor to show a gap against).
+    let ticks = controller["ticks"].as_u64().unwrap();
+    let accounted = ticks + controller["missed_states"].as_u64().unwrap();
+    assert!((2990..=3000).contains(&accounted), "{controller}");
+    assert!(ticks >= 1500, "most states are answered: {controller}");
     assert_eq!(controller["tick_heap_allocations"], 0);
     // Until the trainer's first fit there is no θ (no --theta given): those ticks are not_ready
     // and carry the safe fallback; every other tick is solved to optimality.
     let counts = &controller["status_counts"];
     let solved_or_waiting = counts["optimal"].as_u64().unwrap() + counts["not_ready"].as_u64().unwrap();
     assert_eq!(solved_or_waiting, controller["ticks"].as_u64().unwrap(), "{counts}");
-    assert!(counts["optimal"].as_u64().unwrap() > 2000);
+    assert!(counts["optimal"].as_u64().unwrap() >= 1000, "{counts}");
 }

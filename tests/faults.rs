@@ -325,8 +325,10 @@ fn a_killed_trainer_leaves_the_loop_running_on_the_last_theta_and_a_restarted_on
     kill9(&mut trainer);
     let killed_at = Instant::now();
     let before_kill = obs.actions().iter().map(|a| a.theta_version).max().unwrap();
-    let published_before = obs.thetas().iter().map(|t| t.version).max().unwrap();
     std::thread::sleep(Duration::from_millis(1500));
+    // Everything the observer recorded by now came from the killed trainer (one published just
+    // before the kill may have reached the observer only after it).
+    let published_before = obs.thetas().iter().map(|t| t.version).max().unwrap();
     let restarted_at = Instant::now();
     let mut trainer2 = rig.start(
         &rig.bins.trainer,

@@ -117,6 +117,9 @@ struct ReproduceCli {
     /// Simulated seconds of each sweep run.
     #[arg(long, value_name = "S", default_value_t = 60.0)]
     sweep_duration: f64,
+    /// Run nothing: redraw the figures and tables from the scenario folders already in --out.
+    #[arg(long)]
+    from_logs: bool,
 }
 
 fn main() -> ExitCode {
@@ -182,6 +185,7 @@ fn main() -> ExitCode {
                 r_sweep: r.r_sweep,
                 sweep_duration: r.sweep_duration,
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+                from_logs: r.from_logs,
             };
             match reproduce(&bins, &opts) {
                 Ok(report) => {

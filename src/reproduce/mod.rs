@@ -65,6 +65,9 @@ pub struct ReproduceOptions {
     pub sweep_duration: f64,
     /// Draw a progress bar on a terminal.
     pub progress: bool,
+    /// Do not run anything: redraw the figures and recompute the tables from the scenario
+    /// folders a previous run left in `out`.
+    pub from_logs: bool,
 }
 
 /// One scenario of the module docs.
@@ -87,10 +90,10 @@ pub struct Scenario {
 pub const SCENARIOS: [Scenario; 6] = [
     Scenario { name: "inverse", label: "inverse (17)", method: "inverse", driver: "learner", t_cut: false },
     Scenario { name: "regression", label: "regression (14)", method: "regression", driver: "learner", t_cut: false },
-    Scenario { name: "inverse_tcut", label: "inverse, t_cut", method: "inverse", driver: "learner", t_cut: true },
+    Scenario { name: "inverse_tcut", label: "inverse (17), t_cut", method: "inverse", driver: "learner", t_cut: true },
     Scenario {
         name: "regression_tcut",
-        label: "regression, t_cut",
+        label: "regression (14), t_cut",
         method: "regression",
         driver: "learner",
         t_cut: true,
@@ -337,6 +340,22 @@ fn read_run(
     })
 }
 
+/// A scenario folder left by an earlier `mimic reproduce` (for `--from-logs`).
+fn read_previous_run(dir: &Path, config: &Config) -> Result<RunData, ReproduceError> {
+    let record = read_json(&dir.join("scenario.json"));
+    let get = |k: &str| record.as_ref().and_then(|r| r.get(k).cloned());
+    let plant = read_json(&dir.join("plant_report.json"));
+    let controller = read_json(&dir.join("controller_report.json"));
+    let samples = get("samples").and_then(|v| v.as_u64()).or_else(|| plant.as_ref()?.get("ticks")?.as_u64());
+    let Some(samples) = samples else {
+        return Err(ReproduceError(format!("{}: no run found (plant_report.json missing)", dir.display())));
+    };
+    let theta_version = controller.as_ref().and_then(|c| c.get("theta_version")?.as_u64()).unwrap_or(0);
+    let wall_s = get("wall_s").and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+    let model = shared::plant::nominal_model(&config.plant).map_err(|e| ReproduceError(e.to_string()))?;
+    read_run(dir, model.p(), wall_s, samples, theta_version)
+}
+
 fn fmt_e(v: Option<f64>) -> String {
     v.map_or("—".into(), |v| format!("{v:.2e}"))
 }
@@ -402,7 +421,15 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
     let mut runs: BTreeMap<&'static str, RunData> = BTreeMap::new();
     for sc in &scenarios {
         let table = scenario_config(&base, sc, opts.duration, sc.t_cut.then_some(opts.t_cut), opts.refit_every, None);
-        let data = run_scenario(bins, &opts.out.join(sc.name), sc.name, &table, opts.duration, opts.progress)?;
+        let dir = opts.out.join(sc.name);
+        let data = if opts.from_logs {
+            read_previous_run(&dir, &config)?
+        } else {
+            let data = run_scenario(bins, &dir, sc.name, &table, opts.duration, opts.progress)?;
+            let record = json!({"wall_s": data.wall_s, "samples": data.samples, "theta_version": data.theta_version});
+            write_atomic(&dir.join("scenario.json"), record.to_string().as_bytes())?;
+            data
+        };
         println!(
             "mimic reproduce: {:<16} {} samples in {:>6.1} s wall, input error at the end {}",
             sc.name,
@@ -419,7 +446,11 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
         let name = format!("r_{r:e}");
         let table = scenario_config(&base, &sc, opts.sweep_duration, None, opts.refit_every, Some(r));
         let dir = opts.out.join("r_sweep").join(&name);
-        let data = run_scenario(bins, &dir, &name, &table, opts.sweep_duration, opts.progress)?;
+        let data = if opts.from_logs {
+            read_previous_run(&dir, &config)?
+        } else {
+            run_scenario(bins, &dir, &name, &table, opts.sweep_duration, opts.progress)?
+        };
         let (lo, hi) = (config.plant.u_min[0], config.plant.u_max[0]);
         let after10: Vec<f64> =
             data.t.iter().zip(&data.input_error).filter(|(t, _)| **t >= 10.0).map(|(_, e)| *e).collect();
@@ -702,7 +733,7 @@ fn write_outputs(
             .map(|(n, d)| Series {
                 name: scenario(n).map_or(n.to_string(), |s| {
                     if s.t_cut {
-                        format!("{}, t_cut = {} s", s.label, opts.t_cut)
+                        format!("{} = {} s", s.label, opts.t_cut)
                     } else {
                         s.label.to_string()
                     }

@@ -161,6 +161,7 @@ pub fn input_error_figure(path: &Path, curves: &[Series], t_cut: Option<f64>) ->
         lines: lines_of(curves, &INPUT_ERROR_COLOURS, y),
         guides: vec![1e-3, 1e-4, 1e-5],
         t_cut,
+        first_wide: false,
     };
     render(path, "Input error of the learner vs the expert MPC", &[panel])
 }
@@ -187,6 +188,8 @@ pub fn tracking_error_figure(path: &Path, curves: &[Series], t_cut: Option<f64>)
         lines: lines_of(curves, &TRACKING_COLOURS, y),
         guides: Vec::new(),
         t_cut,
+        // The learner lies on the MPC's curve: draw the MPC's (the first) wide under it.
+        first_wide: true,
     };
     render(path, "Tracking error of the expert MPC and the learner", &[panel])
 }
@@ -237,6 +240,7 @@ pub fn time_series_figure(
         lines: vec![line("reference r", reference, RGBColor(0, 0, 0)), line("output y", output, RGBColor(0, 70, 230))],
         guides: Vec::new(),
         t_cut,
+        first_wide: false,
     };
     let lower = Panel {
         x,
@@ -246,6 +250,7 @@ pub fn time_series_figure(
         lines: vec![line("input u", input, RGBColor(220, 0, 0))],
         guides: Vec::new(),
         t_cut,
+        first_wide: false,
     };
     render(path, "Learner-driven run: reference, output and input", &[upper, lower])
 }
@@ -281,6 +286,8 @@ struct Panel {
     /// Dotted horizontal lines (drawn only inside the y range).
     guides: Vec<f64>,
     t_cut: Option<f64>,
+    /// Draw the first curve wide, so later ones that coincide with it leave it visible.
+    first_wide: bool,
 }
 
 fn check_curves(path: &Path, curves: &[Series]) -> Result<(), PlotError> {
@@ -399,9 +406,11 @@ fn lines_of(curves: &[Series], colours: &[RGBColor], y: YAxis) -> Vec<Line> {
         .iter()
         .enumerate()
         .map(|(i, c)| {
-            let keep: fn(f64) -> Option<f64> = match y {
-                YAxis::Linear { .. } => |v| v.is_finite().then_some(v),
-                YAxis::Log { .. } => |v| (v.is_finite() && v > 0.0).then_some(v.max(LOG_FLOOR)),
+            // On a log axis a positive value below the axis is drawn on its bottom edge: plotters
+            // does not clip a line to the plot area, so it would run over the axis labels.
+            let keep = |v: f64| match y {
+                YAxis::Linear { .. } => v.is_finite().then_some(v),
+                YAxis::Log { lo, .. } => (v.is_finite() && v > 0.0).then_some(v.max(lo.max(LOG_FLOOR))),
             };
             Line { name: c.name.clone(), colour: colours[i % colours.len()], segments: segments(&c.t, &c.v, keep) }
         })
@@ -561,11 +570,19 @@ where
             chart.draw_series(DashedLineSeries::new([(x0, g), (x1, g)], 2, 5, GUIDE_COLOUR.stroke_width(2)))?;
         }
     }
-    for line in &panel.lines {
-        let style = line.colour.stroke_width(2);
+    let count = panel.lines.len();
+    for (i, line) in panel.lines.iter().enumerate() {
+        let style = line.colour.stroke_width(if panel.first_wide && count > 1 && i == 0 { 5 } else { 2 });
         let mut labelled = false;
         for seg in &line.segments {
-            let series = chart.draw_series(LineSeries::new(seg.iter().copied(), style))?;
+            // Two-point paths, not one polyline: plotters joins the segments of a wide polyline
+            // with mitres, which at the near-reversals of a min/max envelope shoot spikes across
+            // the whole figure.
+            let series = if seg.len() == 1 {
+                chart.draw_series(LineSeries::new(seg.iter().copied(), style))?
+            } else {
+                chart.draw_series(seg.windows(2).map(|w| PathElement::new(vec![w[0], w[1]], style)))?
+            };
             if !labelled {
                 let colour = line.colour;
                 series
@@ -877,7 +894,11 @@ mod tests {
         assert_eq!(log_axis(&p, &curves).unwrap(), YAxis::Log { lo: LOG_FLOOR, hi: 0.1 });
         let p = dir.path().join("b.png");
         tracking_error_figure(&p, &curves, Some(f64::INFINITY)).unwrap();
-        assert_figure(&p);
+        // Its first curve is drawn wide and this one zig-zags over the whole range every
+        // sample, so it may cover most of the background: only check it is a whole figure.
+        let (w, h, rgb) = decode(&p);
+        assert_eq!((w, h), (WIDTH, HEIGHT));
+        assert!(count(&rgb, WHITE) < rgb.len() / 3, "not blank");
         let p = dir.path().join("c.png");
         time_series_figure(&p, &t_bad, &v, &v, &v, Some(-3.0)).unwrap();
         assert_figure(&p);

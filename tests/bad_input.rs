@@ -476,6 +476,31 @@ fn plant_sim_refuses_nan_actions_and_applies_the_safe_action() {
     }
 }
 
+/// Pushes `file` until the controller answers with a θ version above `above`; returns it. A
+/// pushed θ lives only while `push` runs (it re-delivers for ~200 ms, see trainer/src/push.rs):
+/// on a loaded machine the controller may connect after it is gone, so it is pushed again.
+fn push_until_taken(
+    plant: &mut FakePlant,
+    push: &dyn Fn(&Path) -> std::process::Output,
+    file: &Path,
+    above: u64,
+    k: &mut u64,
+) -> u64 {
+    for _ in 0..10 {
+        let out = push(file);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let until = Instant::now() + Duration::from_secs(2);
+        while Instant::now() < until {
+            let (_, v) = plant.ask(*k);
+            *k += 1;
+            if v > above {
+                return v;
+            }
+        }
+    }
+    panic!("{} was never taken", file.display());
+}
+
 /// `trainer push` of a bad θ file is refused before anything is published: non-zero exit, a
 /// message naming the file and the problem, and a running controller that sees no θ message at
 /// all (its version unchanged, nothing rejected); a good file afterwards is still taken.
@@ -500,15 +525,11 @@ fn trainer_push_refuses_bad_files_before_publishing() {
             .output()
             .unwrap()
     };
-    let good = serde_json::to_string(&lqr_theta(1.0).to_file(None)).unwrap();
-    let out = push(&theta_file(dir.path(), "good.json", &good));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let mut k = 0;
-    while plant.ask(k).1 != 1 {
-        k += 1;
-    }
-    let (u_good, _) = plant.ask(k + 1);
-    k += 2;
+    let good = serde_json::to_string(&lqr_theta(1.0).to_file(None)).unwrap();
+    let v1 = push_until_taken(&mut plant, &push, &theta_file(dir.path(), "good.json", &good), 0, &mut k);
+    let (u_good, _) = plant.ask(k);
+    k += 1;
 
     // (file content, words the error must contain)
     let cases: &[(&str, &str, &[&str])] = &[
@@ -543,23 +564,19 @@ fn trainer_push_refuses_bad_files_before_publishing() {
         for w in *words {
             assert!(stderr.contains(w), "{name}: `{w}` not in: {stderr}");
         }
-        assert_eq!(plant.ask(k), (u_good, 1), "after pushing {name}");
+        assert_eq!(plant.ask(k), (u_good, v1), "after pushing {name}");
         k += 1;
     }
     // A missing file too.
     let out = push(&dir.path().join("absent.json"));
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("absent.json"));
 
-    let out =
-        push(&theta_file(dir.path(), "good2.json", &serde_json::to_string(&lqr_theta(0.5).to_file(None)).unwrap()));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    while plant.ask(k).1 != 2 {
-        k += 1;
-    }
+    let good2 = serde_json::to_string(&lqr_theta(0.5).to_file(None)).unwrap();
+    let v2 = push_until_taken(&mut plant, &push, &theta_file(dir.path(), "good2.json", &good2), v1, &mut k);
     drop((plant, node));
     controller.terminate();
     let r = read_json(&report);
     assert_eq!(r["theta_rejected"], 0, "a bad file never reached the controller: {r}");
-    assert_eq!(r["theta_swaps"], 2, "{r}");
-    assert_eq!(r["theta_version"], 2, "{r}");
+    assert!(r["theta_swaps"].as_u64().unwrap() >= 2, "{r}");
+    assert_eq!(r["theta_version"], v2, "{r}");
 }

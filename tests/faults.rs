@@ -777,6 +777,28 @@ fn an_infeasible_state_box_gives_counted_infeasible_ticks_and_expert_failures_an
     assert!(u64_of(&t_rep, "expert_failures") >= 1, "{t_rep}");
 }
 
+/// 6c. An expert MPC that runs over its budget (`expert.time_budget_ms`, here 1 ns: every solve
+///     is over it): no advice for any sample, each counted as an expert failure, the acks still
+///     sent (the lockstep plant waits for them) and the loop runs to the end on the θ file.
+#[test]
+fn an_expert_over_its_time_budget_gives_counted_failures_and_the_loop_goes_on() {
+    let _one = one_at_a_time();
+    let rig = Rig::new("fault-budget");
+    let theta = rig.theta_file("theta.json", 40.0);
+    let th = theta.to_str().unwrap();
+    let config = "[expert]\ntime_budget_ms = 0.000001\n[run]\nrefit_every = 10\n";
+    let (c_rep, p_rep, t_rep, rows) = lockstep_system(&rig, config, "2", &["--theta", th], Some(&["--theta", th]));
+    let t_rep = t_rep.unwrap();
+    assert_eq!(u64_of(&p_rep, "ticks"), 100, "{p_rep}");
+    assert_eq!(u64_of(&t_rep, "expert_solves"), 100, "{t_rep}");
+    assert_eq!(u64_of(&t_rep, "expert_failures"), 100, "{t_rep}");
+    // No advice, so no sample and no fit: the θ file stays in use.
+    assert_eq!(u64_of(&t_rep, "samples"), 0, "{t_rep}");
+    assert_eq!(u64_of(&c_rep, "theta_version"), 1, "{c_rep}");
+    assert!(rows.iter().all(|r| r.1 == "learner"));
+    assert_actions_in_box(&rows, 24.0);
+}
+
 /// 6b. The learner's solver has a hard iteration bound. With `--max-iterations 1`, a plant
 ///     with two inputs started far from its reference needs both input bounds at once (two
 ///     rows added from a cold start): those ticks end at the bound with status

@@ -145,11 +145,21 @@ pub struct ExpertSettings {
     pub tol_feas: f64,
     /// Ruiz equilibration of the data (done once at set-up).
     pub equilibrate: bool,
+    /// Time budget per solve, seconds (`None`: none). A solve over it ends with
+    /// [`SolveOutcome::IterationLimit`] and no advice.
+    pub time_limit_s: Option<f64>,
 }
 
 impl Default for ExpertSettings {
     fn default() -> Self {
-        ExpertSettings { max_iter: 100, tol_gap_abs: 1e-8, tol_gap_rel: 1e-8, tol_feas: 1e-8, equilibrate: true }
+        ExpertSettings {
+            max_iter: 100,
+            tol_gap_abs: 1e-8,
+            tol_gap_rel: 1e-8,
+            tol_feas: 1e-8,
+            equilibrate: true,
+            time_limit_s: None,
+        }
     }
 }
 
@@ -168,6 +178,7 @@ impl ExpertSettings {
             .tol_gap_rel(self.tol_gap_rel)
             .tol_feas(self.tol_feas)
             .equilibrate_enable(self.equilibrate)
+            .time_limit(self.time_limit_s.unwrap_or(f64::INFINITY))
             .build()
             .expect("every field set is valid")
     }

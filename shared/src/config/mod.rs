@@ -235,6 +235,11 @@ pub struct ExpertConfig {
     /// Optional upper state bounds for the MPC (n numbers).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub x_max: Option<Vec<f64>>,
+    /// Optional time budget per expert solve, milliseconds (clarabel's time limit). A solve
+    /// that runs over it gives no advice for that sample (counted in the trainer's
+    /// `expert_failures`); the loop goes on. None: no budget (the iteration bound remains).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_budget_ms: Option<f64>,
 }
 
 /// `[learner]`.
@@ -495,6 +500,11 @@ impl Config {
                 return Err(bad(&format!("{field}[{i}]"), format!("{v} is not finite")));
             }
         }
+        if let Some(b) = e.time_budget_ms {
+            if !(b.is_finite() && b > 0.0) {
+                return Err(bad("expert.time_budget_ms", format!("{b} is not a positive number of milliseconds")));
+            }
+        }
         if let (Some(lo), Some(hi)) = (&e.x_min, &e.x_max) {
             if let Some(i) = (0..n).find(|&i| lo[i] > hi[i]) {
                 return Err(bad(
@@ -580,6 +590,10 @@ mod tests {
             ("[expert]\nr = [1.0, 1.0]\n", "c.toml: expert.r: 2 numbers but the plant has 1 inputs"),
             ("[expert]\nx_min = [0.0]\n", "c.toml: expert.x_min: 1 numbers but the plant has 2 states"),
             ("[expert]\nx_max = [1.0, nan]\n", "c.toml: expert.x_max[1]: NaN is not finite"),
+            (
+                "[expert]\ntime_budget_ms = 0.0\n",
+                "c.toml: expert.time_budget_ms: 0 is not a positive number of milliseconds",
+            ),
             (
                 "[expert]\nx_min = [1.0, 0.0]\nx_max = [0.0, 1.0]\n",
                 "c.toml: expert.x_min[0]/expert.x_max[0]: [1, 0] is empty",

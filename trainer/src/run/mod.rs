@@ -261,7 +261,9 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     let constraints =
         LearnerConstraints::compile(&spec, Some(m), n_s).map_err(|e| CliError(format!("learner constraints: {e}")))?;
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
-    let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).map_err(|e| err("expert")(&e))?;
+    let expert_settings =
+        ExpertSettings { time_limit_s: config.expert.time_budget_ms.map(|ms| ms / 1e3), ..ExpertSettings::default() };
+    let mut mpc = ExpertMpc::new(problem, expert_settings).map_err(|e| err("expert")(&e))?;
     let initial_theta = match &opts.theta {
         None => None,
         Some(path) => {

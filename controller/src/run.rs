@@ -315,6 +315,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut u = [0.0f64; shared::limits::MAX_INPUTS];
     let mut staged_publish_ns = 0u64;
     let mut last_invalid: Option<shared::ipc::ReceiveFailure> = None;
+    let mut rejected_states_seen = 0u64;
     let mut last_state = Instant::now();
     let mut last_log = Instant::now();
     let wait_timeout = Duration::from_millis(50);
@@ -455,7 +456,12 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             }
         }
         if let Some(failure) = last_invalid.take() {
-            log::warn!("state rejected: {failure}");
+            // A flood of bad states must not become a log line per tick: the first ten, then
+            // every 1000th (all are counted in the report's invalid_states).
+            rejected_states_seen += 1;
+            if rejected_states_seen <= 10 || rejected_states_seen % 1000 == 0 {
+                log::warn!("state rejected ({rejected_states_seen} so far): {failure}");
+            }
         }
         if last_log.elapsed() >= Duration::from_secs(1) {
             last_log = Instant::now();

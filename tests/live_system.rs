@@ -122,11 +122,12 @@ fn in_realtime_at_one_kilohertz_theta_is_hot_swapped_while_the_loop_runs() {
     // tick counts as "controller late", so even that split depends on the scheduler);
     // behaviour is ours: every tick answered, no heap allocation in any tick.
     // A loaded machine may wake the controller late, so that it answers the newest state and
-    // counts the older ones as missed: every state is either answered or counted (the first
-    // few, published before its first wake-up, have no predecessor to show a gap against).
+    // counts the older ones as missed: every state is either answered or counted. Not exactly
+    // 3000: the first few, published before its first wake-up, have no predecessor to show a
+    // gap against, and the last few may still be unread when the launcher stops it.
     let ticks = controller["ticks"].as_u64().unwrap();
     let accounted = ticks + controller["missed_states"].as_u64().unwrap();
-    assert!((2990..=3000).contains(&accounted), "{controller}");
+    assert!((2900..=3000).contains(&accounted), "{controller}");
     assert!(ticks >= 1500, "most states are answered: {controller}");
     assert_eq!(controller["tick_heap_allocations"], 0);
     // Until the trainer's first fit there is no θ (no --theta given): those ticks are not_ready

@@ -79,6 +79,10 @@ enum Command {
         /// New samples between fits (default: run.refit_every).
         #[arg(long, value_name = "N")]
         refit_every: Option<usize>,
+        /// Also refit once the dataset has grown by this fraction since the last fit; 0 = only
+        /// every --refit-every samples (default: run.refit_growth).
+        #[arg(long, value_name = "FRACTION")]
+        refit_growth: Option<f64>,
         /// Interior-point iteration bound of each LMI (17) / regression fit (default 200). A fit
         /// that reaches it publishes nothing: the θ in use stays (counted in the report's
         /// `fits.failed`, reason in `fits.last_error`).
@@ -129,7 +133,19 @@ fn main() -> ExitCode {
                 .map(|r| serde_json::to_string(&r).expect("the report serializes"))
                 .map_err(|e| e.to_string())
         }
-        Command::Run { namespace, config, method, mode, t_cut, theta, report, log, refit_every, lmi_max_iter } => {
+        Command::Run {
+            namespace,
+            config,
+            method,
+            mode,
+            t_cut,
+            theta,
+            report,
+            log,
+            refit_every,
+            refit_growth,
+            lmi_max_iter,
+        } => {
             let options = RunOptions {
                 namespace,
                 config,
@@ -147,6 +163,7 @@ fn main() -> ExitCode {
                 report,
                 log,
                 refit_every,
+                refit_growth,
                 lmi_max_iter,
             };
             run_trainer(&options)

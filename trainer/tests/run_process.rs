@@ -404,7 +404,9 @@ fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns
     let mut plant = Plant::new(&ns, f.n_s);
     let stop = Arc::new(AtomicBool::new(false));
     let controller = spawn_controller(ns.clone(), stop.clone());
-    let mut trainer = TrainerProcess::start(&ns, &["--refit-every", "40", "--method", "inverse"]);
+    // Refits exactly every 40 samples (no early refits on dataset growth).
+    let mut trainer =
+        TrainerProcess::start(&ns, &["--refit-every", "40", "--method", "inverse", "--refit-growth", "0"]);
 
     let (mut thetas, mut sent, mut acks) = (Vec::new(), Vec::new(), Vec::new());
     let mut x = [0.0, 0.0];
@@ -481,7 +483,7 @@ fn t_cut_stops_theta_publication_but_keeps_expert_acks() {
     let ns = Namespace::unique("test").unwrap();
     let mut plant = Plant::new(&ns, f.n_s);
     // Ts = 0.02 s: t_cut = 1 s is sample 50; the last sample before it (49) gets a final fit.
-    let mut trainer = TrainerProcess::start(&ns, &["--refit-every", "30", "--t-cut", "1.0"]);
+    let mut trainer = TrainerProcess::start(&ns, &["--refit-every", "30", "--t-cut", "1.0", "--refit-growth", "0"]);
     let (mut thetas, mut sent, mut acks) = (Vec::new(), Vec::new(), Vec::new());
     let mut x = [0.0, 0.0];
     plant.run(&f, &mut x, 0, 90, false, &mut thetas, &mut sent, &mut acks);
@@ -651,7 +653,8 @@ fn a_theta_pushed_into_a_running_system_is_delivered_and_the_trainer_continues_a
     let f = fixture();
     let ns = Namespace::unique("test").unwrap();
     let mut plant = Plant::new(&ns, f.n_s);
-    let mut trainer = TrainerProcess::start(&ns, &["--refit-every", "20", "--method", "inverse"]);
+    let mut trainer =
+        TrainerProcess::start(&ns, &["--refit-every", "20", "--method", "inverse", "--refit-growth", "0"]);
     let (mut thetas, mut sent, mut acks) = (Vec::new(), Vec::new(), Vec::new());
     let mut x = [0.0, 0.0];
     plant.run(&f, &mut x, 0, 20, false, &mut thetas, &mut sent, &mut acks);

@@ -91,6 +91,8 @@ pub struct RunOptions {
     pub log: Option<PathBuf>,
     /// New samples between fits (default: `run.refit_every`).
     pub refit_every: Option<usize>,
+    /// Fraction of dataset growth that also triggers a fit (default: `run.refit_growth`).
+    pub refit_growth: Option<f64>,
     /// Interior-point iteration bound of each batch fit (default: [`crate::lmi::LmiSettings`]'s).
     pub lmi_max_iter: Option<u32>,
 }
@@ -255,7 +257,10 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     if refit_every == 0 {
         return Err(CliError("--refit-every / run.refit_every: 0 samples; give at least 1".into()));
     }
-    let refit_growth = config.run.refit_growth;
+    let refit_growth = opts.refit_growth.unwrap_or(config.run.refit_growth);
+    if !(refit_growth.is_finite() && (0.0..=1.0).contains(&refit_growth)) {
+        return Err(CliError(format!("--refit-growth: {refit_growth} is not a fraction in [0, 1]")));
+    }
     let ts = config.plant.sample_period;
     let spec = ConstraintSpec::for_config(&config, &model);
     let constraints =

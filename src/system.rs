@@ -240,6 +240,8 @@ pub fn run_system_observed(
     for e in sup.shutdown(Duration::from_secs(5)) {
         report(&e, &mut failures);
     }
+    // A restarted controller writes its ready file again; nothing reads it after the start.
+    let _ = std::fs::remove_file(&ready_file);
     let wall_s = started.elapsed().as_secs_f64();
     let plant_status = sup.finished("plant_sim");
     if !stop.load(Ordering::Relaxed) && !plant_status.is_some_and(|s| s.success()) {

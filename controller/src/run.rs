@@ -459,7 +459,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             // A flood of bad states must not become a log line per tick: the first ten, then
             // every 1000th (all are counted in the report's invalid_states).
             rejected_states_seen += 1;
-            if rejected_states_seen <= 10 || rejected_states_seen % 1000 == 0 {
+            if rejected_states_seen <= 10 || rejected_states_seen.is_multiple_of(1000) {
                 log::warn!("state rejected ({rejected_states_seen} so far): {failure}");
             }
         }

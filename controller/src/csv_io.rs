@@ -13,9 +13,9 @@
 
 use shared::SolveStatus;
 use std::fmt::Write as _;
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::{BufWriter, Read};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// The header of a state file for feature dimension `n_s`: `s0,s1,…,s{n_s−1}`.
 pub fn state_header(n_s: usize) -> String {
@@ -315,7 +315,7 @@ pub fn write_inputs(path: &Path, m: usize, inputs: &[f64], statuses: &[SolveStat
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
-    let (temp, file) = create_temp(dir, file_name).map_err(|source| InputFileError::CreateTemp {
+    let (temp, file) = shared::fsutil::create_temp(dir, file_name).map_err(|source| InputFileError::CreateTemp {
         path: name.clone(),
         dir: dir.display().to_string(),
         source,
@@ -330,24 +330,6 @@ pub fn write_inputs(path: &Path, m: usize, inputs: &[f64], statuses: &[SolveStat
         return Err(InputFileError::Rename { path: name, temp: temp_name, source });
     }
     Ok(())
-}
-
-/// A new file `.NAME.PID.N.tmp` in `dir`; `create_new` so that nothing existing is clobbered.
-fn create_temp(dir: &Path, file_name: &std::ffi::OsStr) -> std::io::Result<(PathBuf, File)> {
-    let pid = std::process::id();
-    let mut last = None;
-    for n in 0..100u32 {
-        let mut temp_name = std::ffi::OsString::from(".");
-        temp_name.push(file_name);
-        temp_name.push(format!(".{pid}.{n}.tmp"));
-        let temp = dir.join(temp_name);
-        match OpenOptions::new().write(true).create_new(true).open(&temp) {
-            Ok(file) => return Ok((temp, file)),
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(e),
-            Err(e) => return Err(e),
-        }
-    }
-    Err(last.unwrap_or_else(|| std::io::Error::other("no free temporary file name")))
 }
 
 fn write_rows(file: File, m: usize, inputs: &[f64], statuses: &[SolveStatus]) -> Result<(), String> {

@@ -11,6 +11,7 @@
 pub mod config;
 pub mod constraints;
 pub mod features;
+pub mod fsutil;
 pub mod ipc;
 pub mod limits;
 pub mod linalg;

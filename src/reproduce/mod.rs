@@ -715,8 +715,8 @@ fn write_curves_csv(path: &Path, curves: &[(&str, &[f64], &[f64])]) -> Result<()
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReproduceError> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path)).map_err(err(path.display()))
+    use std::io::Write;
+    shared::fsutil::write_atomically(path, |w| w.write_all(bytes)).map_err(err(path.display()))
 }
 
 fn write_outputs(

@@ -25,8 +25,7 @@
 //! maximum (in time order). That is at least one chunk per pixel column of the plot, so the
 //! min/max envelope, spikes included, looks the same as the full curve.
 
-use std::fs;
-use std::io::{self, BufWriter, Write};
+use std::io;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -700,50 +699,28 @@ fn linear_label(v: f64, step: f64) -> String {
     trim_zeros(format!("{v:.decimals$}"))
 }
 
-/// Encodes the RGB buffer as PNG into a temporary file beside `path`, flushes it to disk and
-/// renames it onto `path`; on any failure the temporary file is removed.
+/// Encodes the RGB buffer as PNG and writes it to `path` atomically
+/// ([`shared::fsutil::write_atomically`]): on any failure `path` is unchanged.
 fn write_png_atomically(path: &Path, rgb: &[u8]) -> Result<(), PlotError> {
-    let io_err = |p: &Path| {
-        let p = p.to_owned();
-        move |source| PlotError::Io { path: p, source }
-    };
-    let name = path.file_name().ok_or_else(|| PlotError::Io {
-        path: path.to_owned(),
-        source: io::Error::new(io::ErrorKind::InvalidInput, "the path has no file name"),
-    })?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let tmp = dir.join(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id()));
-    let result = (|| {
-        let file = fs::File::create(&tmp).map_err(io_err(&tmp))?;
-        let mut w = BufWriter::new(file);
-        {
-            let mut enc = png::Encoder::new(&mut w, WIDTH, HEIGHT);
-            enc.set_color(png::ColorType::Rgb);
-            enc.set_depth(png::BitDepth::Eight);
-            let to_io = |e: png::EncodingError| match e {
-                png::EncodingError::IoError(e) => e,
-                e => io::Error::other(e.to_string()),
-            };
-            let mut writer = enc.write_header().map_err(to_io).map_err(io_err(&tmp))?;
-            writer.write_image_data(rgb).map_err(to_io).map_err(io_err(&tmp))?;
-            writer.finish().map_err(to_io).map_err(io_err(&tmp))?;
-        }
-        w.flush().map_err(io_err(&tmp))?;
-        w.get_ref().sync_all().map_err(io_err(&tmp))?;
-        fs::rename(&tmp, path).map_err(io_err(path))
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result
+    shared::fsutil::write_atomically(path, |w| {
+        let mut enc = png::Encoder::new(w, WIDTH, HEIGHT);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let to_io = |e: png::EncodingError| match e {
+            png::EncodingError::IoError(e) => e,
+            e => io::Error::other(e.to_string()),
+        };
+        let mut writer = enc.write_header().map_err(to_io)?;
+        writer.write_image_data(rgb).map_err(to_io)?;
+        writer.finish().map_err(to_io)
+    })
+    .map_err(|source| PlotError::Io { path: path.to_owned(), source })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::fs;
 
     /// Decodes a PNG file: (width, height, RGB bytes).
     fn decode(path: &Path) -> (u32, u32, Vec<u8>) {

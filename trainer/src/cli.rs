@@ -91,16 +91,8 @@ pub fn write_atomically(
     path: &Path,
     write: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
 ) -> Result<(), CliError> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => std::path::PathBuf::from("."),
-    };
-    let err = |e: &dyn std::fmt::Display| CliError(format!("{}: {e}", path.display()));
-    let mut tmp = tempfile::NamedTempFile::new_in(&dir).map_err(|e| err(&e))?;
-    write(tmp.as_file_mut()).map_err(|e| err(&e))?;
-    tmp.as_file_mut().sync_all().map_err(|e| err(&e))?;
-    tmp.persist(path).map_err(|e| err(&e.error))?;
-    Ok(())
+    shared::fsutil::write_atomically(path, |w| write(w.get_mut()))
+        .map_err(|e| CliError(format!("{}: {e}", path.display())))
 }
 
 /// Checks that U(ŝ_t) is non-empty for every sample (an empty one makes the LMI unbounded).

@@ -316,7 +316,8 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut staged_publish_ns = 0u64;
     let mut last_invalid: Option<shared::ipc::ReceiveFailure> = None;
     let mut rejected_states_seen = 0u64;
-    let mut last_state = Instant::now();
+    // When the last state was answered (CLOCK_MONOTONIC ns): the tick's own last clock read.
+    let mut last_state_ns = monotonic_ns();
     let mut last_log = Instant::now();
     let wait_timeout = Duration::from_millis(50);
     log::info!(
@@ -410,7 +411,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                             misses.scheduler_late += 1;
                         }
                     }
-                    last_state = Instant::now();
+                    last_state_ns = t2;
                 }
                 Ok(None) => {}
                 Err(failure) => {
@@ -477,7 +478,10 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         if args.max_ticks.is_some_and(|max| ticks >= max) {
             break "max_ticks reached".to_string();
         }
-        if args.idle_exit.is_some_and(|idle| last_state.elapsed() >= idle) {
+        if args
+            .idle_exit
+            .is_some_and(|idle| u128::from(monotonic_ns().saturating_sub(last_state_ns)) >= idle.as_nanos())
+        {
             break format!("no state for {} ms", args.idle_exit.map_or(0, |d| d.as_millis()));
         }
     };

@@ -39,7 +39,7 @@ pub const MESSAGE_MAGIC: u32 = u32::from_le_bytes(*b"MIMC");
 
 /// Version of the message layout. Bump it whenever any payload's field order, size or meaning
 /// changes; a receiver refuses messages of another layout version.
-pub const LAYOUT_VERSION: u16 = 2;
+pub const LAYOUT_VERSION: u16 = 3;
 
 /// Largest number of plant outputs y (and of reference entries r, which track outputs).
 pub const MAX_OUTPUTS: usize = MAX_STATES;
@@ -782,26 +782,37 @@ impl Message for ThetaMsg {
 // telemetry
 // ---------------------------------------------------------------------------------------------
 
-/// Periodic statistics of a process (`<ns>/controller/telemetry`): tick counts and latency
-/// summaries over the last window. `header.sequence` counts telemetry messages.
+/// The controller's periodic statistics (`<ns>/controller/telemetry`), published off the tick
+/// once per telemetry window (`controller run --telemetry-ms`): percentiles over the window just
+/// ended, counters since start. A monitor (or the soak benchmark) compares windows to see drift;
+/// the run's JSON report has the same figures over the whole run. `header.sequence` counts
+/// telemetry messages from 1.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("mimic::TelemetryMsg")]
 pub struct TelemetryMsg {
     /// Header; `sequence` = telemetry message counter.
     pub header: MessageHeader,
-    /// Length of the window summarized, in nanoseconds.
+    /// Length of the window summarized, in nanoseconds (CLOCK_MONOTONIC).
     pub window_ns: u64,
+    /// Ticks (actions published) in the window.
+    pub window_ticks: u64,
     /// Ticks since start.
     pub ticks: u64,
-    /// Messages refused by validation since start.
-    pub invalid_messages: u64,
-    /// Sequence gaps seen since start (samples missed).
-    pub gaps: u64,
+    /// State messages refused by validation since start.
+    pub invalid_states: u64,
+    /// States never answered since start (sequence gaps).
+    pub missed_states: u64,
     /// θ swaps since start.
     pub theta_swaps: u64,
-    /// Deadline misses since start.
+    /// θ messages refused since start.
+    pub theta_rejected: u64,
+    /// Version of the θ in use.
+    pub theta_version: u64,
+    /// Deadline misses since start (all causes).
     pub deadline_misses: u64,
+    /// Resident memory at the window's end (VmRSS), KiB; 0 if unknown.
+    pub rss_kib: u64,
     /// Compute time per tick over the window, nanoseconds: p50, p99, p99.9, max.
     pub compute_ns: [u64; 4],
     /// State publish → action publish over the window, nanoseconds: p50, p99, p99.9, max.
@@ -814,11 +825,15 @@ impl TelemetryMsg {
         TelemetryMsg {
             header: MessageHeader::new(kind::TELEMETRY),
             window_ns: 0,
+            window_ticks: 0,
             ticks: 0,
-            invalid_messages: 0,
-            gaps: 0,
+            invalid_states: 0,
+            missed_states: 0,
             theta_swaps: 0,
+            theta_rejected: 0,
+            theta_version: 0,
             deadline_misses: 0,
+            rss_kib: 0,
             compute_ns: [0; 4],
             reaction_ns: [0; 4],
         }
@@ -980,7 +995,8 @@ mod tests {
         assert_eq!(size_of::<ActionMsg>(), 32 + 4 * 8 + 8 + 8 * 8);
         assert_eq!(size_of::<ExpertMsg>(), 32 + 2 * 8 + 8 + 8 * 8);
         assert_eq!(size_of::<ThetaMsg>(), 32 + 8 + 8 + 48 * 8 * 8 + 8 * 8 * 8);
-        assert_eq!(size_of::<TelemetryMsg>(), 32 + 6 * 8 + 8 * 8);
+        assert_eq!(size_of::<TelemetryMsg>(), 32 + 10 * 8 + 8 * 8);
+        assert_eq!(offset_of!(TelemetryMsg, compute_ns), 32 + 10 * 8);
         for align in [
             align_of::<StateMsg>(),
             align_of::<ActionMsg>(),

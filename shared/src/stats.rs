@@ -98,9 +98,22 @@ impl LatencyRecorder {
         LatencyRecorder { counts: vec![0; Self::BUCKETS].into_boxed_slice(), count: 0, sum: 0, min: u64::MAX, max: 0 }
     }
 
-    /// Forgets every sample (no allocation), e.g. at the start of a telemetry period.
+    /// The buckets that can be non-zero: those from the minimum's to the maximum's. Empty when
+    /// nothing is recorded. Lets [`reset`](Self::reset) and [`merge`](Self::merge) touch a few
+    /// KiB instead of the whole 58 KiB, which would evict the hard loop's working set.
+    fn occupied(&self) -> std::ops::Range<usize> {
+        if self.count == 0 {
+            0..0
+        } else {
+            bucket_of(self.min)..bucket_of(self.max) + 1
+        }
+    }
+
+    /// Forgets every sample (no allocation), e.g. at the start of a telemetry period. Touches
+    /// only the occupied buckets.
     pub fn reset(&mut self) {
-        self.counts.fill(0);
+        let occupied = self.occupied();
+        self.counts[occupied].fill(0);
         self.count = 0;
         self.sum = 0;
         self.min = u64::MAX;
@@ -115,6 +128,20 @@ impl LatencyRecorder {
         self.sum += u128::from(ns);
         self.min = self.min.min(ns);
         self.max = self.max.max(ns);
+    }
+
+    /// Adds every sample of `other` to this recorder, as if each had been recorded here: a
+    /// process records a telemetry window into a small recorder and merges it into the run's
+    /// total at the window's end. Allocation-free; touches only `other`'s occupied buckets.
+    pub fn merge(&mut self, other: &LatencyRecorder) {
+        let occupied = other.occupied();
+        for (mine, theirs) in self.counts[occupied.clone()].iter_mut().zip(&other.counts[occupied]) {
+            *mine += *theirs;
+        }
+        self.count += other.count;
+        self.sum += other.sum;
+        self.min = self.min.min(other.min);
+        self.max = self.max.max(other.max);
     }
 
     /// Records a duration (saturating at u64::MAX ns, ≈ 584 years).
@@ -154,10 +181,11 @@ impl LatencyRecorder {
         // ⌈q·N⌉ in f64 is exact enough: N < 2^53 in any realistic run.
         let rank = ((q * self.count as f64).ceil() as u64).clamp(1, self.count);
         let mut seen = 0;
-        for (b, &c) in self.counts.iter().enumerate() {
+        let occupied = self.occupied();
+        for (b, &c) in self.counts[occupied.clone()].iter().enumerate() {
             seen += c;
             if seen >= rank {
-                return Some(bucket_upper(b).clamp(self.min, self.max));
+                return Some(bucket_upper(occupied.start + b).clamp(self.min, self.max));
             }
         }
         Some(self.max)
@@ -291,6 +319,29 @@ mod tests {
         rec.reset();
         assert_eq!(rec.count(), 0);
         assert_eq!(rec.max(), None);
+    }
+
+    #[test]
+    fn merging_windows_equals_recording_everything_in_one() {
+        let all = samples(20_000, 7);
+        let mut total = LatencyRecorder::new();
+        let mut reference = LatencyRecorder::new();
+        let mut window = LatencyRecorder::new();
+        for chunk in all.chunks(1_500) {
+            for &v in chunk {
+                window.record(v);
+                reference.record(v);
+            }
+            total.merge(&window);
+            window.reset();
+            assert_eq!(window.count(), 0);
+            assert!(window.counts.iter().all(|&c| c == 0), "reset clears every bucket it used");
+        }
+        assert_eq!(total.counts, reference.counts);
+        assert_eq!(total.summary(), reference.summary());
+        // Merging an empty recorder changes nothing.
+        total.merge(&LatencyRecorder::new());
+        assert_eq!(total.summary(), reference.summary());
     }
 
     #[test]

@@ -3,7 +3,7 @@
 
 use clap::{Args, Parser, Subcommand};
 use controller::rt::RtOptions;
-use controller::run::{run, RunArgs};
+use controller::run::{run, RunArgs, WakeMode};
 use controller::{run_eval, EvalArgs, EvalSummary};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -43,8 +43,17 @@ struct RunCli {
     #[arg(long, value_name = "THETA.json")]
     theta: Option<PathBuf>,
     /// Busy-poll for states instead of sleeping until the state event (lowest latency, one core).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "time_triggered")]
     spin: bool,
+    /// Sleep until just before the next state is due (the plant announces it), then poll; the
+    /// state event stays the fallback. Spares the plant's tick the cross-CPU wake-up at about
+    /// 5–10 % of a core at 1 kHz.
+    #[arg(long)]
+    time_triggered: bool,
+    /// Length of a telemetry window in milliseconds: its percentiles are published on
+    /// `<ns>/controller/telemetry` and logged at its end.
+    #[arg(long, value_name = "MS", default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
+    telemetry_ms: u64,
     /// Write a JSON report here at exit.
     #[arg(long, value_name = "FILE")]
     report: Option<PathBuf>,
@@ -113,7 +122,14 @@ fn main() -> ExitCode {
                 namespace: r.namespace,
                 config: r.config,
                 theta: r.theta,
-                spin: r.spin,
+                wake: if r.spin {
+                    WakeMode::Spin
+                } else if r.time_triggered {
+                    WakeMode::TimeTriggered
+                } else {
+                    WakeMode::Event
+                },
+                telemetry_period: Duration::from_millis(r.telemetry_ms),
                 report: r.report,
                 rt: RtOptions {
                     fifo_priority: r.rt_priority,

@@ -2,7 +2,8 @@
 //!
 //! ```text
 //! loop {
-//!     wait for the state event (or poll, with --spin)      ← the only blocking point
+//!     wait for the state event (or poll: --spin; or sleep to the announced deadline and
+//!     poll from there: --time-triggered)                    ← the only blocking point
 //!     ── tick ──────────────────────────────────────────────────────────────────────
 //!     newest state, validated, read in place (zero-copy)
 //!     swap in a staged θ (an index flip)
@@ -11,9 +12,22 @@
 //!     record compute, latency, wake-up into preallocated histograms
 //!     ── off the tick ──────────────────────────────────────────────────────────────
 //!     new θ? validate + factorize into the standby policy
-//!     once a second: log a summary line
+//!     end of a telemetry window (1 s): publish TelemetryMsg, log a summary line
 //! }
 //! ```
+//!
+//! # Wake-up modes
+//! - **event** (default): sleeps on the state topic's listener; the plant's notify wakes it.
+//!   Cheapest in CPU, but waking a sleeping thread on another CPU costs the *plant's* tick
+//!   4–6 µs on a VM (BENCHMARKS.md), and the loop's caches go cold while it sleeps.
+//! - **time-triggered** (`--time-triggered`): every realtime state announces when the next one
+//!   comes (`StateMsg::deadline_ns`, the plant's next tick). The loop sleeps until
+//!   [`WAKE_LEAD_NS`] before it, warms its caches, and polls the subscriber until
+//!   [`POLL_BUDGET_NS`] after it; the listener stays attached as the fallback for a late or
+//!   missing state (and in lockstep, whose states carry no deadline). The plant's notify then
+//!   finds the listener still holding its last wake-up and costs no system call. Price: the
+//!   poll window, about 5–10 % of a core at 1 kHz.
+//! - **spin** (`--spin`): polls all the time; lowest latency, one core at 100 %.
 //!
 //! Nothing in the tick allocates, locks, formats or makes a syscall other than the IPC and the
 //! CLOCK_MONOTONIC reads (vDSO). Allocations inside the tick are counted by
@@ -42,7 +56,9 @@ use serde::Serialize;
 use shared::config::Config;
 use shared::constraints::{ConstraintSpec, LearnerConstraints};
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
-use shared::messages::{monotonic_ns, ActionMsg, SequenceTracker, StateDims, StateMsg, ThetaDims, ThetaMsg};
+use shared::messages::{
+    monotonic_ns, ActionMsg, SequenceTracker, StateDims, StateMsg, TelemetryMsg, ThetaDims, ThetaMsg,
+};
 use shared::qp::SolveStatus;
 use shared::stats::{LatencyRecorder, LatencySummary};
 use shared::{SolverSettings, Theta};
@@ -58,8 +74,11 @@ pub struct RunArgs {
     pub config: Option<PathBuf>,
     /// A θ file to start from (version 0: any trainer θ replaces it).
     pub theta: Option<PathBuf>,
-    /// Busy-poll instead of waiting for the state event.
-    pub spin: bool,
+    /// How the loop waits for the next state.
+    pub wake: WakeMode,
+    /// Length of a telemetry window: a [`TelemetryMsg`] with the window's percentiles is
+    /// published (and a summary line logged) at the end of each.
+    pub telemetry_period: Duration,
     /// JSON report written at exit.
     pub report: Option<PathBuf>,
     /// Real-time set-up.
@@ -78,6 +97,37 @@ pub struct RunArgs {
     /// status `iteration_limit` (counted in the report's `status_counts`).
     pub max_iterations: Option<u32>,
 }
+
+/// How `controller run` waits for states (see the module documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WakeMode {
+    /// Sleep on the state event.
+    #[default]
+    Event,
+    /// Sleep until just before the announced next state, then poll; the event as fallback.
+    TimeTriggered,
+    /// Busy-poll.
+    Spin,
+}
+
+impl WakeMode {
+    fn describe(self) -> &'static str {
+        match self {
+            WakeMode::Event => "event",
+            WakeMode::TimeTriggered => "time-triggered",
+            WakeMode::Spin => "busy-poll",
+        }
+    }
+}
+
+/// Time-triggered wake-up: how long before the announced deadline the loop wakes. Its own
+/// sleep ends late by about what the plant's does, and it must be polling before the plant
+/// publishes.
+pub const WAKE_LEAD_NS: u64 = 50_000;
+
+/// Time-triggered wake-up: how long after the announced deadline the loop polls before it falls
+/// back to sleeping on the event (a late plant tick, a lost state, the end of the run).
+pub const POLL_BUDGET_NS: u64 = 200_000;
 
 /// Status codes written into [`ActionMsg::status`].
 pub fn status_code(status: SolveStatus) -> u32 {
@@ -190,6 +240,16 @@ pub struct RunReport {
     pub stop_reason: String,
     /// Peak resident memory (VmHWM), KiB.
     pub peak_rss_kib: Option<u64>,
+    /// How the loop waited for states: `event`, `time-triggered` or `busy-poll`.
+    pub wake_mode: &'static str,
+    /// Time-triggered mode: states that arrived inside the poll window (the rest came through
+    /// the event fallback).
+    pub time_triggered_polled: u64,
+    /// Telemetry messages published.
+    pub telemetry_published: u64,
+    /// CPU time the process used (user + system, getrusage), seconds: what a wake-up mode
+    /// costs (busy-poll ≈ the wall time, event ≈ the work).
+    pub cpu_s: Option<f64>,
 }
 
 /// The report key of a receive failure: the validation reason, or `receive_failed`.
@@ -215,9 +275,69 @@ fn stage_received(controller: &mut LearnedController, msg: &ThetaMsg) -> Result<
     })
 }
 
+/// A `kB` field of `/proc/self/status` (`VmRSS`, `VmHWM`), read into a stack buffer: called
+/// once per telemetry window, it must not allocate (it is still a system call, so never in the
+/// tick).
+fn proc_status_kib(field: &str) -> Option<u64> {
+    use std::io::Read;
+    let mut buf = [0u8; 4096];
+    let mut file = std::fs::File::open("/proc/self/status").ok()?;
+    let mut len = 0;
+    while len < buf.len() {
+        match file.read(&mut buf[len..]) {
+            Ok(0) => break,
+            Ok(read) => len += read,
+            Err(_) => return None,
+        }
+    }
+    let text = std::str::from_utf8(&buf[..len]).ok()?;
+    let line = text.lines().find(|l| l.strip_prefix(field).is_some_and(|rest| rest.starts_with(':')))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+fn cpu_seconds() -> Option<f64> {
+    // SAFETY: getrusage writes into the zeroed struct we own.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+        return None;
+    }
+    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    Some(secs(usage.ru_utime) + secs(usage.ru_stime))
+}
+
 fn peak_rss_kib() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    status.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()
+    proc_status_kib("VmHWM")
+}
+
+/// p50, p99, p99.9 and max of a window, for [`TelemetryMsg`].
+fn telemetry_quantiles(window: &LatencyRecorder) -> [u64; 4] {
+    let s = window.summary();
+    [s.p50_ns, s.p99_ns, s.p999_ns, s.max_ns]
+}
+
+/// Time-triggered wake-up: sleeps until [`WAKE_LEAD_NS`] before `deadline_ns`, runs `warm`,
+/// then polls until a state is there or [`POLL_BUDGET_NS`] after the deadline. `Some(true)`: a
+/// state is waiting; `Some(false)`: none came in the window (wait on the event instead); `None`:
+/// termination (as [`Waiter::wait`]).
+fn poll_around(
+    waiter: &mut Waiter,
+    states: &Subscriber<StateMsg>,
+    deadline_ns: u64,
+    warm: impl FnOnce(),
+) -> Option<bool> {
+    waiter.sleep_until(deadline_ns.saturating_sub(WAKE_LEAD_NS))?;
+    warm();
+    let give_up = deadline_ns.saturating_add(POLL_BUDGET_NS);
+    loop {
+        // A receive error is the tick's to report: stop polling and let it see it.
+        if states.has_samples().unwrap_or(true) {
+            return Some(true);
+        }
+        if monotonic_ns() >= give_up {
+            return Some(false);
+        }
+        std::hint::spin_loop();
+    }
 }
 
 /// Runs the hard loop until SIGINT/SIGTERM (or `max_ticks`, or `idle_exit`).
@@ -253,8 +373,13 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s, m }, SequenceTracker::strict("theta"))
             .map_err(|e| e.to_string())?;
     let mut actions = Publisher::<ActionMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
-    let mut waiter =
-        if args.spin { Waiter::spin() } else { Waiter::create(&node, &ns, Topic::State).map_err(|e| e.to_string())? };
+    let telemetry = Publisher::<TelemetryMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
+    let mut waiter = match args.wake {
+        WakeMode::Spin => Waiter::spin(),
+        WakeMode::Event | WakeMode::TimeTriggered => {
+            Waiter::create(&node, &ns, Topic::State).map_err(|e| e.to_string())?
+        }
+    };
 
     let realtime_setup = rt::apply(&args.rt);
     for step in &realtime_setup {
@@ -296,9 +421,12 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let allocation_counting = alloc::counting_is_active();
     let (heap0, pool0) = (alloc::tick_system_allocations(), alloc::tick_pool_allocations());
 
-    // Everything the loop touches is allocated here.
+    // Everything the loop touches is allocated here. The tick records compute time and latency
+    // into the telemetry window's recorders, merged into the run's totals at each window's end.
     let mut compute = LatencyRecorder::new();
     let mut latency = LatencyRecorder::new();
+    let mut compute_window = LatencyRecorder::new();
+    let mut latency_window = LatencyRecorder::new();
     let mut wakeup = LatencyRecorder::new();
     let mut theta_to_use = LatencyRecorder::new();
     let mut misses = Misses::default();
@@ -318,12 +446,18 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut rejected_states_seen = 0u64;
     // When the last state was answered (CLOCK_MONOTONIC ns): the tick's own last clock read.
     let mut last_state_ns = monotonic_ns();
-    let mut last_log = Instant::now();
+    let mut window_start_ns = monotonic_ns();
+    let mut window_ticks = 0u64;
+    let mut telemetry_published = 0u64;
+    let telemetry_period_ns = u64::try_from(args.telemetry_period.as_nanos()).unwrap_or(u64::MAX).max(1);
+    // Time-triggered mode: when the next state is due (the last state's deadline_ns).
+    let mut next_state_due: Option<u64> = None;
+    let mut time_triggered_polled = 0u64;
     let wait_timeout = Duration::from_millis(50);
     log::info!(
         "controller: namespace {}, n = {n}, m = {m}, n_s = {n_s}, {} wake-up, θ version {}",
         ns.as_str(),
-        if args.spin { "busy-poll" } else { "event" },
+        args.wake.describe(),
         controller.version()
     );
 
@@ -331,7 +465,19 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         std::fs::write(path, b"").map_err(|e| format!("--ready-file {}: {e}", path.display()))?;
     }
     let stop_reason = loop {
-        let Some(wake) = waiter.wait(wait_timeout) else {
+        let polled = match next_state_due.take() {
+            Some(due) => poll_around(&mut waiter, &states, due, || controller.prefetch()),
+            None => Some(false),
+        };
+        let wake = match polled {
+            Some(true) => {
+                time_triggered_polled += 1;
+                Some(Wake::Poll)
+            }
+            Some(false) => waiter.wait(wait_timeout),
+            None => None,
+        };
+        let Some(wake) = wake else {
             break match waiter.stop_reason() {
                 Some(r) => format!("{r:?}"),
                 None => "stopped".to_string(),
@@ -340,6 +486,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         // ── tick ──
         if !matches!(wake, Wake::Timeout) {
             // Start the solve's cache misses now; they complete while the state is received.
+            // (Time-triggered: already done before polling; again is nearly free.)
             controller.prefetch();
             // Connection set-up (a plant or trainer that just started) maps segments and
             // allocates: do it here, before the tick, so the tick's receive and send find it done.
@@ -395,9 +542,10 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                         publish_failures += 1;
                     }
                     ticks += 1;
+                    window_ticks += 1;
                     status_counts[code as usize] += 1;
-                    compute.record(compute_ns);
-                    latency.record(t2.saturating_sub(state_publish_ns));
+                    compute_window.record(compute_ns);
+                    latency_window.record(t2.saturating_sub(state_publish_ns));
                     wakeup.record(receive_ns.saturating_sub(state_publish_ns));
                     if deadline_ns != 0 && t2 > deadline_ns {
                         misses.total += 1;
@@ -412,6 +560,9 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                         }
                     }
                     last_state_ns = t2;
+                    if args.wake == WakeMode::TimeTriggered && deadline_ns != 0 {
+                        next_state_due = Some(deadline_ns);
+                    }
                 }
                 Ok(None) => {}
                 Err(failure) => {
@@ -464,16 +615,44 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                 log::warn!("state rejected ({rejected_states_seen} so far): {failure}");
             }
         }
-        if last_log.elapsed() >= Duration::from_secs(1) {
-            last_log = Instant::now();
+        let now_ns = monotonic_ns();
+        if now_ns.saturating_sub(window_start_ns) >= telemetry_period_ns {
+            let sent = telemetry.publish(telemetry_published + 1, |msg| {
+                msg.window_ns = now_ns - window_start_ns;
+                msg.window_ticks = window_ticks;
+                msg.ticks = ticks;
+                msg.invalid_states = invalid_states.total();
+                msg.missed_states = missed_states;
+                msg.theta_swaps = theta_swaps;
+                msg.theta_rejected = theta_rejected.total();
+                msg.theta_version = controller.version();
+                msg.deadline_misses = misses.total;
+                msg.rss_kib = proc_status_kib("VmRSS").unwrap_or(0);
+                msg.compute_ns = telemetry_quantiles(&compute_window);
+                msg.reaction_ns = telemetry_quantiles(&latency_window);
+                Ok(())
+            });
+            match sent {
+                Ok(_) => telemetry_published += 1,
+                Err(e) => log::warn!("telemetry not published: {e}"),
+            }
             log::info!(
-                "ticks {ticks}, θ v{}, compute p50 {} ns p99.9 {} ns, latency p50 {} ns, misses {}",
+                "ticks {ticks}, θ v{}, last {:.1} s: compute p50 {} ns p99.9 {} ns, latency p50 {} ns, misses {}",
                 controller.version(),
-                compute.quantile(0.5).unwrap_or(0),
-                compute.quantile(0.999).unwrap_or(0),
-                latency.quantile(0.5).unwrap_or(0),
+                (now_ns - window_start_ns) as f64 / 1e9,
+                compute_window.quantile(0.5).unwrap_or(0),
+                compute_window.quantile(0.999).unwrap_or(0),
+                latency_window.quantile(0.5).unwrap_or(0),
                 misses.total
             );
+            compute.merge(&compute_window);
+            latency.merge(&latency_window);
+            compute_window.reset();
+            latency_window.reset();
+            window_start_ns = now_ns;
+            window_ticks = 0;
+            // Telemetry subscribers that came since: connect them off the tick.
+            let _ = telemetry.refresh_connections();
         }
         if args.max_ticks.is_some_and(|max| ticks >= max) {
             break "max_ticks reached".to_string();
@@ -486,6 +665,8 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         }
     };
 
+    compute.merge(&compute_window);
+    latency.merge(&latency_window);
     let statuses = ["optimal", "iteration_limit", "infeasible", "invalid_input", "not_ready"];
     let report = RunReport {
         ticks,
@@ -512,7 +693,12 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         dead_nodes_cleaned: start.dead_nodes_cleaned,
         stop_reason,
         peak_rss_kib: peak_rss_kib(),
+        wake_mode: args.wake.describe(),
+        time_triggered_polled,
+        telemetry_published,
+        cpu_s: cpu_seconds(),
     };
+    drop(telemetry);
     drop(actions);
     drop(states);
     drop(thetas);

@@ -1,9 +1,10 @@
 //! `controller run` end to end: the real binary answers a fake plant's states over iceoryx2,
-//! swaps θ between ticks, and allocates nothing in its ticks.
+//! swaps θ between ticks, allocates nothing in its ticks, publishes its telemetry windows, and
+//! answers a realtime plant in its time-triggered wake-up mode.
 
 use shared::constraints::{ConstraintSpec, LearnerConstraints};
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
-use shared::messages::{ActionMsg, InputDims, SequenceTracker, StateMsg, ThetaMsg};
+use shared::messages::{monotonic_ns, ActionMsg, InputDims, SequenceTracker, StateMsg, TelemetryMsg, ThetaMsg};
 use shared::{Policy, SolverSettings, Theta};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -203,4 +204,132 @@ fn the_tick_allocates_nothing_from_the_heap_over_a_hundred_thousand_ticks() {
     assert_eq!(report["tick_heap_allocations"], 0, "{report}");
     // iceoryx2 0.10 makes one small allocation per loan; it comes from the pool.
     assert!(report["tick_pool_allocations"].as_u64().unwrap() <= ticks + 1);
+}
+
+#[test]
+fn telemetry_windows_summarize_the_ticks_and_add_up_to_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("ctl-telemetry").unwrap();
+    std::fs::write(dir.path().join("theta.json"), serde_json::to_string(&theta(30.0).to_file(None)).unwrap()).unwrap();
+    let ticks = 600u64;
+    let child = start_controller(
+        &ns,
+        dir.path(),
+        &[
+            "--max-ticks",
+            &ticks.to_string(),
+            "--telemetry-ms",
+            "50",
+            "--theta",
+            dir.path().join("theta.json").to_str().unwrap(),
+        ],
+    );
+    let (node, _) = create_node(&ns, "fake-plant").unwrap();
+    let mut plant = FakePlant::new(&node, &ns);
+    let mut telemetry =
+        Subscriber::<TelemetryMsg>::create(&node, &ns, 16, (), SequenceTracker::strict("telemetry")).unwrap();
+    let mut windows: Vec<TelemetryMsg> = Vec::new();
+    let mut collect = |telemetry: &mut Subscriber<TelemetryMsg>| {
+        while let Some(msg) = telemetry.oldest().expect("telemetry validates") {
+            windows.push(*msg);
+        }
+    };
+    for k in 0..ticks {
+        plant.exchange(k, [0.1 * (k as f64 * 0.03).sin(), 0.0], 0.2);
+        // 600 samples over about 1.2 s: some 20 windows of 50 ms.
+        std::thread::sleep(Duration::from_millis(2));
+        collect(&mut telemetry);
+    }
+    let report = finish(child, dir.path());
+    collect(&mut telemetry);
+
+    assert!(windows.len() >= 5, "a window every 50 ms over more than 1.2 s: got {}", windows.len());
+    for pair in windows.windows(2) {
+        assert!(pair[1].header.sequence > pair[0].header.sequence);
+        assert!(pair[1].ticks >= pair[0].ticks, "ticks since start never go back");
+    }
+    let last = windows.last().unwrap();
+    assert!(last.ticks <= ticks);
+    assert!(last.rss_kib > 1_000 && last.rss_kib < 64 * 1024, "resident memory {} KiB", last.rss_kib);
+    // Windows are disjoint: their tick counts add up to the running total (the first message
+    // may be missed only if it was overwritten, which 16 buffered messages rule out here).
+    assert_eq!(windows[0].header.sequence, 1);
+    assert_eq!(windows.iter().map(|w| w.window_ticks).sum::<u64>(), last.ticks);
+    for w in windows.iter().filter(|w| w.window_ticks > 0) {
+        for q in [w.compute_ns, w.reaction_ns] {
+            assert!(q[0] > 0 && q[0] <= q[1] && q[1] <= q[2] && q[2] <= q[3], "p50 ≤ p99 ≤ p99.9 ≤ max: {q:?}");
+        }
+        assert!(w.window_ns >= 50_000_000, "a window lasts at least its period: {} ns", w.window_ns);
+        assert_eq!(w.theta_version, 0);
+    }
+    // The report's maximum is the largest of the windows' maxima (the last, partial window
+    // is merged at exit but not published).
+    let windows_max = windows.iter().map(|w| w.compute_ns[3]).max().unwrap();
+    assert!(report["compute_ns"]["max_ns"].as_u64().unwrap() >= windows_max, "{report}");
+    assert_eq!(report["compute_ns"]["count"], ticks);
+    assert_eq!(report["telemetry_published"].as_u64().unwrap(), windows.len() as u64);
+}
+
+#[test]
+fn time_triggered_wake_up_answers_a_realtime_plant_from_its_poll_window() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("ctl-timetrig").unwrap();
+    let t1 = theta(30.0);
+    std::fs::write(dir.path().join("theta.json"), serde_json::to_string(&t1.to_file(None)).unwrap()).unwrap();
+    let samples = 400u64;
+    let child = start_controller(
+        &ns,
+        dir.path(),
+        &[
+            "--time-triggered",
+            "--idle-exit",
+            "1",
+            "--theta-wait-ms",
+            "0",
+            "--theta",
+            dir.path().join("theta.json").to_str().unwrap(),
+        ],
+    );
+    let (node, _) = create_node(&ns, "fake-plant").unwrap();
+    let mut plant = FakePlant::new(&node, &ns);
+    // Until the controller is connected, lockstep exchanges (no deadline, the event path).
+    let mut p1 = reference_policy(&t1);
+    plant.exchange(0, [0.0, 0.0], 0.0);
+    // Then a 500 Hz realtime plant: state k announces its action's deadline, the next tick.
+    let period = 2_000_000u64;
+    let mut tick_ns = monotonic_ns() + period;
+    let mut answered = 0u64;
+    let mut clock = Waiter::spin();
+    for k in 1..=samples {
+        let x = [0.3 * (k as f64 * 0.05).sin(), 0.0];
+        plant
+            .states
+            .publish(k, |msg| {
+                msg.deadline_ns = tick_ns + period;
+                msg.fill(k as f64 * 0.02, &x, &[0.0, 0.0], &[0.0], &[x[0]])
+            })
+            .unwrap();
+        tick_ns += period;
+        clock.sleep_until(tick_ns).unwrap();
+        // A late answer (the scheduler's) is looked for until the next state, not counted here.
+        if let Some(a) = plant.actions.latest().unwrap() {
+            if a.k() == k {
+                let mut expected = [0.0];
+                p1.evaluate(&[x[0], x[1], x[0], x[1], 0.0, 0.0], &mut expected);
+                assert_eq!(a.u()[0], expected[0], "sample {k}");
+                answered += 1;
+            }
+        }
+    }
+    let report = finish(child, dir.path());
+    assert_eq!(report["wake_mode"], "time-triggered");
+    let ticks = report["ticks"].as_u64().unwrap();
+    let missed = report["missed_states"].as_u64().unwrap() + report["skipped_states"].as_u64().unwrap();
+    assert_eq!(ticks + missed, samples + 1, "every state is answered or counted as missed: {report}");
+    assert!(answered > 0 && answered <= ticks, "answered {answered} by the next tick: {report}");
+    // How many came inside the poll window is the scheduler's to decide; that the mode polls
+    // at all is ours.
+    let polled = report["time_triggered_polled"].as_u64().unwrap();
+    assert!(polled >= 1 && polled <= ticks, "{report}");
+    assert_eq!(report["status_counts"]["optimal"].as_u64().unwrap(), ticks);
 }

@@ -1,0 +1,326 @@
+//! The realtime soak of issue 7.6: plant_sim at 1 kHz driving the real `controller` for ten
+//! minutes while θ is hot-swapped every second; the controller's own telemetry (one
+//! `TelemetryMsg` per minute: percentiles of that minute, resident memory at its end) shows
+//! whether memory grows or the latency percentiles rise from the first minute to the last.
+//!
+//! ```text
+//! cargo build --release --workspace --bins
+//! cargo bench --bench soak -- [SECONDS] [--window S] [--time-triggered | --spin] [--cpu N] [--json FILE]
+//! ```
+//!
+//! `SECONDS` is the wall time (default 600); `--window S` the telemetry window (default 60: a
+//! row per minute); `--time-triggered` / `--spin` / `--cpu N` are
+//! passed to `controller run`. The θ pusher is this program (a second θ publisher, as a
+//! `trainer push` is): versions 1, 2, 3, … once a second, alternating between two gains, each
+//! one validated and factorized by the controller off the tick and swapped in at a tick. No
+//! trainer runs (its expert MPC would take the second core and make the figures the
+//! scheduler's); the full system's latency is measured by `mimic run` (BENCHMARKS.md).
+//!
+//! The binaries are taken from `MIMIC_BIN_DIR` or next to this program (`target/release`).
+//! Figures are per minute: ticks, controller compute and state publish → action publish
+//! (p50 / p99 / p99.9 / max), VmRSS; then first against last minute. What the scheduler
+//! causes shows in the plant's lateness and the misses by cause, which are printed too.
+
+use mimic::binaries::Binaries;
+use shared::ipc::{create_node, Namespace, Publisher, Subscriber};
+use shared::messages::{SequenceTracker, TelemetryMsg, ThetaMsg};
+use shared::Theta;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Parsed command line.
+struct Options {
+    seconds: u64,
+    rate_hz: f64,
+    controller_args: Vec<String>,
+    json: Option<PathBuf>,
+    window_s: u64,
+}
+
+fn parse_args() -> Result<Options, String> {
+    let mut opts = Options { seconds: 600, rate_hz: 1000.0, controller_args: Vec::new(), json: None, window_s: 60 };
+    let mut args = std::env::args().skip(1);
+    while let Some(arg) = args.next() {
+        match arg.as_str() {
+            // cargo bench passes --bench to every bench program.
+            "--bench" => {}
+            "--time-triggered" | "--spin" => opts.controller_args.push(arg),
+            "--cpu" => {
+                let cpu = args.next().ok_or("--cpu needs a CPU number")?;
+                cpu.parse::<usize>().map_err(|_| format!("--cpu {cpu}: not a CPU number"))?;
+                opts.controller_args.extend(["--cpu".to_string(), cpu]);
+            }
+            "--rate" => {
+                let rate = args.next().ok_or("--rate needs a number of Hz")?;
+                opts.rate_hz = rate
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|r| r.is_finite() && *r > 0.0)
+                    .ok_or(format!("--rate {rate}: not a positive number of Hz"))?;
+            }
+            "--window" => {
+                let w = args.next().ok_or("--window needs a number of seconds")?;
+                opts.window_s =
+                    w.parse::<u64>().ok().filter(|&v| v >= 1).ok_or(format!("--window {w}: not a whole number of seconds"))?;
+            }
+            "--json" => opts.json = Some(PathBuf::from(args.next().ok_or("--json needs a file")?)),
+            s => {
+                opts.seconds =
+                    s.parse::<u64>().map_err(|_| format!("{s}: expected a wall time in seconds, or a flag"))?;
+            }
+        }
+    }
+    if opts.seconds < 2 * opts.window_s {
+        return Err(format!(
+            "{} s is less than two telemetry windows of {} s: there would be no first and last to compare",
+            opts.seconds, opts.window_s
+        ));
+    }
+    Ok(opts)
+}
+
+/// The pushed θ: u = −gain·(θ − θ_r) − damping·(θ̇ − θ̇_r) before saturation, on the features
+/// [x; x − x_r; x_r] of the helicopter (θ_uu = 1). Both gains track the square wave with the
+/// input saturating on each step.
+fn theta(gain: f64, damping: f64) -> Theta {
+    Theta::new(&[vec![0.0], vec![0.0], vec![gain], vec![damping], vec![0.0], vec![0.0]], &[vec![1.0]])
+        .expect("a θ with θ_uu = 1 is in Θ")
+}
+
+/// One minute of the controller's telemetry.
+#[derive(serde::Serialize)]
+struct Minute {
+    minute: u64,
+    ticks: u64,
+    compute_ns: [u64; 4],
+    latency_ns: [u64; 4],
+    rss_kib: u64,
+    theta_version: u64,
+    theta_swaps: u64,
+    deadline_misses: u64,
+}
+
+impl Minute {
+    fn from_msg(minute: u64, m: &TelemetryMsg) -> Minute {
+        Minute {
+            minute,
+            ticks: m.window_ticks,
+            compute_ns: m.compute_ns,
+            latency_ns: m.reaction_ns,
+            rss_kib: m.rss_kib,
+            theta_version: m.theta_version,
+            theta_swaps: m.theta_swaps,
+            deadline_misses: m.deadline_misses,
+        }
+    }
+
+    fn print(&self) {
+        let q = |v: [u64; 4]| format!("{:>6} {:>6} {:>7} {:>8}", v[0], v[1], v[2], v[3]);
+        println!(
+            "{:>6} {:>7} | {} | {} | {:>7} | {:>6} {:>6}",
+            self.minute,
+            self.ticks,
+            q(self.compute_ns),
+            q(self.latency_ns),
+            self.rss_kib,
+            self.theta_version,
+            self.deadline_misses
+        );
+    }
+}
+
+fn spawn(path: &Path, args: &[String], log: &Path) -> Result<Child, String> {
+    let log_file = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+    Command::new(path)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(log_file)
+        .spawn()
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("soak: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<(), String> {
+    let opts = parse_args()?;
+    let bins = Binaries::locate()?;
+    let config = shared::config::Config::load(None).map_err(|e| e.to_string())?;
+    let ts = config.plant.sample_period;
+    let samples = (opts.seconds as f64 * opts.rate_hz).round();
+    let dir = tempfile::tempdir().map_err(|e| format!("temporary directory: {e}"))?;
+    let ns = Namespace::unique("soak").map_err(|e| e.to_string())?;
+    let thetas = [theta(60.0, 3.0), theta(80.0, 4.0)];
+    let theta0 = dir.path().join("theta0.json");
+    std::fs::write(&theta0, serde_json::to_string(&thetas[0].to_file(None)).map_err(|e| e.to_string())?)
+        .map_err(|e| format!("{}: {e}", theta0.display()))?;
+
+    let (node, _) = create_node(&ns, "soak").map_err(|e| e.to_string())?;
+    let mut telemetry = Subscriber::<TelemetryMsg>::create(&node, &ns, 16, (), SequenceTracker::strict("telemetry"))
+        .map_err(|e| e.to_string())?;
+    let theta_pub = Publisher::<ThetaMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
+
+    let ready = dir.path().join("controller.ready");
+    let mut controller_args: Vec<String> = [
+        "run",
+        "--namespace",
+        ns.as_str(),
+        "--telemetry-ms",
+        &(opts.window_s * 1000).to_string(),
+        "--theta-wait-ms",
+        "0",
+        "--idle-exit",
+        "3",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    controller_args.extend(["--theta".into(), theta0.display().to_string()]);
+    controller_args.extend(["--report".into(), dir.path().join("controller.json").display().to_string()]);
+    controller_args.extend(["--ready-file".into(), ready.display().to_string()]);
+    controller_args.extend(opts.controller_args.iter().cloned());
+    let mut controller = spawn(&bins.controller, &controller_args, &dir.path().join("controller.log"))?;
+    let started = Instant::now();
+    while !ready.exists() {
+        if started.elapsed() > Duration::from_secs(30) || controller.try_wait().ok().flatten().is_some() {
+            let _ = controller.kill();
+            return Err(format!(
+                "the controller did not start: {}",
+                std::fs::read_to_string(dir.path().join("controller.log")).unwrap_or_default()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let plant_args: Vec<String> = [
+        "run".to_string(),
+        "--namespace".into(),
+        ns.as_str().into(),
+        "--mode".into(),
+        "realtime".into(),
+        "--rate".into(),
+        opts.rate_hz.to_string(),
+        "--duration".into(),
+        format!("{}", samples * ts),
+        "--report".into(),
+        dir.path().join("plant.json").display().to_string(),
+    ]
+    .to_vec();
+    let mut plant = spawn(&bins.plant_sim, &plant_args, &dir.path().join("plant.log"))?;
+
+    println!(
+        "soak: {} s at {} Hz, θ swapped every second, controller {}, namespace {}",
+        opts.seconds,
+        opts.rate_hz,
+        if opts.controller_args.is_empty() { "event wake-up".to_string() } else { opts.controller_args.join(" ") },
+        ns.as_str()
+    );
+    println!(
+        "{:>6} {:>7} | {:^29} | {:^29} | {:>7} | {:>6} {:>6}",
+        "window", "ticks", "compute ns p50 p99 p99.9 max", "latency ns p50 p99 p99.9 max", "RSS KiB", "θ ver", "misses"
+    );
+    let mut minutes: Vec<Minute> = Vec::new();
+    let mut version = 0u64;
+    let mut next_push = Instant::now() + Duration::from_secs(1);
+    let plant_status = loop {
+        if let Some(status) = plant.try_wait().map_err(|e| e.to_string())? {
+            break status;
+        }
+        if let Some(status) = controller.try_wait().map_err(|e| e.to_string())? {
+            let _ = plant.kill();
+            return Err(format!("the controller exited during the soak ({status}); log in {}", dir.path().display()));
+        }
+        if Instant::now() >= next_push {
+            next_push += Duration::from_secs(1);
+            version += 1;
+            let pushed = theta_pub.publish(version, |msg| {
+                msg.write_theta(&thetas[(version % 2) as usize]);
+                Ok(())
+            });
+            if let Err(e) = pushed {
+                eprintln!("soak: θ version {version} not published: {e}");
+            }
+        }
+        while let Some(msg) = telemetry.oldest().map_err(|e| format!("telemetry: {e}"))? {
+            let minute = Minute::from_msg(minutes.len() as u64 + 1, &msg);
+            minute.print();
+            minutes.push(minute);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let controller_status = controller.wait().map_err(|e| e.to_string())?;
+    if !plant_status.success() || !controller_status.success() {
+        return Err(format!(
+            "plant_sim {plant_status}, controller {controller_status}; logs in {}",
+            dir.path().display()
+        ));
+    }
+    let c = read_json(&dir.path().join("controller.json"))?;
+    let p = read_json(&dir.path().join("plant.json"))?;
+    // The last full minute is the one before the plant stopped (the final window is partial).
+    let full: Vec<&Minute> =
+        minutes.iter().filter(|m| m.ticks as f64 >= 0.9 * opts.window_s as f64 * opts.rate_hz).collect();
+    let (Some(first), Some(last)) = (full.first(), full.last()) else {
+        return Err(format!("fewer than two full minutes of telemetry ({} windows)", minutes.len()));
+    };
+    let ratio = |a: u64, b: u64| if a == 0 { f64::NAN } else { b as f64 / a as f64 };
+    println!("\nfirst full window ({}) against the last ({}):", first.minute, last.minute);
+    println!(
+        "  resident memory: {} KiB → {} KiB ({:+} KiB); peak (VmHWM) {} KiB",
+        first.rss_kib,
+        last.rss_kib,
+        last.rss_kib as i64 - first.rss_kib as i64,
+        c["peak_rss_kib"]
+    );
+    for (name, a, b) in [("compute", first.compute_ns, last.compute_ns), ("latency", first.latency_ns, last.latency_ns)]
+    {
+        println!(
+            "  {name}: p50 ×{:.2}, p99 ×{:.2}, p99.9 ×{:.2}, max ×{:.2} (last / first)",
+            ratio(a[0], b[0]),
+            ratio(a[1], b[1]),
+            ratio(a[2], b[2]),
+            ratio(a[3], b[3])
+        );
+    }
+    println!(
+        "controller: {} ticks, {} θ swaps ({} pushed, {} rejected), {} heap allocations in ticks, misses {} (controller {}, scheduler {}, plant {}), {} missed states, CPU {:.1} s",
+        c["ticks"],
+        c["theta_swaps"],
+        version,
+        c["theta_rejected"],
+        c["tick_heap_allocations"],
+        c["deadline_misses"]["total"],
+        c["deadline_misses"]["controller_late"],
+        c["deadline_misses"]["scheduler_late"],
+        c["deadline_misses"]["plant_late"],
+        c["missed_states"],
+        c["cpu_s"].as_f64().unwrap_or(f64::NAN)
+    );
+    println!(
+        "plant: {} ticks, {} misses, wake-up lateness p50 {} ns p99 {} ns max {} ns, tick p50 {} ns",
+        p["ticks"], p["misses"], p["lateness_ns"]["p50"], p["lateness_ns"]["p99"], p["lateness_ns"]["max"], p["tick_ns"]["p50"]
+    );
+    if let Some(path) = &opts.json {
+        let doc = serde_json::json!({
+            "seconds": opts.seconds,
+            "rate_hz": opts.rate_hz,
+            "controller_args": opts.controller_args,
+            "theta_pushed": version,
+            "minutes": minutes,
+            "controller_report": c,
+            "plant_report": p,
+        });
+        let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
+        std::fs::write(path, text + "\n").map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}

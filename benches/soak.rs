@@ -61,8 +61,11 @@ fn parse_args() -> Result<Options, String> {
             }
             "--window" => {
                 let w = args.next().ok_or("--window needs a number of seconds")?;
-                opts.window_s =
-                    w.parse::<u64>().ok().filter(|&v| v >= 1).ok_or(format!("--window {w}: not a whole number of seconds"))?;
+                opts.window_s = w
+                    .parse::<u64>()
+                    .ok()
+                    .filter(|&v| v >= 1)
+                    .ok_or(format!("--window {w}: not a whole number of seconds"))?;
             }
             "--json" => opts.json = Some(PathBuf::from(args.next().ok_or("--json needs a file")?)),
             s => {
@@ -307,7 +310,12 @@ fn run() -> Result<(), String> {
     );
     println!(
         "plant: {} ticks, {} misses, wake-up lateness p50 {} ns p99 {} ns max {} ns, tick p50 {} ns",
-        p["ticks"], p["misses"], p["lateness_ns"]["p50"], p["lateness_ns"]["p99"], p["lateness_ns"]["max"], p["tick_ns"]["p50"]
+        p["ticks"],
+        p["misses"],
+        p["lateness_ns"]["p50"],
+        p["lateness_ns"]["p99"],
+        p["lateness_ns"]["max"],
+        p["tick_ns"]["p50"]
     );
     if let Some(path) = &opts.json {
         let doc = serde_json::json!({

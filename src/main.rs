@@ -57,9 +57,15 @@ struct RunCli {
     /// Run without the trainer: the controller keeps the --theta it starts with.
     #[arg(long, requires = "theta")]
     no_trainer: bool,
-    /// Extra arguments for the controller (e.g. "--spin --cpu 1").
+    /// Extra arguments for the controller (e.g. "--time-triggered --cpu 1").
     #[arg(long, value_name = "ARGS", allow_hyphen_values = true)]
     controller_args: Option<String>,
+    /// Extra arguments for plant_sim (e.g. "--cpu 0 --rt-priority 80").
+    #[arg(long, value_name = "ARGS", allow_hyphen_values = true)]
+    plant_args: Option<String>,
+    /// Extra arguments for the trainer.
+    #[arg(long, value_name = "ARGS", allow_hyphen_values = true)]
+    trainer_args: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -152,10 +158,9 @@ fn main() -> ExitCode {
                 t_cut: r.t_cut,
                 method: r.method,
                 no_trainer: r.no_trainer,
-                controller_args: r
-                    .controller_args
-                    .map(|a| a.split_whitespace().map(str::to_string).collect())
-                    .unwrap_or_default(),
+                controller_args: split_args(r.controller_args),
+                plant_args: split_args(r.plant_args),
+                trainer_args: split_args(r.trainer_args),
                 theta: r.theta,
                 verbose: r.verbose,
             };
@@ -277,4 +282,9 @@ fn print_summary(s: &SystemSummary) {
     if let Ok(json) = serde_json::to_string(s) {
         println!("{json}");
     }
+}
+
+/// `--controller-args "--a --b 1"` → `["--a", "--b", "1"]`.
+fn split_args(args: Option<String>) -> Vec<String> {
+    args.map(|a| a.split_whitespace().map(str::to_string).collect()).unwrap_or_default()
 }

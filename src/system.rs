@@ -40,6 +40,10 @@ pub struct SystemOptions {
     pub theta: Option<PathBuf>,
     /// Extra arguments passed to the controller.
     pub controller_args: Vec<String>,
+    /// Extra arguments passed to plant_sim.
+    pub plant_args: Vec<String>,
+    /// Extra arguments passed to the trainer.
+    pub trainer_args: Vec<String>,
     /// Print child events as they happen.
     pub verbose: bool,
 }
@@ -183,6 +187,8 @@ pub fn run_system_observed(
     if !opts.no_trainer {
         plant_args.push("--wait-trainer".into());
     }
+    plant_args.extend(opts.plant_args.iter().cloned());
+    trainer_args.extend(opts.trainer_args.iter().cloned());
 
     let mut sup = Supervisor::new();
     let mut failures = Vec::new();

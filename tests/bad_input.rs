@@ -476,6 +476,104 @@ fn plant_sim_refuses_nan_actions_and_applies_the_safe_action() {
     }
 }
 
+/// In lockstep a NaN (or wrong-sized) action is no answer: plant_sim refuses and counts it and
+/// keeps waiting for a valid action for the same sample, which it then applies; when none comes,
+/// the lockstep timeout ends the run with a message naming the sample. No NaN is ever applied.
+#[test]
+fn in_lockstep_a_refused_action_is_not_an_answer_and_the_timeout_names_the_sample() {
+    let bins = Binaries::locate().expect("workspace binaries (cargo build --workspace)");
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("badaction-ls").unwrap();
+    let config = dir.path().join("timeout.toml");
+    std::fs::write(&config, "[run]\nlockstep_timeout = 1.0\n").unwrap();
+    let (report, log) = (dir.path().join("plant.json"), dir.path().join("plant.csv"));
+    let (node, _) = create_node(&ns, "test-controller").unwrap();
+    let actions = Publisher::<ActionMsg>::create(&node, &ns).unwrap();
+    let mut states = Subscriber::<StateMsg>::create(
+        &node,
+        &ns,
+        64,
+        StateDims { n: 2, ny: 1 },
+        SequenceTracker::allowing_restarts("s"),
+    )
+    .unwrap();
+    let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
+    let plant = Proc::spawn(
+        &bins.plant_sim,
+        &[
+            "run",
+            "--namespace",
+            ns.as_str(),
+            "--config",
+            config.to_str().unwrap(),
+            "--mode",
+            "lockstep",
+            "--duration",
+            "1.0",
+            "--report",
+            report.to_str().unwrap(),
+            "--log",
+            log.to_str().unwrap(),
+        ],
+    );
+    // The valid answer to sample k: distinct per sample, so the log shows which was applied.
+    let good = |k: u64| 0.1 * k as f64;
+    // Sample 10: NaN first, then (a recovered controller) the valid answer. Sample 20: a u of
+    // the wrong length first. Sample 30: NaN only.
+    const NAN_THEN_GOOD: u64 = 10;
+    const WRONG_SIZE_THEN_GOOD: u64 = 20;
+    const NAN_ONLY: u64 = 30;
+    let deadline = Instant::now() + PATIENCE;
+    let mut plant = plant;
+    while plant.child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "plant_sim did not finish");
+        let _ = waiter.wait(Duration::from_millis(20));
+        while let Some(s) = states.oldest().unwrap() {
+            let k = s.k();
+            drop(s);
+            let bad: Option<&[f64]> = match k {
+                NAN_THEN_GOOD | NAN_ONLY => Some(&[f64::NAN]),
+                WRONG_SIZE_THEN_GOOD => Some(&[1.0, 1.0]),
+                _ => None,
+            };
+            if let Some(u) = bad {
+                actions.publish(k, |a| a.set_u(u)).unwrap();
+                if k == NAN_ONLY {
+                    continue;
+                }
+                // The plant is waiting for k; whether it reads the bad answer before the good
+                // one arrives or both at once, it refuses the first and applies the second.
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            actions.publish(k, |a| a.set_u(&[good(k)])).unwrap();
+        }
+    }
+    let (ok, plant_log) = plant.finish();
+    assert!(!ok, "the run must fail at the timeout:\n{}", plant_log.join("\n"));
+    let logged = |words: &[&str]| plant_log.iter().any(|l| words.iter().all(|w| l.contains(w)));
+    assert!(logged(&["sample 30", "the controller's action", "run.lockstep_timeout"]), "{plant_log:?}");
+    assert!(logged(&["(non_finite); first: action: sample 10", "action.u[0] = NaN is not finite"]), "{plant_log:?}");
+    assert!(logged(&["(dimension); first: action: sample 20", "action.m = 2, expected 1"]), "{plant_log:?}");
+    let r = read_json(&report);
+    assert_eq!(r["ticks"], NAN_ONLY, "samples 0..29 were stepped, 30 waited for: {r}");
+    let invalid = &r["invalid_messages"];
+    assert_eq!(invalid["non_finite"], 2, "{invalid}");
+    assert_eq!(invalid["dimension"], 1, "{invalid}");
+
+    let text = std::fs::read_to_string(&log).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("{name} in {header:?}"));
+    let (k_col, u_col, src_col) = (col("k"), col("u_applied0"), col("source"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len() as u64, NAN_ONLY, "one row per stepped sample");
+    for row in &rows {
+        let k: u64 = row[k_col].parse().unwrap();
+        let u: f64 = row[u_col].parse().unwrap();
+        assert_eq!((row[src_col], u), ("learner", good(k)), "sample {k}: the valid answer, never the refused one");
+    }
+}
+
 /// Pushes `file` until the controller answers with a θ version above `above`; returns it. A
 /// pushed θ lives only while `push` runs (it re-delivers for ~200 ms, see trainer/src/push.rs):
 /// on a loaded machine the controller may connect after it is gone, so it is pushed again.

@@ -111,13 +111,16 @@ impl LearnedController {
     }
 
     /// Prefetches what the next [`compute`](Self::compute) reads (the features buffer and the
-    /// active policy): called at wake-up, before the receive, so the solve does not stall on
-    /// the cache misses a sleep leaves behind (see `shared::prefetch`).
+    /// policy the tick will use): called at wake-up, before the receive, so the solve does not
+    /// stall on the cache misses a sleep leaves behind (see `shared::prefetch`). With a θ
+    /// staged, that is the standby policy, which the tick swaps in: it was factorized off the
+    /// tick, possibly on the other CPU, so its lines are the coldest of all.
     pub fn prefetch(&self) {
         shared::prefetch::prefetch(&self.s[..(3 * self.n).min(self.s.len())]);
         shared::prefetch::prefetch(&self.n);
         shared::prefetch::prefetch(&self.active);
-        self.policies[self.active].prefetch();
+        let next = if self.staged { 1 - self.active } else { self.active };
+        self.policies[next].prefetch();
     }
 
     /// The version of the θ in use (0 before any).

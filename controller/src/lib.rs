@@ -5,8 +5,8 @@
 //!   optional per-solve benchmark;
 //! - [`csv_io`]: the state (`s0,…`) and input (`u0,…,status`) CSV files;
 //! - [`run`]: `controller run`, the hard loop of a running system, with [`learned`] (the
-//!   double-buffered policy), [`rt`] (real-time set-up) and [`alloc`] (the allocator that counts
-//!   what the tick allocates);
+//!   double-buffered policy) and [`alloc`] (the allocator that counts what the tick allocates);
+//!   its real-time set-up is `shared::rt`, which the plant uses too;
 //!
 //! The mathematics (θ, constraints, the active-set solver, the policy) is in `shared`; this
 //! crate links neither clarabel nor BLAS.
@@ -16,7 +16,6 @@ pub mod alloc;
 pub mod csv_io;
 pub mod eval;
 pub mod learned;
-pub mod rt;
 pub mod run;
 
 pub use eval::{run_eval, BenchReport, EvalArgs, EvalError, EvalSummary};

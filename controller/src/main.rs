@@ -2,9 +2,9 @@
 //! library. Exit codes: 0 success, 2 bad input or usage (message `error: …` on stderr).
 
 use clap::{Args, Parser, Subcommand};
-use controller::rt::RtOptions;
 use controller::run::{run, RunArgs, WakeMode};
 use controller::{run_eval, EvalArgs, EvalSummary};
+use shared::rt::RtOptions;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;

@@ -51,7 +51,6 @@
 
 use crate::alloc::{self, TickGuard};
 use crate::learned::LearnedController;
-use crate::rt::{self, RtOptions, RtStep};
 use serde::Serialize;
 use shared::config::Config;
 use shared::constraints::{ConstraintSpec, LearnerConstraints};
@@ -60,6 +59,7 @@ use shared::messages::{
     monotonic_ns, ActionMsg, SequenceTracker, StateDims, StateMsg, TelemetryMsg, ThetaDims, ThetaMsg,
 };
 use shared::qp::SolveStatus;
+use shared::rt::{self, RtOptions, RtStep};
 use shared::stats::{LatencyRecorder, LatencySummary};
 use shared::{SolverSettings, Theta};
 use std::path::PathBuf;

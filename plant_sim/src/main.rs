@@ -59,6 +59,15 @@ enum Command {
         /// (k,t,x…,r…,y…,u_applied…,u_learner…,u_expert…,source).
         #[arg(long, value_name = "FILE.csv")]
         log: Option<PathBuf>,
+        /// Real-time: SCHED_FIFO priority (1-99) for the clock's thread.
+        #[arg(long, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=99))]
+        rt_priority: Option<i32>,
+        /// Real-time: lock all memory (mlockall).
+        #[arg(long)]
+        lock_memory: bool,
+        /// Real-time: pin to this CPU.
+        #[arg(long, value_name = "N")]
+        cpu: Option<usize>,
     },
     /// Simulate a recorded input sequence open loop and write the trajectory.
     Replay {
@@ -81,7 +90,21 @@ fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Run { config, namespace, mode, rate, duration, t_cut, driver, wait_trainer, report, log } => {
+        Command::Run {
+            config,
+            namespace,
+            mode,
+            rate,
+            duration,
+            t_cut,
+            driver,
+            wait_trainer,
+            report,
+            log,
+            rt_priority,
+            lock_memory,
+            cpu,
+        } => {
             let opts = plant_sim::run::RunOptions {
                 config,
                 namespace,
@@ -96,6 +119,7 @@ fn main() -> ExitCode {
                 wait_trainer,
                 report,
                 log,
+                rt: shared::rt::RtOptions { fifo_priority: rt_priority, lock_memory, cpu, prefault_stack_kib: 256 },
             };
             match plant_sim::run::run(&opts) {
                 Ok(r) => {

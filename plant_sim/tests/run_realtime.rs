@@ -224,3 +224,38 @@ fn sigterm_ends_the_plant_cleanly_with_a_report() {
     );
     drop(node);
 }
+
+#[test]
+fn real_time_set_up_is_reported_step_by_step_and_a_refused_step_does_not_stop_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("test").unwrap();
+    let controller = spawn_controller(&ns, law, Answering::All);
+    // CPU 100000 does not exist: refused with the OS's reason, and the run goes on unpinned.
+    let out = plant_sim(
+        &[
+            "run",
+            "--mode",
+            "realtime",
+            "--namespace",
+            ns.as_str(),
+            "--rate",
+            "1000",
+            "--duration",
+            "1",
+            "--cpu",
+            "100000",
+            "--report",
+            "report.json",
+        ],
+        dir.path(),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    controller.finish();
+    let report = read_report(&dir.path().join("report.json"));
+    check_counts(&report, 50);
+    let steps = report["realtime_setup"].as_array().unwrap();
+    assert_eq!(steps[0]["step"], "cpu 100000", "{report}");
+    assert_eq!(steps[0]["granted"], false);
+    assert!(steps[0]["reason"].as_str().is_some_and(|r| !r.is_empty()), "{report}");
+    assert!(stderr(&out).contains("real-time set-up: cpu 100000: refused"), "{}", stderr(&out));
+}

@@ -21,6 +21,7 @@ pub mod policy;
 pub mod prefetch;
 pub mod qp;
 pub mod reference;
+pub mod rt;
 pub mod stats;
 pub mod theta;
 

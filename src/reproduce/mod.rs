@@ -275,6 +275,8 @@ fn run_scenario(
         no_trainer: false,
         theta: None,
         controller_args: Vec::new(),
+        plant_args: Vec::new(),
+        trainer_args: Vec::new(),
         verbose: false,
     };
     let mut progress = Progress::new(name, &namespace, &config, duration, show_progress);

@@ -73,6 +73,9 @@ pub struct RunOptions {
     pub report: Option<PathBuf>,
     /// Where to write the CSV log.
     pub log: Option<PathBuf>,
+    /// Real-time set-up of the thread that runs the clock (priority, affinity, memory lock),
+    /// applied after set-up, before the first tick; each step is reported granted or refused.
+    pub rt: shared::rt::RtOptions,
 }
 
 /// Why a run failed. Every variant names the flag, file, field or service concerned.
@@ -340,6 +343,14 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
     let mut work = LatencyRecorder::new();
     let mut waits = LatencyRecorder::new();
     let mut receive_step = LatencyRecorder::new();
+    // Last: mlockall(MCL_CURRENT) then covers everything set up above.
+    let realtime_setup = shared::rt::apply(&opts.rt);
+    for step in &realtime_setup {
+        match &step.reason {
+            None => log::info!("real-time set-up: {}: granted", step.step),
+            Some(r) => log::warn!("real-time set-up: {}: refused ({r})", step.step),
+        }
+    }
     let wall = Instant::now();
     let rc = &s.config.run;
     let (stopped_by, failure, figures) = match s.mode {
@@ -403,6 +414,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
         rate_hz: (s.mode == RunMode::Realtime).then(|| 1e9 / s.period.as_nanos() as f64),
         t_cut_s: rc.t_cut(),
         log_rows_dropped: core.log.dropped(),
+        realtime_setup,
     };
     if let Some(path) = &opts.log {
         core.log.write_csv(path).map_err(|source| RunError::Write { path: path.display().to_string(), source })?;

@@ -286,4 +286,6 @@ pub struct RunReport {
     pub t_cut_s: Option<f64>,
     /// Log rows that did not fit the buffer (0 unless something is wrong).
     pub log_rows_dropped: u64,
+    /// Real-time set-up (`--rt-priority`, `--cpu`, `--lock-memory`), step by step.
+    pub realtime_setup: Vec<shared::rt::RtStep>,
 }

@@ -1,6 +1,10 @@
-//! Optional real-time set-up of the controller process, each step reported as granted or
-//! refused (with the OS's reason) rather than failing the start: SCHED_FIFO priority, memory
-//! locking, CPU affinity and pre-faulting of the stack.
+//! Optional real-time set-up of a process (the controller's hard loop, the plant's clock), each
+//! step reported as granted or refused (with the OS's reason) rather than failing the start:
+//! SCHED_FIFO priority, memory locking, CPU affinity and pre-faulting of the stack.
+//!
+//! Priority and affinity apply to the calling thread (and threads it starts later), so call
+//! [`apply`] on the thread that runs the loop, before it starts. SCHED_FIFO needs root or
+//! CAP_SYS_NICE; a refused step is reported, not fatal.
 
 use serde::Serialize;
 

@@ -20,6 +20,11 @@
 //! - **realtime**: the IPC thread never waits for a fit: it skips to the newest state (the
 //!   states it could not keep up with are counted as skipped), fits run in the background (one
 //!   at a time; requests made meanwhile are merged) and their θ is published when ready.
+//!   When it has caught up, it does not sleep on the state event: each state announces when
+//!   the next one comes (`deadline_ns`), so it sleeps until [`REALTIME_LAG_NS`] after that and
+//!   reads it then (the event stays the fallback for a late state). A sleeping listener would
+//!   make the plant's publish wake it across CPUs, which costs the plant's tick 4–6 µs on a VM;
+//!   the expert's advice is one step delayed anyway, so 50 µs later costs nothing.
 //!
 //! # t_cut
 //! From the first sample with t ≥ t_cut on, no sample is added and no θ is published (θ is
@@ -54,6 +59,10 @@ use shared::{ConstraintSpec, LearnerConstraints, Theta};
 use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
+
+/// Realtime, caught up: how long after the announced arrival of the next state the IPC thread
+/// wakes to read it (the plant's own wake-up is late by tens of µs).
+pub const REALTIME_LAG_NS: u64 = 50_000;
 
 /// How often the θ (and expert) publisher delivers its history to late subscribers: a
 /// (re)started controller waits for it before its first tick, so this bounds that part of its
@@ -392,6 +401,8 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     let mut t_cut_k: Option<u64> = None;
     let mut last_connections = Instant::now();
     let mut learner_died = false;
+    // Realtime: when the next state is due (the last state's deadline_ns), once caught up.
+    let mut next_state_due: Option<u64> = None;
     let stop: String;
     let (mut s, mut u_et) = (vec![0.0; n_s], vec![0.0; m]);
 
@@ -488,7 +499,11 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
                 continue;
             }
             Ok(None) => {
-                if state_waiter.wait(Duration::from_millis(50)).is_none() {
+                let slept = match next_state_due.take() {
+                    Some(due) => state_waiter.sleep_until(due.saturating_add(REALTIME_LAG_NS)).is_some(),
+                    None => state_waiter.wait(Duration::from_millis(50)).is_some(),
+                };
+                if !slept {
                     stop = stop_text(&state_waiter);
                     break;
                 }
@@ -509,6 +524,9 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
             }
         };
         states_received += 1;
+        if mode == RunMode::Realtime && state.deadline_ns != 0 {
+            next_state_due = Some(state.deadline_ns);
+        }
         let k = state.k();
         let t = state.sim_time;
         let x = state.x();

@@ -235,33 +235,25 @@ pub fn simulate(sim: &mut Simulator, inputs: &Inputs, file: &str) -> Result<Traj
 pub fn write_trajectory(out: &Path, traj: &Trajectory) -> Result<(), ReplayError> {
     let name = out.display().to_string();
     let werr = |source: std::io::Error| ReplayError::Write { path: name.clone(), source };
-    let dir = match out.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let tmp = tempfile::Builder::new().prefix(".plant_sim-").suffix(".tmp").tempfile_in(dir).map_err(werr)?;
-    {
-        let mut w = std::io::BufWriter::new(tmp.as_file());
+    shared::fsutil::write_atomically(out, |w| {
         let mut header = String::from("t");
         (0..traj.n).for_each(|i| header.push_str(&format!(",x{i}")));
         (0..traj.p).for_each(|i| header.push_str(&format!(",y{i}")));
-        writeln!(w, "{header}").map_err(werr)?;
+        writeln!(w, "{header}")?;
+        let mut line = String::new();
         for k in 0..traj.len() {
-            let row = traj.row(k);
-            let mut line = String::with_capacity(24 * row.len());
-            for (j, v) in row.iter().enumerate() {
+            line.clear();
+            for (j, v) in traj.row(k).iter().enumerate() {
                 if j > 0 {
                     line.push(',');
                 }
                 line.push_str(&v.to_string());
             }
-            writeln!(w, "{line}").map_err(werr)?;
+            writeln!(w, "{line}")?;
         }
-        w.flush().map_err(werr)?;
-    }
-    tmp.as_file().sync_all().map_err(werr)?;
-    tmp.persist(out).map_err(|e| werr(e.error))?;
-    Ok(())
+        Ok(())
+    })
+    .map_err(werr)
 }
 
 /// The whole `replay` command: load the config, apply `--ts`, read the inputs, simulate, write.

@@ -287,15 +287,7 @@ pub fn run_expert(
     if data.is_empty() {
         return Err(CliError(format!("{sname}: no state rows")));
     }
-    // Write through a temporary file in the target's directory.
-    let dir = match out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => std::path::PathBuf::from("."),
-    };
-    let oname = out.display().to_string();
-    let tmp = tempfile::NamedTempFile::new_in(&dir).map_err(|e| CliError(format!("{oname}: {e}")))?;
-    data.write_csv(tmp.path()).map_err(|e| CliError(format!("{oname}: {e}")))?;
-    tmp.persist(out).map_err(|e| CliError(format!("{oname}: {}", e.error)))?;
+    data.write_csv(out).map_err(|e| CliError(e.to_string()))?;
     if let Some(c_out) = constraints_out {
         let spec = learner_constraint_spec(mpc.problem(), true);
         let text = toml::to_string(&spec).map_err(|e| CliError(format!("{}: {e}", c_out.display())))?;

@@ -186,32 +186,30 @@ impl Dataset {
         d
     }
 
-    /// Writes the CSV form (see the module docs).
+    /// Writes the CSV form (see the module docs), atomically (`shared::fsutil`): a failed
+    /// write leaves an existing file as it was and no temporary behind.
     ///
     /// # Errors
     /// An I/O error message naming the file.
     pub fn write_csv(&self, path: &Path) -> Result<(), DatasetError> {
-        let file_err = |e: &dyn std::fmt::Display| DatasetError::File {
-            path: path.display().to_string(),
-            line: 0,
-            message: e.to_string(),
-        };
-        let mut w = csv::Writer::from_path(path).map_err(|e| file_err(&e))?;
-        let mut header: Vec<String> = (0..self.n_s).map(|i| format!("s{i}")).collect();
-        header.extend((0..self.m).map(|i| format!("u{i}")));
-        header.push("value".into());
-        header.push("expert".into());
-        w.write_record(&header).map_err(|e| file_err(&e))?;
-        let mut rec: Vec<String> = Vec::with_capacity(header.len());
-        for t in 0..self.len {
-            rec.clear();
-            rec.extend(self.s(t).iter().chain(self.u(t)).map(|v| format!("{v:e}")));
-            rec.push(if self.value[t].is_nan() { String::new() } else { format!("{:e}", self.value[t]) });
-            rec.push(if self.expert[t] { "1".into() } else { "0".into() });
-            w.write_record(&rec).map_err(|e| file_err(&e))?;
-        }
-        w.flush().map_err(|e| file_err(&e))?;
-        Ok(())
+        shared::fsutil::write_atomically(path, |file| {
+            let mut w = csv::Writer::from_writer(file);
+            let mut header: Vec<String> = (0..self.n_s).map(|i| format!("s{i}")).collect();
+            header.extend((0..self.m).map(|i| format!("u{i}")));
+            header.push("value".into());
+            header.push("expert".into());
+            w.write_record(&header)?;
+            let mut rec: Vec<String> = Vec::with_capacity(header.len());
+            for t in 0..self.len {
+                rec.clear();
+                rec.extend(self.s(t).iter().chain(self.u(t)).map(|v| format!("{v:e}")));
+                rec.push(if self.value[t].is_nan() { String::new() } else { format!("{:e}", self.value[t]) });
+                rec.push(if self.expert[t] { "1".into() } else { "0".into() });
+                w.write_record(&rec)?;
+            }
+            w.flush()
+        })
+        .map_err(|e| DatasetError::File { path: path.display().to_string(), line: 0, message: e.to_string() })
     }
 
     /// Reads the CSV form. n_s and m come from the header (`s0…`, `u0…`).

@@ -453,15 +453,6 @@ fn check_writable_dir(flag: &str, path: &Path) -> Result<(), RunError> {
 pub fn write_report(path: &Path, report: &RunReport) -> Result<(), RunError> {
     use std::io::Write;
     let werr = |source: std::io::Error| RunError::Write { path: path.display().to_string(), source };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
     let text = serde_json::to_string_pretty(report).map_err(|e| werr(std::io::Error::other(e)))?;
-    let mut tmp =
-        tempfile::Builder::new().prefix(".plant_sim-report-").suffix(".tmp").tempfile_in(dir).map_err(werr)?;
-    writeln!(tmp, "{text}").map_err(werr)?;
-    tmp.as_file().sync_all().map_err(werr)?;
-    tmp.persist(path).map_err(|e| werr(e.error))?;
-    Ok(())
+    shared::fsutil::write_atomically(path, |w| writeln!(w, "{text}")).map_err(werr)
 }

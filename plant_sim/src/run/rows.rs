@@ -145,13 +145,7 @@ impl SampleLog {
     /// # Errors
     /// The I/O error; the caller names the file.
     pub fn write_csv(&self, path: &Path) -> std::io::Result<()> {
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let tmp = tempfile::Builder::new().prefix(".plant_sim-log-").suffix(".tmp").tempfile_in(dir)?;
-        {
-            let mut w = std::io::BufWriter::new(tmp.as_file());
+        shared::fsutil::write_atomically(path, |w| {
             writeln!(w, "{}", self.header())?;
             let width = self.n + 2 * self.p + 3 * self.m;
             for (k, source) in self.sources.iter().enumerate() {
@@ -161,11 +155,8 @@ impl SampleLog {
                 }
                 writeln!(w, ",{}", source.as_str())?;
             }
-            w.flush()?;
-        }
-        tmp.as_file().sync_all()?;
-        tmp.persist(path).map_err(|e| e.error)?;
-        Ok(())
+            Ok(())
+        })
     }
 }
 

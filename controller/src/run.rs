@@ -305,6 +305,43 @@ fn cpu_seconds() -> Option<f64> {
     Some(secs(usage.ru_utime) + secs(usage.ru_stime))
 }
 
+/// Reads the θ messages waiting, in arrival order (two publishers may interleave: the trainer
+/// and a push), until none is left or one fails to be received (the rest wait for the next
+/// call). Each valid one is staged, so the newest valid one ends up staged (the strict tracker
+/// refuses versions that go back); each refused one is counted by reason in `rejected` and
+/// logged with the version kept. Returns the publish stamp of the last θ staged. Off the tick
+/// (validation is an eigenvalue decomposition, staging a factorization).
+fn stage_waiting_thetas(
+    thetas: &mut Subscriber<ThetaMsg>,
+    controller: &mut LearnedController,
+    rejected: &mut ReasonCounts,
+) -> Option<u64> {
+    let mut staged_publish_ns = None;
+    loop {
+        match thetas.oldest() {
+            Ok(Some(msg)) => {
+                let version = msg.version();
+                match stage_received(controller, &msg) {
+                    Ok(()) => {
+                        staged_publish_ns = Some(msg.header.publish_ns);
+                        log::debug!("θ version {version} staged");
+                    }
+                    Err((key, reason)) => {
+                        rejected.add(key);
+                        log::warn!("θ version {version} rejected: {reason}; keeping version {}", controller.version());
+                    }
+                }
+            }
+            Ok(None) => return staged_publish_ns,
+            Err(failure) => {
+                rejected.add(receive_reason(&failure));
+                log::warn!("θ message rejected: {failure}; keeping version {}", controller.version());
+                return staged_publish_ns;
+            }
+        }
+    }
+}
+
 fn peak_rss_kib() -> Option<u64> {
     proc_status_kib("VmHWM")
 }
@@ -395,27 +432,12 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let theta_wait_until = Instant::now() + args.theta_wait;
     while Instant::now() < theta_wait_until && !shared::ipc::termination_requested() {
         let _ = thetas.refresh_connections();
-        match thetas.oldest() {
-            Ok(Some(msg)) => {
-                let version = msg.version();
-                match stage_received(&mut controller, &msg) {
-                    Ok(()) => {
-                        controller.swap_if_staged();
-                        log::info!("θ version {version} taken from the running system at start");
-                        break;
-                    }
-                    Err((key, reason)) => {
-                        theta_rejected.add(key);
-                        log::warn!("θ version {version} rejected at start: {reason}");
-                    }
-                }
-            }
-            Ok(None) => std::thread::sleep(Duration::from_millis(5)),
-            Err(failure) => {
-                theta_rejected.add(receive_reason(&failure));
-                log::warn!("θ message rejected at start: {failure}");
-            }
+        if stage_waiting_thetas(&mut thetas, &mut controller, &mut theta_rejected).is_some() {
+            controller.swap_if_staged();
+            log::info!("θ version {} taken from the running system at start", controller.version());
+            break;
         }
+        std::thread::sleep(Duration::from_millis(5));
     }
     alloc::init_pool();
     let allocation_counting = alloc::counting_is_active();
@@ -578,34 +600,8 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             let _ = actions.refresh_connections();
         }
         // ── off the tick ──
-        // Every θ in arrival order (two publishers may interleave: the trainer and a push); only
-        // the newest valid one ends up staged, the strict tracker refuses versions that go back.
-        loop {
-            match thetas.oldest() {
-                Ok(Some(msg)) => {
-                    let version = msg.version();
-                    let publish_ns = msg.header.publish_ns;
-                    match stage_received(&mut controller, &msg) {
-                        Ok(()) => {
-                            staged_publish_ns = publish_ns;
-                            log::debug!("θ version {version} staged");
-                        }
-                        Err((key, reason)) => {
-                            theta_rejected.add(key);
-                            log::warn!(
-                                "θ version {version} rejected: {reason}; keeping version {}",
-                                controller.version()
-                            );
-                        }
-                    }
-                }
-                Ok(None) => break,
-                Err(failure) => {
-                    theta_rejected.add(receive_reason(&failure));
-                    log::warn!("θ message rejected: {failure}; keeping version {}", controller.version());
-                    break;
-                }
-            }
+        if let Some(publish_ns) = stage_waiting_thetas(&mut thetas, &mut controller, &mut theta_rejected) {
+            staged_publish_ns = publish_ns;
         }
         if let Some(failure) = last_invalid.take() {
             // A flood of bad states must not become a log line per tick: the first ten, then

@@ -5,11 +5,13 @@
 //!
 //! ```text
 //! cargo build --release --workspace --bins
-//! cargo bench --bench soak -- [SECONDS] [--window S] [--time-triggered | --spin] [--cpu N] [--json FILE]
+//! cargo bench --bench soak -- [SECONDS] [--window S] [--time-triggered | --spin] [--cpu N] [--plant-cpu N]
+//!     [--rt-priority P] [--json FILE]
 //! ```
 //!
 //! `SECONDS` is the wall time (default 600); `--window S` the telemetry window (default 60: a
-//! row per minute); `--time-triggered` / `--spin` / `--cpu N` are
+//! row per minute); `--plant-cpu N` pins the plant, `--rt-priority P` gives both processes
+//! SCHED_FIFO P and locked memory; `--time-triggered` / `--spin` / `--cpu N` are
 //! passed to `controller run`. The θ pusher is this program (a second θ publisher, as a
 //! `trainer push` is): versions 1, 2, 3, … once a second, alternating between two gains, each
 //! one validated and factorized by the controller off the tick and swapped in at a tick. No
@@ -34,12 +36,20 @@ struct Options {
     seconds: u64,
     rate_hz: f64,
     controller_args: Vec<String>,
+    plant_args: Vec<String>,
     json: Option<PathBuf>,
     window_s: u64,
 }
 
 fn parse_args() -> Result<Options, String> {
-    let mut opts = Options { seconds: 600, rate_hz: 1000.0, controller_args: Vec::new(), json: None, window_s: 60 };
+    let mut opts = Options {
+        seconds: 600,
+        rate_hz: 1000.0,
+        controller_args: Vec::new(),
+        plant_args: Vec::new(),
+        json: None,
+        window_s: 60,
+    };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
         match arg.as_str() {
@@ -50,6 +60,18 @@ fn parse_args() -> Result<Options, String> {
                 let cpu = args.next().ok_or("--cpu needs a CPU number")?;
                 cpu.parse::<usize>().map_err(|_| format!("--cpu {cpu}: not a CPU number"))?;
                 opts.controller_args.extend(["--cpu".to_string(), cpu]);
+            }
+            "--plant-cpu" => {
+                let cpu = args.next().ok_or("--plant-cpu needs a CPU number")?;
+                cpu.parse::<usize>().map_err(|_| format!("--plant-cpu {cpu}: not a CPU number"))?;
+                opts.plant_args.extend(["--cpu".to_string(), cpu]);
+            }
+            "--rt-priority" => {
+                let p = args.next().ok_or("--rt-priority needs a priority")?;
+                p.parse::<u8>().ok().filter(|p| (1..=99).contains(p)).ok_or(format!("--rt-priority {p}: not 1-99"))?;
+                for a in [&mut opts.controller_args, &mut opts.plant_args] {
+                    a.extend(["--rt-priority".to_string(), p.clone(), "--lock-memory".to_string()]);
+                }
             }
             "--rate" => {
                 let rate = args.next().ok_or("--rate needs a number of Hz")?;
@@ -218,13 +240,15 @@ fn run() -> Result<(), String> {
         dir.path().join("plant.json").display().to_string(),
     ]
     .to_vec();
+    let plant_args = [plant_args, opts.plant_args.clone()].concat();
     let mut plant = spawn(&bins.plant_sim, &plant_args, &dir.path().join("plant.log"))?;
 
     println!(
-        "soak: {} s at {} Hz, θ swapped every second, controller {}, namespace {}",
+        "soak: {} s at {} Hz, θ swapped every second, controller {}, plant {}, namespace {}",
         opts.seconds,
         opts.rate_hz,
         if opts.controller_args.is_empty() { "event wake-up".to_string() } else { opts.controller_args.join(" ") },
+        if opts.plant_args.is_empty() { "default".to_string() } else { opts.plant_args.join(" ") },
         ns.as_str()
     );
     println!(
@@ -322,6 +346,7 @@ fn run() -> Result<(), String> {
             "seconds": opts.seconds,
             "rate_hz": opts.rate_hz,
             "controller_args": opts.controller_args,
+            "plant_args": opts.plant_args,
             "theta_pushed": version,
             "minutes": minutes,
             "controller_report": c,

@@ -319,7 +319,7 @@ fn run() -> Result<(), String> {
         );
     }
     println!(
-        "controller: {} ticks, {} θ swaps ({} pushed, {} rejected), {} heap allocations in ticks, misses {} (controller {}, scheduler {}, plant {}), {} missed states, CPU {:.1} s",
+        "controller: {} ticks, {} θ swaps ({} pushed, {} rejected), {} heap allocations in ticks, misses {} (controller {}, scheduler {} of which preempted {}, plant {}), {} missed states, CPU {:.1} s",
         c["ticks"],
         c["theta_swaps"],
         version,
@@ -328,6 +328,7 @@ fn run() -> Result<(), String> {
         c["deadline_misses"]["total"],
         c["deadline_misses"]["controller_late"],
         c["deadline_misses"]["scheduler_late"],
+        c["deadline_misses"]["preempted"],
         c["deadline_misses"]["plant_late"],
         c["missed_states"],
         c["cpu_s"].as_f64().unwrap_or(f64::NAN)

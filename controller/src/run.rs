@@ -30,7 +30,9 @@
 //! - **spin** (`--spin`): polls all the time; lowest latency, one core at 100 %.
 //!
 //! Nothing in the tick allocates, locks, formats or makes a syscall other than the IPC and the
-//! CLOCK_MONOTONIC reads (vDSO). Allocations inside the tick are counted by
+//! CLOCK_MONOTONIC reads (vDSO). After each tick, off it, one getrusage reads the thread's
+//! involuntary context switches: a deadline miss is the controller's only if the thread was not
+//! preempted between two such reads. Allocations inside the tick are counted by
 //! [`crate::alloc::TickAllocator`]; iceoryx2's one small block per publish comes from its pool.
 //!
 //! # Bad input (issue 7.2)
@@ -176,10 +178,14 @@ pub struct Misses {
     /// All actions published after their deadline.
     pub total: u64,
     /// Our own time (receive → publish) exceeded the time the deadline left after the state's
-    /// publication: the controller's fault.
+    /// publication, and the thread was not preempted in the meantime: the controller's fault.
     pub controller_late: u64,
-    /// Our own time fitted, but the wake-up came too late: the scheduler's fault.
+    /// Our own time fitted, but the wake-up came too late, or the thread was preempted between
+    /// its wake-up and the publish (`preempted`): the scheduler's fault.
     pub scheduler_late: u64,
+    /// Of `scheduler_late`: receive → publish was too long because the thread was preempted
+    /// inside the tick (an involuntary context switch, getrusage, counted off the tick).
+    pub preempted: u64,
     /// The state was published after its action's deadline (the plant's tick was late).
     pub plant_late: u64,
 }
@@ -293,6 +299,17 @@ fn proc_status_kib(field: &str) -> Option<u64> {
     let text = std::str::from_utf8(&buf[..len]).ok()?;
     let line = text.lines().find(|l| l.strip_prefix(field).is_some_and(|rest| rest.starts_with(':')))?;
     line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// Involuntary context switches of the calling thread (getrusage RUSAGE_THREAD): a system
+/// call, so off the tick only.
+fn involuntary_switches() -> Option<u64> {
+    // SAFETY: getrusage writes into the zeroed struct we own.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut usage) } != 0 {
+        return None;
+    }
+    u64::try_from(usage.ru_nivcsw).ok()
 }
 
 fn cpu_seconds() -> Option<f64> {
@@ -475,6 +492,10 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     // Time-triggered mode: when the next state is due (the last state's deadline_ns).
     let mut next_state_due: Option<u64> = None;
     let mut time_triggered_polled = 0u64;
+    // Involuntary context switches of this thread before the wait, and whether the last tick's
+    // miss awaits the check whether it was preempted.
+    let mut switches_before_wait = involuntary_switches().unwrap_or(u64::MAX);
+    let mut late_to_classify = false;
     let wait_timeout = Duration::from_millis(50);
     log::info!(
         "controller: namespace {}, n = {n}, m = {m}, n_s = {n_s}, {} wake-up, θ version {}",
@@ -487,6 +508,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         std::fs::write(path, b"").map_err(|e| format!("--ready-file {}: {e}", path.display()))?;
     }
     let stop_reason = loop {
+        let ticks_before = ticks;
         let polled = match next_state_due.take() {
             Some(due) => poll_around(&mut waiter, &states, due, || controller.prefetch()),
             None => Some(false),
@@ -575,8 +597,9 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                             // The state itself came after its action's deadline.
                             misses.plant_late += 1;
                         } else if state_publish_ns + (t2 - receive_ns) > deadline_ns {
-                            // Even a wake-up at the state's publication would have been late.
-                            misses.controller_late += 1;
+                            // Even a wake-up at the state's publication would have been late:
+                            // ours, unless the thread was preempted (checked off the tick).
+                            late_to_classify = true;
                         } else {
                             misses.scheduler_late += 1;
                         }
@@ -600,6 +623,15 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             let _ = actions.refresh_connections();
         }
         // ── off the tick ──
+        if late_to_classify {
+            late_to_classify = false;
+            if involuntary_switches().is_some_and(|now| now > switches_before_wait) {
+                misses.scheduler_late += 1;
+                misses.preempted += 1;
+            } else {
+                misses.controller_late += 1;
+            }
+        }
         if let Some(publish_ns) = stage_waiting_thetas(&mut thetas, &mut controller, &mut theta_rejected) {
             staged_publish_ns = publish_ns;
         }
@@ -649,6 +681,11 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             window_ticks = 0;
             // Telemetry subscribers that came since: connect them off the tick.
             let _ = telemetry.refresh_connections();
+        }
+        // The baseline for the next tick's preemption check: one getrusage per tick, off the
+        // tick. Any involuntary switch from here to the next tick's check delayed that tick.
+        if ticks != ticks_before {
+            switches_before_wait = involuntary_switches().unwrap_or(u64::MAX);
         }
         if args.max_ticks.is_some_and(|max| ticks >= max) {
             break "max_ticks reached".to_string();

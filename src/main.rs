@@ -66,6 +66,11 @@ struct RunCli {
     /// Extra arguments for the trainer.
     #[arg(long, value_name = "ARGS", allow_hyphen_values = true)]
     trainer_args: Option<String>,
+    /// The real-time rig layout: plant_sim on CPU 0 and the controller on CPU 1, both
+    /// SCHED_FIFO 80 with locked memory, the trainer on CPU 1 below them (needs two CPUs and
+    /// root, or CAP_SYS_NICE and CAP_IPC_LOCK; each refused step is reported).
+    #[arg(long)]
+    rt: bool,
 }
 
 #[derive(Subcommand)]
@@ -161,6 +166,7 @@ fn main() -> ExitCode {
                 controller_args: split_args(r.controller_args),
                 plant_args: split_args(r.plant_args),
                 trainer_args: split_args(r.trainer_args),
+                rt_layout: r.rt,
                 theta: r.theta,
                 verbose: r.verbose,
             };

@@ -44,8 +44,28 @@ pub struct SystemOptions {
     pub plant_args: Vec<String>,
     /// Extra arguments passed to the trainer.
     pub trainer_args: Vec<String>,
+    /// The real-time rig layout ([`RT_LAYOUT`]).
+    pub rt_layout: bool,
     /// Print child events as they happen.
     pub verbose: bool,
+}
+
+/// `mimic run --rt`: the layout that meets the latency targets with the trainer in the loop on a
+/// two-CPU machine (BENCHMARKS.md, "Wake-up modes", layout H): the plant alone on CPU 0, the
+/// controller on CPU 1, both SCHED_FIFO 80 with locked memory, and the trainer on CPU 1 below
+/// them, so that CPU never idles and the controller's wake-up is a preemption, not a halted
+/// CPU's exit. Each process reports every step granted or refused (priorities need root or
+/// CAP_SYS_NICE and CAP_IPC_LOCK). The arguments go before `--controller-args` & co., which can
+/// add to them.
+pub const RT_LAYOUT: [(&str, &[&str]); 3] = [
+    ("plant_sim", &["--cpu", "0", "--rt-priority", "80", "--lock-memory"]),
+    ("controller", &["--cpu", "1", "--rt-priority", "80", "--lock-memory"]),
+    ("trainer", &["--cpu", "1"]),
+];
+
+/// The [`RT_LAYOUT`] arguments of one process.
+fn rt_args(process: &str) -> Vec<String> {
+    RT_LAYOUT.iter().filter(|(p, _)| *p == process).flat_map(|(_, args)| args.iter().map(|a| a.to_string())).collect()
 }
 
 /// The numbers a user wants after a run.
@@ -129,6 +149,14 @@ pub fn run_system_observed(
     opts: &SystemOptions,
     observe: &mut dyn FnMut(),
 ) -> Result<SystemSummary, String> {
+    if opts.rt_layout {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if cpus < 2 {
+            return Err(format!(
+                "--rt puts the plant and the controller on CPUs 0 and 1, but this process may use {cpus} CPU"
+            ));
+        }
+    }
     std::fs::create_dir_all(&opts.out).map_err(|e| format!("{}: {e}", opts.out.display()))?;
     let namespace = opts.namespace.clone().unwrap_or_else(|| {
         let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
@@ -149,7 +177,9 @@ pub fn run_system_observed(
         initial_backoff: Duration::from_millis(100),
         max_backoff: Duration::from_secs(2),
     };
+    let layout = |process: &str| if opts.rt_layout { rt_args(process) } else { Vec::new() };
     let mut trainer_args = common.clone();
+    trainer_args.extend(layout("trainer"));
     trainer_args.extend(["--report".into(), out("trainer_report.json"), "--log".into(), out("trainer_log.csv")]);
     if let Some(m) = &opts.method {
         trainer_args.extend(["--method".into(), m.clone()]);
@@ -162,6 +192,7 @@ pub fn run_system_observed(
     }
     let mut controller_args = common.clone();
     controller_args.extend(["--report".into(), out("controller_report.json")]);
+    controller_args.extend(layout("controller"));
     controller_args.extend(opts.controller_args.iter().cloned());
     let ready_file = opts.out.join(".controller_ready");
     let _ = std::fs::remove_file(&ready_file);
@@ -187,6 +218,7 @@ pub fn run_system_observed(
     if !opts.no_trainer {
         plant_args.push("--wait-trainer".into());
     }
+    plant_args.extend(layout("plant_sim"));
     plant_args.extend(opts.plant_args.iter().cloned());
     trainer_args.extend(opts.trainer_args.iter().cloned());
 

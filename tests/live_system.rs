@@ -137,3 +137,38 @@ fn in_realtime_at_one_kilohertz_theta_is_hot_swapped_while_the_loop_runs() {
     assert_eq!(solved_or_waiting, controller["ticks"].as_u64().unwrap(), "{counts}");
     assert!(counts["optimal"].as_u64().unwrap() >= 1000, "{counts}");
 }
+
+/// `mimic run --rt`: each process applies its part of the rig layout and reports every step,
+/// granted or refused (a refusal — no privileges, a CPU that is not there — never stops a run).
+#[test]
+fn the_rt_layout_reaches_every_process_and_each_reports_its_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(["run", "--rt", "--mode", "realtime", "--rate", "200", "--duration", "4", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let report = |name: &str| -> serde_json::Value {
+        let path = dir.path().join(format!("{name}_report.json"));
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+    };
+    let steps = |r: &serde_json::Value| -> Vec<String> {
+        r["realtime_setup"].as_array().unwrap().iter().map(|s| s["step"].as_str().unwrap().to_string()).collect()
+    };
+    for (name, expected) in [
+        ("plant", ["cpu 0", "sched_fifo 80", "mlockall"].as_slice()),
+        ("controller", ["cpu 1", "sched_fifo 80", "mlockall"].as_slice()),
+        ("trainer", ["cpu 1"].as_slice()),
+    ] {
+        let r = report(name);
+        let done = steps(&r);
+        for step in expected {
+            assert!(done.iter().any(|s| s == step), "{name}: {step} not in {done:?}");
+        }
+        for s in r["realtime_setup"].as_array().unwrap() {
+            assert!(s["granted"].as_bool().unwrap() || s["reason"].as_str().is_some(), "{name}: {s}");
+        }
+    }
+    assert_eq!(report("plant")["ticks"], 200, "the run completes whatever was granted");
+}

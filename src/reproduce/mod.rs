@@ -277,6 +277,7 @@ fn run_scenario(
         controller_args: Vec::new(),
         plant_args: Vec::new(),
         trainer_args: Vec::new(),
+        rt_layout: false,
         verbose: false,
     };
     let mut progress = Progress::new(name, &namespace, &config, duration, show_progress);

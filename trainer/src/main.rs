@@ -88,6 +88,10 @@ enum Command {
         /// `fits.failed`, reason in `fits.last_error`).
         #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
         lmi_max_iter: Option<u32>,
+        /// Pin the trainer (both its threads) to this CPU: on a rig, the controller's, where
+        /// it runs below the controller's SCHED_FIFO priority and keeps that CPU from idling.
+        #[arg(long, value_name = "N")]
+        cpu: Option<usize>,
     },
     /// Fit theta to a dataset; prints one JSON line (objective, solve time, iterations, status),
     /// also when the solve fails (then the exit status is 1 and no theta is written).
@@ -145,6 +149,7 @@ fn main() -> ExitCode {
             refit_every,
             refit_growth,
             lmi_max_iter,
+            cpu,
         } => {
             let options = RunOptions {
                 namespace,
@@ -165,6 +170,7 @@ fn main() -> ExitCode {
                 refit_every,
                 refit_growth,
                 lmi_max_iter,
+                cpu,
             };
             run_trainer(&options)
                 .map(|r| serde_json::to_string(&r).expect("the report serializes"))

@@ -104,6 +104,9 @@ pub struct RunOptions {
     pub refit_growth: Option<f64>,
     /// Interior-point iteration bound of each batch fit (default: [`crate::lmi::LmiSettings`]'s).
     pub lmi_max_iter: Option<u32>,
+    /// Pin both threads to this CPU (applied before the learning thread starts); reported
+    /// granted or refused, never fatal.
+    pub cpu: Option<usize>,
 }
 
 /// One action of the controller, kept for matching with the state of the same k.
@@ -357,6 +360,15 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
         }
         _ => None,
     };
+    // Before the learning thread starts, so that it inherits the affinity.
+    let realtime_setup =
+        shared::rt::apply(&shared::rt::RtOptions { cpu: opts.cpu, ..shared::rt::RtOptions::default() });
+    for step in &realtime_setup {
+        match &step.reason {
+            None => log::info!("real-time set-up: {}: granted", step.step),
+            Some(r) => log::warn!("real-time set-up: {}: refused ({r})", step.step),
+        }
+    }
     let (to_learner, learner_inbox) = mpsc::channel::<ToLearner>();
     let (learner_outbox, fits_rx) = mpsc::channel::<FitDone>();
     let learner_thread = match method {
@@ -786,6 +798,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
         "expert_solve_ns": latency_json(&expert_ns),
         "input_error": err_before.to_json(),
         "input_error_after_t_cut": err_after.to_json(),
+        "realtime_setup": realtime_setup,
     });
     let mut failures = Vec::new();
     if let Some(path) = &opts.log {

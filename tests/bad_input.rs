@@ -369,78 +369,108 @@ fn the_controller_skips_bad_states_counts_them_and_never_emits_nan() {
     }
 }
 
+/// The test as the controller of a plant_sim run: its ports exist before the plant starts, so
+/// no sample is lost to a late join.
+struct FakeController {
+    _node: IpcNode,
+    actions: Publisher<ActionMsg>,
+    states: Subscriber<StateMsg>,
+    waiter: Waiter,
+}
+
+impl FakeController {
+    fn new(ns: &Namespace) -> FakeController {
+        let (node, _) = create_node(ns, "test-controller").unwrap();
+        let actions = Publisher::<ActionMsg>::create(&node, ns).unwrap();
+        let states =
+            Subscriber::create(&node, ns, 64, StateDims { n: 2, ny: 1 }, SequenceTracker::allowing_restarts("s"))
+                .unwrap();
+        let waiter = Waiter::create(&node, ns, Topic::State).unwrap();
+        FakeController { _node: node, actions, states, waiter }
+    }
+
+    /// Answers every state k with the actions `answers(k)`, in order, 100 ms apart (a second
+    /// answer is a controller that recovered), until `plant` exits.
+    fn serve(&mut self, plant: &mut Proc, mut answers: impl FnMut(u64) -> Vec<Vec<f64>>) {
+        let deadline = Instant::now() + PATIENCE;
+        while plant.child.try_wait().unwrap().is_none() {
+            assert!(Instant::now() < deadline, "plant_sim did not finish");
+            let _ = self.waiter.wait(Duration::from_millis(20));
+            while let Some(s) = self.states.oldest().unwrap() {
+                let k = s.k();
+                drop(s);
+                for (i, u) in answers(k).iter().enumerate() {
+                    if i > 0 {
+                        std::thread::sleep(Duration::from_millis(100));
+                    }
+                    self.actions.publish(k, |a| a.set_u(u)).unwrap();
+                }
+            }
+        }
+    }
+}
+
+/// Starts `plant_sim run` in `ns` with the config text, the clock flags, a report and a log.
+fn start_plant(ns: &Namespace, dir: &Path, config: &str, clock: &[&str]) -> Proc {
+    let bins = Binaries::locate().expect("workspace binaries (cargo build --workspace)");
+    std::fs::write(dir.join("plant.toml"), config).unwrap();
+    let (config, report, log) = (dir.join("plant.toml"), dir.join("plant.json"), dir.join("plant.csv"));
+    let mut args = vec!["run", "--namespace", ns.as_str(), "--config", config.to_str().unwrap()];
+    args.extend_from_slice(clock);
+    args.extend(["--report", report.to_str().unwrap(), "--log", log.to_str().unwrap()]);
+    Proc::spawn(&bins.plant_sim, &args)
+}
+
+/// The plant's CSV log as (k, u_applied0, source) per row; asserts every applied input is finite.
+fn applied_inputs(log: &Path) -> Vec<(u64, f64, String)> {
+    let text = std::fs::read_to_string(log).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("{name} in {header:?}"));
+    let (k_col, u_col, src_col) = (col("k"), col("u_applied0"), col("source"));
+    lines
+        .map(|l| {
+            let row: Vec<&str> = l.split(',').collect();
+            let (k, u): (u64, f64) = (row[k_col].parse().unwrap(), row[u_col].parse().unwrap());
+            assert!(u.is_finite(), "sample {k}: applied {u}");
+            (k, u, row[src_col].to_string())
+        })
+        .collect()
+}
+
 /// The test as the controller answers NaN (and wrong-sized) actions: plant_sim refuses and
 /// counts them, holds, then applies its fixed safe action; no NaN is ever applied.
 #[test]
 fn plant_sim_refuses_nan_actions_and_applies_the_safe_action() {
-    let bins = Binaries::locate().expect("workspace binaries (cargo build --workspace)");
     let dir = tempfile::tempdir().unwrap();
     let ns = Namespace::unique("badaction").unwrap();
-    let config = dir.path().join("safe.toml");
-    std::fs::write(&config, "[run]\nsafe_action = \"fixed\"\nsafe_input = [1.5]\noutage_ticks = 3\n").unwrap();
-    let (report, log) = (dir.path().join("plant.json"), dir.path().join("plant.csv"));
-    // The test's ports exist before the plant starts, so no sample is lost to a late join.
-    let (node, _) = create_node(&ns, "test-controller").unwrap();
-    let actions = Publisher::<ActionMsg>::create(&node, &ns).unwrap();
-    let mut states = Subscriber::<StateMsg>::create(
-        &node,
-        &ns,
-        64,
-        StateDims { n: 2, ny: 1 },
-        SequenceTracker::allowing_restarts("s"),
-    )
-    .unwrap();
-    let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
+    let mut controller = FakeController::new(&ns);
     let samples = 60u64;
-    let mut plant = Proc::spawn(
-        &bins.plant_sim,
-        &[
-            "run",
-            "--namespace",
-            ns.as_str(),
-            "--config",
-            config.to_str().unwrap(),
-            "--mode",
-            "realtime",
-            "--rate",
-            "100",
-            "--duration",
-            "1.2",
-            "--report",
-            report.to_str().unwrap(),
-            "--log",
-            log.to_str().unwrap(),
-        ],
+    let mut plant = start_plant(
+        &ns,
+        dir.path(),
+        "[run]\nsafe_action = \"fixed\"\nsafe_input = [1.5]\noutage_ticks = 3\n",
+        &["--mode", "realtime", "--rate", "100", "--duration", "1.2"],
     );
     // Valid answers (u = 2) up to sample 19, then garbage only: NaN, and every fifth a u of the
     // wrong length.
     const FIRST_BAD: u64 = 20;
     let mut sent_bad = 0u64;
-    let deadline = Instant::now() + PATIENCE;
-    while plant.child.try_wait().unwrap().is_none() {
-        assert!(Instant::now() < deadline, "plant_sim did not finish");
-        let _ = waiter.wait(Duration::from_millis(20));
-        while let Some(s) = states.oldest().unwrap() {
-            let k = s.k();
-            drop(s);
-            let sent = actions.publish(k, |a| {
-                if k < FIRST_BAD {
-                    a.set_u(&[2.0])
-                } else if k % 5 == 0 {
-                    a.set_u(&[1.0, 1.0])
-                } else {
-                    a.set_u(&[f64::NAN])
-                }
-            });
-            sent.unwrap();
-            if k >= FIRST_BAD {
-                sent_bad += 1;
-            }
+    controller.serve(&mut plant, |k| {
+        if k >= FIRST_BAD {
+            sent_bad += 1;
         }
-    }
+        vec![if k < FIRST_BAD {
+            vec![2.0]
+        } else if k % 5 == 0 {
+            vec![1.0, 1.0]
+        } else {
+            vec![f64::NAN]
+        }]
+    });
     let (ok, plant_log) = plant.finish();
     assert!(ok, "plant_sim failed:\n{}", plant_log.join("\n"));
-    let r = read_json(&report);
+    let r = read_json(&dir.path().join("plant.json"));
     assert_eq!(r["ticks"], samples, "{r}");
     let invalid = &r["invalid_messages"];
     let refused = invalid["non_finite"].as_u64().unwrap_or(0) + invalid["dimension"].as_u64().unwrap_or(0);
@@ -456,22 +486,14 @@ fn plant_sim_refuses_nan_actions_and_applies_the_safe_action() {
 
     // The log: what was applied is always finite; from FIRST_BAD on never the learner's; after
     // outage_ticks misses, the safe input.
-    let text = std::fs::read_to_string(&log).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("{name} in {header:?}"));
-    let (k_col, u_col, src_col) = (col("k"), col("u_applied0"), col("source"));
-    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let rows = applied_inputs(&dir.path().join("plant.csv"));
     assert_eq!(rows.len() as u64, samples);
-    for row in &rows {
-        let k: u64 = row[k_col].parse().unwrap();
-        let u: f64 = row[u_col].parse().unwrap();
-        assert!(u.is_finite(), "sample {k}: applied {u}");
-        if k >= FIRST_BAD {
-            assert_ne!(row[src_col], "learner", "sample {k} applied a refused action");
+    for (k, u, source) in &rows {
+        if *k >= FIRST_BAD {
+            assert_ne!(source, "learner", "sample {k} applied a refused action");
         }
-        if k >= FIRST_BAD + 3 {
-            assert_eq!((row[src_col], u), ("safe", 1.5), "sample {k}");
+        if *k >= FIRST_BAD + 3 {
+            assert_eq!((source.as_str(), *u), ("safe", 1.5), "sample {k}");
         }
     }
 }
@@ -481,96 +503,38 @@ fn plant_sim_refuses_nan_actions_and_applies_the_safe_action() {
 /// the lockstep timeout ends the run with a message naming the sample. No NaN is ever applied.
 #[test]
 fn in_lockstep_a_refused_action_is_not_an_answer_and_the_timeout_names_the_sample() {
-    let bins = Binaries::locate().expect("workspace binaries (cargo build --workspace)");
     let dir = tempfile::tempdir().unwrap();
     let ns = Namespace::unique("badaction-ls").unwrap();
-    let config = dir.path().join("timeout.toml");
-    std::fs::write(&config, "[run]\nlockstep_timeout = 1.0\n").unwrap();
-    let (report, log) = (dir.path().join("plant.json"), dir.path().join("plant.csv"));
-    let (node, _) = create_node(&ns, "test-controller").unwrap();
-    let actions = Publisher::<ActionMsg>::create(&node, &ns).unwrap();
-    let mut states = Subscriber::<StateMsg>::create(
-        &node,
-        &ns,
-        64,
-        StateDims { n: 2, ny: 1 },
-        SequenceTracker::allowing_restarts("s"),
-    )
-    .unwrap();
-    let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
-    let plant = Proc::spawn(
-        &bins.plant_sim,
-        &[
-            "run",
-            "--namespace",
-            ns.as_str(),
-            "--config",
-            config.to_str().unwrap(),
-            "--mode",
-            "lockstep",
-            "--duration",
-            "1.0",
-            "--report",
-            report.to_str().unwrap(),
-            "--log",
-            log.to_str().unwrap(),
-        ],
-    );
+    let mut controller = FakeController::new(&ns);
+    let mut plant =
+        start_plant(&ns, dir.path(), "[run]\nlockstep_timeout = 1.0\n", &["--mode", "lockstep", "--duration", "1.0"]);
     // The valid answer to sample k: distinct per sample, so the log shows which was applied.
     let good = |k: u64| 0.1 * k as f64;
-    // Sample 10: NaN first, then (a recovered controller) the valid answer. Sample 20: a u of
-    // the wrong length first. Sample 30: NaN only.
-    const NAN_THEN_GOOD: u64 = 10;
-    const WRONG_SIZE_THEN_GOOD: u64 = 20;
+    // Sample 10: NaN first, then (a recovered controller) the valid answer; whether the plant
+    // reads the bad one before the good one arrives or both at once, it refuses the first and
+    // applies the second. Sample 20: a u of the wrong length first. Sample 30: NaN only.
     const NAN_ONLY: u64 = 30;
-    let deadline = Instant::now() + PATIENCE;
-    let mut plant = plant;
-    while plant.child.try_wait().unwrap().is_none() {
-        assert!(Instant::now() < deadline, "plant_sim did not finish");
-        let _ = waiter.wait(Duration::from_millis(20));
-        while let Some(s) = states.oldest().unwrap() {
-            let k = s.k();
-            drop(s);
-            let bad: Option<&[f64]> = match k {
-                NAN_THEN_GOOD | NAN_ONLY => Some(&[f64::NAN]),
-                WRONG_SIZE_THEN_GOOD => Some(&[1.0, 1.0]),
-                _ => None,
-            };
-            if let Some(u) = bad {
-                actions.publish(k, |a| a.set_u(u)).unwrap();
-                if k == NAN_ONLY {
-                    continue;
-                }
-                // The plant is waiting for k; whether it reads the bad answer before the good
-                // one arrives or both at once, it refuses the first and applies the second.
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            actions.publish(k, |a| a.set_u(&[good(k)])).unwrap();
-        }
-    }
+    controller.serve(&mut plant, |k| match k {
+        10 => vec![vec![f64::NAN], vec![good(k)]],
+        20 => vec![vec![1.0, 1.0], vec![good(k)]],
+        NAN_ONLY => vec![vec![f64::NAN]],
+        _ => vec![vec![good(k)]],
+    });
     let (ok, plant_log) = plant.finish();
     assert!(!ok, "the run must fail at the timeout:\n{}", plant_log.join("\n"));
     let logged = |words: &[&str]| plant_log.iter().any(|l| words.iter().all(|w| l.contains(w)));
     assert!(logged(&["sample 30", "the controller's action", "run.lockstep_timeout"]), "{plant_log:?}");
     assert!(logged(&["(non_finite); first: action: sample 10", "action.u[0] = NaN is not finite"]), "{plant_log:?}");
     assert!(logged(&["(dimension); first: action: sample 20", "action.m = 2, expected 1"]), "{plant_log:?}");
-    let r = read_json(&report);
+    let r = read_json(&dir.path().join("plant.json"));
     assert_eq!(r["ticks"], NAN_ONLY, "samples 0..29 were stepped, 30 waited for: {r}");
     let invalid = &r["invalid_messages"];
     assert_eq!(invalid["non_finite"], 2, "{invalid}");
     assert_eq!(invalid["dimension"], 1, "{invalid}");
-
-    let text = std::fs::read_to_string(&log).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("{name} in {header:?}"));
-    let (k_col, u_col, src_col) = (col("k"), col("u_applied0"), col("source"));
-    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let rows = applied_inputs(&dir.path().join("plant.csv"));
     assert_eq!(rows.len() as u64, NAN_ONLY, "one row per stepped sample");
-    for row in &rows {
-        let k: u64 = row[k_col].parse().unwrap();
-        let u: f64 = row[u_col].parse().unwrap();
-        assert_eq!((row[src_col], u), ("learner", good(k)), "sample {k}: the valid answer, never the refused one");
+    for (k, u, source) in &rows {
+        assert_eq!((source.as_str(), *u), ("learner", good(*k)), "sample {k}: the valid answer, never the refused one");
     }
 }
 

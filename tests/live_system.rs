@@ -89,7 +89,9 @@ fn a_late_started_controller_takes_the_current_theta_before_its_first_tick() {
             states.update_connections().unwrap();
         }
     };
-    assert_eq!(version, 1, "the first action already uses the running system's θ");
+    // Version 1 (the file) or a newer one if the trainer's first fit on state 0 came first;
+    // never 0, which is the controller's "no θ yet".
+    assert!(version >= 1, "the first action already uses the running system's θ, got version {version}");
     let _ = controller.wait();
     // SAFETY: a signal to our own child, not yet reaped.
     unsafe {

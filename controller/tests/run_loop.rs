@@ -324,7 +324,8 @@ fn time_triggered_wake_up_answers_a_realtime_plant_from_its_poll_window() {
     let report = finish(child, dir.path());
     assert_eq!(report["wake_mode"], "time-triggered");
     let ticks = report["ticks"].as_u64().unwrap();
-    let missed = report["missed_states"].as_u64().unwrap() + report["skipped_states"].as_u64().unwrap();
+    // missed_states counts every gap in the sequence (the skipped states among them).
+    let missed = report["missed_states"].as_u64().unwrap();
     assert_eq!(ticks + missed, samples + 1, "every state is answered or counted as missed: {report}");
     assert!(answered > 0 && answered <= ticks, "answered {answered} by the next tick: {report}");
     // How many came inside the poll window is the scheduler's to decide; that the mode polls

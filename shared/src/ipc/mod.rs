@@ -328,11 +328,28 @@ pub struct NodeStartReport {
     pub dead_nodes_failed: u64,
 }
 
-/// The iceoryx2 configuration mimic uses: the global one (from iceoryx2's config file or
-/// defaults), with dead-node cleanup on node destruction switched on explicitly. Cleanup on
-/// creation is switched off here because [`create_node`] does it itself and reports the count.
+/// Where iceoryx2 0.10 looks for its configuration file, in its order: `config/iceoryx2.toml`
+/// below the working directory, `~/.config/iceoryx2/iceoryx2.toml`, `/etc/iceoryx2/iceoryx2.toml`.
+fn iceoryx2_config_files() -> Vec<std::path::PathBuf> {
+    let mut files = vec![std::path::PathBuf::from("config/iceoryx2.toml")];
+    if let Some(home) = std::env::var_os("HOME") {
+        files.push(std::path::Path::new(&home).join(".config/iceoryx2/iceoryx2.toml"));
+    }
+    files.push(std::path::PathBuf::from("/etc/iceoryx2/iceoryx2.toml"));
+    files
+}
+
+/// The iceoryx2 configuration mimic uses: iceoryx2's global one when one of its configuration
+/// files exists (iceoryx2 loads it and reports a broken one), its defaults otherwise (without
+/// asking iceoryx2, which would warn in every process's log that no file was loaded); with
+/// dead-node cleanup on node destruction switched on explicitly. Cleanup on creation is
+/// switched off here because [`create_node`] does it itself and reports the count.
 pub fn config() -> Config {
-    let mut config = Config::global_config().clone();
+    let mut config = if iceoryx2_config_files().iter().any(|f| f.exists()) {
+        Config::global_config().clone()
+    } else {
+        Config::default()
+    };
     config.global.node.cleanup_dead_nodes_on_creation = false;
     config.global.node.cleanup_dead_nodes_on_destruction = true;
     config.global.service.cleanup_dead_nodes_on_open = true;

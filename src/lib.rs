@@ -4,6 +4,7 @@
 
 pub mod binaries;
 pub mod offline;
+pub mod progress;
 pub mod reproduce;
 pub mod supervisor;
 pub mod system;

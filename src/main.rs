@@ -6,8 +6,9 @@
 use clap::{Parser, Subcommand};
 use mimic::binaries::Binaries;
 use mimic::offline::{run_offline, OfflineOptions};
+use mimic::progress::LiveStatus;
 use mimic::reproduce::{reproduce, ReproduceOptions, SCENARIOS};
-use mimic::system::{run_system, SystemOptions, SystemSummary};
+use mimic::system::{fresh_namespace, run_system_observed, SystemOptions, SystemSummary};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -170,7 +171,29 @@ fn main() -> ExitCode {
                 theta: r.theta,
                 verbose: r.verbose,
             };
-            match run_system(&bins, &opts) {
+            // The status line needs the namespace and the duration before the run starts.
+            let opts =
+                SystemOptions { namespace: Some(opts.namespace.clone().unwrap_or_else(fresh_namespace)), ..opts };
+            let show = !opts.verbose && std::io::IsTerminal::is_terminal(&std::io::stderr());
+            if show && std::env::var_os("RUST_LOG").is_none() {
+                // Info lines (children started, exited) would tear the status line; restarts and
+                // failures are in the summary, and warnings still print.
+                log::set_max_level(log::LevelFilter::Warn);
+            }
+            let status = shared::config::Config::load(opts.config.as_deref()).ok().map(|config| {
+                let duration = opts.duration.unwrap_or(config.run.duration);
+                LiveStatus::new("mimic run", opts.namespace.as_deref().unwrap_or_default(), &config, duration, show)
+            });
+            let mut status = status;
+            let result = run_system_observed(&bins, &opts, &mut || {
+                if let Some(s) = status.as_mut() {
+                    s.update();
+                }
+            });
+            if let Some(s) = status {
+                s.finish();
+            }
+            match result {
                 Ok(s) => {
                     print_summary(&s);
                     if s.failures.is_empty() {

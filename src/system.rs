@@ -50,6 +50,12 @@ pub struct SystemOptions {
     pub verbose: bool,
 }
 
+/// A namespace no other system on the machine uses: `mimic-<pid>-<nanoseconds>`.
+pub fn fresh_namespace() -> String {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    format!("mimic-{}-{nanos}", std::process::id())
+}
+
 /// `mimic run --rt`: the layout that meets the latency targets with the trainer in the loop on a
 /// two-CPU machine (BENCHMARKS.md, "Wake-up modes", layout H): the plant alone on CPU 0, the
 /// controller on CPU 1, both SCHED_FIFO 80 with locked memory, and the trainer on CPU 1 below
@@ -158,10 +164,7 @@ pub fn run_system_observed(
         }
     }
     std::fs::create_dir_all(&opts.out).map_err(|e| format!("{}: {e}", opts.out.display()))?;
-    let namespace = opts.namespace.clone().unwrap_or_else(|| {
-        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
-        format!("mimic-{}-{nanos}", std::process::id())
-    });
+    let namespace = opts.namespace.clone().unwrap_or_else(fresh_namespace);
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop))

@@ -29,6 +29,7 @@ pub mod analysis;
 pub mod plot;
 
 use crate::binaries::Binaries;
+use crate::progress::LiveStatus;
 use crate::system::{read_columns, read_json, run_system_observed, SystemOptions};
 use analysis::{first_time_staying_below, max_from, quantile, rms_between, saturated_share, value_at};
 use plot::Series;
@@ -183,71 +184,6 @@ fn base_table(config: Option<&Path>) -> Result<toml::Table, ReproduceError> {
     text.parse::<toml::Table>().map_err(err(path.display()))
 }
 
-/// Shows the simulated time of the running scenario, read from the plant's state topic.
-struct Progress {
-    bar: Option<indicatif::ProgressBar>,
-    watcher: Option<(shared::ipc::IpcNode, shared::ipc::Subscriber<shared::messages::StateMsg>)>,
-    duration: f64,
-    started: Instant,
-}
-
-impl Progress {
-    fn new(name: &str, namespace: &str, config: &Config, duration: f64, show: bool) -> Progress {
-        let bar = show.then(|| {
-            let bar = indicatif::ProgressBar::new((duration * 10.0).round() as u64);
-            let style = indicatif::ProgressStyle::with_template("{prefix:>16} [{bar:40}] {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-                .progress_chars("=> ");
-            bar.set_style(style);
-            bar.set_prefix(name.to_string());
-            bar
-        });
-        // Progress is cosmetic: without the watcher the bar only shows the wall time.
-        let watcher = (|| {
-            let ns = shared::ipc::Namespace::new(namespace).ok()?;
-            let model = shared::plant::nominal_model(&config.plant).ok()?;
-            let (node, _) = shared::ipc::create_node(&ns, "reproduce").ok()?;
-            let dims = shared::messages::StateDims { n: model.n(), ny: model.p() };
-            let sub = shared::ipc::Subscriber::create(
-                &node,
-                &ns,
-                1,
-                dims,
-                shared::messages::SequenceTracker::allowing_restarts("state"),
-            )
-            .ok()?;
-            Some((node, sub))
-        })();
-        Progress { bar, watcher, duration, started: Instant::now() }
-    }
-
-    fn update(&mut self) {
-        let Some(bar) = &self.bar else { return };
-        let mut t = None;
-        if let Some((_, sub)) = self.watcher.as_mut() {
-            if let Ok(Some(state)) = sub.latest() {
-                t = Some(state.sim_time);
-            }
-        }
-        if let Some(t) = t {
-            bar.set_position((t * 10.0).round() as u64);
-            bar.set_message(format!(
-                "t = {t:.1} / {:.0} s simulated, {:.0} s wall",
-                self.duration,
-                self.started.elapsed().as_secs_f64()
-            ));
-        } else {
-            bar.tick();
-        }
-    }
-
-    fn finish(self) {
-        if let Some(bar) = self.bar {
-            bar.finish_and_clear();
-        }
-    }
-}
-
 /// Runs one scenario as a live system and reads its logs back.
 fn run_scenario(
     bins: &Binaries,
@@ -280,7 +216,7 @@ fn run_scenario(
         rt_layout: false,
         verbose: false,
     };
-    let mut progress = Progress::new(name, &namespace, &config, duration, show_progress);
+    let mut progress = LiveStatus::new(name, &namespace, &config, duration, show_progress);
     let result = run_system_observed(bins, &opts, &mut || progress.update());
     progress.finish();
     let summary = result.map_err(|e| ReproduceError(format!("scenario {name}: {e}")))?;

@@ -509,6 +509,8 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     }
     let stop_reason = loop {
         let ticks_before = ticks;
+        // Time-triggered: sleep to just before the announced state, warm up, poll for it. Every
+        // other case, and a poll window that passed empty, waits on the state event.
         let polled = match next_state_due.take() {
             Some(due) => poll_around(&mut waiter, &states, due, || controller.prefetch()),
             None => Some(false),

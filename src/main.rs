@@ -300,6 +300,15 @@ fn print_summary(s: &SystemSummary) {
     println!("  controller compute:         {}", q(&s.compute_ns));
     println!("  state -> action latency:    {}", q(&s.latency_ns));
     println!("  theta: version {} in use, {} swaps; plant misses {}", s.theta_version, s.theta_swaps, s.plant_misses);
+    let m = &s.controller_misses;
+    if s.plant_misses > 0 {
+        // What the plant counted, by cause: the controller's late answers and the states it
+        // never answered.
+        println!(
+            "  misses by cause:            controller {}, scheduler {} (preempted {}), plant {}; {} states unanswered ({} wake-up)",
+            m.controller, m.scheduler, m.preempted, m.plant, m.unanswered_states, s.wake_mode
+        );
+    }
     for (name, n) in &s.restarts {
         if *n > 0 {
             println!("  {name} restarted {n} times");

@@ -74,6 +74,21 @@ fn rt_args(process: &str) -> Vec<String> {
     RT_LAYOUT.iter().filter(|(p, _)| *p == process).flat_map(|(_, args)| args.iter().map(|a| a.to_string())).collect()
 }
 
+/// The controller's late actions by cause, from its report (`deadline_misses`, `missed_states`).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct ControllerMisses {
+    /// Late without being preempted: the controller's own fault.
+    pub controller: u64,
+    /// Woken late, or preempted inside the tick.
+    pub scheduler: u64,
+    /// Of `scheduler`: preempted inside the tick.
+    pub preempted: u64,
+    /// The state itself came after its deadline.
+    pub plant: u64,
+    /// States never answered (a newer one had replaced them).
+    pub unanswered_states: u64,
+}
+
 /// The numbers a user wants after a run.
 #[derive(Debug, Clone, Serialize)]
 pub struct SystemSummary {
@@ -101,6 +116,11 @@ pub struct SystemSummary {
     pub theta_swaps: u64,
     /// Plant deadline misses (realtime).
     pub plant_misses: u64,
+    /// The controller's late actions by cause (realtime): controller, scheduler (of which
+    /// preempted), plant; and the states it never answered.
+    pub controller_misses: ControllerMisses,
+    /// How the controller waited: `event`, `time-triggered` or `busy-poll`.
+    pub wake_mode: String,
     /// Restarts of the controller and the trainer.
     pub restarts: Vec<(String, u32)>,
     /// Child exits that were failures.
@@ -325,6 +345,14 @@ pub fn run_system_observed(
         theta_version: get(&controller, "theta_version"),
         theta_swaps: get(&controller, "theta_swaps"),
         plant_misses: get(&plant, "misses"),
+        controller_misses: ControllerMisses {
+            controller: get(&controller["deadline_misses"], "controller_late"),
+            scheduler: get(&controller["deadline_misses"], "scheduler_late"),
+            preempted: get(&controller["deadline_misses"], "preempted"),
+            plant: get(&controller["deadline_misses"], "plant_late"),
+            unanswered_states: get(&controller, "missed_states"),
+        },
+        wake_mode: controller.get("wake_mode").and_then(|v| v.as_str()).unwrap_or("unknown").to_string(),
         restarts: ["controller", "trainer"].iter().map(|n| (n.to_string(), sup.restarts(n))).collect(),
         failures,
         interrupted: stop.load(Ordering::Relaxed),

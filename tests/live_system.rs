@@ -118,11 +118,17 @@ fn in_realtime_at_one_kilohertz_theta_is_hot_swapped_while_the_loop_runs() {
     let s = summary(&out.stdout);
     assert_eq!(s["samples"], 3000);
     assert!(s["theta_swaps"].as_u64().unwrap() >= 5, "{s}");
+    assert_eq!(s["wake_mode"], "event", "the default wake-up: {s}");
+    let by_cause = &s["controller_misses"];
+    for key in ["controller", "scheduler", "preempted", "plant", "unanswered_states"] {
+        assert!(by_cause[key].is_u64(), "the summary splits the misses by cause: {s}");
+    }
+    assert!(by_cause["preempted"].as_u64() <= by_cause["scheduler"].as_u64(), "{s}");
     let controller: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("controller_report.json")).unwrap()).unwrap();
-    // Timing is the machine's business (reported in the benchmarks, not asserted: a preempted
-    // tick counts as "controller late", so even that split depends on the scheduler);
-    // behaviour is ours: every tick answered, no heap allocation in any tick.
+    // Timing is the machine's business (reported in the benchmarks, not asserted: how many
+    // ticks are late, and for which cause, depends on the scheduler); behaviour is ours: every
+    // tick answered, no heap allocation in any tick.
     // A loaded machine may wake the controller late, so that it answers the newest state and
     // counts the older ones as missed: every state is either answered or counted. Not exactly
     // 3000: the first few, published before its first wake-up, have no predecessor to show a

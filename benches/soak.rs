@@ -6,11 +6,12 @@
 //! ```text
 //! cargo build --release --workspace --bins
 //! cargo bench --bench soak -- [SECONDS] [--window S] [--time-triggered | --spin] [--cpu N] [--plant-cpu N]
-//!     [--rt-priority P] [--json FILE]
+//!     [--rt-priority P] [--trainer CPU] [--json FILE]
 //! ```
 //!
 //! `SECONDS` is the wall time (default 600); `--window S` the telemetry window (default 60: a
-//! row per minute); `--plant-cpu N` pins the plant, `--rt-priority P` gives both processes
+//! row per minute); `--trainer CPU` runs the trainer too, pinned to CPU (θ then comes from its
+//! refits instead of this program's pushes, and its resident memory is printed per window); `--plant-cpu N` pins the plant, `--rt-priority P` gives both processes
 //! SCHED_FIFO P and locked memory; `--time-triggered` / `--spin` / `--cpu N` are
 //! passed to `controller run`. The θ pusher is this program (a second θ publisher, as a
 //! `trainer push` is): versions 1, 2, 3, … once a second, alternating between two gains, each
@@ -39,6 +40,8 @@ struct Options {
     plant_args: Vec<String>,
     json: Option<PathBuf>,
     window_s: u64,
+    /// Run the trainer too, pinned to this CPU: θ then comes from its refits.
+    trainer_cpu: Option<usize>,
 }
 
 fn parse_args() -> Result<Options, String> {
@@ -49,6 +52,7 @@ fn parse_args() -> Result<Options, String> {
         plant_args: Vec::new(),
         json: None,
         window_s: 60,
+        trainer_cpu: None,
     };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -72,6 +76,11 @@ fn parse_args() -> Result<Options, String> {
                 for a in [&mut opts.controller_args, &mut opts.plant_args] {
                     a.extend(["--rt-priority".to_string(), p.clone(), "--lock-memory".to_string()]);
                 }
+            }
+            "--trainer" => {
+                let cpu = args.next().ok_or("--trainer needs the CPU to pin it to")?;
+                opts.trainer_cpu =
+                    Some(cpu.parse::<usize>().map_err(|_| format!("--trainer {cpu}: not a CPU number"))?);
             }
             "--rate" => {
                 let rate = args.next().ok_or("--rate needs a number of Hz")?;
@@ -124,6 +133,7 @@ struct Minute {
     theta_version: u64,
     theta_swaps: u64,
     deadline_misses: u64,
+    trainer_rss_kib: Option<u64>,
 }
 
 impl Minute {
@@ -137,22 +147,30 @@ impl Minute {
             theta_version: m.theta_version,
             theta_swaps: m.theta_swaps,
             deadline_misses: m.deadline_misses,
+            trainer_rss_kib: None,
         }
     }
 
     fn print(&self) {
         let q = |v: [u64; 4]| format!("{:>6} {:>6} {:>7} {:>8}", v[0], v[1], v[2], v[3]);
         println!(
-            "{:>6} {:>7} | {} | {} | {:>7} | {:>6} {:>6}",
+            "{:>6} {:>7} | {} | {} | {:>7} | {:>6} {:>6}{}",
             self.minute,
             self.ticks,
             q(self.compute_ns),
             q(self.latency_ns),
             self.rss_kib,
             self.theta_version,
-            self.deadline_misses
+            self.deadline_misses,
+            self.trainer_rss_kib.map_or(String::new(), |k| format!(" | trainer RSS {k} KiB"))
         );
     }
+}
+
+/// VmRSS of process `pid`, KiB.
+fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status.lines().find(|l| l.starts_with("VmRSS:"))?.split_whitespace().nth(1)?.parse().ok()
 }
 
 fn spawn(path: &Path, args: &[String], log: &Path) -> Result<Child, String> {
@@ -195,6 +213,29 @@ fn run() -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let theta_pub = Publisher::<ThetaMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
 
+    // The trainer first: it publishes the θ file as version 1, then each refit's θ.
+    let mut trainer = match opts.trainer_cpu {
+        None => None,
+        Some(cpu) => {
+            let args: Vec<String> = [
+                "run",
+                "--namespace",
+                ns.as_str(),
+                "--mode",
+                "realtime",
+                "--cpu",
+                &cpu.to_string(),
+                "--theta",
+                &theta0.display().to_string(),
+                "--report",
+                &dir.path().join("trainer.json").display().to_string(),
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+            Some(spawn(&bins.trainer, &args, &dir.path().join("trainer.log"))?)
+        }
+    };
     let ready = dir.path().join("controller.ready");
     let mut controller_args: Vec<String> = [
         "run",
@@ -244,9 +285,13 @@ fn run() -> Result<(), String> {
     let mut plant = spawn(&bins.plant_sim, &plant_args, &dir.path().join("plant.log"))?;
 
     println!(
-        "soak: {} s at {} Hz, θ swapped every second, controller {}, plant {}, namespace {}",
+        "soak: {} s at {} Hz, {}, controller {}, plant {}, namespace {}",
         opts.seconds,
         opts.rate_hz,
+        match opts.trainer_cpu {
+            None => "θ swapped every second".to_string(),
+            Some(cpu) => format!("trainer on CPU {cpu} (θ from its refits)"),
+        },
         if opts.controller_args.is_empty() { "event wake-up".to_string() } else { opts.controller_args.join(" ") },
         if opts.plant_args.is_empty() { "default".to_string() } else { opts.plant_args.join(" ") },
         ns.as_str()
@@ -266,7 +311,7 @@ fn run() -> Result<(), String> {
             let _ = plant.kill();
             return Err(format!("the controller exited during the soak ({status}); log in {}", dir.path().display()));
         }
-        if Instant::now() >= next_push {
+        if trainer.is_none() && Instant::now() >= next_push {
             next_push += Duration::from_secs(1);
             version += 1;
             let pushed = theta_pub.publish(version, |msg| {
@@ -278,13 +323,28 @@ fn run() -> Result<(), String> {
             }
         }
         while let Some(msg) = telemetry.oldest().map_err(|e| format!("telemetry: {e}"))? {
-            let minute = Minute::from_msg(minutes.len() as u64 + 1, &msg);
+            let mut minute = Minute::from_msg(minutes.len() as u64 + 1, &msg);
+            minute.trainer_rss_kib = trainer.as_ref().and_then(|t| rss_kib(t.id()));
             minute.print();
             minutes.push(minute);
         }
         std::thread::sleep(Duration::from_millis(20));
     };
     let controller_status = controller.wait().map_err(|e| e.to_string())?;
+    let trainer_report = match trainer.take() {
+        None => None,
+        Some(mut t) => {
+            // SAFETY: a signal to our own child, not yet reaped.
+            unsafe {
+                libc::kill(t.id() as libc::pid_t, libc::SIGTERM);
+            }
+            let status = t.wait().map_err(|e| e.to_string())?;
+            if !status.success() {
+                return Err(format!("trainer {status}; log in {}", dir.path().display()));
+            }
+            Some(read_json(&dir.path().join("trainer.json"))?)
+        }
+    };
     if !plant_status.success() || !controller_status.success() {
         return Err(format!(
             "plant_sim {plant_status}, controller {controller_status}; logs in {}",
@@ -342,6 +402,16 @@ fn run() -> Result<(), String> {
         p["lateness_ns"]["max"],
         p["tick_ns"]["p50"]
     );
+    if let Some(t) = &trainer_report {
+        println!(
+            "trainer: {} states answered by the expert ({} skipped to the newest), {} fits, θ versions {}..{}",
+            t["states_received"],
+            t["skipped_states"],
+            t["fits"]["count"],
+            t["theta_versions"]["first"],
+            t["theta_versions"]["last"]
+        );
+    }
     if let Some(path) = &opts.json {
         let doc = serde_json::json!({
             "seconds": opts.seconds,
@@ -352,6 +422,7 @@ fn run() -> Result<(), String> {
             "minutes": minutes,
             "controller_report": c,
             "plant_report": p,
+            "trainer_report": trainer_report,
         });
         let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
         std::fs::write(path, text + "\n").map_err(|e| format!("{}: {e}", path.display()))?;

@@ -395,15 +395,20 @@ mod tests {
         sup.spawn(sh("crash", "exit 3", QUICK)).unwrap();
         let events = wait_until(&mut sup, |s| s.gave_up("crash"));
         assert_eq!(sup.restarts("crash"), 2);
-        let waits: Vec<Duration> = events
+        let waits = restart_waits(&events);
+        assert_eq!(waits, vec![Duration::from_millis(10), Duration::from_millis(20)]);
+        assert!(events.iter().any(|e| matches!(e, SupervisorEvent::Exited { status, .. } if status == "exit 3")));
+    }
+
+    /// The backoffs the supervisor scheduled, in order.
+    fn restart_waits(events: &[SupervisorEvent]) -> Vec<Duration> {
+        events
             .iter()
             .filter_map(|e| match e {
                 SupervisorEvent::RestartScheduled { after, .. } => Some(*after),
                 _ => None,
             })
-            .collect();
-        assert_eq!(waits, vec![Duration::from_millis(10), Duration::from_millis(20)]);
-        assert!(events.iter().any(|e| matches!(e, SupervisorEvent::Exited { status, .. } if status == "exit 3")));
+            .collect()
     }
 
     #[test]
@@ -414,13 +419,7 @@ mod tests {
         sup.spawn(sh("flaky", "sleep 0.15; exit 3", QUICK)).unwrap();
         let events = wait_until(&mut sup, |s| s.restarts("flaky") >= 4);
         assert!(!sup.gave_up("flaky"), "{events:?}");
-        let waits: Vec<Duration> = events
-            .iter()
-            .filter_map(|e| match e {
-                SupervisorEvent::RestartScheduled { after, .. } => Some(*after),
-                _ => None,
-            })
-            .collect();
+        let waits = restart_waits(&events);
         assert!(waits.len() >= 4 && waits.iter().all(|w| *w == Duration::from_millis(10)), "{waits:?}");
         sup.shutdown(Duration::from_secs(2));
     }

@@ -44,7 +44,7 @@ pub struct SystemOptions {
     pub plant_args: Vec<String>,
     /// Extra arguments passed to the trainer.
     pub trainer_args: Vec<String>,
-    /// The real-time rig layout ([`RT_LAYOUT`]).
+    /// The real-time rig layout ([`rt_layout_args`]).
     pub rt_layout: bool,
     /// Print child events as they happen.
     pub verbose: bool,
@@ -57,21 +57,19 @@ pub fn fresh_namespace() -> String {
 }
 
 /// `mimic run --rt`: the layout that meets the latency targets with the trainer in the loop on a
-/// two-CPU machine (BENCHMARKS.md, "Wake-up modes", layout H): the plant alone on CPU 0, the
-/// controller on CPU 1, both SCHED_FIFO 80 with locked memory, and the trainer on CPU 1 below
-/// them, so that CPU never idles and the controller's wake-up is a preemption, not a halted
-/// CPU's exit. Each process reports every step granted or refused (priorities need root or
-/// CAP_SYS_NICE and CAP_IPC_LOCK). The arguments go before `--controller-args` & co., which can
-/// add to them.
-pub const RT_LAYOUT: [(&str, &[&str]); 3] = [
-    ("plant_sim", &["--cpu", "0", "--rt-priority", "80", "--lock-memory"]),
-    ("controller", &["--cpu", "1", "--rt-priority", "80", "--lock-memory"]),
-    ("trainer", &["--cpu", "1"]),
-];
-
-/// The [`RT_LAYOUT`] arguments of one process.
-fn rt_args(process: &str) -> Vec<String> {
-    RT_LAYOUT.iter().filter(|(p, _)| *p == process).flat_map(|(_, args)| args.iter().map(|a| a.to_string())).collect()
+/// two-CPU machine in short runs (BENCHMARKS.md, "Wake-up modes", layout H): the plant alone on
+/// CPU 0, the controller on CPU 1, both SCHED_FIFO 80 with locked memory, and the trainer on
+/// CPU 1 below them, so that CPU never idles and the controller's wake-up is a preemption, not a
+/// halted CPU's exit. Each process reports every step granted or refused (priorities need root
+/// or CAP_SYS_NICE and CAP_IPC_LOCK). The arguments go before `--controller-args` & co., which
+/// can add to them.
+pub fn rt_layout_args(process: &str) -> &'static [&'static str] {
+    match process {
+        "plant_sim" => &["--cpu", "0", "--rt-priority", "80", "--lock-memory"],
+        "controller" => &["--cpu", "1", "--rt-priority", "80", "--lock-memory"],
+        "trainer" => &["--cpu", "1"],
+        _ => &[],
+    }
 }
 
 /// The controller's late actions by cause, from its report (`deadline_misses`, `missed_states`).
@@ -200,7 +198,10 @@ pub fn run_system_observed(
         initial_backoff: Duration::from_millis(100),
         max_backoff: Duration::from_secs(2),
     };
-    let layout = |process: &str| if opts.rt_layout { rt_args(process) } else { Vec::new() };
+    let layout = |process: &str| {
+        let args = if opts.rt_layout { rt_layout_args(process) } else { &[] };
+        args.iter().map(|a| a.to_string()).collect::<Vec<String>>()
+    };
     let mut trainer_args = common.clone();
     trainer_args.extend(layout("trainer"));
     trainer_args.extend(["--report".into(), out("trainer_report.json"), "--log".into(), out("trainer_log.csv")]);

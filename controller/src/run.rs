@@ -301,23 +301,21 @@ fn proc_status_kib(field: &str) -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
+/// getrusage(`who`): `RUSAGE_SELF` (the process) or `RUSAGE_THREAD` (the calling thread).
+fn rusage(who: libc::c_int) -> Option<libc::rusage> {
+    // SAFETY: getrusage writes into the zeroed struct we own.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    (unsafe { libc::getrusage(who, &mut usage) } == 0).then_some(usage)
+}
+
 /// Involuntary context switches of the calling thread (getrusage RUSAGE_THREAD): a system
 /// call, so off the tick only.
 fn involuntary_switches() -> Option<u64> {
-    // SAFETY: getrusage writes into the zeroed struct we own.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    if unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut usage) } != 0 {
-        return None;
-    }
-    u64::try_from(usage.ru_nivcsw).ok()
+    u64::try_from(rusage(libc::RUSAGE_THREAD)?.ru_nivcsw).ok()
 }
 
 fn cpu_seconds() -> Option<f64> {
-    // SAFETY: getrusage writes into the zeroed struct we own.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
-        return None;
-    }
+    let usage = rusage(libc::RUSAGE_SELF)?;
     let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
     Some(secs(usage.ru_utime) + secs(usage.ru_stime))
 }
@@ -364,8 +362,7 @@ fn peak_rss_kib() -> Option<u64> {
 }
 
 /// p50, p99, p99.9 and max of a window, for [`TelemetryMsg`].
-fn telemetry_quantiles(window: &LatencyRecorder) -> [u64; 4] {
-    let s = window.summary();
+fn telemetry_quantiles(s: &LatencySummary) -> [u64; 4] {
     [s.p50_ns, s.p99_ns, s.p999_ns, s.max_ns]
 }
 
@@ -435,13 +432,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         }
     };
 
-    let realtime_setup = rt::apply(&args.rt);
-    for step in &realtime_setup {
-        match &step.reason {
-            None => log::info!("real-time set-up: {}: granted", step.step),
-            Some(r) => log::warn!("real-time set-up: {}: refused ({r})", step.step),
-        }
-    }
+    let realtime_setup = rt::apply_and_log(&args.rt);
     // θ refusals are counted from here on, the start-up wait included.
     let mut theta_rejected = ReasonCounts::default();
     // A controller started late, or restarted, takes the current θ before its first tick: the
@@ -515,6 +506,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             Some(due) => poll_around(&mut waiter, &states, due, || controller.prefetch()),
             None => Some(false),
         };
+        let warmed = polled == Some(true);
         let wake = match polled {
             Some(true) => {
                 time_triggered_polled += 1;
@@ -532,8 +524,10 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         // ── tick ──
         if !matches!(wake, Wake::Timeout) {
             // Start the solve's cache misses now; they complete while the state is received.
-            // (Time-triggered: already done before polling; again is nearly free.)
-            controller.prefetch();
+            // (Time-triggered: done before polling already.)
+            if !warmed {
+                controller.prefetch();
+            }
             // Connection set-up (a plant or trainer that just started) maps segments and
             // allocates: do it here, before the tick, so the tick's receive and send find it done.
             if states.refresh_connections().is_err() || actions.refresh_connections().is_err() {
@@ -647,6 +641,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         }
         let now_ns = monotonic_ns();
         if now_ns.saturating_sub(window_start_ns) >= telemetry_period_ns {
+            let (compute_s, latency_s) = (compute_window.summary(), latency_window.summary());
             let sent = telemetry.publish(telemetry_published + 1, |msg| {
                 msg.window_ns = now_ns - window_start_ns;
                 msg.window_ticks = window_ticks;
@@ -658,8 +653,8 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                 msg.theta_version = controller.version();
                 msg.deadline_misses = misses.total;
                 msg.rss_kib = proc_status_kib("VmRSS").unwrap_or(0);
-                msg.compute_ns = telemetry_quantiles(&compute_window);
-                msg.reaction_ns = telemetry_quantiles(&latency_window);
+                msg.compute_ns = telemetry_quantiles(&compute_s);
+                msg.reaction_ns = telemetry_quantiles(&latency_s);
                 Ok(())
             });
             match sent {
@@ -670,9 +665,9 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                 "ticks {ticks}, θ v{}, last {:.1} s: compute p50 {} ns p99.9 {} ns, latency p50 {} ns, misses {}",
                 controller.version(),
                 (now_ns - window_start_ns) as f64 / 1e9,
-                compute_window.quantile(0.5).unwrap_or(0),
-                compute_window.quantile(0.999).unwrap_or(0),
-                latency_window.quantile(0.5).unwrap_or(0),
+                compute_s.p50_ns,
+                compute_s.p999_ns,
+                latency_s.p50_ns,
                 misses.total
             );
             compute.merge(&compute_window);
@@ -692,10 +687,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         if args.max_ticks.is_some_and(|max| ticks >= max) {
             break "max_ticks reached".to_string();
         }
-        if args
-            .idle_exit
-            .is_some_and(|idle| u128::from(monotonic_ns().saturating_sub(last_state_ns)) >= idle.as_nanos())
-        {
+        if args.idle_exit.is_some_and(|idle| u128::from(now_ns.saturating_sub(last_state_ns)) >= idle.as_nanos()) {
             break format!("no state for {} ms", args.idle_exit.map_or(0, |d| d.as_millis()));
         }
     };

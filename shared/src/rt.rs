@@ -60,6 +60,19 @@ fn prefault_stack(kib: usize) {
     }
 }
 
+/// [`apply`], then one log line per step: granted (info) or refused with the OS's reason
+/// (warning). What each process calls at start.
+pub fn apply_and_log(opts: &RtOptions) -> Vec<RtStep> {
+    let steps = apply(opts);
+    for step in &steps {
+        match &step.reason {
+            None => log::info!("real-time set-up: {}: granted", step.step),
+            Some(r) => log::warn!("real-time set-up: {}: refused ({r})", step.step),
+        }
+    }
+    steps
+}
+
 /// Applies the options in a fixed order (affinity, priority, memory lock, pre-fault) and
 /// reports each step.
 pub fn apply(opts: &RtOptions) -> Vec<RtStep> {

@@ -344,13 +344,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
     let mut waits = LatencyRecorder::new();
     let mut receive_step = LatencyRecorder::new();
     // Last: mlockall(MCL_CURRENT) then covers everything set up above.
-    let realtime_setup = shared::rt::apply(&opts.rt);
-    for step in &realtime_setup {
-        match &step.reason {
-            None => log::info!("real-time set-up: {}: granted", step.step),
-            Some(r) => log::warn!("real-time set-up: {}: refused ({r})", step.step),
-        }
-    }
+    let realtime_setup = shared::rt::apply_and_log(&opts.rt);
     let wall = Instant::now();
     let rc = &s.config.run;
     let (stopped_by, failure, figures) = match s.mode {

@@ -362,13 +362,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     };
     // Before the learning thread starts, so that it inherits the affinity.
     let realtime_setup =
-        shared::rt::apply(&shared::rt::RtOptions { cpu: opts.cpu, ..shared::rt::RtOptions::default() });
-    for step in &realtime_setup {
-        match &step.reason {
-            None => log::info!("real-time set-up: {}: granted", step.step),
-            Some(r) => log::warn!("real-time set-up: {}: refused ({r})", step.step),
-        }
-    }
+        shared::rt::apply_and_log(&shared::rt::RtOptions { cpu: opts.cpu, ..shared::rt::RtOptions::default() });
     let (to_learner, learner_inbox) = mpsc::channel::<ToLearner>();
     let (learner_outbox, fits_rx) = mpsc::channel::<FitDone>();
     let learner_thread = match method {

@@ -6,18 +6,19 @@
 //! ```text
 //! cargo build --release --workspace --bins
 //! cargo bench --bench soak -- [SECONDS] [--window S] [--time-triggered | --spin] [--cpu N] [--plant-cpu N]
-//!     [--rt-priority P] [--trainer CPU] [--json FILE]
+//!     [--rt-priority P] [--trainer CPU [--trainer-args "ARGS"]] [--json FILE]
 //! ```
 //!
 //! `SECONDS` is the wall time (default 600); `--window S` the telemetry window (default 60: a
-//! row per minute); `--trainer CPU` runs the trainer too, pinned to CPU (θ then comes from its
-//! refits instead of this program's pushes, and its resident memory is printed per window); `--plant-cpu N` pins the plant, `--rt-priority P` gives both processes
-//! SCHED_FIFO P and locked memory; `--time-triggered` / `--spin` / `--cpu N` are
-//! passed to `controller run`. The θ pusher is this program (a second θ publisher, as a
-//! `trainer push` is): versions 1, 2, 3, … once a second, alternating between two gains, each
-//! one validated and factorized by the controller off the tick and swapped in at a tick. No
-//! trainer runs (its expert MPC would take the second core and make the figures the
-//! scheduler's); the full system's latency is measured by `mimic run` (BENCHMARKS.md).
+//! row per minute); `--plant-cpu N` pins the plant, `--rt-priority P` gives plant and controller
+//! SCHED_FIFO P and locked memory; `--time-triggered` / `--spin` / `--cpu N` are passed to
+//! `controller run`.
+//!
+//! Without `--trainer` the θ pusher is this program (a second θ publisher, as a `trainer push`
+//! is): versions 1, 2, 3, … once a second, alternating between two gains, each one validated
+//! and factorized by the controller off the tick and swapped in at a tick. `--trainer CPU` runs
+//! the real trainer instead, pinned to CPU, and θ comes from its refits (its resident memory is
+//! printed per window); `--trainer-args` passes more arguments to `trainer run`.
 //!
 //! The binaries are taken from `MIMIC_BIN_DIR` or next to this program (`target/release`).
 //! Figures are per minute: ticks, controller compute and state publish → action publish
@@ -42,6 +43,8 @@ struct Options {
     window_s: u64,
     /// Run the trainer too, pinned to this CPU: θ then comes from its refits.
     trainer_cpu: Option<usize>,
+    /// More arguments for `trainer run` (`--trainer-args "--max-samples 5000"`).
+    trainer_args: Vec<String>,
 }
 
 fn parse_args() -> Result<Options, String> {
@@ -53,6 +56,7 @@ fn parse_args() -> Result<Options, String> {
         json: None,
         window_s: 60,
         trainer_cpu: None,
+        trainer_args: Vec::new(),
     };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -81,6 +85,10 @@ fn parse_args() -> Result<Options, String> {
                 let cpu = args.next().ok_or("--trainer needs the CPU to pin it to")?;
                 opts.trainer_cpu =
                     Some(cpu.parse::<usize>().map_err(|_| format!("--trainer {cpu}: not a CPU number"))?);
+            }
+            "--trainer-args" => {
+                let more = args.next().ok_or("--trainer-args needs the arguments, in one string")?;
+                opts.trainer_args.extend(more.split_whitespace().map(str::to_string));
             }
             "--rate" => {
                 let rate = args.next().ok_or("--rate needs a number of Hz")?;
@@ -232,6 +240,7 @@ fn run() -> Result<(), String> {
             ]
             .iter()
             .map(|s| s.to_string())
+            .chain(opts.trainer_args.iter().cloned())
             .collect();
             Some(spawn(&bins.trainer, &args, &dir.path().join("trainer.log"))?)
         }

@@ -4,7 +4,9 @@
 //! A [`Dataset`] is created with a capacity and never reallocates: [`Dataset::push`] copies one
 //! sample into the next slot, O(n_s + m), and reports [`DatasetError::Full`] when the capacity
 //! is reached (the dataset is then unchanged; the caller decides whether to stop learning or
-//! to start a new dataset).
+//! to start a new dataset). [`Dataset::push_replacing_oldest`] makes it a window instead: once
+//! full, each new sample overwrites the oldest, so the dataset holds the newest `capacity`
+//! samples (a ring; sample 0 is always the oldest kept).
 //!
 //! The CSV form (`D.csv` of `trainer fit`, written by `trainer expert`) has the header
 //! `s0,…,s{n_s−1},u0,…,u{m−1},value[,expert]`: `value` is J(s, u) of that row (may be empty or
@@ -56,13 +58,15 @@ pub enum DatasetError {
     },
 }
 
-/// Preallocated samples (ŝ_t, û_t, J_t, expert flag).
-#[derive(Debug, Clone, PartialEq)]
+/// Preallocated samples (ŝ_t, û_t, J_t, expert flag), oldest first.
+#[derive(Debug, Clone)]
 pub struct Dataset {
     n_s: usize,
     m: usize,
     capacity: usize,
     len: usize,
+    /// The storage slot of sample 0 (non-zero only once a window has wrapped around).
+    head: usize,
     /// capacity × n_s, row-major.
     s: Vec<f64>,
     /// capacity × m, row-major.
@@ -81,6 +85,7 @@ impl Dataset {
             m,
             capacity,
             len: 0,
+            head: 0,
             s: vec![0.0; capacity * n_s],
             u: vec![0.0; capacity * m],
             value: vec![f64::NAN; capacity],
@@ -105,6 +110,39 @@ impl Dataset {
         if self.len == self.capacity {
             return Err(DatasetError::Full { capacity: self.capacity });
         }
+        self.check(s, u)?;
+        self.write(self.slot(self.len), s, u, value, expert);
+        self.len += 1;
+        Ok(())
+    }
+
+    /// Stores a sample as [`push_sample`](Self::push_sample) does, but a full dataset makes
+    /// room by forgetting its oldest sample: the dataset is then a window on the newest
+    /// `capacity` samples. Returns whether a sample was forgotten.
+    ///
+    /// # Errors
+    /// A dimension or non-finite s/u (the dataset is then unchanged), or
+    /// [`DatasetError::Full`] for a dataset of capacity 0, which can hold nothing.
+    pub fn push_replacing_oldest(
+        &mut self,
+        s: &[f64],
+        u: &[f64],
+        value: f64,
+        expert: bool,
+    ) -> Result<bool, DatasetError> {
+        if self.len < self.capacity {
+            return self.push_sample(s, u, value, expert).map(|()| false);
+        }
+        if self.capacity == 0 {
+            return Err(DatasetError::Full { capacity: 0 });
+        }
+        self.check(s, u)?;
+        self.write(self.head, s, u, value, expert);
+        self.head = (self.head + 1) % self.capacity;
+        Ok(true)
+    }
+
+    fn check(&self, s: &[f64], u: &[f64]) -> Result<(), DatasetError> {
         for (what, v, expected) in [("s", s, self.n_s), ("u", u, self.m)] {
             if v.len() != expected {
                 return Err(DatasetError::Dimension { what, found: v.len(), expected });
@@ -113,13 +151,25 @@ impl Dataset {
                 return Err(DatasetError::NonFinite { what, index, value: v[index] });
             }
         }
-        let t = self.len;
-        self.s[t * self.n_s..(t + 1) * self.n_s].copy_from_slice(s);
-        self.u[t * self.m..(t + 1) * self.m].copy_from_slice(u);
-        self.value[t] = value;
-        self.expert[t] = expert;
-        self.len += 1;
         Ok(())
+    }
+
+    fn write(&mut self, slot: usize, s: &[f64], u: &[f64], value: f64, expert: bool) {
+        self.s[slot * self.n_s..(slot + 1) * self.n_s].copy_from_slice(s);
+        self.u[slot * self.m..(slot + 1) * self.m].copy_from_slice(u);
+        self.value[slot] = value;
+        self.expert[slot] = expert;
+    }
+
+    /// The storage slot of sample t (t < capacity).
+    #[inline]
+    fn slot(&self, t: usize) -> usize {
+        let i = self.head + t;
+        if i >= self.capacity {
+            i - self.capacity
+        } else {
+            i
+        }
     }
 
     /// Number of samples stored.
@@ -149,39 +199,42 @@ impl Dataset {
 
     /// ŝ_t.
     pub fn s(&self, t: usize) -> &[f64] {
-        &self.s[t * self.n_s..(t + 1) * self.n_s]
+        let i = self.slot(t);
+        &self.s[i * self.n_s..(i + 1) * self.n_s]
     }
 
     /// û_t.
     pub fn u(&self, t: usize) -> &[f64] {
-        &self.u[t * self.m..(t + 1) * self.m]
+        let i = self.slot(t);
+        &self.u[i * self.m..(i + 1) * self.m]
     }
 
     /// J(ŝ_t, û_t) (NaN when unknown).
     pub fn value(&self, t: usize) -> f64 {
-        self.value[t]
+        self.value[self.slot(t)]
     }
 
     /// Whether û_t is the expert's action.
     pub fn is_expert(&self, t: usize) -> bool {
-        self.expert[t]
+        self.expert[self.slot(t)]
     }
 
     /// Number of expert samples.
     pub fn expert_count(&self) -> usize {
-        self.expert[..self.len].iter().filter(|&&e| e).count()
+        (0..self.len).filter(|&t| self.is_expert(t)).count()
     }
 
     /// Forgets every sample (keeps the storage).
     pub fn clear(&mut self) {
         self.len = 0;
+        self.head = 0;
     }
 
     /// A copy of the expert samples only (for inverse learning).
     pub fn expert_only(&self) -> Dataset {
         let mut d = Dataset::with_capacity(self.n_s, self.m, self.expert_count());
-        for t in (0..self.len).filter(|&t| self.expert[t]) {
-            d.push_sample(self.s(t), self.u(t), self.value[t], true).expect("sized and validated");
+        for t in (0..self.len).filter(|&t| self.is_expert(t)) {
+            d.push_sample(self.s(t), self.u(t), self.value(t), true).expect("sized and validated");
         }
         d
     }
@@ -203,8 +256,9 @@ impl Dataset {
             for t in 0..self.len {
                 rec.clear();
                 rec.extend(self.s(t).iter().chain(self.u(t)).map(|v| format!("{v:e}")));
-                rec.push(if self.value[t].is_nan() { String::new() } else { format!("{:e}", self.value[t]) });
-                rec.push(if self.expert[t] { "1".into() } else { "0".into() });
+                let value = self.value(t);
+                rec.push(if value.is_nan() { String::new() } else { format!("{value:e}") });
+                rec.push(if self.is_expert(t) { "1".into() } else { "0".into() });
                 w.write_record(&rec)?;
             }
             w.flush()
@@ -322,4 +376,91 @@ pub fn learner_constraint_spec(problem: &crate::ExpertProblem, state_bounds: boo
         });
     }
     spec
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(i: usize) -> ([f64; 2], [f64; 1]) {
+        ([i as f64, -(i as f64)], [10.0 * i as f64])
+    }
+
+    /// The samples' first feature, oldest first.
+    fn firsts(d: &Dataset) -> Vec<f64> {
+        (0..d.len()).map(|t| d.s(t)[0]).collect()
+    }
+
+    #[test]
+    fn a_full_dataset_refuses_a_push_and_stays_as_it_was() {
+        let mut d = Dataset::with_capacity(2, 1, 2);
+        for i in 0..2 {
+            let (s, u) = sample(i);
+            d.push(&s, &u, 1.0).unwrap();
+        }
+        let (s, u) = sample(2);
+        assert_eq!(d.push(&s, &u, 1.0), Err(DatasetError::Full { capacity: 2 }));
+        assert_eq!(firsts(&d), [0.0, 1.0]);
+    }
+
+    #[test]
+    fn a_window_keeps_the_newest_samples_oldest_first_with_all_their_fields() {
+        let mut d = Dataset::with_capacity(2, 1, 3);
+        let mut forgotten = 0;
+        for i in 0..8 {
+            let (s, u) = sample(i);
+            forgotten += usize::from(d.push_replacing_oldest(&s, &u, i as f64, i % 2 == 0).unwrap());
+        }
+        assert_eq!(forgotten, 5, "eight samples into three slots");
+        assert_eq!(d.len(), 3);
+        assert_eq!(firsts(&d), [5.0, 6.0, 7.0]);
+        for t in 0..3 {
+            let i = 5 + t;
+            assert_eq!(d.s(t), sample(i).0);
+            assert_eq!(d.u(t), sample(i).1);
+            assert_eq!(d.value(t), i as f64);
+            assert_eq!(d.is_expert(t), i % 2 == 0);
+        }
+        assert_eq!(d.expert_count(), 1, "only sample 6 of 5, 6, 7 is an expert's");
+        assert_eq!(firsts(&d.expert_only()), [6.0]);
+    }
+
+    #[test]
+    fn a_window_writes_and_reads_back_its_csv_in_age_order() {
+        let mut d = Dataset::with_capacity(2, 1, 4);
+        for i in 0..6 {
+            let (s, u) = sample(i);
+            d.push_replacing_oldest(&s, &u, if i == 4 { f64::NAN } else { i as f64 }, true).unwrap();
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("D.csv");
+        d.write_csv(&path).unwrap();
+        let back = Dataset::read_csv(&path).unwrap();
+        assert_eq!(firsts(&back), [2.0, 3.0, 4.0, 5.0]);
+        assert!(back.value(2).is_nan(), "sample 4's unknown value stays unknown");
+        assert_eq!(back.value(3), 5.0);
+    }
+
+    #[test]
+    fn a_refused_sample_leaves_the_window_unchanged() {
+        let mut d = Dataset::with_capacity(2, 1, 2);
+        for i in 0..3 {
+            let (s, u) = sample(i);
+            d.push_replacing_oldest(&s, &u, 0.0, true).unwrap();
+        }
+        let err = d.push_replacing_oldest(&[f64::NAN, 0.0], &[0.0], 0.0, true).unwrap_err();
+        assert!(matches!(err, DatasetError::NonFinite { what: "s", index: 0, .. }));
+        assert_eq!(firsts(&d), [1.0, 2.0], "the oldest sample is forgotten only for a stored one");
+        let err = d.push_replacing_oldest(&[0.0], &[0.0], 0.0, true).unwrap_err();
+        assert!(matches!(err, DatasetError::Dimension { what: "s", found: 1, expected: 2 }));
+        assert_eq!(firsts(&d), [1.0, 2.0]);
+    }
+
+    #[test]
+    fn a_window_of_capacity_zero_holds_nothing() {
+        let mut d = Dataset::with_capacity(2, 1, 0);
+        let (s, u) = sample(0);
+        assert_eq!(d.push_replacing_oldest(&s, &u, 0.0, true), Err(DatasetError::Full { capacity: 0 }));
+        assert!(d.is_empty());
+    }
 }

@@ -83,6 +83,10 @@ enum Command {
         /// every --refit-every samples (default: run.refit_growth).
         #[arg(long, value_name = "FRACTION")]
         refit_growth: Option<f64>,
+        /// Keep the samples of at most N states, the newest; older ones are forgotten
+        /// (default: run.max_samples).
+        #[arg(long, value_name = "N")]
+        max_samples: Option<usize>,
         /// Interior-point iteration bound of each LMI (17) / regression fit (default 200). A fit
         /// that reaches it publishes nothing: the θ in use stays (counted in the report's
         /// `fits.failed`, reason in `fits.last_error`).
@@ -148,6 +152,7 @@ fn main() -> ExitCode {
             log,
             refit_every,
             refit_growth,
+            max_samples,
             lmi_max_iter,
             cpu,
         } => {
@@ -169,6 +174,7 @@ fn main() -> ExitCode {
                 log,
                 refit_every,
                 refit_growth,
+                max_samples,
                 lmi_max_iter,
                 cpu,
             };

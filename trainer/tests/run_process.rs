@@ -478,6 +478,45 @@ fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns
 }
 
 #[test]
+fn with_max_samples_the_trainer_fits_on_the_newest_window_and_still_learns_the_expert() {
+    let f = fixture();
+    let ns = Namespace::unique("test").unwrap();
+    let mut plant = Plant::new(&ns, f.n_s);
+    let stop = Arc::new(AtomicBool::new(false));
+    let controller = spawn_controller(ns.clone(), stop.clone());
+    let mut trainer = TrainerProcess::start(
+        &ns,
+        &["--refit-every", "40", "--method", "inverse", "--refit-growth", "0", "--max-samples", "50"],
+    );
+    let (mut thetas, mut sent, mut acks) = (Vec::new(), Vec::new(), Vec::new());
+    let mut x = [0.0, 0.0];
+    plant.run(&f, &mut x, 0, 160, true, &mut thetas, &mut sent, &mut acks);
+    let worst = held_out_error(&f, &thetas.last().expect("a theta").theta);
+    assert!(worst <= 1e-4, "held-out |h_theta - u_expert| max {worst} from the newest 50 samples");
+
+    let (ok, _) = trainer.terminate();
+    stop.store(true, Ordering::Relaxed);
+    controller.join().unwrap();
+    assert!(ok, "trainer exit; stderr:\n{}", trainer.stderr());
+    let report = trainer.report();
+    assert_eq!(report["samples"], 160, "every sample is counted");
+    assert_eq!(report["fits"]["count"], 4);
+    assert_eq!(report["fits"]["last_samples"], 50, "the last fit ran on the window: {report}");
+    assert_eq!(report["dataset"]["max_samples"], 50);
+    assert_eq!(report["dataset"]["forgotten_at_last_fit"], 110);
+}
+
+#[test]
+fn a_max_samples_below_what_theta_needs_is_refused_naming_the_flag() {
+    let ns = Namespace::unique("test").unwrap();
+    let out =
+        Command::new(trainer_bin()).args(["run", "--namespace", ns.as_str(), "--max-samples", "3"]).output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--max-samples") && stderr.contains("3 is outside 7..="), "{stderr}");
+}
+
+#[test]
 fn t_cut_stops_theta_publication_but_keeps_expert_acks() {
     let f = fixture();
     let ns = Namespace::unique("test").unwrap();

@@ -54,6 +54,9 @@ pub struct RunConfig {
     /// Also re-solve once the dataset has grown by this fraction since the last fit (0 = only
     /// `refit_every`): early on, when every sample changes θ most, that is every sample.
     pub refit_growth: f64,
+    /// The live trainer keeps the samples of at most this many states, the newest (a window;
+    /// the regression keeps two rows per state): bounds its memory and each fit's cost.
+    pub max_samples: usize,
 }
 
 /// The clock of a live run (DESIGN.md §5).
@@ -270,6 +273,9 @@ pub const MIN_PERIOD_S: f64 = 1e-6;
 pub const MAX_PERIOD_S: f64 = 86_400.0;
 /// Longest expert horizon N accepted: the MPC's QP has N·(n + m) variables.
 pub const MAX_HORIZON: usize = 10_000;
+/// Largest `run.max_samples`: an LMI (17) fit needs about 3.5 KiB per sample (BENCHMARKS.md),
+/// so ten million samples already ask for tens of GiB.
+pub const MAX_MAX_SAMPLES: usize = 10_000_000;
 
 /// Why a configuration could not be used. Names the file and the field.
 #[derive(Debug, thiserror::Error)]
@@ -448,6 +454,17 @@ impl Config {
         if !(r.refit_growth.is_finite() && (0.0..=1.0).contains(&r.refit_growth)) {
             return Err(bad("run.refit_growth", format!("{} is not a fraction in [0, 1]", r.refit_growth)));
         }
+        // Fewer samples than θ has free entries (θ_su: n_s·m, θ_uu: m(m+1)/2) cannot determine it.
+        let theta_entries = crate::features::feature_dim(p.x0.len()) * m + m * (m + 1) / 2;
+        if !(theta_entries..=MAX_MAX_SAMPLES).contains(&r.max_samples) {
+            return Err(bad(
+                "run.max_samples",
+                format!(
+                    "{} is outside {theta_entries}..={MAX_MAX_SAMPLES} samples (θ has {theta_entries} entries to determine)",
+                    r.max_samples
+                ),
+            ));
+        }
         if r.outage_ticks == 0 {
             return Err(bad("run.outage_ticks", "0: must be at least 1".to_string()));
         }
@@ -605,6 +622,12 @@ mod tests {
             ("[run]\nlockstep_timeout = 1e300\n", "c.toml: run.lockstep_timeout: 1000000000000000"),
             ("[run]\nrefit_every = 0\n", "c.toml: run.refit_every: 0: must be at least 1"),
             ("[run]\nrefit_growth = 1.5\n", "c.toml: run.refit_growth: 1.5 is not a fraction in [0, 1]"),
+            (
+                "[run]\nmax_samples = 6\n",
+                "c.toml: run.max_samples: 6 is outside 7..=10000000 samples (θ has 7 entries to determine)",
+            ),
+            ("[run]\nmax_samples = 20000000\n", "c.toml: run.max_samples: 20000000 is outside 7..=10000000"),
+            ("[run]\nmax_samples = -5\n", "c.toml: invalid value: integer `-5`, expected usize\nin `run.max_samples`"),
             ("[run]\noutage_ticks = 0\n", "c.toml: run.outage_ticks: 0: must be at least 1"),
             ("[run]\nsafe_input = [nan]\n", "c.toml: run.safe_input[0]: NaN is not finite"),
             ("[run]\nsafe_action = \"fixed\"\nsafe_input = []\n", "c.toml: run.safe_input: 0 numbers"),

@@ -2,6 +2,11 @@
 //! regression (14)), receives new samples and fit requests over a channel, and sends back each
 //! fitted θ. The IPC thread never waits on it in realtime; in lockstep it waits for the answer
 //! to the fit it requested at sample k before acknowledging k.
+//!
+//! The dataset is a window of at most `max_rows` rows (`run.max_samples`): it grows by doubling
+//! up to that, then each new sample replaces the oldest. Without the bound a realtime run keeps
+//! every sample — 330 000 after ten minutes at 1 kHz, with an LMI over all of them at each refit
+//! (1.2 GiB, BENCHMARKS.md "Soak") — and a run of hours runs out of memory.
 
 use crate::dataset::Dataset;
 use crate::fit::FitReport;
@@ -34,7 +39,7 @@ pub enum ToLearner {
         /// Whether u is u^et.
         expert: bool,
     },
-    /// Fit on every sample received so far; they are the data up to sample `through_k`.
+    /// Fit on the samples kept (the newest `max_rows`); they are the data up to sample `through_k`.
     Fit {
         /// The last sample index whose data went in.
         through_k: u64,
@@ -52,11 +57,14 @@ pub struct FitDone {
     pub theta: Option<Theta>,
     /// Why the fit could not be attempted (no data, …), when it could not.
     pub error: Option<String>,
+    /// Rows the window had forgotten by then (all of the run's, oldest first).
+    pub forgotten: u64,
 }
 
 /// Runs the learning thread until the sender is dropped. Fit requests that queue up while a
-/// fit runs are coalesced into one fit on all the data received (the newest `through_k`).
-/// `max_iter` overrides the solvers' interior-point iteration bound.
+/// fit runs are coalesced into one fit on the data kept (the newest `through_k`). The dataset
+/// starts with room for `initial_capacity` rows and keeps at most `max_rows` (at least 1), the
+/// newest. `max_iter` overrides the solvers' interior-point iteration bound.
 ///
 /// A fit that fails (clarabel's iteration limit, a numerical failure, no usable data) is sent
 /// back as a [`FitDone`] without θ and with the status and reason: the IPC thread keeps the θ
@@ -68,11 +76,14 @@ pub fn learning_loop(
     n_s: usize,
     m: usize,
     initial_capacity: usize,
+    max_rows: usize,
     max_iter: Option<u32>,
     inbox: Receiver<ToLearner>,
     outbox: Sender<FitDone>,
 ) {
-    let mut data = Dataset::with_capacity(n_s, m, initial_capacity.max(64));
+    let max_rows = max_rows.max(1);
+    let mut data = Dataset::with_capacity(n_s, m, initial_capacity.max(64).min(max_rows));
+    let mut forgotten = 0u64;
     let mut lmi = LmiSettings::default();
     let mut regression = RegressionSettings::default();
     if let Some(limit) = max_iter {
@@ -86,11 +97,12 @@ pub fn learning_loop(
         while let Some(msg) = next.take() {
             match msg {
                 ToLearner::Sample { s, u, value, expert } => {
-                    if data.len() == data.capacity() {
-                        data = grown(&data);
+                    if data.len() == data.capacity() && data.capacity() < max_rows {
+                        data = grown(&data, max_rows);
                     }
-                    if let Err(e) = data.push_sample(&s, &u, value, expert) {
-                        log::warn!("learning thread: sample refused: {e}");
+                    match data.push_replacing_oldest(&s, &u, value, expert) {
+                        Ok(replaced) => forgotten += u64::from(replaced),
+                        Err(e) => log::warn!("learning thread: sample refused: {e}"),
                     }
                 }
                 ToLearner::Fit { through_k } => fit_through = Some(fit_through.map_or(through_k, |k| k.max(through_k))),
@@ -103,7 +115,7 @@ pub fn learning_loop(
             BatchMethod::Regression => fit_regression(&data, &regression),
         };
         let done = match result {
-            Ok(r) => FitDone { through_k, report: r.report, theta: r.theta, error: None },
+            Ok(r) => FitDone { through_k, report: r.report, theta: r.theta, error: None, forgotten },
             Err(e) => FitDone {
                 through_k,
                 report: FitReport {
@@ -120,6 +132,7 @@ pub fn learning_loop(
                 },
                 theta: None,
                 error: Some(e.to_string()),
+                forgotten,
             },
         };
         if outbox.send(done).is_err() {
@@ -128,11 +141,110 @@ pub fn learning_loop(
     }
 }
 
-/// A copy of `data` with twice the capacity (the dataset never reallocates by itself).
-fn grown(data: &Dataset) -> Dataset {
-    let mut bigger = Dataset::with_capacity(data.n_s(), data.m(), (data.capacity() * 2).max(64));
+/// A copy of `data` with twice the capacity, at most `max_rows` (the dataset never reallocates
+/// by itself).
+fn grown(data: &Dataset, max_rows: usize) -> Dataset {
+    let capacity = data.capacity().saturating_mul(2).max(64).min(max_rows).max(data.len());
+    let mut bigger = Dataset::with_capacity(data.n_s(), data.m(), capacity);
     for t in 0..data.len() {
         bigger.push_sample(data.s(t), data.u(t), data.value(t), data.is_expert(t)).expect("same dimensions, finite");
     }
     bigger
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::{ConstraintSpec, Policy, SolverSettings};
+    use std::sync::mpsc;
+
+    const N_S: usize = 6;
+
+    fn constraints() -> LearnerConstraints {
+        LearnerConstraints::compile(&ConstraintSpec::input_box(&[-100.0], &[100.0]), Some(1), N_S).unwrap()
+    }
+
+    /// An in-class expert: the learner's policy for θ_su = gains (θ_uu = 1), u = −gains·s inside the box.
+    fn expert(gains: [f64; N_S]) -> Policy {
+        let su: Vec<Vec<f64>> = gains.iter().map(|&g| vec![g]).collect();
+        let mut p = Policy::new(constraints(), SolverSettings::default());
+        p.set_theta(&Theta::new(&su, &[vec![1.0]]).unwrap()).unwrap();
+        p
+    }
+
+    /// Features that visit every direction: a deterministic, irregular sequence.
+    fn features(k: usize) -> [f64; N_S] {
+        core::array::from_fn(|i| ((k * (i + 3)) as f64 * 0.37 + i as f64).sin())
+    }
+
+    /// Sends `count` samples of `policy` from sample `first` on.
+    fn send(inbox: &mpsc::Sender<ToLearner>, policy: &mut Policy, first: usize, count: usize) {
+        let mut u = [0.0];
+        for k in first..first + count {
+            let s = features(k);
+            assert!(policy.evaluate(&s, &mut u).status.is_optimal());
+            inbox.send(ToLearner::Sample { s: s.to_vec(), u: u.to_vec(), value: f64::NAN, expert: true }).unwrap();
+        }
+    }
+
+    /// Runs the learning thread over `phases` (expert, samples), then one fit.
+    fn fit_after(phases: &mut [(&mut Policy, usize)], max_rows: usize) -> FitDone {
+        let (to_learner, inbox) = mpsc::channel();
+        let (outbox, fits) = mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            learning_loop(BatchMethod::Inverse, constraints(), N_S, 1, 16, max_rows, None, inbox, outbox)
+        });
+        let mut k = 0;
+        for (policy, count) in phases.iter_mut() {
+            send(&to_learner, policy, k, *count);
+            k += *count;
+        }
+        to_learner.send(ToLearner::Fit { through_k: k as u64 - 1 }).unwrap();
+        let done = fits.recv_timeout(std::time::Duration::from_secs(60)).expect("a fit");
+        drop(to_learner);
+        thread.join().unwrap();
+        done
+    }
+
+    /// The largest |u_θ(s) − u_expert(s)| over fresh features.
+    fn policy_error(theta: &Theta, expert: &mut Policy) -> f64 {
+        let mut learned = Policy::new(constraints(), SolverSettings::default());
+        learned.set_theta(theta).unwrap();
+        let (mut a, mut b) = ([0.0], [0.0]);
+        (10_000..10_200)
+            .map(|k| {
+                let s = features(k);
+                learned.evaluate(&s, &mut a);
+                expert.evaluate(&s, &mut b);
+                (a[0] - b[0]).abs()
+            })
+            .fold(0.0, f64::max)
+    }
+
+    const OLD: [f64; N_S] = [0.5, -1.0, 2.0, 0.3, 0.0, -0.7];
+    const NEW: [f64; N_S] = [1.5, 0.4, -1.0, 0.9, 0.6, 0.2];
+
+    #[test]
+    fn the_dataset_keeps_at_most_max_rows_and_counts_what_it_forgot() {
+        let mut old = expert(OLD);
+        let done = fit_after(&mut [(&mut old, 250)], 100);
+        assert_eq!(done.report.samples, 100, "the fit ran on the window");
+        assert_eq!(done.forgotten, 150);
+        assert!(policy_error(done.theta.as_ref().unwrap(), &mut old) < 1e-5);
+    }
+
+    #[test]
+    fn a_window_follows_an_expert_that_changed_where_the_whole_history_cannot() {
+        let (mut old, mut new) = (expert(OLD), expert(NEW));
+        let window = fit_after(&mut [(&mut old, 300), (&mut new, 150)], 100);
+        assert_eq!(window.forgotten, 350);
+        let recent = policy_error(window.theta.as_ref().unwrap(), &mut new);
+        assert!(recent < 1e-5, "the window holds only the new expert's samples: error {recent:e}");
+
+        let (mut old, mut new) = (expert(OLD), expert(NEW));
+        let all = fit_after(&mut [(&mut old, 300), (&mut new, 150)], 10_000);
+        assert_eq!((all.report.samples, all.forgotten), (450, 0));
+        let mixed = policy_error(all.theta.as_ref().unwrap(), &mut new);
+        assert!(mixed > 0.1, "the whole history mixes two experts: error {mixed:e}");
+    }
 }

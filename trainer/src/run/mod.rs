@@ -102,6 +102,8 @@ pub struct RunOptions {
     pub refit_every: Option<usize>,
     /// Fraction of dataset growth that also triggers a fit (default: `run.refit_growth`).
     pub refit_growth: Option<f64>,
+    /// States whose samples the dataset keeps, the newest (default: `run.max_samples`).
+    pub max_samples: Option<usize>,
     /// Interior-point iteration bound of each batch fit (default: [`crate::lmi::LmiSettings`]'s).
     pub lmi_max_iter: Option<u32>,
     /// Pin both threads to this CPU (applied before the learning thread starts); reported
@@ -195,6 +197,8 @@ struct FitStats {
     last: Option<crate::FitReport>,
     /// The last failed fit: its sample, status and reason (kept after later successes).
     last_error: Option<String>,
+    /// Dataset rows forgotten (the window's oldest) when the last fit ran.
+    forgotten: u64,
 }
 
 fn err(context: &str) -> impl Fn(&dyn std::fmt::Display) -> CliError + '_ {
@@ -273,6 +277,16 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     if !(refit_growth.is_finite() && (0.0..=1.0).contains(&refit_growth)) {
         return Err(CliError(format!("--refit-growth: {refit_growth} is not a fraction in [0, 1]")));
     }
+    let max_samples = match opts.max_samples {
+        None => config.run.max_samples,
+        Some(n) => {
+            // The same bounds as the configuration's, with the flag's name.
+            let mut checked = config.clone();
+            checked.run.max_samples = n;
+            checked.validate("--max-samples").map_err(|e| CliError(e.to_string()))?;
+            n
+        }
+    };
     let ts = config.plant.sample_period;
     let spec = ConstraintSpec::for_config(&config, &model);
     let constraints =
@@ -372,20 +386,32 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
             let c = constraints.clone();
             let max_iter = opts.lmi_max_iter;
             let horizon_samples = t_cut.unwrap_or(config.run.duration) / ts;
-            let capacity =
-                (horizon_samples.clamp(64.0, 20_000.0) as usize) * if batch == BatchMethod::Regression { 2 } else { 1 };
+            // The regression stores the applied action's row too.
+            let rows_per_state = if batch == BatchMethod::Regression { 2 } else { 1 };
+            let capacity = (horizon_samples.clamp(64.0, 20_000.0) as usize) * rows_per_state;
+            let max_rows = max_samples.saturating_mul(rows_per_state);
             Some(
                 std::thread::Builder::new()
                     .name("trainer-learning".into())
                     .spawn(move || {
-                        learning::learning_loop(batch, c, n_s, m, capacity, max_iter, learner_inbox, learner_outbox)
+                        learning::learning_loop(
+                            batch,
+                            c,
+                            n_s,
+                            m,
+                            capacity,
+                            max_rows,
+                            max_iter,
+                            learner_inbox,
+                            learner_outbox,
+                        )
                     })
                     .map_err(|e| err("cannot start the learning thread")(&e))?,
             )
         }
     };
     log::info!(
-        "trainer run: namespace {ns}, {mode:?}, method {method:?}, refit every {refit_every} samples (or {:.1} % growth), t_cut {t_cut:?}, theta versions from {}",
+        "trainer run: namespace {ns}, {mode:?}, method {method:?}, refit every {refit_every} samples (or {:.1} % growth) on the newest {max_samples}, t_cut {t_cut:?}, theta versions from {}",
         100.0 * refit_growth,
         theta_out.next_version
     );
@@ -437,6 +463,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     let handle_fit = |done: FitDone, fits: &mut FitStats, theta_out: &mut ThetaOut, frozen: bool| {
         fits.count += 1;
         fits.last = Some(done.report);
+        fits.forgotten = done.forgotten;
         match (done.theta, frozen) {
             (Some(_), true) => {
                 fits.discarded_after_t_cut += 1;
@@ -779,6 +806,10 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
         "actions_matched": actions_matched,
         "actions_missing": actions_missing,
         "fits": fits_json,
+        "dataset": {
+            "max_samples": max_samples,
+            "forgotten_at_last_fit": fits.forgotten,
+        },
         "theta_versions": {
             "continued_from": theta_out.continued_from,
             "first": theta_out.first,

@@ -123,6 +123,17 @@ impl LearnedController {
         self.policies[next].prefetch();
     }
 
+    /// Runs the next tick's solve once ahead of time on the last features, with the policy that
+    /// tick will use (the staged one when a θ waits), and discards it: the tick then finds the
+    /// solver's code and data warm, not only the data lines [`prefetch`](Self::prefetch) asks
+    /// for. The warm start is put back, so the tick's result is bit for bit what it would have
+    /// been (`Policy::rehearse`). Off the tick only: it costs one solve.
+    pub fn rehearse(&mut self) {
+        let next = if self.staged { 1 - self.active } else { self.active };
+        let n_s = (3 * self.n).min(MAX_FEATURES);
+        self.policies[next].rehearse(&self.s[..n_s]);
+    }
+
     /// The version of the θ in use (0 before any).
     pub fn version(&self) -> u64 {
         if self.has_theta {
@@ -189,6 +200,29 @@ mod tests {
         c.compute(&[0.5, 0.0], &[0.2, 0.0], &mut u);
         assert!((u[0] + 0.6).abs() < 1e-15);
         assert_eq!(c.version(), 2);
+    }
+
+    #[test]
+    fn rehearsals_before_and_after_a_staged_theta_change_no_tick() {
+        let (mut plain, mut rehearsed) = (controller(), controller());
+        rehearsed.rehearse(); // before any θ: harmless
+        let (mut a, mut b) = ([0.0], [0.0]);
+        for k in 0..200u32 {
+            if k % 50 == 0 {
+                let gain = 1.0 + f64::from(k) / 25.0;
+                for c in [&mut plain, &mut rehearsed] {
+                    c.stage_theta(&theta(gain), u64::from(k) + 1).unwrap();
+                }
+            }
+            rehearsed.rehearse(); // the staged policy, if any, on the last features
+            plain.swap_if_staged();
+            rehearsed.swap_if_staged();
+            let x = [0.8 * (f64::from(k) * 0.2).sin(), 0.0];
+            let (ra, rb) = (plain.compute(&x, &[0.1, 0.0], &mut a), rehearsed.compute(&x, &[0.1, 0.0], &mut b));
+            assert_eq!(ra.status, rb.status);
+            assert_eq!(a[0].to_bits(), b[0].to_bits(), "tick {k}");
+        }
+        assert_eq!(rehearsed.version(), 151);
     }
 
     #[test]

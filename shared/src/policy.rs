@@ -141,6 +141,19 @@ impl Policy {
         self.solver.solve(&self.u0[..m], &self.w[..d], u)
     }
 
+    /// Evaluates h_θ(s) and throws the result away, leaving the warm start as it was: the next
+    /// [`evaluate`](Self::evaluate) returns bit for bit what it would have without this call,
+    /// but finds its code, data, TLB entries and branch history warm. A time-triggered tick
+    /// calls it just before its state is due, on the last state it saw; it costs one solve.
+    /// Allocation-free; never panics.
+    pub fn rehearse(&mut self, s: &[f64]) {
+        let saved = self.solver.warm_start();
+        let mut u = [0.0; MAX_INPUTS];
+        let m = self.constraints.m().min(MAX_INPUTS);
+        let _ = self.evaluate(s, &mut u[..m]);
+        self.solver.restore_warm_start(&saved);
+    }
+
     /// Prefetches what the next [`evaluate`](Self::evaluate) reads: the gain K, the
     /// constraints and the solver's current problem (see [`crate::prefetch`]). An event-driven
     /// tick calls it at wake-up, before its receive.
@@ -222,6 +235,33 @@ mod tests {
         assert_eq!(u[0], -1.0);
         p.evaluate(&[-10.0, -4.0], &mut u);
         assert_eq!(u[0], 1.0);
+    }
+
+    #[test]
+    fn a_rehearsal_changes_no_later_result_bit_for_bit() {
+        // Two inputs and a box: warm starts carry one or two active rows from state to state.
+        let theta =
+            Theta::new(&[vec![1.0, 0.3], vec![0.5, -0.8], vec![-0.2, 1.1]], &[vec![2.0, 0.4], vec![0.4, 1.5]]).unwrap();
+        let c =
+            LearnerConstraints::compile(&ConstraintSpec::input_box(&[-0.5, -0.4], &[0.6, 0.5]), Some(2), 3).unwrap();
+        let (mut plain, mut rehearsed) =
+            (Policy::new(c.clone(), SolverSettings::default()), Policy::new(c, SolverSettings::default()));
+        plain.set_theta(&theta).unwrap();
+        rehearsed.set_theta(&theta).unwrap();
+        let state = |k: usize| -> [f64; 3] { core::array::from_fn(|i| 1.5 * ((k * (i + 2)) as f64 * 0.31).sin()) };
+        let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
+        let mut saturated = 0;
+        for k in 0..500usize {
+            // Rehearse on the last state (as the controller does), on another one, and on junk.
+            rehearsed.rehearse(&state(k.saturating_sub(1)));
+            rehearsed.rehearse(&state(k + 7));
+            rehearsed.rehearse(&[f64::NAN, 0.0, 0.0]);
+            let (ra, rb) = (plain.evaluate(&state(k), &mut a), rehearsed.evaluate(&state(k), &mut b));
+            assert_eq!((ra.status, ra.iterations), (rb.status, rb.iterations), "k = {k}");
+            assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "k = {k}");
+            saturated += usize::from(ra.active_rows > 0);
+        }
+        assert!(saturated > 100, "the states exercise the warm start: {saturated} of 500 with active rows");
     }
 
     #[test]

@@ -186,6 +186,19 @@ struct Workspace {
     rdir: [f64; MAX_INPUTS],
 }
 
+/// A copy of the state a solve leaves for the next one: the active set, its multipliers and the
+/// factorization J, R ([`ActiveSetSolver::warm_start`]).
+#[derive(Clone, Copy)]
+pub struct WarmStart {
+    k: usize,
+    active: [usize; MAX_INPUTS],
+    is_active: [bool; MAX_ROWS],
+    lambda: [f64; MAX_INPUTS],
+    j: SmallMat,
+    r: SmallMat,
+    rotations: u32,
+}
+
 /// Rebuild J and R from scratch after this many rotations, so rounding in the kept
 /// factorization cannot accumulate over millions of warm-started solves.
 const REFACTOR_AFTER_ROTATIONS: u32 = 4096;
@@ -333,6 +346,35 @@ impl ActiveSetSolver {
                 ws.u_hi[i] = hi;
             }
         }
+    }
+
+    /// What the next solve starts from (the active set and its factorization), to put back
+    /// with [`restore_warm_start`](Self::restore_warm_start). About 1.3 KiB, on the stack.
+    pub fn warm_start(&self) -> WarmStart {
+        let ws = &*self.ws;
+        WarmStart {
+            k: ws.k,
+            active: ws.active,
+            is_active: ws.is_active,
+            lambda: ws.lambda,
+            j: ws.j,
+            r: ws.r,
+            rotations: ws.rotations,
+        }
+    }
+
+    /// Puts back a warm start taken from this solver with [`warm_start`](Self::warm_start), for
+    /// the same problem: the next solve then runs exactly as if the solves in between had not
+    /// happened (the per-solve data — u₀, h, the iterate — is recomputed by every solve).
+    pub fn restore_warm_start(&mut self, saved: &WarmStart) {
+        let ws = &mut *self.ws;
+        ws.k = saved.k;
+        ws.active = saved.active;
+        ws.is_active = saved.is_active;
+        ws.lambda = saved.lambda;
+        ws.j = saved.j;
+        ws.r = saved.r;
+        ws.rotations = saved.rotations;
     }
 
     /// Forgets the active set: the next solve starts cold.

@@ -57,7 +57,8 @@ pub fn fresh_namespace() -> String {
 }
 
 /// `mimic run --rt`: the layout that meets the latency targets with the trainer in the loop on a
-/// two-CPU machine in short runs (BENCHMARKS.md, "Wake-up modes", layout H): the plant alone on
+/// two-CPU machine — in short runs with event wake-up (BENCHMARKS.md, "Wake-up modes", layout H),
+/// over ten minutes with `--controller-args --time-triggered` (soak run 6): the plant alone on
 /// CPU 0, the controller on CPU 1, both SCHED_FIFO 80 with locked memory, and the trainer on
 /// CPU 1 below them, so that CPU never idles and the controller's wake-up is a preemption, not a
 /// halted CPU's exit. Each process reports every step granted or refused (priorities need root

@@ -68,7 +68,8 @@ struct RunCli {
     #[arg(long, value_name = "ARGS", allow_hyphen_values = true)]
     trainer_args: Option<String>,
     /// The real-time rig layout: plant_sim on CPU 0 and the controller on CPU 1, both
-    /// SCHED_FIFO 80 with locked memory, the trainer on CPU 1 below them (needs two CPUs and
+    /// SCHED_FIFO 80 with locked memory, the controller time-triggered (`--controller-args
+    /// --event` for the event wake-up), the trainer on CPU 1 below them (needs two CPUs and
     /// root, or CAP_SYS_NICE and CAP_IPC_LOCK; each refused step is reported).
     #[arg(long)]
     rt: bool,

@@ -56,18 +56,20 @@ pub fn fresh_namespace() -> String {
     format!("mimic-{}-{nanos}", std::process::id())
 }
 
-/// `mimic run --rt`: the layout that meets the latency targets with the trainer in the loop on a
-/// two-CPU machine — in short runs with event wake-up (BENCHMARKS.md, "Wake-up modes", layout H),
-/// over ten minutes with `--controller-args --time-triggered` (soak run 6): the plant alone on
-/// CPU 0, the controller on CPU 1, both SCHED_FIFO 80 with locked memory, and the trainer on
-/// CPU 1 below them, so that CPU never idles and the controller's wake-up is a preemption, not a
-/// halted CPU's exit. Each process reports every step granted or refused (priorities need root
+/// `mimic run --rt`: the layout that meets every timing target with the trainer in the loop on a
+/// two-CPU machine over ten minutes (BENCHMARKS.md, soak run 6): the plant alone on CPU 0, the
+/// controller on CPU 1, both SCHED_FIFO 80 with locked memory, the controller time-triggered
+/// (it sleeps to just before each state, rehearses its solve and polls, so neither the plant
+/// wakes it nor the trainer's refits leave its tick cold), and the trainer on CPU 1 below them.
+/// `--controller-args --event` gives the event wake-up instead, which is a preemption there
+/// since the trainer keeps CPU 1 from idling (layout H: met in 10-second runs, 73 µs p99 over
+/// ten minutes). Each process reports every step granted or refused (priorities need root
 /// or CAP_SYS_NICE and CAP_IPC_LOCK). The arguments go before `--controller-args` & co., which
 /// can add to them.
 pub fn rt_layout_args(process: &str) -> &'static [&'static str] {
     match process {
         "plant_sim" => &["--cpu", "0", "--rt-priority", "80", "--lock-memory"],
-        "controller" => &["--cpu", "1", "--rt-priority", "80", "--lock-memory"],
+        "controller" => &["--cpu", "1", "--rt-priority", "80", "--lock-memory", "--time-triggered"],
         "trainer" => &["--cpu", "1"],
         _ => &[],
     }

@@ -179,4 +179,22 @@ fn the_rt_layout_reaches_every_process_and_each_reports_its_steps() {
         }
     }
     assert_eq!(report("plant")["ticks"], 200, "the run completes whatever was granted");
+    assert_eq!(report("controller")["wake_mode"], "time-triggered", "the rig layout's wake-up");
+}
+
+/// `--controller-args` come after the layout's arguments, and the last wake-up mode given wins.
+#[test]
+fn the_rt_layouts_wake_up_can_be_overridden_with_event() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(["run", "--rt", "--controller-args", "--event", "--mode", "realtime", "--rate", "200"])
+        .args(["--duration", "2", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let path = dir.path().join("controller_report.json");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(report["wake_mode"], "event");
+    assert!(report["ticks"].as_u64().unwrap() > 0, "the event-driven controller answered: {report}");
 }

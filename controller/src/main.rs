@@ -42,14 +42,20 @@ struct RunCli {
     /// Start from this θ (version 0: any θ from the trainer replaces it).
     #[arg(long, value_name = "THETA.json")]
     theta: Option<PathBuf>,
+    // The three wake-up modes: the last one given wins, so a launcher's default (`mimic run
+    // --rt` passes --time-triggered) can be overridden by arguments that come after it.
     /// Busy-poll for states instead of sleeping until the state event (lowest latency, one core).
-    #[arg(long, conflicts_with = "time_triggered")]
+    #[arg(long, overrides_with_all = ["time_triggered", "event"])]
     spin: bool,
-    /// Sleep until just before the next state is due (the plant announces it), then poll; the
-    /// state event stays the fallback. Spares the plant's tick the cross-CPU wake-up at about
-    /// 5–10 % of a core at 1 kHz.
-    #[arg(long)]
+    /// Sleep until just before the next state is due (the plant announces it), rehearse the
+    /// tick's solve, then poll; the state event stays the fallback. Spares the plant's tick the
+    /// cross-CPU wake-up and keeps the tick's caches warm, at about 5–10 % of a core at 1 kHz.
+    #[arg(long, overrides_with_all = ["spin", "event"])]
     time_triggered: bool,
+    /// Sleep until the state event wakes the loop (the default; overrides an earlier
+    /// --time-triggered or --spin).
+    #[arg(long, overrides_with_all = ["spin", "time_triggered"])]
+    event: bool,
     /// Length of a telemetry window in milliseconds: its percentiles are published on
     /// `<ns>/controller/telemetry` and logged at its end.
     #[arg(long, value_name = "MS", default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]

@@ -181,11 +181,10 @@ fn main() -> ExitCode {
                 // failures are in the summary, and warnings still print.
                 log::set_max_level(log::LevelFilter::Warn);
             }
-            let status = shared::config::Config::load(opts.config.as_deref()).ok().map(|config| {
+            let mut status = shared::config::Config::load(opts.config.as_deref()).ok().map(|config| {
                 let duration = opts.duration.unwrap_or(config.run.duration);
                 LiveStatus::new("mimic run", opts.namespace.as_deref().unwrap_or_default(), &config, duration, show)
             });
-            let mut status = status;
             let result = run_system_observed(&bins, &opts, &mut || {
                 if let Some(s) = status.as_mut() {
                     s.update();

@@ -8,6 +8,13 @@ use shared::Theta;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// `<name>_report.json` of a `mimic run --out dir` (controller, plant or trainer).
+fn report(dir: &std::path::Path, name: &str) -> serde_json::Value {
+    let path = dir.join(format!("{name}_report.json"));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
 fn summary(stdout: &[u8]) -> serde_json::Value {
     let text = String::from_utf8_lossy(stdout);
     let line = text.lines().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("no JSON summary in {text}"));
@@ -124,8 +131,7 @@ fn in_realtime_at_one_kilohertz_theta_is_hot_swapped_while_the_loop_runs() {
         assert!(by_cause[key].is_u64(), "the summary splits the misses by cause: {s}");
     }
     assert!(by_cause["preempted"].as_u64() <= by_cause["scheduler"].as_u64(), "{s}");
-    let controller: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("controller_report.json")).unwrap()).unwrap();
+    let controller = report(dir.path(), "controller");
     // Timing is the machine's business (reported in the benchmarks, not asserted: how many
     // ticks are late, and for which cause, depends on the scheduler); behaviour is ours: every
     // tick answered, no heap allocation in any tick.
@@ -157,10 +163,7 @@ fn the_rt_layout_reaches_every_process_and_each_reports_its_steps() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    let report = |name: &str| -> serde_json::Value {
-        let path = dir.path().join(format!("{name}_report.json"));
-        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
-    };
+    let report = |name: &str| report(dir.path(), name);
     let steps = |r: &serde_json::Value| -> Vec<String> {
         r["realtime_setup"].as_array().unwrap().iter().map(|s| s["step"].as_str().unwrap().to_string()).collect()
     };
@@ -193,8 +196,7 @@ fn the_rt_layouts_wake_up_can_be_overridden_with_event() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    let path = dir.path().join("controller_report.json");
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let report = report(dir.path(), "controller");
     assert_eq!(report["wake_mode"], "event");
     assert!(report["ticks"].as_u64().unwrap() > 0, "the event-driven controller answered: {report}");
 }

@@ -119,8 +119,7 @@ impl LearnedController {
         shared::prefetch::prefetch(&self.s[..(3 * self.n).min(self.s.len())]);
         shared::prefetch::prefetch(&self.n);
         shared::prefetch::prefetch(&self.active);
-        let next = if self.staged { 1 - self.active } else { self.active };
-        self.policies[next].prefetch();
+        self.policies[self.next_tick_policy()].prefetch();
     }
 
     /// Runs the next tick's solve once ahead of time on the last features, with the policy that
@@ -129,9 +128,18 @@ impl LearnedController {
     /// for. The warm start is put back, so the tick's result is bit for bit what it would have
     /// been (`Policy::rehearse`). Off the tick only: it costs one solve.
     pub fn rehearse(&mut self) {
-        let next = if self.staged { 1 - self.active } else { self.active };
         let n_s = (3 * self.n).min(MAX_FEATURES);
+        let next = self.next_tick_policy();
         self.policies[next].rehearse(&self.s[..n_s]);
+    }
+
+    /// The policy the next tick will use: the staged one when a θ waits to be swapped in.
+    fn next_tick_policy(&self) -> usize {
+        if self.staged {
+            1 - self.active
+        } else {
+            self.active
+        }
     }
 
     /// The version of the θ in use (0 before any).

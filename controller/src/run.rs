@@ -526,7 +526,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         // ── tick ──
         if !matches!(wake, Wake::Timeout) {
             // Start the solve's cache misses now; they complete while the state is received.
-            // (Time-triggered: done before polling already.)
+            // (Time-triggered: the rehearsal before polling warmed all of it already.)
             if !warmed {
                 controller.prefetch();
             }

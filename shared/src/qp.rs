@@ -165,6 +165,19 @@ struct Workspace {
     u0: [f64; MAX_INPUTS],
 
     // ---- the active set and its factorization, kept between solves ----
+    warm: WarmStart,
+
+    // ---- scratch (m) ----
+    dvec: [f64; MAX_INPUTS],
+    z: [f64; MAX_INPUTS],
+    rdir: [f64; MAX_INPUTS],
+}
+
+/// The state a solve leaves for the next one: the active set, its multipliers and the
+/// factorization J, R. Kept in the workspace; a copy is what [`ActiveSetSolver::warm_start`]
+/// returns.
+#[derive(Clone, Copy)]
+pub struct WarmStart {
     /// Number of active rows k ≤ m.
     k: usize,
     /// Active rows in the column order of R.
@@ -178,24 +191,6 @@ struct Workspace {
     /// Upper triangular R (k×k) in the leading block.
     r: SmallMat,
     /// Givens rotations applied to J since it was last rebuilt from the identity.
-    rotations: u32,
-
-    // ---- scratch (m) ----
-    dvec: [f64; MAX_INPUTS],
-    z: [f64; MAX_INPUTS],
-    rdir: [f64; MAX_INPUTS],
-}
-
-/// A copy of the state a solve leaves for the next one: the active set, its multipliers and the
-/// factorization J, R ([`ActiveSetSolver::warm_start`]).
-#[derive(Clone, Copy)]
-pub struct WarmStart {
-    k: usize,
-    active: [usize; MAX_INPUTS],
-    is_active: [bool; MAX_ROWS],
-    lambda: [f64; MAX_INPUTS],
-    j: SmallMat,
-    r: SmallMat,
     rotations: u32,
 }
 
@@ -242,13 +237,15 @@ impl ActiveSetSolver {
                 h: [0.0; MAX_ROWS],
                 v: [0.0; MAX_INPUTS],
                 u0: [0.0; MAX_INPUTS],
-                k: 0,
-                active: [0; MAX_INPUTS],
-                is_active: [false; MAX_ROWS],
-                lambda: [0.0; MAX_INPUTS],
-                j: ZERO_MAT,
-                r: ZERO_MAT,
-                rotations: 0,
+                warm: WarmStart {
+                    k: 0,
+                    active: [0; MAX_INPUTS],
+                    is_active: [false; MAX_ROWS],
+                    lambda: [0.0; MAX_INPUTS],
+                    j: ZERO_MAT,
+                    r: ZERO_MAT,
+                    rotations: 0,
+                },
                 dvec: [0.0; MAX_INPUTS],
                 z: [0.0; MAX_INPUTS],
                 rdir: [0.0; MAX_INPUTS],
@@ -351,41 +348,25 @@ impl ActiveSetSolver {
     /// What the next solve starts from (the active set and its factorization), to put back
     /// with [`restore_warm_start`](Self::restore_warm_start). About 1.3 KiB, on the stack.
     pub fn warm_start(&self) -> WarmStart {
-        let ws = &*self.ws;
-        WarmStart {
-            k: ws.k,
-            active: ws.active,
-            is_active: ws.is_active,
-            lambda: ws.lambda,
-            j: ws.j,
-            r: ws.r,
-            rotations: ws.rotations,
-        }
+        self.ws.warm
     }
 
     /// Puts back a warm start taken from this solver with [`warm_start`](Self::warm_start), for
     /// the same problem: the next solve then runs exactly as if the solves in between had not
     /// happened (the per-solve data — u₀, h, the iterate — is recomputed by every solve).
     pub fn restore_warm_start(&mut self, saved: &WarmStart) {
-        let ws = &mut *self.ws;
-        ws.k = saved.k;
-        ws.active = saved.active;
-        ws.is_active = saved.is_active;
-        ws.lambda = saved.lambda;
-        ws.j = saved.j;
-        ws.r = saved.r;
-        ws.rotations = saved.rotations;
+        self.ws.warm = *saved;
     }
 
     /// Forgets the active set: the next solve starts cold.
     pub fn reset_warm_start(&mut self) {
         let ws = &mut *self.ws;
-        ws.k = 0;
-        ws.is_active = [false; MAX_ROWS];
-        ws.rotations = 0;
-        ws.j = ZERO_MAT;
+        ws.warm.k = 0;
+        ws.warm.is_active = [false; MAX_ROWS];
+        ws.warm.rotations = 0;
+        ws.warm.j = ZERO_MAT;
         for i in 0..MAX_INPUTS {
-            ws.j[i][i] = 1.0;
+            ws.warm.j[i][i] = 1.0;
         }
     }
 
@@ -427,23 +408,23 @@ impl ActiveSetSolver {
         let ws = &*self.ws;
         let (m, d) = (ws.m.min(MAX_INPUTS), ws.d.min(MAX_ROWS));
         prefetch(&ws.m);
-        prefetch(&ws.k);
+        prefetch(&ws.warm.k);
         for j in 0..d {
             prefetch(&ws.m_rows[j][..m]);
             prefetch(&ws.g[j][..m]);
         }
         for i in 0..m {
             prefetch(&ws.r_inv[i][..m]);
-            prefetch(&ws.j[i][..m]);
-            prefetch(&ws.r[i][..m]);
+            prefetch(&ws.warm.j[i][..m]);
+            prefetch(&ws.warm.r[i][..m]);
         }
         prefetch(&ws.g_scale[..d]);
         prefetch(&ws.h[..d]);
-        prefetch(&ws.is_active[..d]);
-        for small in [&ws.v, &ws.u0, &ws.lambda, &ws.dvec, &ws.z, &ws.rdir, &ws.u_lo, &ws.u_hi] {
+        prefetch(&ws.warm.is_active[..d]);
+        for small in [&ws.v, &ws.u0, &ws.warm.lambda, &ws.dvec, &ws.z, &ws.rdir, &ws.u_lo, &ws.u_hi] {
             prefetch(&small[..m]);
         }
-        prefetch(&ws.active[..m]);
+        prefetch(&ws.warm.active[..m]);
     }
 
     /// Solves the QP in its original form, ½uᵀHu + fᵀu subject to M u ≤ W: computes
@@ -486,17 +467,17 @@ impl ActiveSetSolver {
         for x in mu.iter_mut().take(ws.d) {
             *x = 0.0;
         }
-        for a in 0..ws.k {
-            let row = ws.active[a];
+        for a in 0..ws.warm.k {
+            let row = ws.warm.active[a];
             if row < mu.len() {
-                mu[row] = ws.lambda[a] * ws.g_scale[row];
+                mu[row] = ws.warm.lambda[a] * ws.g_scale[row];
             }
         }
     }
 
     /// The active rows of the last solve, in factorization order.
     pub fn active_set(&self) -> &[usize] {
-        &self.ws.active[..self.ws.k]
+        &self.ws.warm.active[..self.ws.warm.k]
     }
 
     fn fallback_zero(&mut self, u: &mut [f64], status: SolveStatus) -> SolveReport {
@@ -538,7 +519,7 @@ impl ActiveSetSolver {
         let mut iterations = 0u32;
         if !settings.warm_start {
             ws.clear_active();
-        } else if ws.rotations > REFACTOR_AFTER_ROTATIONS {
+        } else if ws.warm.rotations > REFACTOR_AFTER_ROTATIONS {
             ws.refactor();
         }
         iterations += ws.warm_start_multipliers();
@@ -549,7 +530,7 @@ impl ActiveSetSolver {
             let mut p = usize::MAX;
             let mut worst = 0.0;
             for jrow in 0..d {
-                if ws.is_active[jrow] || ws.g_scale[jrow] == 0.0 {
+                if ws.warm.is_active[jrow] || ws.g_scale[jrow] == 0.0 {
                     continue;
                 }
                 let mut gv = 0.0;
@@ -577,11 +558,11 @@ impl ActiveSetSolver {
                 for i in 0..m {
                     let mut x = 0.0;
                     for c in 0..m {
-                        x -= ws.j[c][i] * ws.g[p][c];
+                        x -= ws.warm.j[c][i] * ws.g[p][c];
                     }
                     ws.dvec[i] = x;
                 }
-                let k = ws.k;
+                let k = ws.warm.k;
                 // z = J₂ d₂ (primal direction), ‖z‖² = ‖d₂‖².
                 let mut z_norm2 = 0.0;
                 for i in k..m {
@@ -594,7 +575,7 @@ impl ActiveSetSolver {
                     for c in 0..m {
                         let mut x = 0.0;
                         for i in k..m {
-                            x += ws.j[c][i] * ws.dvec[i];
+                            x += ws.warm.j[c][i] * ws.dvec[i];
                         }
                         ws.z[c] = x;
                     }
@@ -603,16 +584,16 @@ impl ActiveSetSolver {
                 for a in (0..k).rev() {
                     let mut x = ws.dvec[a];
                     for b in (a + 1)..k {
-                        x -= ws.r[a][b] * ws.rdir[b];
+                        x -= ws.warm.r[a][b] * ws.rdir[b];
                     }
-                    ws.rdir[a] = x / ws.r[a][a];
+                    ws.rdir[a] = x / ws.warm.r[a][a];
                 }
                 // Partial step t₁: the first active multiplier to reach zero.
                 let mut t1 = f64::INFINITY;
                 let mut leave = usize::MAX;
                 for a in 0..k {
                     if ws.rdir[a] > 1e-14 {
-                        let t = ws.lambda[a] / ws.rdir[a];
+                        let t = ws.warm.lambda[a] / ws.rdir[a];
                         if t < t1 {
                             t1 = t;
                             leave = a;
@@ -626,7 +607,7 @@ impl ActiveSetSolver {
                 }
                 let t = t1.min(t2);
                 for a in 0..k {
-                    ws.lambda[a] -= t * ws.rdir[a];
+                    ws.warm.lambda[a] -= t * ws.rdir[a];
                 }
                 lambda_p += t;
                 iterations += 1;
@@ -677,45 +658,45 @@ fn finish(ws: &mut Workspace, u: &mut [f64], status: SolveStatus, iterations: u3
     if status != SolveStatus::Optimal {
         ws.clear_active();
     }
-    SolveReport { status, iterations, active_rows: ws.k as u32 }
+    SolveReport { status, iterations, active_rows: ws.warm.k as u32 }
 }
 
 impl Workspace {
     fn clear_active(&mut self) {
-        for a in 0..self.k {
-            self.is_active[self.active[a]] = false;
+        for a in 0..self.warm.k {
+            self.warm.is_active[self.warm.active[a]] = false;
         }
-        self.k = 0;
+        self.warm.k = 0;
         self.v = [0.0; MAX_INPUTS];
-        if self.rotations > 0 {
-            self.j = ZERO_MAT;
+        if self.warm.rotations > 0 {
+            self.warm.j = ZERO_MAT;
             for i in 0..MAX_INPUTS {
-                self.j[i][i] = 1.0;
+                self.warm.j[i][i] = 1.0;
             }
-            self.rotations = 0;
+            self.warm.rotations = 0;
         }
     }
 
     /// Rebuilds J and R of the current active set from the identity.
     fn refactor(&mut self) {
-        let (k, active) = (self.k, self.active);
+        let (k, active) = (self.warm.k, self.warm.active);
         self.clear_active();
-        self.j = ZERO_MAT;
+        self.warm.j = ZERO_MAT;
         for i in 0..MAX_INPUTS {
-            self.j[i][i] = 1.0;
+            self.warm.j[i][i] = 1.0;
         }
         for &row in active.iter().take(k) {
             let m = self.m;
             for i in 0..m {
                 let mut x = 0.0;
                 for c in 0..m {
-                    x -= self.j[c][i] * self.g[row][c];
+                    x -= self.warm.j[c][i] * self.g[row][c];
                 }
                 self.dvec[i] = x;
             }
             self.add_row(row, 0.0);
         }
-        self.rotations = 0;
+        self.warm.rotations = 0;
     }
 
     /// Multipliers of the kept active set for the new h; drops rows (most negative multiplier
@@ -724,7 +705,7 @@ impl Workspace {
     fn warm_start_multipliers(&mut self) -> u32 {
         let mut dropped = 0;
         loop {
-            let k = self.k;
+            let k = self.warm.k;
             if k == 0 {
                 self.v = [0.0; MAX_INPUTS];
                 return dropped;
@@ -733,22 +714,22 @@ impl Workspace {
             // RᵀR λ = −h_A, y = R⁻ᵀ(−h_A), λ = R⁻¹ y, v = J₁ y.
             let mut y = [0.0; MAX_INPUTS];
             for a in 0..k {
-                let mut x = -self.h[self.active[a]];
+                let mut x = -self.h[self.warm.active[a]];
                 for b in 0..a {
-                    x -= self.r[b][a] * y[b];
+                    x -= self.warm.r[b][a] * y[b];
                 }
-                y[a] = x / self.r[a][a];
+                y[a] = x / self.warm.r[a][a];
             }
             let mut most_negative = 0.0;
             let mut leave = usize::MAX;
             for a in (0..k).rev() {
                 let mut x = y[a];
                 for b in (a + 1)..k {
-                    x -= self.r[a][b] * self.lambda[b];
+                    x -= self.warm.r[a][b] * self.warm.lambda[b];
                 }
-                self.lambda[a] = x / self.r[a][a];
-                if self.lambda[a] < most_negative {
-                    most_negative = self.lambda[a];
+                self.warm.lambda[a] = x / self.warm.r[a][a];
+                if self.warm.lambda[a] < most_negative {
+                    most_negative = self.warm.lambda[a];
                     leave = a;
                 }
             }
@@ -757,7 +738,7 @@ impl Workspace {
                 for c in 0..m {
                     let mut x = 0.0;
                     for a in 0..k {
-                        x += self.j[c][a] * y[a];
+                        x += self.warm.j[c][a] * y[a];
                     }
                     self.v[c] = x;
                 }
@@ -771,7 +752,7 @@ impl Workspace {
     /// Adds row p with multiplier `lambda_p`; `dvec` holds Jᵀn_p. Rotates d₂ into its first
     /// entry, updating J, and appends the column to R.
     fn add_row(&mut self, p: usize, lambda_p: f64) {
-        let (m, k) = (self.m, self.k);
+        let (m, k) = (self.m, self.warm.k);
         for i in ((k + 1)..m).rev() {
             let (a, b) = (self.dvec[i - 1], self.dvec[i]);
             if b == 0.0 {
@@ -781,57 +762,57 @@ impl Workspace {
             let (c, s) = (a / hyp, b / hyp);
             self.dvec[i - 1] = hyp;
             self.dvec[i] = 0.0;
-            for row in self.j.iter_mut().take(m) {
+            for row in self.warm.j.iter_mut().take(m) {
                 let (x, y) = (row[i - 1], row[i]);
                 row[i - 1] = c * x + s * y;
                 row[i] = -s * x + c * y;
             }
-            self.rotations += 1;
+            self.warm.rotations += 1;
         }
         for a in 0..=k {
-            self.r[a][k] = self.dvec[a];
+            self.warm.r[a][k] = self.dvec[a];
         }
-        self.active[k] = p;
-        self.lambda[k] = lambda_p;
-        self.is_active[p] = true;
-        self.k = k + 1;
+        self.warm.active[k] = p;
+        self.warm.lambda[k] = lambda_p;
+        self.warm.is_active[p] = true;
+        self.warm.k = k + 1;
     }
 
     /// Drops the active row at position `l`, restoring R's triangular form by Givens rotations.
     fn drop_row(&mut self, l: usize) {
-        let (m, k) = (self.m, self.k);
-        self.is_active[self.active[l]] = false;
+        let (m, k) = (self.m, self.warm.k);
+        self.warm.is_active[self.warm.active[l]] = false;
         for a in l..(k - 1) {
-            self.active[a] = self.active[a + 1];
-            self.lambda[a] = self.lambda[a + 1];
-            for row in self.r.iter_mut().take(k) {
+            self.warm.active[a] = self.warm.active[a + 1];
+            self.warm.lambda[a] = self.warm.lambda[a + 1];
+            for row in self.warm.r.iter_mut().take(k) {
                 row[a] = row[a + 1];
             }
         }
-        for row in self.r.iter_mut().take(k) {
+        for row in self.warm.r.iter_mut().take(k) {
             row[k - 1] = 0.0;
         }
         for a in l..(k - 1) {
-            let (x, y) = (self.r[a][a], self.r[a + 1][a]);
+            let (x, y) = (self.warm.r[a][a], self.warm.r[a + 1][a]);
             if y == 0.0 {
                 continue;
             }
             let hyp = x.hypot(y);
             let (c, s) = (x / hyp, y / hyp);
             for col in a..(k - 1) {
-                let (p, q) = (self.r[a][col], self.r[a + 1][col]);
-                self.r[a][col] = c * p + s * q;
-                self.r[a + 1][col] = -s * p + c * q;
+                let (p, q) = (self.warm.r[a][col], self.warm.r[a + 1][col]);
+                self.warm.r[a][col] = c * p + s * q;
+                self.warm.r[a + 1][col] = -s * p + c * q;
             }
-            self.r[a + 1][a] = 0.0;
-            for row in self.j.iter_mut().take(m) {
+            self.warm.r[a + 1][a] = 0.0;
+            for row in self.warm.j.iter_mut().take(m) {
                 let (p, q) = (row[a], row[a + 1]);
                 row[a] = c * p + s * q;
                 row[a + 1] = -s * p + c * q;
             }
-            self.rotations += 1;
+            self.warm.rotations += 1;
         }
-        self.k = k - 1;
+        self.warm.k = k - 1;
     }
 }
 

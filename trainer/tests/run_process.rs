@@ -404,21 +404,40 @@ fn write_theta_file(dir: &Path, name: &str, text: &str) -> PathBuf {
     p
 }
 
-#[test]
-fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns_the_expert() {
+/// A lockstep run of samples 0..n from x = 0 with the fake controller answering and `trainer
+/// run` started with `trainer_args`, stopped with SIGTERM at the end.
+struct LockstepRun {
+    f: Fixture,
+    trainer: TrainerProcess,
+    /// Whether the trainer exited cleanly, and its stdout.
+    exit: (bool, String),
+    thetas: Vec<SeenTheta>,
+    sent: Vec<SentState>,
+    acks: Vec<Ack>,
+}
+
+fn lockstep_with_controller(trainer_args: &[&str], n: u64) -> LockstepRun {
     let f = fixture();
     let ns = Namespace::unique("test").unwrap();
     let mut plant = Plant::new(&ns, f.n_s);
     let stop = Arc::new(AtomicBool::new(false));
     let controller = spawn_controller(ns.clone(), stop.clone());
-    // Refits exactly every 40 samples (no early refits on dataset growth).
-    let mut trainer =
-        TrainerProcess::start(&ns, &["--refit-every", "40", "--method", "inverse", "--refit-growth", "0"]);
-
+    let mut trainer = TrainerProcess::start(&ns, trainer_args);
     let (mut thetas, mut sent, mut acks) = (Vec::new(), Vec::new(), Vec::new());
     let mut x = [0.0, 0.0];
-    let n = 160;
     plant.run(&f, &mut x, 0, n, true, &mut thetas, &mut sent, &mut acks);
+    let exit = trainer.terminate();
+    stop.store(true, Ordering::Relaxed);
+    controller.join().unwrap();
+    LockstepRun { f, trainer, exit, thetas, sent, acks }
+}
+
+#[test]
+fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns_the_expert() {
+    // Refits exactly every 40 samples (no early refits on dataset growth).
+    let n = 160;
+    let LockstepRun { f, trainer, exit: (ok, stdout), thetas, sent, acks } =
+        lockstep_with_controller(&["--refit-every", "40", "--method", "inverse", "--refit-growth", "0"], n);
 
     // u^et_k equals an offline solve of the same state.
     let offline = offline_expert(&f, &sent);
@@ -442,9 +461,6 @@ fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns
     let worst = held_out_error(&f, &last.theta);
     assert!(worst <= LEARNED_V, "held-out |h_theta - u_expert| max {worst}");
 
-    let (ok, stdout) = trainer.terminate();
-    stop.store(true, Ordering::Relaxed);
-    controller.join().unwrap();
     assert!(ok, "trainer exit; stderr:\n{}", trainer.stderr());
     let report = trainer.report();
     assert_eq!(report["stop"], "SIGTERM");
@@ -486,24 +502,12 @@ fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns
 
 #[test]
 fn with_max_samples_the_trainer_fits_on_the_newest_window_and_still_learns_the_expert() {
-    let f = fixture();
-    let ns = Namespace::unique("test").unwrap();
-    let mut plant = Plant::new(&ns, f.n_s);
-    let stop = Arc::new(AtomicBool::new(false));
-    let controller = spawn_controller(ns.clone(), stop.clone());
-    let mut trainer = TrainerProcess::start(
-        &ns,
+    let LockstepRun { f, trainer, exit: (ok, _), thetas, .. } = lockstep_with_controller(
         &["--refit-every", "40", "--method", "inverse", "--refit-growth", "0", "--max-samples", "50"],
+        160,
     );
-    let (mut thetas, mut sent, mut acks) = (Vec::new(), Vec::new(), Vec::new());
-    let mut x = [0.0, 0.0];
-    plant.run(&f, &mut x, 0, 160, true, &mut thetas, &mut sent, &mut acks);
     let worst = held_out_error(&f, &thetas.last().expect("a theta").theta);
     assert!(worst <= LEARNED_V, "held-out |h_theta - u_expert| max {worst} from the newest 50 samples");
-
-    let (ok, _) = trainer.terminate();
-    stop.store(true, Ordering::Relaxed);
-    controller.join().unwrap();
     assert!(ok, "trainer exit; stderr:\n{}", trainer.stderr());
     let report = trainer.report();
     assert_eq!(report["samples"], 160, "every sample is counted");

@@ -232,6 +232,41 @@ fn the_waiter_wakes_on_publish_and_times_out_otherwise() {
 }
 
 #[test]
+fn a_blocked_waiter_wakes_when_another_thread_publishes_and_sleeps_again_once_drained() {
+    let ns = ns();
+    let (plant, _) = create_node(&ns, "plant").unwrap();
+    let mut waiter = Waiter::create(&plant, &ns, Topic::Action).unwrap();
+    let _actions = Subscriber::<ActionMsg>::create(
+        &plant,
+        &ns,
+        4,
+        InputDims { m: 1 },
+        SequenceTracker::allowing_restarts("action"),
+    )
+    .unwrap();
+    let publisher_ns = ns.clone();
+    let sender = std::thread::spawn(move || {
+        // Ports are not Send: the publishing side lives on its own thread with its own node.
+        let (controller, _) = create_node(&publisher_ns, "controller").unwrap();
+        let publisher = Publisher::<ActionMsg>::create(&controller, &publisher_ns).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        publisher.publish(1, |m| m.set_u(&[0.5])).unwrap();
+        // Keep the publisher until the waiter has seen it.
+        std::thread::sleep(Duration::from_millis(500));
+    });
+    // Blocked in the wait when the notification comes: woken by it, long before the timeout.
+    let start = Instant::now();
+    assert_eq!(waiter.wait(Duration::from_secs(10)), Some(Wake::Notified { count: 1 }));
+    let waited = start.elapsed();
+    assert!(waited >= Duration::from_millis(50) && waited < Duration::from_secs(5), "woke after {waited:?}");
+    // Collected: the next wait sleeps its whole timeout again.
+    let start = Instant::now();
+    assert_eq!(waiter.wait(Duration::from_millis(30)), Some(Wake::Timeout));
+    assert!(start.elapsed() >= Duration::from_millis(25));
+    sender.join().unwrap();
+}
+
+#[test]
 fn segments_are_owner_only() {
     let ns = ns();
     let (node, _) = create_node(&ns, "plant").unwrap();

@@ -5,14 +5,14 @@
 //!
 //! ```text
 //! cargo build --release --workspace --bins
-//! cargo bench --bench soak -- [SECONDS] [--window S] [--time-triggered | --spin] [--cpu N] [--plant-cpu N]
+//! cargo bench --bench soak -- [SECONDS] [--window S] [--time-triggered | --spin | --rehearse] [--cpu N] [--plant-cpu N]
 //!     [--rt-priority P] [--trainer CPU [--trainer-args "ARGS"]] [--json FILE]
 //! ```
 //!
 //! `SECONDS` is the wall time (default 600); `--window S` the telemetry window (default 60: a
 //! row per minute); `--plant-cpu N` pins the plant, `--rt-priority P` gives plant and controller
-//! SCHED_FIFO P and locked memory; `--time-triggered` / `--spin` / `--cpu N` are passed to
-//! `controller run`.
+//! SCHED_FIFO P and locked memory; `--time-triggered` / `--spin` / `--rehearse` / `--cpu N` are
+//! passed to `controller run` (none of the three: event wake-up).
 //!
 //! Without `--trainer` the θ pusher is this program (a second θ publisher, as a `trainer push`
 //! is): versions 1, 2, 3, … once a second, alternating between two gains, each one validated
@@ -63,7 +63,7 @@ fn parse_args() -> Result<Options, String> {
         match arg.as_str() {
             // cargo bench passes --bench to every bench program.
             "--bench" => {}
-            "--time-triggered" | "--spin" => opts.controller_args.push(arg),
+            "--time-triggered" | "--spin" | "--rehearse" => opts.controller_args.push(arg),
             "--cpu" => {
                 let cpu = args.next().ok_or("--cpu needs a CPU number")?;
                 cpu.parse::<usize>().map_err(|_| format!("--cpu {cpu}: not a CPU number"))?;
@@ -173,6 +173,19 @@ impl Minute {
             self.trainer_rss_kib.map_or(String::new(), |k| format!(" | trainer RSS {k} KiB"))
         );
     }
+}
+
+/// CPU time the hypervisor gave to others while this VM wanted it (the `steal` column of
+/// /proc/stat, all CPUs), seconds, and the number of CPUs: what the host, not our code, took
+/// from the run.
+fn host_steal_s() -> Option<(f64, usize)> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let steal: f64 = stat.lines().next()?.split_whitespace().nth(8)?.parse().ok()?;
+    let cpus =
+        stat.lines().filter(|l| l.starts_with("cpu") && l.as_bytes().get(3).is_some_and(u8::is_ascii_digit)).count();
+    // SAFETY: sysconf has no preconditions.
+    let ticks_per_s = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    (ticks_per_s > 0).then(|| (steal / ticks_per_s as f64, cpus.max(1)))
 }
 
 /// VmRSS of process `pid`, KiB.
@@ -291,6 +304,8 @@ fn run() -> Result<(), String> {
     ]
     .to_vec();
     let plant_args = [plant_args, opts.plant_args.clone()].concat();
+    let steal_at_start = host_steal_s();
+    let plant_started = Instant::now();
     let mut plant = spawn(&bins.plant_sim, &plant_args, &dir.path().join("plant.log"))?;
 
     println!(
@@ -339,6 +354,7 @@ fn run() -> Result<(), String> {
         }
         std::thread::sleep(Duration::from_millis(20));
     };
+    let (steal_at_end, run_s) = (host_steal_s(), plant_started.elapsed().as_secs_f64());
     let controller_status = controller.wait().map_err(|e| e.to_string())?;
     let trainer_report = match trainer.take() {
         None => None,
@@ -402,6 +418,19 @@ fn run() -> Result<(), String> {
         c["missed_states"],
         c["cpu_s"].as_f64().unwrap_or(f64::NAN)
     );
+    println!(
+        "controller wake-up: {}{} ({} rehearsals)",
+        c["wake_mode"].as_str().unwrap_or("?"),
+        if c["rehearse"].as_bool().unwrap_or(false) { ", rehearsed" } else { "" },
+        c["rehearsals"]
+    );
+    if let (Some((a, cpus)), Some((b, _))) = (steal_at_start, steal_at_end) {
+        println!(
+            "host: {:.2} s of CPU time stolen by the hypervisor during the run ({:.2} % of {cpus} CPUs' time)",
+            b - a,
+            100.0 * (b - a) / (run_s * cpus as f64)
+        );
+    }
     println!(
         "plant: {} ticks, {} misses, wake-up lateness p50 {} ns p99 {} ns max {} ns, tick p50 {} ns",
         p["ticks"],

@@ -56,6 +56,11 @@ struct RunCli {
     /// --time-triggered or --spin).
     #[arg(long, overrides_with_all = ["spin", "time_triggered"])]
     event: bool,
+    /// Event wake-up: also wake 50 µs before each state the plant announces, rehearse the tick's
+    /// solve (warms its code and data), and sleep on the event again. Implied by
+    /// --time-triggered; refused with --spin, which never sleeps.
+    #[arg(long)]
+    rehearse: bool,
     /// Length of a telemetry window in milliseconds: its percentiles are published on
     /// `<ns>/controller/telemetry` and logged at its end.
     #[arg(long, value_name = "MS", default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
@@ -124,6 +129,12 @@ fn main() -> ExitCode {
                 }
                 s => s.map(Duration::from_secs_f64),
             };
+            if r.spin && r.rehearse {
+                eprintln!(
+                    "error: --rehearse: a busy-polling loop (--spin) never sleeps, so it has nothing to rehearse for; use it with the event wake-up"
+                );
+                return ExitCode::from(2);
+            }
             let args = RunArgs {
                 namespace: r.namespace,
                 config: r.config,
@@ -135,6 +146,7 @@ fn main() -> ExitCode {
                 } else {
                     WakeMode::Event
                 },
+                rehearse: r.rehearse,
                 telemetry_period: Duration::from_millis(r.telemetry_ms),
                 report: r.report,
                 rt: RtOptions {

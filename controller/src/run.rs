@@ -29,6 +29,12 @@
 //!   missing state (and in lockstep, whose states carry no deadline). The plant's notify then
 //!   finds the listener still holding its last wake-up and costs no system call. Price: the
 //!   poll window, about 5–10 % of a core at 1 kHz.
+//! - **event, rehearsed** (`--event --rehearse`): still woken by the state's event, but the
+//!   loop also sleeps until [`WAKE_LEAD_NS`] before the announced state, rehearses the tick's
+//!   solve as the time-triggered mode does, and goes back to sleep on the event. The reaction is
+//!   the event's; the rehearsal only warms the caches, so a process that shares the CPU between
+//!   ticks (the trainer's refits) costs the tick less. If the state is already there when the
+//!   timer fires, the rehearsal is skipped. Price: a second wake-up per tick.
 //! - **spin** (`--spin`): polls all the time; lowest latency, one core at 100 %.
 //!
 //! Nothing in the tick allocates, locks, formats or makes a syscall other than the IPC and the
@@ -80,6 +86,9 @@ pub struct RunArgs {
     pub theta: Option<PathBuf>,
     /// How the loop waits for the next state.
     pub wake: WakeMode,
+    /// Event wake-up: also rehearse the tick's solve [`WAKE_LEAD_NS`] before each announced
+    /// state (the time-triggered mode always does; busy-polling needs not).
+    pub rehearse: bool,
     /// Length of a telemetry window: a [`TelemetryMsg`] with the window's percentiles is
     /// published (and a summary line logged) at the end of each.
     pub telemetry_period: Duration,
@@ -253,6 +262,12 @@ pub struct RunReport {
     /// Time-triggered mode: states that arrived inside the poll window (the rest came through
     /// the event fallback).
     pub time_triggered_polled: u64,
+    /// Whether the loop rehearses the tick's solve before each announced state
+    /// (time-triggered, or event wake-up with `--rehearse`).
+    pub rehearse: bool,
+    /// Rehearsals run (a tick whose state was already there when the loop woke for its
+    /// rehearsal has none).
+    pub rehearsals: u64,
     /// Telemetry messages published.
     pub telemetry_published: u64,
     /// CPU time the process used (user + system, getrusage), seconds: what a wake-up mode
@@ -393,6 +408,25 @@ fn poll_around(
     }
 }
 
+/// Event wake-up with rehearsal: sleeps until [`WAKE_LEAD_NS`] before `deadline_ns` and runs
+/// `warm` unless the state is already waiting; the caller then waits on the event as usual.
+/// `Some(true)`: rehearsed; `Some(false)`: the state was there first; `None`: termination (as
+/// [`Waiter::wait`]).
+fn rehearse_before(
+    waiter: &mut Waiter,
+    states: &Subscriber<StateMsg>,
+    deadline_ns: u64,
+    warm: impl FnOnce(),
+) -> Option<bool> {
+    waiter.sleep_until(deadline_ns.saturating_sub(WAKE_LEAD_NS))?;
+    // A receive error is the tick's to report: let the event wait hand it over at once.
+    if states.has_samples().unwrap_or(true) {
+        return Some(false);
+    }
+    warm();
+    Some(true)
+}
+
 /// Runs the hard loop until SIGINT/SIGTERM (or `max_ticks`, or `idle_exit`).
 ///
 /// # Errors
@@ -482,18 +516,22 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut window_ticks = 0u64;
     let mut telemetry_published = 0u64;
     let telemetry_period_ns = u64::try_from(args.telemetry_period.as_nanos()).unwrap_or(u64::MAX).max(1);
-    // Time-triggered mode: when the next state is due (the last state's deadline_ns).
+    // Time-triggered mode and rehearsals: when the next state is due (the last state's
+    // deadline_ns).
+    let rehearse = args.wake == WakeMode::TimeTriggered || (args.wake == WakeMode::Event && args.rehearse);
     let mut next_state_due: Option<u64> = None;
     let mut time_triggered_polled = 0u64;
+    let mut rehearsals = 0u64;
     // Involuntary context switches of this thread before the wait, and whether the last tick's
     // miss awaits the check whether it was preempted.
     let mut switches_before_wait = involuntary_switches().unwrap_or(u64::MAX);
     let mut late_to_classify = false;
     let wait_timeout = Duration::from_millis(50);
     log::info!(
-        "controller: namespace {}, n = {n}, m = {m}, n_s = {n_s}, {} wake-up, θ version {}",
+        "controller: namespace {}, n = {n}, m = {m}, n_s = {n_s}, {} wake-up{}, θ version {}",
         ns.as_str(),
         args.wake.describe(),
+        if rehearse { " with rehearsal" } else { "" },
         controller.version()
     );
 
@@ -502,13 +540,24 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     }
     let stop_reason = loop {
         let ticks_before = ticks;
-        // Time-triggered: sleep to just before the announced state, warm up, poll for it. Every
-        // other case, and a poll window that passed empty, waits on the state event.
-        let polled = match next_state_due.take() {
-            Some(due) => poll_around(&mut waiter, &states, due, || controller.rehearse()),
-            None => Some(false),
+        // Time-triggered: sleep to just before the announced state, warm up, poll for it. Event
+        // with rehearsal: sleep to just before it, warm up. Every other case, and a poll window
+        // that passed empty, waits on the state event.
+        let warm = || {
+            controller.rehearse();
+            rehearsals += 1;
         };
-        let warmed = polled == Some(true);
+        let (polled, warmed) = match next_state_due.take() {
+            Some(due) if args.wake == WakeMode::TimeTriggered => {
+                let polled = poll_around(&mut waiter, &states, due, warm);
+                (polled, polled == Some(true))
+            }
+            Some(due) => match rehearse_before(&mut waiter, &states, due, warm) {
+                Some(rehearsed) => (Some(false), rehearsed),
+                None => (None, false),
+            },
+            None => (Some(false), false),
+        };
         let wake = match polled {
             Some(true) => {
                 time_triggered_polled += 1;
@@ -526,7 +575,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         // ── tick ──
         if !matches!(wake, Wake::Timeout) {
             // Start the solve's cache misses now; they complete while the state is received.
-            // (Time-triggered: the rehearsal before polling warmed all of it already.)
+            // (After a rehearsal just before the state all of it is warm already.)
             if !warmed {
                 controller.prefetch();
             }
@@ -603,7 +652,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                         }
                     }
                     last_state_ns = t2;
-                    if args.wake == WakeMode::TimeTriggered && deadline_ns != 0 {
+                    if rehearse && deadline_ns != 0 {
                         next_state_due = Some(deadline_ns);
                     }
                 }
@@ -724,6 +773,8 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         peak_rss_kib: peak_rss_kib(),
         wake_mode: args.wake.describe(),
         time_triggered_polled,
+        rehearse,
+        rehearsals,
         telemetry_published,
         cpu_s: cpu_seconds(),
     };

@@ -1,6 +1,6 @@
 //! `controller run` end to end: the real binary answers a fake plant's states over iceoryx2,
 //! swaps θ between ticks, allocates nothing in its ticks, publishes its telemetry windows, and
-//! answers a realtime plant in its time-triggered wake-up mode.
+//! answers a realtime plant in its time-triggered and rehearsed event wake-up modes.
 
 use shared::constraints::{ConstraintSpec, LearnerConstraints};
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
@@ -270,26 +270,19 @@ fn telemetry_windows_summarize_the_ticks_and_add_up_to_the_report() {
     assert_eq!(report["telemetry_published"].as_u64().unwrap(), windows.len() as u64);
 }
 
-#[test]
-fn time_triggered_wake_up_answers_a_realtime_plant_from_its_poll_window() {
+/// Drives the controller (started with `mode_args`) from a fake 500 Hz realtime plant whose
+/// states announce their deadlines: every answer that comes by the next state is h_θ(s), and
+/// every state is answered or counted as missed. Returns the controller's report.
+fn answer_a_realtime_plant(name: &str, mode_args: &[&str]) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
-    let ns = Namespace::unique("ctl-timetrig").unwrap();
+    let ns = Namespace::unique(name).unwrap();
     let t1 = theta(30.0);
     std::fs::write(dir.path().join("theta.json"), serde_json::to_string(&t1.to_file(None)).unwrap()).unwrap();
     let samples = 400u64;
-    let child = start_controller(
-        &ns,
-        dir.path(),
-        &[
-            "--time-triggered",
-            "--idle-exit",
-            "1",
-            "--theta-wait-ms",
-            "0",
-            "--theta",
-            dir.path().join("theta.json").to_str().unwrap(),
-        ],
-    );
+    let theta_path = dir.path().join("theta.json");
+    let args =
+        [&["--idle-exit", "1", "--theta-wait-ms", "0", "--theta", theta_path.to_str().unwrap()], mode_args].concat();
+    let child = start_controller(&ns, dir.path(), &args);
     let (node, _) = create_node(&ns, "fake-plant").unwrap();
     let mut plant = FakePlant::new(&node, &ns);
     // Until the controller is connected, lockstep exchanges (no deadline, the event path).
@@ -322,15 +315,59 @@ fn time_triggered_wake_up_answers_a_realtime_plant_from_its_poll_window() {
         }
     }
     let report = finish(child, dir.path());
-    assert_eq!(report["wake_mode"], "time-triggered");
     let ticks = report["ticks"].as_u64().unwrap();
     // missed_states counts every gap in the sequence (the skipped states among them).
     let missed = report["missed_states"].as_u64().unwrap();
     assert_eq!(ticks + missed, samples + 1, "every state is answered or counted as missed: {report}");
     assert!(answered > 0 && answered <= ticks, "answered {answered} by the next tick: {report}");
+    assert_eq!(report["status_counts"]["optimal"].as_u64().unwrap(), ticks);
+    report
+}
+
+#[test]
+fn time_triggered_wake_up_answers_a_realtime_plant_from_its_poll_window() {
+    let report = answer_a_realtime_plant("ctl-timetrig", &["--time-triggered"]);
+    assert_eq!(report["wake_mode"], "time-triggered");
+    assert_eq!(report["rehearse"], true);
+    let ticks = report["ticks"].as_u64().unwrap();
     // How many came inside the poll window is the scheduler's to decide; that the mode polls
     // at all is ours.
     let polled = report["time_triggered_polled"].as_u64().unwrap();
     assert!(polled >= 1 && polled <= ticks, "{report}");
-    assert_eq!(report["status_counts"]["optimal"].as_u64().unwrap(), ticks);
+}
+
+#[test]
+fn event_wake_up_with_rehearsal_answers_a_realtime_plant_with_the_policy_it_rehearsed() {
+    let report = answer_a_realtime_plant("ctl-rehearse", &["--event", "--rehearse"]);
+    assert_eq!(report["wake_mode"], "event");
+    assert_eq!(report["rehearse"], true);
+    // Woken by the event, never by polling; rehearsed before states that had not come yet (how
+    // many, the scheduler decides: a late timer finds the state there and skips it).
+    assert_eq!(report["time_triggered_polled"], 0, "{report}");
+    let (ticks, rehearsals) = (report["ticks"].as_u64().unwrap(), report["rehearsals"].as_u64().unwrap());
+    assert!(rehearsals >= 1 && rehearsals <= ticks, "{report}");
+    assert_eq!(report["tick_heap_allocations"], 0, "{report}");
+}
+
+#[test]
+fn event_wake_up_without_rehearsal_never_rehearses() {
+    let report = answer_a_realtime_plant("ctl-event", &[]);
+    assert_eq!(report["wake_mode"], "event");
+    assert_eq!(report["rehearse"], false);
+    assert_eq!(report["rehearsals"], 0, "{report}");
+}
+
+#[test]
+fn rehearsal_with_busy_polling_is_refused_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("ctl-spin-rehearse").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_controller"))
+        .args(["run", "--namespace", ns.as_str(), "--spin", "--rehearse", "--report"])
+        .arg(dir.path().join("report.json"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--rehearse") && stderr.contains("--spin"), "{stderr}");
+    assert!(!dir.path().join("report.json").exists(), "refused before the loop started");
 }

@@ -404,7 +404,7 @@ fn run() -> Result<(), String> {
         );
     }
     println!(
-        "controller: {} ticks, {} θ swaps ({} pushed, {} rejected), {} heap allocations in ticks, misses {} (controller {}, scheduler {} of which preempted {}, plant {}), {} missed states, CPU {:.1} s",
+        "controller: {} ticks, {} θ swaps ({} pushed, {} rejected), {} heap allocations in ticks, misses {} (controller {}, scheduler {} of which preempted {}, plant {} of which left too little time {}), {} missed states, CPU {:.1} s",
         c["ticks"],
         c["theta_swaps"],
         version,
@@ -415,6 +415,7 @@ fn run() -> Result<(), String> {
         c["deadline_misses"]["scheduler_late"],
         c["deadline_misses"]["preempted"],
         c["deadline_misses"]["plant_late"],
+        c["deadline_misses"]["plant_left_too_little"],
         c["missed_states"],
         c["cpu_s"].as_f64().unwrap_or(f64::NAN)
     );
@@ -424,13 +425,17 @@ fn run() -> Result<(), String> {
         if c["rehearse"].as_bool().unwrap_or(false) { ", rehearsed" } else { "" },
         c["rehearsals"]
     );
-    if let (Some((a, cpus)), Some((b, _))) = (steal_at_start, steal_at_end) {
-        println!(
-            "host: {:.2} s of CPU time stolen by the hypervisor during the run ({:.2} % of {cpus} CPUs' time)",
-            b - a,
-            100.0 * (b - a) / (run_s * cpus as f64)
-        );
-    }
+    let host_steal_s = match (steal_at_start, steal_at_end) {
+        (Some((a, cpus)), Some((b, _))) => {
+            println!(
+                "host: {:.2} s of CPU time stolen by the hypervisor during the run ({:.2} % of {cpus} CPUs' time)",
+                b - a,
+                100.0 * (b - a) / (run_s * cpus as f64)
+            );
+            Some(b - a)
+        }
+        _ => None,
+    };
     println!(
         "plant: {} ticks, {} misses, wake-up lateness p50 {} ns p99 {} ns max {} ns, tick p50 {} ns",
         p["ticks"],
@@ -461,6 +466,7 @@ fn run() -> Result<(), String> {
             "controller_report": c,
             "plant_report": p,
             "trainer_report": trainer_report,
+            "host_steal_s": host_steal_s,
         });
         let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
         std::fs::write(path, text + "\n").map_err(|e| format!("{}: {e}", path.display()))?;

@@ -183,13 +183,51 @@ impl ReasonCounts {
     }
 }
 
+/// A miss is the controller's only if its own time (receive → publish) was above this as well
+/// as above what the deadline left after the state's publication: a state published a few µs
+/// before its deadline leaves no time to anyone, and the controller's own time is 1–5 µs
+/// (BENCHMARKS.md). 50 µs is the bound on state → action for the event wake-up.
+pub const OWN_TIME_BUDGET_NS: u64 = 50_000;
+
+/// Why an action missed its deadline, as far as the tick can tell ([`classify_miss`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MissCause {
+    /// The state was published at or after its action's deadline.
+    PlantLate,
+    /// The state left less time than the controller's normal own time
+    /// ([`OWN_TIME_BUDGET_NS`]), and its own time fitted that budget.
+    PlantLeftTooLittle,
+    /// The own time would have fitted, but the wake-up came too late.
+    SchedulerLate,
+    /// The own time overran both what was left and the budget: the controller's, unless the
+    /// thread was preempted in between (checked off the tick).
+    OwnTimeOverran,
+}
+
+/// Classifies a missed deadline from the tick's stamps (CLOCK_MONOTONIC ns): the state's
+/// publication, its receipt, the action's publication, and the deadline (`action_ns` is past it).
+pub fn classify_miss(state_publish_ns: u64, receive_ns: u64, action_ns: u64, deadline_ns: u64) -> MissCause {
+    let own_ns = action_ns.saturating_sub(receive_ns);
+    if state_publish_ns >= deadline_ns {
+        MissCause::PlantLate
+    } else if state_publish_ns.saturating_add(own_ns) <= deadline_ns {
+        // Even a wake-up at the state's publication would have been on time.
+        MissCause::SchedulerLate
+    } else if own_ns <= OWN_TIME_BUDGET_NS {
+        MissCause::PlantLeftTooLittle
+    } else {
+        MissCause::OwnTimeOverran
+    }
+}
+
 /// Deadline misses, split by cause.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct Misses {
     /// All actions published after their deadline.
     pub total: u64,
     /// Our own time (receive → publish) exceeded the time the deadline left after the state's
-    /// publication, and the thread was not preempted in the meantime: the controller's fault.
+    /// publication and [`OWN_TIME_BUDGET_NS`], and the thread was not preempted in the
+    /// meantime: the controller's fault.
     pub controller_late: u64,
     /// Our own time fitted, but the wake-up came too late, or the thread was preempted between
     /// its wake-up and the publish (`preempted`): the scheduler's fault.
@@ -197,8 +235,13 @@ pub struct Misses {
     /// Of `scheduler_late`: receive → publish was too long because the thread was preempted
     /// inside the tick (an involuntary context switch, getrusage, counted off the tick).
     pub preempted: u64,
-    /// The state was published after its action's deadline (the plant's tick was late).
+    /// The state was published after its action's deadline (the plant's tick was late), or
+    /// so shortly before it that not even the controller's normal own time fitted
+    /// (`plant_left_too_little`).
     pub plant_late: u64,
+    /// Of `plant_late`: published before the deadline, but with less time left than the own
+    /// time, which was within [`OWN_TIME_BUDGET_NS`].
+    pub plant_left_too_little: u64,
 }
 
 /// The JSON report of `controller run`.
@@ -640,15 +683,15 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                     wakeup.record(receive_ns.saturating_sub(state_publish_ns));
                     if deadline_ns != 0 && t2 > deadline_ns {
                         misses.total += 1;
-                        if state_publish_ns >= deadline_ns {
-                            // The state itself came after its action's deadline.
-                            misses.plant_late += 1;
-                        } else if state_publish_ns + (t2 - receive_ns) > deadline_ns {
-                            // Even a wake-up at the state's publication would have been late:
-                            // ours, unless the thread was preempted (checked off the tick).
-                            late_to_classify = true;
-                        } else {
-                            misses.scheduler_late += 1;
+                        match classify_miss(state_publish_ns, receive_ns, t2, deadline_ns) {
+                            MissCause::PlantLate => misses.plant_late += 1,
+                            MissCause::PlantLeftTooLittle => {
+                                misses.plant_late += 1;
+                                misses.plant_left_too_little += 1;
+                            }
+                            MissCause::SchedulerLate => misses.scheduler_late += 1,
+                            // Ours, unless the thread was preempted (checked off the tick).
+                            MissCause::OwnTimeOverran => late_to_classify = true,
                         }
                     }
                     last_state_ns = t2;
@@ -789,4 +832,48 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         std::fs::write(path, json + "\n").map_err(|e| format!("{}: {e}", path.display()))?;
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DEADLINE: u64 = 10_000_000;
+
+    #[test]
+    fn a_state_published_after_its_deadline_is_the_plants_miss() {
+        assert_eq!(classify_miss(DEADLINE, DEADLINE + 20_000, DEADLINE + 22_000, DEADLINE), MissCause::PlantLate);
+        assert_eq!(classify_miss(DEADLINE + 5, DEADLINE + 10, DEADLINE + 900_000, DEADLINE), MissCause::PlantLate);
+    }
+
+    #[test]
+    fn a_late_wake_up_is_the_schedulers_miss_when_the_own_time_would_have_fitted() {
+        // Published 500 µs before the deadline, woken 520 µs later, 3 µs of own time.
+        let publish = DEADLINE - 500_000;
+        assert_eq!(classify_miss(publish, publish + 520_000, publish + 523_000, DEADLINE), MissCause::SchedulerLate);
+    }
+
+    #[test]
+    fn a_state_that_leaves_less_than_the_normal_own_time_is_the_plants_miss() {
+        // Published 2 µs before the deadline, woken at once, 4 µs of own time.
+        let publish = DEADLINE - 2_000;
+        assert_eq!(classify_miss(publish, publish + 100, publish + 4_100, DEADLINE), MissCause::PlantLeftTooLittle);
+        // The whole budget is still the plant's; one ns more is not.
+        let receive = publish;
+        assert_eq!(
+            classify_miss(publish, receive, receive + OWN_TIME_BUDGET_NS, DEADLINE),
+            MissCause::PlantLeftTooLittle
+        );
+        assert_eq!(
+            classify_miss(publish, receive, receive + OWN_TIME_BUDGET_NS + 1, DEADLINE),
+            MissCause::OwnTimeOverran
+        );
+    }
+
+    #[test]
+    fn an_own_time_above_the_budget_and_above_what_was_left_is_the_controllers_to_answer_for() {
+        // Published 100 µs before the deadline, woken at once, 150 µs of own time.
+        let publish = DEADLINE - 100_000;
+        assert_eq!(classify_miss(publish, publish + 1_000, publish + 151_000, DEADLINE), MissCause::OwnTimeOverran);
+    }
 }

@@ -305,8 +305,15 @@ fn print_summary(s: &SystemSummary) {
         // What the plant counted, by cause: the controller's late answers and the states it
         // never answered.
         println!(
-            "  misses by cause:            controller {}, scheduler {} (preempted {}), plant {}; {} states unanswered ({} wake-up)",
-            m.controller, m.scheduler, m.preempted, m.plant, m.unanswered_states, s.wake_mode
+            "  misses by cause:            controller {}, scheduler {} (preempted {}), plant {} (left too little time {}); {} states unanswered ({} wake-up{})",
+            m.controller,
+            m.scheduler,
+            m.preempted,
+            m.plant,
+            m.plant_left_too_little,
+            m.unanswered_states,
+            s.wake_mode,
+            if s.rehearse && s.wake_mode == "event" { ", rehearsed" } else { "" }
         );
     }
     for (name, n) in &s.restarts {

@@ -84,8 +84,11 @@ pub struct ControllerMisses {
     pub scheduler: u64,
     /// Of `scheduler`: preempted inside the tick.
     pub preempted: u64,
-    /// The state itself came after its deadline.
+    /// The state itself came after its deadline, or too shortly before it for the
+    /// controller's normal own time (`plant_left_too_little`).
     pub plant: u64,
+    /// Of `plant`: the state left less time than the controller's normal own time.
+    pub plant_left_too_little: u64,
     /// States never answered (a newer one had replaced them).
     pub unanswered_states: u64,
 }
@@ -122,6 +125,9 @@ pub struct SystemSummary {
     pub controller_misses: ControllerMisses,
     /// How the controller waited: `event`, `time-triggered` or `busy-poll`.
     pub wake_mode: String,
+    /// Whether it rehearsed each tick's solve before the state (time-triggered, or
+    /// `--event --rehearse`).
+    pub rehearse: bool,
     /// Restarts of the controller and the trainer.
     pub restarts: Vec<(String, u32)>,
     /// Child exits that were failures.
@@ -354,9 +360,11 @@ pub fn run_system_observed(
             scheduler: get(&controller["deadline_misses"], "scheduler_late"),
             preempted: get(&controller["deadline_misses"], "preempted"),
             plant: get(&controller["deadline_misses"], "plant_late"),
+            plant_left_too_little: get(&controller["deadline_misses"], "plant_left_too_little"),
             unanswered_states: get(&controller, "missed_states"),
         },
         wake_mode: controller.get("wake_mode").and_then(|v| v.as_str()).unwrap_or("unknown").to_string(),
+        rehearse: controller.get("rehearse").and_then(|v| v.as_bool()).unwrap_or(false),
         restarts: ["controller", "trainer"].iter().map(|n| (n.to_string(), sup.restarts(n))).collect(),
         failures,
         interrupted: stop.load(Ordering::Relaxed),

@@ -187,10 +187,10 @@ fn the_rt_layout_reaches_every_process_and_each_reports_its_steps() {
 
 /// `--controller-args` come after the layout's arguments, and the last wake-up mode given wins.
 #[test]
-fn the_rt_layouts_wake_up_can_be_overridden_with_event() {
+fn the_rt_layouts_wake_up_can_be_overridden_with_the_event_and_its_rehearsal() {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
-        .args(["run", "--rt", "--controller-args", "--event", "--mode", "realtime", "--rate", "200"])
+        .args(["run", "--rt", "--controller-args", "--event --rehearse", "--mode", "realtime", "--rate", "200"])
         .args(["--duration", "2", "--out"])
         .arg(dir.path())
         .output()
@@ -198,5 +198,13 @@ fn the_rt_layouts_wake_up_can_be_overridden_with_event() {
     assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     let report = report(dir.path(), "controller");
     assert_eq!(report["wake_mode"], "event");
-    assert!(report["ticks"].as_u64().unwrap() > 0, "the event-driven controller answered: {report}");
+    assert_eq!(report["rehearse"], true, "{report}");
+    let ticks = report["ticks"].as_u64().unwrap();
+    assert!(ticks > 0, "the event-driven controller answered: {report}");
+    // Rehearsed before the states that had not come yet when its timer fired (the scheduler
+    // decides how many; that it rehearses at all is ours).
+    let rehearsals = report["rehearsals"].as_u64().unwrap();
+    assert!(rehearsals >= 1 && rehearsals <= ticks, "{report}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(!stdout.contains("misses by cause") || stdout.contains("event wake-up, rehearsed"), "{stdout}");
 }

@@ -34,7 +34,9 @@
 //!   solve as the time-triggered mode does, and goes back to sleep on the event. The reaction is
 //!   the event's; the rehearsal only warms the caches, so a process that shares the CPU between
 //!   ticks (the trainer's refits) costs the tick less. If the state is already there when the
-//!   timer fires, the rehearsal is skipped. Price: a second wake-up per tick.
+//!   timer fires, the rehearsal is skipped; a state that comes before its announced time (a
+//!   restarted plant) waits at most until that timer, as in the time-triggered mode. Price: a second
+//!   wake-up per tick.
 //! - **spin** (`--spin`): polls all the time; lowest latency, one core at 100 %.
 //!
 //! Nothing in the tick allocates, locks, formats or makes a syscall other than the IPC and the

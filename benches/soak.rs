@@ -6,12 +6,14 @@
 //! ```text
 //! cargo build --release --workspace --bins
 //! cargo bench --bench soak -- [SECONDS] [--window S] [--time-triggered | --spin | --rehearse] [--cpu N] [--plant-cpu N]
-//!     [--rt-priority P] [--trainer CPU [--trainer-args "ARGS"]] [--json FILE]
+//!     [--rt-priority P] [--trainer CPU [--trainer-args "ARGS"]] [--controller-priority P] [--json FILE]
+//!     [--logs DIR]
 //! ```
 //!
 //! `SECONDS` is the wall time (default 600); `--window S` the telemetry window (default 60: a
 //! row per minute); `--plant-cpu N` pins the plant, `--rt-priority P` gives plant and controller
-//! SCHED_FIFO P and locked memory; `--time-triggered` / `--spin` / `--rehearse` / `--cpu N` are
+//! SCHED_FIFO P and locked memory, `--controller-priority P` the controller another priority
+//! than the plant; `--logs DIR` keeps the processes' logs and reports; `--time-triggered` / `--spin` / `--rehearse` / `--cpu N` are
 //! passed to `controller run` (none of the three: event wake-up).
 //!
 //! Without `--trainer` the θ pusher is this program (a second θ publisher, as a `trainer push`
@@ -40,6 +42,8 @@ struct Options {
     controller_args: Vec<String>,
     plant_args: Vec<String>,
     json: Option<PathBuf>,
+    /// Keep the processes' logs and reports in this directory (a temporary one otherwise).
+    logs: Option<PathBuf>,
     window_s: u64,
     /// Run the trainer too, pinned to this CPU: θ then comes from its refits.
     trainer_cpu: Option<usize>,
@@ -54,10 +58,12 @@ fn parse_args() -> Result<Options, String> {
         controller_args: Vec::new(),
         plant_args: Vec::new(),
         json: None,
+        logs: None,
         window_s: 60,
         trainer_cpu: None,
         trainer_args: Vec::new(),
     };
+    let mut controller_priority = None;
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
         match arg.as_str() {
@@ -80,6 +86,15 @@ fn parse_args() -> Result<Options, String> {
                 for a in [&mut opts.controller_args, &mut opts.plant_args] {
                     a.extend(["--rt-priority".to_string(), p.clone(), "--lock-memory".to_string()]);
                 }
+            }
+            "--controller-priority" => {
+                let p = args.next().ok_or("--controller-priority needs a priority")?;
+                let p = p
+                    .parse::<u8>()
+                    .ok()
+                    .filter(|p| (1..=99).contains(p))
+                    .ok_or(format!("--controller-priority {p}: not 1-99"))?;
+                controller_priority = Some(p);
             }
             "--trainer" => {
                 let cpu = args.next().ok_or("--trainer needs the CPU to pin it to")?;
@@ -106,10 +121,21 @@ fn parse_args() -> Result<Options, String> {
                     .filter(|&v| v >= 1)
                     .ok_or(format!("--window {w}: not a whole number of seconds"))?;
             }
+            "--logs" => opts.logs = Some(PathBuf::from(args.next().ok_or("--logs needs a directory")?)),
             "--json" => opts.json = Some(PathBuf::from(args.next().ok_or("--json needs a file")?)),
             s => {
                 opts.seconds =
                     s.parse::<u64>().map_err(|_| format!("{s}: expected a wall time in seconds, or a flag"))?;
+            }
+        }
+    }
+    if let Some(p) = controller_priority {
+        // Replaces --rt-priority's value for the controller alone (above the plant's, on the
+        // plant's CPU, the state's event preempts the plant instead of waiting for its sleep).
+        match opts.controller_args.iter().position(|a| a == "--rt-priority") {
+            Some(i) => opts.controller_args[i + 1] = p.to_string(),
+            None => {
+                opts.controller_args.extend(["--rt-priority".to_string(), p.to_string(), "--lock-memory".to_string()])
             }
         }
     }
@@ -204,6 +230,19 @@ fn spawn(path: &Path, args: &[String], log: &Path) -> Result<Child, String> {
         .map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// Waits (30 s at most) for `child` to create its ready file; kills it if it exits or is late.
+fn wait_ready(child: &mut Child, name: &str, ready: &Path, log: &Path) -> Result<(), String> {
+    let started = Instant::now();
+    while !ready.exists() {
+        if started.elapsed() > Duration::from_secs(30) || child.try_wait().ok().flatten().is_some() {
+            let _ = child.kill();
+            return Err(format!("the {name} did not start: {}", std::fs::read_to_string(log).unwrap_or_default()));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(())
+}
+
 fn read_json(path: &Path) -> Result<serde_json::Value, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
@@ -222,10 +261,17 @@ fn run() -> Result<(), String> {
     let config = shared::config::Config::load(None).map_err(|e| e.to_string())?;
     let ts = config.plant.sample_period;
     let samples = (opts.seconds as f64 * opts.rate_hz).round();
-    let dir = tempfile::tempdir().map_err(|e| format!("temporary directory: {e}"))?;
+    let tmp = tempfile::tempdir().map_err(|e| format!("temporary directory: {e}"))?;
+    let dir = match &opts.logs {
+        Some(d) => {
+            std::fs::create_dir_all(d).map_err(|e| format!("--logs {}: {e}", d.display()))?;
+            d.as_path()
+        }
+        None => tmp.path(),
+    };
     let ns = Namespace::unique("soak").map_err(|e| e.to_string())?;
     let thetas = [theta(60.0, 3.0), theta(80.0, 4.0)];
-    let theta0 = dir.path().join("theta0.json");
+    let theta0 = dir.join("theta0.json");
     std::fs::write(&theta0, serde_json::to_string(&thetas[0].to_file(None)).map_err(|e| e.to_string())?)
         .map_err(|e| format!("{}: {e}", theta0.display()))?;
 
@@ -234,7 +280,10 @@ fn run() -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let theta_pub = Publisher::<ThetaMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
 
-    // The trainer first: it publishes the θ file as version 1, then each refit's θ.
+    // The trainer first: it publishes the θ file as version 1, then each refit's θ; the
+    // controller starts once the trainer's ports exist, so none connects during a tick.
+    let trainer_ready = dir.join("trainer.ready");
+    let _ = std::fs::remove_file(&trainer_ready);
     let mut trainer = match opts.trainer_cpu {
         None => None,
         Some(cpu) => {
@@ -249,16 +298,20 @@ fn run() -> Result<(), String> {
                 "--theta",
                 &theta0.display().to_string(),
                 "--report",
-                &dir.path().join("trainer.json").display().to_string(),
+                &dir.join("trainer.json").display().to_string(),
+                "--ready-file",
+                &trainer_ready.display().to_string(),
             ]
             .iter()
             .map(|s| s.to_string())
             .chain(opts.trainer_args.iter().cloned())
             .collect();
-            Some(spawn(&bins.trainer, &args, &dir.path().join("trainer.log"))?)
+            Some(spawn(&bins.trainer, &args, &dir.join("trainer.log"))?)
         }
     };
-    let ready = dir.path().join("controller.ready");
+    let ready = dir.join("controller.ready");
+    // A --logs directory may hold an earlier run's.
+    let _ = std::fs::remove_file(&ready);
     let mut controller_args: Vec<String> = [
         "run",
         "--namespace",
@@ -274,21 +327,14 @@ fn run() -> Result<(), String> {
     .map(|s| s.to_string())
     .collect();
     controller_args.extend(["--theta".into(), theta0.display().to_string()]);
-    controller_args.extend(["--report".into(), dir.path().join("controller.json").display().to_string()]);
+    controller_args.extend(["--report".into(), dir.join("controller.json").display().to_string()]);
     controller_args.extend(["--ready-file".into(), ready.display().to_string()]);
     controller_args.extend(opts.controller_args.iter().cloned());
-    let mut controller = spawn(&bins.controller, &controller_args, &dir.path().join("controller.log"))?;
-    let started = Instant::now();
-    while !ready.exists() {
-        if started.elapsed() > Duration::from_secs(30) || controller.try_wait().ok().flatten().is_some() {
-            let _ = controller.kill();
-            return Err(format!(
-                "the controller did not start: {}",
-                std::fs::read_to_string(dir.path().join("controller.log")).unwrap_or_default()
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(10));
+    if let Some(trainer) = trainer.as_mut() {
+        wait_ready(trainer, "trainer", &trainer_ready, &dir.join("trainer.log"))?;
     }
+    let mut controller = spawn(&bins.controller, &controller_args, &dir.join("controller.log"))?;
+    wait_ready(&mut controller, "controller", &ready, &dir.join("controller.log"))?;
     let plant_args: Vec<String> = [
         "run".to_string(),
         "--namespace".into(),
@@ -300,13 +346,13 @@ fn run() -> Result<(), String> {
         "--duration".into(),
         format!("{}", samples * ts),
         "--report".into(),
-        dir.path().join("plant.json").display().to_string(),
+        dir.join("plant.json").display().to_string(),
     ]
     .to_vec();
     let plant_args = [plant_args, opts.plant_args.clone()].concat();
     let steal_at_start = host_steal_s();
     let plant_started = Instant::now();
-    let mut plant = spawn(&bins.plant_sim, &plant_args, &dir.path().join("plant.log"))?;
+    let mut plant = spawn(&bins.plant_sim, &plant_args, &dir.join("plant.log"))?;
 
     println!(
         "soak: {} s at {} Hz, {}, controller {}, plant {}, namespace {}",
@@ -333,7 +379,7 @@ fn run() -> Result<(), String> {
         }
         if let Some(status) = controller.try_wait().map_err(|e| e.to_string())? {
             let _ = plant.kill();
-            return Err(format!("the controller exited during the soak ({status}); log in {}", dir.path().display()));
+            return Err(format!("the controller exited during the soak ({status}); log in {}", dir.display()));
         }
         if trainer.is_none() && Instant::now() >= next_push {
             next_push += Duration::from_secs(1);
@@ -365,19 +411,16 @@ fn run() -> Result<(), String> {
             }
             let status = t.wait().map_err(|e| e.to_string())?;
             if !status.success() {
-                return Err(format!("trainer {status}; log in {}", dir.path().display()));
+                return Err(format!("trainer {status}; log in {}", dir.display()));
             }
-            Some(read_json(&dir.path().join("trainer.json"))?)
+            Some(read_json(&dir.join("trainer.json"))?)
         }
     };
     if !plant_status.success() || !controller_status.success() {
-        return Err(format!(
-            "plant_sim {plant_status}, controller {controller_status}; logs in {}",
-            dir.path().display()
-        ));
+        return Err(format!("plant_sim {plant_status}, controller {controller_status}; logs in {}", dir.display()));
     }
-    let c = read_json(&dir.path().join("controller.json"))?;
-    let p = read_json(&dir.path().join("plant.json"))?;
+    let c = read_json(&dir.join("controller.json"))?;
+    let p = read_json(&dir.join("plant.json"))?;
     // The last full minute is the one before the plant stopped (the final window is partial).
     let full: Vec<&Minute> =
         minutes.iter().filter(|m| m.ticks as f64 >= 0.9 * opts.window_s as f64 * opts.rate_hz).collect();

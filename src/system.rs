@@ -223,6 +223,9 @@ pub fn run_system_observed(
     if let Some(t) = opts.t_cut {
         trainer_args.extend(["--t-cut".into(), t.to_string()]);
     }
+    let trainer_ready = opts.out.join(".trainer_ready");
+    let _ = std::fs::remove_file(&trainer_ready);
+    trainer_args.extend(["--ready-file".into(), trainer_ready.display().to_string()]);
     let mut controller_args = common.clone();
     controller_args.extend(["--report".into(), out("controller_report.json")]);
     controller_args.extend(layout("controller"));
@@ -275,29 +278,36 @@ pub fn run_system_observed(
         log_file: Some(opts.out.join(format!("{name}.log"))),
         restart,
     };
+    // Each process waits for the one before it: the trainer's ports exist before the
+    // controller's first tick (connecting later, they would connect inside a tick), and the
+    // plant, the clock, starts only when the controller's loop runs (it first takes the
+    // current θ), so a realtime run does not begin with misses of a controller starting up.
+    let wait_ready = |sup: &mut Supervisor, name: &str, file: &Path, failures: &mut Vec<String>| {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !file.exists() {
+            for e in sup.poll() {
+                report(&e, failures);
+            }
+            if stop.load(Ordering::Relaxed) || sup.gave_up(name) || Instant::now() > deadline {
+                sup.shutdown(Duration::from_secs(5));
+                return Err(format!(
+                    "the {name} did not become ready (see {})",
+                    opts.out.join(format!("{name}.log")).display()
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let _ = std::fs::remove_file(file);
+        Ok(())
+    };
     if !opts.no_trainer {
         let e = sup.spawn(spec("trainer", &bins.trainer, trainer_args, restart))?;
         report(&e, &mut failures);
+        wait_ready(&mut sup, "trainer", &trainer_ready, &mut failures)?;
     }
     let e = sup.spawn(spec("controller", &bins.controller, controller_args, restart))?;
     report(&e, &mut failures);
-    // The plant is the clock: start it only when the controller's loop runs (it first takes
-    // the current θ), so a realtime run does not begin with misses of a controller starting up.
-    let ready_deadline = Instant::now() + Duration::from_secs(30);
-    while !ready_file.exists() {
-        for e in sup.poll() {
-            report(&e, &mut failures);
-        }
-        if stop.load(Ordering::Relaxed) || sup.gave_up("controller") || Instant::now() > ready_deadline {
-            sup.shutdown(Duration::from_secs(5));
-            return Err(format!(
-                "the controller did not become ready (see {})",
-                opts.out.join("controller.log").display()
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let _ = std::fs::remove_file(&ready_file);
+    wait_ready(&mut sup, "controller", &ready_file, &mut failures)?;
     let e = sup.spawn(spec("plant_sim", &bins.plant_sim, plant_args, RestartPolicy::Never))?;
     report(&e, &mut failures);
 
@@ -311,8 +321,9 @@ pub fn run_system_observed(
     for e in sup.shutdown(Duration::from_secs(5)) {
         report(&e, &mut failures);
     }
-    // A restarted controller writes its ready file again; nothing reads it after the start.
+    // A restarted controller or trainer writes its ready file again; nothing reads it then.
     let _ = std::fs::remove_file(&ready_file);
+    let _ = std::fs::remove_file(&trainer_ready);
     let wall_s = started.elapsed().as_secs_f64();
     let plant_status = sup.finished("plant_sim");
     if !stop.load(Ordering::Relaxed) && !plant_status.is_some_and(|s| s.success()) {

@@ -551,6 +551,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut ticks = 0u64;
     // Heap allocations inside ticks by step: receive, compute, publish.
     let mut alloc_where = [0u64; 3];
+    let mut tick_heap_logged = 0u64;
     let mut u = [0.0f64; shared::limits::MAX_INPUTS];
     let mut staged_publish_ns = 0u64;
     let mut last_invalid: Option<shared::ipc::ReceiveFailure> = None;
@@ -715,6 +716,16 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             let _ = actions.refresh_connections();
         }
         // ── off the tick ──
+        let tick_heap_total: u64 = alloc_where.iter().sum();
+        if tick_heap_total > tick_heap_logged {
+            // Should never happen (the target is 0); name the step and the tick so it can be
+            // traced to what changed then (a port connecting mid-tick, a library's log line).
+            log::warn!(
+                "tick {ticks}: {} allocation(s) reached the system allocator (receive/compute/publish so far: {alloc_where:?})",
+                tick_heap_total - tick_heap_logged
+            );
+            tick_heap_logged = tick_heap_total;
+        }
         if late_to_classify {
             late_to_classify = false;
             if involuntary_switches().is_some_and(|now| now > switches_before_wait) {

@@ -96,6 +96,10 @@ enum Command {
         /// it runs below the controller's SCHED_FIFO priority and keeps that CPU from idling.
         #[arg(long, value_name = "N")]
         cpu: Option<usize>,
+        /// Create this file once every port exists and the initial theta is published: start
+        /// the controller after it, so that no port of ours connects during its ticks.
+        #[arg(long, value_name = "FILE")]
+        ready_file: Option<PathBuf>,
     },
     /// Fit theta to a dataset; prints one JSON line (objective, solve time, iterations, status),
     /// also when the solve fails (then the exit status is 1 and no theta is written).
@@ -155,6 +159,7 @@ fn main() -> ExitCode {
             max_samples,
             lmi_max_iter,
             cpu,
+            ready_file,
         } => {
             let options = RunOptions {
                 namespace,
@@ -177,6 +182,7 @@ fn main() -> ExitCode {
                 max_samples,
                 lmi_max_iter,
                 cpu,
+                ready_file,
             };
             run_trainer(&options)
                 .map(|r| serde_json::to_string(&r).expect("the report serializes"))

@@ -579,6 +579,29 @@ fn sigterm_ends_an_idle_trainer_cleanly_with_its_report() {
 }
 
 #[test]
+fn the_ready_file_appears_only_once_the_trainer_listens_to_the_controllers_actions() {
+    // What a launcher relies on to start the controller after it: no port of the trainer's
+    // may connect to the controller's action publisher or notifier inside a tick.
+    let ns = Namespace::unique("test").unwrap();
+    let marker = tempfile::tempdir().unwrap();
+    let ready = marker.path().join("trainer.ready");
+    let (node, _) = create_node(&ns, "controller").unwrap();
+    let actions = Publisher::<ActionMsg>::create(&node, &ns).unwrap();
+    let mut trainer = TrainerProcess::start(&ns, &["--ready-file", ready.to_str().unwrap()]);
+    // Look often: a file written before the ports would be seen before they exist.
+    let start = Instant::now();
+    while !ready.exists() {
+        assert!(start.elapsed() < HANG, "no ready file; stderr:\n{}", trainer.stderr());
+        std::thread::sleep(Duration::from_micros(100));
+    }
+    let subscribers = actions.send(0, |a| a.set_u(&[0.0])).unwrap();
+    let listeners = actions.notify().unwrap();
+    assert_eq!((subscribers, listeners), (1, 1), "the trainer's action subscriber and its listener");
+    let (ok, _) = trainer.terminate();
+    assert!(ok, "stderr:\n{}", trainer.stderr());
+}
+
+#[test]
 fn a_bad_initial_theta_is_refused_before_anything_starts() {
     let dir = tempfile::tempdir().unwrap();
     let bad =

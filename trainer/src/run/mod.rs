@@ -109,6 +109,8 @@ pub struct RunOptions {
     /// Pin both threads to this CPU (applied before the learning thread starts); reported
     /// granted or refused, never fatal.
     pub cpu: Option<usize>,
+    /// Created once every port exists and the initial θ is published (`--ready-file`).
+    pub ready_file: Option<PathBuf>,
 }
 
 /// One action of the controller, kept for matching with the state of the same k.
@@ -213,17 +215,10 @@ fn read_theta_history(
     ns: &Namespace,
     dims: ThetaDims,
     invalid: &mut InvalidCounts,
+    actions: &mut Subscriber<ActionMsg>,
 ) -> Result<Option<(u64, Option<Theta>)>, CliError> {
     let mut sub = Subscriber::<ThetaMsg>::create(node, ns, 4, dims, SequenceTracker::strict("theta"))
         .map_err(|e| err("theta subscriber")(&e))?;
-    let mut actions = Subscriber::<ActionMsg>::create(
-        node,
-        ns,
-        16,
-        InputDims { m: dims.m },
-        SequenceTracker::allowing_restarts("action"),
-    )
-    .map_err(|e| err("action subscriber")(&e))?;
     let start = Instant::now();
     let mut found = None;
     let mut in_use = 0u64;
@@ -315,7 +310,18 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     let ns = &opts.namespace;
     let (node, _) = create_node(ns, "trainer").map_err(|e| CliError(e.to_string()))?;
     let mut invalid = InvalidCounts::default();
-    let history = read_theta_history(&node, ns, ThetaDims { n_s, m }, &mut invalid)?;
+    // The ports the controller publishes to first (its actions and their event), and for the
+    // whole run: made and dropped later, each would connect to the controller inside a tick.
+    let mut actions = Subscriber::<ActionMsg>::create(
+        &node,
+        ns,
+        Topic::Action.qos().subscriber_max_buffer_size,
+        InputDims { m },
+        SequenceTracker::allowing_restarts("action"),
+    )
+    .map_err(|e| CliError(e.to_string()))?;
+    let mut action_waiter = Waiter::create(&node, ns, Topic::Action).map_err(|e| CliError(e.to_string()))?;
+    let history = read_theta_history(&node, ns, ThetaDims { n_s, m }, &mut invalid, &mut actions)?;
     let publisher = Publisher::<ThetaMsg>::create(&node, ns).map_err(|e| CliError(e.to_string()))?;
     let watch =
         Subscriber::<ThetaMsg>::create(&node, ns, 8, ThetaDims { n_s, m }, SequenceTracker::allowing_restarts("theta"))
@@ -341,16 +347,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
         SequenceTracker::allowing_restarts("state"),
     )
     .map_err(|e| CliError(e.to_string()))?;
-    let mut actions = Subscriber::<ActionMsg>::create(
-        &node,
-        ns,
-        Topic::Action.qos().subscriber_max_buffer_size,
-        InputDims { m },
-        SequenceTracker::allowing_restarts("action"),
-    )
-    .map_err(|e| CliError(e.to_string()))?;
     let mut state_waiter = Waiter::create(&node, ns, Topic::State).map_err(|e| CliError(e.to_string()))?;
-    let mut action_waiter = Waiter::create(&node, ns, Topic::Action).map_err(|e| CliError(e.to_string()))?;
 
     match (&history, &initial_theta) {
         (None, Some(theta)) => {
@@ -415,6 +412,9 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
         100.0 * refit_growth,
         theta_out.next_version
     );
+    if let Some(path) = &opts.ready_file {
+        std::fs::write(path, b"").map_err(|e| CliError(format!("--ready-file {}: {e}", path.display())))?;
+    }
 
     // ---- state ----
     let mut ring = [SeenAction { k: u64::MAX, u: [0.0; MAX_INPUTS], theta_version: 0 }; ACTION_RING];

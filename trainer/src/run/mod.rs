@@ -209,7 +209,8 @@ fn err(context: &str) -> impl Fn(&dyn std::fmt::Display) -> CliError + '_ {
 
 /// Reads the θ topic's history sample (bounded wait): the version to continue from, and θ.
 /// Without one (a restarted trainer: its dead predecessor's history is not delivered), the
-/// version the controller's actions report in use, if any (θ unknown then).
+/// version the controller's actions report in use, if any (θ unknown then), read from
+/// `actions`, the run's own action subscriber (the actions read here are only the θ in use).
 fn read_theta_history(
     node: &shared::ipc::IpcNode,
     ns: &Namespace,

@@ -78,11 +78,12 @@ pub fn rt_layout_args(process: &str) -> &'static [&'static str] {
 /// The controller's late actions by cause, from its report (`deadline_misses`, `missed_states`).
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct ControllerMisses {
-    /// Late without being preempted: the controller's own fault.
+    /// Late, and its thread ran (used CPU) longer than its 50 µs budget: its own fault.
     pub controller: u64,
     /// Woken late, or preempted inside the tick.
     pub scheduler: u64,
-    /// Of `scheduler`: preempted inside the tick.
+    /// Of `scheduler`: preempted inside the tick (by another thread, or its vCPU by the
+    /// hypervisor: its thread used no more than the budget of CPU).
     pub preempted: u64,
     /// The state itself came after its deadline, or too shortly before it for the
     /// controller's normal own time (`plant_left_too_little`).

@@ -40,9 +40,10 @@
 //! - **spin** (`--spin`): polls all the time; lowest latency, one core at 100 %.
 //!
 //! Nothing in the tick allocates, locks, formats or makes a syscall other than the IPC and the
-//! CLOCK_MONOTONIC reads (vDSO). After each tick, off it, one getrusage reads the thread's
-//! involuntary context switches: a deadline miss is the controller's only if the thread was not
-//! preempted between two such reads. Allocations inside the tick are counted by
+//! CLOCK_MONOTONIC reads (vDSO). After each tick, off it, one clock_gettime reads the thread's
+//! CPU time: a deadline miss is the controller's only if the thread also ran longer than
+//! [`OWN_TIME_BUDGET_NS`] between two such reads (preempted by another thread, or its vCPU by
+//! the hypervisor, it did not run). Allocations inside the tick are counted by
 //! [`crate::alloc::TickAllocator`]; iceoryx2's one small block per publish comes from its pool.
 //!
 //! # Bad input (issue 7.2)
@@ -202,8 +203,19 @@ pub enum MissCause {
     /// The own time would have fitted, but the wake-up came too late.
     SchedulerLate,
     /// The own time overran both what was left and the budget: the controller's, unless the
-    /// thread was preempted in between (checked off the tick).
+    /// thread did not run for that long ([`overrun_is_ours`], checked off the tick).
     OwnTimeOverran,
+}
+
+/// Whether an [`MissCause::OwnTimeOverran`] miss is the controller's, from the CPU time its
+/// thread used from before the wait to after the publish (CLOCK_THREAD_CPUTIME_ID, which
+/// leaves out time another thread ran and, with the kernel's steal-time accounting, time the
+/// hypervisor ran someone else on this vCPU): only if the thread really ran beyond the
+/// budget. The span covers the tick and some more (the wait's return, a rehearsal), so a
+/// real overrun of ours is never excused; interrupt handling on the CPU counts as ours (the
+/// kernel charges it to the thread), which errs the same way.
+pub fn overrun_is_ours(thread_cpu_spent_ns: u64) -> bool {
+    thread_cpu_spent_ns > OWN_TIME_BUDGET_NS
 }
 
 /// Classifies a missed deadline from the tick's stamps (CLOCK_MONOTONIC ns): the state's
@@ -228,14 +240,15 @@ pub struct Misses {
     /// All actions published after their deadline.
     pub total: u64,
     /// Our own time (receive → publish) exceeded the time the deadline left after the state's
-    /// publication and [`OWN_TIME_BUDGET_NS`], and the thread was not preempted in the
-    /// meantime: the controller's fault.
+    /// publication and [`OWN_TIME_BUDGET_NS`], and the thread ran (used CPU) longer than that
+    /// budget meanwhile ([`overrun_is_ours`]): the controller's fault.
     pub controller_late: u64,
     /// Our own time fitted, but the wake-up came too late, or the thread was preempted between
     /// its wake-up and the publish (`preempted`): the scheduler's fault.
     pub scheduler_late: u64,
-    /// Of `scheduler_late`: receive → publish was too long because the thread was preempted
-    /// inside the tick (an involuntary context switch, getrusage, counted off the tick).
+    /// Of `scheduler_late`: receive → publish was too long, but the thread used no more than
+    /// [`OWN_TIME_BUDGET_NS`] of CPU meanwhile: it was preempted by another thread, or its vCPU
+    /// by the hypervisor (the thread's CPU time, read off the tick).
     pub preempted: u64,
     /// The state was published after its action's deadline (the plant's tick was late), or
     /// so shortly before it that not even the controller's normal own time fitted
@@ -370,10 +383,15 @@ fn rusage(who: libc::c_int) -> Option<libc::rusage> {
     (unsafe { libc::getrusage(who, &mut usage) } == 0).then_some(usage)
 }
 
-/// Involuntary context switches of the calling thread (getrusage RUSAGE_THREAD): a system
-/// call, so off the tick only.
-fn involuntary_switches() -> Option<u64> {
-    u64::try_from(rusage(libc::RUSAGE_THREAD)?.ru_nivcsw).ok()
+/// CPU time of the calling thread, ns (CLOCK_THREAD_CPUTIME_ID, exact to now, not to the last
+/// scheduler tick as getrusage's): a system call, so off the tick only.
+fn thread_cpu_ns() -> Option<u64> {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the timespec we own.
+    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } != 0 {
+        return None;
+    }
+    Some(u64::try_from(ts.tv_sec).ok()? * 1_000_000_000 + u64::try_from(ts.tv_nsec).ok()?)
 }
 
 fn cpu_seconds() -> Option<f64> {
@@ -568,9 +586,9 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut next_state_due: Option<u64> = None;
     let mut time_triggered_polled = 0u64;
     let mut rehearsals = 0u64;
-    // Involuntary context switches of this thread before the wait, and whether the last tick's
-    // miss awaits the check whether it was preempted.
-    let mut switches_before_wait = involuntary_switches().unwrap_or(u64::MAX);
+    // The thread's CPU time before the wait, and whether the last tick's miss awaits the check
+    // whether the thread ran that long. Unknown counts as 0: the miss is then ours.
+    let mut cpu_before_wait = thread_cpu_ns().unwrap_or(0);
     let mut late_to_classify = false;
     let wait_timeout = Duration::from_millis(50);
     log::info!(
@@ -693,7 +711,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                                 misses.plant_left_too_little += 1;
                             }
                             MissCause::SchedulerLate => misses.scheduler_late += 1,
-                            // Ours, unless the thread was preempted (checked off the tick).
+                            // Ours, unless the thread did not run that long (checked off the tick).
                             MissCause::OwnTimeOverran => late_to_classify = true,
                         }
                     }
@@ -728,11 +746,12 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         }
         if late_to_classify {
             late_to_classify = false;
-            if involuntary_switches().is_some_and(|now| now > switches_before_wait) {
+            let spent = thread_cpu_ns().map_or(u64::MAX, |now| now.saturating_sub(cpu_before_wait));
+            if overrun_is_ours(spent) {
+                misses.controller_late += 1;
+            } else {
                 misses.scheduler_late += 1;
                 misses.preempted += 1;
-            } else {
-                misses.controller_late += 1;
             }
         }
         if let Some(publish_ns) = stage_waiting_thetas(&mut thetas, &mut controller, &mut theta_rejected) {
@@ -786,10 +805,10 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             // Telemetry subscribers that came since: connect them off the tick.
             let _ = telemetry.refresh_connections();
         }
-        // The baseline for the next tick's preemption check: one getrusage per tick, off the
-        // tick. Any involuntary switch from here to the next tick's check delayed that tick.
+        // The baseline for the next tick's miss check: one clock_gettime per tick, off the
+        // tick. Only CPU time this thread uses from here on can make its next miss its own.
         if ticks != ticks_before {
-            switches_before_wait = involuntary_switches().unwrap_or(u64::MAX);
+            cpu_before_wait = thread_cpu_ns().unwrap_or(0);
         }
         if args.max_ticks.is_some_and(|max| ticks >= max) {
             break "max_ticks reached".to_string();
@@ -881,6 +900,32 @@ mod tests {
             classify_miss(publish, receive, receive + OWN_TIME_BUDGET_NS + 1, DEADLINE),
             MissCause::OwnTimeOverran
         );
+    }
+
+    #[test]
+    fn an_overrun_is_ours_only_if_the_thread_ran_longer_than_the_budget() {
+        assert!(overrun_is_ours(OWN_TIME_BUDGET_NS + 1));
+        assert!(overrun_is_ours(u64::MAX), "an unknown CPU time counts as ours");
+        // 150 µs from receive to publish but 8 µs of CPU: the thread was made to wait.
+        assert!(!overrun_is_ours(8_000));
+        assert!(!overrun_is_ours(OWN_TIME_BUDGET_NS));
+    }
+
+    #[test]
+    fn the_threads_cpu_time_grows_with_its_work_and_not_with_its_sleep() {
+        let start = thread_cpu_ns().expect("CLOCK_THREAD_CPUTIME_ID");
+        let wall = std::time::Instant::now();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        let slept = thread_cpu_ns().unwrap() - start;
+        assert!(u128::from(slept) < wall.elapsed().as_nanos() / 2, "asleep 20 ms, {slept} ns of CPU");
+        // Work until 2 ms of CPU are used; they cannot take less wall time than that (less 5 %:
+        // the CPU time comes from the scheduler's clock, the wall time from CLOCK_MONOTONIC).
+        let (start, wall) = (thread_cpu_ns().unwrap(), std::time::Instant::now());
+        let mut x = 1u64;
+        while thread_cpu_ns().unwrap() - start < 2_000_000 {
+            x = std::hint::black_box(x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1));
+        }
+        assert!(wall.elapsed().as_nanos() >= 1_900_000, "{:?}", wall.elapsed());
     }
 
     #[test]

@@ -13,8 +13,9 @@
 //! `SECONDS` is the wall time (default 600); `--window S` the telemetry window (default 60: a
 //! row per minute); `--plant-cpu N` pins the plant, `--rt-priority P` gives plant and controller
 //! SCHED_FIFO P and locked memory, `--controller-priority P` the controller another priority
-//! than the plant; `--logs DIR` keeps the processes' logs and reports; `--time-triggered` / `--spin` / `--rehearse` / `--cpu N` are
-//! passed to `controller run` (none of the three: event wake-up).
+//! than the plant; `--logs DIR` keeps the processes' logs and reports; `--time-triggered` /
+//! `--spin` / `--rehearse` / `--cpu N` are passed to `controller run` (none of the three:
+//! event wake-up).
 //!
 //! Without `--trainer` the θ pusher is this program (a second θ publisher, as a `trainer push`
 //! is): versions 1, 2, 3, … once a second, alternating between two gains, each one validated

@@ -205,6 +205,8 @@ fn the_rt_layouts_wake_up_can_be_overridden_with_the_event_and_its_rehearsal() {
     // decides how many; that it rehearses at all is ours).
     let rehearsals = report["rehearsals"].as_u64().unwrap();
     assert!(rehearsals >= 1 && rehearsals <= ticks, "{report}");
+    // The summary carries it whether or not there were misses; its misses line names it.
+    assert_eq!(summary(&out.stdout)["rehearse"], true);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(!stdout.contains("misses by cause") || stdout.contains("event wake-up, rehearsed"), "{stdout}");
 }

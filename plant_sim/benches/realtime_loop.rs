@@ -7,7 +7,7 @@
 //! Everything the plant thread does in a tick of a real run, from the moment `clock_nanosleep`
 //! returns at the tick's deadline to the end of the tick's bookkeeping: drain the action and
 //! expert subscribers, choose the input, step the plant (RK4), take the next sample, send state
-//! k, **wake the listening controller** (the notify: one Unix-datagram send to its sleeping
+//! k, **wake the listening controller** (the notify: one `FUTEX_WAKE` of its sleeping
 //! Waiter) and append the log row (the run writes a CSV log, as `mimic run` does). That is the
 //! report's `tick_ns`; `work_ns` is the same without the log row (the critical path to the
 //! controller), `notify_ns` the wake-up alone. By default the fake controller is event-driven
@@ -18,7 +18,7 @@
 //! as the fallback, so it is awake when the state comes and the notify finds nobody asleep.
 //!
 //! `--wake-cost` measures instead what one wake-up of a sleeping thread costs the waker on this
-//! machine, by mechanism (a futex, a Unix-datagram send as iceoryx2's event uses, the same send
+//! machine, by mechanism (a futex, as mimic's event uses; a Unix-datagram send, as iceoryx2's own does; the same send
 //! to a reader that is not asleep, an empty system call), 3 000 of each at 1 kHz: the floor
 //! under `notify_ns` whatever the event mechanism.
 //!

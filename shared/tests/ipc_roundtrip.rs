@@ -3,12 +3,12 @@
 //! whole machine. Publisher and subscriber live on one thread, each with its own node.
 
 use shared::ipc::{
-    create_node, list_nodes, IpcError, Namespace, NodeLiveness, Publisher, ReceiveFailure, Subscriber, Topic, Waiter,
-    Wake,
+    create_node, list_nodes, IpcError, Namespace, NodeLiveness, Publisher, ReceiveFailure, Subscriber, Topic,
+    TopicMessage, Waiter, Wake,
 };
 use shared::messages::{
-    monotonic_ns, ActionMsg, Continuity, InputDims, MessageError, SequenceTracker, StateDims, StateMsg, ThetaDims,
-    ThetaMsg,
+    monotonic_ns, ActionMsg, Continuity, InputDims, Message, MessageError, SequenceTracker, StateDims, StateMsg,
+    ThetaDims, ThetaMsg,
 };
 use shared::Theta;
 use std::time::{Duration, Instant};
@@ -21,6 +21,10 @@ fn ns() -> Namespace {
 
 fn state_subscriber(node: &shared::ipc::IpcNode, ns: &Namespace, buffer: usize) -> Subscriber<StateMsg> {
     Subscriber::create(node, ns, buffer, DIMS, SequenceTracker::allowing_restarts("state")).unwrap()
+}
+
+fn action_subscriber(node: &shared::ipc::IpcNode, ns: &Namespace) -> Subscriber<ActionMsg> {
+    Subscriber::create(node, ns, 4, InputDims { m: 1 }, SequenceTracker::allowing_restarts("action")).unwrap()
 }
 
 fn publish_state(publisher: &Publisher<StateMsg>, k: u64) {
@@ -203,14 +207,7 @@ fn the_waiter_wakes_on_publish_and_times_out_otherwise() {
     let (controller, _) = create_node(&ns, "controller").unwrap();
     let (plant, _) = create_node(&ns, "plant").unwrap();
     let mut waiter = Waiter::create(&plant, &ns, Topic::Action).unwrap();
-    let mut actions = Subscriber::<ActionMsg>::create(
-        &plant,
-        &ns,
-        4,
-        InputDims { m: 1 },
-        SequenceTracker::allowing_restarts("action"),
-    )
-    .unwrap();
+    let mut actions = action_subscriber(&plant, &ns);
     let publisher = Publisher::<ActionMsg>::create(&controller, &ns).unwrap();
 
     let start = Instant::now();
@@ -236,14 +233,7 @@ fn a_blocked_waiter_wakes_when_another_thread_publishes_and_sleeps_again_once_dr
     let ns = ns();
     let (plant, _) = create_node(&ns, "plant").unwrap();
     let mut waiter = Waiter::create(&plant, &ns, Topic::Action).unwrap();
-    let _actions = Subscriber::<ActionMsg>::create(
-        &plant,
-        &ns,
-        4,
-        InputDims { m: 1 },
-        SequenceTracker::allowing_restarts("action"),
-    )
-    .unwrap();
+    let _actions = action_subscriber(&plant, &ns);
     let publisher_ns = ns.clone();
     let sender = std::thread::spawn(move || {
         // Ports are not Send: the publishing side lives on its own thread with its own node.
@@ -264,6 +254,61 @@ fn a_blocked_waiter_wakes_when_another_thread_publishes_and_sleeps_again_once_dr
     assert_eq!(waiter.wait(Duration::from_millis(30)), Some(Wake::Timeout));
     assert!(start.elapsed() >= Duration::from_millis(25));
     sender.join().unwrap();
+}
+
+/// Waits for sample `k` on `subscriber`, sleeping in `waiter` while it is not there; returns how
+/// many waits of 2 s timed out on the way (each one a lost wake-up: the sample was sent).
+fn await_sample<T: TopicMessage>(subscriber: &mut Subscriber<T>, waiter: &mut Waiter, k: u64) -> u64 {
+    let mut timeouts = 0;
+    loop {
+        if let Some(sample) = subscriber.latest().unwrap() {
+            assert_eq!(sample.header().sequence, k, "{}", T::WHAT);
+            return timeouts;
+        }
+        match waiter.wait(Duration::from_secs(2)) {
+            Some(Wake::Notified { .. }) => {}
+            Some(Wake::Timeout) => timeouts += 1,
+            other => panic!("{} {k}: the wait ended with {other:?}", T::WHAT),
+        }
+        assert!(timeouts < 3, "{} {k}: woken by nothing in {timeouts} waits of 2 s", T::WHAT);
+    }
+}
+
+#[test]
+fn no_wake_up_is_lost_when_notifications_race_the_sleeper() {
+    // Ping-pong between two threads over two topics: each side sleeps the moment it has replied,
+    // so the other side's notification lands anywhere in the sleeper's check-then-sleep window.
+    // A lost wake-up shows as a wait that times out with the sample already sent.
+    const ROUND_TRIPS: u64 = 3_000;
+    let ns = ns();
+    let (plant, _) = create_node(&ns, "plant").unwrap();
+    let mut action_waiter = Waiter::create(&plant, &ns, Topic::Action).unwrap();
+    let mut actions = action_subscriber(&plant, &ns);
+    let states = Publisher::<StateMsg>::create(&plant, &ns).unwrap();
+    let controller_ns = ns.clone();
+    let ready = std::sync::Arc::new(std::sync::Barrier::new(2));
+    let controller_ready = ready.clone();
+    let controller = std::thread::spawn(move || {
+        let ns = controller_ns;
+        let (node, _) = create_node(&ns, "controller").unwrap();
+        let mut state_waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
+        let mut states = state_subscriber(&node, &ns, 4);
+        let publisher = Publisher::<ActionMsg>::create(&node, &ns).unwrap();
+        controller_ready.wait();
+        let mut timeouts = 0;
+        for k in 0..ROUND_TRIPS {
+            timeouts += await_sample(&mut states, &mut state_waiter, k);
+            publisher.publish(k, |m| m.set_u(&[k as f64])).unwrap();
+        }
+        timeouts
+    });
+    ready.wait();
+    let mut timeouts = 0;
+    for k in 0..ROUND_TRIPS {
+        publish_state(&states, k);
+        timeouts += await_sample(&mut actions, &mut action_waiter, k);
+    }
+    assert_eq!((timeouts, controller.join().unwrap()), (0, 0), "(plant, controller) waits that timed out");
 }
 
 #[test]

@@ -266,8 +266,8 @@ pub struct RunReport {
     /// input, step the plant), nanoseconds (null in lockstep).
     pub receive_step_ns: Option<Quantiles>,
     /// The part of `work_ns` spent waking the state topic's listeners after each state was sent
-    /// (one Unix-datagram send per sleeping listener: the controller's and the trainer's
-    /// Waiters), nanoseconds; near 0 when every reader spins.
+    /// (one `FUTEX_WAKE` per sleeping listener: the controller's and the trainer's Waiters),
+    /// nanoseconds; near 0 when every reader spins.
     pub notify_ns: Quantiles,
     /// Listeners woken by the state publishes, summed over the run (divide by
     /// `states_published` for listeners per state).

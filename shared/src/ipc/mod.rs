@@ -39,10 +39,10 @@
 //! # Permissions
 //! iceoryx2 0.10 has no configuration for segment permissions: they are compile-time constants in
 //! `iceoryx2-cal`. Without its `dev_permissions` feature (which we do not enable) every service
-//! and node segment is created owner-only (`0600` shared memory, `0700`/`0750` directories,
-//! owner-only Unix sockets for events). The one exception is iceoryx2's global node-id counter
-//! segment (`GlobalManagementSegment`, one `AtomicU32` in `/dev/shm/<prefix>…global_mgmt`),
-//! created world read-write by design (`enable_global_access(true)`, no option to change it);
+//! and node segment is created owner-only (`0600` shared memory, `0700`/`0750` directories;
+//! events are futexes inside such segments, see [`futex_event`]). The one exception is
+//! iceoryx2's global node-id counter segment (`GlobalManagementSegment`, one `AtomicU32` in
+//! `/dev/shm/<prefix>…global_mgmt`), created world read-write by design (`enable_global_access(true)`, no option to change it);
 //! another user could reset the counter and make node ids collide. [`create_node`] therefore
 //! narrows that one file to `0600` when this user owns it ([`restrict_global_segment`]): iceoryx2's
 //! root directory (`/tmp/iceoryx2`, `0750`) already keeps other users out of the domain, so no
@@ -51,11 +51,12 @@
 //! # Tick safety
 //! [`Publisher::publish`], [`Subscriber::latest`], [`Subscriber::oldest`], [`Waiter::wait`] and
 //! [`termination_requested`] allocate nothing in steady state and make no system call other than
-//! the IPC's own (the event's socket send/receive); `shared/benches/ipc_latency.rs` counts
+//! the IPC's own (the event's `futex` wake and wait); `shared/benches/ipc_latency.rs` counts
 //! allocations to check. Everything that creates nodes, services or ports allocates and is for
 //! set-up only.
 
 mod endpoints;
+pub mod futex_event;
 mod signal;
 mod wait;
 
@@ -66,12 +67,13 @@ pub use wait::{StopReason, Waiter, Wake};
 use crate::messages::{ActionMsg, ExpertMsg, Message, StateMsg, TelemetryMsg, ThetaMsg};
 use iceoryx2::config::Config;
 use iceoryx2::node::{Node, NodeBuilder};
-use iceoryx2::prelude::{ipc, NodeName, ServiceName, SignalHandlingMode};
+use iceoryx2::prelude::{NodeName, ServiceName, SignalHandlingMode};
 use std::fmt;
 
 /// The iceoryx2 service variant used everywhere: inter-process, single-threaded ports
-/// (Publisher/Subscriber are not `Send`; use one thread per node).
-pub type IpcService = ipc::Service;
+/// (Publisher/Subscriber are not `Send`; use one thread per node), `ipc::Service` but for its
+/// event trigger, a futex ([`futex_event`]).
+pub type IpcService = futex_event::MimicService;
 
 /// An iceoryx2 node of a mimic process.
 pub type IpcNode = Node<IpcService>;

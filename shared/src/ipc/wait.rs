@@ -7,18 +7,16 @@
 //! acknowledgement) waits on them one after the other: notifications are latched in each
 //! listener, so none is lost and the total wait is the later of the two.
 //!
-//! Why `ppoll` on the listener's socket and not `Listener::timed_wait`: iceoryx2's timed wait
-//! switches its Unix-datagram socket to blocking mode and sets its receive timeout on every
-//! call, and its drain switches it back: seven system calls per wake-up (four `fcntl`, one
-//! `setsockopt`, two `recvfrom`), each one more kernel path a cold wake-up runs through. Waiting
-//! for the socket to become readable and then collecting with `Listener::try_wait` (the socket
-//! stays non-blocking for good) is two: one `ppoll`, one `recvfrom`.
+//! Why `Listener::timed_wait` is cheap here: mimic's service variant wakes listeners with a futex
+//! ([`super::futex_event`]), so a wait is one `futex` call when nothing is pending and none when
+//! a notification already is. (With iceoryx2's Unix-datagram trigger the same call was seven
+//! system calls per wake-up, and mimic used `ppoll` on the socket instead.) The trigger has no
+//! file descriptor, which is why a WaitSet could not be used even if it did not allocate.
 
 use super::endpoints::open_event;
 use super::signal::{termination_requested, termination_signal};
 use super::{IpcError, IpcNode, IpcService, Namespace, Topic};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
-use iceoryx2::prelude::FileDescriptorBased;
 use std::time::Duration;
 
 /// Why [`Waiter::wait`] returned.
@@ -56,8 +54,6 @@ pub enum StopReason {
 /// ```
 pub struct Waiter {
     listener: Option<Listener<IpcService>>,
-    /// The listener's socket (owned by the listener; valid while it lives).
-    listener_fd: libc::c_int,
     _event: Option<iceoryx2::service::port_factory::event::PortFactory<IpcService>>,
     stop: Option<StopReason>,
     signal_slot: Option<usize>,
@@ -93,26 +89,23 @@ impl Waiter {
                 detail,
             }
         })?;
-        // SAFETY: only read for ppoll; the listener owns and closes the descriptor, and it lives
-        // as long as this Waiter.
-        let listener_fd = unsafe { listener.file_descriptor().native_handle() };
         // Waiter is not Send (the listener is not), so this thread is the one that will wait.
         let signal_slot = super::signal::register_waiter_thread();
-        Ok(Waiter { listener: Some(listener), listener_fd, _event: Some(event), stop: None, signal_slot })
+        Ok(Waiter { listener: Some(listener), _event: Some(event), stop: None, signal_slot })
     }
 
     /// A busy-poll waiter (the controller's `--spin` mode): [`Waiter::wait`] returns
     /// [`Wake::Poll`] at once, after checking for termination, and never sleeps. The caller polls
     /// the subscriber in its loop; lowest latency, one core at 100 %.
     pub fn spin() -> Self {
-        Waiter { listener: None, listener_fd: -1, _event: None, stop: None, signal_slot: None }
+        Waiter { listener: None, _event: None, stop: None, signal_slot: None }
     }
 
     /// Blocks until a notification arrives or `timeout` passes; `None` once SIGINT/SIGTERM was
     /// received or the listener failed (see [`Waiter::stop_reason`]), and from then on.
     ///
-    /// Tick-safe: no allocation; one `ppoll` on the event socket and, once it is readable, one
-    /// `recvfrom` (none in spin mode; see the module documentation). SIGINT/SIGTERM interrupt the
+    /// Tick-safe: no allocation; one `futex` wait when no notification is pending, none when one
+    /// is (and none in spin mode; see the module documentation). SIGINT/SIGTERM interrupt the
     /// wait at once, whichever thread the kernel delivered them to (the handler forwards the
     /// signal to every thread that owns a `Waiter`, up to 16); [`super::request_termination`]
     /// is seen at the latest after `timeout`.
@@ -124,59 +117,33 @@ impl Waiter {
             self.stop = Some(StopReason::Signal(signal));
             return None;
         }
-        if self.listener.is_none() {
+        let Some(listener) = &self.listener else {
             core::hint::spin_loop();
             return Some(Wake::Poll);
-        }
-        match self.wait_readable(timeout) {
-            Ok(true) => {}
-            Ok(false) => {
-                if termination_requested() {
-                    return self.wait(Duration::ZERO);
-                }
-                return Some(Wake::Timeout);
-            }
-            Err(errno) if errno == libc::EINTR => {
+        };
+        let mut count = 0u64;
+        match listener.timed_wait(|activation| count += activation.count.max(1), timeout) {
+            Ok(_) => {}
+            Err(ListenerWaitError::InterruptSignal) => {
                 // A signal that is not ours to act on (SIGCHLD, SIGWINCH, …) just ends this wait.
                 if let Some(signal) = termination_signal() {
                     self.stop = Some(StopReason::Signal(signal));
                     return None;
                 }
-                return Some(Wake::Timeout);
             }
-            Err(_) => {
-                self.stop = Some(StopReason::Failed(ListenerWaitError::InternalFailure));
+            Err(e) => {
+                self.stop = Some(StopReason::Failed(e));
                 return None;
             }
         }
-        match self.drain()? {
-            0 => {
-                // Readable but nothing collected (another reader of the socket, or an error
-                // condition that try_wait reported as nothing): as a timeout.
-                if termination_requested() {
-                    return self.wait(Duration::ZERO);
-                }
-                Some(Wake::Timeout)
-            }
-            count => Some(Wake::Notified { count }),
+        if count > 0 {
+            return Some(Wake::Notified { count });
         }
-    }
-
-    /// Blocks until the listener's socket is readable (`Ok(true)`), `timeout` passed
-    /// (`Ok(false)`) or the call failed (`Err(errno)`: `EINTR` for a signal).
-    fn wait_readable(&self, timeout: Duration) -> Result<bool, libc::c_int> {
-        let mut fds = libc::pollfd { fd: self.listener_fd, events: libc::POLLIN, revents: 0 };
-        let ts = libc::timespec {
-            tv_sec: libc::time_t::try_from(timeout.as_secs()).unwrap_or(libc::time_t::MAX),
-            tv_nsec: timeout.subsec_nanos() as libc::c_long,
-        };
-        // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
-        let rc = unsafe { libc::ppoll(&mut fds, 1, &ts, core::ptr::null()) };
-        match rc {
-            0 => Ok(false),
-            rc if rc > 0 => Ok(true),
-            _ => Err(std::io::Error::last_os_error().raw_os_error().unwrap_or(libc::EIO)),
+        // The timeout, a spurious wake-up or a foreign signal: nothing collected.
+        if termination_requested() {
+            return self.wait(Duration::ZERO);
         }
+        Some(Wake::Timeout)
     }
 
     /// Collects pending notifications without blocking: `Some(count)` of them (0 if none), `None`

@@ -8,7 +8,7 @@
 //!     newest state, validated, read in place (zero-copy)
 //!     swap in a staged θ (an index flip)
 //!     s = [x; x − x_r; x_r], u = h_θ(s)                       (LearnedController::compute)
-//!     publish u (loaned, written in place, sent)
+//!     publish u (loaned, written in place, sent; then the action's listeners woken)
 //!     record compute, latency, wake-up into preallocated histograms
 //!     ── off the tick ──────────────────────────────────────────────────────────────
 //!     new θ? validate + factorize into the standby policy
@@ -266,10 +266,15 @@ pub struct RunReport {
     pub ticks: u64,
     /// Forming s and solving, per tick.
     pub compute_ns: LatencySummary,
-    /// State publish (plant) → action publish (controller).
+    /// State publish (plant) → action sent (controller): from the plant's stamp just before its
+    /// send to the return of the controller's send, when u is in the plant's queue. Waking the
+    /// action's listeners comes after, in `action_notify_ns`.
     pub latency_ns: LatencySummary,
     /// State publish → the controller has it (wake-up lateness plus transport).
     pub wakeup_ns: LatencySummary,
+    /// Per tick, after the action is sent: waking its event's listeners (a `FUTEX_WAKE` when the
+    /// trainer's Waiter sleeps, nothing otherwise).
+    pub action_notify_ns: LatencySummary,
     /// θ publish (trainer) → the first tick that uses it.
     pub theta_to_use_ns: LatencySummary,
     /// θ swaps made.
@@ -557,6 +562,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut compute_window = LatencyRecorder::new();
     let mut latency_window = LatencyRecorder::new();
     let mut wakeup = LatencyRecorder::new();
+    let mut action_notify = LatencyRecorder::new();
     let mut theta_to_use = LatencyRecorder::new();
     let mut misses = Misses::default();
     let mut status_counts = [0u64; 5];
@@ -683,7 +689,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                     let version = controller.version();
                     let code = status_code(report.status);
                     let heap_before = alloc::tick_system_allocations();
-                    let sent = actions.publish(k, |msg| {
+                    let sent = actions.send(k, |msg| {
                         msg.state_publish_ns = state_publish_ns;
                         msg.state_receive_ns = receive_ns;
                         msg.compute_ns = compute_ns;
@@ -691,9 +697,13 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                         msg.status = code;
                         msg.set_u(&u[..m])
                     });
+                    // u is in the plant's queue: the reaction ends here. Waking the action's
+                    // listeners (the trainer; the plant only in lockstep) follows, timed apart.
                     let t2 = monotonic_ns();
+                    let notified = if sent.is_ok() { actions.notify() } else { Ok(0) };
+                    action_notify.record(monotonic_ns().saturating_sub(t2));
                     alloc_where[2] += alloc::tick_system_allocations() - heap_before;
-                    if sent.is_err() {
+                    if sent.is_err() || notified.is_err() {
                         publish_failures += 1;
                     }
                     ticks += 1;
@@ -826,6 +836,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         compute_ns: compute.summary(),
         latency_ns: latency.summary(),
         wakeup_ns: wakeup.summary(),
+        action_notify_ns: action_notify.summary(),
         theta_to_use_ns: theta_to_use.summary(),
         theta_swaps,
         theta_rejected: theta_rejected.total(),

@@ -267,6 +267,9 @@ fn telemetry_windows_summarize_the_ticks_and_add_up_to_the_report() {
     let windows_max = windows.iter().map(|w| w.compute_ns[3]).max().unwrap();
     assert!(report["compute_ns"]["max_ns"].as_u64().unwrap() >= windows_max, "{report}");
     assert_eq!(report["compute_ns"]["count"], ticks);
+    // Every tick's action is sent, then its listeners are woken, each timed on its own.
+    assert_eq!(report["latency_ns"]["count"], ticks);
+    assert_eq!(report["action_notify_ns"]["count"], ticks);
     assert_eq!(report["telemetry_published"].as_u64().unwrap(), windows.len() as u64);
 }
 

@@ -7,8 +7,8 @@ use shared::ipc::{
     TopicMessage, Waiter, Wake,
 };
 use shared::messages::{
-    monotonic_ns, ActionMsg, Continuity, InputDims, Message, MessageError, SequenceTracker, StateDims, StateMsg,
-    ThetaDims, ThetaMsg,
+    monotonic_ns, ActionMsg, Continuity, InputDims, MessageError, SequenceTracker, StateDims, StateMsg, ThetaDims,
+    ThetaMsg,
 };
 use shared::Theta;
 use std::time::{Duration, Instant};

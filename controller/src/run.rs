@@ -270,8 +270,13 @@ pub struct RunReport {
     /// send to the return of the controller's send, when u is in the plant's queue. Waking the
     /// action's listeners comes after, in `action_notify_ns`.
     pub latency_ns: LatencySummary,
-    /// State publish → the controller has it (wake-up lateness plus transport).
+    /// State publish → the controller has it (wake-up lateness plus transport, then the
+    /// connection refresh before the tick and the receive).
     pub wakeup_ns: LatencySummary,
+    /// State publish → the wait returned (or the poll saw the state), before any work of the
+    /// tick: the part of `wakeup_ns` that is the plant's send and notify, the kernel's and the
+    /// hypervisor's wake-up; 0 when the state came after the wait had ended.
+    pub woken_ns: LatencySummary,
     /// Per tick, after the action is sent: waking its event's listeners (a `FUTEX_WAKE` when the
     /// trainer's Waiter sleeps, nothing otherwise).
     pub action_notify_ns: LatencySummary,
@@ -563,6 +568,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut latency_window = LatencyRecorder::new();
     let mut wakeup = LatencyRecorder::new();
     let mut action_notify = LatencyRecorder::new();
+    let mut woken = LatencyRecorder::new();
     let mut theta_to_use = LatencyRecorder::new();
     let mut misses = Misses::default();
     let mut status_counts = [0u64; 5];
@@ -642,6 +648,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                 None => "stopped".to_string(),
             };
         };
+        let woken_ns = monotonic_ns();
         // ── tick ──
         if !matches!(wake, Wake::Timeout) {
             // Start the solve's cache misses now; they complete while the state is received.
@@ -712,6 +719,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                     compute_window.record(compute_ns);
                     latency_window.record(t2.saturating_sub(state_publish_ns));
                     wakeup.record(receive_ns.saturating_sub(state_publish_ns));
+                    woken.record(woken_ns.saturating_sub(state_publish_ns));
                     if deadline_ns != 0 && t2 > deadline_ns {
                         misses.total += 1;
                         match classify_miss(state_publish_ns, receive_ns, t2, deadline_ns) {
@@ -836,6 +844,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         compute_ns: compute.summary(),
         latency_ns: latency.summary(),
         wakeup_ns: wakeup.summary(),
+        woken_ns: woken.summary(),
         action_notify_ns: action_notify.summary(),
         theta_to_use_ns: theta_to_use.summary(),
         theta_swaps,

@@ -270,6 +270,9 @@ fn telemetry_windows_summarize_the_ticks_and_add_up_to_the_report() {
     // Every tick's action is sent, then its listeners are woken, each timed on its own.
     assert_eq!(report["latency_ns"]["count"], ticks);
     assert_eq!(report["action_notify_ns"]["count"], ticks);
+    // The wait's return comes before the receive's stamp.
+    assert_eq!(report["woken_ns"]["count"], ticks);
+    assert!(report["woken_ns"]["p50_ns"].as_u64() <= report["wakeup_ns"]["p50_ns"].as_u64(), "{report}");
     assert_eq!(report["telemetry_published"].as_u64().unwrap(), windows.len() as u64);
 }
 

@@ -3,10 +3,11 @@
 //! Unix-datagram socket.
 //!
 //! Why: the controller's event wake-up is the longest part of state → action, and on this VM a
-//! futex wakes a sleeper on another CPU 13–16 µs sooner at p99 than a datagram socket and `ppoll`
-//! (BENCHMARKS.md, "futex event"): the sender's kernel path is one `futex` call instead of a
-//! socket send (buffer allocation, queueing, the poll wait-queue callback), and the woken side
-//! returns from `futex` without a `recvfrom` to drain the socket.
+//! futex wakes it 9–13 µs sooner at p50 and 10–15 µs sooner at p99 than the datagram socket
+//! with `ppoll` did, in the full system (BENCHMARKS.md, "a futex as the event's trigger"): the
+//! sender's kernel path is one `futex` call instead of a socket send (buffer allocation,
+//! queueing, the poll wait-queue callback), and the woken side returns from `futex` without a
+//! `recvfrom` to drain the socket.
 //!
 //! # How it works
 //! iceoryx2's event (`iceoryx2_cal::event::common::EventImpl`) keeps the notified event ids in a

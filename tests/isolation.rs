@@ -5,7 +5,8 @@
 //! The files a run uses are found from its processes, not by guessing names (iceoryx2 names
 //! segments by a hash of the service): every /dev/shm segment in `/proc/<pid>/maps` and every
 //! Unix socket path behind `/proc/<pid>/fd` (via /proc/net/unix), plus the node directories of
-//! its nodes under iceoryx2's root. Needs the workspace's binaries built.
+//! its nodes under iceoryx2's root. (Since mimic's event became a futex, no socket is expected;
+//! that check stays for any that comes back.) Needs the workspace's binaries built.
 
 use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::prelude::CallbackProgression;

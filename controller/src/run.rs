@@ -396,12 +396,7 @@ fn rusage(who: libc::c_int) -> Option<libc::rusage> {
 /// CPU time of the calling thread, ns (CLOCK_THREAD_CPUTIME_ID, exact to now, not to the last
 /// scheduler tick as getrusage's): a system call, so off the tick only.
 fn thread_cpu_ns() -> Option<u64> {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes into the timespec we own.
-    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } != 0 {
-        return None;
-    }
-    Some(u64::try_from(ts.tv_sec).ok()? * 1_000_000_000 + u64::try_from(ts.tv_nsec).ok()?)
+    shared::messages::clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
 }
 
 fn cpu_seconds() -> Option<f64> {

@@ -71,13 +71,20 @@ pub mod kind {
 /// Tick-safe: no allocation, and on Linux no system call (vDSO).
 #[inline]
 pub fn monotonic_ns() -> u64 {
+    clock_ns(libc::CLOCK_MONOTONIC).unwrap_or(0)
+}
+
+/// Nanoseconds of `clock` (`clock_gettime`), `None` if it cannot be read (an unknown clock).
+/// A system call for clocks the vDSO does not serve (`CLOCK_THREAD_CPUTIME_ID`): see the clock's
+/// caller for whether that is tick-safe.
+#[inline]
+pub fn clock_ns(clock: libc::clockid_t) -> Option<u64> {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC is always supported on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
+    // SAFETY: `ts` is a valid, writable timespec.
+    if unsafe { libc::clock_gettime(clock, &mut ts) } != 0 {
+        return None;
     }
-    (ts.tv_sec as u64).wrapping_mul(1_000_000_000).wrapping_add(ts.tv_nsec as u64)
+    Some((ts.tv_sec as u64).wrapping_mul(1_000_000_000).wrapping_add(ts.tv_nsec as u64))
 }
 
 /// Why a received message was refused. Every variant names what is wrong; none allocates.

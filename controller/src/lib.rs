@@ -6,7 +6,8 @@
 //! - [`csv_io`]: the state (`s0,…`) and input (`u0,…,status`) CSV files;
 //! - [`run`]: `controller run`, the hard loop of a running system, with [`learned`] (the
 //!   double-buffered policy) and [`alloc`] (the allocator that counts what the tick allocates);
-//!   its real-time set-up is `shared::rt`, which the plant uses too;
+//!   its real-time set-up is `shared::rt`, which the plant uses too; [`slow_ticks`] keeps the
+//!   ticks whose compute time exceeded the target, to be matched against a kernel trace;
 //!
 //! The mathematics (θ, constraints, the active-set solver, the policy) is in `shared`; this
 //! crate links neither clarabel nor BLAS.
@@ -17,6 +18,7 @@ pub mod csv_io;
 pub mod eval;
 pub mod learned;
 pub mod run;
+pub mod slow_ticks;
 
 pub use eval::{run_eval, BenchReport, EvalArgs, EvalError, EvalSummary};
 pub use shared::stats::{LatencyRecorder, LatencySummary};

@@ -64,6 +64,7 @@
 
 use crate::alloc::{self, TickGuard};
 use crate::learned::LearnedController;
+use crate::slow_ticks::{SlowTick, SlowTicks};
 use serde::Serialize;
 use shared::config::Config;
 use shared::constraints::{ConstraintSpec, LearnerConstraints};
@@ -144,6 +145,14 @@ pub const WAKE_LEAD_NS: u64 = 50_000;
 /// Time-triggered wake-up: how long after the announced deadline the loop polls before it falls
 /// back to sleeping on the event (a late plant tick, a lost state, the end of the run).
 pub const POLL_BUDGET_NS: u64 = 200_000;
+
+/// The target for the compute time per tick (p99.9): ticks above it are kept in the
+/// report's `slow_ticks`.
+pub const COMPUTE_TARGET_NS: u64 = 2_000;
+
+/// How many slow ticks the report keeps (the rest are counted): 40 bytes each. At 1 kHz a run
+/// at p99.9 = the target has 3 600 in an hour.
+pub const SLOW_TICKS_KEPT: usize = 4_096;
 
 /// Status codes written into [`ActionMsg::status`].
 pub fn status_code(status: SolveStatus) -> u32 {
@@ -282,6 +291,8 @@ pub struct RunReport {
     pub action_notify_ns: LatencySummary,
     /// θ publish (trainer) → the first tick that uses it.
     pub theta_to_use_ns: LatencySummary,
+    /// The ticks whose compute time exceeded [`COMPUTE_TARGET_NS`], with their stamps.
+    pub slow_ticks: SlowTicks,
     /// θ swaps made.
     pub theta_swaps: u64,
     /// θ messages refused (validation or versions).
@@ -565,6 +576,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut action_notify = LatencyRecorder::new();
     let mut woken = LatencyRecorder::new();
     let mut theta_to_use = LatencyRecorder::new();
+    let mut slow_ticks = SlowTicks::new(COMPUTE_TARGET_NS, SLOW_TICKS_KEPT);
     let mut misses = Misses::default();
     let mut status_counts = [0u64; 5];
     let mut invalid_states = ReasonCounts::default();
@@ -712,6 +724,13 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                     window_ticks += 1;
                     status_counts[code as usize] += 1;
                     compute_window.record(compute_ns);
+                    slow_ticks.record(SlowTick {
+                        k,
+                        start_ns: t0,
+                        compute_ns,
+                        iterations: report.iterations,
+                        rehearsed: warmed,
+                    });
                     latency_window.record(t2.saturating_sub(state_publish_ns));
                     wakeup.record(receive_ns.saturating_sub(state_publish_ns));
                     woken.record(woken_ns.saturating_sub(state_publish_ns));
@@ -842,6 +861,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         woken_ns: woken.summary(),
         action_notify_ns: action_notify.summary(),
         theta_to_use_ns: theta_to_use.summary(),
+        slow_ticks,
         theta_swaps,
         theta_rejected: theta_rejected.total(),
         theta_rejected_reasons: theta_rejected.to_map(),

@@ -267,6 +267,18 @@ fn telemetry_windows_summarize_the_ticks_and_add_up_to_the_report() {
     let windows_max = windows.iter().map(|w| w.compute_ns[3]).max().unwrap();
     assert!(report["compute_ns"]["max_ns"].as_u64().unwrap() >= windows_max, "{report}");
     assert_eq!(report["compute_ns"]["count"], ticks);
+    // The slow-tick log holds exactly the ticks above the target, in tick order, the slowest
+    // (the exact max) among them.
+    let slow = &report["slow_ticks"];
+    let (threshold, max_ns) =
+        (slow["threshold_ns"].as_u64().unwrap(), report["compute_ns"]["max_ns"].as_u64().unwrap());
+    let kept = slow["kept"].as_array().unwrap();
+    assert_eq!(threshold, 2_000);
+    assert_eq!(slow["count"].as_u64().unwrap(), kept.len() as u64, "a short run keeps them all: {slow}");
+    assert!(kept.iter().all(|t| t["compute_ns"].as_u64().unwrap() > threshold), "{slow}");
+    assert!(kept.windows(2).all(|p| p[0]["start_ns"].as_u64() < p[1]["start_ns"].as_u64()), "{slow}");
+    let slowest = kept.iter().map(|t| t["compute_ns"].as_u64().unwrap()).max();
+    assert_eq!(slowest, (max_ns > threshold).then_some(max_ns), "{slow}");
     // Every tick's action is sent, then its listeners are woken, each timed on its own.
     assert_eq!(report["latency_ns"]["count"], ticks);
     assert_eq!(report["action_notify_ns"]["count"], ticks);

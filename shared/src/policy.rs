@@ -144,14 +144,43 @@ impl Policy {
     /// Evaluates h_θ(s) and throws the result away, leaving the warm start as it was: the next
     /// [`evaluate`](Self::evaluate) returns bit for bit what it would have without this call,
     /// but finds its code, data, TLB entries and branch history warm. A time-triggered tick
-    /// calls it just before its state is due, on the last state it saw; it costs one solve.
+    /// calls it just before its state is due, on the last state it saw.
+    ///
+    /// On the last state the warm start is usually right already and the solve makes no
+    /// iteration, so a tick whose active set changes (a reference step, an input that
+    /// saturates or leaves saturation) would run the solver's add and drop code cold. The
+    /// rehearsal therefore also solves once from u₀ pushed out through the first constraint
+    /// row, which adds that row ([`Self::rehearse_active_set_change`]). It costs two solves.
     /// Allocation-free; never panics.
     pub fn rehearse(&mut self, s: &[f64]) {
         let saved = self.solver.warm_start();
         let mut u = [0.0; MAX_INPUTS];
         let m = self.constraints.m().min(MAX_INPUTS);
-        let _ = self.evaluate(s, &mut u[..m]);
+        if self.evaluate(s, &mut u[..m]).status.is_optimal() {
+            self.rehearse_active_set_change(&mut u[..m]);
+        }
         self.solver.restore_warm_start(&saved);
+    }
+
+    /// Solves once more with u₀ (of the last [`evaluate`](Self::evaluate)) moved along the first
+    /// constraint row's normal Mⱼ to one unit of |Mⱼ|² past its bound: row j is then violated,
+    /// and the solver adds it (after dropping what the warm start held, if that no longer
+    /// fits). Changes the warm start; [`rehearse`](Self::rehearse) restores it. Returns the
+    /// iterations made (0 without constraints).
+    fn rehearse_active_set_change(&mut self, u: &mut [f64]) -> u32 {
+        let (m, d) = (self.constraints.m().min(MAX_INPUTS), self.constraints.d().min(MAX_ROWS));
+        let Some(j) = (0..d).find(|&j| self.constraints.row(j)[..m].iter().any(|&x| x != 0.0)) else {
+            return 0;
+        };
+        let row = self.constraints.row(j);
+        let norm2: f64 = row[..m].iter().map(|x| x * x).sum();
+        let slack = self.w[j] - (0..m).map(|i| row[i] * self.u0[i]).sum::<f64>();
+        let t = slack.max(0.0) / norm2 + 1.0;
+        let mut pushed = [0.0; MAX_INPUTS];
+        for i in 0..m {
+            pushed[i] = self.u0[i] + t * row[i];
+        }
+        self.solver.solve(&pushed[..m], &self.w[..d], u).iterations
     }
 
     /// Prefetches what the next [`evaluate`](Self::evaluate) reads: the gain K, the
@@ -262,6 +291,27 @@ mod tests {
             saturated += usize::from(ra.active_rows > 0);
         }
         assert!(saturated > 100, "the states exercise the warm start: {saturated} of 500 with active rows");
+    }
+
+    #[test]
+    fn a_rehearsal_runs_the_solvers_active_set_change_too() {
+        // u₀ = −(s₀ + 0.5 s₁)/2 inside the box [−1, 1]: the tick's solve makes no iteration.
+        let theta = Theta::new(&[vec![1.0], vec![0.5]], &[vec![2.0]]).unwrap();
+        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 2).unwrap();
+        let mut p = Policy::new(c, SolverSettings::default());
+        p.set_theta(&theta).unwrap();
+        let mut u = [0.0];
+        assert_eq!(p.evaluate(&[1.0, 0.0], &mut u).iterations, 0);
+        // The extra solve adds the first row (u ≤ 1 or −u ≤ 1, whichever comes first) and
+        // lands on that bound.
+        assert!(p.rehearse_active_set_change(&mut u) >= 1);
+        assert_eq!(u[0].abs(), 1.0);
+        // Without constraints there is nothing to rehearse.
+        let free = LearnerConstraints::compile(&ConstraintSpec::default(), Some(1), 2).unwrap();
+        let mut q = Policy::new(free, SolverSettings::default());
+        q.set_theta(&theta).unwrap();
+        q.evaluate(&[1.0, 0.0], &mut u);
+        assert_eq!(q.rehearse_active_set_change(&mut u), 0);
     }
 
     #[test]

@@ -126,7 +126,8 @@ impl LearnedController {
     /// tick will use (the staged one when a θ waits), and discards it: the tick then finds the
     /// solver's code and data warm, not only the data lines [`prefetch`](Self::prefetch) asks
     /// for. The warm start is put back, so the tick's result is bit for bit what it would have
-    /// been (`Policy::rehearse`). Off the tick only: it costs one solve.
+    /// been (`Policy::rehearse`). Off the tick only: it costs two solves (the second runs an
+    /// active-set change).
     pub fn rehearse(&mut self) {
         let n_s = (3 * self.n).min(MAX_FEATURES);
         let next = self.next_tick_policy();

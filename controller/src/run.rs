@@ -22,9 +22,10 @@
 //!   4–6 µs on a VM (BENCHMARKS.md), and the loop's caches go cold while it sleeps.
 //! - **time-triggered** (`--time-triggered`): every realtime state announces when the next one
 //!   comes (`StateMsg::deadline_ns`, the plant's next tick). The loop sleeps until
-//!   [`WAKE_LEAD_NS`] before it, rehearses the tick's solve on the last state (result
-//!   discarded, warm start put back: the tick's code and data are then warm even when another
-//!   process shared the CPU in between), and polls the subscriber until
+//!   [`WAKE_LEAD_NS`] before it, rehearses the tick's solve on the last state and an
+//!   active-set change (`shared::Policy::rehearse`; results discarded, warm start put back:
+//!   the tick's code and data are then warm even when another process shared the CPU in
+//!   between), and polls the subscriber until
 //!   [`POLL_BUDGET_NS`] after it; the listener stays attached as the fallback for a late or
 //!   missing state (and in lockstep, whose states carry no deadline). The plant's notify then
 //!   finds the listener still holding its last wake-up and costs no system call. Price: the

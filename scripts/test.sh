@@ -12,3 +12,11 @@ if cargo tree -p controller -e normal --prefix none 2>/dev/null | grep -Eiq '^(c
 fi
 
 cargo test --workspace "$@"
+
+# The classifier behind BENCHMARKS.md's slow-tick tables (scripts/slow_ticks.py).
+if ! command -v python3 >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+  echo "mimic: installing python3 (for scripts/test_slow_ticks.py)..." >&2
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3 >/dev/null
+fi
+command -v python3 >/dev/null 2>&1 || { echo "error: the tests need python3 (scripts/test_slow_ticks.py)" >&2; exit 1; }
+python3 scripts/test_slow_ticks.py

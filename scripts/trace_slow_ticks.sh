@@ -30,6 +30,18 @@ soak=$(ls -t target/release/deps/soak-* 2>/dev/null | grep -v '\.d$' | head -1 |
 [ -n "$soak" ] || { echo "error: no soak bench built: cargo build --release --workspace --bins --benches" >&2; exit 1; }
 mkdir -p "$out"
 
+# What this changes is put back at exit, also on failure: the buffer's memory above all.
+saved_buffer_kb=$(cat "$tracing/buffer_size_kb" | grep -o '^[0-9]*' || echo 1408)
+saved_clock=$(grep -o '\[[a-z0-9-]*\]' "$tracing/trace_clock" | tr -d '[]' || echo local)
+saved_cpumask=$(cat "$tracing/tracing_cpumask")
+stop_tracing() { echo 0 >"$tracing/tracing_on"; echo >"$tracing/set_event"; }
+restore() {
+  stop_tracing
+  echo "$saved_buffer_kb" >"$tracing/buffer_size_kb"
+  echo "$saved_clock" >"$tracing/trace_clock"
+  echo "$saved_cpumask" >"$tracing/tracing_cpumask"
+}
+trap restore EXIT
 echo 0 >"$tracing/tracing_on"
 echo nop >"$tracing/current_tracer"
 echo mono >"$tracing/trace_clock"
@@ -47,12 +59,9 @@ for event in irq_vectors:local_timer_entry irq_vectors:local_timer_exit \
   echo "$event" >>"$tracing/set_event" 2>/dev/null || echo "note: this kernel has no event $event" >&2
 done
 echo >"$tracing/trace"
-stop_tracing() { echo 0 >"$tracing/tracing_on"; echo >"$tracing/set_event"; }
-trap stop_tracing EXIT
 echo 1 >"$tracing/tracing_on"
 MIMIC_BIN_DIR=${MIMIC_BIN_DIR:-$PWD/target/release} "$soak" "${args[@]}" --logs "$out" --json "$out/soak.json" | tee "$out/soak.txt"
 stop_tracing
 cat "$tracing/per_cpu/cpu$cpu/stats" >"$out/trace_stats.txt"
 cat "$tracing/per_cpu/cpu$cpu/trace" >"$out/trace.txt"
-echo 1024 >"$tracing/buffer_size_kb" # give the memory back
 python3 scripts/slow_ticks.py "$out/controller.json" "$out/trace.txt" | tee "$out/slow_ticks.txt"

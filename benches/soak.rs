@@ -469,6 +469,18 @@ fn run() -> Result<(), String> {
         if c["rehearse"].as_bool().unwrap_or(false) { ", rehearsed" } else { "" },
         c["rehearsals"]
     );
+    let slow = &c["slow_ticks"];
+    if let Some(kept) = slow["kept"].as_array() {
+        // Iterations tell our slow solves (an active-set change) from time lost around them;
+        // scripts/trace_slow_ticks.sh says where that time went.
+        let changing = kept.iter().filter(|t| t["iterations"].as_u64().unwrap_or(0) > 0).count();
+        println!(
+            "controller slow ticks (compute > {} ns): {} ({} kept, {changing} of them with an active-set change)",
+            slow["threshold_ns"],
+            slow["count"],
+            kept.len()
+        );
+    }
     let host_steal_s = match (steal_at_start, steal_at_end) {
         (Some((a, cpus)), Some((b, _))) => {
             println!(

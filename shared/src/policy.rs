@@ -40,6 +40,9 @@ pub struct Policy {
     theta: Option<Box<Theta>>,
     u0: [f64; MAX_INPUTS],
     w: [f64; MAX_ROWS],
+    /// The first row of M that is not zero: the one [`rehearse`](Self::rehearse) pushes u₀
+    /// through. Fixed with the constraints, so found once, in [`new`](Self::new).
+    rehearsal_row: Option<usize>,
 }
 
 impl std::fmt::Debug for Policy {
@@ -58,6 +61,9 @@ impl Policy {
         let mut solver = ActiveSetSolver::new(settings);
         let (lo, hi) = constraints.input_box();
         solver.set_fallback_box(lo, hi);
+        let m = constraints.m().min(MAX_INPUTS);
+        let rehearsal_row =
+            (0..constraints.d().min(MAX_ROWS)).find(|&j| constraints.row(j)[..m].iter().any(|&x| x != 0.0));
         Policy {
             constraints: Box::new(constraints),
             solver,
@@ -65,6 +71,7 @@ impl Policy {
             theta: None,
             u0: [0.0; MAX_INPUTS],
             w: [0.0; MAX_ROWS],
+            rehearsal_row,
         }
     }
 
@@ -150,7 +157,7 @@ impl Policy {
     /// iteration, so a tick whose active set changes (a reference step, an input that
     /// saturates or leaves saturation) would run the solver's add and drop code cold. The
     /// rehearsal therefore also solves once from u₀ pushed out through the first constraint
-    /// row, which adds that row ([`Self::rehearse_active_set_change`]). It costs two solves.
+    /// row, which adds that row (`rehearse_active_set_change`). It costs two solves.
     /// Allocation-free; never panics.
     pub fn rehearse(&mut self, s: &[f64]) {
         let saved = self.solver.warm_start();
@@ -169,7 +176,7 @@ impl Policy {
     /// iterations made (0 without constraints).
     fn rehearse_active_set_change(&mut self, u: &mut [f64]) -> u32 {
         let (m, d) = (self.constraints.m().min(MAX_INPUTS), self.constraints.d().min(MAX_ROWS));
-        let Some(j) = (0..d).find(|&j| self.constraints.row(j)[..m].iter().any(|&x| x != 0.0)) else {
+        let Some(j) = self.rehearsal_row else {
             return 0;
         };
         let row = self.constraints.row(j);
@@ -250,13 +257,18 @@ mod tests {
     use super::*;
     use crate::constraints::ConstraintSpec;
 
+    /// θ_uu = 2, θ_su = [1; 0.5] (one input, two features) ⇒ u₀ = −(s₀ + 0.5 s₁)/2, under `spec`.
+    fn scalar_policy(spec: &ConstraintSpec) -> Policy {
+        let theta = Theta::new(&[vec![1.0], vec![0.5]], &[vec![2.0]]).unwrap();
+        let mut p = Policy::new(LearnerConstraints::compile(spec, Some(1), 2).unwrap(), SolverSettings::default());
+        p.set_theta(&theta).unwrap();
+        p
+    }
+
     #[test]
     fn the_policy_of_a_scalar_lqr_like_cost_is_a_saturated_linear_law() {
-        // θ_uu = 2, θ_su = [1; 0.5] ⇒ u₀ = −(s₀ + 0.5 s₁)/2, saturated at ±1.
-        let theta = Theta::new(&[vec![1.0], vec![0.5]], &[vec![2.0]]).unwrap();
-        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 2).unwrap();
-        let mut p = Policy::new(c, SolverSettings::default());
-        p.set_theta(&theta).unwrap();
+        // u₀ = −(s₀ + 0.5 s₁)/2, saturated at ±1.
+        let mut p = scalar_policy(&ConstraintSpec::input_box(&[-1.0], &[1.0]));
         let mut u = [0.0];
         assert!(p.evaluate(&[1.0, 0.0], &mut u).status.is_optimal());
         assert!((u[0] + 0.5).abs() < 1e-15);
@@ -296,10 +308,7 @@ mod tests {
     #[test]
     fn a_rehearsal_runs_the_solvers_active_set_change_too() {
         // u₀ = −(s₀ + 0.5 s₁)/2 inside the box [−1, 1]: the tick's solve makes no iteration.
-        let theta = Theta::new(&[vec![1.0], vec![0.5]], &[vec![2.0]]).unwrap();
-        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 2).unwrap();
-        let mut p = Policy::new(c, SolverSettings::default());
-        p.set_theta(&theta).unwrap();
+        let mut p = scalar_policy(&ConstraintSpec::input_box(&[-1.0], &[1.0]));
         let mut u = [0.0];
         assert_eq!(p.evaluate(&[1.0, 0.0], &mut u).iterations, 0);
         // The extra solve adds the first row (u ≤ 1 or −u ≤ 1, whichever comes first) and
@@ -307,9 +316,7 @@ mod tests {
         assert!(p.rehearse_active_set_change(&mut u) >= 1);
         assert_eq!(u[0].abs(), 1.0);
         // Without constraints there is nothing to rehearse.
-        let free = LearnerConstraints::compile(&ConstraintSpec::default(), Some(1), 2).unwrap();
-        let mut q = Policy::new(free, SolverSettings::default());
-        q.set_theta(&theta).unwrap();
+        let mut q = scalar_policy(&ConstraintSpec::default());
         q.evaluate(&[1.0, 0.0], &mut u);
         assert_eq!(q.rehearse_active_set_change(&mut u), 0);
     }

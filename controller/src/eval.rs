@@ -56,6 +56,8 @@ pub struct StatusCounts {
     pub invalid_input: usize,
     /// [`SolveStatus::NotReady`].
     pub not_ready: usize,
+    /// [`SolveStatus::Inaccurate`].
+    pub inaccurate: usize,
 }
 
 impl StatusCounts {
@@ -67,12 +69,13 @@ impl StatusCounts {
             SolveStatus::Infeasible => self.infeasible += 1,
             SolveStatus::InvalidInput => self.invalid_input += 1,
             SolveStatus::NotReady => self.not_ready += 1,
+            SolveStatus::Inaccurate => self.inaccurate += 1,
         }
     }
 
     /// Rows whose status is not optimal.
     pub fn non_optimal(&self) -> usize {
-        self.iteration_limit + self.infeasible + self.invalid_input + self.not_ready
+        self.iteration_limit + self.infeasible + self.invalid_input + self.not_ready + self.inaccurate
     }
 }
 

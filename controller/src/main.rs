@@ -198,14 +198,16 @@ fn main() -> ExitCode {
 fn report_eval(args: &EvalArgs, summary: &EvalSummary) -> ExitCode {
     let c = &summary.status_counts;
     eprintln!(
-        "{}: {} rows written, {} not optimal (iteration_limit {}, infeasible {}, invalid_input {}, not_ready {})",
+        "{}: {} rows written, {} not optimal (iteration_limit {}, infeasible {}, invalid_input {}, not_ready {}, \
+         inaccurate {})",
         args.out.display(),
         summary.states,
         summary.non_optimal(),
         c.iteration_limit,
         c.infeasible,
         c.invalid_input,
-        c.not_ready
+        c.not_ready,
+        c.inaccurate
     );
     for (line, status) in &summary.first_non_optimal {
         eprintln!("{}: line {line}: {}", args.states.display(), status.as_str());

@@ -42,6 +42,14 @@
 //! into the input box given to [`ActiveSetSolver::set_fallback_box`]. It is finite, respects the
 //! actuator limits, and is the best the solver knows; the warm start is reset after a failure.
 //! Nothing in a solve panics or allocates; non-finite data is reported, never propagated.
+//!
+//! # Accuracy far outside the box
+//! An optimal input with active rows is computed from the active rows and W alone, not as
+//! u₀ + R⁻¹v (see `finish`), so a u₀ of any size far outside the box still gives the saturated
+//! input to rounding. Which rows are active is decided on h = W − M u₀, though, whose rounding
+//! grows with |u₀|; so every optimal input is checked against M u ≤ W itself, and one that
+//! violates a row beyond [`SolverSettings::accuracy_tolerance`] is reported as
+//! [`SolveStatus::Inaccurate`] (its output: that input clamped into the box), never as optimal.
 
 use crate::limits::{MAX_INPUTS, MAX_ROWS};
 use crate::linalg::{cholesky, lower_triangular_inverse, SmallMat, ZERO_MAT};
@@ -57,13 +65,23 @@ pub struct SolverSettings {
     /// A new row whose normal has a component of at most this length outside the span of the
     /// active rows' normals counts as linearly dependent on them.
     pub dependence_tolerance: f64,
+    /// Largest violation of a row, relative to its magnitude at u, that an optimal u may show
+    /// when checked against M u ≤ W; beyond it the solve is [`SolveStatus::Inaccurate`]. Far
+    /// above rounding, far below any violation that matters.
+    pub accuracy_tolerance: f64,
     /// Start each solve from the previous solve's active set.
     pub warm_start: bool,
 }
 
 impl Default for SolverSettings {
     fn default() -> Self {
-        SolverSettings { max_iterations: 500, primal_tolerance: 1e-12, dependence_tolerance: 1e-10, warm_start: true }
+        SolverSettings {
+            max_iterations: 500,
+            primal_tolerance: 1e-12,
+            dependence_tolerance: 1e-10,
+            accuracy_tolerance: 1e-9,
+            warm_start: true,
+        }
     }
 }
 
@@ -81,9 +99,23 @@ pub enum SolveStatus {
     InvalidInput,
     /// No problem has been set up ([`ActiveSetSolver::set_problem`] not called or failed).
     NotReady,
+    /// The iteration ended, but the input it gives violates a row of M u ≤ W by more than
+    /// rounding: the unconstrained minimizer u₀ is so large against W that double precision
+    /// could not tell which rows bind. The output is that input clamped into the box.
+    Inaccurate,
 }
 
 impl SolveStatus {
+    /// Every outcome, in the order of their status codes in the controller's actions.
+    pub const ALL: [SolveStatus; 6] = [
+        SolveStatus::Optimal,
+        SolveStatus::IterationLimit,
+        SolveStatus::Infeasible,
+        SolveStatus::InvalidInput,
+        SolveStatus::NotReady,
+        SolveStatus::Inaccurate,
+    ];
+
     /// A short lowercase name, as written in CSV files and reports.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -92,6 +124,7 @@ impl SolveStatus {
             SolveStatus::Infeasible => "infeasible",
             SolveStatus::InvalidInput => "invalid_input",
             SolveStatus::NotReady => "not_ready",
+            SolveStatus::Inaccurate => "inaccurate",
         }
     }
 
@@ -143,7 +176,9 @@ struct Workspace {
     m: usize,
     /// Rows d.
     d: usize,
-    /// R⁻¹, upper triangular (m×m), where H = RᵀR.
+    /// R, upper triangular (m×m), where H = RᵀR.
+    r: SmallMat,
+    /// R⁻¹, upper triangular (m×m).
     r_inv: SmallMat,
     /// Rows of M as given (d×m), for h = W − M u₀.
     m_rows: [[f64; MAX_INPUTS]; MAX_ROWS],
@@ -227,6 +262,7 @@ impl ActiveSetSolver {
             ws: Box::new(Workspace {
                 m: 0,
                 d: 0,
+                r: ZERO_MAT,
                 r_inv: ZERO_MAT,
                 m_rows: [[0.0; MAX_INPUTS]; MAX_ROWS],
                 g: [[0.0; MAX_INPUTS]; MAX_ROWS],
@@ -288,6 +324,7 @@ impl ActiveSetSolver {
         let l_inv = lower_triangular_inverse(&l, m);
         for i in 0..m {
             for jj in 0..m {
+                ws.r[i][jj] = l[jj][i];
                 ws.r_inv[i][jj] = l_inv[jj][i];
             }
         }
@@ -513,7 +550,7 @@ impl ActiveSetSolver {
         }
         if infeasible_zero_row {
             ws.v = [0.0; MAX_INPUTS];
-            return finish(ws, u, SolveStatus::Infeasible, 0);
+            return finish(ws, &settings, w, u, SolveStatus::Infeasible, 0);
         }
 
         let mut iterations = 0u32;
@@ -545,14 +582,14 @@ impl ActiveSetSolver {
                 }
             }
             if p == usize::MAX {
-                return finish(ws, u, SolveStatus::Optimal, iterations);
+                return finish(ws, &settings, w, u, SolveStatus::Optimal, iterations);
             }
             let mut lambda_p = 0.0;
             let mut slack_p = worst;
             // Step 2: steps towards making p active.
             loop {
                 if iterations >= settings.max_iterations {
-                    return finish(ws, u, SolveStatus::IterationLimit, iterations);
+                    return finish(ws, &settings, w, u, SolveStatus::IterationLimit, iterations);
                 }
                 // d = Jᵀ n_p with n_p = −g_p.
                 for i in 0..m {
@@ -603,7 +640,7 @@ impl ActiveSetSolver {
                 // Full step t₂: row p becomes active.
                 let t2 = if dependent { f64::INFINITY } else { -slack_p / z_norm2 };
                 if t1 == f64::INFINITY && t2 == f64::INFINITY {
-                    return finish(ws, u, SolveStatus::Infeasible, iterations);
+                    return finish(ws, &settings, w, u, SolveStatus::Infeasible, iterations);
                 }
                 let t = t1.min(t2);
                 for a in 0..k {
@@ -635,19 +672,39 @@ impl ActiveSetSolver {
     }
 }
 
-/// Maps v back to u = u₀ + R⁻¹v, applies the fallback on failure, and reports.
-fn finish(ws: &mut Workspace, u: &mut [f64], status: SolveStatus, iterations: u32) -> SolveReport {
+/// Maps the iterate back to u, checks an optimal u against the rows, applies the fallback on
+/// failure, and reports.
+///
+/// An optimal u with active rows is computed from the rows and W alone
+/// ([`Workspace::input_on_active_set`]) rather than as u₀ + R⁻¹v: when |u₀| is far above the
+/// box, u₀ + R⁻¹v cancels almost all of u₀ and keeps only its rounding (|u₀| = 10¹⁸ leaves an
+/// error of about 100 on an input of 24).
+fn finish(
+    ws: &mut Workspace,
+    settings: &SolverSettings,
+    w: &[f64],
+    u: &mut [f64],
+    status: SolveStatus,
+    iterations: u32,
+) -> SolveReport {
     let m = ws.m;
-    for i in 0..m {
-        let mut x = ws.u0[i];
-        for c in i..m {
-            x += ws.r_inv[i][c] * ws.v[c];
+    if status == SolveStatus::Optimal && ws.warm.k > 0 {
+        ws.input_on_active_set(w, u);
+    } else {
+        for i in 0..m {
+            let mut x = ws.u0[i];
+            for c in i..m {
+                x += ws.r_inv[i][c] * ws.v[c];
+            }
+            u[i] = x;
         }
-        u[i] = x;
     }
     let mut status = status;
     if status == SolveStatus::Optimal && u[..m].iter().any(|x| !x.is_finite()) {
         status = SolveStatus::InvalidInput;
+    }
+    if status == SolveStatus::Optimal && !ws.satisfies_rows(w, u, settings.accuracy_tolerance) {
+        status = SolveStatus::Inaccurate;
     }
     // On the fallback this is the documented clamp; on an optimal solve it only removes the
     // last-bit rounding that can leave a saturated input 1 ulp outside its box.
@@ -662,6 +719,74 @@ fn finish(ws: &mut Workspace, u: &mut [f64], status: SolveStatus, iterations: u3
 }
 
 impl Workspace {
+    /// The minimizer on the current active set A, from W alone. In w = R u the active rows read
+    /// g_aᵀw = W_a/‖M_a R⁻¹‖ =: b_a, whatever u₀ is, and with G_A = −R_Aᵀ J₁ᵀ (N_A = J₁R_A) they
+    /// fix J₁ᵀw = −R_A⁻ᵀ b_A. The rest of w is w₀ = R u₀'s part in the null space of the active
+    /// rows, J₂J₂ᵀw₀, as the optimum v ∈ span(N_A) leaves it. Then u = R⁻¹w. At a vertex
+    /// (k = m) u₀ does not enter at all.
+    fn input_on_active_set(&self, w: &[f64], u: &mut [f64]) {
+        let (m, k) = (self.m, self.warm.k);
+        let mut y = [0.0; MAX_INPUTS];
+        for a in 0..k {
+            let row = self.warm.active[a];
+            let mut x = -w[row] * self.g_scale[row];
+            for b in 0..a {
+                x -= self.warm.r[b][a] * y[b];
+            }
+            y[a] = x / self.warm.r[a][a];
+        }
+        let mut w_opt = [0.0; MAX_INPUTS];
+        for c in 0..m {
+            let mut x = 0.0;
+            for a in 0..k {
+                x += self.warm.j[c][a] * y[a];
+            }
+            w_opt[c] = x;
+        }
+        if k < m {
+            let mut w0 = [0.0; MAX_INPUTS];
+            for i in 0..m {
+                let mut x = 0.0;
+                for c in i..m {
+                    x += self.r[i][c] * self.u0[c];
+                }
+                w0[i] = x;
+            }
+            for i in k..m {
+                let mut t = 0.0;
+                for c in 0..m {
+                    t += self.warm.j[c][i] * w0[c];
+                }
+                for c in 0..m {
+                    w_opt[c] += self.warm.j[c][i] * t;
+                }
+            }
+        }
+        for i in 0..m {
+            let mut x = 0.0;
+            for c in i..m {
+                x += self.r_inv[i][c] * w_opt[c];
+            }
+            u[i] = x;
+        }
+    }
+
+    /// Whether u satisfies every row, M_j u ≤ W_j, within `tolerance` relative to the row's
+    /// magnitude at u (|W_j| + Σ|M_jc u_c|, at least 1): rounding stays far inside it, an input
+    /// placed by a u₀ too large for double precision does not.
+    fn satisfies_rows(&self, w: &[f64], u: &[f64], tolerance: f64) -> bool {
+        let m = self.m;
+        (0..self.d).all(|j| {
+            let row = &self.m_rows[j];
+            let (mut value, mut scale) = (0.0, w[j].abs().max(1.0));
+            for c in 0..m {
+                value += row[c] * u[c];
+                scale += (row[c] * u[c]).abs();
+            }
+            value - w[j] <= tolerance * scale
+        })
+    }
+
     fn clear_active(&mut self) {
         for a in 0..self.warm.k {
             self.warm.is_active[self.warm.active[a]] = false;
@@ -866,6 +991,47 @@ mod tests {
         let mut mu = [0.0; 2];
         s.multipliers(&mut mu);
         assert!((mu[0] - 4.0).abs() < 1e-14 && mu[1] == 0.0, "{mu:?}");
+    }
+
+    #[test]
+    fn an_unconstrained_minimizer_far_outside_the_box_still_saturates_exactly() {
+        // u₀ = ±10¹⁸ … ±10³⁰⁰ against |u| ≤ 24: u₀ + R⁻¹v would keep only u₀'s rounding (an
+        // ulp of 10¹⁸ is 128), so the output would be 0 or a multiple of 128, clamped.
+        let mut s = solver(&[&[2.0]], &[&[1.0], &[-1.0]]);
+        for u0 in [1e18, -1e18, 3.7e20, -5e100, 1e300] {
+            let mut u = [0.0];
+            let rep = s.solve(&[u0], &[24.0, 24.0], &mut u);
+            assert_eq!(rep.status, SolveStatus::Optimal, "u₀ = {u0:e}");
+            assert_eq!(u[0], 24.0f64.copysign(u0), "u₀ = {u0:e}");
+        }
+        // Two coupled inputs pushed far out to a vertex of their box: u₀ does not enter the
+        // vertex (H = [[2, 1], [1, 2]]; the multipliers are about 10¹⁸, both positive).
+        let box2: &[&[f64]] = &[&[1.0, 0.0], &[-1.0, 0.0], &[0.0, 1.0], &[0.0, -1.0]];
+        let mut s = solver(&[&[2.0, 1.0], &[1.0, 2.0]], box2);
+        let mut u = [0.0; 2];
+        let rep = s.solve(&[1e18, -1e18], &[1.0, 1.0, 2.0, 2.0], &mut u);
+        assert_eq!(rep.status, SolveStatus::Optimal);
+        assert_eq!(u, [1.0, -2.0]);
+        // On a face (H = I), the free input is u₀'s own.
+        let mut s = solver(&[&[1.0, 0.0], &[0.0, 1.0]], box2);
+        let rep = s.solve(&[-4e19, 0.3], &[1.0, 1.0, 2.0, 2.0], &mut u);
+        assert_eq!(rep.status, SolveStatus::Optimal);
+        assert_eq!(u, [-1.0, 0.3]);
+    }
+
+    #[test]
+    fn an_input_that_rounding_of_a_huge_u0_placed_wrongly_is_inaccurate_never_optimal() {
+        // u₀ = (10¹⁸, ½) under u₁ ≤ 1 and u₁ + u₂ ≤ 1.4: the answer is (1, 0.4), but once u₁ ≤ 1
+        // is active the coupled row's slack, −0.07, is far below the rounding of h (≈ 10²).
+        let mut s = solver(&[&[1.0, 0.0], &[0.0, 1.0]], &[&[1.0, 0.0], &[1.0, 1.0]]);
+        let mut u = [0.0; 2];
+        let rep = s.solve(&[1e18, 0.5], &[1.0, 1.4], &mut u);
+        assert_eq!(rep.status, SolveStatus::Inaccurate);
+        assert!(u.iter().all(|x| x.is_finite()));
+        // The same problem with u₀ of ordinary size is solved.
+        let rep = s.solve(&[3.0, 0.5], &[1.0, 1.4], &mut u);
+        assert_eq!(rep.status, SolveStatus::Optimal);
+        assert!((u[0] - 1.0).abs() < 1e-15 && (u[1] - 0.4).abs() < 1e-15, "{u:?}");
     }
 
     #[test]

@@ -399,3 +399,46 @@ fn a_successful_run_replaces_the_output_and_leaves_no_temporary_file() {
     names.sort();
     assert_eq!(names, ["C.toml", "S.csv", "T.json", "U.csv"]);
 }
+
+/// A gain at the θ bound (θ_su = 10¹²) on states far outside the box, and the helicopter-like θ
+/// on a feature of 10¹⁷: |u₀| reaches 10²⁹, so u₀ + R⁻¹v would keep only u₀'s rounding (often
+/// exactly 0). Every such state saturates at its bound and is optimal; a small one stays interior.
+#[test]
+fn gains_and_states_far_beyond_the_box_saturate_at_the_bound_not_at_zero() {
+    let case = Case::new();
+    case.write("T.json", r#"{"theta_su": [[1e12], [0.0], [0.0], [0.0], [0.0], [0.0]], "theta_uu": [[1.0]]}"#);
+    case.write("C.toml", "u_min = [-24.0]\nu_max = [24.0]\n");
+    let firsts = [-3e7, 1e17, -1e17, 7.7e9, -4.2e11, 2.5e-11, 1e-13];
+    let states: Vec<Vec<f64>> = firsts.iter().map(|&x| vec![x, 0.0, 0.0, 0.0, 0.0, 0.0]).collect();
+    case.write("S.csv", &csv_of(6, &states));
+    let out = case.eval(&[]);
+    assert!(out.status.success(), "stderr: {}", stderr(&out));
+    let (_, inputs, statuses) = read_u(&case.path("U.csv"));
+    for (i, &x) in firsts.iter().enumerate() {
+        let unconstrained = -(1e12 * x);
+        let expected = unconstrained.clamp(-HELI_U_MAX, HELI_U_MAX);
+        assert_saturated_law(inputs[i][0], unconstrained, expected, &format!("s₀ = {x:e}"));
+        assert_eq!(statuses[i], "optimal", "s₀ = {x:e}");
+    }
+
+    let (case, _) = heli_case(0);
+    let huge = [vec![1e17, 0.0, 0.0, 0.0, 0.0, 0.0], vec![0.0, 0.0, -1e17, 0.0, 0.0, 0.0]];
+    case.write("S.csv", &csv_of(6, &huge));
+    let out = case.eval(&[]);
+    assert!(out.status.success(), "stderr: {}", stderr(&out));
+    let (_, inputs, statuses) = read_u(&case.path("U.csv"));
+    assert_saturated_law(inputs[0][0], -1.25e16, -HELI_U_MAX, "s₀ = 1e17");
+    assert_saturated_law(inputs[1][0], 5e16, HELI_U_MAX, "s₂ = -1e17");
+    assert_eq!(statuses, ["optimal", "optimal"]);
+}
+
+/// θ entries beyond the bound the policy can factorize (θ_uu = 10³⁰⁸, θ_su = 10¹⁸) are refused
+/// when the file is read, naming the entry and the bound.
+#[test]
+fn theta_entries_beyond_the_bound_are_refused_by_name() {
+    let (case, _) = heli_case(3);
+    case.write("T.json", r#"{"theta_su": [[0.5], [0.1], [2.0], [0.3], [-1.0], [0.25]], "theta_uu": [[1e308]]}"#);
+    assert_fails_naming(&case.eval(&[]), &["T.json", "theta_uu[0][0] = 1e308 is out of range", "1e12"]);
+    case.write("T.json", r#"{"theta_su": [[0.5], [0.1], [1e18], [0.3], [-1.0], [0.25]], "theta_uu": [[1.0]]}"#);
+    assert_fails_naming(&case.eval(&[]), &["theta_su[2][0] = 1e18 is out of range"]);
+}

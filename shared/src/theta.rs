@@ -14,6 +14,12 @@ use std::path::Path;
 pub const THETA_UU_EIG_TOLERANCE: f64 = 1e-9;
 /// Relative tolerance on the symmetry of θ_uu.
 pub const THETA_UU_SYMMETRY_TOLERANCE: f64 = 1e-9;
+/// Largest magnitude of an entry of θ_su or θ_uu. θ ∈ Θ is scale-free above θ_uu ⪰ I, so no
+/// learned θ needs more; below it every product the policy forms — 2θ_uu and its Cholesky
+/// factor, K = −θ_uu⁻¹θ_suᵀ, K s for features of states up to
+/// [`crate::messages::MAX_STATE_MAGNITUDE`] — stays finite, so a θ that validates is a θ the
+/// controller can factorize.
+pub const MAX_THETA_MAGNITUDE: f64 = 1e12;
 
 /// Why a θ was refused. Every variant names what is wrong; none allocates, so the controller can
 /// build one between ticks and log it later.
@@ -55,6 +61,18 @@ pub enum ThetaError {
         /// The value found.
         value: f64,
     },
+    /// An entry is finite but above [`MAX_THETA_MAGNITUDE`] in magnitude.
+    #[error("{what}[{row}][{col}] = {value:e} is out of range (|value| > {MAX_THETA_MAGNITUDE:e})")]
+    OutOfRange {
+        /// Which matrix.
+        what: &'static str,
+        /// Row index.
+        row: usize,
+        /// Column index.
+        col: usize,
+        /// The value found.
+        value: f64,
+    },
     /// θ_uu is not symmetric.
     #[error("theta_uu is not symmetric: [{row}][{col}] = {upper} but [{col}][{row}] = {lower}")]
     NotSymmetric {
@@ -83,6 +101,7 @@ impl ThetaError {
             ThetaError::Dimension { .. } => "theta_dimension",
             ThetaError::Shape { .. } => "theta_shape",
             ThetaError::NonFinite { .. } => "theta_non_finite",
+            ThetaError::OutOfRange { .. } => "theta_out_of_range",
             ThetaError::NotSymmetric { .. } => "theta_not_symmetric",
             ThetaError::NotAboveIdentity { .. } => "theta_not_above_identity",
         }
@@ -226,7 +245,8 @@ impl Theta {
         Ok(theta)
     }
 
-    /// Checks θ ∈ Θ: dimensions within capacity, every entry finite, θ_uu symmetric and
+    /// Checks θ ∈ Θ: dimensions within capacity, every entry finite and at most
+    /// [`MAX_THETA_MAGNITUDE`] in magnitude, θ_uu symmetric and
     /// λ_min(θ_uu) ≥ 1 − [`THETA_UU_EIG_TOLERANCE`]. Allocation-free.
     ///
     /// # Errors
@@ -241,6 +261,9 @@ impl Theta {
                 if !value.is_finite() {
                     return Err(ThetaError::NonFinite { what: "theta_su", row: i, col: j, value });
                 }
+                if value.abs() > MAX_THETA_MAGNITUDE {
+                    return Err(ThetaError::OutOfRange { what: "theta_su", row: i, col: j, value });
+                }
             }
         }
         for i in 0..m {
@@ -248,6 +271,9 @@ impl Theta {
                 let value = self.theta_uu[i][j];
                 if !value.is_finite() {
                     return Err(ThetaError::NonFinite { what: "theta_uu", row: i, col: j, value });
+                }
+                if value.abs() > MAX_THETA_MAGNITUDE {
+                    return Err(ThetaError::OutOfRange { what: "theta_uu", row: i, col: j, value });
                 }
             }
         }
@@ -412,6 +438,20 @@ mod tests {
         assert!(err.to_string().starts_with("theta_su[1][0] = NaN"));
         let err = Theta::new(&[vec![0.0]], &[vec![f64::INFINITY]]).unwrap_err();
         assert!(err.to_string().contains("theta_uu[0][0] = inf"));
+    }
+
+    #[test]
+    fn entries_too_large_for_the_policy_to_factorize_are_refused_by_name() {
+        // 2·θ_uu = 2·10³⁰⁸ overflows: such a θ must be refused where it is validated, on the
+        // trainer's side as on the controller's, not found unfactorizable later.
+        let err = Theta::new(&[vec![0.0]], &[vec![1e308]]).unwrap_err();
+        assert!(matches!(err, ThetaError::OutOfRange { what: "theta_uu", row: 0, col: 0, .. }), "{err:?}");
+        assert_eq!(err.to_string(), "theta_uu[0][0] = 1e308 is out of range (|value| > 1e12)");
+        assert_eq!(err.reason(), "theta_out_of_range");
+        let err = Theta::new(&[vec![0.0], vec![-1e18]], &[vec![1.0]]).unwrap_err();
+        assert!(matches!(err, ThetaError::OutOfRange { what: "theta_su", row: 1, col: 0, .. }), "{err:?}");
+        let at_limit = Theta::new(&[vec![MAX_THETA_MAGNITUDE]], &[vec![MAX_THETA_MAGNITUDE]]);
+        assert!(at_limit.is_ok());
     }
 
     #[test]

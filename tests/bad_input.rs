@@ -9,7 +9,7 @@
 
 use mimic::binaries::Binaries;
 use shared::ipc::{create_node, IpcNode, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
-use shared::messages::{ActionMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaMsg};
+use shared::messages::{ActionMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaMsg, MAX_THETA_VERSION};
 use shared::Theta;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -224,16 +224,32 @@ fn the_controller_refuses_bad_theta_keeps_the_last_good_one_and_says_why() {
             }),
             &["sample 8", "theta.n_s = 3, expected 6"],
         ),
+        // A refused θ with the largest version a θ may have: only a θ the controller took may
+        // set the version the next must be above, or this one would freeze learning.
         (
-            9,
+            MAX_THETA_VERSION,
             Box::new(move |m| {
                 m.write_theta(&other);
                 m.theta_uu[0][0] = 0.5;
             }),
-            &["θ version 9 rejected", "theta_uu >= I", "0.5", "keeping version 5"],
+            &["rejected", "theta_uu >= I", "0.5", "keeping version 5"],
         ),
-        (3, Box::new(move |m| m.write_theta(&other)), &["sample 3", "sequence 3 after 9 (went backwards)"]),
-        (9, Box::new(move |m| m.write_theta(&other)), &["sample 9", "sequence 9 repeated"]),
+        (
+            u64::MAX,
+            Box::new(move |m| m.write_theta(&other)),
+            &["θ message rejected", "version 18446744073709551615 is above the largest accepted"],
+        ),
+        // Valid but beyond what the policy can factorize (2·θ_uu overflows).
+        (
+            10,
+            Box::new(move |m| {
+                m.write_theta(&other);
+                m.theta_uu[0][0] = 1e308;
+            }),
+            &["θ version 10 rejected", "theta_uu[0][0] = 1e308 is out of range", "keeping version 5"],
+        ),
+        (3, Box::new(move |m| m.write_theta(&other)), &["sample 3", "sequence 3 after 5 (went backwards)"]),
+        (5, Box::new(move |m| m.write_theta(&other)), &["sample 5", "sequence 5 repeated"]),
     ];
     for (version, spoil, words) in &cases {
         trainer
@@ -257,7 +273,7 @@ fn the_controller_refuses_bad_theta_keeps_the_last_good_one_and_says_why() {
                 Ok(())
             })
             .unwrap();
-        controller.expect_line(&["sample 4", "publisher session changed and sequence 4 is not after 9"]);
+        controller.expect_line(&["sample 4", "publisher session changed and sequence 4 is not after 5"]);
         let (u, v) = plant.ask(k);
         k += 1;
         assert_eq!((u, v), (u_good, 5));
@@ -283,12 +299,14 @@ fn the_controller_refuses_bad_theta_keeps_the_last_good_one_and_says_why() {
     let r = read_json(&report);
     assert_eq!(r["theta_version"], 11, "{r}");
     assert_eq!(r["theta_swaps"], 2, "θ 5 and θ 11 only: {r}");
-    assert_eq!(r["theta_rejected"], 7, "{r}");
+    assert_eq!(r["theta_rejected"], 9, "{r}");
     let reasons = &r["theta_rejected_reasons"];
     for (reason, count) in [
         ("non_finite", 2),
         ("dimension", 1),
         ("theta_not_above_identity", 1),
+        ("version_out_of_range", 1),
+        ("theta_out_of_range", 1),
         ("sequence_backwards", 1),
         ("sequence_repeated", 1),
         ("session_restart_backwards", 1),
@@ -367,6 +385,46 @@ fn the_controller_skips_bad_states_counts_them_and_never_emits_nan() {
     for (reason, count) in [("non_finite", 3), ("out_of_range", 1), ("dimension", 1), ("sequence_backwards", 1)] {
         assert_eq!(invalid[reason], count, "{reason} in {invalid}");
     }
+}
+
+/// Forged sequence jumps that add up past 2⁶⁴ (a jump to k = 2⁶⁴ − 1, a new session, another
+/// jump): the controller keeps answering and its missed-state count saturates instead of
+/// wrapping (or, in a debug build, panicking inside the tick).
+#[test]
+fn forged_sequence_jumps_saturate_the_missed_state_count() {
+    let bins = Binaries::locate().expect("workspace binaries (cargo build --workspace)");
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("seqjump").unwrap();
+    let theta = theta_file(dir.path(), "theta.json", &serde_json::to_string(&lqr_theta(1.0).to_file(None)).unwrap());
+    let report = dir.path().join("controller.json");
+    let controller = Proc::spawn(
+        &bins.controller,
+        &[
+            "run",
+            "--namespace",
+            ns.as_str(),
+            "--theta-wait-ms",
+            "0",
+            "--theta",
+            theta.to_str().unwrap(),
+            "--report",
+            report.to_str().unwrap(),
+        ],
+    );
+    let (node, _) = create_node(&ns, "test-plant").unwrap();
+    let mut plant = FakePlant::new(&node, &ns);
+    let (u0, _) = plant.ask(0);
+    assert_eq!(plant.ask(u64::MAX).0, u0, "2⁶⁴ − 2 states missed, then answered");
+    plant.states.restart_session();
+    assert_eq!(plant.ask(0).0, u0, "a new session");
+    assert_eq!(plant.ask(5).0, u0, "4 more missed: the count is past 2⁶⁴");
+    assert_eq!(plant.ask(6).0, u0);
+    drop((plant, node));
+    controller.terminate();
+    let r = read_json(&report);
+    assert_eq!(r["ticks"], 5, "{r}");
+    assert_eq!(r["missed_states"], u64::MAX, "saturated: {r}");
+    assert_eq!(r["plant_restarts"], 1, "{r}");
 }
 
 /// The test as the controller of a plant_sim run: its ports exist before the plant starts, so
@@ -618,6 +676,11 @@ fn trainer_push_refuses_bad_files_before_publishing() {
         ),
         ("missing.json", r#"{"theta_su": [[1],[0],[0],[0],[0],[0]]}"#, &["missing.json", "theta_uu"]),
         ("empty.json", "", &["empty.json", "not a theta file"]),
+        (
+            "huge.json",
+            r#"{"theta_su": [[1],[0],[0],[0],[0],[0]], "theta_uu": [[1e308]]}"#,
+            &["huge.json", "theta_uu[0][0] = 1e308 is out of range"],
+        ),
     ];
     for (name, text, words) in cases {
         let out = push(&theta_file(dir.path(), name, text));
@@ -632,6 +695,18 @@ fn trainer_push_refuses_bad_files_before_publishing() {
     // A missing file too.
     let out = push(&dir.path().join("absent.json"));
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("absent.json"));
+    // A version no later θ could follow: refused, or every later θ would be refused as older.
+    let out = Command::new(&bins.trainer)
+        .arg("push")
+        .arg(dir.path().join("good.json"))
+        .args(["--namespace", ns.as_str(), "--version", &u64::MAX.to_string()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "--version 2^64-1 was accepted: {stderr}");
+    assert!(stderr.contains("--version 18446744073709551615 is above the largest theta version"), "{stderr}");
+    assert_eq!(plant.ask(k), (u_good, v1), "after pushing --version 2^64-1");
+    k += 1;
 
     let good2 = serde_json::to_string(&lqr_theta(0.5).to_file(None)).unwrap();
     let v2 = push_until_taken(&mut plant, &push, &theta_file(dir.path(), "good2.json", &good2), v1, &mut k);

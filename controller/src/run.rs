@@ -155,7 +155,8 @@ pub const COMPUTE_TARGET_NS: u64 = 2_000;
 /// at p99.9 = the target has 3 600 in an hour.
 pub const SLOW_TICKS_KEPT: usize = 4_096;
 
-/// Status codes written into [`ActionMsg::status`].
+/// Status codes written into [`ActionMsg::status`]: the index of the status in
+/// [`SolveStatus::ALL`].
 pub fn status_code(status: SolveStatus) -> u32 {
     match status {
         SolveStatus::Optimal => 0,
@@ -163,6 +164,7 @@ pub fn status_code(status: SolveStatus) -> u32 {
         SolveStatus::Infeasible => 2,
         SolveStatus::InvalidInput => 3,
         SolveStatus::NotReady => 4,
+        SolveStatus::Inaccurate => 5,
     }
 }
 
@@ -420,7 +422,8 @@ fn cpu_seconds() -> Option<f64> {
 /// Reads the θ messages waiting, in arrival order (two publishers may interleave: the trainer
 /// and a push), until none is left or one fails to be received (the rest wait for the next
 /// call). Each valid one is staged, so the newest valid one ends up staged (the strict tracker
-/// refuses versions that go back); each refused one is counted by reason in `rejected` and
+/// refuses versions that go back, and only a staged θ sets the version the next must be above);
+/// each refused one is counted by reason in `rejected` and
 /// logged with the version kept. Returns the publish stamp of the last θ staged. Off the tick
 /// (validation is an eigenvalue decomposition, staging a factorization).
 fn stage_waiting_thetas(
@@ -435,7 +438,10 @@ fn stage_waiting_thetas(
                 let version = msg.version();
                 match stage_received(controller, &msg) {
                     Ok(()) => {
-                        staged_publish_ns = Some(msg.header.publish_ns);
+                        let header = msg.header;
+                        drop(msg);
+                        thetas.confirm(&header);
+                        staged_publish_ns = Some(header.publish_ns);
                         log::debug!("θ version {version} staged");
                     }
                     Err((key, reason)) => {
@@ -536,9 +542,14 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut states =
         Subscriber::<StateMsg>::create(&node, &ns, 2, StateDims { n, ny }, SequenceTracker::allowing_restarts("state"))
             .map_err(|e| e.to_string())?;
-    let mut thetas =
-        Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s, m }, SequenceTracker::strict("theta"))
-            .map_err(|e| e.to_string())?;
+    let mut thetas = Subscriber::<ThetaMsg>::create(
+        &node,
+        &ns,
+        4,
+        ThetaDims { n_s, m },
+        SequenceTracker::strict("theta").accepted_by_reader(),
+    )
+    .map_err(|e| e.to_string())?;
     let mut actions = Publisher::<ActionMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
     let telemetry = Publisher::<TelemetryMsg>::create(&node, &ns).map_err(|e| e.to_string())?;
     let mut waiter = match args.wake {
@@ -579,7 +590,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let mut theta_to_use = LatencyRecorder::new();
     let mut slow_ticks = SlowTicks::new(COMPUTE_TARGET_NS, SLOW_TICKS_KEPT);
     let mut misses = Misses::default();
-    let mut status_counts = [0u64; 5];
+    let mut status_counts = [0u64; SolveStatus::ALL.len()];
     let mut invalid_states = ReasonCounts::default();
     let mut theta_swaps = 0u64;
     let mut skipped_states = 0u64;
@@ -690,7 +701,9 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                         (state.header.publish_ns, state.receive_ns(), state.deadline_ns);
                     skipped_states += state.skipped() as u64;
                     match state.continuity() {
-                        shared::messages::Continuity::Gap { missed } => missed_states += missed,
+                        shared::messages::Continuity::Gap { missed } => {
+                            missed_states = missed_states.saturating_add(missed)
+                        }
                         // A restarted plant counts k from 0 again: answer it in a new session
                         // of our own, or its tracker would take the echoed k as going backwards
                         // (after our answers to the old run, or their history sample).
@@ -853,7 +866,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
 
     compute.merge(&compute_window);
     latency.merge(&latency_window);
-    let statuses = ["optimal", "iteration_limit", "infeasible", "invalid_input", "not_ready"];
+    let statuses = SolveStatus::ALL.map(SolveStatus::as_str);
     let report = RunReport {
         ticks,
         compute_ns: compute.summary(),
@@ -907,6 +920,15 @@ mod tests {
     use super::*;
 
     const DEADLINE: u64 = 10_000_000;
+
+    #[test]
+    fn every_solver_outcome_has_its_own_status_code_and_report_key() {
+        // The tick counts outcomes in an array indexed by the code: every code must fit it.
+        for (index, status) in SolveStatus::ALL.into_iter().enumerate() {
+            assert_eq!(status_code(status) as usize, index, "{status:?}");
+        }
+        assert_eq!(status_code(SolveStatus::Inaccurate), 5);
+    }
 
     #[test]
     fn a_state_published_after_its_deadline_is_the_plants_miss() {

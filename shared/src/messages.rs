@@ -49,6 +49,12 @@ pub const MAX_OUTPUTS: usize = MAX_STATES;
 /// beyond it is refused as corrupt ([`MessageError::OutOfRange`]).
 pub const MAX_STATE_MAGNITUDE: f64 = 1e12;
 
+/// Largest θ version a [`ThetaMsg`] may carry (2⁵³). Versions only go up, so a version that
+/// could not be followed by another would freeze learning; this bound leaves room for any number
+/// of later versions without wrapping, and every version stays an exact integer in the JSON
+/// reports, whose readers often hold numbers as doubles.
+pub const MAX_THETA_VERSION: u64 = 1 << 53;
+
 /// Message kind codes stored in [`MessageHeader::kind`] (a raw integer, never a Rust enum: an
 /// invalid discriminant read from shared memory would be undefined behaviour).
 pub mod kind {
@@ -205,6 +211,17 @@ pub enum MessageError {
         /// The capacity.
         capacity: usize,
     },
+    /// A θ version (of a θ, or the one an action or expert message says is in use) above
+    /// [`MAX_THETA_VERSION`]: no version could follow it.
+    #[error("{what}: version {found} is above the largest accepted, {max}")]
+    VersionOutOfRange {
+        /// Which stream.
+        what: &'static str,
+        /// The version found.
+        found: u64,
+        /// [`MAX_THETA_VERSION`].
+        max: u64,
+    },
     /// The θ carried by a [`ThetaMsg`] is not in Θ.
     #[error("theta: {0}")]
     Theta(ThetaError),
@@ -227,6 +244,7 @@ impl MessageError {
             MessageError::SequenceRepeated { .. } => "sequence_repeated",
             MessageError::SessionRestartBackwards { .. } => "session_restart_backwards",
             MessageError::TooLong { .. } => "too_long",
+            MessageError::VersionOutOfRange { .. } => "version_out_of_range",
             MessageError::Theta(e) => e.reason(),
         }
     }
@@ -329,6 +347,14 @@ fn check_finite(what: &'static str, values: &[f64]) -> Result<(), MessageError> 
         if !value.is_finite() {
             return Err(MessageError::NonFinite { what, index, value });
         }
+    }
+    Ok(())
+}
+
+/// A θ version at most [`MAX_THETA_VERSION`].
+fn check_version(what: &'static str, version: u64) -> Result<(), MessageError> {
+    if version > MAX_THETA_VERSION {
+        return Err(MessageError::VersionOutOfRange { what, found: version, max: MAX_THETA_VERSION });
     }
     Ok(())
 }
@@ -562,6 +588,7 @@ impl Message for ActionMsg {
     fn validate(&self, dims: &InputDims) -> Result<(), MessageError> {
         self.header.validate(Self::WHAT, Self::KIND)?;
         check_dim("action.m", self.m, dims.m, MAX_INPUTS)?;
+        check_version("action.theta_version", self.theta_version)?;
         check_finite("action.u", self.u())
     }
 }
@@ -658,6 +685,7 @@ impl Message for ExpertMsg {
         if unknown != 0 {
             return Err(MessageError::UnknownFlags { what: "expert.flags", found: unknown });
         }
+        check_version("expert.theta_version", self.theta_version)?;
         if self.flags & expert_flags::ACTION_VALID != 0 {
             check_dim("expert.m", self.m, dims.m, MAX_INPUTS)?;
             check_finite("expert.u", self.u())?;
@@ -758,10 +786,12 @@ impl Message for ThetaMsg {
     fn header_mut(&mut self) -> &mut MessageHeader {
         &mut self.header
     }
-    /// Checks header, dimensions and finiteness of the used blocks. θ ∈ Θ (symmetry, θ_uu ⪰ I) is
+    /// Checks header, version (at most [`MAX_THETA_VERSION`]), dimensions and finiteness of the
+    /// used blocks. θ ∈ Θ (symmetry, θ_uu ⪰ I) is
     /// checked by [`ThetaMsg::to_theta`], which must be used to build the θ the controller uses.
     fn validate(&self, dims: &ThetaDims) -> Result<(), MessageError> {
         self.header.validate(Self::WHAT, Self::KIND)?;
+        check_version("theta", self.version())?;
         check_dim("theta.n_s", self.n_s, dims.n_s, MAX_FEATURES)?;
         check_dim("theta.m", self.m, dims.m, MAX_INPUTS)?;
         let (n_s, m) = (self.n_s as usize, self.m as usize);
@@ -889,22 +919,39 @@ pub enum Continuity {
 /// restarted publisher) is accepted as [`Continuity::NewSession`] when the tracker was built with
 /// [`SequenceTracker::allowing_restarts`] (states, actions); otherwise ([`SequenceTracker::strict`],
 /// for θ versions) its number must still be above the last accepted one.
+///
+/// A number is recorded only by [`SequenceTracker::accept`]. A reader whose own checks come after
+/// the message's (θ ∈ Θ, which the controller checks before staging) builds its tracker
+/// [`SequenceTracker::accepted_by_reader`] and accepts only what it used: a refused message with
+/// a high number must not make every later valid one look like a step backwards.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SequenceTracker {
     what: &'static str,
     allow_restart: bool,
+    accepted_by_reader: bool,
     last: Option<(u64, u64)>,
 }
 
 impl SequenceTracker {
     /// A tracker that accepts a restarted publisher starting its numbers afresh.
     pub const fn allowing_restarts(what: &'static str) -> Self {
-        SequenceTracker { what, allow_restart: true, last: None }
+        SequenceTracker { what, allow_restart: true, accepted_by_reader: false, last: None }
     }
 
     /// A tracker whose numbers must increase even across publisher restarts (θ versions).
     pub const fn strict(what: &'static str) -> Self {
-        SequenceTracker { what, allow_restart: false, last: None }
+        SequenceTracker { what, allow_restart: false, accepted_by_reader: false, last: None }
+    }
+
+    /// The same tracker, but a [`crate::ipc::Subscriber`] only checks numbers with it: the reader
+    /// records the messages it actually used with [`crate::ipc::Subscriber::confirm`].
+    pub const fn accepted_by_reader(self) -> Self {
+        SequenceTracker { accepted_by_reader: true, ..self }
+    }
+
+    /// Whether the reader, not the subscriber, records accepted numbers.
+    pub const fn is_accepted_by_reader(&self) -> bool {
+        self.accepted_by_reader
     }
 
     /// Classifies `(session, sequence)` without recording it.
@@ -1166,6 +1213,40 @@ mod tests {
         assert_eq!(t.check(2, 3), Err(MessageError::SessionRestartBackwards { what: "theta", last: 10, found: 3 }));
         assert_eq!(t.check(2, 12), Ok(Continuity::Gap { missed: 1 }));
         assert_eq!(t.check(1, 9), Err(MessageError::SequenceBackwards { what: "theta", last: 10, found: 9 }));
+    }
+
+    #[test]
+    fn a_number_that_was_only_checked_is_not_recorded() {
+        let mut t = SequenceTracker::strict("theta").accepted_by_reader();
+        t.accept(1, 3);
+        // A forged θ with the largest version passes the sequence check, is then refused by the
+        // reader, and never accepted: the next valid version still follows 3.
+        assert!(t.check(1, u64::MAX).is_ok());
+        assert_eq!(t.check(1, 4), Ok(Continuity::Next));
+        assert_eq!(t.last(), Some(3));
+    }
+
+    #[test]
+    fn theta_versions_above_the_largest_are_refused() {
+        let dims = ThetaDims { n_s: 3, m: 1 };
+        let theta = Theta::new(&[vec![0.0], vec![1.0], vec![0.0]], &[vec![1.0]]).unwrap();
+        let at_max = stamped(ThetaMsg::from_theta(&theta, MAX_THETA_VERSION), MAX_THETA_VERSION);
+        assert_eq!(at_max.validate(&dims), Ok(()));
+        let above = stamped(ThetaMsg::from_theta(&theta, u64::MAX), u64::MAX);
+        let refused = above.validate(&dims).unwrap_err();
+        assert_eq!(refused, MessageError::VersionOutOfRange { what: "theta", found: u64::MAX, max: MAX_THETA_VERSION });
+        assert_eq!(refused.reason(), "version_out_of_range");
+        // An action or an expert answer claiming such a version in use is refused too: the
+        // trainer continues its versions above the one in use.
+        let mut action = ActionMsg::zeroed();
+        action.set_u(&[0.0]).unwrap();
+        action.theta_version = MAX_THETA_VERSION + 1;
+        let action = stamped(action, 1);
+        assert!(matches!(action.validate(&InputDims { m: 1 }), Err(MessageError::VersionOutOfRange { .. })));
+        let mut expert = ExpertMsg::zeroed();
+        expert.theta_version = u64::MAX;
+        let expert = stamped(expert, 1);
+        assert!(matches!(expert.validate(&InputDims { m: 1 }), Err(MessageError::VersionOutOfRange { .. })));
     }
 
     #[test]

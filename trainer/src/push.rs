@@ -6,7 +6,8 @@
 //!    is refused with a message naming it, before any IPC is opened, so nothing is published.
 //! 2. The current θ version is read (bounded wait, ~200 ms): the θ topic's history sample when a
 //!    θ publisher is alive, and the `theta_version` of the controller's actions and the trainer's
-//!    acknowledgements, whichever is largest.
+//!    acknowledgements, whichever is largest. A `--version` above
+//!    [`MAX_THETA_VERSION`] is refused before anything is opened: no θ could follow it.
 //! 3. θ is published with version max(V, current + 1), then `update_connections()` is called
 //!    for ~200 ms so a late subscriber gets it, and the command prints `{"version": v}`.
 //!
@@ -19,7 +20,7 @@
 use crate::cli::CliError;
 use shared::config::Config;
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber};
-use shared::messages::{ActionMsg, ExpertMsg, InputDims, SequenceTracker, ThetaDims, ThetaMsg};
+use shared::messages::{ActionMsg, ExpertMsg, InputDims, SequenceTracker, ThetaDims, ThetaMsg, MAX_THETA_VERSION};
 use shared::Theta;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -45,6 +46,12 @@ pub fn run_push(
     config: Option<&Path>,
     min_version: Option<u64>,
 ) -> Result<PushReport, CliError> {
+    if let Some(v) = min_version.filter(|&v| v > MAX_THETA_VERSION) {
+        return Err(CliError(format!(
+            "--version {v} is above the largest theta version, {MAX_THETA_VERSION}: no later theta could follow \
+             it, so learning would stop; nothing published"
+        )));
+    }
     let theta = Theta::read_json_file(theta_path).map_err(|e| CliError(e.to_string()))?;
     let config = Config::load(config).map_err(|e| CliError(e.to_string()))?;
     let model = shared::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
@@ -92,7 +99,12 @@ pub fn run_push(
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    let version = min_version.unwrap_or(0).max(current + 1);
+    let version = min_version.unwrap_or(0).max(current.saturating_add(1));
+    if version > MAX_THETA_VERSION {
+        return Err(CliError(format!(
+            "namespace {namespace}: the theta version in use is {current}, the largest there is; nothing published"
+        )));
+    }
     let publisher = Publisher::<ThetaMsg>::create(&node, namespace).map_err(|e| {
         CliError(format!(
             "namespace {namespace}: cannot publish theta: {e}. The theta topic takes two publishers (a running \

@@ -348,6 +348,14 @@ impl<T: TopicMessage> Subscriber<T> {
         &self.tracker
     }
 
+    /// Records a received message as used, for a tracker built
+    /// [`SequenceTracker::accepted_by_reader`]: call it once the reader's own checks accepted
+    /// the message, so that only a used message sets the number the next one must follow.
+    /// Allocation-free.
+    pub fn confirm(&mut self, header: &MessageHeader) {
+        self.tracker.accept(header.session, header.sequence);
+    }
+
     /// Changes the expected dimensions (e.g. after reading the configuration).
     pub fn set_dims(&mut self, dims: T::Dims) {
         self.dims = dims;
@@ -357,7 +365,13 @@ impl<T: TopicMessage> Subscriber<T> {
         let receive_ns = monotonic_ns();
         let msg = sample.payload();
         let header = *msg.header();
-        let checked = msg.validate(&self.dims).and_then(|()| self.tracker.observe(&header));
+        let checked = msg.validate(&self.dims).and_then(|()| {
+            if self.tracker.is_accepted_by_reader() {
+                self.tracker.check(header.session, header.sequence)
+            } else {
+                self.tracker.observe(&header)
+            }
+        });
         match checked {
             Ok(continuity) => Ok(Received { sample, continuity, skipped, receive_ns }),
             Err(error) => Err(ReceiveFailure::Invalid { sequence: header.sequence, error }),

@@ -52,7 +52,7 @@ use shared::ipc::{create_node, termination_signal, Namespace, Publisher, Subscri
 use shared::limits::MAX_INPUTS;
 use shared::messages::{
     expert_flags, ActionMsg, Continuity, ExpertMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaDims,
-    ThetaMsg,
+    ThetaMsg, MAX_THETA_VERSION,
 };
 use shared::stats::LatencyRecorder;
 use shared::{ConstraintSpec, LearnerConstraints, Theta};
@@ -144,9 +144,16 @@ impl ThetaOut {
         self.observe();
         if self.in_use >= self.next_version {
             log::info!("the controller uses theta version {}; continuing above it", self.in_use);
-            self.next_version = self.in_use + 1;
+            self.next_version = self.in_use.saturating_add(1);
         }
         let version = self.next_version;
+        if version > MAX_THETA_VERSION {
+            // Receivers refuse it, and nothing could follow it: say so instead of publishing a θ
+            // that every controller drops.
+            self.publish_failures += 1;
+            log::error!("theta not published: its version {version} would be above the largest, {MAX_THETA_VERSION}");
+            return false;
+        }
         let through = trained_through.unwrap_or(0);
         match self.publisher.publish(version, |msg| {
             msg.write_theta(theta);
@@ -154,7 +161,7 @@ impl ThetaOut {
             Ok(())
         }) {
             Ok(_) | Err(shared::ipc::PublishError::Notify(_)) => {
-                self.next_version += 1;
+                self.next_version = version.saturating_add(1);
                 self.first.get_or_insert(version);
                 self.last = Some(version);
                 self.published += 1;
@@ -180,7 +187,7 @@ impl ThetaOut {
                     "theta version {} was published by someone else (trainer push); continuing above it",
                     msg.version()
                 );
-                self.next_version = msg.version() + 1;
+                self.next_version = msg.version().saturating_add(1);
             }
         }
     }
@@ -330,7 +337,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     let mut theta_out = ThetaOut {
         publisher,
         watch,
-        next_version: history.as_ref().map_or(1, |(v, _)| v + 1),
+        next_version: history.as_ref().map_or(1, |(v, _)| v.saturating_add(1)),
         continued_from: history.as_ref().map(|(v, _)| *v),
         first: None,
         last: None,
@@ -545,7 +552,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
             }
             Ok(Some(rec)) => {
                 match rec.continuity() {
-                    Continuity::Gap { missed } => skipped_states += missed,
+                    Continuity::Gap { missed } => skipped_states = skipped_states.saturating_add(missed),
                     Continuity::NewSession => {
                         plant_restarts += 1;
                         // Our acks echo the plant's k, which starts at 0 again.

@@ -12,10 +12,10 @@ use shared::config::{Config, ConfigError, DEFAULT_CONFIG_TOML};
 use shared::limits::{MAX_FEATURES, MAX_INPUTS, MAX_STATES};
 use shared::messages::{
     expert_flags, kind, ActionMsg, ExpertMsg, InputDims, Message, MessageHeader, SequenceTracker, StateDims, StateMsg,
-    ThetaDims, ThetaMsg, LAYOUT_VERSION, MAX_OUTPUTS, MAX_STATE_MAGNITUDE, MESSAGE_MAGIC,
+    ThetaDims, ThetaMsg, LAYOUT_VERSION, MAX_OUTPUTS, MAX_STATE_MAGNITUDE, MAX_THETA_VERSION, MESSAGE_MAGIC,
 };
 use shared::reference::Reference;
-use shared::theta::{Theta, ThetaFileError};
+use shared::theta::{Theta, ThetaFileError, MAX_THETA_MAGNITUDE};
 use std::time::Duration;
 
 const CASES: u32 = 3000;
@@ -497,6 +497,7 @@ proptest! {
         let result = msg.validate(&dims);
         let expected = header_ok(&msg.header, kind::ACTION)
             && msg.m as usize == m
+            && msg.theta_version <= MAX_THETA_VERSION
             && msg.u().iter().all(|x| x.is_finite());
         prop_assert_eq!(result.is_ok(), expected, "{:?}", result);
         if let Err(e) = result {
@@ -516,6 +517,7 @@ proptest! {
         let valid_action = ex.flags & expert_flags::ACTION_VALID != 0;
         let expected = header_ok(&ex.header, kind::EXPERT)
             && ex.flags & !expert_flags::ALL == 0
+            && ex.theta_version <= MAX_THETA_VERSION
             && (!valid_action || (ex.m as usize == m && ex.u().iter().all(|x| x.is_finite())));
         prop_assert_eq!(result.is_ok(), expected, "{:?}", result);
     }
@@ -552,6 +554,7 @@ proptest! {
         let finite = (0..un_s).all(|i| msg.theta_su[i][..um].iter().all(|x| x.is_finite()))
             && (0..um).all(|i| msg.theta_uu[i][..um].iter().all(|x| x.is_finite()));
         let expected = header_ok(&msg.header, kind::THETA)
+            && msg.version() <= MAX_THETA_VERSION
             && msg.n_s as usize == n_s
             && msg.m as usize == m
             && finite;
@@ -561,13 +564,17 @@ proptest! {
             Ok(theta) => {
                 theta.validate().unwrap();
                 prop_assert!(expected || !header_ok(&msg.header, kind::THETA) || msg.n_s as usize != n_s
-                    || msg.m as usize != m);
+                    || msg.m as usize != m || msg.version() > MAX_THETA_VERSION);
             }
             Err(e) => prop_assert!(e.reason().starts_with("theta_"), "{}", e.reason()),
         }
         if r.fix_dims && r.clean && r.nasty.is_empty() {
-            // A diagonal θ_uu = diag·I is in Θ exactly when diag ≥ 1 (within the tolerance).
-            prop_assert_eq!(msg.to_theta().is_ok(), diag.is_finite() && diag >= 1.0 - 1e-9);
+            // A diagonal θ_uu = diag·I is in Θ exactly when 1 ≤ diag (within the tolerance) and
+            // diag is within the bound on θ's entries.
+            prop_assert_eq!(
+                msg.to_theta().is_ok(),
+                diag.is_finite() && diag >= 1.0 - 1e-9 && diag <= MAX_THETA_MAGNITUDE
+            );
         }
     }
 

@@ -6,5 +6,6 @@ pub mod binaries;
 pub mod offline;
 pub mod progress;
 pub mod reproduce;
+pub mod summary;
 pub mod supervisor;
 pub mod system;

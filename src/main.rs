@@ -8,7 +8,7 @@ use mimic::binaries::Binaries;
 use mimic::offline::{run_offline, OfflineOptions};
 use mimic::progress::LiveStatus;
 use mimic::reproduce::{reproduce, ReproduceOptions, SCENARIOS};
-use mimic::system::{fresh_namespace, run_system_observed, SystemOptions, SystemSummary};
+use mimic::system::{fresh_namespace, run_system_observed, SystemOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -78,6 +78,15 @@ struct RunCli {
 #[derive(Subcommand)]
 enum Command {
     /// Start trainer, controller and plant_sim, supervise them, and summarize (the default).
+    ///
+    /// In --out: each process's report, CSV log and output (`plant_report.json`,
+    /// `plant_log.csv`, `plant_sim.log`, `controller_report.json`, `controller.log`,
+    /// `trainer_report.json`, `trainer_log.csv`, `trainer.log`). A controller or trainer that
+    /// dies is restarted, and each restart is a new instance with its own numbered files:
+    /// `controller_report.1.json`, `controller.1.log`, `trainer_log.2.csv`, … The summary
+    /// combines every instance and says which figures are unknown and why. A bad --config is
+    /// refused before anything starts (exit 2); a child that refuses its configuration or
+    /// arguments (exit 2) is not restarted.
     Run(RunCli),
     /// Label states with the expert MPC, learn θ by the LMI (17), check the learner on held-out states.
     Offline {
@@ -181,10 +190,22 @@ fn main() -> ExitCode {
                 // failures are in the summary, and warnings still print.
                 log::set_max_level(log::LevelFilter::Warn);
             }
-            let mut status = shared::config::Config::load(opts.config.as_deref()).ok().map(|config| {
-                let duration = opts.duration.unwrap_or(config.run.duration);
-                LiveStatus::new("mimic run", opts.namespace.as_deref().unwrap_or_default(), &config, duration, show)
-            });
+            // Refused here, before anything starts, with the line each process would print.
+            let config = match shared::config::Config::load(opts.config.as_deref()) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("mimic run: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let duration = opts.duration.unwrap_or(config.run.duration);
+            let mut status = Some(LiveStatus::new(
+                "mimic run",
+                opts.namespace.as_deref().unwrap_or_default(),
+                &config,
+                duration,
+                show,
+            ));
             let result = run_system_observed(&bins, &opts, &mut || {
                 if let Some(s) = status.as_mut() {
                     s.update();
@@ -195,7 +216,7 @@ fn main() -> ExitCode {
             }
             match result {
                 Ok(s) => {
-                    print_summary(&s);
+                    println!("{}", mimic::summary::render(&s));
                     if s.failures.is_empty() {
                         ExitCode::SUCCESS
                     } else {
@@ -277,55 +298,6 @@ fn main() -> ExitCode {
                 }
             }
         }
-    }
-}
-
-fn print_summary(s: &SystemSummary) {
-    println!(
-        "mimic run: {} samples in {:.1} s wall time (namespace {}, files in {})",
-        s.samples, s.wall_s, s.namespace, s.out
-    );
-    let errors: Vec<String> = s.input_error_at.iter().map(|(t, e)| format!("t={t:.0}s {e:.2e}")).collect();
-    println!(
-        "  input error |u_learner - u_expert| (V): {}",
-        if errors.is_empty() { "n/a".to_string() } else { errors.join(", ") }
-    );
-    if let Some(e) = s.input_error_last {
-        println!("  last input error:           {e:.3e} V");
-    }
-    if let Some(t) = s.tracking_rms {
-        println!("  tracking error RMS (y - r): {t:.4e} rad");
-    }
-    let q = |v: &[u64; 4]| format!("p50 {} ns, p99 {} ns, p99.9 {} ns, max {} ns", v[0], v[1], v[2], v[3]);
-    println!("  controller compute:         {}", q(&s.compute_ns));
-    println!("  state -> action latency:    {}", q(&s.latency_ns));
-    println!("  theta: version {} in use, {} swaps; plant misses {}", s.theta_version, s.theta_swaps, s.plant_misses);
-    let m = &s.controller_misses;
-    if s.plant_misses > 0 {
-        // What the plant counted, by cause: the controller's late answers and the states it
-        // never answered.
-        println!(
-            "  misses by cause:            controller {}, scheduler {} (preempted {}), plant {} (left too little time {}); {} states unanswered ({} wake-up{})",
-            m.controller,
-            m.scheduler,
-            m.preempted,
-            m.plant,
-            m.plant_left_too_little,
-            m.unanswered_states,
-            s.wake_mode,
-            if s.rehearse && s.wake_mode == "event" { ", rehearsed" } else { "" }
-        );
-    }
-    for (name, n) in &s.restarts {
-        if *n > 0 {
-            println!("  {name} restarted {n} times");
-        }
-    }
-    for f in &s.failures {
-        println!("  failure: {f}");
-    }
-    if let Ok(json) = serde_json::to_string(s) {
-        println!("{json}");
     }
 }
 

@@ -11,19 +11,76 @@
 //! is back to the initial wait and its restart allowance is renewed, so a system that runs for
 //! hours is not given up after a few faults spread over that time. `restarts` still counts all.
 //!
+//! A child that exits with [`USAGE_EXIT_CODE`] refused its configuration or arguments: starting
+//! it again would only repeat the refusal, so it is not restarted (the event says why).
+//!
+//! Each start of a child is an *instance*, numbered from 0. The files a child is given as
+//! [`ChildArg::InstanceFile`] (its report, its log) and its output file are numbered per
+//! instance ([`instance_path`]): instance 0 writes `trainer_report.json` and `trainer.log`,
+//! instance 1 (the first restart) `trainer_report.1.json` and `trainer.1.log`, and so on, so a
+//! restart never overwrites what the instance before it wrote.
+//!
 //! Children get `PR_SET_PDEATHSIG = SIGTERM`, so they stop even when the launcher itself is
 //! killed with SIGKILL and cannot clean up.
 
 use std::fs::File;
 use std::io;
 use std::os::unix::process::CommandExt;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 /// A child that ran this long before it died counts as having been stable: the failure starts
 /// a new streak (initial backoff, full restart allowance).
 pub const STABLE_RUN: Duration = Duration::from_secs(30);
+
+/// The exit code of a process that refused its configuration or its arguments (clap's, for a
+/// usage error): the supervisor does not restart it.
+pub const USAGE_EXIT_CODE: i32 = 2;
+
+/// `path` for instance `instance` of a child: unchanged for instance 0, `stem.N.ext` for N ≥ 1
+/// (`out/trainer_report.json` → `out/trainer_report.2.json`; `out/run` → `out/run.2`).
+pub fn instance_path(path: &Path, instance: u32) -> PathBuf {
+    if instance == 0 {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}.{instance}.{}", ext.to_string_lossy()),
+        None => format!("{stem}.{instance}"),
+    };
+    path.with_file_name(name)
+}
+
+/// One argument of a child.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ChildArg {
+    /// Passed as it is.
+    Text(String),
+    /// A file the instance writes: passed as [`instance_path`] of it for each instance.
+    InstanceFile(PathBuf),
+}
+
+impl ChildArg {
+    fn for_instance(&self, instance: u32) -> std::ffi::OsString {
+        match self {
+            ChildArg::Text(t) => t.into(),
+            ChildArg::InstanceFile(p) => instance_path(p, instance).into_os_string(),
+        }
+    }
+}
+
+impl From<String> for ChildArg {
+    fn from(s: String) -> ChildArg {
+        ChildArg::Text(s)
+    }
+}
+
+impl From<&str> for ChildArg {
+    fn from(s: &str) -> ChildArg {
+        ChildArg::Text(s.to_string())
+    }
+}
 
 /// When a child that stopped is started again.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -51,8 +108,9 @@ pub struct ChildSpec {
     /// The executable.
     pub program: PathBuf,
     /// Its arguments.
-    pub args: Vec<String>,
-    /// Where its stdout and stderr go (appended); `None` inherits the launcher's.
+    pub args: Vec<ChildArg>,
+    /// Where its stdout and stderr go (appended; numbered per instance like
+    /// [`ChildArg::InstanceFile`]); `None` inherits the launcher's.
     pub log_file: Option<PathBuf>,
     /// The restart policy.
     pub restart: RestartPolicy,
@@ -86,7 +144,7 @@ pub enum SupervisorEvent {
         /// The wait.
         after: Duration,
     },
-    /// Could not be started, or used up its restarts.
+    /// Could not be started, used up its restarts, or refused its configuration or arguments.
     GaveUp {
         /// The child's name.
         name: String,
@@ -141,11 +199,11 @@ fn describe(status: &ExitStatus) -> String {
     }
 }
 
-fn start(spec: &ChildSpec) -> io::Result<Child> {
+fn start(spec: &ChildSpec, instance: u32) -> io::Result<Child> {
     let mut cmd = Command::new(&spec.program);
-    cmd.args(&spec.args).stdin(Stdio::null());
+    cmd.args(spec.args.iter().map(|a| a.for_instance(instance))).stdin(Stdio::null());
     if let Some(path) = &spec.log_file {
-        let out = File::options().create(true).append(true).open(path)?;
+        let out = File::options().create(true).append(true).open(instance_path(path, instance))?;
         let err = out.try_clone()?;
         cmd.stdout(out).stderr(err);
     }
@@ -184,7 +242,8 @@ impl Supervisor {
     /// # Errors
     /// When it cannot be started (no such program, log file not writable), with the name.
     pub fn spawn(&mut self, spec: ChildSpec) -> Result<SupervisorEvent, String> {
-        let child = start(&spec).map_err(|e| format!("{}: cannot start {}: {e}", spec.name, spec.program.display()))?;
+        let child =
+            start(&spec, 0).map_err(|e| format!("{}: cannot start {}: {e}", spec.name, spec.program.display()))?;
         let event = SupervisorEvent::Started { name: spec.name.clone(), pid: child.id(), attempt: 0 };
         let backoff = match spec.restart {
             RestartPolicy::OnFailure { initial_backoff, .. } => initial_backoff,
@@ -220,6 +279,16 @@ impl Supervisor {
                             success: status.success(),
                         });
                         match s.spec.restart {
+                            RestartPolicy::OnFailure { .. } if status.code() == Some(USAGE_EXIT_CODE) && !stopping => {
+                                s.gave_up = true;
+                                s.finished = Some(status);
+                                events.push(SupervisorEvent::GaveUp {
+                                    name: s.spec.name.clone(),
+                                    reason: format!(
+                                        "exit {USAGE_EXIT_CODE}: it refused its configuration or arguments; not restarted"
+                                    ),
+                                });
+                            }
                             RestartPolicy::OnFailure { max_restarts, initial_backoff, max_backoff }
                                 if !status.success() && !stopping =>
                             {
@@ -256,7 +325,7 @@ impl Supervisor {
                     s.gave_up = true;
                 } else if now >= at {
                     s.restart_at = None;
-                    match start(&s.spec) {
+                    match start(&s.spec, s.restarts + 1) {
                         Ok(child) => {
                             s.restarts += 1;
                             s.streak += 1;
@@ -291,6 +360,12 @@ impl Supervisor {
     /// The pid of a running child, by name.
     pub fn pid(&self, name: &str) -> Option<u32> {
         self.children.iter().find(|s| s.spec.name == name).and_then(|s| s.child.as_ref().map(Child::id))
+    }
+
+    /// The output file of a child's newest instance (its log, numbered per instance), by name.
+    pub fn log_file(&self, name: &str) -> Option<PathBuf> {
+        let s = self.children.iter().find(|s| s.spec.name == name)?;
+        s.spec.log_file.as_ref().map(|p| instance_path(p, s.restarts))
     }
 
     /// How often a child was restarted.
@@ -357,7 +432,7 @@ mod tests {
         ChildSpec {
             name: name.to_string(),
             program: PathBuf::from("/bin/sh"),
-            args: vec!["-c".to_string(), script.to_string()],
+            args: vec!["-c".into(), script.into()],
             log_file: None,
             restart,
         }
@@ -453,6 +528,60 @@ mod tests {
             events.iter().filter(|e| matches!(e, SupervisorEvent::Exited { .. })).collect();
         assert_eq!(exits.len(), 2, "{events:?}");
         assert_eq!(sup.restarts("polite"), 0, "no restart while stopping");
+    }
+
+    #[test]
+    fn a_child_that_refuses_its_configuration_is_not_restarted() {
+        let mut sup = Supervisor::new();
+        sup.spawn(sh("picky", "exit 2", QUICK)).unwrap();
+        let events = wait_until(&mut sup, |s| s.gave_up("picky"));
+        assert_eq!(sup.restarts("picky"), 0, "{events:?}");
+        assert!(restart_waits(&events).is_empty(), "{events:?}");
+        assert!(
+            events.iter().any(
+                |e| matches!(e, SupervisorEvent::GaveUp { reason, .. } if reason.contains("refused its configuration"))
+            ),
+            "{events:?}"
+        );
+        assert_eq!(sup.finished("picky").and_then(|s| s.code()), Some(USAGE_EXIT_CODE));
+    }
+
+    #[test]
+    fn instance_files_are_numbered_from_the_first_restart_on() {
+        assert_eq!(instance_path(Path::new("out/trainer_report.json"), 0), Path::new("out/trainer_report.json"));
+        assert_eq!(instance_path(Path::new("out/trainer_report.json"), 1), Path::new("out/trainer_report.1.json"));
+        assert_eq!(instance_path(Path::new("out/trainer.log"), 12), Path::new("out/trainer.12.log"));
+        assert_eq!(instance_path(Path::new("out/ready"), 3), Path::new("out/ready.3"));
+    }
+
+    #[test]
+    fn each_instance_of_a_restarted_child_writes_its_own_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let report = dir.path().join("victim_report.json");
+        let log = dir.path().join("victim.log");
+        let spec = ChildSpec {
+            name: "victim".to_string(),
+            program: PathBuf::from("/bin/sh"),
+            // $0 is the instance's report: each instance writes its own and says which it is.
+            args: vec![
+                "-c".into(),
+                "echo \"$0\" > \"$0\"; echo out; exit 3".into(),
+                ChildArg::InstanceFile(report.clone()),
+            ],
+            log_file: Some(log.clone()),
+            restart: QUICK,
+        };
+        let mut sup = Supervisor::new();
+        sup.spawn(spec).unwrap();
+        wait_until(&mut sup, |s| s.gave_up("victim"));
+        assert_eq!(sup.restarts("victim"), 2);
+        for n in 0..=2 {
+            let path = instance_path(&report, n);
+            let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert_eq!(text.trim(), path.display().to_string());
+            assert_eq!(std::fs::read_to_string(instance_path(&log, n)).unwrap(), "out\n");
+        }
+        assert_eq!(sup.log_file("victim"), Some(instance_path(&log, 2)));
     }
 
     #[test]

@@ -6,10 +6,20 @@
 //! is the clock: its run ends the system. A controller or trainer that dies is restarted with a
 //! doubling backoff (the plant holds or applies its safe action meanwhile); the plant is not
 //! restarted. Ctrl-C (SIGINT) or SIGTERM stops everything cleanly and still prints the summary.
+//!
+//! The configuration is loaded and validated before anything starts, so a bad file is one
+//! line naming the file and the field, as each process would print it. A child that exits
+//! because it refused its configuration or arguments (exit code 2) is not restarted, and the
+//! launcher shows what it printed.
+//!
+//! Each instance of a restarted child writes its own report, CSV log and output file, numbered
+//! from the first restart on (`controller_report.json`, `controller_report.1.json`, …;
+//! [`crate::supervisor::instance_path`]); the summary ([`crate::summary`]) combines them.
 
 use crate::binaries::Binaries;
-use crate::supervisor::{ChildSpec, RestartPolicy, Supervisor, SupervisorEvent};
-use serde::Serialize;
+use crate::summary::{summarize, RunFiles};
+pub use crate::summary::{ControllerMisses, SystemSummary};
+use crate::supervisor::{ChildArg, ChildSpec, RestartPolicy, Supervisor, SupervisorEvent};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -75,68 +85,6 @@ pub fn rt_layout_args(process: &str) -> &'static [&'static str] {
     }
 }
 
-/// The controller's late actions by cause, from its report (`deadline_misses`, `missed_states`).
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-pub struct ControllerMisses {
-    /// Late, and its thread ran (used CPU) longer than its 50 µs budget: its own fault.
-    pub controller: u64,
-    /// Woken late, or preempted inside the tick.
-    pub scheduler: u64,
-    /// Of `scheduler`: preempted inside the tick (by another thread, or its vCPU by the
-    /// hypervisor: its thread used no more than the budget of CPU).
-    pub preempted: u64,
-    /// The state itself came after its deadline, or too shortly before it for the
-    /// controller's normal own time (`plant_left_too_little`).
-    pub plant: u64,
-    /// Of `plant`: the state left less time than the controller's normal own time.
-    pub plant_left_too_little: u64,
-    /// States never answered (a newer one had replaced them).
-    pub unanswered_states: u64,
-}
-
-/// The numbers a user wants after a run.
-#[derive(Debug, Clone, Serialize)]
-pub struct SystemSummary {
-    /// Namespace used.
-    pub namespace: String,
-    /// Where the reports and logs are.
-    pub out: String,
-    /// Samples the plant ran.
-    pub samples: u64,
-    /// Wall-clock seconds.
-    pub wall_s: f64,
-    /// ‖u_learner − u_expert‖ at these times (s → V), from the trainer's log.
-    pub input_error_at: Vec<(f64, f64)>,
-    /// Final input error (V).
-    pub input_error_last: Option<f64>,
-    /// RMS of y − r over the run (rad).
-    pub tracking_rms: Option<f64>,
-    /// Controller compute time per tick, p50 / p99 / p99.9 / max (ns).
-    pub compute_ns: [u64; 4],
-    /// State publish → action publish, p50 / p99 / p99.9 / max (ns).
-    pub latency_ns: [u64; 4],
-    /// θ version in use at the end and swaps made.
-    pub theta_version: u64,
-    /// θ swaps made by the controller.
-    pub theta_swaps: u64,
-    /// Plant deadline misses (realtime).
-    pub plant_misses: u64,
-    /// The controller's late actions by cause (realtime): controller, scheduler (of which
-    /// preempted), plant; and the states it never answered.
-    pub controller_misses: ControllerMisses,
-    /// How the controller waited: `event`, `time-triggered` or `busy-poll`.
-    pub wake_mode: String,
-    /// Whether it rehearsed each tick's solve before the state (time-triggered, or
-    /// `--event --rehearse`).
-    pub rehearse: bool,
-    /// Restarts of the controller and the trainer.
-    pub restarts: Vec<(String, u32)>,
-    /// Child exits that were failures.
-    pub failures: Vec<String>,
-    /// Stopped by SIGINT/SIGTERM before the plant finished.
-    pub interrupted: bool,
-}
-
 pub(crate) fn read_json(path: &Path) -> Option<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
 }
@@ -156,11 +104,6 @@ pub(crate) fn read_columns(path: &Path, names: &[&str]) -> Option<Vec<Vec<f64>>>
         }
     }
     Some(cols)
-}
-
-fn quad(v: &serde_json::Value) -> [u64; 4] {
-    let g = |k: &str| v.get(k).and_then(serde_json::Value::as_u64).unwrap_or(0);
-    [g("p50_ns"), g("p99_ns"), g("p999_ns"), g("max_ns")]
 }
 
 /// Starts the system, waits for the plant to finish (or a stop signal), stops the rest and
@@ -183,6 +126,9 @@ pub fn run_system_observed(
     opts: &SystemOptions,
     observe: &mut dyn FnMut(),
 ) -> Result<SystemSummary, String> {
+    // The same loader and checks as every child's: a bad file is refused here, once, with the
+    // file and the field, before any process starts (and restarts on it).
+    let config = shared::config::Config::load(opts.config.as_deref()).map_err(|e| e.to_string())?;
     if opts.rt_layout {
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
         if cpus < 2 {
@@ -198,10 +144,12 @@ pub fn run_system_observed(
         signal_hook::flag::register(signal, Arc::clone(&stop))
             .map_err(|e| format!("cannot handle signal {signal}: {e}"))?;
     }
-    let out = |name: &str| opts.out.join(name).display().to_string();
-    let mut common = vec!["run".to_string(), "--namespace".to_string(), namespace.clone()];
+    let text = |a: &str| ChildArg::Text(a.to_string());
+    // Files each instance of a child writes for itself (numbered per instance).
+    let file = |name: &str| ChildArg::InstanceFile(opts.out.join(name));
+    let mut common = vec![text("run"), text("--namespace"), ChildArg::Text(namespace.clone())];
     if let Some(c) = &opts.config {
-        common.extend(["--config".to_string(), c.display().to_string()]);
+        common.extend([text("--config"), ChildArg::Text(c.display().to_string())]);
     }
     let restart = RestartPolicy::OnFailure {
         max_restarts: 5,
@@ -210,54 +158,55 @@ pub fn run_system_observed(
     };
     let layout = |process: &str| {
         let args = if opts.rt_layout { rt_layout_args(process) } else { &[] };
-        args.iter().map(|a| a.to_string()).collect::<Vec<String>>()
+        args.iter().map(|a| text(a)).collect::<Vec<ChildArg>>()
     };
+    let strings = |args: &[String]| args.iter().map(|a| ChildArg::Text(a.clone())).collect::<Vec<ChildArg>>();
     let mut trainer_args = common.clone();
     trainer_args.extend(layout("trainer"));
-    trainer_args.extend(["--report".into(), out("trainer_report.json"), "--log".into(), out("trainer_log.csv")]);
+    trainer_args.extend([text("--report"), file("trainer_report.json"), text("--log"), file("trainer_log.csv")]);
     if let Some(m) = &opts.method {
-        trainer_args.extend(["--method".into(), m.clone()]);
+        trainer_args.extend([text("--method"), text(m)]);
     }
     if let Some(m) = &opts.mode {
-        trainer_args.extend(["--mode".into(), m.clone()]);
+        trainer_args.extend([text("--mode"), text(m)]);
     }
     if let Some(t) = opts.t_cut {
-        trainer_args.extend(["--t-cut".into(), t.to_string()]);
+        trainer_args.extend([text("--t-cut"), ChildArg::Text(t.to_string())]);
     }
     let trainer_ready = opts.out.join(".trainer_ready");
     let _ = std::fs::remove_file(&trainer_ready);
-    trainer_args.extend(["--ready-file".into(), trainer_ready.display().to_string()]);
+    trainer_args.extend([text("--ready-file"), ChildArg::Text(trainer_ready.display().to_string())]);
     let mut controller_args = common.clone();
-    controller_args.extend(["--report".into(), out("controller_report.json")]);
+    controller_args.extend([text("--report"), file("controller_report.json")]);
     controller_args.extend(layout("controller"));
-    controller_args.extend(opts.controller_args.iter().cloned());
+    controller_args.extend(strings(&opts.controller_args));
     let ready_file = opts.out.join(".controller_ready");
     let _ = std::fs::remove_file(&ready_file);
-    controller_args.extend(["--ready-file".into(), ready_file.display().to_string()]);
+    controller_args.extend([text("--ready-file"), ChildArg::Text(ready_file.display().to_string())]);
     if let Some(theta) = &opts.theta {
-        controller_args.extend(["--theta".into(), theta.display().to_string()]);
-        trainer_args.extend(["--theta".into(), theta.display().to_string()]);
+        controller_args.extend([text("--theta"), ChildArg::Text(theta.display().to_string())]);
+        trainer_args.extend([text("--theta"), ChildArg::Text(theta.display().to_string())]);
     }
     let mut plant_args = common.clone();
-    plant_args.extend(["--report".into(), out("plant_report.json"), "--log".into(), out("plant_log.csv")]);
+    plant_args.extend([text("--report"), file("plant_report.json"), text("--log"), file("plant_log.csv")]);
     if let Some(m) = &opts.mode {
-        plant_args.extend(["--mode".into(), m.clone()]);
+        plant_args.extend([text("--mode"), text(m)]);
     }
     if let Some(d) = opts.duration {
-        plant_args.extend(["--duration".into(), d.to_string()]);
+        plant_args.extend([text("--duration"), ChildArg::Text(d.to_string())]);
     }
     if let Some(r) = opts.rate {
-        plant_args.extend(["--rate".into(), r.to_string()]);
+        plant_args.extend([text("--rate"), ChildArg::Text(r.to_string())]);
     }
     if let Some(t) = opts.t_cut {
-        plant_args.extend(["--t-cut".into(), t.to_string()]);
+        plant_args.extend([text("--t-cut"), ChildArg::Text(t.to_string())]);
     }
     if !opts.no_trainer {
-        plant_args.push("--wait-trainer".into());
+        plant_args.push(text("--wait-trainer"));
     }
     plant_args.extend(layout("plant_sim"));
-    plant_args.extend(opts.plant_args.iter().cloned());
-    trainer_args.extend(opts.trainer_args.iter().cloned());
+    plant_args.extend(strings(&opts.plant_args));
+    trainer_args.extend(strings(&opts.trainer_args));
 
     let mut sup = Supervisor::new();
     let mut failures = Vec::new();
@@ -272,7 +221,7 @@ pub fn run_system_observed(
             log::info!("{e}");
         }
     };
-    let spec = |name: &str, program: &Path, args: Vec<String>, restart: RestartPolicy| ChildSpec {
+    let spec = |name: &str, program: &Path, args: Vec<ChildArg>, restart: RestartPolicy| ChildSpec {
         name: name.to_string(),
         program: program.to_path_buf(),
         args,
@@ -286,15 +235,21 @@ pub fn run_system_observed(
     let wait_ready = |sup: &mut Supervisor, name: &str, file: &Path, failures: &mut Vec<String>| {
         let deadline = Instant::now() + Duration::from_secs(30);
         while !file.exists() {
+            let mut refused = None;
             for e in sup.poll() {
                 report(&e, failures);
+                if let SupervisorEvent::GaveUp { reason, .. } = &e {
+                    refused = Some(reason.clone());
+                }
             }
             if stop.load(Ordering::Relaxed) || sup.gave_up(name) || Instant::now() > deadline {
+                let log = sup.log_file(name).unwrap_or_else(|| opts.out.join(format!("{name}.log")));
                 sup.shutdown(Duration::from_secs(5));
-                return Err(format!(
-                    "the {name} did not become ready (see {})",
-                    opts.out.join(format!("{name}.log")).display()
-                ));
+                let why = match refused {
+                    Some(reason) => format!("the {name} did not become ready: {reason}"),
+                    None => format!("the {name} did not become ready"),
+                };
+                return Err(format!("{why}; its last lines ({}):\n{}", log.display(), last_lines(&log, 5)));
             }
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -328,57 +283,31 @@ pub fn run_system_observed(
     let wall_s = started.elapsed().as_secs_f64();
     let plant_status = sup.finished("plant_sim");
     if !stop.load(Ordering::Relaxed) && !plant_status.is_some_and(|s| s.success()) {
-        let log = std::fs::read_to_string(opts.out.join("plant_sim.log")).unwrap_or_default();
-        let tail: Vec<&str> = log.lines().rev().take(5).collect();
         return Err(format!(
             "plant_sim failed ({}); its last lines:\n{}",
             plant_status.map_or("no status".to_string(), |s| s.to_string()),
-            tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+            last_lines(&opts.out.join("plant_sim.log"), 5)
         ));
     }
+    // Instances started: the first start and each restart.
+    let instances = |name: &str| if name == "trainer" && opts.no_trainer { 0 } else { sup.restarts(name) + 1 };
+    let files = RunFiles {
+        out: &opts.out,
+        controller_instances: instances("controller"),
+        trainer_instances: instances("trainer"),
+        sample_period: config.plant.sample_period,
+        duration: opts.duration.unwrap_or(config.run.duration),
+    };
+    let mut summary = summarize(&files, namespace, wall_s);
+    summary.restarts = ["controller", "trainer"].iter().map(|n| (n.to_string(), sup.restarts(n))).collect();
+    summary.failures = failures;
+    summary.interrupted = stop.load(Ordering::Relaxed);
+    Ok(summary)
+}
 
-    let controller = read_json(&opts.out.join("controller_report.json")).unwrap_or_default();
-    let plant = read_json(&opts.out.join("plant_report.json")).unwrap_or_default();
-    let mut input_error_at = Vec::new();
-    let mut input_error_last = None;
-    if let Some(cols) = read_columns(&opts.out.join("trainer_log.csv"), &["t", "input_error"]) {
-        for target in [1.0, 10.0, 50.0, 100.0, 200.0] {
-            if let Some(i) = cols[0].iter().position(|&t| t >= target - 1e-9) {
-                input_error_at.push((target, cols[1][i]));
-            }
-        }
-        input_error_last = cols[1].iter().rev().copied().find(|v| v.is_finite());
-    }
-    let tracking_rms = read_columns(&opts.out.join("plant_log.csv"), &["y0", "r0"]).and_then(|c| {
-        let e: Vec<f64> = c[0].iter().zip(&c[1]).map(|(y, r)| y - r).filter(|v| v.is_finite()).collect();
-        (!e.is_empty()).then(|| (e.iter().map(|v| v * v).sum::<f64>() / e.len() as f64).sqrt())
-    });
-    let get = |v: &serde_json::Value, k: &str| v.get(k).and_then(serde_json::Value::as_u64).unwrap_or(0);
-    Ok(SystemSummary {
-        namespace,
-        out: opts.out.display().to_string(),
-        samples: get(&plant, "ticks"),
-        wall_s,
-        input_error_at,
-        input_error_last,
-        tracking_rms,
-        compute_ns: quad(&controller["compute_ns"]),
-        latency_ns: quad(&controller["latency_ns"]),
-        theta_version: get(&controller, "theta_version"),
-        theta_swaps: get(&controller, "theta_swaps"),
-        plant_misses: get(&plant, "misses"),
-        controller_misses: ControllerMisses {
-            controller: get(&controller["deadline_misses"], "controller_late"),
-            scheduler: get(&controller["deadline_misses"], "scheduler_late"),
-            preempted: get(&controller["deadline_misses"], "preempted"),
-            plant: get(&controller["deadline_misses"], "plant_late"),
-            plant_left_too_little: get(&controller["deadline_misses"], "plant_left_too_little"),
-            unanswered_states: get(&controller, "missed_states"),
-        },
-        wake_mode: controller.get("wake_mode").and_then(|v| v.as_str()).unwrap_or("unknown").to_string(),
-        rehearse: controller.get("rehearse").and_then(|v| v.as_bool()).unwrap_or(false),
-        restarts: ["controller", "trainer"].iter().map(|n| (n.to_string(), sup.restarts(n))).collect(),
-        failures,
-        interrupted: stop.load(Ordering::Relaxed),
-    })
+/// The last `n` lines of a file (empty when it cannot be read).
+fn last_lines(path: &Path, n: usize) -> String {
+    let log = std::fs::read_to_string(path).unwrap_or_default();
+    let tail: Vec<&str> = log.lines().rev().take(n).collect();
+    tail.into_iter().rev().collect::<Vec<_>>().join("\n")
 }

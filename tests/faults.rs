@@ -668,8 +668,28 @@ fn launcher_restarts(victim: &str) -> (serde_json::Value, Rig) {
     assert!(restarts.contains(&(victim.to_string(), 1)), "{s}");
     let failures: Vec<&str> = s["failures"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
     assert_eq!(failures, vec![format!("{victim}: signal 9")], "{s}");
+    // Each instance wrote its own files: the killed one its output, the restarted one all of
+    // them (the killed one's report and CSV log are never written: it had no time to).
     let log = std::fs::read_to_string(rig.path(&format!("run/{victim}.log"))).unwrap();
     assert!(!log.contains("panicked"), "{log}");
+    let log1 = std::fs::read_to_string(rig.path(&format!("run/{victim}.1.log"))).unwrap();
+    assert!(!log1.contains("panicked"), "{log1}");
+    assert!(rig.path(&format!("run/{victim}_report.1.json")).is_file(), "the restarted {victim} wrote its report");
+    assert!(!rig.path(&format!("run/{victim}.2.log")).exists(), "one restart, two instances");
+    // The summary never prints NaN, and each figure it cannot compute says why.
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(!text.contains("NaN"), "{text}");
+    for e in s["input_error_at"].as_array().unwrap() {
+        assert!(e["value"].is_f64() != e["unknown"].is_string(), "a value or the reason it is unknown: {e}");
+    }
+    // The plant is the authority on misses; what no controller report explains is said.
+    let plant_misses = u64_of(&rig.json("run/plant_report.json"), "misses");
+    assert_eq!(u64_of(&s, "plant_misses"), plant_misses, "{s}");
+    let explained: u64 = ["controller", "scheduler", "plant", "unanswered_states"]
+        .iter()
+        .map(|k| u64_of(&s["controller_misses"], k))
+        .sum();
+    assert_eq!(explained + u64_of(&s, "unexplained_misses"), plant_misses.max(explained), "{s}");
     (s, rig)
 }
 
@@ -678,10 +698,17 @@ fn the_launcher_restarts_a_killed_controller_and_reports_it() {
     let _one = one_at_a_time();
     let (s, rig) = launcher_restarts("controller");
     // The restarted controller took the system's θ (its report is the second instance's).
-    let c_rep = rig.json("run/controller_report.json");
+    let c_rep = rig.json("run/controller_report.1.json");
     assert!(u64_of(&c_rep, "theta_version") >= 1, "{c_rep}");
     assert_eq!(c_rep["status_counts"]["not_ready"], 0, "{c_rep}");
     assert!(u64_of(&rig.json("run/plant_report.json"), "outage_episodes") >= 1, "{s}");
+    // The killed instance wrote no report: the summary lists both and says so, and the plant's
+    // misses while no controller ran are not explained by any controller report.
+    let controllers = s["controllers"].as_array().unwrap();
+    assert_eq!(controllers.len(), 2, "{s}");
+    assert!(controllers[0]["unknown"].as_str().unwrap().contains("controller_report.json"), "{s}");
+    assert_eq!(controllers[1]["ticks"], c_rep["ticks"], "{s}");
+    assert!(u64_of(&s, "unexplained_misses") >= 1, "the outage's misses are not the controller's count: {s}");
 }
 
 #[test]
@@ -691,7 +718,13 @@ fn the_launcher_restarts_a_killed_trainer_and_reports_it() {
     // The restarted trainer's versions went on above the old ones: the controller refused none.
     let c_rep = rig.json("run/controller_report.json");
     assert_eq!(u64_of(&c_rep, "theta_rejected"), 0, "{c_rep}");
-    let t_rep = rig.json("run/trainer_report.json");
+    let t_rep = rig.json("run/trainer_report.1.json");
+    assert!(rig.path("run/trainer_log.1.csv").is_file(), "the restarted trainer's rows");
+    // The input error at t = 1 s is not the restarted trainer's first row: no row of its log
+    // covers it, and the killed instance wrote none.
+    let at_1 = &s["input_error_at"][0];
+    assert_eq!(at_1["t"], 1.0, "{s}");
+    assert!(at_1["unknown"].as_str().unwrap().contains("no trainer row covers t = 1 s"), "{s}");
     let from = t_rep["theta_versions"]["continued_from"].as_u64().expect("the restarted trainer continued");
     assert!(t_rep["theta_versions"]["first"].as_u64().unwrap() > from, "{t_rep}");
     assert!(u64_of(&s, "theta_swaps") >= 1);
@@ -849,4 +882,42 @@ fn a_failing_lmi_keeps_the_previous_theta_and_is_counted_and_the_loop_goes_on() 
     assert_eq!(u64_of(&c_rep, "theta_version"), 1, "{c_rep}");
     assert_eq!(c_rep["status_counts"]["optimal"], 200, "{c_rep}");
     assert_actions_in_box(&rows, 24.0);
+}
+
+/// A plant whose state leaves the range every receiver accepts (an unstable one: x grows
+/// tenfold per sample, so it passes 1e12 at sample 13) stops with the state named and the
+/// range, instead of publishing states the controller refuses and then blaming it for not
+/// answering.
+#[test]
+fn a_plant_state_beyond_the_receivers_range_stops_the_plant_naming_the_state_not_the_controller() {
+    let _one = one_at_a_time();
+    let rig = Rig::new("fault-range");
+    let theta = rig.theta_file("theta.json", 1.0);
+    let config = rig.write(
+        "c.toml",
+        "[plant]\nkind = \"lti\"\nx0 = [1.0, 1.0]\nu_min = [-1.0]\nu_max = [1.0]\n\
+         [plant.lti]\nA = [[10.0, 0.0], [0.0, 10.0]]\nB = [[0.0], [1e-3]]\ndiscrete = true\n\
+         [reference]\namplitude = 0.0\n[run]\nlockstep_timeout = 2.0\n",
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(["run", "--mode", "lockstep", "--duration", "2", "--no-trainer", "--namespace", rig.ns.as_str()])
+        .arg("--theta")
+        .arg(&theta)
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(rig.path("run"))
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(!out.status.success(), "{text}");
+    assert!(text.contains("sample 13 (t = "), "{text}");
+    assert!(text.contains("beyond what the controller and the trainer accept: state.x[0] = "), "{text}");
+    assert!(text.contains("out of range (|value| > 1e12)"), "{text}");
+    assert!(!text.contains("is that process running"), "{text}");
+    let p_rep = rig.json("run/plant_report.json");
+    assert_eq!(p_rep["stopped_by"], "state_out_of_range", "{p_rep}");
+    // Every state it did publish was answered: none was refused.
+    let c_rep = rig.json("run/controller_report.json");
+    assert_eq!(u64_of(&c_rep, "ticks"), 13, "{c_rep}");
 }

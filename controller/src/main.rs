@@ -1,5 +1,7 @@
 //! The `controller` binary: argument parsing and error reporting only; the work is in the
-//! library. Exit codes: 0 success, 2 bad input or usage (message `error: …` on stderr).
+//! library. Exit codes: 0 success, 2 bad input or usage (a bad flag, configuration or θ file:
+//! starting again would be refused again, so `mimic run` does not restart it), 1 a run that
+//! failed after it started (message `error: …` on stderr either way).
 
 use clap::{Args, Parser, Subcommand};
 use controller::run::{run, RunArgs, WakeMode};
@@ -161,6 +163,16 @@ fn main() -> ExitCode {
                 ready_file: r.ready_file,
                 max_iterations: r.max_iterations,
             };
+            // Checked before the run so that a refused input is told apart (exit 2) from a
+            // run that failed.
+            if let Err(e) = shared::config::Config::load(args.config.as_deref()) {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+            if let Some(Err(e)) = args.theta.as_deref().map(shared::Theta::read_json_file) {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
             match run(&args) {
                 Ok(report) => {
                     eprintln!(
@@ -177,7 +189,7 @@ fn main() -> ExitCode {
                 }
                 Err(err) => {
                     eprintln!("error: {err}");
-                    ExitCode::from(2)
+                    ExitCode::FAILURE
                 }
             }
         }

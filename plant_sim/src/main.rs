@@ -1,5 +1,6 @@
 //! plant_sim: the plant emulator's command line. `replay` simulates a recorded input sequence
-//! open loop; `run` is the live plant (lockstep or realtime) over iceoryx2.
+//! open loop; `run` is the live plant (lockstep or realtime) over iceoryx2. Exit codes: 0
+//! success, 2 a bad flag, configuration or option value, 1 a run that failed.
 
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -131,7 +132,13 @@ fn main() -> ExitCode {
                 }
                 Err(e) => {
                     eprintln!("plant_sim run: error: {e}");
-                    ExitCode::FAILURE
+                    // A refused configuration or option is a usage error, as clap's are.
+                    match e {
+                        plant_sim::run::RunError::Config(_)
+                        | plant_sim::run::RunError::Option { .. }
+                        | plant_sim::run::RunError::Reference { .. } => ExitCode::from(2),
+                        _ => ExitCode::FAILURE,
+                    }
                 }
             }
         }

@@ -433,6 +433,22 @@ impl StateMsg {
         Ok(())
     }
 
+    /// The part of [`Message::validate`] that concerns the values: a finite time and every used
+    /// entry of x, x_r, r and y finite and within [`MAX_STATE_MAGNITUDE`]. The plant checks its
+    /// own state with it before publishing, so it never sends one that every receiver refuses.
+    ///
+    /// # Errors
+    /// [`MessageError::NonFinite`] or [`MessageError::OutOfRange`] naming the entry.
+    pub fn check_values(&self) -> Result<(), MessageError> {
+        if !self.sim_time.is_finite() {
+            return Err(MessageError::NonFinite { what: "state.sim_time", index: 0, value: self.sim_time });
+        }
+        check_range("state.x", self.x(), MAX_STATE_MAGNITUDE)?;
+        check_range("state.x_r", self.x_r(), MAX_STATE_MAGNITUDE)?;
+        check_range("state.r", self.r(), MAX_STATE_MAGNITUDE)?;
+        check_range("state.y", self.y(), MAX_STATE_MAGNITUDE)
+    }
+
     /// The sample index k.
     pub fn k(&self) -> u64 {
         self.header.sequence
@@ -469,13 +485,7 @@ impl Message for StateMsg {
         self.header.validate(Self::WHAT, Self::KIND)?;
         check_dim("state.n", self.n, dims.n, MAX_STATES)?;
         check_dim("state.ny", self.ny, dims.ny, MAX_OUTPUTS)?;
-        if !self.sim_time.is_finite() {
-            return Err(MessageError::NonFinite { what: "state.sim_time", index: 0, value: self.sim_time });
-        }
-        check_range("state.x", self.x(), MAX_STATE_MAGNITUDE)?;
-        check_range("state.x_r", self.x_r(), MAX_STATE_MAGNITUDE)?;
-        check_range("state.r", self.r(), MAX_STATE_MAGNITUDE)?;
-        check_range("state.y", self.y(), MAX_STATE_MAGNITUDE)
+        self.check_values()
     }
 }
 

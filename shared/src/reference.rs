@@ -104,6 +104,17 @@ impl Reference {
         s + self.offset
     }
 
+    /// The largest |r(t)| over all t: exact for `square`, `step` and `csv`, an upper bound for
+    /// `sine` (|offset| + |amplitude|).
+    pub fn magnitude_bound(&self) -> f64 {
+        let offset = self.offset.abs();
+        match &self.signal {
+            Signal::Square { amplitude, .. } | Signal::Sine { amplitude, .. } => offset + amplitude.abs(),
+            Signal::Step { amplitude, .. } => offset.max((self.offset + amplitude).abs()),
+            Signal::Piecewise { r, .. } => r.iter().map(|v| (v + self.offset).abs()).fold(offset, f64::max),
+        }
+    }
+
     /// The state and input reference (x_r, u_r) at time t: the steady state of `model` whose
     /// first output is r(t) ([`DiscreteModel::steady_state`]; for the helicopter x_r = [r, 0]).
     ///

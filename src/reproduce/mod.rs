@@ -231,7 +231,10 @@ fn run_scenario(
         )));
     }
     let model = shared::plant::nominal_model(&config.plant).map_err(|e| ReproduceError(e.to_string()))?;
-    read_run(dir, model.p(), summary.wall_s, summary.samples, summary.theta_version)
+    let samples =
+        summary.samples.ok_or_else(|| ReproduceError(format!("scenario {name}: {}", summary.unreadable.join("; "))))?;
+    // No controller report to read it from: the scenario table shows no version in use.
+    read_run(dir, model.p(), summary.wall_s, samples, summary.theta_version.unwrap_or(0))
 }
 
 fn read_run(

@@ -1,4 +1,6 @@
 //! `trainer`: the offline commands (see `trainer --help` and the library's `cli` module).
+//! Exit codes: 0 success, 2 a bad flag or a configuration `trainer run` refuses, 1 any other
+//! failure.
 
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -161,6 +163,12 @@ fn main() -> ExitCode {
             cpu,
             ready_file,
         } => {
+            // A configuration it refuses is a usage error (exit 2): `mimic run` does not restart
+            // a trainer that would only refuse it again.
+            if let Err(e) = shared::config::Config::load(config.as_deref()) {
+                eprintln!("trainer: {e}");
+                return ExitCode::from(2);
+            }
             let options = RunOptions {
                 namespace,
                 config,

@@ -264,12 +264,16 @@ impl Core {
     /// `deadline_ns` (0 in lockstep), then wakes the topic's listeners, timing that wake-up alone
     /// into [`Core::notify_ns`] (on a VM it is most of the publish: see `BENCH_NOTES.md`). A
     /// failure is counted and returned; a failed wake-up still counts the state as published.
+    /// A state the receivers would refuse (an entry beyond their range) is not sent:
+    /// [`PublishError::Fill`] names the entry.
     pub fn publish(&mut self, publisher: &Publisher<StateMsg>, k: u64, deadline_ns: u64) -> Result<(), PublishError> {
         let (n, p) = (self.n, self.p);
         let b = &self.bufs[(k % 2) as usize];
         let t = self.time_of(k);
         let sent = publisher.send(k, |msg| {
             msg.fill(t, &b.x_meas[..n], &b.x_r[..n], &b.r[..p], &b.y[..p])?;
+            // The receivers' own range check: a state they would all refuse is not sent.
+            msg.check_values()?;
             msg.deadline_ns = deadline_ns;
             Ok(())
         });

@@ -5,12 +5,14 @@
 //! Every wait sleeps in an iceoryx2 Listener ([`Waiter`]) in slices of [`SLICE`]; after a slice
 //! without a wake-up the state publisher's connections are updated, so a controller or trainer
 //! that starts (or restarts) late gets the pending state k from the history and the loop resumes.
-//! A wait longer than `run.lockstep_timeout` ends the run with [`super::RunError::LockstepTimeout`].
+//! A wait longer than `run.lockstep_timeout` ends the run with [`super::RunError::LockstepTimeout`];
+//! a state beyond what the receivers accept is not published and ends the run with
+//! [`super::RunError::StateOutOfRange`], since no answer to it would come.
 
 use super::core::{drain, Answer, Core, Slot};
 use super::report::StopReason;
 use super::{Ports, RunError};
-use shared::ipc::{self, Subscriber, Waiter, Wake};
+use shared::ipc::{self, PublishError, Subscriber, Waiter, Wake};
 use shared::messages::{monotonic_ns, StateMsg};
 use shared::stats::LatencyRecorder;
 use std::time::{Duration, Instant};
@@ -76,8 +78,17 @@ pub(super) fn run(
             return (super::stop_reason_of(Some(ipc::StopReason::Signal(sig))), None);
         }
         core.take_sample(k);
-        if let Err(e) = core.publish(&ports.state, k, 0) {
-            log::warn!("sample {k}: state not published: {e}");
+        match core.publish(&ports.state, k, 0) {
+            Ok(()) => {}
+            Err(PublishError::Fill(detail)) => {
+                // Nobody would answer it: waiting would only end in a timeout that blames them.
+                core.commit_row();
+                return (
+                    StopReason::StateOutOfRange,
+                    Some(RunError::StateOutOfRange { k, t: core.time_of(k), detail }),
+                );
+            }
+            Err(e) => log::warn!("sample {k}: state not published: {e}"),
         }
         if let Some(t) = t_got {
             work.record(monotonic_ns().saturating_sub(t));

@@ -116,6 +116,19 @@ pub enum RunError {
     /// The plant state diverged.
     #[error("the plant: {0}")]
     Diverged(crate::sim::StepError),
+    /// The state to publish is one every receiver refuses (beyond their range).
+    #[error(
+        "sample {k} (t = {t} s): the plant's state is beyond what the controller and the trainer accept: {detail}; \
+         the plant stopped rather than publish a state they refuse (the report and log, if asked for, were written)"
+    )]
+    StateOutOfRange {
+        /// The sample.
+        k: u64,
+        /// Its simulated time.
+        t: f64,
+        /// The receivers' check that failed, with the entry and the value.
+        detail: shared::messages::MessageError,
+    },
     /// The IPC wait failed.
     #[error("waiting on {service}: {detail}")]
     Wait {

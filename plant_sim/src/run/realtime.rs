@@ -10,7 +10,8 @@
 //!    the safe action. Answers published after their deadline are counted as late actions;
 //! 2. steps the simulation by Ts with that input (whatever the tick rate: `--rate` only sets the
 //!    wall-clock pacing);
-//! 3. publishes state k with `deadline_ns` = the next tick's deadline;
+//! 3. publishes state k with `deadline_ns` = the next tick's deadline (a state beyond what the
+//!    receivers accept is not published: the run ends with [`RunError::StateOutOfRange`]);
 //! 4. appends the finished row of sample k − 1 to the preallocated log (after the publish and
 //!    its wake-up of the listeners, so nothing sits between receiving the action and the state
 //!    reaching the controller).
@@ -26,7 +27,7 @@ use super::core::{drain, Core, Slot};
 use super::report::StopReason;
 use super::{Ports, RunError};
 use crate::clock::{monotonic_ns, Ticker};
-use shared::ipc;
+use shared::ipc::{self, PublishError};
 use shared::stats::LatencyRecorder;
 use std::time::Duration;
 
@@ -71,7 +72,11 @@ pub(super) fn run(
         .map_err(|e| RunError::Option { option: "--rate".to_string(), message: e.to_string() })?;
     let tick0 = ticker.wait_next();
     core.take_sample(0);
-    let _ = core.publish(&ports.state, 0, ticker.deadline_ns(1));
+    if let Err(PublishError::Fill(detail)) = core.publish(&ports.state, 0, ticker.deadline_ns(1)) {
+        let err = RunError::StateOutOfRange { k: 0, t: 0.0, detail };
+        let figures = Figures { ticker, drift_ns: None, tick_ns: LatencyRecorder::new() };
+        return Ok((StopReason::StateOutOfRange, Some(err), figures));
+    }
     let mut learner = Slot::EMPTY;
     let mut expert = Slot::EMPTY;
     let mut last_wake = (tick0.deadline_ns, tick0.deadline_ns + tick0.lateness.as_nanos() as u64);
@@ -98,7 +103,14 @@ pub(super) fn run(
         receive_step.record(monotonic_ns().saturating_sub(wake));
         if k < samples {
             core.take_sample(k);
-            let _ = core.publish(&ports.state, k, ticker.deadline_ns(k + 1));
+            // Other failures are counted and the tick goes on; a state every receiver would
+            // refuse ends the run, naming it.
+            if let Err(PublishError::Fill(detail)) = core.publish(&ports.state, k, ticker.deadline_ns(k + 1)) {
+                core.commit_row();
+                outcome =
+                    (StopReason::StateOutOfRange, Some(RunError::StateOutOfRange { k, t: core.time_of(k), detail }));
+                break;
+            }
         }
         work.record(monotonic_ns().saturating_sub(wake));
         core.commit_row();

@@ -207,6 +207,8 @@ pub enum StopReason {
     WaitFailed,
     /// The plant state diverged.
     Diverged,
+    /// The state left the range every receiver accepts.
+    StateOutOfRange,
 }
 
 /// The JSON report of a run (`--report FILE`). See the README for the meaning of each key.

@@ -414,6 +414,7 @@ impl Config {
         // overflows, e.g. a damping of 1e308): every process needs it, so refuse it here.
         crate::plant::nominal_model_with_origin(p, origin)?;
         crate::reference::validate_reference_config(&self.reference, origin)?;
+        self.validate_state_range(origin)?;
         let r = &self.run;
         if !(r.duration.is_finite() && r.duration > 0.0) {
             return Err(bad("run.duration", format!("{} is not a positive number of seconds", r.duration)));
@@ -534,6 +535,76 @@ impl Config {
     }
 }
 
+impl Config {
+    /// Every receiver of the plant's states refuses one with an entry beyond
+    /// [`crate::messages::MAX_STATE_MAGNITUDE`], so a configuration whose states would be beyond
+    /// it is refused here, naming the field: the reference r(t) at its largest and the state
+    /// reference x_r and outputs it gives, the initial state x0 and its outputs, and the state
+    /// one sample after x0 under the nominal model for any input in the box. A plant that
+    /// leaves the range later (an unstable one) is stopped by plant_sim with the state named.
+    fn validate_state_range(&self, origin: &str) -> Result<(), ConfigError> {
+        let limit = crate::messages::MAX_STATE_MAGNITUDE;
+        let bad = |field: &str, message: String| ConfigError::Invalid {
+            path: origin.to_string(),
+            field: field.to_string(),
+            message,
+        };
+        let beyond = format!("beyond the ±{limit:e} every receiver of the plant's states accepts");
+        let model = crate::plant::nominal_model_with_origin(&self.plant, origin)?;
+        let reference = crate::reference::Reference::from_config_with_origin(&self.reference, origin)?;
+        let r_max = reference.magnitude_bound();
+        let field = if !(self.reference.offset.abs() <= limit) {
+            "reference.offset"
+        } else if self.reference.kind == ReferenceKind::Csv {
+            "reference.path"
+        } else {
+            "reference.amplitude"
+        };
+        if !(r_max <= limit) {
+            return Err(bad(field, format!("the reference reaches |r| = {r_max:e}, {beyond}")));
+        }
+        // x_r = r·x̄ and its outputs C x_r, largest at the largest |r|.
+        if let Ok((x_bar, _)) = model.steady_state_gain() {
+            let x_r = x_bar * r_max;
+            let y_r = &model.c * &x_r;
+            for (what, values) in [("x_r", &x_r), ("the outputs C x_r", &y_r)] {
+                if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !(v.abs() <= limit)) {
+                    return Err(bad(
+                        field,
+                        format!("at |r| = {r_max:e} the state reference gives {what}[{i}] = {v:e}, {beyond}"),
+                    ));
+                }
+            }
+        }
+        let x0 = nalgebra::DVector::from_column_slice(&self.plant.x0);
+        let y0 = &model.c * &x0;
+        if let Some((i, v)) = y0.iter().enumerate().find(|(_, v)| !(v.abs() <= limit)) {
+            return Err(bad("plant.x0", format!("its output y[{i}] = C x0 = {v:e} is {beyond}")));
+        }
+        // One sample later: per entry, A x0 plus the extreme of B u over the box.
+        let ax = &model.a * &x0;
+        for i in 0..ax.len() {
+            let (mut lo, mut hi) = (ax[i], ax[i]);
+            for j in 0..model.m() {
+                let (a, b) = (model.b[(i, j)] * self.plant.u_min[j], model.b[(i, j)] * self.plant.u_max[j]);
+                lo += a.min(b);
+                hi += a.max(b);
+            }
+            let worst = if hi.abs() >= lo.abs() { hi } else { lo };
+            if !(worst.abs() <= limit) {
+                return Err(bad(
+                    "plant.x0",
+                    format!(
+                        "{:?}: one sample later the nominal model reaches x[{i}] = {worst:e} for an input in the box, {beyond}",
+                        self.plant.x0
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Merges `over` into `base`: tables recursively, every other value replaced.
 fn merge_tables(base: &mut toml::Table, over: toml::Table) {
     for (key, value) in over {
@@ -588,6 +659,23 @@ mod tests {
             ("[plant]\nu_max = [inf]\n", "c.toml: plant.u_min[0]/plant.u_max[0]: [-24, inf] is not"),
             ("[plant]\nx0 = [0.0, nan]\n", "c.toml: plant.x0[1]: NaN is not finite"),
             ("[plant]\nx0 = [1e13, 0.0]\n", "c.toml: plant.x0[0]: 10000000000000 is out of range"),
+            (
+                "[plant]\nx0 = [1e12, -1e12]\n",
+                "c.toml: plant.x0: [1000000000000.0, -1000000000000.0]: one sample later",
+            ),
+            ("[reference]\namplitude = 1e13\n", "c.toml: reference.amplitude: the reference reaches |r| = 1e13"),
+            (
+                "[reference]\noffset = -2e12\n",
+                "c.toml: reference.offset: the reference reaches |r| = 2.0000000000002e12",
+            ),
+            (
+                "[reference]\namplitude = 6e11\noffset = 6e11\n",
+                "c.toml: reference.amplitude: the reference reaches |r| = 1.2e12",
+            ),
+            (
+                "[reference]\nkind = \"step\"\namplitude = -1.5e12\n",
+                "c.toml: reference.amplitude: the reference reaches |r| = 1.5e12",
+            ),
             ("[plant]\nx0 = [0.0]\n", "c.toml: plant.x0: 1 numbers but the plant has 2 states"),
             ("[plant.helicopter]\njp = 0.0\n", "c.toml: plant.helicopter.jp: 0 kg m² is not positive"),
             ("[plant.helicopter]\ndp = -1.0\n", "c.toml: plant.helicopter.dp: -1 N m s/rad is negative"),

@@ -37,9 +37,10 @@ fn in_lockstep_the_learner_converges_to_the_expert_within_ten_seconds() {
     // expert's advice for 10 s (50 LMI refits) the learner must reproduce it to far better than
     // the paper's 1e-4 V at 10 s. 1e-5 V (the paper's figure at 100 s) leaves room for the
     // LMI's tolerance while still failing on any real error (a wrong feature, sign or delay).
-    let at_10 = s["input_error_at"].as_array().unwrap().iter().find(|p| p[0] == 10.0).expect("error at t = 10 s")[1]
+    let at_10 = s["input_error_at"].as_array().unwrap().iter().find(|e| e["t"] == 10.0).expect("error at t = 10 s")
+        ["value"]
         .as_f64()
-        .unwrap();
+        .unwrap_or_else(|| panic!("the input error at t = 10 s is known: {s}"));
     assert!(at_10 < 1e-5, "input error at 10 s: {at_10} V");
     assert!(s["theta_swaps"].as_u64().unwrap() >= 5, "θ was re-learned and swapped in while running: {s}");
     assert!(s["tracking_rms"].as_f64().unwrap().is_finite());

@@ -365,8 +365,8 @@ pub fn render(s: &SystemSummary) -> String {
         let label = if several { format!(" (instance {i})") } else { String::new() };
         match (&c.compute_ns, &c.latency_ns, &c.unknown) {
             (Some(compute), Some(latency), _) => {
-                lines.push(format!("  controller compute{label}: {}", quad(compute)));
-                lines.push(format!("  state -> action latency{label}: {}", quad(latency)));
+                lines.push(format!("  {:<28}{}", format!("controller compute{label}:"), quad(compute)));
+                lines.push(format!("  {:<28}{}", format!("state -> action latency{label}:"), quad(latency)));
             }
             (_, _, why) => {
                 lines.push(format!("  controller{label}: unknown ({})", why.as_deref().unwrap_or("no report")))

@@ -7,15 +7,17 @@ use iceoryx2::port::notifier::{Notifier, NotifierNotifyError};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::sample::Sample;
-use iceoryx2::service::port_factory::{event, publish_subscribe};
+use iceoryx2::service::port_factory::{event, publish_subscribe, PortFactory as _};
 
 type PubSubFactory<T> = publish_subscribe::PortFactory<IpcService, T, ()>;
 
-/// Opens or creates the topic's publish-subscribe service with its [`super::Qos`].
+/// Opens or creates the topic's publish-subscribe service with its [`super::Qos`], then checks
+/// that the service has exactly those settings ([`check_pubsub_settings`]).
 fn open_pubsub<T: TopicMessage>(node: &IpcNode, ns: &Namespace) -> Result<PubSubFactory<T>, IpcError> {
     let name = ns.service_name(T::TOPIC);
     let qos = T::TOPIC.qos();
-    node.service_builder(&service_name(&name)?)
+    let factory = node
+        .service_builder(&service_name(&name)?)
         .publish_subscribe::<T>()
         .history_size(qos.history_size)
         .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
@@ -27,11 +29,88 @@ fn open_pubsub<T: TopicMessage>(node: &IpcNode, ns: &Namespace) -> Result<PubSub
         .open_or_create()
         .map_err(|e| {
             let detail = e.to_string();
-            IpcError::Service { service: name, hint: hint_for(&detail), detail }
-        })
+            IpcError::Service { service: name.clone(), hint: hint_for(&detail), detail }
+        })?;
+    check_pubsub_settings(&name, &qos, factory.static_config())?;
+    Ok(factory)
 }
 
-/// Opens or creates the topic's event service.
+/// The first setting in which `found` differs from `needs`, as (field, found, needs).
+fn first_difference(fields: &[(&'static str, usize, usize)]) -> Option<(&'static str, usize, usize)> {
+    fields.iter().copied().find(|(_, found, needs)| found != needs)
+}
+
+fn foreign(service: &str, (field, found, needs): (&'static str, usize, usize)) -> IpcError {
+    IpcError::ForeignSettings {
+        service: service.to_string(),
+        field,
+        found: found.to_string(),
+        needs: needs.to_string(),
+    }
+}
+
+/// Refuses a publish-subscribe service whose settings are not exactly `qos`. iceoryx2's
+/// `open_or_create` accepts a service that offers *at least* what is asked (four publishers where
+/// mimic asks for one), so a service created first by another process with looser settings would
+/// let a second publisher in; only a service that every mimic process would have created itself
+/// is used. The payload type iceoryx2 checks itself (see [`super::hint_for`]).
+///
+/// # Errors
+/// [`IpcError::ForeignSettings`] naming the service and the first setting that differs.
+fn check_pubsub_settings(
+    service: &str,
+    qos: &super::Qos,
+    config: &iceoryx2::service::static_config::publish_subscribe::StaticConfig,
+) -> Result<(), IpcError> {
+    let differs = first_difference(&[
+        ("max_publishers", config.max_publishers(), qos.max_publishers),
+        ("max_subscribers", config.max_subscribers(), qos.max_subscribers),
+        ("max_nodes", config.max_nodes(), qos.max_nodes),
+        ("history_size", config.history_size(), qos.history_size),
+        ("subscriber_max_buffer_size", config.subscriber_max_buffer_size(), qos.subscriber_max_buffer_size),
+        (
+            "subscriber_max_borrowed_samples",
+            config.subscriber_max_borrowed_samples(),
+            qos.subscriber_max_borrowed_samples,
+        ),
+    ]);
+    if let Some(d) = differs {
+        return Err(foreign(service, d));
+    }
+    if !config.has_safe_overflow() {
+        return Err(IpcError::ForeignSettings {
+            service: service.to_string(),
+            field: "safe_overflow",
+            found: "false".into(),
+            needs: "true".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Refuses an event service whose settings are not exactly the topic's `qos` (as
+/// [`check_pubsub_settings`]: a looser service would let other notifiers or listeners in).
+///
+/// # Errors
+/// [`IpcError::ForeignSettings`] naming the service and the first setting that differs.
+fn check_event_settings(
+    service: &str,
+    qos: &super::Qos,
+    config: &iceoryx2::service::static_config::event::StaticConfig,
+) -> Result<(), IpcError> {
+    match first_difference(&[
+        ("max_notifiers", config.max_notifiers(), qos.max_notifiers),
+        ("max_listeners", config.max_listeners(), qos.max_listeners),
+        ("max_nodes", config.max_nodes(), qos.max_nodes),
+        ("event_id_max_value", config.event_id_max_value(), qos.event_id_max_value),
+    ]) {
+        Some(d) => Err(foreign(service, d)),
+        None => Ok(()),
+    }
+}
+
+/// Opens or creates the topic's event service, then checks its settings
+/// ([`check_event_settings`]).
 pub(super) fn open_event(
     node: &IpcNode,
     ns: &Namespace,
@@ -39,16 +118,20 @@ pub(super) fn open_event(
 ) -> Result<event::PortFactory<IpcService>, IpcError> {
     let name = ns.event_service_name(topic);
     let qos = topic.qos();
-    node.service_builder(&service_name(&name)?)
+    let factory = node
+        .service_builder(&service_name(&name)?)
         .event()
         .max_notifiers(qos.max_notifiers)
         .max_listeners(qos.max_listeners)
         .max_nodes(qos.max_nodes)
+        .event_id_max_value(qos.event_id_max_value)
         .open_or_create()
         .map_err(|e| {
             let detail = e.to_string();
-            IpcError::Service { service: name, hint: hint_for(&detail), detail }
-        })
+            IpcError::Service { service: name.clone(), hint: hint_for(&detail), detail }
+        })?;
+    check_event_settings(&name, &qos, factory.static_config())?;
+    Ok(factory)
 }
 
 fn port_error(ns: &Namespace, topic: Topic, port: &'static str, detail: String) -> IpcError {
@@ -82,7 +165,7 @@ pub struct Publisher<T: TopicMessage> {
     publisher: iceoryx2::port::publisher::Publisher<IpcService, T, ()>,
     notifier: Notifier<IpcService>,
     session: u64,
-    _pubsub: PubSubFactory<T>,
+    pubsub: PubSubFactory<T>,
     _event: event::PortFactory<IpcService>,
 }
 
@@ -113,7 +196,7 @@ impl<T: TopicMessage> Publisher<T> {
             .map_err(|e| port_error(ns, T::TOPIC, "notifier", e.to_string()))?;
         // The session id only has to differ between publisher instances; the creation stamp does.
         let session = monotonic_ns() ^ (u64::from(std::process::id()) << 40);
-        Ok(Publisher { publisher, notifier, session, _pubsub: pubsub, _event: event })
+        Ok(Publisher { publisher, notifier, session, pubsub, _event: event })
     }
 
     /// This publisher's session id (see [`MessageHeader::session`]).
@@ -214,6 +297,12 @@ impl<T: TopicMessage> Publisher<T> {
     pub fn update_connections(&self) -> Result<(), String> {
         self.publisher.update_connections().map_err(|e| e.to_string())?;
         self.notifier.notify().map(|_| ()).map_err(|e| e.to_string())
+    }
+
+    /// Subscribers of the topic now, of any process (this one's included). Set-up and
+    /// diagnostics: it reads the service's shared dynamic configuration.
+    pub fn subscriber_count(&self) -> usize {
+        self.pubsub.dynamic_config().number_of_subscribers()
     }
 
     /// Connects to subscribers that appeared since the last call, without sending or waking

@@ -18,10 +18,14 @@
 //! # Who creates what
 //! Processes may start in any order, so every process uses `open_or_create` with the *same* QoS,
 //! taken from one place ([`Topic::qos`]); the first one creates the service, the others open it.
-//! Opening checks that the existing service offers at least what is requested, so a process built
-//! with other settings (or another message layout: iceoryx2 compares type name, size and
-//! alignment; the header's [`LAYOUT_VERSION`](crate::messages::LAYOUT_VERSION) catches the rest)
-//! fails at start with a clear error instead of misreading memory.
+//! iceoryx2 opens an existing service when it offers *at least* what is requested; mimic then
+//! checks that it has *exactly* the topic's settings (publishers, subscribers, nodes, history,
+//! buffers, overflow; listeners, notifiers and event ids of the event service), so a service that
+//! another process created first with looser settings (room for a second state publisher, say) is
+//! refused with [`IpcError::ForeignSettings`] naming the setting. Another message layout iceoryx2
+//! refuses itself (it compares type name, size and alignment; the header's
+//! [`LAYOUT_VERSION`](crate::messages::LAYOUT_VERSION) catches the rest). Either way the process
+//! fails at start with a clear error instead of misreading memory or sharing a topic.
 //!
 //! # Late joiners
 //! Every topic keeps a history of 1 sample. A subscriber created after a sample was sent
@@ -34,7 +38,10 @@
 //! # Start-up hygiene
 //! [`create_node`] removes the resources of dead nodes (processes killed with SIGKILL) before
 //! anything else, explicitly rather than relying on the iceoryx2 default, and reports how many it
-//! cleaned. It also installs the SIGINT/SIGTERM flag read by [`termination_requested`].
+//! cleaned. It also installs the SIGINT/SIGTERM flag read by [`termination_requested`]. Before
+//! that it refuses to start when a directory iceoryx2 keeps its files in belongs to another user
+//! or is open to others without the sticky bit ([`dirs`]: such a user could delete this system's
+//! files and cut its processes off), and a node creation that fails leaves no details file.
 //!
 //! # Permissions
 //! iceoryx2 0.10 has no configuration for segment permissions: they are compile-time constants in
@@ -55,6 +62,7 @@
 //! allocations to check. Everything that creates nodes, services or ports allocates and is for
 //! set-up only.
 
+pub mod dirs;
 mod endpoints;
 pub mod futex_event;
 mod signal;
@@ -210,6 +218,8 @@ pub struct Qos {
     pub max_notifiers: usize,
     /// Listeners on the event service.
     pub max_listeners: usize,
+    /// Largest event id the event service carries (a notifier sends the payload's message kind).
+    pub event_id_max_value: usize,
 }
 
 impl Topic {
@@ -239,6 +249,9 @@ impl Topic {
             max_nodes: 16,
             max_notifiers: 4,
             max_listeners: 8,
+            // iceoryx2's default, set explicitly so that an iceoryx2 configuration file with
+            // another default cannot make two mimic processes disagree.
+            event_id_max_value: 255,
         };
         match self {
             // The trainer keeps every state for its dataset: allow a deep buffer.
@@ -304,6 +317,31 @@ pub enum IpcError {
         /// A hint for the common causes, or empty.
         hint: &'static str,
     },
+    /// An existing service's settings differ from the ones mimic creates it with: another
+    /// process (another program, or mimic built from another revision) created it, and opening
+    /// it anyway could let that process in (a second publisher, say).
+    #[error(
+        "service {service:?} has {field} = {found}; mimic needs exactly {needs}: another process created it with \
+         other settings; stop that process or use another --namespace"
+    )]
+    ForeignSettings {
+        /// The service name.
+        service: String,
+        /// The setting, as iceoryx2's static configuration names it.
+        field: &'static str,
+        /// What the existing service has.
+        found: String,
+        /// What mimic creates it with.
+        needs: String,
+    },
+    /// A directory iceoryx2 keeps its files in is not safe to use ([`dirs`]).
+    #[error("{}: {detail}", path.display())]
+    UnsafeDirectory {
+        /// The directory (or link).
+        path: std::path::PathBuf,
+        /// Its owner and mode, why it is unsafe and the fix.
+        detail: String,
+    },
     /// A port (publisher, subscriber, notifier, listener) could not be created.
     #[error("cannot create a {port} on {service:?}: {detail}{hint}")]
     Port {
@@ -358,26 +396,58 @@ pub fn config() -> Config {
     config
 }
 
-/// Creates the node `<ns>/<role>` (role: `plant`, `controller`, `trainer`, …), then removes the
-/// stale resources of every dead node on the machine (processes killed without cleaning up;
-/// iceoryx2 would do it by default, here it is explicit and counted), and installs the
-/// SIGINT/SIGTERM flag read by [`termination_requested`].
+/// Creates the node `<ns>/<role>` with mimic's iceoryx2 configuration ([`config`]); see
+/// [`create_node_with_config`].
+///
+/// # Errors
+/// As [`create_node_with_config`].
+pub fn create_node(ns: &Namespace, role: &str) -> Result<(IpcNode, NodeStartReport), IpcError> {
+    create_node_with_config(ns, role, &config())
+}
+
+/// Serializes node creation in this process, so that what a failed attempt left in iceoryx2's
+/// node directory is known to be its own ([`dirs::remove_failed_node_details`]).
+static NODE_CREATION: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Creates the node `<ns>/<role>` (role: `plant`, `controller`, `trainer`, …) with the iceoryx2
+/// configuration `config` (its root directory, say), after checking that the directories
+/// iceoryx2 uses are safe ([`dirs::check_ipc_directories`]); then removes the stale resources of
+/// every dead node on the machine (processes killed without cleaning up; iceoryx2 would do it by
+/// default, here it is explicit and counted), and installs the SIGINT/SIGTERM flag read by
+/// [`termination_requested`]. A creation that fails leaves no node details behind.
 ///
 /// Set-up only (allocates).
 ///
 /// # Errors
-/// [`IpcError::Name`] if the node name is refused, [`IpcError::Node`] if iceoryx2 cannot create
-/// the node (permissions on /tmp/iceoryx2 or /dev/shm, usually).
-pub fn create_node(ns: &Namespace, role: &str) -> Result<(IpcNode, NodeStartReport), IpcError> {
+/// [`IpcError::UnsafeDirectory`] if a directory iceoryx2 uses belongs to another user or is
+/// open to others, [`IpcError::Name`] if the node name is refused, [`IpcError::Node`] if
+/// iceoryx2 cannot create the node (permissions on /tmp/iceoryx2 or /dev/shm, usually).
+pub fn create_node_with_config(
+    ns: &Namespace,
+    role: &str,
+    config: &Config,
+) -> Result<(IpcNode, NodeStartReport), IpcError> {
     let name = format!("{ns}/{role}");
     let node_name =
         NodeName::new(&name).map_err(|e| IpcError::Name { name: name.clone(), detail: format!("{e:?}") })?;
-    let node = NodeBuilder::new()
-        .name(&node_name)
-        .config(&config())
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<IpcService>()
-        .map_err(|e| IpcError::Node { name: name.clone(), detail: e.to_string() })?;
+    dirs::check_ipc_directories(config)?;
+    let node = {
+        let _serialized = NODE_CREATION.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let before = dirs::node_dir_entries(config);
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(config)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<IpcService>()
+            .map_err(|e| {
+                let removed = dirs::remove_failed_node_details(config, &before);
+                let cleaned = if removed > 0 { " (the details file it left was removed)" } else { "" };
+                IpcError::Node { name: name.clone(), detail: format!("{e}{cleaned}") }
+            })?
+    };
+    // Again, now that iceoryx2 has made what was missing: a directory that another user created
+    // in between is caught here (the node is dropped, which removes its files).
+    dirs::check_ipc_directories(config)?;
     // Blocking (bounded): if another process is cleaning the same dead node right now, wait for
     // it, so that when this returns no dead node's resources are left (a killed process's
     // publisher slot is free again).
@@ -506,7 +576,8 @@ fn service_name(name: &str) -> Result<ServiceName, IpcError> {
 
 fn hint_for(detail: &str) -> &'static str {
     if detail.contains("IncompatibleTypes") {
-        " (another process uses a different message layout: build all processes from one revision)"
+        " (the service carries another payload type: another program created it, or a mimic process built from \
+         another revision; stop it or use another --namespace)"
     } else if detail.contains("DoesNotSupport") || detail.contains("IncompatibleOverflow") {
         " (another process created the service with other QoS: build all processes from one revision)"
     } else if detail.contains("ExceedsMaxSupportedPublishers") || detail.contains("ExceedsMaxNumberOfNodes") {
@@ -564,6 +635,72 @@ mod tests {
         let a = Namespace::unique("test").unwrap();
         let b = Namespace::unique("test").unwrap();
         assert_ne!(a, b);
+    }
+
+    /// A configuration whose iceoryx2 root is `root`.
+    fn config_with_root(root: &std::path::Path) -> Config {
+        use iceoryx2_bb_container::semantic_string::SemanticString as _;
+        let mut config = config();
+        let text = format!("{}/", root.display());
+        config.global.set_root_path(&iceoryx2_bb_system_types::path::Path::new(text.as_bytes()).unwrap());
+        config
+    }
+
+    /// Every file below `dir` whose name is `name`.
+    fn files_named(dir: &std::path::Path, name: &str) -> Vec<std::path::PathBuf> {
+        let mut found = Vec::new();
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                found.extend(files_named(&path, name));
+            } else if entry.file_name() == name {
+                found.push(path);
+            }
+        }
+        found
+    }
+
+    /// iceoryx2 writes a node's details file before its monitor token; when the token cannot be
+    /// made (here: its companion files' paths are too long for the platform, while the details
+    /// file's path still fits), iceoryx2 leaves the details behind. create_node removes them.
+    #[test]
+    fn a_failed_node_creation_leaves_no_details_file_behind() {
+        use iceoryx2_bb_container::semantic_string::SemanticString as _;
+        let ns = Namespace::unique("failnode").unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        // The node id's length (a decimal number; it grows slowly with a machine-wide counter).
+        let probe = config_with_root(&dir.path().join("probe"));
+        let (node, _) = create_node_with_config(&ns, "probe", &probe).unwrap();
+        let id_len = std::fs::read_dir(probe.global.node_dir().as_str())
+            .unwrap()
+            .flatten()
+            .filter(|e| e.path().is_dir())
+            .map(|e| e.file_name().len())
+            .max()
+            .unwrap();
+        drop(node);
+        // The details file and the token are `<node dir>/<id>/iox2_node.details` and
+        // `<node dir>/iox2_<id>.node_monitor`: `node dir + id + 19` bytes each; the token's
+        // companions are 8 and 11 bytes longer. A node directory (below a short root, which other
+        // paths extend further) that puts the first two just under the platform's path limit
+        // makes the token fail after the details were written, with room for the id to grow by a
+        // digit or two, or shrink by a few.
+        let path_limit = 255;
+        let mut config = config_with_root(&dir.path().join("iox"));
+        let root_len = config.global.root_path().as_str().len();
+        let node_dir_len = path_limit - 2 - 19 - id_len;
+        let directory = format!("nodes/{}", "n".repeat(node_dir_len - root_len - "nodes/".len()));
+        config.global.node.directory = iceoryx2_bb_system_types::path::Path::new(directory.as_bytes()).unwrap();
+        let node_dir = std::path::PathBuf::from(config.global.node_dir().as_str());
+        assert_eq!(node_dir.as_os_str().len(), node_dir_len);
+        let err = create_node_with_config(&ns, "doomed", &config).unwrap_err();
+        assert!(matches!(err, IpcError::Node { .. }), "{err}");
+        assert!(err.to_string().contains(&format!("{ns}/doomed")), "{err}");
+        let left = files_named(dir.path(), "iox2_node.details");
+        assert!(left.is_empty(), "left behind: {left:?}");
+        // Nothing else of the failed node is left either.
+        let entries: Vec<_> = std::fs::read_dir(&node_dir).into_iter().flatten().flatten().collect();
+        assert!(entries.is_empty(), "left in the node directory: {entries:?}");
     }
 
     #[test]

@@ -35,6 +35,8 @@ enum ModeArg {
 enum Command {
     /// Publish a theta file to a running system: validated first (a bad file is refused and
     /// nothing published), version max(V, current + 1); prints {"version": v}.
+    /// Exit status 3 when nobody subscribes to theta in the namespace (no controller and no
+    /// trainer runs there): theta was published but reached no one.
     Push {
         /// THETA.json: {"theta_su": [[…]], "theta_uu": [[…]]}.
         theta: PathBuf,
@@ -141,9 +143,16 @@ fn main() -> ExitCode {
     let args = Args::parse();
     let result = match args.command {
         Command::Push { theta, namespace, config, version } => {
-            trainer::push::run_push(&theta, &namespace, config.as_deref(), version)
-                .map(|r| serde_json::to_string(&r).expect("the report serializes"))
-                .map_err(|e| e.to_string())
+            match trainer::push::run_push(&theta, &namespace, config.as_deref(), version) {
+                Ok(r) if r.subscribers == 0 => {
+                    println!("{}", serde_json::to_string(&r).expect("the report serializes"));
+                    eprintln!("trainer: {}", trainer::push::nobody_subscribes(&namespace, r.version));
+                    return ExitCode::from(trainer::push::EXIT_NOBODY_SUBSCRIBES);
+                }
+                result => {
+                    result.map(|r| serde_json::to_string(&r).expect("the report serializes")).map_err(|e| e.to_string())
+                }
+            }
         }
         Command::Run {
             namespace,

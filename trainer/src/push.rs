@@ -9,6 +9,9 @@
 //!    acknowledgements, whichever is largest.
 //! 3. θ is published with version max(V, current + 1), then `update_connections()` is called
 //!    for ~200 ms so a late subscriber gets it, and the command prints `{"version": v}`.
+//! 4. When nobody subscribes to θ (no controller and no trainer runs in the namespace,
+//!    a mistyped `--namespace` say), it says so on stderr and exits with
+//!    [`EXIT_NOBODY_SUBSCRIBES`] instead of pretending θ was delivered.
 //!
 //! The θ topic allows two publishers (`shared::ipc::Topic::qos`): a running `trainer run` and
 //! one `push`. A running trainer watches the topic and continues its versions above a pushed
@@ -32,6 +35,29 @@ const WAIT: Duration = Duration::from_millis(200);
 pub struct PushReport {
     /// The version published.
     pub version: u64,
+    /// Subscribers of the θ topic when `push` ended, its own not counted (a controller, a
+    /// running trainer); 0: nobody received θ ([`nobody_subscribes`]). Not printed: the exit
+    /// status tells it, and the printed line stays `{"version": v}`.
+    #[serde(skip)]
+    pub subscribers: usize,
+}
+
+/// The exit status of `trainer push` when θ was published but nobody subscribes to it.
+pub const EXIT_NOBODY_SUBSCRIBES: u8 = 3;
+
+/// The warning for a push that reached nobody: no controller (nor trainer) runs in `namespace`.
+pub fn nobody_subscribes(namespace: &Namespace, version: u64) -> String {
+    format!(
+        "namespace {namespace}: nobody subscribes to theta (no controller and no trainer runs in this namespace): \
+         version {version} was published but reached no one; start the system first, or check --namespace"
+    )
+}
+
+/// Subscribers of the θ topic besides this push, after dropping this push's own readers (the
+/// version look-up's subscribers are on the same topics and must not count as an audience).
+fn theta_audience<R>(publisher: &Publisher<ThetaMsg>, own_readers: R) -> usize {
+    drop(own_readers);
+    publisher.subscriber_count()
 }
 
 /// Runs `trainer push`.
@@ -114,5 +140,6 @@ pub fn run_push(
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    Ok(PushReport { version })
+    let subscribers = theta_audience(&publisher, (thetas, actions, experts));
+    Ok(PushReport { version, subscribers })
 }

@@ -721,6 +721,22 @@ fn push_refuses_a_bad_file_and_publishes_nothing() {
     assert!(nodes.iter().all(|n| n.name.as_deref() == Some(&format!("{ns}/monitor"))), "{nodes:?}");
 }
 
+/// A push into a namespace where nothing runs publishes θ to no one: it says so, naming the
+/// namespace, and exits with its own status instead of the success a delivery would report.
+#[test]
+fn push_into_a_namespace_where_nobody_subscribes_says_so_and_exits_with_status_3() {
+    let ns = Namespace::unique("nobody").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let good = write_theta_file(dir.path(), "good.json", GOOD_THETA);
+    let out = Command::new(trainer_bin()).arg("push").arg(&good).args(["--namespace", ns.as_str()]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(i32::from(trainer::push::EXIT_NOBODY_SUBSCRIBES)), "{stderr}");
+    assert!(stderr.contains(&format!("namespace {ns}")), "{stderr}");
+    assert!(stderr.contains("nobody subscribes to theta") && stderr.contains("no controller"), "{stderr}");
+    // What was published is still reported.
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), r#"{"version":1}"#);
+}
+
 #[test]
 fn a_theta_pushed_into_a_running_system_is_delivered_and_the_trainer_continues_above_it() {
     let f = fixture();

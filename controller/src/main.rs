@@ -129,6 +129,19 @@ fn main() -> ExitCode {
                 }
                 s => s.map(Duration::from_secs_f64),
             };
+            // The loop runs on this thread: a pre-fault beyond its stack would overflow it.
+            match shared::rt::prefault_stack_limit_kib() {
+                Some(limit) if r.prefault_kib > limit => {
+                    eprintln!(
+                        "error: --prefault-kib {}: this thread has {limit} KiB of stack left to pre-fault (RLIMIT_STACK \
+                         less what is in use and a {} KiB margin); raise `ulimit -s` or ask for less",
+                        r.prefault_kib,
+                        shared::rt::STACK_MARGIN_KIB
+                    );
+                    return ExitCode::from(2);
+                }
+                _ => {}
+            }
             if r.spin && r.rehearse {
                 eprintln!(
                     "error: --rehearse: a busy-polling loop (--spin) never sleeps, so it has nothing to rehearse for; use it with the event wake-up"

@@ -41,10 +41,49 @@ fn outcome(step: String, rc: libc::c_int) -> RtStep {
     }
 }
 
+/// Stack left untouched below the deepest pre-faulted frame: the frames the loop itself needs
+/// after the pre-fault, a signal handler's frame and the guard page, with room to spare.
+pub const STACK_MARGIN_KIB: usize = 256;
+
+/// How many KiB of stack the calling thread can pre-fault ([`RtOptions::prefault_stack_kib`]):
+/// what is left between the caller's frame and the end of the thread's stack (for the main
+/// thread, as far as RLIMIT_STACK lets it grow), less [`STACK_MARGIN_KIB`]. `None` when the
+/// thread's stack cannot be read.
+pub fn prefault_stack_limit_kib() -> Option<usize> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // A local's address: where the caller's frame is.
+        let marker = 0u8;
+        let sp = core::hint::black_box(&marker) as *const u8 as usize;
+        // SAFETY: pthread_getattr_np fills the zeroed attribute for this thread, which is read
+        // once and destroyed; glibc reports the main thread's stack as RLIMIT_STACK allows.
+        let lowest = unsafe {
+            let mut attr: libc::pthread_attr_t = core::mem::zeroed();
+            if libc::pthread_getattr_np(libc::pthread_self(), &mut attr) != 0 {
+                return None;
+            }
+            let mut addr: *mut libc::c_void = core::ptr::null_mut();
+            let mut size: libc::size_t = 0;
+            let rc = libc::pthread_attr_getstack(&attr, &mut addr, &mut size);
+            libc::pthread_attr_destroy(&mut attr);
+            if rc != 0 {
+                return None;
+            }
+            addr as usize
+        };
+        // The stack grows down from the caller's frame towards `lowest`.
+        Some((sp.saturating_sub(lowest) / 1024).saturating_sub(STACK_MARGIN_KIB))
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        None
+    }
+}
+
 #[inline(never)]
 fn prefault_stack(kib: usize) {
     // A VLA is not available; recurse in 16 KiB frames, writing each, and let the compiler see
-    // the writes through black_box.
+    // the writes through black_box. The caller bounds `kib` by the stack that is left.
     fn touch(frames: usize) {
         let mut frame = [0u8; 16 * 1024];
         for i in (0..frame.len()).step_by(4096) {
@@ -57,6 +96,28 @@ fn prefault_stack(kib: usize) {
     }
     if kib >= 16 {
         touch(kib / 16);
+    }
+}
+
+/// Pre-faults `kib` KiB of the calling thread's stack if it has them (see
+/// [`prefault_stack_limit_kib`]); refused, naming the limit, if not: touching beyond the stack
+/// would overflow it and abort the process.
+fn prefault_step(kib: usize) -> RtStep {
+    let step = format!("prefault {kib} KiB of stack");
+    match prefault_stack_limit_kib() {
+        Some(limit) if kib <= limit => {
+            prefault_stack(kib);
+            RtStep { step, granted: true, reason: None }
+        }
+        Some(limit) => RtStep {
+            step,
+            granted: false,
+            reason: Some(format!(
+                "this thread has {limit} KiB of stack left to pre-fault (its stack size, RLIMIT_STACK for \
+                 the main thread, less what is in use and a {STACK_MARGIN_KIB} KiB margin)"
+            )),
+        },
+        None => RtStep { step, granted: false, reason: Some("the thread's stack size is unknown".to_string()) },
     }
 }
 
@@ -102,12 +163,7 @@ pub fn apply(opts: &RtOptions) -> Vec<RtStep> {
         steps.push(outcome("mlockall".to_string(), rc));
     }
     if opts.prefault_stack_kib > 0 {
-        prefault_stack(opts.prefault_stack_kib);
-        steps.push(RtStep {
-            step: format!("prefault {} KiB of stack", opts.prefault_stack_kib),
-            granted: true,
-            reason: None,
-        });
+        steps.push(prefault_step(opts.prefault_stack_kib));
     }
     steps
 }
@@ -125,5 +181,29 @@ mod tests {
         // An impossible CPU is refused, not a panic.
         let steps = apply(&RtOptions { cpu: Some(100_000), ..RtOptions::default() });
         assert!(!steps[0].granted && steps[0].reason.is_some());
+    }
+
+    #[test]
+    fn a_prefault_beyond_the_threads_stack_is_refused_naming_the_limit_instead_of_overflowing_it() {
+        // A thread with a 1 MiB stack: 4 MiB would overflow it.
+        let steps = std::thread::Builder::new()
+            .stack_size(1024 * 1024)
+            .spawn(|| {
+                let limit = prefault_stack_limit_kib().expect("the thread's stack is known");
+                assert!(limit < 1024, "{limit} KiB");
+                let too_much = apply(&RtOptions { prefault_stack_kib: 4096, ..RtOptions::default() });
+                // Half the limit: apply's own frames sit a little deeper than this one.
+                let fits = apply(&RtOptions { prefault_stack_kib: limit / 2, ..RtOptions::default() });
+                (limit, too_much, fits)
+            })
+            .unwrap()
+            .join()
+            .expect("the thread did not overflow its stack");
+        let (limit, too_much, fits) = steps;
+        assert_eq!(too_much[0].step, "prefault 4096 KiB of stack");
+        assert!(!too_much[0].granted);
+        let reason = too_much[0].reason.as_deref().unwrap();
+        assert!(reason.contains(&format!("{limit} KiB of stack left")), "{reason}");
+        assert!(fits[0].granted, "{fits:?}");
     }
 }

@@ -183,6 +183,10 @@ pub fn run_system_observed(
     opts: &SystemOptions,
     observe: &mut dyn FnMut(),
 ) -> Result<SystemSummary, String> {
+    // Refused here, before any child starts, by the check the plant applies to it.
+    if let Some(rate) = opts.rate {
+        shared::config::check_rate_hz(rate).map_err(|message| format!("--rate: {message}"))?;
+    }
     if opts.rt_layout {
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
         if cpus < 2 {

@@ -225,7 +225,10 @@ fn a_missing_trainer_is_named_when_it_is_awaited() {
 fn bad_flags_and_files_are_named() {
     let dir = tempfile::tempdir().unwrap();
     let cases: &[(&[&str], &str)] = &[
-        (&["run", "--rate", "-5"], "--rate: -5 is not a positive rate"),
+        (&["run", "--rate", "-5"], "--rate: -5 is not a non-negative rate in Hz"),
+        // The bounds of run.rate_hz, in its words: a period of at most a day, at least 1 µs.
+        (&["run", "--rate", "1e-10"], "--rate: 0.0000000001 Hz is outside 0.000011574074074074073..=1000000 Hz"),
+        (&["run", "--rate", "1e9"], "--rate: 1000000000 Hz is outside 0.000011574074074074073..=1000000 Hz"),
         (&["run", "--duration", "0"], "--duration: 0 is not a positive number"),
         (&["run", "--duration", "0.001"], "--duration: 0.001 s is shorter than one sample period"),
         (&["run", "--t-cut", "nan"], "--t-cut: NaN"),

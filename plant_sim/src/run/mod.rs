@@ -213,9 +213,8 @@ pub fn settings(opts: &RunOptions) -> Result<Settings, RunError> {
         config.run.mode = mode;
     }
     if let Some(rate) = opts.rate_hz {
-        if !(rate.is_finite() && rate > 0.0) {
-            return Err(bad("--rate", format!("{rate} is not a positive rate in Hz")));
-        }
+        // The flag overrides run.rate_hz, so it is held to the key's bounds, in the key's words.
+        shared::config::check_rate_hz(rate).map_err(|message| bad("--rate", message))?;
         config.run.rate_hz = rate;
     }
     if let Some(d) = opts.duration {

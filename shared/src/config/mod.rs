@@ -271,6 +271,26 @@ pub const MIN_PERIOD_S: f64 = 1e-6;
 /// Longest sample period, realtime tick period and lockstep timeout accepted, seconds (a day),
 /// so every conversion to a `Duration` is exact and none can overflow.
 pub const MAX_PERIOD_S: f64 = 86_400.0;
+/// Checks a realtime tick rate in Hz: 0 (one tick per Ts) or a rate whose period lies within
+/// [`MIN_PERIOD_S`]..=[`MAX_PERIOD_S`]. The one check for `run.rate_hz` and for every `--rate`
+/// flag that overrides it, so a flag is refused exactly where the key would be, in the same words.
+///
+/// # Errors
+/// What is wrong, with the value and the bounds (the caller names the key or the flag).
+pub fn check_rate_hz(rate_hz: f64) -> Result<(), String> {
+    if !(rate_hz.is_finite() && rate_hz >= 0.0) {
+        return Err(format!("{rate_hz} is not a non-negative rate in Hz"));
+    }
+    if rate_hz > 0.0 && !(1.0 / MAX_PERIOD_S..=1.0 / MIN_PERIOD_S).contains(&rate_hz) {
+        return Err(format!(
+            "{rate_hz} Hz is outside {}..={} Hz (or 0 for 1/Ts)",
+            1.0 / MAX_PERIOD_S,
+            1.0 / MIN_PERIOD_S
+        ));
+    }
+    Ok(())
+}
+
 /// Longest expert horizon N accepted: the MPC's QP has N·(n + m) variables.
 pub const MAX_HORIZON: usize = 10_000;
 /// Largest `run.max_samples`: an LMI (17) fit needs about 3.5 KiB per sample (BENCHMARKS.md),
@@ -421,20 +441,7 @@ impl Config {
         if !(r.t_cut.is_finite() && r.t_cut >= 0.0) {
             return Err(bad("run.t_cut", format!("{} is not a non-negative number of seconds", r.t_cut)));
         }
-        if !(r.rate_hz.is_finite() && r.rate_hz >= 0.0) {
-            return Err(bad("run.rate_hz", format!("{} is not a non-negative rate in Hz", r.rate_hz)));
-        }
-        if r.rate_hz > 0.0 && !(1.0 / MAX_PERIOD_S..=1.0 / MIN_PERIOD_S).contains(&r.rate_hz) {
-            return Err(bad(
-                "run.rate_hz",
-                format!(
-                    "{} Hz is outside {}..={} Hz (or 0 for 1/Ts)",
-                    r.rate_hz,
-                    1.0 / MAX_PERIOD_S,
-                    1.0 / MIN_PERIOD_S
-                ),
-            ));
-        }
+        check_rate_hz(r.rate_hz).map_err(|message| bad("run.rate_hz", message))?;
         if !(r.lockstep_timeout.is_finite() && r.lockstep_timeout > 0.0) {
             return Err(bad(
                 "run.lockstep_timeout",

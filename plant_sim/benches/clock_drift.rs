@@ -59,7 +59,7 @@ fn main() {
     let wall0 = Instant::now();
     let mut last = None;
     for _ in 0..ticks {
-        last = Some(ticker.wait_next());
+        last = ticker.wait_next(|| false);
     }
     let wall = wall0.elapsed();
     let end_ns = monotonic_ns();

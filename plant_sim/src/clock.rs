@@ -4,8 +4,11 @@
 //! nanosecond arithmetic, never by adding periods to the previous wake-up: lateness of one tick
 //! does not shift the next, so there is no drift however many ticks run (the grid is exact to the
 //! nanosecond over 10⁶ ticks and beyond). On Linux the wait is `clock_nanosleep(CLOCK_MONOTONIC,
-//! TIMER_ABSTIME)`, restarted after signals; elsewhere a relative `std::thread::sleep` to the same
-//! absolute deadline (still drift-free, less exact).
+//! TIMER_ABSTIME)`; elsewhere a relative `std::thread::sleep` to the same absolute deadline (still
+//! drift-free, less exact). A wait longer than [`SLEEP_SLICE_NS`] sleeps in slices and asks the
+//! caller's stop predicate between them (and after any signal), so a slow clock (`--rate 0.01`)
+//! still ends promptly on SIGTERM; the last slice ends on the deadline itself, so the slices cost
+//! a fast clock nothing.
 //!
 //! A tick whose deadline has already passed returns at once (catch-up): after a pause the caller
 //! sees a burst of late ticks, each with its lateness, unless it calls [`Ticker::skip_missed`].
@@ -51,31 +54,46 @@ pub fn monotonic_ns() -> u64 {
     START.get_or_init(std::time::Instant::now).elapsed().as_nanos() as u64
 }
 
-/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if it has).
-#[cfg(target_os = "linux")]
-pub fn sleep_until_ns(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
+/// The longest single sleep of [`sleep_until_ns`]: how long a stop request can go unseen when no
+/// signal interrupts the sleep (one asked from another thread, or a signal that hit another
+/// thread). Short against the launcher's grace period, long against any tick worth sleeping for.
+pub const SLEEP_SLICE_NS: u64 = 50_000_000;
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if it has), in slices of
+/// at most [`SLEEP_SLICE_NS`], calling `stop` before each slice and after each signal: `true`
+/// once the deadline is reached, `false` as soon as `stop` says so (the deadline not reached).
+/// No allocation.
+pub fn sleep_until_ns(deadline_ns: u64, stop: impl Fn() -> bool) -> bool {
     loop {
-        // SAFETY: ts is a valid timespec; a null remainder is allowed with TIMER_ABSTIME.
-        let rc =
-            unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
-        // clock_nanosleep returns the error number itself; EINTR (a signal) means sleep again to
-        // the same absolute deadline. Any other error cannot happen for valid arguments.
-        if rc != libc::EINTR {
-            break;
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            return true;
         }
+        if stop() {
+            return false;
+        }
+        sleep_slice_until_ns(deadline_ns.min(now.saturating_add(SLEEP_SLICE_NS)));
     }
 }
 
-/// Sleeps until the monotonic clock reaches `deadline_ns` (non-Linux fallback).
+/// One sleep to `until_ns`, ended early by any signal (the caller's loop looks again).
+#[cfg(target_os = "linux")]
+fn sleep_slice_until_ns(until_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (until_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (until_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: ts is a valid timespec; a null remainder is allowed with TIMER_ABSTIME. The result
+    // (0, or EINTR for a signal) needs no handling: the caller reads the clock again.
+    unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+}
+
+/// One sleep to `until_ns` (non-Linux fallback).
 #[cfg(not(target_os = "linux"))]
-pub fn sleep_until_ns(deadline_ns: u64) {
+fn sleep_slice_until_ns(until_ns: u64) {
     let now = monotonic_ns();
-    if deadline_ns > now {
-        std::thread::sleep(Duration::from_nanos(deadline_ns - now));
+    if until_ns > now {
+        std::thread::sleep(Duration::from_nanos(until_ns - now));
     }
 }
 
@@ -135,18 +153,21 @@ impl Ticker {
     }
 
     /// Sleeps until the next tick's deadline, records the wake-up lateness and returns the tick.
-    /// Returns at once when that deadline has passed. No allocation.
-    pub fn wait_next(&mut self) -> TickInfo {
+    /// Returns at once when that deadline has passed. `None` when `stop` said so before the
+    /// deadline (see [`sleep_until_ns`]); the tick is then not taken. No allocation.
+    pub fn wait_next(&mut self, stop: impl Fn() -> bool) -> Option<TickInfo> {
         let index = self.next;
         let deadline_ns = self.deadline_ns(index);
-        sleep_until_ns(deadline_ns);
+        if !sleep_until_ns(deadline_ns, stop) {
+            return None;
+        }
         let late = monotonic_ns().saturating_sub(deadline_ns);
         self.lateness.record(late);
         if late >= self.period_ns {
             self.overruns += 1;
         }
         self.next += 1;
-        TickInfo { index, deadline_ns, lateness: Duration::from_nanos(late) }
+        Some(TickInfo { index, deadline_ns, lateness: Duration::from_nanos(late) })
     }
 
     /// Skips every tick whose deadline is already in the past (so the next wait sleeps), and
@@ -207,13 +228,31 @@ mod tests {
             if k == 50 {
                 std::thread::sleep(Duration::from_millis(3)); // make ticks late on purpose
             }
-            let info = t.wait_next();
+            let info = t.wait_next(|| false).unwrap();
             assert_eq!(info.index, k);
             assert_eq!(info.deadline_ns, epoch + (k + 1) * 200_000);
             assert!(monotonic_ns() >= info.deadline_ns);
         }
         assert_eq!(t.lateness().count(), 200);
         assert!(t.overruns() >= 1, "the 3 ms pause makes at least one tick a period late");
+    }
+
+    #[test]
+    fn a_long_sleep_ends_at_the_next_slice_once_the_stop_predicate_says_so() {
+        let deadline = monotonic_ns() + 3_600_000_000_000;
+        let asked = std::cell::Cell::new(0u32);
+        // Not yet before the first slice, then stop: one slice is slept, not the hour.
+        let reached = sleep_until_ns(deadline, || {
+            asked.set(asked.get() + 1);
+            asked.get() > 1
+        });
+        assert!(!reached);
+        assert_eq!(asked.get(), 2);
+        assert!(monotonic_ns() < deadline);
+        // A ticker whose next tick is an hour away does not take it when told to stop.
+        let mut t = Ticker::new(Duration::from_secs(3600)).unwrap();
+        assert_eq!(t.wait_next(|| true), None);
+        assert_eq!(t.next_index(), 0);
     }
 
     #[test]
@@ -224,6 +263,6 @@ mod tests {
         assert!(skipped >= 19, "{skipped}");
         let next = t.next_index();
         assert!(t.deadline_ns(next) > monotonic_ns() - 1_000_000);
-        assert_eq!(t.wait_next().index, next);
+        assert_eq!(t.wait_next(|| false).unwrap().index, next);
     }
 }

@@ -259,3 +259,55 @@ fn real_time_set_up_is_reported_step_by_step_and_a_refused_step_does_not_stop_th
     assert!(steps[0]["reason"].as_str().is_some_and(|r| !r.is_empty()), "{report}");
     assert!(stderr(&out).contains("real-time set-up: cpu 100000: refused"), "{}", stderr(&out));
 }
+
+#[test]
+fn sigterm_ends_a_slow_plant_between_ticks_and_it_still_writes_its_report_and_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("test").unwrap();
+    // One tick per 100 s: its first state would come long after the test's hang guard.
+    let mut child = spawn_plant_sim(
+        &[
+            "run",
+            "--mode",
+            "realtime",
+            "--namespace",
+            ns.as_str(),
+            "--rate",
+            "0.01",
+            "--duration",
+            "60",
+            "--report",
+            "report.json",
+            "--log",
+            "log.csv",
+        ],
+        dir.path(),
+    );
+    // Its node is listed once create_node returned, and the signal handler is installed there;
+    // then it sleeps towards its first tick.
+    let guard = Instant::now();
+    while !list_nodes(Some(&ns)).unwrap().iter().any(|n| n.name.as_deref() == Some(&format!("{ns}/plant"))) {
+        assert!(guard.elapsed() < Duration::from_secs(30), "the plant's node never appeared (hang guard)");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) }, 0);
+    let signalled = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if signalled.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            panic!("plant_sim slept through SIGTERM towards its 100 s tick (hang guard)");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = child.wait_with_output().unwrap();
+    assert!(status.success(), "{status:?}: {}", stderr(&out));
+    let report = read_report(&dir.path().join("report.json"));
+    assert_eq!(report["stopped_by"], "sigterm", "{report}");
+    assert_eq!(u64_of(&report["ticks"]), 0, "{report}");
+    assert!(dir.path().join("log.csv").exists(), "the log is written too");
+}

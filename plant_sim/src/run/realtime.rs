@@ -19,7 +19,7 @@
 //! its listeners woken, of which `notify_ns` is the wake-up) and `tick_ns` (1–4: the whole tick).
 //!
 //! The loop never allocates and never spins: between ticks the thread sleeps in
-//! `clock_nanosleep`. A tick that wakes after a later deadline has passed (the VM paused) runs
+//! `clock_nanosleep`, in slices that end on SIGINT/SIGTERM. A tick that wakes after a later deadline has passed (the VM paused) runs
 //! at once, so the grid is kept and a burst of catch-up ticks follows.
 
 use super::core::{drain, Core, Slot};
@@ -69,20 +69,29 @@ pub(super) fn run(
     let epoch = monotonic_ns() + period_ns;
     let mut ticker = Ticker::with_epoch(epoch - period_ns, period)
         .map_err(|e| RunError::Option { option: "--rate".to_string(), message: e.to_string() })?;
-    let tick0 = ticker.wait_next();
+    let signalled = || (super::stop_reason_of(ipc::termination_signal().map(ipc::StopReason::Signal)), None);
+    let mut tick_ns = LatencyRecorder::new();
+    // A slow clock sleeps in slices that a SIGINT/SIGTERM ends (see crate::clock), so the run
+    // stops within one slice, not one tick, and still writes its report and log.
+    let Some(tick0) = ticker.wait_next(ipc::termination_requested) else {
+        let (reason, error) = signalled();
+        return Ok((reason, error, Figures { ticker, drift_ns: None, tick_ns }));
+    };
     core.take_sample(0);
     let _ = core.publish(&ports.state, 0, ticker.deadline_ns(1));
     let mut learner = Slot::EMPTY;
     let mut expert = Slot::EMPTY;
     let mut last_wake = (tick0.deadline_ns, tick0.deadline_ns + tick0.lateness.as_nanos() as u64);
     let mut outcome = (StopReason::Completed, None);
-    let mut tick_ns = LatencyRecorder::new();
     for k in 1..=samples {
-        let tick = ticker.wait_next();
+        let Some(tick) = ticker.wait_next(ipc::termination_requested) else {
+            outcome = signalled();
+            break;
+        };
         let wake = monotonic_ns();
         last_wake = (tick.deadline_ns, wake);
-        if let Some(sig) = ipc::termination_signal() {
-            outcome = (super::stop_reason_of(Some(ipc::StopReason::Signal(sig))), None);
+        if ipc::termination_requested() {
+            outcome = signalled();
             break;
         }
         learner.received = false;

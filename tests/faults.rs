@@ -555,6 +555,59 @@ fn a_killed_plant_leaves_controller_and_trainer_idle_and_a_new_plant_is_served_f
     assert!(u64_of(&t_rep, "states_received") > u64_of(&t_rep, "plant_restarts"), "{t_rep}");
 }
 
+/// A controller that sleeps towards the announced next state of a slow plant (0.5 Hz: two
+/// seconds between states), whose plant is SIGKILLed and replaced by one at 200 Hz: the new
+/// plant's states end the sleep, and the controller answers it from its first ticks instead of
+/// sleeping through its whole run. Returns the new plant's report.
+fn a_plant_restarted_faster(rig: &Rig, mode: &[&str]) -> serde_json::Value {
+    let theta = rig.theta_file("theta.json", 40.0);
+    let c_report = rig.path("controller.json");
+    let controller_args =
+        [&["--theta", theta.to_str().unwrap(), "--theta-wait-ms", "0", "--report", c_report.to_str().unwrap()], mode]
+            .concat();
+    let mut controller = rig.start(&rig.bins.controller, "controller", &controller_args);
+    let obs = Observer::start(&rig.ns);
+    std::thread::sleep(Duration::from_millis(500));
+    let mut slow =
+        rig.start(&rig.bins.plant_sim, "slow", &["--mode", "realtime", "--rate", "0.5", "--duration", "100"]);
+    // States 0 to 2 answered: the controller knows the slow plant's period (from the first
+    // two) and sleeps towards state 3, two seconds away.
+    obs.wait_for("3 actions", Duration::from_secs(60), |s| s.actions.len() >= 3);
+    kill9(&mut slow);
+    let report = rig.path("fast.json");
+    // 300 ticks in 1.5 s: over before the slow plant's next state would have come.
+    let fast_args = ["--mode", "realtime", "--rate", "200", "--duration", "6", "--report", report.to_str().unwrap()];
+    let mut fast = rig.start(&rig.bins.plant_sim, "fast", &fast_args);
+    assert!(finish(&mut fast, Duration::from_secs(60)), "fast plant: {}", rig.log_text("fast"));
+    assert!(stop(&mut controller), "controller: {}", rig.log_text("controller"));
+    let c_rep = rig.json("controller.json");
+    assert_eq!(u64_of(&c_rep, "plant_restarts"), 1, "{c_rep}");
+    assert!(u64_of(&c_rep, "resyncs") >= 1, "the new plant's first state re-synchronises: {c_rep}");
+    rig.json("fast.json")
+}
+
+/// The fast plant of [`a_plant_restarted_faster`] got answers for most of its ticks (a miss now
+/// and then is the VM's; before the fix it was every one of them).
+fn assert_answered_most(plant: &serde_json::Value) {
+    let (ticks, misses) = (u64_of(plant, "ticks"), u64_of(plant, "misses"));
+    assert_eq!(ticks, 300, "{plant}");
+    assert!(misses < ticks / 2, "{misses} of {ticks} ticks missed: {plant}");
+}
+
+#[test]
+fn a_time_triggered_controller_answers_a_plant_restarted_at_a_faster_rate() {
+    let _one = one_at_a_time();
+    let rig = Rig::new("fault-resync-tt");
+    assert_answered_most(&a_plant_restarted_faster(&rig, &["--time-triggered"]));
+}
+
+#[test]
+fn a_rehearsing_controller_answers_a_plant_restarted_at_a_faster_rate() {
+    let _one = one_at_a_time();
+    let rig = Rig::new("fault-resync-rh");
+    assert_answered_most(&a_plant_restarted_faster(&rig, &["--event", "--rehearse"]));
+}
+
 /// 4. After SIGKILLing all three, their nodes are dead in the namespace; a new system in the
 ///    same namespace starts and runs (no "already exists"), and no node is left afterwards.
 #[test]

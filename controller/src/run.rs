@@ -35,9 +35,16 @@
 //!   solve as the time-triggered mode does, and goes back to sleep on the event. The reaction is
 //!   the event's; the rehearsal only warms the caches, so a process that shares the CPU between
 //!   ticks (the trainer's refits) costs the tick less. If the state is already there when the
-//!   timer fires, the rehearsal is skipped; a state that comes before its announced time (a
-//!   restarted plant) waits at most until that timer, as in the time-triggered mode. Price: a second
-//!   wake-up per tick.
+//!   timer fires, the rehearsal is skipped. Price: a second wake-up per tick.
+//!
+//! In both modes that sleep towards an announced state, the sleep listens on the state event, so
+//! a state that comes sooner (a plant restarted at another rate, a deadline that was wrong)
+//! ends it and is answered at once; it only stops listening when it wakes, just before the
+//! state is due, so an on-time state's notify still wakes nobody. And an announced deadline is
+//! slept towards only if it fits the plant's clock as the loop has seen it: at most
+//! [`RESYNC_PERIODS`] times the spacing of the last two deadlines ahead. Otherwise (the first two
+//! states of a plant session, one far ahead) the loop re-synchronises: it waits for the next
+//! state on the event and learns the period again from the deadlines that follow.
 //! - **spin** (`--spin`): polls all the time; lowest latency, one core at 100 %.
 //!
 //! Nothing in the tick allocates, locks, formats or makes a syscall other than the IPC and the
@@ -348,6 +355,15 @@ pub struct RunReport {
     /// Rehearsals run (a tick whose state was already there when the loop woke for its
     /// rehearsal has none).
     pub rehearsals: u64,
+    /// Time-triggered and rehearsed modes: states whose announced deadline the loop did not
+    /// sleep towards, waiting for the next state on the event instead: the first two of each
+    /// plant session (its period is learnt from them), the first after a deadline that broke the
+    /// spacing, and any deadline more than [`RESYNC_PERIODS`] periods ahead.
+    pub resyncs: u64,
+    /// Time-triggered and rehearsed modes: states that were there before the loop woke for them
+    /// (they ended its sleep, or were waiting when it began): a plant restarted at another
+    /// rate, or a plant and a loop both late on a loaded machine.
+    pub woken_early: u64,
     /// Telemetry messages published.
     pub telemetry_published: u64,
     /// CPU time the process used (user + system, getrusage), seconds: what a wake-up mode
@@ -463,48 +479,118 @@ fn telemetry_quantiles(s: &LatencySummary) -> [u64; 4] {
     [s.p50_ns, s.p99_ns, s.p999_ns, s.max_ns]
 }
 
-/// Time-triggered wake-up: sleeps until [`WAKE_LEAD_NS`] before `deadline_ns`, runs `warm`,
-/// then polls until a state is there or [`POLL_BUDGET_NS`] after the deadline. `Some(true)`: a
-/// state is waiting; `Some(false)`: none came in the window (wait on the event instead); `None`:
-/// termination (as [`Waiter::wait`]).
+/// How a sleep towards an announced state ended ([`poll_around`], [`rehearse_before`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ahead {
+    /// The state came before the loop was due to wake for it (a plant restarted at another
+    /// rate, an announced time that was wrong), or was there already: tick it now.
+    Early,
+    /// Time-triggered: the state came inside the poll window, after the rehearsal.
+    Polled,
+    /// Event wake-up: rehearsed; now wait on the event.
+    Rehearsed,
+    /// Time-triggered: the poll window passed empty; wait on the event.
+    Wait,
+}
+
+/// Sleeps until [`WAKE_LEAD_NS`] before `deadline_ns`, listening: stale notifications (of
+/// states already answered) are collected first, so only a state that comes from now on ends
+/// the sleep early. `Some(true)`: a state is waiting (it was there or came early); `Some(false)`:
+/// the wake-up time came (the caller looks for the state); `None`: termination (as
+/// [`Waiter::wait`]).
+fn sleep_towards(waiter: &mut Waiter, states: &Subscriber<StateMsg>, deadline_ns: u64) -> Option<bool> {
+    waiter.drain()?;
+    // A receive error is the tick's to report: let it see it at once.
+    if states.has_samples().unwrap_or(true) {
+        return Some(true);
+    }
+    match waiter.sleep_until(deadline_ns.saturating_sub(WAKE_LEAD_NS))? {
+        Wake::Timeout => Some(false),
+        Wake::Notified { .. } | Wake::Poll => Some(true),
+    }
+}
+
+/// Time-triggered wake-up: sleeps until [`WAKE_LEAD_NS`] before `deadline_ns` (ended early by a
+/// state that comes sooner), runs `warm`, then polls until a state is there or
+/// [`POLL_BUDGET_NS`] after the deadline. `None`: termination (as [`Waiter::wait`]).
 fn poll_around(
     waiter: &mut Waiter,
     states: &Subscriber<StateMsg>,
     deadline_ns: u64,
     warm: impl FnOnce(),
-) -> Option<bool> {
-    waiter.sleep_until(deadline_ns.saturating_sub(WAKE_LEAD_NS))?;
+) -> Option<Ahead> {
+    if sleep_towards(waiter, states, deadline_ns)? {
+        return Some(Ahead::Early);
+    }
     warm();
     let give_up = deadline_ns.saturating_add(POLL_BUDGET_NS);
     loop {
         // A receive error is the tick's to report: stop polling and let it see it.
         if states.has_samples().unwrap_or(true) {
-            return Some(true);
+            return Some(Ahead::Polled);
         }
         if monotonic_ns() >= give_up {
-            return Some(false);
+            return Some(Ahead::Wait);
         }
         std::hint::spin_loop();
     }
 }
 
-/// Event wake-up with rehearsal: sleeps until [`WAKE_LEAD_NS`] before `deadline_ns` and runs
-/// `warm` unless the state is already waiting; the caller then waits on the event as usual.
-/// `Some(true)`: rehearsed; `Some(false)`: the state was there first; `None`: termination (as
-/// [`Waiter::wait`]).
+/// Event wake-up with rehearsal: sleeps until [`WAKE_LEAD_NS`] before `deadline_ns` (ended
+/// early by a state that comes sooner) and runs `warm` unless the state is already waiting;
+/// the caller then waits on the event as usual. `None`: termination (as [`Waiter::wait`]).
 fn rehearse_before(
     waiter: &mut Waiter,
     states: &Subscriber<StateMsg>,
     deadline_ns: u64,
     warm: impl FnOnce(),
-) -> Option<bool> {
-    waiter.sleep_until(deadline_ns.saturating_sub(WAKE_LEAD_NS))?;
-    // A receive error is the tick's to report: let the event wait hand it over at once.
-    if states.has_samples().unwrap_or(true) {
-        return Some(false);
+) -> Option<Ahead> {
+    // A receive error is the tick's to report: let it see it at once.
+    if sleep_towards(waiter, states, deadline_ns)? || states.has_samples().unwrap_or(true) {
+        return Some(Ahead::Early);
     }
     warm();
-    Some(true)
+    Some(Ahead::Rehearsed)
+}
+
+/// How far ahead an announced deadline may be, in periods of the plant as the loop has seen it
+/// (the spacing of the last two deadlines), for the loop to sleep towards it. A plant announces
+/// its next tick, about one period ahead; one much further is not to be trusted (a corrupt or
+/// forged state, a plant whose rate changed), so the loop waits for the next state on the event
+/// instead and re-learns the period from the states that follow.
+pub const RESYNC_PERIODS: u64 = 4;
+
+/// What the loop knows of the plant's clock from the deadlines its states announce.
+#[derive(Debug, Clone, Copy, Default)]
+struct PlantClock {
+    /// The last state's announced deadline (0: none).
+    last_deadline_ns: u64,
+    /// The spacing of the last two announced deadlines, per sample (`None`: not known yet, or
+    /// the last two did not follow each other).
+    period_ns: Option<u64>,
+}
+
+impl PlantClock {
+    /// Takes a state's announced deadline (`steps` samples after the previous state's: `None` for
+    /// the first state of a plant session) and returns it if the loop may sleep towards it: the
+    /// period is known from the two deadlines before and this one is at most [`RESYNC_PERIODS`]
+    /// of it after `now_ns`. Whatever the verdict, the period is then learnt again from this
+    /// deadline and the one before, for the next state.
+    fn announce(&mut self, deadline_ns: u64, steps: Option<u64>, now_ns: u64) -> Option<u64> {
+        let trusted = deadline_ns != 0
+            && steps.is_some()
+            && self
+                .period_ns
+                .is_some_and(|period| deadline_ns.saturating_sub(now_ns) <= period.saturating_mul(RESYNC_PERIODS));
+        self.period_ns = match steps {
+            Some(steps) if steps > 0 && self.last_deadline_ns != 0 && deadline_ns > self.last_deadline_ns => {
+                Some((deadline_ns - self.last_deadline_ns) / steps)
+            }
+            _ => None,
+        };
+        self.last_deadline_ns = deadline_ns;
+        trusted.then_some(deadline_ns)
+    }
 }
 
 /// Runs the hard loop until SIGINT/SIGTERM (or `max_ticks`, or `idle_exit`).
@@ -604,6 +690,9 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     // deadline_ns).
     let rehearse = args.wake == WakeMode::TimeTriggered || (args.wake == WakeMode::Event && args.rehearse);
     let mut next_state_due: Option<u64> = None;
+    let mut plant_clock = PlantClock::default();
+    let mut resyncs = 0u64;
+    let mut woken_early = 0u64;
     let mut time_triggered_polled = 0u64;
     let mut rehearsals = 0u64;
     // The thread's CPU time before the wait, and whether the last tick's miss awaits the check
@@ -631,23 +720,23 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
             controller.rehearse();
             rehearsals += 1;
         };
-        let (polled, warmed) = match next_state_due.take() {
-            Some(due) if args.wake == WakeMode::TimeTriggered => {
-                let polled = poll_around(&mut waiter, &states, due, warm);
-                (polled, polled == Some(true))
-            }
-            Some(due) => match rehearse_before(&mut waiter, &states, due, warm) {
-                Some(rehearsed) => (Some(false), rehearsed),
-                None => (None, false),
-            },
-            None => (Some(false), false),
+        let ahead = match next_state_due.take() {
+            Some(due) if args.wake == WakeMode::TimeTriggered => poll_around(&mut waiter, &states, due, warm),
+            Some(due) => rehearse_before(&mut waiter, &states, due, warm),
+            None => Some(Ahead::Wait),
         };
-        let wake = match polled {
-            Some(true) => {
+        // Whether the tick's code and data were just rehearsed.
+        let warmed = matches!(ahead, Some(Ahead::Polled | Ahead::Rehearsed));
+        let wake = match ahead {
+            Some(Ahead::Polled) => {
                 time_triggered_polled += 1;
                 Some(Wake::Poll)
             }
-            Some(false) => waiter.wait(wait_timeout),
+            Some(Ahead::Early) => {
+                woken_early += 1;
+                Some(Wake::Poll)
+            }
+            Some(Ahead::Rehearsed | Ahead::Wait) => waiter.wait(wait_timeout),
             None => None,
         };
         let Some(wake) = wake else {
@@ -689,17 +778,23 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                     let (state_publish_ns, receive_ns, deadline_ns) =
                         (state.header.publish_ns, state.receive_ns(), state.deadline_ns);
                     skipped_states += state.skipped() as u64;
-                    match state.continuity() {
-                        shared::messages::Continuity::Gap { missed } => missed_states += missed,
+                    // Samples since the previous state of this plant session (None: a new one).
+                    let steps = match state.continuity() {
+                        shared::messages::Continuity::Gap { missed } => {
+                            missed_states += missed;
+                            Some(missed.saturating_add(1))
+                        }
                         // A restarted plant counts k from 0 again: answer it in a new session
                         // of our own, or its tracker would take the echoed k as going backwards
                         // (after our answers to the old run, or their history sample).
                         shared::messages::Continuity::NewSession => {
                             actions.restart_session();
                             plant_restarts += 1;
+                            None
                         }
-                        shared::messages::Continuity::First | shared::messages::Continuity::Next => {}
-                    }
+                        shared::messages::Continuity::First => None,
+                        shared::messages::Continuity::Next => Some(1),
+                    };
                     drop(state);
                     let version = controller.version();
                     let code = status_code(report.status);
@@ -749,8 +844,15 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
                         }
                     }
                     last_state_ns = t2;
+                    // Sleep towards the next state only if its announced time fits the plant's
+                    // clock as seen so far; otherwise wait for it on the event (re-synchronise).
+                    let due = plant_clock.announce(deadline_ns, steps, t2);
                     if rehearse && deadline_ns != 0 {
-                        next_state_due = Some(deadline_ns);
+                        if due.is_some() {
+                            next_state_due = due;
+                        } else {
+                            resyncs += 1;
+                        }
                     }
                 }
                 Ok(None) => {}
@@ -886,6 +988,8 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
         time_triggered_polled,
         rehearse,
         rehearsals,
+        resyncs,
+        woken_early,
         telemetry_published,
         cpu_s: cpu_seconds(),
     };
@@ -962,6 +1066,63 @@ mod tests {
             x = std::hint::black_box(x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1));
         }
         assert!(wall.elapsed().as_nanos() >= 1_900_000, "{:?}", wall.elapsed());
+    }
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn a_steady_plants_deadlines_are_slept_towards_from_its_third_state_on() {
+        let mut clock = PlantClock::default();
+        let t = 1_000 * MS;
+        // The first state of a session: no period known yet; the second gives it.
+        assert_eq!(clock.announce(t + 2 * MS, None, t), None);
+        assert_eq!(clock.announce(t + 4 * MS, Some(1), t + 2 * MS), None);
+        assert_eq!(clock.period_ns, Some(2 * MS));
+        assert_eq!(clock.announce(t + 6 * MS, Some(1), t + 4 * MS), Some(t + 6 * MS));
+        assert_eq!(clock.announce(t + 8 * MS, Some(1), t + 6 * MS), Some(t + 8 * MS));
+        // Two states lost in between: the spacing per sample is still the period.
+        assert_eq!(clock.announce(t + 14 * MS, Some(3), t + 12 * MS), Some(t + 14 * MS));
+        assert_eq!(clock.period_ns, Some(2 * MS));
+        // A deadline already past (a late plant tick) is not far ahead: no sleep is needed.
+        assert_eq!(clock.announce(t + 16 * MS, Some(1), t + 17 * MS), Some(t + 16 * MS));
+    }
+
+    #[test]
+    fn a_deadline_far_beyond_the_period_is_not_slept_towards_and_the_period_is_learnt_again() {
+        let mut clock = PlantClock::default();
+        let t = 1_000 * MS;
+        clock.announce(t + 2 * MS, None, t);
+        clock.announce(t + 4 * MS, Some(1), t + 2 * MS);
+        assert_eq!(clock.announce(t + 6 * MS, Some(1), t + 4 * MS), Some(t + 6 * MS));
+        let hour = 3_600_000 * MS;
+        assert_eq!(clock.announce(t + hour, Some(1), t + 6 * MS), None, "an hour ahead");
+        // The plant's next state is back on its grid, near enough to sleep towards; it breaks
+        // the spacing, so the one after goes by the event, and from then on the period is known.
+        assert_eq!(clock.announce(t + 10 * MS, Some(1), t + 8 * MS), Some(t + 10 * MS));
+        assert_eq!(clock.announce(t + 12 * MS, Some(1), t + 10 * MS), None);
+        assert_eq!(clock.announce(t + 14 * MS, Some(1), t + 12 * MS), Some(t + 14 * MS));
+        // Exactly at the bound is trusted, a nanosecond beyond is not.
+        let (bound, now) = (RESYNC_PERIODS * 2 * MS, t + 14 * MS);
+        let mut beyond = clock;
+        assert_eq!(beyond.announce(now + bound + 1, Some(1), now), None);
+        assert_eq!(clock.announce(now + bound, Some(1), now), Some(now + bound));
+    }
+
+    #[test]
+    fn a_plant_restarted_at_another_rate_is_resynchronised_on_its_first_state() {
+        let mut clock = PlantClock::default();
+        let t = 1_000 * MS;
+        // 0.2 Hz: five seconds between deadlines, trusted.
+        clock.announce(t + 5_000 * MS, None, t);
+        clock.announce(t + 10_000 * MS, Some(1), t + 5_000 * MS);
+        assert_eq!(clock.announce(t + 15_000 * MS, Some(1), t + 10_000 * MS), Some(t + 15_000 * MS));
+        // A new session at 1 kHz: its first deadline is not taken on the old period's word; its
+        // own period is learnt from its first two.
+        assert_eq!(clock.announce(t + 11_001 * MS, None, t + 11_000 * MS), None);
+        assert_eq!(clock.announce(t + 11_002 * MS, Some(1), t + 11_001 * MS), None);
+        assert_eq!(clock.period_ns, Some(MS));
+        assert_eq!(clock.announce(t + 11_003 * MS, Some(1), t + 11_002 * MS), Some(t + 11_003 * MS));
+        assert_eq!(clock.announce(t + 11_009 * MS, Some(1), t + 11_003 * MS), None, "6 periods ahead");
     }
 
     #[test]

@@ -348,10 +348,13 @@ fn time_triggered_wake_up_answers_a_realtime_plant_from_its_poll_window() {
     assert_eq!(report["wake_mode"], "time-triggered");
     assert_eq!(report["rehearse"], true);
     let ticks = report["ticks"].as_u64().unwrap();
-    // How many came inside the poll window is the scheduler's to decide; that the mode polls
-    // at all is ours.
+    // How many came inside the poll window is the scheduler's to decide (on a loaded machine
+    // the state may come first and end the sleep); that the mode sleeps towards the announced
+    // states and rehearses is ours.
     let polled = report["time_triggered_polled"].as_u64().unwrap();
-    assert!(polled >= 1 && polled <= ticks, "{report}");
+    let early = report["woken_early"].as_u64().unwrap();
+    assert!(polled + early >= 1 && polled + early <= ticks, "{report}");
+    assert!(report["rehearsals"].as_u64().unwrap() >= 1, "{report}");
 }
 
 #[test]
@@ -388,4 +391,129 @@ fn rehearsal_with_busy_polling_is_refused_naming_the_flag() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--rehearse") && stderr.contains("--spin"), "{stderr}");
     assert!(!dir.path().join("report.json").exists(), "refused before the loop started");
+}
+
+/// SIGTERM, then the report; a controller that does not end within the hang guard is killed
+/// and the test fails.
+fn terminate(mut child: Child, dir: &Path) -> serde_json::Value {
+    // SAFETY: kill(2) on our own child, not yet reaped.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    let guard = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if guard.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            panic!("the controller did not end on SIGTERM (hang guard)");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    finish(child, dir)
+}
+
+/// A fake 500 Hz realtime plant whose state 100 announces its deadline an hour ahead (a corrupt
+/// or forged state): the controller (started with `mode_args`) goes on answering the states
+/// after it. Returns the controller's report.
+fn answer_after_a_deadline_an_hour_ahead(name: &str, mode_args: &[&str]) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique(name).unwrap();
+    let t1 = theta(30.0);
+    let theta_path = dir.path().join("theta.json");
+    std::fs::write(&theta_path, serde_json::to_string(&t1.to_file(None)).unwrap()).unwrap();
+    let child = start_controller(
+        &ns,
+        dir.path(),
+        &[&["--theta-wait-ms", "0", "--theta", theta_path.to_str().unwrap()], mode_args].concat(),
+    );
+    let (node, _) = create_node(&ns, "fake-plant").unwrap();
+    let mut plant = FakePlant::new(&node, &ns);
+    plant.exchange(0, [0.0, 0.0], 0.0);
+    let (samples, forged) = (400u64, 100u64);
+    let period = 2_000_000u64;
+    let hour = 3_600_000_000_000u64;
+    let mut tick_ns = monotonic_ns() + period;
+    let mut clock = Waiter::spin();
+    for k in 1..=samples {
+        let deadline = if k == forged { tick_ns + hour } else { tick_ns + period };
+        plant
+            .states
+            .publish(k, |msg| {
+                msg.deadline_ns = deadline;
+                msg.fill(k as f64 * 0.02, &[0.1, 0.0], &[0.0, 0.0], &[0.0], &[0.1])
+            })
+            .unwrap();
+        tick_ns += period;
+        clock.sleep_until(tick_ns).unwrap();
+    }
+    // The last state's answer, however late: the controller is awake and at the end.
+    let guard = Instant::now();
+    let answered_last = loop {
+        if plant.actions.latest().unwrap().map(|a| a.k()) == Some(samples) {
+            break true;
+        }
+        if guard.elapsed() > Duration::from_secs(10) {
+            break false;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let report = terminate(child, dir.path());
+    assert!(answered_last, "the last state was never answered: {report}");
+    let ticks = report["ticks"].as_u64().unwrap();
+    // Every state after the forged one was answered or lost to the VM's scheduling (counted as
+    // missed); most were answered. Asleep for the hour, it would have answered none.
+    assert!(ticks > forged + (samples - forged) / 2, "{ticks} ticks of {} states: {report}", samples + 1);
+    assert!(report["resyncs"].as_u64().unwrap() >= 1, "the hour-ahead deadline was not slept towards: {report}");
+    report
+}
+
+#[test]
+fn time_triggered_wake_up_does_not_sleep_towards_a_deadline_an_hour_ahead() {
+    let report = answer_after_a_deadline_an_hour_ahead("ctl-tt-hour", &["--time-triggered"]);
+    assert_eq!(report["wake_mode"], "time-triggered");
+}
+
+#[test]
+fn rehearsed_event_wake_up_does_not_sleep_towards_a_deadline_an_hour_ahead() {
+    let report = answer_after_a_deadline_an_hour_ahead("ctl-rh-hour", &["--event", "--rehearse"]);
+    assert_eq!(report["rehearse"], true);
+}
+
+/// `controller run` with its stack limited to 8 MiB (the usual `ulimit -s`), whatever the
+/// test's own limit is.
+fn controller_with_8_mib_of_stack(ns: &Namespace, dir: &Path, extra: &[&str]) -> std::process::Output {
+    use std::os::unix::process::CommandExt;
+    let mut command = Command::new(env!("CARGO_BIN_EXE_controller"));
+    command.args(["run", "--namespace", ns.as_str(), "--theta-wait-ms", "0", "--report"]).arg(dir.join("report.json"));
+    command.args(extra);
+    // SAFETY: setrlimit is async-signal-safe; the closure allocates nothing.
+    unsafe {
+        command.pre_exec(|| {
+            let limit = libc::rlimit { rlim_cur: 8 * 1024 * 1024, rlim_max: libc::RLIM_INFINITY };
+            if libc::setrlimit(libc::RLIMIT_STACK, &limit) == 0 {
+                Ok(())
+            } else {
+                Err(std::io::Error::last_os_error())
+            }
+        });
+    }
+    command.output().expect("the controller binary starts")
+}
+
+#[test]
+fn a_stack_prefault_beyond_the_stack_limit_is_refused_naming_the_limit_and_one_within_it_is_done() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("ctl-prefault").unwrap();
+    // 9000 KiB of an 8192 KiB stack: refused before the loop starts, not a stack overflow.
+    let out = controller_with_8_mib_of_stack(&ns, dir.path(), &["--prefault-kib", "9000"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{:?}: {stderr}", out.status);
+    assert!(stderr.contains("--prefault-kib 9000") && stderr.contains("KiB of stack left"), "{stderr}");
+    assert!(!dir.path().join("report.json").exists(), "refused before the loop started");
+    // Half the stack fits: pre-faulted and reported granted.
+    let out = controller_with_8_mib_of_stack(&ns, dir.path(), &["--prefault-kib", "4096", "--idle-exit", "0.2"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{:?}: {stderr}", out.status);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap()).unwrap();
+    let steps = report["realtime_setup"].as_array().unwrap();
+    assert_eq!(steps[0]["step"], "prefault 4096 KiB of stack", "{report}");
+    assert_eq!(steps[0]["granted"], true, "{report}");
 }

@@ -103,7 +103,7 @@ fn fake_controller(ns: Namespace, mode: Wait, stop: Arc<AtomicBool>, ready: std:
     while !stop.load(Ordering::Relaxed) {
         let polled = match due.take() {
             Some(deadline) if mode == Wait::TimeTriggered => {
-                if waiter.sleep_until(deadline.saturating_sub(WAKE_LEAD_NS)).is_none() {
+                if waiter.drain().is_none() || waiter.sleep_until(deadline.saturating_sub(WAKE_LEAD_NS)).is_none() {
                     break;
                 }
                 let give_up = deadline + POLL_BUDGET_NS;

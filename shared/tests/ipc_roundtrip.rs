@@ -256,6 +256,28 @@ fn a_blocked_waiter_wakes_when_another_thread_publishes_and_sleeps_again_once_dr
     sender.join().unwrap();
 }
 
+#[test]
+fn a_sleep_to_a_far_deadline_is_ended_by_a_notification() {
+    let ns = ns();
+    let (plant, _) = create_node(&ns, "plant").unwrap();
+    let mut waiter = Waiter::create(&plant, &ns, Topic::Action).unwrap();
+    let _actions = action_subscriber(&plant, &ns);
+    let publisher_ns = ns.clone();
+    let sender = std::thread::spawn(move || {
+        let (controller, _) = create_node(&publisher_ns, "controller").unwrap();
+        let publisher = Publisher::<ActionMsg>::create(&controller, &publisher_ns).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        publisher.publish(1, |m| m.set_u(&[0.5])).unwrap();
+        std::thread::sleep(Duration::from_millis(500));
+    });
+    // Asleep towards a deadline an hour away (a wrong announcement, or a plant restarted at
+    // another rate): the sample that comes meanwhile ends the sleep, not the hour.
+    let hour_ahead = monotonic_ns() + 3_600_000_000_000;
+    assert_eq!(waiter.sleep_until(hour_ahead), Some(Wake::Notified { count: 1 }));
+    assert!(monotonic_ns() < hour_ahead);
+    sender.join().unwrap();
+}
+
 /// Waits for sample `k` on `subscriber`, sleeping in `waiter` while it is not there; returns how
 /// many waits of 2 s timed out on the way (each one a lost wake-up: the sample was sent).
 fn await_sample<T: TopicMessage>(subscriber: &mut Subscriber<T>, waiter: &mut Waiter, k: u64) -> u64 {

@@ -62,7 +62,7 @@ mod wait;
 
 pub use endpoints::{PublishError, Publisher, ReceiveFailure, Received, Subscriber};
 pub use signal::{request_termination, termination_requested, termination_signal};
-pub use wait::{StopReason, Waiter, Wake};
+pub use wait::{StopReason, Waiter, Wake, SLEEP_SLICE};
 
 use crate::messages::{ActionMsg, ExpertMsg, Message, StateMsg, TelemetryMsg, ThetaMsg};
 use iceoryx2::config::Config;

@@ -19,6 +19,11 @@ use super::{IpcError, IpcNode, IpcService, Namespace, Topic};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use std::time::Duration;
 
+/// The longest single sleep of [`Waiter::sleep_until`]: how long a stop that no signal brings to
+/// the sleeping thread can go unseen. Short against a launcher's grace period; long against any
+/// deadline worth sleeping to.
+pub const SLEEP_SLICE: Duration = Duration::from_millis(50);
+
 /// Why [`Waiter::wait`] returned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Wake {
@@ -167,21 +172,39 @@ impl Waiter {
         }
     }
 
-    /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute; at once if it passed),
-    /// without touching the listener: a reader that knows when the next sample is due (the
-    /// plant's `StateMsg::deadline_ns` announces its next tick) can sleep to just before it and
-    /// then poll its subscriber, so it is not asleep on the event when the sample arrives and
-    /// the publisher's notify wakes nobody (no cross-CPU wake-up: see `plant_sim/BENCH_NOTES.md`).
-    /// The listener stays attached, so [`Waiter::wait`] remains the fallback when the sample is
-    /// late; its first call after polling may return at once with the notifications collected
-    /// meanwhile. `None` as [`Waiter::wait`] on SIGINT/SIGTERM (which interrupt the sleep).
+    /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute; at once if it passed) or
+    /// a notification comes, whichever is first: a reader that knows when the next sample is
+    /// due (the plant's `StateMsg::deadline_ns` announces its next tick) sleeps to just before
+    /// it and then polls its subscriber, so it is not asleep on the event when the sample
+    /// arrives on time and the publisher's notify wakes nobody (no cross-CPU wake-up: see
+    /// `plant_sim/BENCH_NOTES.md`). A sample that comes early — a restarted plant at another
+    /// rate, a deadline that was wrong — wakes it at once instead of waiting for the deadline.
     ///
-    /// Tick-safe: no allocation; one `clock_nanosleep` (none if the deadline passed).
-    pub fn sleep_until(&mut self, deadline_ns: u64) -> Option<()> {
-        let ts = libc::timespec {
-            tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-        };
+    /// Returns [`Wake::Timeout`] at the deadline, [`Wake::Notified`] on a notification, and
+    /// `None` as [`Waiter::wait`] on SIGINT/SIGTERM. A notification already pending (for a
+    /// sample read since) ends the sleep at once: call [`Waiter::drain`] first, then check the
+    /// subscriber, then sleep. The sleep is cut into slices of at most [`SLEEP_SLICE`], after
+    /// each of which termination is checked again, so a stop that no signal brings to this
+    /// thread ([`super::request_termination`]) ends it within one slice. A spin waiter has no
+    /// listener: it sleeps the same slices with `clock_nanosleep` and only the deadline or a
+    /// stop ends them.
+    ///
+    /// Tick-safe: no allocation; one `futex` wait per slice (none if the deadline passed).
+    pub fn sleep_until(&mut self, deadline_ns: u64) -> Option<Wake> {
+        self.sleep_slices(deadline_ns, true)
+    }
+
+    /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` without listening: notifications stay
+    /// pending for the next [`Waiter::wait`]. For the last stretch of a sleep that must not be
+    /// on the event when the sample comes (so the publisher's notify wakes nobody): listen with
+    /// [`Waiter::sleep_until`] up to just before the sample is due, then nap the rest. In slices
+    /// of [`SLEEP_SLICE`], as [`Waiter::sleep_until`]; `None` on SIGINT/SIGTERM. Tick-safe.
+    pub fn nap_until(&mut self, deadline_ns: u64) -> Option<()> {
+        self.sleep_slices(deadline_ns, false).map(|_| ())
+    }
+
+    fn sleep_slices(&mut self, deadline_ns: u64, listen: bool) -> Option<Wake> {
+        let slice_ns = u64::try_from(SLEEP_SLICE.as_nanos()).unwrap_or(u64::MAX);
         loop {
             if self.stop.is_some() {
                 return None;
@@ -190,13 +213,37 @@ impl Waiter {
                 self.stop = Some(StopReason::Signal(signal));
                 return None;
             }
-            // SAFETY: an absolute CLOCK_MONOTONIC sleep with a valid timespec and no remainder.
-            let rc = unsafe {
-                libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, core::ptr::null_mut())
+            let now = crate::messages::monotonic_ns();
+            if now >= deadline_ns {
+                return Some(Wake::Timeout);
+            }
+            let until_ns = deadline_ns.min(now.saturating_add(slice_ns));
+            let listener = self.listener.as_ref().filter(|_| listen);
+            let Some(listener) = listener else {
+                let ts = libc::timespec {
+                    tv_sec: (until_ns / 1_000_000_000) as libc::time_t,
+                    tv_nsec: (until_ns % 1_000_000_000) as libc::c_long,
+                };
+                // SAFETY: an absolute CLOCK_MONOTONIC sleep with a valid timespec and no
+                // remainder; EINTR needs no handling, the loop looks at the clock again.
+                unsafe {
+                    libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, core::ptr::null_mut())
+                };
+                continue;
             };
-            // EINTR: a signal; ours ends the sleep above, any other just resumes it.
-            if rc != libc::EINTR {
-                return Some(());
+            let mut count = 0u64;
+            match listener
+                .timed_wait(|activation| count += activation.count.max(1), Duration::from_nanos(until_ns - now))
+            {
+                // A foreign signal ends the slice only; ours is seen at the loop's top.
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => {
+                    self.stop = Some(StopReason::Failed(e));
+                    return None;
+                }
+            }
+            if count > 0 {
+                return Some(Wake::Notified { count });
             }
         }
     }
@@ -215,12 +262,13 @@ mod tests {
     #[test]
     fn sleep_until_returns_at_or_after_the_deadline_and_at_once_for_a_past_one() {
         let mut waiter = Waiter::spin();
-        let deadline = monotonic_ns() + 20_000_000;
-        assert_eq!(waiter.sleep_until(deadline), Some(()));
+        // Longer than a slice: the slices end on the deadline, not before it.
+        let deadline = monotonic_ns() + 120_000_000;
+        assert_eq!(waiter.sleep_until(deadline), Some(Wake::Timeout));
         assert!(monotonic_ns() >= deadline, "woke before the deadline");
         // A deadline in the past (and 0) is not an error: no sleep.
-        assert_eq!(waiter.sleep_until(deadline - 10_000_000), Some(()));
-        assert_eq!(waiter.sleep_until(0), Some(()));
+        assert_eq!(waiter.sleep_until(deadline - 10_000_000), Some(Wake::Timeout));
+        assert_eq!(waiter.sleep_until(0), Some(Wake::Timeout));
         assert_eq!(waiter.stop_reason(), None);
     }
 }

@@ -24,7 +24,9 @@
 //!   the next one comes (`deadline_ns`), so it sleeps until [`REALTIME_LAG_NS`] after that and
 //!   reads it then (the event stays the fallback for a late state). A sleeping listener would
 //!   make the plant's publish wake it across CPUs, which costs the plant's tick 4–6 µs on a VM;
-//!   the expert's advice is one step delayed anyway, so 50 µs later costs nothing.
+//!   the expert's advice is one step delayed anyway, so 50 µs later costs nothing. Up to
+//!   [`REALTIME_LAG_NS`] *before* the announced time it does listen, so a state that comes
+//!   early (a plant restarted at another rate, a deadline far off) ends the sleep at once.
 //!
 //! # t_cut
 //! From the first sample with t ≥ t_cut on, no sample is added and no θ is published (θ is
@@ -48,7 +50,7 @@ use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
 use learning::{BatchMethod, FitDone, ToLearner};
 use report::{latency_json, ErrorStats, InvalidCounts, LogRow};
 use shared::config::{Config, LearnMethod, RunMode};
-use shared::ipc::{create_node, termination_signal, Namespace, Publisher, Subscriber, Topic, Waiter};
+use shared::ipc::{create_node, termination_signal, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
 use shared::limits::MAX_INPUTS;
 use shared::messages::{
     expert_flags, ActionMsg, Continuity, ExpertMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaDims,
@@ -534,7 +536,19 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
             }
             Ok(None) => {
                 let slept = match next_state_due.take() {
-                    Some(due) => state_waiter.sleep_until(due.saturating_add(REALTIME_LAG_NS)).is_some(),
+                    // Listening until just before the state is due, so one that comes early (a
+                    // restarted plant, a wrong deadline) ends the sleep; then napping, so the
+                    // plant's notify finds nobody asleep. The notification of the state just
+                    // read is collected first, or it would end the sleep at once.
+                    Some(due) => {
+                        state_waiter.drain().is_some()
+                            && match state_waiter.sleep_until(due.saturating_sub(REALTIME_LAG_NS)) {
+                                Some(Wake::Timeout) => {
+                                    state_waiter.nap_until(due.saturating_add(REALTIME_LAG_NS)).is_some()
+                                }
+                                woke => woke.is_some(),
+                            }
+                    }
                     None => state_waiter.wait(Duration::from_millis(50)).is_some(),
                 };
                 if !slept {

@@ -642,3 +642,23 @@ fn trainer_push_refuses_bad_files_before_publishing() {
     assert!(r["theta_swaps"].as_u64().unwrap() >= 2, "{r}");
     assert_eq!(r["theta_version"], v2, "{r}");
 }
+
+#[test]
+fn mimic_run_refuses_a_rate_outside_the_bounds_of_run_rate_hz_before_starting_anything() {
+    let dir = tempfile::tempdir().unwrap();
+    for (rate, want) in [
+        ("1e-10", "--rate: 0.0000000001 Hz is outside 0.000011574074074074073..=1000000 Hz"),
+        ("1e9", "--rate: 1000000000 Hz is outside 0.000011574074074074073..=1000000 Hz"),
+    ] {
+        let out_dir = dir.path().join(rate);
+        let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
+            .args(["run", "--mode", "realtime", "--duration", "1", "--rate", rate, "--out"])
+            .arg(&out_dir)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "--rate {rate} was accepted: {stderr}");
+        assert!(stderr.contains(want), "{stderr}");
+        assert!(!out_dir.exists(), "no process was started and nothing written for --rate {rate}");
+    }
+}

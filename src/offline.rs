@@ -76,7 +76,13 @@ fn write_states(path: &Path, count: usize, rng: &mut SplitMix) -> Result<(), Str
         let r = if rng.next_f64() < 0.5 { -0.2 } else { 0.2 };
         text.push_str(&format!("{:?},{:?},{:?}\n", rng.uniform(-0.3, 0.3), rng.uniform(-0.6, 0.6), r));
     }
-    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+    write_file(path, &text)
+}
+
+/// Writes one file of the pipeline through `shared::fsutil::write_output`: atomically, so that
+/// a failed run (a full disk) never leaves a truncated file behind or damages an earlier one.
+fn write_file(path: &Path, text: &str) -> Result<(), String> {
+    shared::fsutil::write_output(path, |w| w.write_all(text.as_bytes())).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 fn run(cmd: &mut Command, what: &str) -> Result<String, String> {
@@ -161,7 +167,7 @@ pub fn run_offline(bins: &Binaries, opts: &OfflineOptions) -> Result<OfflineRepo
         states.push('\n');
         expert_u.push(row[u0].parse::<f64>().map_err(|e| format!("{}: u0 `{}`: {e}", test_path.display(), row[u0]))?);
     }
-    std::fs::write(path("test_features.csv"), states).map_err(|e| format!("test_features.csv: {e}"))?;
+    write_file(&path("test_features.csv"), &states)?;
 
     let eval = run(
         Command::new(&bins.controller)

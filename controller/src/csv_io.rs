@@ -3,18 +3,21 @@
 //!
 //! Reading is strict, because a silently misread state gives a plausible but wrong U.csv: the
 //! header must be exactly the feature names in order, every row must have n_s cells, and every
-//! cell must be a finite number. Whitespace around cells is trimmed (`1.0, 2.0` is common and
-//! harmless). Every error names the file, the line and, for cells, the column.
+//! cell must be a finite number. The rest is the rules all CSV readers share
+//! (`shared::csvread`): a byte order mark and blank lines are skipped, whitespace around cells
+//! is trimmed (`1.0, 2.0` is common and harmless). Every error names the file, the line and,
+//! for cells, the column, and echoes at most a short, printable prefix of the bad text.
 //!
-//! Writing is atomic: the rows go to a temporary file in the target's directory, which is
-//! synced and then renamed over the target, so a failed run never leaves a truncated file in
-//! place of a previous one. Numbers are written in Rust's shortest round-trip form, so reading
+//! Writing goes through [`shared::fsutil::write_output`]: a regular file is replaced atomically
+//! (a failed run never leaves a truncated file in place of a previous one), `-` is standard
+//! output, and a device or FIFO is written in place and stays what it is. Numbers are written in Rust's shortest round-trip form, so reading
 //! the file back gives exactly the computed values.
 
+use shared::csvread::{quote, CsvLines, CsvReadError};
 use shared::SolveStatus;
 use std::fmt::Write as _;
 use std::fs::File;
-use std::io::{BufWriter, Read};
+use std::io::{Read, Write};
 use std::path::Path;
 
 /// The header of a state file for feature dimension `n_s`: `s0,s1,…,s{n_s−1}`.
@@ -54,13 +57,13 @@ pub enum StateFileError {
         expected: String,
     },
     /// The header is not the expected feature names.
-    #[error("{path}: line {line}: the header is `{found}` but `{expected}` was expected (theta has n_s = {n_s})")]
+    #[error("{path}: line {line}: the header is {found} but `{expected}` was expected (theta has n_s = {n_s})")]
     Header {
         /// The file.
         path: String,
         /// Line of the header.
         line: u64,
-        /// The header found (cells joined by commas).
+        /// The header found (cells joined by commas), quoted for the message.
         found: String,
         /// The header expected.
         expected: String,
@@ -80,7 +83,7 @@ pub enum StateFileError {
         expected: usize,
     },
     /// A cell is not a number.
-    #[error("{path}: line {line}, column {column}: `{text}` is not a number")]
+    #[error("{path}: line {line}, column {column}: {text} is not a number")]
     NotANumber {
         /// The file.
         path: String,
@@ -88,11 +91,11 @@ pub enum StateFileError {
         line: u64,
         /// The column's name (`s3`).
         column: String,
-        /// The cell's text.
+        /// The cell's text, quoted for the message (`shared::csvread::quote`).
         text: String,
     },
     /// A cell is NaN or infinite.
-    #[error("{path}: line {line}, column {column}: `{text}` is not a finite number")]
+    #[error("{path}: line {line}, column {column}: {text} is not a finite number")]
     NonFinite {
         /// The file.
         path: String,
@@ -100,7 +103,7 @@ pub enum StateFileError {
         line: u64,
         /// The column's name.
         column: String,
-        /// The cell's text.
+        /// The cell's text, quoted for the message (`shared::csvread::quote`).
         text: String,
     },
     /// The header is there but no state follows.
@@ -184,29 +187,18 @@ pub fn read_states(path: &Path, n_s: usize) -> Result<StateTable, StateFileError
 pub fn read_states_from<R: Read>(reader: R, origin: &str, n_s: usize) -> Result<StateTable, StateFileError> {
     let path = || origin.to_string();
     let expected = state_header(n_s);
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(true)
-        // Row lengths are checked here, to name the line and θ's n_s in the message.
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(reader);
-    let header = reader.headers().map_err(|e| csv_error(origin, &e, 1))?.clone();
-    if header.is_empty() {
+    let mut reader = CsvLines::new(reader);
+    let mut record = csv::StringRecord::new();
+    let csv_error = |e: CsvReadError| StateFileError::Csv { path: path(), line: e.line, message: e.message };
+    let Some(header_line) = reader.next_record(&mut record).map_err(csv_error)? else {
         return Err(StateFileError::Empty { path: path(), expected });
-    }
-    let header_line = header.position().map_or(1, csv::Position::line);
-    let found: Vec<&str> = header.iter().collect();
-    if found.join(",") != expected {
-        return Err(StateFileError::Header { path: path(), line: header_line, found: found.join(","), expected, n_s });
+    };
+    let found = record.iter().collect::<Vec<&str>>().join(",");
+    if found != expected {
+        return Err(StateFileError::Header { path: path(), line: header_line, found: quote(&found), expected, n_s });
     }
     let mut table = StateTable { n_s, values: Vec::new(), lines: Vec::new() };
-    let mut record = csv::StringRecord::new();
-    loop {
-        let more = reader.read_record(&mut record).map_err(|e| csv_error(origin, &e, header_line + 1))?;
-        if !more {
-            break;
-        }
-        let line = record.position().map_or(0, csv::Position::line);
+    while let Some(line) = reader.next_record(&mut record).map_err(csv_error)? {
         if record.len() != n_s {
             return Err(StateFileError::Columns { path: path(), line, found: record.len(), expected: n_s });
         }
@@ -215,7 +207,7 @@ pub fn read_states_from<R: Read>(reader: R, origin: &str, n_s: usize) -> Result<
                 path: path(),
                 line,
                 column: format!("s{k}"),
-                text: text.to_string(),
+                text: quote(text),
             })?;
             // Rust parses `NaN`, `inf` and `infinity`; a state must be a real number.
             if !value.is_finite() {
@@ -223,7 +215,7 @@ pub fn read_states_from<R: Read>(reader: R, origin: &str, n_s: usize) -> Result<
                     path: path(),
                     line,
                     column: format!("s{k}"),
-                    text: text.to_string(),
+                    text: quote(text),
                 });
             }
             table.values.push(value);
@@ -236,52 +228,14 @@ pub fn read_states_from<R: Read>(reader: R, origin: &str, n_s: usize) -> Result<
     Ok(table)
 }
 
-fn csv_error(origin: &str, e: &csv::Error, fallback_line: u64) -> StateFileError {
-    let line = e.position().map_or(fallback_line, csv::Position::line);
-    let message = match e.kind() {
-        csv::ErrorKind::Utf8 { err, .. } => format!("not valid UTF-8 text ({err})"),
-        csv::ErrorKind::Io(io) => io.to_string(),
-        _ => e.to_string(),
-    };
-    StateFileError::Csv { path: origin.to_string(), line, message }
-}
-
-/// Why an input file could not be written. The target is untouched in every case.
+/// Why an input file could not be written. A previous regular file is untouched in every case.
 #[derive(Debug, thiserror::Error)]
 pub enum InputFileError {
-    /// The path has no file name (`/`, `..`).
-    #[error("{path}: not a file name")]
-    NotAFile {
-        /// The target.
-        path: String,
-    },
-    /// No temporary file could be created next to the target (missing or read-only directory).
-    #[error("{path}: cannot create a file in the directory {dir}: {source}")]
-    CreateTemp {
-        /// The target.
-        path: String,
-        /// Its directory.
-        dir: String,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// Writing the temporary file failed (disk full, …).
-    #[error("{path}: writing {temp} failed: {message}")]
+    /// Writing failed: a missing or read-only directory, a full disk, a directory in the way, …
+    #[error("{path}: {source}")]
     Write {
         /// The target.
         path: String,
-        /// The temporary file (removed again).
-        temp: String,
-        /// What went wrong.
-        message: String,
-    },
-    /// The temporary file could not be renamed over the target (the target is a directory, …).
-    #[error("{path}: cannot replace it with {temp}: {source}")]
-    Rename {
-        /// The target.
-        path: String,
-        /// The temporary file (removed again).
-        temp: String,
         /// The I/O error.
         source: std::io::Error,
     },
@@ -300,42 +254,25 @@ pub enum InputFileError {
 }
 
 /// Writes `u0,…,u{m−1},status` and one row per status (`inputs` holds m numbers per row,
-/// row-major), atomically: see the module documentation.
+/// row-major) through [`shared::fsutil::write_output`]: a regular file atomically, `-` to
+/// standard output, a device or FIFO in place.
 ///
 /// # Errors
-/// An [`InputFileError`] naming the file; the target is then unchanged and no temporary file
-/// is left behind.
+/// An [`InputFileError`] naming the file; a regular target is then unchanged and no temporary
+/// file is left behind.
 pub fn write_inputs(path: &Path, m: usize, inputs: &[f64], statuses: &[SolveStatus]) -> Result<(), InputFileError> {
     let name = path.display().to_string();
     if inputs.len() != m * statuses.len() || m == 0 {
         return Err(InputFileError::Shape { path: name, inputs: inputs.len(), rows: statuses.len(), m });
     }
-    let file_name = path.file_name().ok_or_else(|| InputFileError::NotAFile { path: name.clone() })?;
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let (temp, file) = shared::fsutil::create_temp(dir, file_name).map_err(|source| InputFileError::CreateTemp {
-        path: name.clone(),
-        dir: dir.display().to_string(),
-        source,
-    })?;
-    let temp_name = temp.display().to_string();
-    if let Err(message) = write_rows(file, m, inputs, statuses) {
-        let _ = std::fs::remove_file(&temp);
-        return Err(InputFileError::Write { path: name, temp: temp_name, message });
-    }
-    if let Err(source) = std::fs::rename(&temp, path) {
-        let _ = std::fs::remove_file(&temp);
-        return Err(InputFileError::Rename { path: name, temp: temp_name, source });
-    }
-    Ok(())
+    shared::fsutil::write_output(path, |out| write_rows(out, m, inputs, statuses))
+        .map_err(|source| InputFileError::Write { path: name, source })
 }
 
-fn write_rows(file: File, m: usize, inputs: &[f64], statuses: &[SolveStatus]) -> Result<(), String> {
-    let mut w = csv::Writer::from_writer(BufWriter::new(file));
+fn write_rows(out: &mut dyn Write, m: usize, inputs: &[f64], statuses: &[SolveStatus]) -> std::io::Result<()> {
+    let mut w = csv::Writer::from_writer(out);
     let header = input_header(m);
-    w.write_record(header.split(',')).map_err(|e| e.to_string())?;
+    w.write_record(header.split(','))?;
     let mut cell = String::new();
     for (u, status) in inputs.chunks_exact(m).zip(statuses) {
         for &x in u {
@@ -343,16 +280,12 @@ fn write_rows(file: File, m: usize, inputs: &[f64], statuses: &[SolveStatus]) ->
             // `{:?}` is the shortest text that parses back to the same f64 (like `{}`), but uses
             // an exponent for tiny and huge magnitudes instead of hundreds of digits.
             let _ = write!(cell, "{x:?}");
-            w.write_field(&cell).map_err(|e| e.to_string())?;
+            w.write_field(&cell)?;
         }
-        w.write_field(status.as_str()).map_err(|e| e.to_string())?;
-        w.write_record(None::<&[u8]>).map_err(|e| e.to_string())?;
+        w.write_field(status.as_str())?;
+        w.write_record(None::<&[u8]>)?;
     }
-    let buffered = w.into_inner().map_err(|e| e.error().to_string())?;
-    let file = buffered.into_inner().map_err(|e| e.error().to_string())?;
-    // The rename is only atomic for readers if the data is on disk before it.
-    file.sync_all().map_err(|e| e.to_string())?;
-    Ok(())
+    w.flush()
 }
 
 #[cfg(test)]
@@ -393,6 +326,33 @@ mod tests {
     }
 
     #[test]
+    fn a_bad_line_after_blank_lines_is_named_by_its_own_line_number() {
+        let e = read("s0,s1\n1,2\n\n\nx,2\n", 2).unwrap_err().to_string();
+        assert_eq!(e, "S.csv: line 5, column s0: `x` is not a number");
+        let e = read("\ns0,s1\n1,2\n  \n1,2,3\n", 2).unwrap_err().to_string();
+        assert_eq!(e, "S.csv: line 5: 3 columns where 2 were expected (theta has n_s = 2)");
+        let t = read("s0\r\n\r\n1\r\n\r\n\r\n2", 1).unwrap();
+        assert_eq!((t.line(0), t.line(1)), (3, 6));
+    }
+
+    #[test]
+    fn a_byte_order_mark_is_skipped() {
+        let t = read("\u{feff}s0,s1\n1,2\n", 2).unwrap();
+        assert_eq!(t.state(0), &[1.0, 2.0]);
+    }
+
+    #[test]
+    fn a_huge_cell_is_echoed_short_and_a_nul_byte_is_named() {
+        let huge = format!("s0\n{}\n", "9x".repeat(25_000_000));
+        let e = read(&huge, 1).unwrap_err().to_string();
+        assert_eq!(e, format!("S.csv: line 2, column s0: `{}`… (50000000 bytes) is not a number", "9x".repeat(20)));
+        let e = read("s0\n\0\n", 1).unwrap_err().to_string();
+        assert_eq!(e, "S.csv: line 2, column s0: `\\0` (with a NUL byte) is not a number");
+        let e = read(&format!("{}\n1\n", "h".repeat(1000)), 1).unwrap_err().to_string();
+        assert!(e.len() < 200 && e.contains("… (1000 bytes)"), "{e}");
+    }
+
+    #[test]
     fn written_numbers_read_back_exactly_and_the_write_is_atomic() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("U.csv");
@@ -416,6 +376,6 @@ mod tests {
 
         let missing = dir.path().join("no/such/dir/U.csv");
         let e = write_inputs(&missing, 1, &[1.0], &[SolveStatus::Optimal]).unwrap_err().to_string();
-        assert!(e.contains("U.csv") && e.contains("cannot create a file in the directory"), "{e}");
+        assert!(e.starts_with(&format!("{}: ", missing.display())) && e.contains("No such file"), "{e}");
     }
 }

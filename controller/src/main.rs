@@ -109,7 +109,7 @@ struct EvalCli {
     /// The states: header `s0,…,s{n_s−1}`, one state per row.
     #[arg(long, value_name = "S.csv")]
     states: PathBuf,
-    /// Output: `u0,…,u{m−1},status`, one row per state (written atomically).
+    /// Output: `u0,…,u{m−1},status`, one row per state (a regular file is replaced atomically; `-` is standard output).
     #[arg(long, value_name = "U.csv")]
     out: PathBuf,
     /// Solve the whole sequence R more times, warm, timing each solve; print one JSON line.
@@ -182,6 +182,12 @@ fn main() -> ExitCode {
             }
         }
         Command::Eval(e) => {
+            if e.bench.is_some() && shared::fsutil::is_stdout(&e.out) {
+                eprintln!(
+                    "error: --out -: the inputs and the --bench report would both go to standard output; write the inputs to a file"
+                );
+                return ExitCode::from(2);
+            }
             let args =
                 EvalArgs { theta: e.theta, constraints: e.constraints, states: e.states, out: e.out, bench: e.bench };
             match run_eval(&args) {
@@ -197,9 +203,10 @@ fn main() -> ExitCode {
 
 fn report_eval(args: &EvalArgs, summary: &EvalSummary) -> ExitCode {
     let c = &summary.status_counts;
+    let out =
+        if shared::fsutil::is_stdout(&args.out) { "standard output".into() } else { args.out.display().to_string() };
     eprintln!(
-        "{}: {} rows written, {} not optimal (iteration_limit {}, infeasible {}, invalid_input {}, not_ready {})",
-        args.out.display(),
+        "{out}: {} rows written, {} not optimal (iteration_limit {}, infeasible {}, invalid_input {}, not_ready {})",
         summary.states,
         summary.non_optimal(),
         c.iteration_limit,

@@ -896,10 +896,16 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     drop(waiter);
     drop(node);
     if let Some(path) = &args.report {
-        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-        std::fs::write(path, json + "\n").map_err(|e| format!("{}: {e}", path.display()))?;
+        write_report(path, &report)?;
     }
     Ok(report)
+}
+
+/// Writes the report as pretty JSON through [`shared::fsutil::write_output`], so that a failed
+/// write (a full disk) leaves the previous report whole instead of truncated.
+fn write_report(path: &std::path::Path, report: &impl Serialize) -> Result<(), String> {
+    let json = serde_json::to_string_pretty(report).map_err(|e| format!("{}: {e}", path.display()))?;
+    shared::fsutil::write_output(path, |w| writeln!(w, "{json}")).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 #[cfg(test)]

@@ -27,6 +27,11 @@ impl Case {
 
     /// Runs `controller eval` on T.json, C.toml, S.csv → U.csv plus `extra` arguments.
     fn eval(&self, extra: &[&str]) -> Output {
+        self.eval_to(&self.path("U.csv"), extra)
+    }
+
+    /// Runs `controller eval` on T.json, C.toml, S.csv → `out` plus `extra` arguments.
+    fn eval_to(&self, out: &Path, extra: &[&str]) -> Output {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_controller"));
         cmd.arg("eval")
             .arg("--theta")
@@ -36,7 +41,7 @@ impl Case {
             .arg("--states")
             .arg(self.path("S.csv"))
             .arg("--out")
-            .arg(self.path("U.csv"))
+            .arg(out)
             .args(extra);
         cmd.output().expect("start the controller binary")
     }
@@ -374,10 +379,10 @@ fn a_failed_run_leaves_an_existing_output_untouched_and_no_temporary_file() {
     assert_fails_naming(&case.eval(&[]), &["S.csv", "line 3"]);
     assert_eq!(std::fs::read_to_string(case.path("U.csv")).expect("U.csv"), previous);
 
-    // Writing fails after the temporary file is complete: the target is a directory.
+    // The target is a directory: refused before a temporary file is made.
     let (case, _) = heli_case(5);
     std::fs::create_dir(case.path("U.csv")).expect("mkdir");
-    assert_fails_naming(&case.eval(&[]), &["U.csv", "cannot replace"]);
+    assert_fails_naming(&case.eval(&[]), &["U.csv", "is a directory"]);
     let names: Vec<String> = std::fs::read_dir(case.dir.path())
         .expect("list")
         .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
@@ -398,4 +403,141 @@ fn a_successful_run_replaces_the_output_and_leaves_no_temporary_file() {
         .collect();
     names.sort();
     assert_eq!(names, ["C.toml", "S.csv", "T.json", "U.csv"]);
+}
+
+/// The files in the case's directory, sorted.
+fn names(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    names
+}
+
+fn mkfifo(path: &Path) {
+    assert!(Command::new("mkfifo").arg(path).status().expect("run mkfifo").success(), "mkfifo {}", path.display());
+}
+
+#[test]
+fn an_output_that_is_a_fifo_gets_the_rows_and_stays_a_fifo() {
+    use std::os::unix::fs::FileTypeExt;
+    let (case, states) = heli_case(50);
+    let fifo = case.path("U.csv");
+    mkfifo(&fifo);
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+    };
+    let out = case.eval(&[]);
+    assert!(out.status.success(), "stderr: {}", stderr(&out));
+    let text = reader.join().unwrap();
+    assert!(text.starts_with("u0,status\n"), "{text}");
+    assert_eq!(text.lines().count(), states.len() + 1);
+    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo(), "U.csv is still a FIFO");
+    assert_eq!(names(case.dir.path()), ["C.toml", "S.csv", "T.json", "U.csv"], "no temporary file");
+}
+
+#[test]
+fn an_output_that_is_a_null_device_stays_a_device_also_through_a_symbolic_link() {
+    use std::os::unix::fs::{FileTypeExt, MetadataExt};
+    let (case, _) = heli_case(50);
+    // A null device of our own, so that a regression cannot replace the system's /dev/null.
+    let null = case.path("null");
+    let made = Command::new("mknod").args(["-m", "666"]).arg(&null).args(["c", "1", "3"]).status();
+    if !made.is_ok_and(|s| s.success()) {
+        eprintln!("skipped: mknod of a null device needs root (the FIFO test covers the in-place write)");
+        return;
+    }
+    let rdev = std::fs::metadata(&null).unwrap().rdev();
+    let link = case.path("U.csv");
+    std::os::unix::fs::symlink(&null, &link).unwrap();
+    for target in [&null, &link] {
+        let out = case.eval_to(target, &[]);
+        assert!(out.status.success(), "stderr: {}", stderr(&out));
+        assert!(stderr(&out).contains("50 rows written"), "stderr: {}", stderr(&out));
+        let meta = std::fs::metadata(&null).unwrap();
+        assert!(meta.file_type().is_char_device() && meta.rdev() == rdev, "still the null device");
+        assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "U.csv is still a link");
+    }
+    assert_eq!(names(case.dir.path()), ["C.toml", "S.csv", "T.json", "U.csv", "null"], "no temporary file");
+}
+
+#[test]
+fn an_output_through_a_symbolic_link_replaces_the_target_and_keeps_the_link() {
+    let (case, states) = heli_case(20);
+    std::fs::create_dir(case.path("runs")).unwrap();
+    let target = case.write("runs/U1.csv", "an old result\n");
+    std::os::unix::fs::symlink("runs/U1.csv", case.path("U.csv")).unwrap();
+    let out = case.eval(&[]);
+    assert!(out.status.success(), "stderr: {}", stderr(&out));
+    assert!(std::fs::symlink_metadata(case.path("U.csv")).unwrap().file_type().is_symlink());
+    let (_, inputs, _) = read_u(&target);
+    assert_eq!(inputs.len(), states.len());
+    assert_eq!(names(&case.path("runs")), ["U1.csv"], "no temporary file");
+}
+
+#[test]
+fn an_output_of_dash_writes_the_rows_to_standard_output() {
+    let (case, states) = heli_case(20);
+    let out = case.eval_to(Path::new("-"), &[]);
+    assert!(out.status.success(), "stderr: {}", stderr(&out));
+    let text = String::from_utf8(out.stdout.clone()).unwrap();
+    assert!(text.starts_with("u0,status\n"), "{text}");
+    assert_eq!(text.lines().count(), states.len() + 1);
+    assert!(stderr(&out).starts_with("standard output: 20 rows written"), "stderr: {}", stderr(&out));
+    assert!(!case.path("-").exists() && !case.path("U.csv").exists());
+    // The benchmark's JSON line is on standard output too: the two are not mixed.
+    let out = case.eval_to(Path::new("-"), &["--bench", "1"]);
+    assert_fails_naming(&out, &["--out -", "--bench", "standard output"]);
+    assert!(out.stdout.is_empty());
+}
+
+#[test]
+fn an_output_that_is_a_directory_is_refused_and_left_alone() {
+    let (case, _) = heli_case(5);
+    std::fs::create_dir(case.path("U.csv")).unwrap();
+    let out = case.eval(&[]);
+    assert_fails_naming(&out, &["U.csv", "is a directory"]);
+    assert!(case.path("U.csv").is_dir());
+    assert!(names(&case.path("U.csv")).is_empty());
+}
+
+#[test]
+fn a_theta_file_above_the_size_limit_is_refused_before_it_is_parsed() {
+    let (case, _) = heli_case(5);
+    // A million one-entry rows of theta_su: valid JSON, four megabytes.
+    let mut text = String::from("{\"theta_uu\": [[4.0]], \"theta_su\": [");
+    text.push_str(&"[0],".repeat(1_000_000));
+    text.push_str("[0]]}");
+    case.write("T.json", &text);
+    let out = case.eval(&[]);
+    assert_fails_naming(&out, &["T.json", &format!("{} bytes", text.len()), "MAX_THETA_FILE_BYTES", "1048576"]);
+    assert!(!case.path("U.csv").exists());
+}
+
+#[test]
+fn a_bad_state_after_blank_lines_is_named_by_its_own_line() {
+    let (case, _) = heli_case(1);
+    case.write("S.csv", "s0,s1,s2,s3,s4,s5\n1,2,3,4,5,6\n\n\n1,2,x,4,5,6\n");
+    assert_fails_naming(&case.eval(&[]), &["S.csv: line 5, column s2: `x` is not a number"]);
+}
+
+#[test]
+fn a_state_file_with_a_byte_order_mark_is_read() {
+    let (case, _) = heli_case(1);
+    case.write("S.csv", "\u{feff}s0,s1,s2,s3,s4,s5\n1,2,3,4,5,6\n");
+    let out = case.eval(&[]);
+    assert!(out.status.success(), "stderr: {}", stderr(&out));
+    assert_eq!(read_u(&case.path("U.csv")).1.len(), 1);
+}
+
+#[test]
+fn a_huge_cell_is_echoed_short_and_a_nul_byte_is_named() {
+    let (case, _) = heli_case(1);
+    let huge = "7".repeat(50_000_000);
+    case.write("S.csv", &format!("s0,s1,s2,s3,s4,s5\n1,2,3,4,5,{huge}z\n"));
+    let out = case.eval(&[]);
+    assert_fails_naming(&out, &["S.csv: line 2, column s5: `7777", "… (50000001 bytes) is not a number"]);
+    assert!(stderr(&out).len() < 300, "{} bytes of stderr", stderr(&out).len());
+    case.write("S.csv", "s0,s1,s2,s3,s4,s5\n1,2,3,4,5,\0\n");
+    assert_fails_naming(&case.eval(&[]), &["S.csv: line 2, column s5: `\\0` (with a NUL byte) is not a number"]);
 }

@@ -74,7 +74,7 @@ enum Command {
         /// Recorded inputs: CSV with header `u0,…` and one row per sample.
         #[arg(long, value_name = "U.csv")]
         inputs: PathBuf,
-        /// Output: CSV `t,x0,…,y0,…`, one row per sample (row 0 = x0); replaced atomically.
+        /// Output: CSV `t,x0,…,y0,…`, one row per sample (row 0 = x0); a regular file is replaced atomically, `-` is standard output.
         #[arg(long, value_name = "X.csv")]
         out: PathBuf,
         /// Config file merged over the embedded default.

@@ -7,12 +7,13 @@
 //! state (x plus sensor noise when `[plant.noise]` configures it). Numbers are written in
 //! Rust's shortest round-trip form, so they read back bit-exactly.
 //!
-//! The output is written to a temporary file in the same directory and renamed over the
-//! destination only when the whole run succeeded: a failed run leaves an existing file as it was.
+//! The output is written only when the whole run succeeded, through `shared::fsutil::write_output`:
+//! a regular file atomically (a failed run leaves an existing file as it was), `-` to standard
+//! output, a device or FIFO in place.
 
 use crate::sim::{Simulator, StepError};
 use shared::config::{Config, ConfigError};
-use std::io::Write;
+use shared::csvread::{quote, CsvLines, CsvReadError, StringRecord};
 use std::path::{Path, PathBuf};
 
 /// Why a replay failed. Every variant names the file, and the line and field where one applies.
@@ -108,24 +109,30 @@ impl Inputs {
     }
 }
 
-/// Parses `u0,…` CSV for a plant with `m` inputs; `file` names it in errors. Blank lines are
-/// skipped (line numbers still count them); fields may have surrounding spaces; `\r\n` is fine.
+/// Parses `u0,…` CSV for a plant with `m` inputs; `file` names it in errors. The reading rules
+/// are those of every CSV reader (`shared::csvread`): a byte order mark and blank lines are
+/// skipped (line numbers still count them), fields may have surrounding spaces, `\r\n` is fine.
 ///
 /// # Errors
 /// [`ReplayError::Input`] naming the file and line: an empty file, a header other than
 /// `u0,…,u{m−1}`, a row with the wrong number of fields, a field that is not a number or not finite.
 pub fn parse_inputs(text: &str, file: &str, m: usize) -> Result<Inputs, ReplayError> {
-    let err = |line: usize, message: String| ReplayError::Input { path: file.to_string(), line, message };
-    let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty());
+    let err = |line: u64, message: String| ReplayError::Input { path: file.to_string(), line: line as usize, message };
     let expected: Vec<String> = (0..m).map(|i| format!("u{i}")).collect();
-    let (hline, header) =
-        lines.next().ok_or_else(|| err(1, format!("empty file: expected the header {}", expected.join(","))))?;
-    let names: Vec<&str> = header.split(',').map(str::trim).collect();
+    let mut reader = CsvLines::new(text.as_bytes());
+    let mut record = StringRecord::new();
+    let read_err = |e: CsvReadError| err(e.line, e.message);
+    let hline = reader
+        .next_record(&mut record)
+        .map_err(read_err)?
+        .ok_or_else(|| err(1, format!("empty file: expected the header {}", expected.join(","))))?;
+    let names: Vec<&str> = record.iter().collect();
     if names.len() != m {
         return Err(err(
             hline,
             format!(
-                "header `{header}` has {} columns but the plant has {m} input{} ({})",
+                "header {} has {} columns but the plant has {m} input{} ({})",
+                quote(&names.join(",")),
                 names.len(),
                 if m == 1 { "" } else { "s" },
                 expected.join(",")
@@ -133,23 +140,22 @@ pub fn parse_inputs(text: &str, file: &str, m: usize) -> Result<Inputs, ReplayEr
         ));
     }
     if let Some((i, name)) = names.iter().enumerate().find(|(i, n)| **n != expected[*i]) {
-        return Err(err(hline, format!("header column {} is `{name}`, expected `{}`", i + 1, expected[i])));
+        return Err(err(hline, format!("header column {} is {}, expected `{}`", i + 1, quote(name), expected[i])));
     }
     let mut values = Vec::new();
     let mut line_numbers = Vec::new();
-    for (no, line) in lines {
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        if fields.len() != m {
-            return Err(err(no, format!("{} fields, expected {m} ({})", fields.len(), expected.join(","))));
+    while let Some(no) = reader.next_record(&mut record).map_err(read_err)? {
+        if record.len() != m {
+            return Err(err(no, format!("{} fields, expected {m} ({})", record.len(), expected.join(","))));
         }
-        for (i, f) in fields.iter().enumerate() {
-            let v: f64 = f.parse().map_err(|_| err(no, format!("field u{i}: `{f}` is not a number")))?;
+        for (i, f) in record.iter().enumerate() {
+            let v: f64 = f.parse().map_err(|_| err(no, format!("field u{i}: {} is not a number", quote(f))))?;
             if !v.is_finite() {
                 return Err(err(no, format!("field u{i}: {v} is not finite")));
             }
             values.push(v);
         }
-        line_numbers.push(no);
+        line_numbers.push(no as usize);
     }
     Ok(Inputs { m, values, lines: line_numbers })
 }
@@ -228,14 +234,15 @@ pub fn simulate(sim: &mut Simulator, inputs: &Inputs, file: &str) -> Result<Traj
     Ok(Trajectory { n, p, rows })
 }
 
-/// Writes `traj` as CSV to `out` atomically (temporary file in the same directory, renamed).
+/// Writes `traj` as CSV to `out` through `shared::fsutil::write_output` (a regular file
+/// atomically, `-` to standard output, a device or FIFO in place).
 ///
 /// # Errors
 /// [`ReplayError::Write`] naming `out`; `out` is then unchanged.
 pub fn write_trajectory(out: &Path, traj: &Trajectory) -> Result<(), ReplayError> {
     let name = out.display().to_string();
     let werr = |source: std::io::Error| ReplayError::Write { path: name.clone(), source };
-    shared::fsutil::write_atomically(out, |w| {
+    shared::fsutil::write_output(out, |w| {
         let mut header = String::from("t");
         (0..traj.n).for_each(|i| header.push_str(&format!(",x{i}")));
         (0..traj.p).for_each(|i| header.push_str(&format!(",y{i}")));
@@ -290,6 +297,18 @@ mod tests {
         assert_eq!(i.values, vec![1.0, 2.0, 3.0, -0.4]);
         assert_eq!(i.lines, vec![2, 4]);
         assert_eq!(i.row(1), &[3.0, -0.4]);
+    }
+
+    #[test]
+    fn inputs_read_like_every_csv_file_byte_order_mark_blank_lines_and_long_cells() {
+        assert_eq!(parse_inputs("\u{feff}u0\n1\n", "u.csv", 1).unwrap().values, [1.0]);
+        let e = parse_inputs(&format!("u0\n1\n\n\n{}\n", "y".repeat(50_000_000)), "u.csv", 1).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!("u.csv: line 5: field u0: `{}`… (50000000 bytes) is not a number", "y".repeat(40))
+        );
+        let e = parse_inputs("u0\n\0\n", "u.csv", 1).unwrap_err().to_string();
+        assert_eq!(e, "u.csv: line 2: field u0: `\\0` (with a NUL byte) is not a number");
     }
 
     #[test]

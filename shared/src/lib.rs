@@ -10,6 +10,7 @@
 
 pub mod config;
 pub mod constraints;
+pub mod csvread;
 pub mod features;
 pub mod fsutil;
 pub mod ipc;

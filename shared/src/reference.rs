@@ -13,6 +13,7 @@
 //! The CSV path is taken as given (relative paths are relative to the working directory).
 
 use crate::config::{ConfigError, ReferenceConfig, ReferenceKind};
+use crate::csvread::{quote, CsvLines, CsvReadError};
 use crate::plant::{DiscreteModel, SteadyStateError};
 use nalgebra::DVector;
 
@@ -152,42 +153,44 @@ fn check_fields(config: &ReferenceConfig, origin: &str) -> Result<(), ConfigErro
 }
 
 /// Parses `t,r` CSV: the header, then at least one row of two finite numbers, t strictly
-/// increasing. Blank lines are skipped; line numbers count from 1 and include the header.
+/// increasing. The reading rules are those of every CSV reader ([`crate::csvread`]: a byte order
+/// mark and blank lines skipped, line numbers from 1 with the header and blank lines counted).
 fn parse_csv(text: &str, file: &str) -> Result<(Vec<f64>, Vec<f64>), ConfigError> {
-    let err = |line: usize, message: String| ConfigError::Parse {
+    let err = |line: u64, message: String| ConfigError::Parse {
         path: file.to_string(),
         message: format!("line {line}: {message}"),
     };
-    let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty());
-    match lines.next() {
+    let mut reader = CsvLines::new(text.as_bytes());
+    let mut record = csv::StringRecord::new();
+    let read_err = |e: CsvReadError| err(e.line, e.message);
+    match reader.next_record(&mut record).map_err(read_err)? {
         None => {
             return Err(ConfigError::Parse {
                 path: file.to_string(),
                 message: "empty file: expected a `t,r` header".to_string(),
             })
         }
-        Some((no, header)) => {
-            let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-            if cols != ["t", "r"] {
-                return Err(err(no, format!("header is `{header}`, expected `t,r`")));
+        Some(no) => {
+            if record.iter().ne(["t", "r"]) {
+                let header = record.iter().collect::<Vec<_>>().join(",");
+                return Err(err(no, format!("header is {}, expected `t,r`", quote(&header))));
             }
         }
     }
     let (mut ts, mut rs) = (Vec::new(), Vec::new());
-    for (no, line) in lines {
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        if fields.len() != 2 {
-            return Err(err(no, format!("{} fields, expected 2 (t,r)", fields.len())));
+    while let Some(no) = reader.next_record(&mut record).map_err(read_err)? {
+        if record.len() != 2 {
+            return Err(err(no, format!("{} fields, expected 2 (t,r)", record.len())));
         }
         let num = |name: &str, s: &str| -> Result<f64, ConfigError> {
-            let v: f64 = s.parse().map_err(|_| err(no, format!("field {name}: `{s}` is not a number")))?;
+            let v: f64 = s.parse().map_err(|_| err(no, format!("field {name}: {} is not a number", quote(s))))?;
             if !v.is_finite() {
                 return Err(err(no, format!("field {name}: {v} is not finite")));
             }
             Ok(v)
         };
-        let t = num("t", fields[0])?;
-        let r = num("r", fields[1])?;
+        let t = num("t", &record[0])?;
+        let r = num("r", &record[1])?;
         if let Some(&prev) = ts.last() {
             if !(t > prev) {
                 return Err(err(no, format!("field t: {t} does not increase (the previous row has t = {prev})")));
@@ -288,6 +291,18 @@ mod tests {
             let e = Reference::from_csv_str(text, "ref.csv").unwrap_err().to_string();
             assert!(e.starts_with(want), "for {text:?}: got {e:?}, want {want:?}");
         }
+    }
+
+    #[test]
+    fn a_csv_reference_reads_like_every_csv_file_byte_order_mark_blank_lines_and_long_cells() {
+        let r = Reference::from_csv_str("\u{feff}t,r\r\n0,0.5\r\n", "ref.csv").unwrap();
+        assert_eq!(r.value(1.0), 0.5);
+        let e = Reference::from_csv_str("t,r\n0,1\n\n\n1,x\n", "ref.csv").unwrap_err().to_string();
+        assert_eq!(e, "ref.csv: line 5: field r: `x` is not a number");
+        let e = Reference::from_csv_str(&format!("t,r\n0,{}\n", "x".repeat(50_000_000)), "ref.csv").unwrap_err();
+        assert!(e.to_string().ends_with("… (50000000 bytes) is not a number"), "{}", &e.to_string()[..200]);
+        let e = Reference::from_csv_str("t,r\n0,\0\n", "ref.csv").unwrap_err().to_string();
+        assert_eq!(e, "ref.csv: line 2: field r: `\\0` (with a NUL byte) is not a number");
     }
 
     #[test]

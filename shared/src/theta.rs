@@ -14,6 +14,11 @@ use std::path::Path;
 pub const THETA_UU_EIG_TOLERANCE: f64 = 1e-9;
 /// Relative tolerance on the symmetry of θ_uu.
 pub const THETA_UU_SYMMETRY_TOLERANCE: f64 = 1e-9;
+/// The largest θ file read: a file above it is refused before it is parsed, so that a huge file
+/// cannot take memory in proportion to its size. The largest θ the limits allow (n_s =
+/// `MAX_FEATURES`, m = `MAX_INPUTS`), pretty-printed with the longest numbers, is about 64
+/// times smaller (a test checks the margin).
+pub const MAX_THETA_FILE_BYTES: u64 = 1 << 20;
 
 /// Why a θ was refused. Every variant names what is wrong; none allocates, so the controller can
 /// build one between ticks and log it later.
@@ -149,6 +154,20 @@ pub enum ThetaFileError {
         path: String,
         /// The parser's message, with line and column.
         source: serde_json::Error,
+    },
+    /// The file is larger than [`MAX_THETA_FILE_BYTES`]; it was not parsed.
+    #[error(
+        "{path}: {} the {limit} bytes a theta file may have (MAX_THETA_FILE_BYTES: the largest theta, \
+         n_s = {} and m = {}, takes a few tens of kB); not read",
+        .size.map_or_else(|| "longer than".to_string(), |s| format!("{s} bytes, more than")), MAX_FEATURES, MAX_INPUTS
+    )]
+    TooLarge {
+        /// The file.
+        path: String,
+        /// Its size, when known (a pipe's is not).
+        size: Option<u64>,
+        /// [`MAX_THETA_FILE_BYTES`].
+        limit: u64,
     },
     /// The numbers are there but θ is not in Θ.
     #[error("{path}: {source}")]
@@ -345,8 +364,21 @@ impl Theta {
     /// # Errors
     /// A message naming the file and what is wrong.
     pub fn read_json_file(path: &Path) -> Result<Theta, ThetaFileError> {
+        use std::io::Read;
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ThetaFileError::Io { path: name.clone(), source })?;
+        let io = |source| ThetaFileError::Io { path: name.clone(), source };
+        let file = std::fs::File::open(path).map_err(io)?;
+        let too_large = |size| ThetaFileError::TooLarge { path: name.clone(), size, limit: MAX_THETA_FILE_BYTES };
+        let size = file.metadata().map_err(io)?.len();
+        if size > MAX_THETA_FILE_BYTES {
+            return Err(too_large(Some(size)));
+        }
+        // The size of a pipe or a /proc file is not its length: the read is bounded as well.
+        let mut text = String::new();
+        file.take(MAX_THETA_FILE_BYTES + 1).read_to_string(&mut text).map_err(io)?;
+        if text.len() as u64 > MAX_THETA_FILE_BYTES {
+            return Err(too_large(None));
+        }
         Theta::from_json_str(&text, &name)
     }
 
@@ -451,6 +483,53 @@ mod tests {
         assert!(text.starts_with("x.json: not a theta file") && text.contains("theta_uu"), "{text}");
         let err = Theta::from_json_str("{\"theta_su\": [[1.0]], \"theta_uu\": [[0.5]]}", "y.json").unwrap_err();
         assert!(err.to_string().starts_with("y.json: theta_uu must satisfy"), "{err}");
+    }
+
+    #[test]
+    fn the_largest_valid_theta_file_is_far_below_the_file_size_limit() {
+        // The longest f64 text, in every entry of the largest θ, pretty-printed as the trainer does.
+        let long = -1.234_567_890_123_456_7e-300;
+        let su = vec![vec![long; MAX_INPUTS]; MAX_FEATURES];
+        let mut uu = vec![vec![long; MAX_INPUTS]; MAX_INPUTS];
+        for (i, row) in uu.iter_mut().enumerate() {
+            row[i] = 1e300;
+        }
+        let file = ThetaFile { theta_su: su, theta_uu: uu, version: Some(u64::MAX) };
+        let text = serde_json::to_string_pretty(&file).unwrap();
+        assert!((text.len() as u64) * 32 < MAX_THETA_FILE_BYTES, "{} bytes", text.len());
+    }
+
+    #[test]
+    fn a_theta_file_above_the_size_limit_is_refused_unparsed_with_its_size_and_the_limit() {
+        let dir = tempfile::tempdir().unwrap();
+        // Ten million rows' worth of file, sparse: refused by its size alone.
+        let path = dir.path().join("huge.json");
+        std::fs::File::create(&path).unwrap().set_len(40_000_000).unwrap();
+        let e = Theta::read_json_file(&path).unwrap_err();
+        assert!(matches!(e, ThetaFileError::TooLarge { size: Some(40_000_000), limit: MAX_THETA_FILE_BYTES, .. }));
+        let text = e.to_string();
+        assert!(
+            text.starts_with(&format!("{}: 40000000 bytes, more than the 1048576 bytes", path.display())),
+            "{text}"
+        );
+        assert!(text.contains("MAX_THETA_FILE_BYTES"), "{text}");
+
+        // A FIFO has no size: the bounded read refuses it all the same.
+        let fifo = dir.path().join("pipe.json");
+        assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+        let writer = {
+            let fifo = fifo.clone();
+            std::thread::spawn(move || {
+                use std::io::Write;
+                let mut f = std::fs::OpenOptions::new().write(true).open(fifo).unwrap();
+                // The reader stops at the limit; the broken pipe after it is expected.
+                let _ = f.write_all(&vec![b' '; 2 * MAX_THETA_FILE_BYTES as usize]);
+            })
+        };
+        let e = Theta::read_json_file(&fifo).unwrap_err();
+        drop(writer.join());
+        assert!(matches!(e, ThetaFileError::TooLarge { size: None, .. }), "{e}");
+        assert!(e.to_string().contains("pipe.json: longer than the 1048576 bytes"), "{e}");
     }
 
     #[test]

@@ -289,7 +289,9 @@ proptest! {
                         "{}",
                         text
                     ),
-                    ThetaFileError::Io { .. } => prop_assert!(false, "no file is read: {}", text),
+                    ThetaFileError::Io { .. } | ThetaFileError::TooLarge { .. } => {
+                        prop_assert!(false, "no file is read: {}", text)
+                    }
                 }
             }
         }

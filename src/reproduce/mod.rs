@@ -196,7 +196,7 @@ fn run_scenario(
     std::fs::create_dir_all(dir).map_err(err(dir.display()))?;
     let config_path = dir.join("config.toml");
     let text = toml::to_string(table).map_err(err("scenario config"))?;
-    std::fs::write(&config_path, text).map_err(err(config_path.display()))?;
+    write_output(&config_path, text.as_bytes())?;
     let config = Config::load(Some(&config_path)).map_err(|e| ReproduceError(e.to_string()))?;
     let namespace = format!("mimic-repro-{}-{}", std::process::id(), name.replace('_', "-"));
     let opts = SystemOptions {
@@ -366,7 +366,7 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
         } else {
             let data = run_scenario(bins, &dir, sc.name, &table, opts.duration, opts.progress)?;
             let record = json!({"wall_s": data.wall_s, "samples": data.samples, "theta_version": data.theta_version});
-            write_atomic(&dir.join("scenario.json"), record.to_string().as_bytes())?;
+            write_output(&dir.join("scenario.json"), record.to_string().as_bytes())?;
             data
         };
         println!(
@@ -650,12 +650,13 @@ fn write_curves_csv(path: &Path, curves: &[(&str, &[f64], &[f64])]) -> Result<()
         text.push_str(&cells.join(","));
         text.push('\n');
     }
-    write_atomic(path, text.as_bytes())
+    write_output(path, text.as_bytes())
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReproduceError> {
-    use std::io::Write;
-    shared::fsutil::write_atomically(path, |w| w.write_all(bytes)).map_err(err(path.display()))
+/// Writes a file of the reproduction through `shared::fsutil::write_output` (a regular file
+/// atomically: a failed run never leaves half a file).
+fn write_output(path: &Path, bytes: &[u8]) -> Result<(), ReproduceError> {
+    shared::fsutil::write_output(path, |w| w.write_all(bytes)).map_err(err(path.display()))
 }
 
 fn write_outputs(
@@ -712,9 +713,9 @@ fn write_outputs(
         for k in 0..d.plant_t.len() {
             text.push_str(&format!("{},{},{},{}\n", d.plant_t[k], d.reference[k], d.output[k], d.applied[k]));
         }
-        write_atomic(&out.join("time_series.csv"), text.as_bytes())?;
+        write_output(&out.join("time_series.csv"), text.as_bytes())?;
     }
     let json = serde_json::to_string_pretty(&report.summary).map_err(err("summary.json"))?;
-    write_atomic(&out.join("summary.json"), json.as_bytes())?;
-    write_atomic(&out.join("summary.md"), report.markdown.as_bytes())
+    write_output(&out.join("summary.json"), json.as_bytes())?;
+    write_output(&out.join("summary.md"), report.markdown.as_bytes())
 }

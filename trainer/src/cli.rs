@@ -5,9 +5,9 @@
 //! - [`run_expert`]: `trainer expert [--config FILE] --states X.csv --out D.csv`.
 //!
 //! Every failure is a [`CliError`] whose message names the file, the line and the column where
-//! that applies. Output files are written to a temporary file in the same directory and renamed
-//! over the target only when everything succeeded, so a failed run never leaves a partial file
-//! and never replaces a previous one.
+//! that applies. Output files go through [`shared::fsutil::write_output`] only when everything
+//! succeeded: a regular file is replaced atomically, so a failed run never leaves a partial file
+//! and never replaces a previous one; `-` is standard output; a device or FIFO is written in place.
 
 use crate::dataset::{learner_constraint_spec, Dataset};
 use crate::fit::{FitError, FitReport};
@@ -16,10 +16,10 @@ use crate::online::{fit_online, OnlineSettings};
 use crate::regression::{fit_regression, RegressionSettings};
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
 use shared::config::Config;
+use shared::csvread::{quote, CsvLines, CsvReadError};
 use shared::limits::{MAX_INPUTS, MAX_ROWS};
 use shared::linalg::ZERO_MAT;
 use shared::{ActiveSetSolver, ConstraintSpec, LearnerConstraints, SolverSettings};
-use std::io::Write;
 use std::path::Path;
 
 /// A command failed; the message says where and why.
@@ -83,15 +83,13 @@ pub enum Method {
     Online,
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory, then a rename.
+/// Writes `text` to `path` through [`shared::fsutil::write_output`] (a regular file
+/// atomically, `-` to standard output, a device or FIFO in place).
 ///
 /// # Errors
 /// A message naming the file.
-pub fn write_atomically(
-    path: &Path,
-    write: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
-) -> Result<(), CliError> {
-    shared::fsutil::write_atomically(path, |w| write(w.get_mut()))
+pub fn write_text(path: &Path, text: &str) -> Result<(), CliError> {
+    shared::fsutil::write_output(path, |w| w.write_all(text.as_bytes()))
         .map_err(|e| CliError(format!("{}: {e}", path.display())))
 }
 
@@ -113,9 +111,9 @@ fn check_feasible(data: &Dataset, constraints: &LearnerConstraints, data_name: &
         constraints.write_rhs(data.s(t), &mut w);
         let rep = solver.solve_qp(&f[..m], &w[..d], &mut u[..m]);
         if rep.status == shared::SolveStatus::Infeasible {
+            let line = data.file_line(t).map_or_else(|| format!("row {}", t + 1), |l| l.to_string());
             return Err(CliError(format!(
-                "{data_name}:{}: the constraints admit no input at this row's features (U(s) is empty)",
-                t + 2
+                "{data_name}:{line}: the constraints admit no input at this row's features (U(s) is empty)"
             )));
         }
     }
@@ -165,10 +163,7 @@ pub fn run_fit(
         return Err(FitCommandError::NotSolved(result.report));
     };
     let json = serde_json::to_string_pretty(&theta.to_file(None)).map_err(|e| CliError(e.to_string()))?;
-    write_atomically(out, |f| {
-        f.write_all(json.as_bytes())?;
-        f.write_all(b"\n")
-    })?;
+    write_text(out, &(json + "\n"))?;
     Ok(result.report)
 }
 
@@ -213,12 +208,14 @@ pub fn run_expert(
 
     let sname = states.display().to_string();
     let err = |line: u64, msg: String| CliError(format!("{sname}:{line}: {msg}"));
-    let mut reader = csv::ReaderBuilder::new()
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_path(states)
-        .map_err(|e| CliError(format!("{sname}: {e}")))?;
-    let header: Vec<String> = reader.headers().map_err(|e| err(1, e.to_string()))?.iter().map(str::to_string).collect();
+    let file = std::fs::File::open(states).map_err(|e| CliError(format!("{sname}: {e}")))?;
+    let mut reader = CsvLines::new(file);
+    let mut rec = csv::StringRecord::new();
+    let read_err = |e: CsvReadError| err(e.line, e.message);
+    let Some(header_line) = reader.next_record(&mut rec).map_err(read_err)? else {
+        return Err(err(1, "the file is empty; expected the header x0,…,r".to_string()));
+    };
+    let header: Vec<String> = rec.iter().map(str::to_string).collect();
     let mut expected: Vec<String> = (0..n).map(|i| format!("x{i}")).collect();
     expected.push("r".into());
     let with_u = header.len() == n + 1 + m;
@@ -227,35 +224,34 @@ pub fn run_expert(
     }
     if header != expected {
         return Err(err(
-            1,
+            header_line,
             format!(
                 "the header must be {} (optionally followed by u0,…,u{}); found {}",
                 expected[..n + 1].join(","),
                 m - 1,
-                header.join(",")
+                quote(&header.join(","))
             ),
         ));
     }
-    let records: Vec<csv::StringRecord> = reader
-        .records()
-        .enumerate()
-        .map(|(i, r)| r.map_err(|e| err(i as u64 + 2, e.to_string())))
-        .collect::<Result<_, _>>()?;
+    let mut records: Vec<(u64, csv::StringRecord)> = Vec::new();
+    while let Some(line) = reader.next_record(&mut rec).map_err(read_err)? {
+        records.push((line, rec.clone()));
+    }
     let n_s = shared::features::feature_dim(n);
     let mut data = Dataset::with_capacity(n_s, m, records.len() * if with_u { 2 } else { 1 });
     let mut times = Vec::with_capacity(records.len());
     let (mut x, mut u_applied, mut u, mut s) = (vec![0.0; n], vec![0.0; m], vec![0.0; m], vec![0.0; n_s]);
-    for (i, rec) in records.iter().enumerate() {
-        let line = rec.position().map_or(i as u64 + 2, |p| p.line());
+    for (line, rec) in &records {
+        let line = *line;
         if rec.len() != header.len() {
             return Err(err(line, format!("{} fields where the header has {}", rec.len(), header.len())));
         }
         let number = |c: usize| -> Result<f64, CliError> {
             let v: f64 = rec[c]
                 .parse()
-                .map_err(|_| err(line, format!("column {}: {:?} is not a number", header[c], &rec[c])))?;
+                .map_err(|_| err(line, format!("column {}: {} is not a number", header[c], quote(&rec[c]))))?;
             if !v.is_finite() {
-                return Err(err(line, format!("column {}: {} is not finite", header[c], &rec[c])));
+                return Err(err(line, format!("column {}: {} is not finite", header[c], quote(&rec[c]))));
             }
             Ok(v)
         };
@@ -291,7 +287,7 @@ pub fn run_expert(
     if let Some(c_out) = constraints_out {
         let spec = learner_constraint_spec(mpc.problem(), true);
         let text = toml::to_string(&spec).map_err(|e| CliError(format!("{}: {e}", c_out.display())))?;
-        write_atomically(c_out, |f| f.write_all(text.as_bytes()))?;
+        write_text(c_out, &text)?;
     }
     times.sort_by(f64::total_cmp);
     Ok(ExpertSummary {

@@ -15,6 +15,7 @@
 //! regression). Without the column every row counts as an expert row.
 
 use shared::constraints::{ConstraintSpec, StateConstraintSpec};
+use shared::csvread::{quote, CsvLines, CsvReadError};
 use std::path::Path;
 
 /// Why a sample or a file was refused.
@@ -75,6 +76,8 @@ pub struct Dataset {
     value: Vec<f64>,
     /// Whether u is the expert's action.
     expert: Vec<bool>,
+    /// The file line of each sample, for a dataset read by [`Dataset::read_csv`] (else empty).
+    lines: Vec<u64>,
 }
 
 impl Dataset {
@@ -90,6 +93,7 @@ impl Dataset {
             u: vec![0.0; capacity * m],
             value: vec![f64::NAN; capacity],
             expert: vec![false; capacity],
+            lines: Vec::new(),
         }
     }
 
@@ -139,6 +143,8 @@ impl Dataset {
         self.check(s, u)?;
         self.write(self.head, s, u, value, expert);
         self.head = (self.head + 1) % self.capacity;
+        // The samples no longer match the lines of a file they may have come from.
+        self.lines.clear();
         Ok(true)
     }
 
@@ -219,6 +225,11 @@ impl Dataset {
         self.expert[self.slot(t)]
     }
 
+    /// The line of the file sample t was read from, for a dataset from [`Dataset::read_csv`].
+    pub fn file_line(&self, t: usize) -> Option<u64> {
+        self.lines.get(t).copied()
+    }
+
     /// Number of expert samples.
     pub fn expert_count(&self) -> usize {
         (0..self.len).filter(|&t| self.is_expert(t)).count()
@@ -228,6 +239,7 @@ impl Dataset {
     pub fn clear(&mut self) {
         self.len = 0;
         self.head = 0;
+        self.lines.clear();
     }
 
     /// A copy of the expert samples only (for inverse learning).
@@ -239,13 +251,14 @@ impl Dataset {
         d
     }
 
-    /// Writes the CSV form (see the module docs), atomically (`shared::fsutil`): a failed
-    /// write leaves an existing file as it was and no temporary behind.
+    /// Writes the CSV form (see the module docs) through `shared::fsutil::write_output`: a
+    /// regular file atomically (a failed write leaves an existing file as it was and no
+    /// temporary behind), `-` to standard output, a device or FIFO in place.
     ///
     /// # Errors
     /// An I/O error message naming the file.
     pub fn write_csv(&self, path: &Path) -> Result<(), DatasetError> {
-        shared::fsutil::write_atomically(path, |file| {
+        shared::fsutil::write_output(path, |file| {
             let mut w = csv::Writer::from_writer(file);
             let mut header: Vec<String> = (0..self.n_s).map(|i| format!("s{i}")).collect();
             header.extend((0..self.m).map(|i| format!("u{i}")));
@@ -275,27 +288,28 @@ impl Dataset {
     pub fn read_csv(path: &Path) -> Result<Dataset, DatasetError> {
         let name = path.display().to_string();
         let err = |line: u64, message: String| DatasetError::File { path: name.clone(), line, message };
-        let mut reader = csv::ReaderBuilder::new()
-            .has_headers(true)
-            .flexible(true)
-            .trim(csv::Trim::All)
-            .from_path(path)
-            .map_err(|e| err(0, e.to_string()))?;
-        let header: Vec<String> =
-            reader.headers().map_err(|e| err(1, e.to_string()))?.iter().map(str::to_string).collect();
+        let file = std::fs::File::open(path).map_err(|e| err(0, e.to_string()))?;
+        let mut reader = CsvLines::new(file);
+        let mut rec = csv::StringRecord::new();
+        let read_err = |e: CsvReadError| err(e.line, e.message);
+        let Some(header_line) = reader.next_record(&mut rec).map_err(read_err)? else {
+            return Err(err(1, "the file is empty; expected the header s0,…,u0,…".to_string()));
+        };
+        let header: Vec<String> = rec.iter().map(str::to_string).collect();
+        let err_h = |message: String| err(header_line, message);
         let n_s = header.iter().take_while(|h| h.starts_with('s') && h[1..].parse::<usize>().is_ok()).count();
         let m = header[n_s..].iter().take_while(|h| h.starts_with('u') && h[1..].parse::<usize>().is_ok()).count();
         if n_s == 0 || m == 0 {
-            return Err(err(1, format!("the header must start s0,…,u0,…; found {:?}", header.join(","))));
+            return Err(err_h(format!("the header must start s0,…,u0,…; found {}", quote(&header.join(",")))));
         }
         for (i, h) in header[..n_s].iter().enumerate() {
             if *h != format!("s{i}") {
-                return Err(err(1, format!("column {} is {h:?} where s{i} was expected", i + 1)));
+                return Err(err_h(format!("column {} is {} where s{i} was expected", i + 1, quote(h))));
             }
         }
         for (i, h) in header[n_s..n_s + m].iter().enumerate() {
             if *h != format!("u{i}") {
-                return Err(err(1, format!("column {} is {h:?} where u{i} was expected", n_s + i + 1)));
+                return Err(err_h(format!("column {} is {} where u{i} was expected", n_s + i + 1, quote(h))));
             }
         }
         let mut value_col = None;
@@ -304,28 +318,28 @@ impl Dataset {
             match h.as_str() {
                 "value" => value_col = Some(c),
                 "expert" => expert_col = Some(c),
-                other => return Err(err(1, format!("unknown column {other:?} (expected value or expert)"))),
+                other => return Err(err_h(format!("unknown column {} (expected value or expert)", quote(other)))),
             }
         }
-        let records: Vec<csv::StringRecord> = reader
-            .records()
-            .enumerate()
-            .map(|(i, r)| r.map_err(|e| err(i as u64 + 2, e.to_string())))
-            .collect::<Result<_, _>>()?;
+        let mut records: Vec<(u64, csv::StringRecord)> = Vec::new();
+        while let Some(line) = reader.next_record(&mut rec).map_err(read_err)? {
+            records.push((line, rec.clone()));
+        }
         let mut d = Dataset::with_capacity(n_s, m, records.len());
         let mut s = vec![0.0; n_s];
         let mut u = vec![0.0; m];
-        for (i, rec) in records.iter().enumerate() {
-            let line = rec.position().map_or(i as u64 + 2, |p| p.line());
+        for (line, rec) in &records {
+            let line = *line;
             if rec.len() != header.len() {
                 return Err(err(line, format!("{} fields where the header has {}", rec.len(), header.len())));
             }
             let number = |c: usize| -> Result<f64, DatasetError> {
                 let field = &rec[c];
-                let v: f64 =
-                    field.parse().map_err(|_| err(line, format!("column {}: {field:?} is not a number", header[c])))?;
+                let v: f64 = field
+                    .parse()
+                    .map_err(|_| err(line, format!("column {}: {} is not a number", header[c], quote(field))))?;
                 if !v.is_finite() {
-                    return Err(err(line, format!("column {}: {field} is not finite", header[c])));
+                    return Err(err(line, format!("column {}: {} is not finite", header[c], quote(field))));
                 }
                 Ok(v)
             };
@@ -343,11 +357,12 @@ impl Dataset {
                 Some(c) => match &rec[c] {
                     "1" | "true" => true,
                     "0" | "false" => false,
-                    other => return Err(err(line, format!("column expert: {other:?} is not 0 or 1"))),
+                    other => return Err(err(line, format!("column expert: {} is not 0 or 1", quote(other)))),
                 },
                 None => true,
             };
             d.push_sample(&s, &u, value, expert).map_err(|e| err(line, e.to_string()))?;
+            d.lines.push(line);
         }
         Ok(d)
     }

@@ -70,10 +70,11 @@ enum Command {
         /// Initial theta, published as version 1 when no theta exists yet.
         #[arg(long, value_name = "FILE")]
         theta: Option<PathBuf>,
-        /// JSON report written at exit.
+        /// JSON report written at exit (`-`: standard output, and the final line goes to
+        /// standard error).
         #[arg(long, value_name = "FILE")]
         report: Option<PathBuf>,
-        /// CSV log of every sample, written at exit.
+        /// CSV log of every sample, written at exit (`-`: standard output, as for --report).
         #[arg(long, value_name = "FILE.csv")]
         log: Option<PathBuf>,
         /// New samples between fits (default: run.refit_every).
@@ -110,7 +111,8 @@ enum Command {
         /// C.toml: the learner's constraints (u_min, u_max, M, W, [state]).
         #[arg(long)]
         constraints: PathBuf,
-        /// THETA.json to write (replaced only when the fit succeeds).
+        /// THETA.json to write (replaced only when the fit succeeds; `-`: standard output, and
+        /// the JSON line goes to standard error).
         #[arg(long)]
         out: PathBuf,
         #[arg(long, value_enum, default_value = "inverse")]
@@ -127,7 +129,7 @@ enum Command {
         /// X.csv: header x0,…,x{n−1},r[,u0,…,u{m−1}] (state, output reference, optional applied input).
         #[arg(long)]
         states: PathBuf,
-        /// D.csv to write.
+        /// D.csv to write (`-`: standard output, and the summary goes to standard error).
         #[arg(long)]
         out: PathBuf,
         /// Also write the learner's constraints for this expert as a C.toml.
@@ -136,9 +138,48 @@ enum Command {
     },
 }
 
+/// Whether the command's final JSON line goes to standard error, because an output file is
+/// `-` (standard output) and the two must not mix; more than one output on `-` is refused.
+fn summary_to_stderr(command: &Command) -> Result<bool, String> {
+    let outputs: Vec<(&str, &PathBuf)> = match command {
+        Command::Push { .. } => Vec::new(),
+        Command::Run { report, log, .. } => [("--report", report.as_ref()), ("--log", log.as_ref())]
+            .into_iter()
+            .filter_map(|(f, p)| Some((f, p?)))
+            .collect(),
+        Command::Fit { out, .. } => vec![("--out", out)],
+        Command::Expert { out, constraints_out, .. } => {
+            [("--out", Some(out)), ("--constraints-out", constraints_out.as_ref())]
+                .into_iter()
+                .filter_map(|(f, p)| Some((f, p?)))
+                .collect()
+        }
+    };
+    let on_stdout: Vec<&str> =
+        outputs.iter().filter(|(_, p)| shared::fsutil::is_stdout(p)).map(|(flag, _)| *flag).collect();
+    if on_stdout.len() > 1 {
+        return Err(format!("{} are both `-`: only one output can go to standard output", on_stdout.join(" and ")));
+    }
+    Ok(on_stdout.len() == 1)
+}
+
 fn main() -> ExitCode {
     env_logger::init();
     let args = Args::parse();
+    let to_stderr = match summary_to_stderr(&args.command) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("trainer: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let print_summary = |line: &str| {
+        if to_stderr {
+            eprintln!("{line}");
+        } else {
+            println!("{line}");
+        }
+    };
     let result = match args.command {
         Command::Push { theta, namespace, config, version } => {
             trainer::push::run_push(&theta, &namespace, config.as_deref(), version)
@@ -199,7 +240,7 @@ fn main() -> ExitCode {
                 Err(e) => {
                     // A solve that ran still reports, as the one JSON line on stdout.
                     if let Some(report) = e.report() {
-                        println!("{}", serde_json::to_string(report).expect("the report serializes"));
+                        print_summary(&serde_json::to_string(report).expect("the report serializes"));
                     }
                     Err(e.to_string())
                 }
@@ -213,7 +254,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(line) => {
-            println!("{line}");
+            print_summary(&line);
             ExitCode::SUCCESS
         }
         Err(e) => {

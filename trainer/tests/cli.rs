@@ -193,3 +193,74 @@ fn a_bad_states_file_names_its_header() {
     assert!(stderr.contains("X.csv:1:") && stderr.contains("x0,x1,r"), "{stderr}");
     assert!(!data.exists());
 }
+
+#[test]
+fn a_bad_line_after_blank_lines_is_named_by_its_own_line_number() {
+    fit_fails_with(
+        "s0,s1,u0\n0.1,0.2,0.3\n\n\n0.1,x,0.3\n",
+        BOX,
+        "inverse",
+        &["D.csv:5:", "column s1: `x` is not a number"],
+    );
+    let spec = "u_min = [-1.0]\nu_max = [1.0]\nM = [[1.0]]\nW = [-2.0]\n";
+    fit_fails_with("s0,u0\n\n\n0.1,0.2\n", spec, "inverse", &["D.csv:4:", "admit no input"]);
+}
+
+#[test]
+fn a_huge_cell_is_echoed_short_and_a_nul_byte_is_named() {
+    let huge = "7".repeat(50_000_000);
+    fit_fails_with(
+        &format!("s0,u0\n0.1,{huge}z\n"),
+        BOX,
+        "inverse",
+        &["D.csv:2:", "… (50000001 bytes) is not a number"],
+    );
+    fit_fails_with("s0,u0\n0.1,\0\n", BOX, "inverse", &["D.csv:2: column u0: `\\0` (with a NUL byte) is not a number"]);
+}
+
+#[test]
+fn a_fit_to_dash_writes_theta_to_standard_output_and_its_report_to_standard_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let states = write_states(dir.path(), false);
+    // A byte order mark and blank lines in the states file are read like in every CSV file.
+    let text = std::fs::read_to_string(&states).unwrap().replacen('\n', "\n\n", 3);
+    std::fs::write(&states, format!("\u{feff}{text}")).unwrap();
+    let out = trainer(&["expert", "--states", s(&states), "--out", "-"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let data_text = String::from_utf8(out.stdout).unwrap();
+    assert!(data_text.starts_with("s0,s1,s2,s3,s4,s5,u0,value,expert\n"), "{data_text}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stderr).unwrap();
+    assert_eq!(summary["rows"], 40);
+
+    let data = path(dir.path(), "D.csv");
+    std::fs::write(&data, data_text).unwrap();
+    let out = trainer(&["fit", "--data", s(&data), "--constraints", s(&write_box(dir.path())), "--out", "-"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let theta = shared::Theta::from_json_str(std::str::from_utf8(&out.stdout).unwrap(), "stdout").unwrap();
+    assert_eq!((theta.n_s(), theta.m()), (6, 1));
+    let report: serde_json::Value = serde_json::from_slice(&out.stderr).unwrap();
+    assert_eq!(report["status"], "optimal");
+    assert!(!dir.path().join("-").exists());
+
+    let out = trainer(&["expert", "--states", s(&states), "--out", "-", "--constraints-out", "-"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--out and --constraints-out are both `-`"));
+}
+
+#[test]
+fn push_refuses_a_theta_file_above_the_size_limit_before_connecting() {
+    let dir = tempfile::tempdir().unwrap();
+    let theta = path(dir.path(), "THETA.json");
+    let mut text = String::from("{\"theta_uu\": [[4.0]], \"theta_su\": [");
+    text.push_str(&"[0],".repeat(1_000_000));
+    text.push_str("[0]]}");
+    std::fs::write(&theta, &text).unwrap();
+    let ns = format!("mimic-test-push-size-{}", std::process::id());
+    let out = trainer(&["push", s(&theta), "--namespace", &ns]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for needle in ["THETA.json", &format!("{} bytes", text.len()), "MAX_THETA_FILE_BYTES", "1048576"] {
+        assert!(stderr.contains(needle), "{needle:?} in {stderr}");
+    }
+    assert!(!stderr.contains("namespace"), "refused before any IPC: {stderr}");
+}

@@ -338,6 +338,9 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
             check_writable_dir(flag, p)?;
         }
     }
+    if [&opts.report, &opts.log].iter().all(|p| p.as_deref().is_some_and(shared::fsutil::is_stdout)) {
+        return Err(bad("--log", "--report and --log are both `-`: only one output can go to standard output".into()));
+    }
     let (node, _start) = ipc::create_node(&s.namespace, "plant")?;
     let mut ports = open_ports(&node, &s.namespace, core_m(&s))?;
     let mut work = LatencyRecorder::new();
@@ -440,13 +443,13 @@ fn check_writable_dir(flag: &str, path: &Path) -> Result<(), RunError> {
     Ok(())
 }
 
-/// Writes the report as pretty JSON, atomically (temporary file renamed into place).
+/// Writes the report as pretty JSON through `shared::fsutil::write_output` (a regular file
+/// atomically, `-` to standard output, a device or FIFO in place).
 ///
 /// # Errors
 /// [`RunError::Write`] naming the file.
 pub fn write_report(path: &Path, report: &RunReport) -> Result<(), RunError> {
-    use std::io::Write;
     let werr = |source: std::io::Error| RunError::Write { path: path.display().to_string(), source };
     let text = serde_json::to_string_pretty(report).map_err(|e| werr(std::io::Error::other(e)))?;
-    shared::fsutil::write_atomically(path, |w| writeln!(w, "{text}")).map_err(werr)
+    shared::fsutil::write_output(path, |w| writeln!(w, "{text}")).map_err(werr)
 }

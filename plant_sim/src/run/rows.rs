@@ -21,7 +21,6 @@
 //! while the capacity lasts and drops rows beyond it (counted), so the realtime tick is
 //! allocation-free.
 
-use std::io::Write;
 use std::path::Path;
 
 /// Which input was applied at a sample.
@@ -145,7 +144,7 @@ impl SampleLog {
     /// # Errors
     /// The I/O error; the caller names the file.
     pub fn write_csv(&self, path: &Path) -> std::io::Result<()> {
-        shared::fsutil::write_atomically(path, |w| {
+        shared::fsutil::write_output(path, |w| {
             writeln!(w, "{}", self.header())?;
             let width = self.n + 2 * self.p + 3 * self.m;
             for (k, source) in self.sources.iter().enumerate() {

@@ -834,11 +834,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     }
     if let Some(path) = &opts.report {
         let text = serde_json::to_string_pretty(&report).map_err(|e| err("report")(&e))?;
-        if let Err(e) = crate::cli::write_atomically(path, |f| {
-            use std::io::Write;
-            f.write_all(text.as_bytes())?;
-            f.write_all(b"\n")
-        }) {
+        if let Err(e) = crate::cli::write_text(path, &(text + "\n")) {
             failures.push(e.0);
         }
     }

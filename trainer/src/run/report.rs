@@ -4,7 +4,6 @@
 use shared::limits::MAX_INPUTS;
 use shared::stats::LatencyRecorder;
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::Path;
 
 /// Counts of invalid messages per topic and reason (the [`shared::messages::MessageError`]
@@ -67,7 +66,7 @@ fn number(v: f64) -> String {
 }
 
 /// Writes the log (header `k,t,u_expert0..,u_learner0..,input_error,theta_version_used_by_learner,
-/// theta_version_published,expert_solve_ns`; missing values are empty fields) atomically.
+/// theta_version_published,expert_solve_ns`; missing values are empty fields) through `shared::fsutil::write_output`.
 ///
 /// # Errors
 /// A message naming the file.
@@ -99,7 +98,7 @@ pub fn write_log(path: &Path, m: usize, rows: &[LogRow]) -> Result<(), crate::cl
         }
         text.push_str(&format!(",{},{}\n", r.theta_published, r.expert_solve_ns));
     }
-    crate::cli::write_atomically(path, |f| f.write_all(text.as_bytes()))
+    crate::cli::write_text(path, &text)
 }
 
 /// Running statistics of the input error ‖u_learner − u^et‖₂.

@@ -429,10 +429,11 @@ fn an_output_that_is_a_fifo_gets_the_rows_and_stays_a_fifo() {
     };
     let out = case.eval(&[]);
     assert!(out.status.success(), "stderr: {}", stderr(&out));
+    // Checked before the reader is joined: a replaced FIFO would leave it waiting forever.
+    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo(), "U.csv is still a FIFO");
     let text = reader.join().unwrap();
     assert!(text.starts_with("u0,status\n"), "{text}");
     assert_eq!(text.lines().count(), states.len() + 1);
-    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo(), "U.csv is still a FIFO");
     assert_eq!(names(case.dir.path()), ["C.toml", "S.csv", "T.json", "U.csv"], "no temporary file");
 }
 

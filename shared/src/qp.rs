@@ -186,6 +186,8 @@ struct Workspace {
     g: [[f64; MAX_INPUTS]; MAX_ROWS],
     /// 1/‖M_j R⁻¹‖, or 0 for a row that is zero in u (then it reads 0 ≤ W_j).
     g_scale: [f64; MAX_ROWS],
+    /// max_j ‖M_j‖₁: with ‖u₀‖∞ it bounds |M_j u₀|, and so the rounding of h.
+    max_row_l1: f64,
     /// Fallback box.
     u_lo: [f64; MAX_INPUTS],
     u_hi: [f64; MAX_INPUTS],
@@ -267,6 +269,7 @@ impl ActiveSetSolver {
                 m_rows: [[0.0; MAX_INPUTS]; MAX_ROWS],
                 g: [[0.0; MAX_INPUTS]; MAX_ROWS],
                 g_scale: [0.0; MAX_ROWS],
+                max_row_l1: 0.0,
                 u_lo: [f64::NEG_INFINITY; MAX_INPUTS],
                 u_hi: [f64::INFINITY; MAX_INPUTS],
                 ready: false,
@@ -328,10 +331,12 @@ impl ActiveSetSolver {
                 ws.r_inv[i][jj] = l_inv[jj][i];
             }
         }
+        ws.max_row_l1 = 0.0;
         for (jrow, row) in rows.iter().enumerate() {
             if row[..m].iter().any(|x| !x.is_finite()) {
                 return Err(SetupError::NonFiniteRow { row: jrow });
             }
+            ws.max_row_l1 = ws.max_row_l1.max(row[..m].iter().map(|x| x.abs()).sum());
             ws.m_rows[jrow] = [0.0; MAX_INPUTS];
             ws.m_rows[jrow][..m].copy_from_slice(&row[..m]);
             // g = M_j R⁻¹ (R⁻¹ upper triangular: column c uses rows ..= c).
@@ -703,7 +708,10 @@ fn finish(
     if status == SolveStatus::Optimal && u[..m].iter().any(|x| !x.is_finite()) {
         status = SolveStatus::InvalidInput;
     }
-    if status == SolveStatus::Optimal && !ws.satisfies_rows(w, u, settings.accuracy_tolerance) {
+    if status == SolveStatus::Optimal
+        && ws.h_may_be_inaccurate(settings.accuracy_tolerance)
+        && !ws.satisfies_rows(w, u, settings.accuracy_tolerance)
+    {
         status = SolveStatus::Inaccurate;
     }
     // On the fallback this is the documented clamp; on an optimal solve it only removes the
@@ -769,6 +777,14 @@ impl Workspace {
             }
             u[i] = x;
         }
+    }
+
+    /// Whether the rounding of h = W − M u₀, about ε·|M_j u₀| ≤ ε·‖M_j‖₁‖u₀‖∞, can reach a
+    /// thousandth of `tolerance`. Below that the iteration's own tolerance is far inside it and
+    /// checking u against the rows ([`Workspace::satisfies_rows`], d·m flops) can only pass.
+    fn h_may_be_inaccurate(&self, tolerance: f64) -> bool {
+        let u0_max = self.u0[..self.m].iter().fold(0.0f64, |acc, x| acc.max(x.abs()));
+        f64::EPSILON * self.max_row_l1 * u0_max > 1e-3 * tolerance
     }
 
     /// Whether u satisfies every row, M_j u ≤ W_j, within `tolerance` relative to the row's

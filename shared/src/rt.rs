@@ -185,22 +185,23 @@ mod tests {
 
     #[test]
     fn a_prefault_beyond_the_threads_stack_is_refused_naming_the_limit_instead_of_overflowing_it() {
-        // A thread with a 1 MiB stack: 4 MiB would overflow it.
+        // A thread with a 1 MiB stack (glibc may hand it a larger cached one: the limit is read
+        // from the stack it really has). A megabyte more than that would overflow it.
         let steps = std::thread::Builder::new()
             .stack_size(1024 * 1024)
             .spawn(|| {
                 let limit = prefault_stack_limit_kib().expect("the thread's stack is known");
-                assert!(limit < 1024, "{limit} KiB");
-                let too_much = apply(&RtOptions { prefault_stack_kib: 4096, ..RtOptions::default() });
+                let beyond = limit + STACK_MARGIN_KIB + 1024;
+                let too_much = apply(&RtOptions { prefault_stack_kib: beyond, ..RtOptions::default() });
                 // Half the limit: apply's own frames sit a little deeper than this one.
                 let fits = apply(&RtOptions { prefault_stack_kib: limit / 2, ..RtOptions::default() });
-                (limit, too_much, fits)
+                (limit, beyond, too_much, fits)
             })
             .unwrap()
             .join()
             .expect("the thread did not overflow its stack");
-        let (limit, too_much, fits) = steps;
-        assert_eq!(too_much[0].step, "prefault 4096 KiB of stack");
+        let (limit, beyond, too_much, fits) = steps;
+        assert_eq!(too_much[0].step, format!("prefault {beyond} KiB of stack"));
         assert!(!too_much[0].granted);
         let reason = too_much[0].reason.as_deref().unwrap();
         assert!(reason.contains(&format!("{limit} KiB of stack left")), "{reason}");

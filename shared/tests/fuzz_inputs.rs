@@ -575,7 +575,7 @@ proptest! {
             // diag is within the bound on θ's entries.
             prop_assert_eq!(
                 msg.to_theta().is_ok(),
-                diag.is_finite() && diag >= 1.0 - 1e-9 && diag <= MAX_THETA_MAGNITUDE
+                (1.0 - 1e-9..=MAX_THETA_MAGNITUDE).contains(&diag)
             );
         }
     }

@@ -320,17 +320,11 @@ fn the_controller_refuses_bad_theta_keeps_the_last_good_one_and_says_why() {
     assert!(optimal >= 9, "{r}");
 }
 
-/// States with NaN or Inf, out of range, of the wrong dimension or going back are skipped (never
-/// answered, so no action can carry NaN), counted by reason and logged; a sequence gap is
-/// answered and counted as missed states.
-#[test]
-fn the_controller_skips_bad_states_counts_them_and_never_emits_nan() {
+/// A controller started with the LQR-like θ of gain 1 as version 0, reporting to `report`.
+fn controller_with_theta(dir: &Path, ns: &Namespace, report: &Path) -> Proc {
     let bins = Binaries::locate().expect("workspace binaries (cargo build --workspace)");
-    let dir = tempfile::tempdir().unwrap();
-    let ns = Namespace::unique("badstate").unwrap();
-    let theta = theta_file(dir.path(), "theta.json", &serde_json::to_string(&lqr_theta(1.0).to_file(None)).unwrap());
-    let report = dir.path().join("controller.json");
-    let mut controller = Proc::spawn(
+    let theta = theta_file(dir, "theta.json", &serde_json::to_string(&lqr_theta(1.0).to_file(None)).unwrap());
+    Proc::spawn(
         &bins.controller,
         &[
             "run",
@@ -343,7 +337,18 @@ fn the_controller_skips_bad_states_counts_them_and_never_emits_nan() {
             "--report",
             report.to_str().unwrap(),
         ],
-    );
+    )
+}
+
+/// States with NaN or Inf, out of range, of the wrong dimension or going back are skipped (never
+/// answered, so no action can carry NaN), counted by reason and logged; a sequence gap is
+/// answered and counted as missed states.
+#[test]
+fn the_controller_skips_bad_states_counts_them_and_never_emits_nan() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("badstate").unwrap();
+    let report = dir.path().join("controller.json");
+    let mut controller = controller_with_theta(dir.path(), &ns, &report);
     let (node, _) = create_node(&ns, "test-plant").unwrap();
     let mut plant = FakePlant::new(&node, &ns);
     let (u0, v0) = plant.ask(0);
@@ -392,25 +397,10 @@ fn the_controller_skips_bad_states_counts_them_and_never_emits_nan() {
 /// wrapping (or, in a debug build, panicking inside the tick).
 #[test]
 fn forged_sequence_jumps_saturate_the_missed_state_count() {
-    let bins = Binaries::locate().expect("workspace binaries (cargo build --workspace)");
     let dir = tempfile::tempdir().unwrap();
     let ns = Namespace::unique("seqjump").unwrap();
-    let theta = theta_file(dir.path(), "theta.json", &serde_json::to_string(&lqr_theta(1.0).to_file(None)).unwrap());
     let report = dir.path().join("controller.json");
-    let controller = Proc::spawn(
-        &bins.controller,
-        &[
-            "run",
-            "--namespace",
-            ns.as_str(),
-            "--theta-wait-ms",
-            "0",
-            "--theta",
-            theta.to_str().unwrap(),
-            "--report",
-            report.to_str().unwrap(),
-        ],
-    );
+    let controller = controller_with_theta(dir.path(), &ns, &report);
     let (node, _) = create_node(&ns, "test-plant").unwrap();
     let mut plant = FakePlant::new(&node, &ns);
     let (u0, _) = plant.ask(0);

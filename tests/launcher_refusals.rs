@@ -96,3 +96,22 @@ fn a_child_that_refuses_its_arguments_is_not_restarted_and_its_message_is_shown(
     assert!(!out_dir.join("trainer.1.log").exists(), "a second trainer instance was started\n{text}");
     assert!(!out_dir.join("controller.log").exists(), "nothing starts after the trainer refused\n{text}");
 }
+
+/// A flag value the trainer checks against its configuration key's bounds (`--refit-every 0`,
+/// `--max-samples` below its least) is a refusal too: exit 2, not restarted, message shown.
+#[test]
+fn a_trainer_flag_value_it_refuses_is_not_restarted_and_its_message_is_shown() {
+    for (flags, words) in
+        [("--refit-every 0", "--refit-every / run.refit_every: 0 samples"), ("--max-samples 0", "--max-samples")]
+    {
+        let dir = tempfile::tempdir().unwrap();
+        let out_dir = dir.path().join("run");
+        let ns = Namespace::unique("launch-flagval").unwrap();
+        let out = mimic_run(&out_dir, &ns, &["--trainer-args", flags]);
+        let text = text(&out);
+        assert!(!out.status.success(), "{flags}: {text}");
+        assert!(text.contains(words), "{flags}: {text}");
+        assert!(text.contains("refused its configuration or arguments; not restarted"), "{flags}: {text}");
+        assert!(!out_dir.join("trainer.1.log").exists(), "{flags}: a second trainer instance was started\n{text}");
+    }
+}

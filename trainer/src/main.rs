@@ -213,12 +213,6 @@ fn main() -> ExitCode {
             cpu,
             ready_file,
         } => {
-            // A configuration it refuses is a usage error (exit 2): `mimic run` does not restart
-            // a trainer that would only refuse it again.
-            if let Err(e) = shared::config::Config::load(config.as_deref()) {
-                eprintln!("trainer: {e}");
-                return ExitCode::from(2);
-            }
             let options = RunOptions {
                 namespace,
                 config,
@@ -242,6 +236,12 @@ fn main() -> ExitCode {
                 cpu,
                 ready_file,
             };
+            // A configuration or flag it refuses is a usage error (exit 2): `mimic run` does not
+            // restart a trainer that would only refuse it again.
+            if let Err(e) = trainer::run::check_run_flags(&options) {
+                eprintln!("trainer: {e}");
+                return ExitCode::from(2);
+            }
             run_trainer(&options)
                 .map(|r| serde_json::to_string(&r).expect("the report serializes"))
                 .map_err(|e| e.to_string())

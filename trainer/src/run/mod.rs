@@ -257,16 +257,29 @@ fn read_theta_history(
     })
 }
 
-/// Runs the trainer until SIGINT/SIGTERM; writes the report and the log; returns the report.
+/// The run's settings from the flags and the configuration, each checked with the bounds and
+/// words of its configuration key.
+struct CheckedOptions {
+    method: LearnMethod,
+    mode: RunMode,
+    t_cut: Option<f64>,
+    refit_every: usize,
+    refit_growth: f64,
+    max_samples: usize,
+}
+
+/// Checks the flags of `trainer run` against `config`, before anything is opened: a refusal
+/// here is a usage error, which `main` reports with exit status 2 so that `mimic run` does not
+/// restart a trainer that would only refuse the same flags again.
 ///
 /// # Errors
-/// A bad configuration, θ file or flag, or an IPC set-up failure (e.g. another trainer already
-/// publishes θ in this namespace), with a message naming the file, field or service.
-pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
+/// The first refused flag, named.
+pub fn check_run_flags(opts: &RunOptions) -> Result<(), CliError> {
     let config = Config::load(opts.config.as_deref()).map_err(|e| CliError(e.to_string()))?;
-    let model = shared::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
-    let (n, m, ny) = (model.n(), model.m(), model.p());
-    let n_s = shared::features::feature_dim(n);
+    check_options(opts, &config).map(|_| ())
+}
+
+fn check_options(opts: &RunOptions, config: &Config) -> Result<CheckedOptions, CliError> {
     let method = opts.method.unwrap_or(config.learner.method);
     let mode = opts.mode.unwrap_or(config.run.mode);
     let t_cut = opts.t_cut.unwrap_or(config.run.t_cut);
@@ -292,6 +305,20 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
             n
         }
     };
+    Ok(CheckedOptions { method, mode, t_cut, refit_every, refit_growth, max_samples })
+}
+
+/// Runs the trainer until SIGINT/SIGTERM; writes the report and the log; returns the report.
+///
+/// # Errors
+/// A bad configuration, θ file or flag, or an IPC set-up failure (e.g. another trainer already
+/// publishes θ in this namespace), with a message naming the file, field or service.
+pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
+    let config = Config::load(opts.config.as_deref()).map_err(|e| CliError(e.to_string()))?;
+    let model = shared::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
+    let (n, m, ny) = (model.n(), model.m(), model.p());
+    let n_s = shared::features::feature_dim(n);
+    let CheckedOptions { method, mode, t_cut, refit_every, refit_growth, max_samples } = check_options(opts, &config)?;
     let ts = config.plant.sample_period;
     let spec = ConstraintSpec::for_config(&config, &model);
     let constraints =

@@ -44,12 +44,13 @@
 //! Nothing in a solve panics or allocates; non-finite data is reported, never propagated.
 //!
 //! # Accuracy far outside the box
-//! An optimal input with active rows is computed from the active rows and W alone, not as
-//! u₀ + R⁻¹v (see `finish`), so a u₀ of any size far outside the box still gives the saturated
-//! input to rounding. Which rows are active is decided on h = W − M u₀, though, whose rounding
-//! grows with |u₀|; so every optimal input is checked against M u ≤ W itself, and one that
-//! violates a row beyond [`SolverSettings::accuracy_tolerance`] is reported as
-//! [`SolveStatus::Inaccurate`] (its output: that input clamped into the box), never as optimal.
+//! When u₀ is so far out that its rounding could matter (|M u₀| above about 4.5·10³; see
+//! `finish`), an optimal input with active rows is computed from the active rows and W alone,
+//! not as u₀ + R⁻¹v, so a u₀ of any size far outside the box still gives the saturated input to
+//! rounding. Which rows are active is decided on h = W − M u₀, though, whose rounding grows with
+//! |u₀|; so such an input is also checked against M u ≤ W itself, and one that violates a row
+//! beyond [`SolverSettings::accuracy_tolerance`] is reported as [`SolveStatus::Inaccurate`] (its
+//! output: that input clamped into the box), never as optimal. Ordinary solves pay for neither.
 
 use crate::limits::{MAX_INPUTS, MAX_ROWS};
 use crate::linalg::{cholesky, lower_triangular_inverse, SmallMat, ZERO_MAT};
@@ -680,10 +681,10 @@ impl ActiveSetSolver {
 /// Maps the iterate back to u, checks an optimal u against the rows, applies the fallback on
 /// failure, and reports.
 ///
-/// An optimal u with active rows is computed from the rows and W alone
-/// ([`Workspace::input_on_active_set`]) rather than as u₀ + R⁻¹v: when |u₀| is far above the
-/// box, u₀ + R⁻¹v cancels almost all of u₀ and keeps only its rounding (|u₀| = 10¹⁸ leaves an
-/// error of about 100 on an input of 24).
+/// When u₀ is far out ([`Workspace::u0_is_far_out`]), an optimal u with active rows is computed
+/// from the rows and W alone ([`Workspace::input_on_active_set`]) rather than as u₀ + R⁻¹v,
+/// which then cancels almost all of u₀ and keeps only its rounding (|u₀| = 10¹⁸ leaves an error
+/// of about 100 on an input of 24), and it is checked against the rows.
 fn finish(
     ws: &mut Workspace,
     settings: &SolverSettings,
@@ -693,7 +694,8 @@ fn finish(
     iterations: u32,
 ) -> SolveReport {
     let m = ws.m;
-    if status == SolveStatus::Optimal && ws.warm.k > 0 {
+    let far_out = status == SolveStatus::Optimal && ws.u0_is_far_out(settings.accuracy_tolerance);
+    if far_out && ws.warm.k > 0 {
         ws.input_on_active_set(w, u);
     } else {
         for i in 0..m {
@@ -708,10 +710,7 @@ fn finish(
     if status == SolveStatus::Optimal && u[..m].iter().any(|x| !x.is_finite()) {
         status = SolveStatus::InvalidInput;
     }
-    if status == SolveStatus::Optimal
-        && ws.h_may_be_inaccurate(settings.accuracy_tolerance)
-        && !ws.satisfies_rows(w, u, settings.accuracy_tolerance)
-    {
+    if far_out && !ws.satisfies_rows(w, u, settings.accuracy_tolerance) {
         status = SolveStatus::Inaccurate;
     }
     // On the fallback this is the documented clamp; on an optimal solve it only removes the
@@ -779,10 +778,12 @@ impl Workspace {
         }
     }
 
-    /// Whether the rounding of h = W − M u₀, about ε·|M_j u₀| ≤ ε·‖M_j‖₁‖u₀‖∞, can reach a
-    /// thousandth of `tolerance`. Below that the iteration's own tolerance is far inside it and
-    /// checking u against the rows ([`Workspace::satisfies_rows`], d·m flops) can only pass.
-    fn h_may_be_inaccurate(&self, tolerance: f64) -> bool {
+    /// Whether u₀ is so far out that rounding matters: whether the rounding of h = W − M u₀ and
+    /// of u₀ + R⁻¹v, about ε·|M_j u₀| ≤ ε·‖M_j‖₁‖u₀‖∞, can reach a thousandth of `tolerance`.
+    /// Below that u₀ + R⁻¹v is exact to far inside the tolerance, the iteration's own tolerance
+    /// is too, and checking u against the rows ([`Workspace::satisfies_rows`], d·m flops) could
+    /// only pass: ordinary solves skip both.
+    fn u0_is_far_out(&self, tolerance: f64) -> bool {
         let u0_max = self.u0[..self.m].iter().fold(0.0f64, |acc, x| acc.max(x.abs()));
         f64::EPSILON * self.max_row_l1 * u0_max > 1e-3 * tolerance
     }

@@ -228,22 +228,27 @@ fn the_waiter_wakes_on_publish_and_times_out_otherwise() {
     assert_eq!(Waiter::spin().wait(Duration::from_secs(10)), Some(Wake::Poll));
 }
 
+/// Publishes action 1 on another thread 100 ms from now, and keeps the publisher 500 ms more so
+/// that the waiter has seen it.
+fn publish_an_action_after_100_ms(ns: &Namespace) -> std::thread::JoinHandle<()> {
+    let publisher_ns = ns.clone();
+    std::thread::spawn(move || {
+        // Ports are not Send: the publishing side lives on its own thread with its own node.
+        let (controller, _) = create_node(&publisher_ns, "controller").unwrap();
+        let publisher = Publisher::<ActionMsg>::create(&controller, &publisher_ns).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        publisher.publish(1, |m| m.set_u(&[0.5])).unwrap();
+        std::thread::sleep(Duration::from_millis(500));
+    })
+}
+
 #[test]
 fn a_blocked_waiter_wakes_when_another_thread_publishes_and_sleeps_again_once_drained() {
     let ns = ns();
     let (plant, _) = create_node(&ns, "plant").unwrap();
     let mut waiter = Waiter::create(&plant, &ns, Topic::Action).unwrap();
     let _actions = action_subscriber(&plant, &ns);
-    let publisher_ns = ns.clone();
-    let sender = std::thread::spawn(move || {
-        // Ports are not Send: the publishing side lives on its own thread with its own node.
-        let (controller, _) = create_node(&publisher_ns, "controller").unwrap();
-        let publisher = Publisher::<ActionMsg>::create(&controller, &publisher_ns).unwrap();
-        std::thread::sleep(Duration::from_millis(100));
-        publisher.publish(1, |m| m.set_u(&[0.5])).unwrap();
-        // Keep the publisher until the waiter has seen it.
-        std::thread::sleep(Duration::from_millis(500));
-    });
+    let sender = publish_an_action_after_100_ms(&ns);
     // Blocked in the wait when the notification comes: woken by it, long before the timeout.
     let start = Instant::now();
     assert_eq!(waiter.wait(Duration::from_secs(10)), Some(Wake::Notified { count: 1 }));
@@ -262,14 +267,7 @@ fn a_sleep_to_a_far_deadline_is_ended_by_a_notification() {
     let (plant, _) = create_node(&ns, "plant").unwrap();
     let mut waiter = Waiter::create(&plant, &ns, Topic::Action).unwrap();
     let _actions = action_subscriber(&plant, &ns);
-    let publisher_ns = ns.clone();
-    let sender = std::thread::spawn(move || {
-        let (controller, _) = create_node(&publisher_ns, "controller").unwrap();
-        let publisher = Publisher::<ActionMsg>::create(&controller, &publisher_ns).unwrap();
-        std::thread::sleep(Duration::from_millis(100));
-        publisher.publish(1, |m| m.set_u(&[0.5])).unwrap();
-        std::thread::sleep(Duration::from_millis(500));
-    });
+    let sender = publish_an_action_after_100_ms(&ns);
     // Asleep towards a deadline an hour away (a wrong announcement, or a plant restarted at
     // another rate): the sample that comes meanwhile ends the sleep, not the hour.
     let hour_ahead = monotonic_ns() + 3_600_000_000_000;

@@ -32,6 +32,7 @@ use mimic::binaries::Binaries;
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber};
 use shared::messages::{SequenceTracker, TelemetryMsg, ThetaMsg};
 use shared::Theta;
+use shared::ThetaJson;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};

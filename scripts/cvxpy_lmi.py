@@ -8,7 +8,7 @@
 
 D.csv and C.toml are the files of `trainer fit`: header s0,…,u0,…,value[,expert] (rows with
 expert = 0 are skipped, as trainer does); C.toml with u_min/u_max, M/W and an optional [state]
-table, compiled as shared::LearnerConstraints does: rows u ≤ u_max, −u ≤ −u_min, M u ≤ W, and
+table, compiled as learner::LearnerConstraints does: rows u ≤ u_max, −u ≤ −u_min, M u ≤ W, and
 for [state] H(A x + B u) ≤ h with x the first n features, i.e. rows H B and right-hand sides
 h − H A x (H = the unit rows of x_max, then minus the unit rows of x_min, then the rows of H).
 

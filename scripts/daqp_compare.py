@@ -4,7 +4,7 @@ own C timer (info['solve_time']), cold (daqp.solve per QP) and warm (one daqp.Mo
 f and b between solves, as in a control loop). Also checks that DAQP's minimizers agree with
 mimic's.
 
-    MIMIC_QP_DUMP=/tmp/qps cargo bench -p shared --bench qp_latency
+    MIMIC_QP_DUMP=/tmp/qps cargo bench -p learner --bench qp_latency
     python3 scripts/daqp_compare.py /tmp/qps
 """
 import glob

@@ -11,6 +11,17 @@ if cargo tree -p controller -e normal --prefix none 2>/dev/null | grep -Eiq '^(c
   exit 1
 fi
 
+# The learner must build without std and without an allocator: a no_std static library with its
+# own panic handler calls it (learner/no_std_check). std anywhere below the learner makes that
+# build fail with a duplicate `panic_impl`, an allocation with a missing global allocator.
+CARGO_TARGET_DIR=target/no_std_check cargo build --quiet --manifest-path learner/no_std_check/Cargo.toml
+# And its dependencies are the intended no_std ones, none of them with its std feature on.
+learner_deps=$(cargo tree -p learner -e normal,no-proc-macro --no-default-features --prefix none -f '{p} [{f}]')
+if echo "$learner_deps" | grep -Ev '^(learner|libm|thiserror) ' >&2 || echo "$learner_deps" | grep -E '[[,]std[],]' >&2; then
+  echo "error: the learner depends on a crate that is not one of its intended no_std dependencies (above)" >&2
+  exit 1
+fi
+
 cargo test --workspace "$@"
 
 # The classifier behind BENCHMARKS.md's slow-tick tables (scripts/slow_ticks.py).

@@ -11,6 +11,7 @@ use mimic::binaries::Binaries;
 use shared::ipc::{create_node, IpcNode, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
 use shared::messages::{ActionMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaMsg, MAX_THETA_VERSION};
 use shared::Theta;
+use shared::ThetaJson;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -14,6 +14,7 @@ use mimic::binaries::Binaries;
 use shared::ipc::{create_node, list_nodes, Namespace, NodeLiveness, Subscriber};
 use shared::messages::{ActionMsg, InputDims, SequenceTracker, ThetaDims, ThetaMsg};
 use shared::Theta;
+use shared::ThetaJson;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};

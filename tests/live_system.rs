@@ -5,6 +5,7 @@ use mimic::binaries::Binaries;
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
 use shared::messages::{ActionMsg, InputDims, SequenceTracker, StateMsg};
 use shared::Theta;
+use shared::ThetaJson;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 

@@ -18,7 +18,7 @@ use shared::limits::MAX_INPUTS;
 use shared::policy::PolicyError;
 use shared::stats::LatencyRecorder;
 use shared::theta::ThetaFileError;
-use shared::{ConstraintError, LearnerConstraints, Policy, SolveStatus, SolverSettings, Theta};
+use shared::{ConstraintSpecError, LearnerConstraints, Policy, SolveStatus, SolverSettings, Theta, ThetaJson};
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -142,7 +142,7 @@ pub enum EvalError {
         /// The constraint file.
         path: String,
         /// What is wrong.
-        source: ConstraintError,
+        source: ConstraintSpecError,
     },
     /// A field of the constraint file has a number of inputs other than θ's m.
     #[error("{path}: {field}: {found} numbers where {m} were expected (theta {theta} has m = {m} inputs)")]
@@ -177,9 +177,9 @@ pub enum EvalError {
 }
 
 /// The file errors of `shared` already start with the file name; the others get it here.
-fn constraint_message(path: &str, source: &ConstraintError) -> String {
+fn constraint_message(path: &str, source: &ConstraintSpecError) -> String {
     match source {
-        ConstraintError::File { .. } => source.to_string(),
+        ConstraintSpecError::File { .. } => source.to_string(),
         _ => format!("{path}: {source}"),
     }
 }
@@ -248,8 +248,7 @@ fn read_constraints(path: &Path, theta_path: &Path, theta: &Theta) -> Result<Lea
     if let Some((field, found)) = fields.into_iter().find(|(_, len)| *len != m) {
         return Err(EvalError::InputDimension { path: name, field, found, theta: theta_path.display().to_string(), m });
     }
-    LearnerConstraints::compile(&spec, Some(m), theta.n_s())
-        .map_err(|source| EvalError::Constraints { path: name, source })
+    spec.compile(Some(m), theta.n_s()).map_err(|source| EvalError::Constraints { path: name, source: source.into() })
 }
 
 /// `passes` more warm passes over the states, each solve timed on its own.

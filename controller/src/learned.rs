@@ -175,7 +175,7 @@ mod tests {
     use shared::qp::SolveStatus;
 
     fn controller() -> LearnedController {
-        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 6).unwrap();
+        let c = ConstraintSpec::input_box(&[-1.0], &[1.0]).compile(Some(1), 6).unwrap();
         LearnedController::new(c, 2, SolverSettings::default()).unwrap()
     }
 

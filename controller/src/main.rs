@@ -7,6 +7,7 @@ use clap::{Args, Parser, Subcommand};
 use controller::run::{run, RunArgs, WakeMode};
 use controller::{run_eval, EvalArgs, EvalSummary};
 use shared::rt::RtOptions;
+use shared::ThetaJson;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;

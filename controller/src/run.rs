@@ -75,7 +75,7 @@ use crate::learned::LearnedController;
 use crate::slow_ticks::{SlowTick, SlowTicks};
 use serde::Serialize;
 use shared::config::Config;
-use shared::constraints::{ConstraintSpec, LearnerConstraints};
+use shared::constraints::ConstraintSpec;
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
 use shared::messages::{
     monotonic_ns, ActionMsg, SequenceTracker, StateDims, StateMsg, TelemetryMsg, ThetaDims, ThetaMsg,
@@ -83,6 +83,7 @@ use shared::messages::{
 use shared::qp::SolveStatus;
 use shared::rt::{self, RtOptions, RtStep};
 use shared::stats::{LatencyRecorder, LatencySummary};
+use shared::ThetaJson;
 use shared::{SolverSettings, Theta};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -610,8 +611,7 @@ pub fn run(args: &RunArgs) -> Result<RunReport, String> {
     let n_s = shared::features::feature_dim(n);
     let ny = model.c.nrows();
     let spec = ConstraintSpec::for_config(&config, &model);
-    let constraints =
-        LearnerConstraints::compile(&spec, Some(m), n_s).map_err(|e| format!("learner constraints: {e}"))?;
+    let constraints = spec.compile(Some(m), n_s).map_err(|e| format!("learner constraints: {e}"))?;
     let mut settings = SolverSettings::default();
     if let Some(limit) = args.max_iterations {
         settings.max_iterations = limit;

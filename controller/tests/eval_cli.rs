@@ -1,7 +1,8 @@
 //! End-to-end tests of `controller eval`: the real binary on files in a temporary directory.
 
 use shared::constraints::ConstraintSpec;
-use shared::{LearnerConstraints, Policy, SolverSettings, Theta};
+use shared::ThetaJson;
+use shared::{Policy, SolverSettings, Theta};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -239,7 +240,7 @@ fn written_inputs_read_back_bit_for_bit_equal_to_the_policy() {
     let (_, inputs, _) = read_u(&case.path("U.csv"));
 
     let spec = ConstraintSpec::from_toml_str(c_text, "C.toml").expect("spec");
-    let constraints = LearnerConstraints::compile(&spec, Some(2), 3).expect("constraints");
+    let constraints = spec.compile(Some(2), 3).expect("constraints");
     let mut policy = Policy::new(constraints, SolverSettings::default());
     policy.set_theta(&theta).expect("theta installs");
     for (i, s) in states.iter().enumerate() {

@@ -2,9 +2,10 @@
 //! swaps θ between ticks, allocates nothing in its ticks, publishes its telemetry windows, and
 //! answers a realtime plant in its time-triggered and rehearsed event wake-up modes.
 
-use shared::constraints::{ConstraintSpec, LearnerConstraints};
+use shared::constraints::ConstraintSpec;
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
 use shared::messages::{monotonic_ns, ActionMsg, InputDims, SequenceTracker, StateMsg, TelemetryMsg, ThetaMsg};
+use shared::ThetaJson;
 use shared::{Policy, SolverSettings, Theta};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -16,7 +17,7 @@ fn theta(gain: f64) -> Theta {
 }
 
 fn reference_policy(theta: &Theta) -> Policy {
-    let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-24.0], &[24.0]), Some(1), 6).unwrap();
+    let c = ConstraintSpec::input_box(&[-24.0], &[24.0]).compile(Some(1), 6).unwrap();
     let mut p = Policy::new(c, SolverSettings::default());
     p.set_theta(theta).unwrap();
     p

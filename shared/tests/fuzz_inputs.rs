@@ -16,6 +16,7 @@ use shared::messages::{
 };
 use shared::reference::Reference;
 use shared::theta::{Theta, ThetaFileError, MAX_THETA_MAGNITUDE};
+use shared::ThetaJson;
 use std::time::Duration;
 
 const CASES: u32 = 3000;

@@ -3,7 +3,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::{ConstraintSpec, LearnerConstraints, Policy, SolverSettings, Theta};
+use shared::{ConstraintSpec, Policy, SolverSettings, Theta};
 use std::time::Instant;
 use trainer::online::OnlineLearner;
 
@@ -18,9 +18,7 @@ fn main() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let su: Vec<Vec<f64>> = (0..n_s).map(|_| (0..m).map(|_| rng.gen_range(-2.0..2.0)).collect()).collect();
         let uu: Vec<Vec<f64>> = (0..m).map(|i| (0..m).map(|j| if i == j { 1.5 } else { 0.2 }).collect()).collect();
-        let constraints =
-            LearnerConstraints::compile(&ConstraintSpec::input_box(&vec![-1.0; m], &vec![1.0; m]), Some(m), n_s)
-                .unwrap();
+        let constraints = ConstraintSpec::input_box(&vec![-1.0; m], &vec![1.0; m]).compile(Some(m), n_s).unwrap();
         let mut expert = Policy::new(constraints.clone(), SolverSettings::default());
         expert.set_theta(&Theta::new(&su, &uu).unwrap()).unwrap();
         let mut learner = OnlineLearner::new(constraints, OnlineLearner::neutral_theta(n_s, m).unwrap(), 0.5).unwrap();

@@ -3,7 +3,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::{ConstraintSpec, LearnerConstraints, Policy, SolverSettings, Theta};
+use shared::{ConstraintSpec, Policy, SolverSettings, Theta};
 use trainer::lmi::{fit_inverse, LmiSettings};
 use trainer::Dataset;
 
@@ -16,8 +16,7 @@ fn main() {
     let su: Vec<Vec<f64>> = (0..n_s).map(|_| (0..m).map(|_| rng.gen_range(-2.0..2.0)).collect()).collect();
     let uu: Vec<Vec<f64>> = (0..m).map(|i| (0..m).map(|j| if i == j { 1.5 } else { 0.2 }).collect()).collect();
     let theta = Theta::new(&su, &uu).unwrap();
-    let constraints =
-        LearnerConstraints::compile(&ConstraintSpec::input_box(&vec![-1.0; m], &vec![1.0; m]), Some(m), n_s).unwrap();
+    let constraints = ConstraintSpec::input_box(&vec![-1.0; m], &vec![1.0; m]).compile(Some(m), n_s).unwrap();
     let mut expert = Policy::new(constraints.clone(), SolverSettings::default());
     expert.set_theta(&theta).unwrap();
     let mut data = Dataset::with_capacity(n_s, m, t_count);

@@ -19,6 +19,7 @@ use shared::config::Config;
 use shared::csvread::{quote, CsvLines, CsvReadError};
 use shared::limits::{MAX_INPUTS, MAX_ROWS};
 use shared::linalg::ZERO_MAT;
+use shared::ThetaJson;
 use shared::{ActiveSetSolver, ConstraintSpec, LearnerConstraints, SolverSettings};
 use std::path::Path;
 
@@ -136,8 +137,7 @@ pub fn run_fit(
     let data = Dataset::read_csv(data_path).map_err(|e| CliError(e.to_string()))?;
     let spec = ConstraintSpec::read_toml_file(constraints_path).map_err(|e| CliError(e.to_string()))?;
     let cname = constraints_path.display().to_string();
-    let constraints = LearnerConstraints::compile(&spec, Some(data.m()), data.n_s())
-        .map_err(|e| CliError(format!("{cname}: {e}")))?;
+    let constraints = spec.compile(Some(data.m()), data.n_s()).map_err(|e| CliError(format!("{cname}: {e}")))?;
     let dname = data_path.display().to_string();
     if data.is_empty() {
         return Err(CliError(format!("{dname}: no data rows")).into());

@@ -25,6 +25,7 @@ use shared::config::Config;
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber};
 use shared::messages::{ActionMsg, ExpertMsg, InputDims, SequenceTracker, ThetaDims, ThetaMsg, MAX_THETA_VERSION};
 use shared::Theta;
+use shared::ThetaJson;
 use std::path::Path;
 use std::time::{Duration, Instant};
 

@@ -1,6 +1,7 @@
 //! The offline commands, run as the real binary: what they print, what they write, and that a
 //! failure names the file, line and column and leaves no (or the previous) θ file.
 
+use shared::ThetaJson;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -68,8 +69,7 @@ fn expert_then_fit_writes_a_theta_that_reproduces_the_expert_and_prints_one_json
     assert_eq!((theta.n_s(), theta.m()), (6, 1));
     // The learned policy reproduces the expert's actions on its data.
     let rows = trainer::Dataset::read_csv(&data).unwrap();
-    let c =
-        shared::LearnerConstraints::compile(&shared::ConstraintSpec::input_box(&[-24.0], &[24.0]), Some(1), 6).unwrap();
+    let c = shared::ConstraintSpec::input_box(&[-24.0], &[24.0]).compile(Some(1), 6).unwrap();
     let mut policy = shared::Policy::new(c, shared::SolverSettings::default());
     policy.set_theta(&theta).unwrap();
     let mut worst = 0.0f64;

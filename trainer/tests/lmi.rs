@@ -20,7 +20,7 @@ fn random_theta(rng: &mut ChaCha8Rng, m: usize) -> Theta {
 }
 
 fn input_box(m: usize, bound: f64) -> LearnerConstraints {
-    LearnerConstraints::compile(&ConstraintSpec::input_box(&vec![-bound; m], &vec![bound; m]), Some(m), N_S).unwrap()
+    ConstraintSpec::input_box(&vec![-bound; m], &vec![bound; m]).compile(Some(m), N_S).unwrap()
 }
 
 fn random_states(rng: &mut ChaCha8Rng, count: usize) -> Vec<Vec<f64>> {
@@ -162,7 +162,7 @@ fn state_dependent_constraints_are_learned_through_w_of_s() {
         x_max = [0.3, 10.0]
     "#;
     let spec = ConstraintSpec::from_toml_str(text, "c.toml").unwrap();
-    let constraints = LearnerConstraints::compile(&spec, Some(1), N_S).unwrap();
+    let constraints = spec.compile(Some(1), N_S).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let truth = random_theta(&mut rng, 1);
     let mut expert = Policy::new(constraints.clone(), SolverSettings::default());

@@ -7,7 +7,7 @@ use common::{helicopter, steady_state};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared::features::write_features;
-use shared::{ConstraintSpec, LearnerConstraints, Policy, SolverSettings, Theta};
+use shared::{ConstraintSpec, Policy, SolverSettings, Theta};
 use trainer::online::OnlineLearner;
 use trainer::regression::{fit_regression, RegressionSettings};
 use trainer::{Dataset, ExpertMpc, ExpertProblem, ExpertSettings};
@@ -47,7 +47,7 @@ fn regression_on_values_at_applied_actions_recovers_the_mpc_law() {
     let fit = fit_regression(&data, &RegressionSettings::default()).unwrap();
     assert!(fit.report.status.is_solved(), "{:?}", fit.report);
     let theta = fit.theta.unwrap();
-    let constraints = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-24.0], &[24.0]), Some(1), 6).unwrap();
+    let constraints = ConstraintSpec::input_box(&[-24.0], &[24.0]).compile(Some(1), 6).unwrap();
     let mut policy = Policy::new(constraints, SolverSettings::default());
     policy.set_theta(&theta).unwrap();
     let (a, b) = helicopter(0.02);
@@ -80,7 +80,7 @@ fn the_online_learner_policy_error_falls_on_a_stream_from_an_in_class_expert() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let truth =
         Theta::new(&[vec![0.8], vec![-0.4], vec![0.3], vec![0.5], vec![-0.6], vec![0.2]], &[vec![1.5]]).unwrap();
-    let constraints = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 6).unwrap();
+    let constraints = ConstraintSpec::input_box(&[-1.0], &[1.0]).compile(Some(1), 6).unwrap();
     let mut expert = Policy::new(constraints.clone(), SolverSettings::default());
     expert.set_theta(&truth).unwrap();
     let mut learner = OnlineLearner::new(constraints, OnlineLearner::neutral_theta(6, 1).unwrap(), 0.5).unwrap();
@@ -101,10 +101,8 @@ fn the_online_learner_policy_error_falls_on_a_stream_from_an_in_class_expert() {
     let initial = error(&mut learner);
     let mut checkpoints = vec![initial];
     let mut u = [0.0];
-    let mut stream_expert = Policy::new(
-        LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 6).unwrap(),
-        SolverSettings::default(),
-    );
+    let mut stream_expert =
+        Policy::new(ConstraintSpec::input_box(&[-1.0], &[1.0]).compile(Some(1), 6).unwrap(), SolverSettings::default());
     stream_expert.set_theta(&truth).unwrap();
     for k in 1..=4000 {
         let s: Vec<f64> = (0..6).map(|_| rng.gen_range(-1.0..1.0)).collect();

@@ -10,6 +10,7 @@ use shared::messages::{
     expert_flags, ActionMsg, ExpertMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaDims, ThetaMsg,
 };
 use shared::plant::DiscreteModel;
+use shared::ThetaJson;
 use shared::{ConstraintSpec, LearnerConstraints, Policy, SolverSettings, Theta};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -44,7 +45,7 @@ fn expert(f: &Fixture) -> ExpertMpc {
 }
 
 fn constraints(f: &Fixture) -> LearnerConstraints {
-    LearnerConstraints::compile(&ConstraintSpec::for_config(&f.config, &f.model), Some(1), f.n_s).unwrap()
+    ConstraintSpec::for_config(&f.config, &f.model).compile(Some(1), f.n_s).unwrap()
 }
 
 /// The reference of sample k: a square wave of ±0.2 rad switching every 40 samples.

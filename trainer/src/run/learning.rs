@@ -161,7 +161,7 @@ mod tests {
     const N_S: usize = 6;
 
     fn constraints() -> LearnerConstraints {
-        LearnerConstraints::compile(&ConstraintSpec::input_box(&[-100.0], &[100.0]), Some(1), N_S).unwrap()
+        ConstraintSpec::input_box(&[-100.0], &[100.0]).compile(Some(1), N_S).unwrap()
     }
 
     /// An in-class expert: the learner's policy for θ_su = gains (θ_uu = 1), u = −gains·s inside the box.

@@ -57,7 +57,8 @@ use shared::messages::{
     ThetaMsg, MAX_THETA_VERSION,
 };
 use shared::stats::LatencyRecorder;
-use shared::{ConstraintSpec, LearnerConstraints, Theta};
+use shared::ThetaJson;
+use shared::{ConstraintSpec, Theta};
 use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -321,8 +322,7 @@ pub fn run_trainer(opts: &RunOptions) -> Result<serde_json::Value, CliError> {
     let CheckedOptions { method, mode, t_cut, refit_every, refit_growth, max_samples } = check_options(opts, &config)?;
     let ts = config.plant.sample_period;
     let spec = ConstraintSpec::for_config(&config, &model);
-    let constraints =
-        LearnerConstraints::compile(&spec, Some(m), n_s).map_err(|e| CliError(format!("learner constraints: {e}")))?;
+    let constraints = spec.compile(Some(m), n_s).map_err(|e| CliError(format!("learner constraints: {e}")))?;
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
     let expert_settings =
         ExpertSettings { time_limit_s: config.expert.time_budget_ms.map(|ms| ms / 1e3), ..ExpertSettings::default() };

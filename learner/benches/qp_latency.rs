@@ -1,7 +1,7 @@
 //! Per-evaluation latency of the learner policy h_θ(s) (u₀ = K s, W(s), one active-set solve),
 //! warm and cold, on slowly moving state trajectories like the controller's.
 //!
-//! `cargo bench -p shared --bench qp_latency` prints one line per (m, d) with p50/p99/p99.9/max
+//! `cargo bench -p learner --bench qp_latency` prints one line per (m, d) with p50/p99/p99.9/max
 //! of individually timed evaluations, the timer's own overhead (median of back-to-back
 //! `Instant::now()` pairs, *included* in every per-call figure), and the untimed batch mean.
 //! Each case is measured in 5 rounds of 20 000 evaluations; the reported figures are of the
@@ -12,10 +12,9 @@
 //! rows and W(s), and our solution) to `DIR/qp_m{m}_d{d}.json`, for `scripts/daqp_compare.py`,
 //! which times DAQP on exactly these QPs with DAQP's own C timer.
 
+use learner::{LearnerConstraints, Policy, SolverSettings, Theta};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::constraints::{ConstraintSpec, LearnerConstraints};
-use shared::{Policy, SolverSettings, Theta};
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -46,14 +45,13 @@ fn make_policy(case: &Case, warm: bool, rng: &mut ChaCha8Rng) -> Policy {
         })
         .collect();
     let theta = Theta::new(&theta_su, &theta_uu).expect("θ in Θ");
-    let mut spec = ConstraintSpec::input_box(&vec![-1.0; m], &vec![1.0; m]);
+    let mut constraints = LearnerConstraints::new(m, n_s).expect("dimensions within capacity");
+    constraints.add_input_box(Some(&vec![-1.0; m]), Some(&vec![1.0; m])).expect("valid box");
     for _ in 0..d.saturating_sub(2 * m) {
         let row: Vec<f64> = (0..m).map(|_| normal(rng)).collect();
         let norm = row.iter().map(|x| x * x).sum::<f64>().sqrt();
-        spec.m_rows.push(row);
-        spec.w.push(norm * rng.gen_range(0.6..1.2));
+        constraints.add_row(&row, norm * rng.gen_range(0.6..1.2)).expect("valid row");
     }
-    let constraints = LearnerConstraints::compile(&spec, Some(m), n_s).expect("valid constraints");
     let mut policy = Policy::new(constraints, SolverSettings { warm_start: warm, ..SolverSettings::default() });
     policy.set_theta(&theta).expect("θ fits");
     policy

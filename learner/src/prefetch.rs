@@ -26,6 +26,15 @@ pub fn prefetch<T: ?Sized>(value: &T) {
     }
 }
 
+/// Prefetches the cache line that holds the first byte of `value`: for a large value of which
+/// only a flag at its start is read (the tag of an `Option` of an array-heavy struct).
+#[inline]
+pub fn prefetch_first_line<T>(value: &T) {
+    if core::mem::size_of::<T>() != 0 {
+        prefetch_line(value as *const T as *const u8);
+    }
+}
+
 #[inline(always)]
 fn prefetch_line(p: *const u8) {
     #[cfg(target_arch = "x86_64")]
@@ -41,6 +50,7 @@ fn prefetch_line(p: *const u8) {
 #[cfg(test)]
 mod tests {
     use super::prefetch;
+    use std::vec;
 
     #[test]
     fn prefetching_any_value_changes_nothing() {
@@ -49,6 +59,8 @@ mod tests {
         prefetch(&big[3..4]);
         prefetch(&());
         prefetch(&[0u8; 0][..]);
+        super::prefetch_first_line(&big);
+        super::prefetch_first_line(&());
         assert!(big.iter().all(|&x| x == 1.5));
     }
 }

@@ -8,11 +8,11 @@ mod common;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
 use common::*;
+use learner::qp::{ActiveSetSolver, SolveStatus, SolverSettings};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::qp::{ActiveSetSolver, SolveStatus, SolverSettings};
 
-// clarabel's SDP support links LAPACK/BLAS from the system OpenBLAS (DESIGN.md §6).
+// clarabel's SDP support links LAPACK/BLAS from the system OpenBLAS.
 #[link(name = "openblas")]
 extern "C" {}
 

@@ -2,7 +2,8 @@
 //!
 //! Per θ ([`Policy::set_theta`]): validate θ, factorize H = 2θ_uu and the rows of M, and form the
 //! unconstrained gain K = −θ_uu⁻¹ θ_suᵀ (m×n_s). Per evaluation ([`Policy::evaluate`]): u₀ = K s,
-//! W(s), one active-set solve. Nothing after [`Policy::new`] allocates.
+//! W(s), one active-set solve. Nothing allocates: the policy holds its arrays by value (a std
+//! caller that keeps it on the heap boxes it once).
 
 use crate::constraints::LearnerConstraints;
 use crate::limits::{MAX_FEATURES, MAX_INPUTS, MAX_ROWS};
@@ -33,11 +34,11 @@ pub enum PolicyError {
 
 /// The learner policy with its solver and every per-θ quantity.
 pub struct Policy {
-    constraints: Box<LearnerConstraints>,
+    constraints: LearnerConstraints,
     solver: ActiveSetSolver,
     /// K = −θ_uu⁻¹θ_suᵀ, m×n_s: the unconstrained minimizer is u₀ = K s.
-    gain: Box<[[f64; MAX_FEATURES]; MAX_INPUTS]>,
-    theta: Option<Box<Theta>>,
+    gain: [[f64; MAX_FEATURES]; MAX_INPUTS],
+    theta: Option<Theta>,
     u0: [f64; MAX_INPUTS],
     w: [f64; MAX_ROWS],
     /// The first row of M that is not zero: the one [`rehearse`](Self::rehearse) pushes u₀
@@ -45,8 +46,8 @@ pub struct Policy {
     rehearsal_row: Option<usize>,
 }
 
-impl std::fmt::Debug for Policy {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl core::fmt::Debug for Policy {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Policy")
             .field("constraints", &self.constraints)
             .field("has_theta", &self.theta.is_some())
@@ -56,7 +57,7 @@ impl std::fmt::Debug for Policy {
 
 impl Policy {
     /// A policy over the given constraints, with no θ yet (evaluations report
-    /// [`SolveStatus::NotReady`] until [`set_theta`](Self::set_theta)). The only allocations.
+    /// [`SolveStatus::NotReady`] until [`set_theta`](Self::set_theta)).
     pub fn new(constraints: LearnerConstraints, settings: SolverSettings) -> Policy {
         let mut solver = ActiveSetSolver::new(settings);
         let (lo, hi) = constraints.input_box();
@@ -65,9 +66,9 @@ impl Policy {
         let rehearsal_row =
             (0..constraints.d().min(MAX_ROWS)).find(|&j| constraints.row(j)[..m].iter().any(|&x| x != 0.0));
         Policy {
-            constraints: Box::new(constraints),
+            constraints,
             solver,
-            gain: Box::new([[0.0; MAX_FEATURES]; MAX_INPUTS]),
+            gain: [[0.0; MAX_FEATURES]; MAX_INPUTS],
             theta: None,
             u0: [0.0; MAX_INPUTS],
             w: [0.0; MAX_ROWS],
@@ -76,7 +77,7 @@ impl Policy {
     }
 
     /// Installs θ: validates it, checks its dimensions against the constraints, and does all
-    /// per-θ work. Allocation-free after the first call. On error the previous θ stays.
+    /// per-θ work. Allocation-free. On error the previous θ stays.
     ///
     /// # Errors
     /// [`PolicyError`] naming what is wrong.
@@ -115,10 +116,7 @@ impl Policy {
                 self.gain[i][k] = -(0..m).map(|j| uu_inv[i][j] * theta.theta_su(k, j)).sum::<f64>();
             }
         }
-        match &mut self.theta {
-            Some(slot) => **slot = *theta,
-            None => self.theta = Some(Box::new(*theta)),
-        }
+        self.theta = Some(*theta);
         Ok(())
     }
 
@@ -194,10 +192,10 @@ impl Policy {
     /// constraints and the solver's current problem (see [`crate::prefetch`]). An event-driven
     /// tick calls it at wake-up, before its receive.
     pub fn prefetch(&self) {
-        use crate::prefetch::prefetch;
-        // The struct's own fields (the boxes' pointers among them) first, then what they point to.
-        prefetch(&self.constraints);
-        prefetch(&self.gain);
+        use crate::prefetch::{prefetch, prefetch_first_line};
+        // The arrays are held by value: only their leading blocks, which a solve reads, and the
+        // line with θ's presence flag.
+        prefetch_first_line(&self.theta);
         let (m, n_s) = (self.constraints.m().min(MAX_INPUTS), self.constraints.n_s().min(MAX_FEATURES));
         for row in self.gain.iter().take(m) {
             prefetch(&row[..n_s]);
@@ -220,7 +218,7 @@ impl Policy {
 
     /// The θ in use, if any.
     pub fn theta(&self) -> Option<&Theta> {
-        self.theta.as_deref()
+        self.theta.as_ref()
     }
 
     /// The constraints.
@@ -255,12 +253,18 @@ impl Policy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::constraints::ConstraintSpec;
+    use std::vec;
 
-    /// θ_uu = 2, θ_su = [1; 0.5] (one input, two features) ⇒ u₀ = −(s₀ + 0.5 s₁)/2, under `spec`.
-    fn scalar_policy(spec: &ConstraintSpec) -> Policy {
+    /// θ_uu = 2, θ_su = [1; 0.5] (one input, two features) ⇒ u₀ = −(s₀ + 0.5 s₁)/2, under `constraints`.
+    fn boxed(lo: &[f64], hi: &[f64], n_s: usize) -> LearnerConstraints {
+        let mut c = LearnerConstraints::new(lo.len(), n_s).unwrap();
+        c.add_input_box(Some(lo), Some(hi)).unwrap();
+        c
+    }
+
+    fn scalar_policy(constraints: LearnerConstraints) -> Policy {
         let theta = Theta::new(&[vec![1.0], vec![0.5]], &[vec![2.0]]).unwrap();
-        let mut p = Policy::new(LearnerConstraints::compile(spec, Some(1), 2).unwrap(), SolverSettings::default());
+        let mut p = Policy::new(constraints, SolverSettings::default());
         p.set_theta(&theta).unwrap();
         p
     }
@@ -268,7 +272,7 @@ mod tests {
     #[test]
     fn the_policy_of_a_scalar_lqr_like_cost_is_a_saturated_linear_law() {
         // u₀ = −(s₀ + 0.5 s₁)/2, saturated at ±1.
-        let mut p = scalar_policy(&ConstraintSpec::input_box(&[-1.0], &[1.0]));
+        let mut p = scalar_policy(boxed(&[-1.0], &[1.0], 2));
         let mut u = [0.0];
         assert!(p.evaluate(&[1.0, 0.0], &mut u).status.is_optimal());
         assert!((u[0] + 0.5).abs() < 1e-15);
@@ -283,8 +287,7 @@ mod tests {
         // Two inputs and a box: warm starts carry one or two active rows from state to state.
         let theta =
             Theta::new(&[vec![1.0, 0.3], vec![0.5, -0.8], vec![-0.2, 1.1]], &[vec![2.0, 0.4], vec![0.4, 1.5]]).unwrap();
-        let c =
-            LearnerConstraints::compile(&ConstraintSpec::input_box(&[-0.5, -0.4], &[0.6, 0.5]), Some(2), 3).unwrap();
+        let c = boxed(&[-0.5, -0.4], &[0.6, 0.5], 3);
         let (mut plain, mut rehearsed) =
             (Policy::new(c.clone(), SolverSettings::default()), Policy::new(c, SolverSettings::default()));
         plain.set_theta(&theta).unwrap();
@@ -308,7 +311,7 @@ mod tests {
     #[test]
     fn a_rehearsal_runs_the_solvers_active_set_change_too() {
         // u₀ = −(s₀ + 0.5 s₁)/2 inside the box [−1, 1]: the tick's solve makes no iteration.
-        let mut p = scalar_policy(&ConstraintSpec::input_box(&[-1.0], &[1.0]));
+        let mut p = scalar_policy(boxed(&[-1.0], &[1.0], 2));
         let mut u = [0.0];
         assert_eq!(p.evaluate(&[1.0, 0.0], &mut u).iterations, 0);
         // The extra solve adds the first row (u ≤ 1 or −u ≤ 1, whichever comes first) and
@@ -316,7 +319,7 @@ mod tests {
         assert!(p.rehearse_active_set_change(&mut u) >= 1);
         assert_eq!(u[0].abs(), 1.0);
         // Without constraints there is nothing to rehearse.
-        let mut q = scalar_policy(&ConstraintSpec::default());
+        let mut q = scalar_policy(LearnerConstraints::new(1, 2).unwrap());
         q.evaluate(&[1.0, 0.0], &mut u);
         assert_eq!(q.rehearse_active_set_change(&mut u), 0);
     }
@@ -324,7 +327,7 @@ mod tests {
     #[test]
     fn nan_state_gives_the_fallback_not_nan() {
         let theta = Theta::new(&[vec![1.0]], &[vec![1.0]]).unwrap();
-        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[0.5], &[1.0]), Some(1), 1).unwrap();
+        let c = boxed(&[0.5], &[1.0], 1);
         let mut p = Policy::new(c, SolverSettings::default());
         p.set_theta(&theta).unwrap();
         let mut u = [0.0];
@@ -334,7 +337,7 @@ mod tests {
 
     #[test]
     fn without_theta_the_policy_is_not_ready() {
-        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 1).unwrap();
+        let c = boxed(&[-1.0], &[1.0], 1);
         let mut p = Policy::new(c, SolverSettings::default());
         let mut u = [3.0];
         assert_eq!(p.evaluate(&[1.0], &mut u).status, SolveStatus::NotReady);
@@ -343,7 +346,7 @@ mod tests {
 
     #[test]
     fn mismatched_theta_is_refused_and_the_old_one_stays() {
-        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 2).unwrap();
+        let c = boxed(&[-1.0], &[1.0], 2);
         let mut p = Policy::new(c, SolverSettings::default());
         let good = Theta::new(&[vec![1.0], vec![0.0]], &[vec![1.0]]).unwrap();
         p.set_theta(&good).unwrap();
@@ -355,7 +358,7 @@ mod tests {
     #[test]
     fn suboptimality_loss_is_zero_at_the_policy_and_positive_elsewhere() {
         let theta = Theta::new(&[vec![1.0]], &[vec![1.0]]).unwrap();
-        let c = LearnerConstraints::compile(&ConstraintSpec::input_box(&[-1.0], &[1.0]), Some(1), 1).unwrap();
+        let c = boxed(&[-1.0], &[1.0], 1);
         let mut p = Policy::new(c, SolverSettings::default());
         p.set_theta(&theta).unwrap();
         // u* = −s clipped: s = 0.5 → −0.5; F(0.5, u) = u² + u; at −0.5: −0.25; at 0: 0.

@@ -170,7 +170,7 @@ pub enum SetupError {
     },
 }
 
-/// All solver state, sized by the capacities and allocated once (see [`ActiveSetSolver::new`]).
+/// All solver state, sized by the capacities and held by value (see [`ActiveSetSolver::new`]).
 struct Workspace {
     // ---- set once per problem (per θ) ----
     /// Inputs m.
@@ -239,16 +239,16 @@ const REFACTOR_AFTER_ROTATIONS: u32 = 4096;
 /// The dual active-set solver for the learner QP. See the module documentation.
 ///
 /// # Memory allocation
-/// [`ActiveSetSolver::new`] makes the only allocation: one boxed workspace of about 10 KiB,
-/// sized by [`MAX_INPUTS`] and [`MAX_ROWS`]. [`set_problem`](Self::set_problem) and
-/// [`solve`](Self::solve) never allocate.
+/// None: the solver holds its workspace of about 10 KiB by value, sized by [`MAX_INPUTS`] and
+/// [`MAX_ROWS`] (a std caller that keeps it on the heap boxes it once). Nothing it does
+/// allocates.
 pub struct ActiveSetSolver {
-    ws: Box<Workspace>,
+    ws: Workspace,
     settings: SolverSettings,
 }
 
-impl std::fmt::Debug for ActiveSetSolver {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl core::fmt::Debug for ActiveSetSolver {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("ActiveSetSolver")
             .field("m", &self.ws.m)
             .field("d", &self.ws.d)
@@ -259,10 +259,10 @@ impl std::fmt::Debug for ActiveSetSolver {
 }
 
 impl ActiveSetSolver {
-    /// Allocates the workspace. The problem is set with [`set_problem`](Self::set_problem).
+    /// A solver with no problem yet; set it with [`set_problem`](Self::set_problem).
     pub fn new(settings: SolverSettings) -> ActiveSetSolver {
         ActiveSetSolver {
-            ws: Box::new(Workspace {
+            ws: Workspace {
                 m: 0,
                 d: 0,
                 r: ZERO_MAT,
@@ -289,7 +289,7 @@ impl ActiveSetSolver {
                 dvec: [0.0; MAX_INPUTS],
                 z: [0.0; MAX_INPUTS],
                 rdir: [0.0; MAX_INPUTS],
-            }),
+            },
             settings,
         }
     }
@@ -314,7 +314,7 @@ impl ActiveSetSolver {
     /// or a non-finite row. The solver is then not ready: solves return the fallback with
     /// [`SolveStatus::NotReady`].
     pub fn set_problem(&mut self, hessian: &SmallMat, m: usize, rows: &[[f64; MAX_INPUTS]]) -> Result<(), SetupError> {
-        let ws = &mut *self.ws;
+        let ws = &mut self.ws;
         ws.ready = false;
         let d = rows.len();
         if m == 0 || m > MAX_INPUTS {
@@ -352,7 +352,7 @@ impl ActiveSetSolver {
                 norm2 += x * x;
                 row_norm = row_norm.max(row[c].abs());
             }
-            let norm = norm2.sqrt();
+            let norm = crate::math::sqrt(norm2);
             // A row that vanishes in u does not constrain u: it only says 0 ≤ W_j.
             if norm <= 1e-300 || row_norm == 0.0 {
                 ws.g_scale[jrow] = 0.0;
@@ -374,7 +374,7 @@ impl ActiveSetSolver {
     /// Sets the box the safe fallback is clamped into (±∞ where open). Only the first m entries
     /// are read. Non-finite or crossed bounds leave that component open.
     pub fn set_fallback_box(&mut self, u_lo: &[f64], u_hi: &[f64]) {
-        let ws = &mut *self.ws;
+        let ws = &mut self.ws;
         for i in 0..MAX_INPUTS {
             let (lo, hi) =
                 (u_lo.get(i).copied().unwrap_or(f64::NEG_INFINITY), u_hi.get(i).copied().unwrap_or(f64::INFINITY));
@@ -403,7 +403,7 @@ impl ActiveSetSolver {
 
     /// Forgets the active set: the next solve starts cold.
     pub fn reset_warm_start(&mut self) {
-        let ws = &mut *self.ws;
+        let ws = &mut self.ws;
         ws.warm.k = 0;
         ws.warm.is_active = [false; MAX_ROWS];
         ws.warm.rotations = 0;
@@ -448,8 +448,9 @@ impl ActiveSetSolver {
     /// can overlap those cache misses with its receive. No allocation, no effect on results.
     pub fn prefetch(&self) {
         use crate::prefetch::prefetch;
-        let ws = &*self.ws;
+        let ws = &self.ws;
         let (m, d) = (ws.m.min(MAX_INPUTS), ws.d.min(MAX_ROWS));
+        prefetch(&self.settings);
         prefetch(&ws.m);
         prefetch(&ws.warm.k);
         for j in 0..d {
@@ -481,7 +482,7 @@ impl ActiveSetSolver {
             return self.fallback_zero(u, SolveStatus::InvalidInput);
         }
         // u₀ = −R⁻¹ R⁻ᵀ f.
-        let ws = &mut *self.ws;
+        let ws = &mut self.ws;
         let mut y = [0.0; MAX_INPUTS];
         for c in 0..m {
             let mut x = 0.0;
@@ -506,7 +507,7 @@ impl ActiveSetSolver {
     /// The multipliers μ ≥ 0 of the last solve for the rows M u ≤ W as given (d entries; zero
     /// for inactive rows), such that H u + f + Mᵀμ = 0 at an optimal solve.
     pub fn multipliers(&self, mu: &mut [f64]) {
-        let ws = &*self.ws;
+        let ws = &self.ws;
         for x in mu.iter_mut().take(ws.d) {
             *x = 0.0;
         }
@@ -524,7 +525,7 @@ impl ActiveSetSolver {
     }
 
     fn fallback_zero(&mut self, u: &mut [f64], status: SolveStatus) -> SolveReport {
-        let ws = &*self.ws;
+        let ws = &self.ws;
         for (i, ui) in u.iter_mut().enumerate().take(MAX_INPUTS) {
             *ui = 0.0f64.max(ws.u_lo[i]).min(ws.u_hi[i]);
         }
@@ -535,7 +536,7 @@ impl ActiveSetSolver {
     /// The dual iteration, with u₀ in the workspace and W validated.
     fn solve_prepared(&mut self, w: &[f64], u: &mut [f64]) -> SolveReport {
         let settings = self.settings;
-        let ws = &mut *self.ws;
+        let ws = &mut self.ws;
         let (m, d) = (ws.m, ws.d);
 
         // h_j = (W_j − M_j u₀) / ‖M_j R⁻¹‖; a zero row only checks 0 ≤ W_j.
@@ -611,7 +612,7 @@ impl ActiveSetSolver {
                 for i in k..m {
                     z_norm2 += ws.dvec[i] * ws.dvec[i];
                 }
-                let dependent = z_norm2.sqrt() <= settings.dependence_tolerance;
+                let dependent = crate::math::sqrt(z_norm2) <= settings.dependence_tolerance;
                 if dependent {
                     ws.z = [0.0; MAX_INPUTS];
                 } else {
@@ -900,7 +901,7 @@ impl Workspace {
             if b == 0.0 {
                 continue;
             }
-            let hyp = a.hypot(b);
+            let hyp = crate::math::hypot(a, b);
             let (c, s) = (a / hyp, b / hyp);
             self.dvec[i - 1] = hyp;
             self.dvec[i] = 0.0;
@@ -939,7 +940,7 @@ impl Workspace {
             if y == 0.0 {
                 continue;
             }
-            let hyp = x.hypot(y);
+            let hyp = crate::math::hypot(x, y);
             let (c, s) = (x / hyp, y / hyp);
             for col in a..(k - 1) {
                 let (p, q) = (self.warm.r[a][col], self.warm.r[a + 1][col]);
@@ -961,6 +962,8 @@ impl Workspace {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::vec;
+    use std::vec::Vec;
 
     fn mat(rows: &[&[f64]]) -> SmallMat {
         let mut a = ZERO_MAT;

@@ -1,10 +1,10 @@
 //! Random QP families and the KKT check shared by the solver's integration tests.
 #![allow(dead_code)]
 
+use learner::limits::MAX_INPUTS;
+use learner::linalg::{SmallMat, ZERO_MAT};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use shared::limits::MAX_INPUTS;
-use shared::linalg::{SmallMat, ZERO_MAT};
 
 /// A QP ½uᵀHu + fᵀu s.t. M u ≤ W.
 #[derive(Debug, Clone)]

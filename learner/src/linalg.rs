@@ -26,7 +26,7 @@ pub fn cholesky(a: &SmallMat, m: usize) -> Option<SmallMat> {
         if !(diag > 0.0) || !diag.is_finite() {
             return None;
         }
-        let ljj = diag.sqrt();
+        let ljj = crate::math::sqrt(diag);
         l[j][j] = ljj;
         for i in (j + 1)..m {
             let mut v = a[i][j];
@@ -86,9 +86,9 @@ pub fn symmetric_eigen(a: &SmallMat, m: usize) -> ([f64; MAX_INPUTS], SmallMat) 
                     continue;
                 }
                 let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = theta.signum() / (theta.abs() + crate::math::sqrt(theta * theta + 1.0));
                 let t = if theta == 0.0 { 1.0 } else { t };
-                let c = 1.0 / (t * t + 1.0).sqrt();
+                let c = 1.0 / crate::math::sqrt(t * t + 1.0);
                 let s = t * c;
                 for k in 0..m {
                     let akp = a[k][p];

@@ -2,8 +2,7 @@
 //! changes in between, counted by a global allocator. Its own binary (harness = false), so that
 //! no test-harness thread allocates while the counter is armed.
 
-use shared::constraints::{ConstraintSpec, LearnerConstraints, StateConstraintSpec};
-use shared::{Policy, SolverSettings, Theta};
+use learner::{LearnerConstraints, Policy, SolverSettings, Theta};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
@@ -35,19 +34,10 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 
 fn main() {
     // Two inputs, six features, an input box and state constraints through a nominal model.
-    let spec = ConstraintSpec {
-        u_min: Some(vec![-1.0, -2.0]),
-        u_max: Some(vec![1.0, 2.0]),
-        state: Some(StateConstraintSpec {
-            a: vec![vec![1.0, 0.02], vec![-0.03, 0.99]],
-            b: vec![vec![0.01, 0.0], vec![0.5, 0.2]],
-            x_min: Some(vec![-0.3, -1.0]),
-            x_max: Some(vec![0.3, 1.0]),
-            ..StateConstraintSpec::default()
-        }),
-        ..ConstraintSpec::default()
-    };
-    let constraints = LearnerConstraints::compile(&spec, Some(2), 6).expect("valid constraints");
+    let mut constraints = LearnerConstraints::new(2, 6).expect("dimensions within capacity");
+    constraints.add_input_box(Some(&[-1.0, -2.0]), Some(&[1.0, 2.0])).expect("valid box");
+    let (a, b): (&[&[f64]], &[&[f64]]) = (&[&[1.0, 0.02], &[-0.03, 0.99]], &[&[0.01, 0.0], &[0.5, 0.2]]);
+    constraints.add_state_rows(a, b, Some(&[-0.3, -1.0]), Some(&[0.3, 1.0]), &[], &[]).expect("valid state rows");
     let su = |k: f64| -> Vec<Vec<f64>> { (0..6).map(|i| vec![k * (i as f64 + 1.0), -k * 0.5 * i as f64]).collect() };
     let theta_a = Theta::new(&su(1.0), &[vec![2.0, 0.3], vec![0.3, 1.5]]).unwrap();
     let theta_b = Theta::new(&su(3.0), &[vec![1.2, 0.0], vec![0.0, 4.0]]).unwrap();

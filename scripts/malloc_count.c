@@ -10,6 +10,7 @@
 // counted).
 #define _GNU_SOURCE
 #include <execinfo.h>
+#include <stdio.h>
 #include <fcntl.h>
 #include <stdatomic.h>
 #include <stdint.h>
@@ -28,7 +29,7 @@ static _Atomic uint64_t *counts = before_mapping;
 static uint64_t trace_after = UINT64_MAX;
 static __thread int in_trace;
 
-static void count(void) {
+static void count(size_t size) {
     // The main thread's id is the process's id.
     int main_thread = syscall(SYS_gettid) == getpid();
     uint64_t seen = atomic_fetch_add_explicit(&counts[main_thread ? 0 : 1], 1, memory_order_relaxed);
@@ -36,8 +37,9 @@ static void count(void) {
         in_trace = 1;
         void *frames[48];
         int depth = backtrace(frames, 48);
-        static const char line[] = "malloc_count: allocation on the main thread\n";
-        (void)!write(2, line, sizeof line - 1);
+        char line[80];
+        int len = snprintf(line, sizeof line, "malloc_count: allocation on the main thread: %zu bytes\n", size);
+        (void)!write(2, line, len);
         backtrace_symbols_fd(frames, depth, 2);
         in_trace = 0;
     }
@@ -60,22 +62,22 @@ __attribute__((constructor)) static void map_counts(void) {
 }
 
 void *malloc(size_t size) {
-    count();
+    count(size);
     return __libc_malloc(size);
 }
 
 void *calloc(size_t n, size_t size) {
-    count();
+    count(n * size);
     return __libc_calloc(n, size);
 }
 
 void *realloc(void *ptr, size_t size) {
-    count();
+    count(size);
     return __libc_realloc(ptr, size);
 }
 
 int posix_memalign(void **out, size_t align, size_t size) {
-    count();
+    count(size);
     void *p = __libc_memalign(align, size);
     if (!p) return 12; // ENOMEM
     *out = p;
@@ -83,11 +85,11 @@ int posix_memalign(void **out, size_t align, size_t size) {
 }
 
 void *aligned_alloc(size_t align, size_t size) {
-    count();
+    count(size);
     return __libc_memalign(align, size);
 }
 
 void *memalign(size_t align, size_t size) {
-    count();
+    count(size);
     return __libc_memalign(align, size);
 }

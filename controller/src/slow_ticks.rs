@@ -7,10 +7,10 @@
 //! The log is preallocated at start ([`SlowTicks::new`]); recording in the tick is a compare
 //! and, for a slow tick, a few stores. Once it is full, later slow ticks are only counted.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// A tick whose compute time exceeded the threshold.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SlowTick {
     /// The state's step number.
     pub k: u64,
@@ -26,7 +26,7 @@ pub struct SlowTick {
 }
 
 /// The slow ticks of a run (see the module documentation).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SlowTicks {
     /// A tick is slow when its compute time is above this.
     pub threshold_ns: u64,

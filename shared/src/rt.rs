@@ -6,7 +6,7 @@
 //! [`apply`] on the thread that runs the loop, before it starts. SCHED_FIFO needs root or
 //! CAP_SYS_NICE; a refused step is reported, not fatal.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// What to ask for.
 #[derive(Debug, Clone, Default)]
@@ -22,7 +22,7 @@ pub struct RtOptions {
 }
 
 /// One step's outcome.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct RtStep {
     /// What was asked (`sched_fifo 80`, `mlockall`, `cpu 1`, `prefault 256 KiB`).
     pub step: String,

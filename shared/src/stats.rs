@@ -9,7 +9,7 @@
 //! the true sample and never above the exact maximum. That is the HdrHistogram trade: bounded
 //! relative error, bounded memory, unbounded number of samples.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
 /// log₂ of the number of exact (unit-width) buckets; above them every power of two is split into
@@ -44,7 +44,7 @@ fn bucket_upper(b: usize) -> u64 {
 }
 
 /// Percentiles and moments of the recorded samples, in nanoseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LatencySummary {
     /// Number of samples.
     pub count: u64,

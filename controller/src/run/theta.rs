@@ -1,0 +1,71 @@
+//! θ staging off the tick: the θ messages waiting are validated and factorized into the
+//! standby policy, and the refused ones counted by reason.
+
+use super::reasons::ReasonCounts;
+use crate::learned::LearnedController;
+use shared::ipc::Subscriber;
+use shared::messages::ThetaMsg;
+
+/// The report key of a receive failure: the validation reason, or `receive_failed`.
+pub(crate) fn receive_reason(failure: &shared::ipc::ReceiveFailure) -> &'static str {
+    match failure {
+        shared::ipc::ReceiveFailure::Invalid { error, .. } => error.reason(),
+        shared::ipc::ReceiveFailure::Receive(_) => "receive_failed",
+    }
+}
+
+/// Validates a received θ (θ ∈ Θ, [`ThetaMsg::to_theta`]) and stages it with its version.
+///
+/// # Errors
+/// The reason key for the report and the message for the log; the θ in use is untouched.
+fn stage_received(controller: &mut LearnedController, msg: &ThetaMsg) -> Result<(), (&'static str, String)> {
+    let theta = msg.to_theta().map_err(|e| (e.reason(), e.to_string()))?;
+    controller.stage_theta(&theta, msg.version()).map_err(|e| {
+        let reason = match e {
+            crate::learned::StageError::VersionNotIncreasing { .. } => "version_not_increasing",
+            crate::learned::StageError::Policy(_) => "policy_refused",
+        };
+        (reason, e.to_string())
+    })
+}
+
+/// Reads the θ messages waiting, in arrival order (two publishers may interleave: the trainer
+/// and a push), until none is left or one fails to be received (the rest wait for the next
+/// call). Each valid one is staged, so the newest valid one ends up staged (the strict tracker
+/// refuses versions that go back, and only a staged θ sets the version the next must be above);
+/// each refused one is counted by reason in `rejected` and
+/// logged with the version kept. Returns the publish stamp of the last θ staged. Off the tick
+/// (validation is an eigenvalue decomposition, staging a factorization).
+pub(crate) fn stage_waiting_thetas(
+    thetas: &mut Subscriber<ThetaMsg>,
+    controller: &mut LearnedController,
+    rejected: &mut ReasonCounts,
+) -> Option<u64> {
+    let mut staged_publish_ns = None;
+    loop {
+        match thetas.oldest() {
+            Ok(Some(msg)) => {
+                let version = msg.version();
+                match stage_received(controller, &msg) {
+                    Ok(()) => {
+                        let header = msg.header;
+                        drop(msg);
+                        thetas.confirm(&header);
+                        staged_publish_ns = Some(header.publish_ns);
+                        log::debug!("θ version {version} staged");
+                    }
+                    Err((key, reason)) => {
+                        rejected.add(key);
+                        log::warn!("θ version {version} rejected: {reason}; keeping version {}", controller.version());
+                    }
+                }
+            }
+            Ok(None) => return staged_publish_ns,
+            Err(failure) => {
+                rejected.add(receive_reason(&failure));
+                log::warn!("θ message rejected: {failure}; keeping version {}", controller.version());
+                return staged_publish_ns;
+            }
+        }
+    }
+}

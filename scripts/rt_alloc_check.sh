@@ -56,11 +56,11 @@ done
 end=$(main_thread_count)
 kill -INT "${pids[0]}"
 wait "${pids[0]}" || true
-swaps=$(grep -o '"theta_swaps": [0-9]*' "$work/controller_report.json" | grep -o '[0-9]*$' || echo "?")
-ticks=$(grep -o '"ticks": [0-9]*' "$work/controller_report.json" | head -1 | grep -o '[0-9]*$' || echo "?")
+field() { grep -o "\"$1\": [0-9]*" "$work/controller_report.json" | head -1 | grep -o '[0-9]*$' || echo "?"; }
 grown=$((end - start))
 echo "rt_alloc_check: controller main thread: $start allocations after start-up, $end after ${run_s} s" \
-  "($pushes θ pushes, $swaps θ swaps, $ticks ticks): +$grown"
+  "($pushes θ pushes, $(field theta_swaps) θ swaps, $(field ticks) ticks): +$grown;" \
+  "the loop's pool blocks: $(field loop_pool_allocations) outside ticks, $(field tick_pool_allocations) in ticks"
 if [ "$grown" -ne 0 ]; then
   echo "error: the controller's real-time thread allocated $grown times after start-up" >&2
   exit 1

@@ -13,6 +13,18 @@ fi
 
 cargo test --workspace "$@"
 
+# The controller's real-time thread never calls malloc after start-up, seen from outside
+# (LD_PRELOAD counter, 20 s at 1 kHz with θ pushed every 200 ms; needs gcc).
+if command -v gcc >/dev/null 2>&1; then
+  profile=debug
+  for arg in "$@"; do [ "$arg" = --release ] && profile=release; done
+  if [ $profile = release ]; then cargo build --release --workspace --bins; else cargo build --workspace --bins; fi
+  MIMIC_BIN_DIR=${MIMIC_BIN_DIR:-target/$profile} scripts/rt_alloc_check.sh
+else
+  echo "error: scripts/rt_alloc_check.sh needs gcc (apt-get install gcc)" >&2
+  exit 1
+fi
+
 # The classifier behind BENCHMARKS.md's slow-tick tables (scripts/slow_ticks.py).
 if ! command -v python3 >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
   echo "mimic: installing python3 (for scripts/test_slow_ticks.py)..." >&2

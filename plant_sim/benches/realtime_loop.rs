@@ -363,7 +363,12 @@ fn main() {
     );
     println!(
         "misses {} of {} ({} late actions, {} outage episodes, {} safe-action ticks), invalid messages {}",
-        r.misses, r.ticks, r.late_actions, r.outage_episodes, r.safe_action_ticks, r.invalid_messages["total"]
+        r.misses,
+        r.ticks,
+        r.late_actions,
+        r.outage_episodes,
+        r.safe_action_ticks,
+        r.invalid_messages.total()
     );
     if ticks > short {
         let per_tick = (allocs_long as f64 - allocs_short as f64) / (ticks - short) as f64;

@@ -126,7 +126,12 @@ fn main() -> ExitCode {
                 Ok(r) => {
                     eprintln!(
                         "plant_sim run: {} {:?}: {} ticks, {} misses, {} outage episode(s), {:.3} s wall",
-                        r.mode, r.stopped_by, r.ticks, r.misses, r.outage_episodes, r.wall_s
+                        format!("{:?}", r.mode).to_lowercase(),
+                        r.stopped_by,
+                        r.ticks,
+                        r.misses,
+                        r.outage_episodes,
+                        r.wall_s
                     );
                     ExitCode::SUCCESS
                 }

@@ -22,6 +22,8 @@ pub mod policy;
 pub mod prefetch;
 pub mod qp;
 pub mod reference;
+pub mod refusal;
+pub mod report;
 pub mod rt;
 pub mod stats;
 pub mod theta;

@@ -1,4 +1,4 @@
-//! Shared-memory message payloads (DESIGN.md §4).
+//! Shared-memory message payloads.
 //!
 //! Every payload is `#[repr(C)]`, `Copy`, free of pointers and heap, and carries an explicit
 //! iceoryx2 `type_name` (`mimic::StateMsg`, …) so that moving a type between modules does not break
@@ -31,6 +31,7 @@
 
 use crate::limits::{MAX_FEATURES, MAX_INPUTS, MAX_STATES};
 use crate::linalg::SmallMat;
+pub use crate::refusal::{Refusal, RefusalCounts};
 use crate::theta::{Theta, ThetaError};
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -228,25 +229,15 @@ pub enum MessageError {
 }
 
 impl MessageError {
+    /// The kind of problem, in the vocabulary every process counts refusals by.
+    pub fn refusal(&self) -> Refusal {
+        Refusal::from(self)
+    }
+
     /// A short, stable name of the kind of problem (`non_finite`, `dimension`, …) for counters
-    /// in reports. Allocation-free.
+    /// in reports: [`Refusal::as_str`] of [`MessageError::refusal`]. Allocation-free.
     pub fn reason(&self) -> &'static str {
-        match self {
-            MessageError::BadMagic { .. } => "bad_magic",
-            MessageError::LayoutVersion { .. } => "layout_version",
-            MessageError::WrongKind { .. } => "wrong_kind",
-            MessageError::Dimension { .. } => "dimension",
-            MessageError::NonFinite { .. } => "non_finite",
-            MessageError::OutOfRange { .. } => "out_of_range",
-            MessageError::MissingStamp { .. } => "missing_stamp",
-            MessageError::UnknownFlags { .. } => "unknown_flags",
-            MessageError::SequenceBackwards { .. } => "sequence_backwards",
-            MessageError::SequenceRepeated { .. } => "sequence_repeated",
-            MessageError::SessionRestartBackwards { .. } => "session_restart_backwards",
-            MessageError::TooLong { .. } => "too_long",
-            MessageError::VersionOutOfRange { .. } => "version_out_of_range",
-            MessageError::Theta(e) => e.reason(),
-        }
+        self.refusal().as_str()
     }
 }
 

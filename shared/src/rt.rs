@@ -22,7 +22,7 @@ pub struct RtOptions {
 }
 
 /// One step's outcome.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct RtStep {
     /// What was asked (`sched_fifo 80`, `mlockall`, `cpu 1`, `prefault 256 KiB`).
     pub step: String,

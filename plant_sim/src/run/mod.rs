@@ -384,16 +384,10 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
     }
     let c = core.counters;
     let report = RunReport {
-        mode: match s.mode {
-            RunMode::Lockstep => "lockstep",
-            RunMode::Realtime => "realtime",
-        },
+        mode: s.mode,
         stopped_by,
         namespace: s.namespace.to_string(),
-        driver: match rc.driver {
-            Driver::Learner => "learner",
-            Driver::Expert => "expert",
-        },
+        driver: rc.driver,
         wait_trainer: opts.wait_trainer,
         samples_planned: s.samples,
         ticks: c.ticks,
@@ -406,7 +400,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
         hold_ticks: c.hold_ticks,
         learner_ticks: c.learner_ticks,
         expert_ticks: c.expert_ticks,
-        invalid_messages: core.invalid.to_json(),
+        invalid_messages: core.invalid.counts(),
         states_published: c.states_published,
         publish_errors: c.publish_errors,
         lateness_ns: figures.as_ref().map(|f| Quantiles::of(f.ticker.lateness())),

@@ -1,125 +1,36 @@
 //! What a live run counts during its ticks (allocation-free counters) and the JSON report
 //! written at exit (`--report FILE`).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use shared::config::{Driver, RunMode};
 use shared::ipc::ReceiveFailure;
-use shared::messages::MessageError;
+use shared::messages::{Refusal, RefusalCounts};
 use shared::stats::LatencyRecorder;
 
-/// Why a received message was refused, as a counter index.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(usize)]
-pub enum InvalidReason {
-    /// Not a mimic message (magic).
-    BadMagic,
-    /// Another build's message layout.
-    LayoutVersion,
-    /// Header kind does not match the topic.
-    WrongKind,
-    /// A dimension differs from the configured one.
-    Dimension,
-    /// NaN or infinity in a used entry.
-    NonFinite,
-    /// No publish stamp.
-    MissingStamp,
-    /// Unknown flag bits.
-    UnknownFlags,
-    /// The sequence number went backwards within a session.
-    SequenceBackwards,
-    /// The same sequence number twice.
-    SequenceRepeated,
-    /// A restarted publisher went backwards (strict streams).
-    SessionRestartBackwards,
-    /// An answer to a sample the plant has not published yet.
-    SequenceAhead,
-    /// iceoryx2 could not receive.
-    Receive,
-    /// Anything else.
-    Other,
-}
-
-impl InvalidReason {
-    /// Number of reasons.
-    pub const COUNT: usize = 13;
-    /// Every reason, in index order.
-    pub const ALL: [InvalidReason; Self::COUNT] = [
-        InvalidReason::BadMagic,
-        InvalidReason::LayoutVersion,
-        InvalidReason::WrongKind,
-        InvalidReason::Dimension,
-        InvalidReason::NonFinite,
-        InvalidReason::MissingStamp,
-        InvalidReason::UnknownFlags,
-        InvalidReason::SequenceBackwards,
-        InvalidReason::SequenceRepeated,
-        InvalidReason::SessionRestartBackwards,
-        InvalidReason::SequenceAhead,
-        InvalidReason::Receive,
-        InvalidReason::Other,
-    ];
-
-    /// The key in the report's `invalid_messages`.
-    pub fn key(self) -> &'static str {
-        match self {
-            InvalidReason::BadMagic => "bad_magic",
-            InvalidReason::LayoutVersion => "layout_version",
-            InvalidReason::WrongKind => "wrong_kind",
-            InvalidReason::Dimension => "dimension",
-            InvalidReason::NonFinite => "non_finite",
-            InvalidReason::MissingStamp => "missing_stamp",
-            InvalidReason::UnknownFlags => "unknown_flags",
-            InvalidReason::SequenceBackwards => "sequence_backwards",
-            InvalidReason::SequenceRepeated => "sequence_repeated",
-            InvalidReason::SessionRestartBackwards => "session_restart_backwards",
-            InvalidReason::SequenceAhead => "sequence_ahead",
-            InvalidReason::Receive => "receive_failure",
-            InvalidReason::Other => "other",
-        }
-    }
-
-    /// The reason of a receive failure.
-    pub fn of(failure: &ReceiveFailure) -> InvalidReason {
-        match failure {
-            ReceiveFailure::Receive(_) => InvalidReason::Receive,
-            ReceiveFailure::Invalid { error, .. } => match error {
-                MessageError::BadMagic { .. } => InvalidReason::BadMagic,
-                MessageError::LayoutVersion { .. } => InvalidReason::LayoutVersion,
-                MessageError::WrongKind { .. } => InvalidReason::WrongKind,
-                MessageError::Dimension { .. } | MessageError::TooLong { .. } => InvalidReason::Dimension,
-                MessageError::NonFinite { .. } => InvalidReason::NonFinite,
-                MessageError::MissingStamp { .. } => InvalidReason::MissingStamp,
-                MessageError::UnknownFlags { .. } => InvalidReason::UnknownFlags,
-                MessageError::SequenceBackwards { .. } => InvalidReason::SequenceBackwards,
-                MessageError::SequenceRepeated { .. } => InvalidReason::SequenceRepeated,
-                MessageError::SessionRestartBackwards { .. } => InvalidReason::SessionRestartBackwards,
-                _ => InvalidReason::Other,
-            },
-        }
-    }
-}
-
-/// Refused messages by reason, with the first failure of each kept for the log after the run.
-/// `Copy`-only data: counting never allocates.
+/// Refused messages by reason ([`Refusal`], the vocabulary every process counts by), with the
+/// first failure of each kept for the log after the run. `Copy`-only data: counting never
+/// allocates.
 #[derive(Debug, Clone, Default)]
 pub struct InvalidCounts {
-    counts: [u64; InvalidReason::COUNT],
-    first: [Option<(&'static str, ReceiveFailure)>; InvalidReason::COUNT],
+    counts: RefusalCounts,
+    first: [Option<(&'static str, ReceiveFailure)>; Refusal::COUNT],
     first_ahead: Option<(&'static str, u64, u64)>,
 }
 
 impl InvalidCounts {
     /// Counts a refused message on `topic` (`"action"`, `"expert"`).
     pub fn count(&mut self, topic: &'static str, failure: ReceiveFailure) {
-        let i = InvalidReason::of(&failure) as usize;
-        self.counts[i] += 1;
-        if self.first[i].is_none() {
-            self.first[i] = Some((topic, failure));
+        let reason = Refusal::from(&failure);
+        self.counts.add(reason);
+        let first = &mut self.first[reason as usize];
+        if first.is_none() {
+            *first = Some((topic, failure));
         }
     }
 
     /// Counts an answer to sample `found` while the plant waits for `expected`.
     pub fn count_ahead(&mut self, topic: &'static str, found: u64, expected: u64) {
-        self.counts[InvalidReason::SequenceAhead as usize] += 1;
+        self.counts.add(Refusal::SequenceAhead);
         if self.first_ahead.is_none() {
             self.first_ahead = Some((topic, found, expected));
         }
@@ -127,47 +38,39 @@ impl InvalidCounts {
 
     /// All refused messages.
     pub fn total(&self) -> u64 {
-        self.counts.iter().sum()
+        self.counts.total()
     }
 
     /// The count for one reason.
-    pub fn get(&self, reason: InvalidReason) -> u64 {
-        self.counts[reason as usize]
+    pub fn get(&self, reason: Refusal) -> u64 {
+        self.counts.get(reason)
     }
 
     /// One line per reason seen, with its first occurrence (for the log, after the run).
     pub fn describe(&self) -> Vec<String> {
         let mut lines = Vec::new();
-        for reason in InvalidReason::ALL {
-            let c = self.counts[reason as usize];
-            if c == 0 {
-                continue;
-            }
+        for (reason, c) in self.counts.seen() {
             let first = match (reason, self.first[reason as usize], self.first_ahead) {
-                (InvalidReason::SequenceAhead, _, Some((topic, found, expected))) => {
+                (Refusal::SequenceAhead, _, Some((topic, found, expected))) => {
                     format!("{topic}: answer to sample {found} while waiting for {expected}")
                 }
                 (_, Some((topic, failure)), _) => format!("{topic}: {failure}"),
                 _ => String::new(),
             };
-            lines.push(format!("{} refused message(s) ({}); first: {first}", c, reason.key()));
+            lines.push(format!("{c} refused message(s) ({reason}); first: {first}"));
         }
         lines
     }
 
-    /// The report's `invalid_messages` object: `total` and one key per reason.
-    pub fn to_json(&self) -> serde_json::Value {
-        let mut map = serde_json::Map::new();
-        map.insert("total".into(), self.total().into());
-        for reason in InvalidReason::ALL {
-            map.insert(reason.key().into(), self.counts[reason as usize].into());
-        }
-        serde_json::Value::Object(map)
+    /// The report's `invalid_messages`: `total` and one count per reason.
+    pub fn counts(&self) -> RefusalCounts {
+        self.counts
     }
 }
 
 /// p50/p99/p99.9/max (and count, mean) of a latency recorder, nanoseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Quantiles {
     /// Samples.
     pub count: u64,
@@ -192,7 +95,7 @@ impl Quantiles {
 }
 
 /// How a run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
     /// Every sample of the duration ran.
@@ -212,16 +115,18 @@ pub enum StopReason {
 }
 
 /// The JSON report of a run (`--report FILE`). See the README for the meaning of each key.
-#[derive(Debug, Clone, Serialize)]
+/// Readers deserialize it: a report without one of these fields is refused, naming the field.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RunReport {
     /// `realtime` or `lockstep`.
-    pub mode: &'static str,
+    pub mode: RunMode,
     /// How the run ended.
     pub stopped_by: StopReason,
     /// The IPC namespace.
     pub namespace: String,
     /// `learner` or `expert`.
-    pub driver: &'static str,
+    pub driver: Driver,
     /// Lockstep waited for the trainer's acknowledgement too.
     pub wait_trainer: bool,
     /// Samples the duration asks for (duration / Ts).
@@ -248,24 +153,28 @@ pub struct RunReport {
     /// Ticks driven by the expert's action.
     pub expert_ticks: u64,
     /// Refused messages, `total` and by reason.
-    pub invalid_messages: serde_json::Value,
+    pub invalid_messages: RefusalCounts,
     /// States published (one per sample, k = 0 … ticks − 1).
     pub states_published: u64,
     /// State publishes that failed.
     pub publish_errors: u64,
     /// Wake-up lateness of the ticks (realtime; null in lockstep), nanoseconds.
+    #[serde(deserialize_with = "shared::report::required")]
     pub lateness_ns: Option<Quantiles>,
     /// The last tick's wake-up time minus its ideal time epoch + k·period (realtime; null in
     /// lockstep), nanoseconds.
+    #[serde(deserialize_with = "shared::report::required")]
     pub drift_ns: Option<i64>,
     /// Plant work per tick, wake-up (or the action's arrival) to the next state published and
     /// its listeners woken: receive, step, send, notify, nanoseconds (the critical path).
     pub work_ns: Quantiles,
     /// Realtime: the whole tick, wake-up to the end of its bookkeeping (`work_ns` plus the log
     /// row), nanoseconds (null in lockstep).
+    #[serde(deserialize_with = "shared::report::required")]
     pub tick_ns: Option<Quantiles>,
     /// Realtime: the part of `work_ns` before the publish (drain both subscribers, choose the
     /// input, step the plant), nanoseconds (null in lockstep).
+    #[serde(deserialize_with = "shared::report::required")]
     pub receive_step_ns: Option<Quantiles>,
     /// The part of `work_ns` spent waking the state topic's listeners after each state was sent
     /// (one `FUTEX_WAKE` per sleeping listener: the controller's and the trainer's Waiters),
@@ -275,6 +184,7 @@ pub struct RunReport {
     /// `states_published` for listeners per state).
     pub listeners_notified: u64,
     /// Lockstep: time spent waiting for the answers to each sample, nanoseconds (null in realtime).
+    #[serde(deserialize_with = "shared::report::required")]
     pub wait_ns: Option<Quantiles>,
     /// Simulated seconds run (ticks · Ts).
     pub duration_s: f64,
@@ -283,8 +193,10 @@ pub struct RunReport {
     /// Ts, seconds.
     pub sample_period_s: f64,
     /// Realtime tick rate, Hz (null in lockstep).
+    #[serde(deserialize_with = "shared::report::required")]
     pub rate_hz: Option<f64>,
     /// t_cut, seconds (null: never).
+    #[serde(deserialize_with = "shared::report::required")]
     pub t_cut_s: Option<f64>,
     /// Log rows that did not fit the buffer (0 unless something is wrong).
     pub log_rows_dropped: u64,

@@ -16,6 +16,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use trainer::run::report::TrainerReport;
 use trainer::{ExpertMpc, ExpertProblem, ExpertSettings};
 
 /// Longest any single wait may take before the test fails with a message (not a timing check).
@@ -115,10 +116,11 @@ impl TrainerProcess {
         }
     }
 
-    fn report(&self) -> serde_json::Value {
+    /// The report, read as its type: a field missing or renamed fails the test, naming it.
+    fn report(&self) -> TrainerReport {
         let text = std::fs::read_to_string(self.path("report.json"))
             .unwrap_or_else(|e| panic!("no report: {e}; stderr:\n{}", self.stderr()));
-        serde_json::from_str(&text).unwrap()
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("unreadable report: {e}\n{text}"))
     }
 }
 
@@ -463,19 +465,19 @@ fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns
 
     assert!(ok, "trainer exit; stderr:\n{}", trainer.stderr());
     let report = trainer.report();
-    assert_eq!(report["stop"], "SIGTERM");
-    assert_eq!(report["samples"], n);
-    assert_eq!(report["expert_solves"], n);
-    assert_eq!(report["skipped_states"], 0);
-    assert_eq!(report["fits"]["count"], 4);
-    assert_eq!(report["fits"]["last_status"], "optimal");
-    assert_eq!(report["theta_versions"]["first"], 1);
-    assert_eq!(report["theta_versions"]["last"], 4);
+    assert_eq!(report.stop, "SIGTERM");
+    assert_eq!(report.samples, n);
+    assert_eq!(report.expert_solves, n);
+    assert_eq!(report.skipped_states, 0);
+    assert_eq!(report.fits.count, 4);
+    assert_eq!(report.fits.last_status.as_deref(), Some("optimal"));
+    assert_eq!(report.theta_versions.first, Some(1));
+    assert_eq!(report.theta_versions.last, Some(4));
     // The trainer waits (bounded) for ActionMsg k; only a stalled machine could make it miss one.
-    let matched = report["actions_matched"].as_u64().unwrap();
-    assert!(matched + 5 >= n && matched + report["actions_missing"].as_u64().unwrap() == n, "{report}");
-    assert_eq!(report["invalid_messages"]["total"], 0);
-    assert!(report["expert_solve_ns"]["p50_ns"].as_u64().unwrap() > 0);
+    let matched = report.actions_matched;
+    assert!(matched + 5 >= n && matched + report.actions_missing == n, "{report:?}");
+    assert_eq!(report.invalid_messages.total, 0);
+    assert!(report.expert_solve_ns.p50_ns.unwrap() > 0);
     assert!(stdout.contains("\"samples\":160"), "{stdout}");
     // The log has one row per sample, with the learner's action and the input error.
     let log = std::fs::read_to_string(trainer.path("log.csv")).unwrap();
@@ -510,11 +512,11 @@ fn with_max_samples_the_trainer_fits_on_the_newest_window_and_still_learns_the_e
     assert!(worst <= LEARNED_V, "held-out |h_theta - u_expert| max {worst} from the newest 50 samples");
     assert!(ok, "trainer exit; stderr:\n{}", trainer.stderr());
     let report = trainer.report();
-    assert_eq!(report["samples"], 160, "every sample is counted");
-    assert_eq!(report["fits"]["count"], 4);
-    assert_eq!(report["fits"]["last_samples"], 50, "the last fit ran on the window: {report}");
-    assert_eq!(report["dataset"]["max_samples"], 50);
-    assert_eq!(report["dataset"]["forgotten_at_last_fit"], 110);
+    assert_eq!(report.samples, 160, "every sample is counted");
+    assert_eq!(report.fits.count, 4);
+    assert_eq!(report.fits.last_samples, Some(50), "the last fit ran on the window: {report:?}");
+    assert_eq!(report.dataset.max_samples, 50);
+    assert_eq!(report.dataset.forgotten_at_last_fit, 110);
 }
 
 #[test]
@@ -549,10 +551,10 @@ fn t_cut_stops_theta_publication_but_keeps_expert_acks() {
     let (ok, _) = trainer.terminate();
     assert!(ok, "stderr:\n{}", trainer.stderr());
     let report = trainer.report();
-    assert_eq!(report["samples"], 50);
-    assert_eq!(report["expert_solves"], 90);
-    assert_eq!(report["t_cut_k"], 50);
-    assert_eq!(report["theta_versions"]["last"], 2);
+    assert_eq!(report.samples, 50);
+    assert_eq!(report.expert_solves, 90);
+    assert_eq!(report.t_cut_k, Some(50));
+    assert_eq!(report.theta_versions.last, Some(2));
 }
 
 #[test]
@@ -573,9 +575,9 @@ fn sigterm_ends_an_idle_trainer_cleanly_with_its_report() {
     let (ok, _) = trainer.terminate();
     assert!(ok, "stderr:\n{}", trainer.stderr());
     let report = trainer.report();
-    assert_eq!(report["stop"], "SIGTERM");
-    assert_eq!(report["samples"], 0);
-    assert!(report["theta_versions"]["last"].is_null());
+    assert_eq!(report.stop, "SIGTERM");
+    assert_eq!(report.samples, 0);
+    assert!(report.theta_versions.last.is_none());
 }
 
 #[test]

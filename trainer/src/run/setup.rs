@@ -1,0 +1,193 @@
+//! The start of `trainer run`: the configuration's model, expert, constraints and initial θ;
+//! the ports; the θ to continue from; the learner. Everything that can be refused is refused
+//! here, before the first state, with a message naming the file, field or service.
+
+use super::actions::Actions;
+use super::fits::{Batch, Learner};
+use super::learning::{self, BatchMethod, FitDone, ToLearner};
+use super::report::InvalidCounts;
+use super::states::States;
+use super::theta_out::{read_theta_history, ThetaOut};
+use super::trainer_loop::{Settings, TrainerLoop};
+use super::{check_options, CheckedOptions, RunOptions};
+use crate::cli::CliError;
+use crate::online::OnlineLearner;
+use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
+use shared::config::{Config, LearnMethod};
+use shared::ipc::{create_node, Publisher, Subscriber, Topic, Waiter};
+use shared::messages::{ActionMsg, ExpertMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaDims, ThetaMsg};
+use shared::plant::DiscreteModel;
+use shared::{ConstraintSpec, LearnerConstraints, Theta};
+use std::sync::mpsc;
+
+fn text(e: impl std::fmt::Display) -> CliError {
+    CliError(e.to_string())
+}
+
+/// What the configuration and the flags give, before any port is opened.
+struct Plan {
+    config: Config,
+    model: DiscreteModel,
+    checked: CheckedOptions,
+    constraints: LearnerConstraints,
+    mpc: ExpertMpc,
+    initial_theta: Option<Theta>,
+    n_s: usize,
+}
+
+fn plan(opts: &RunOptions) -> Result<Plan, CliError> {
+    let config = Config::load(opts.config.as_deref()).map_err(text)?;
+    let model = shared::plant::nominal_model(&config.plant).map_err(text)?;
+    let (n, m) = (model.n(), model.m());
+    let n_s = shared::features::feature_dim(n);
+    let checked = check_options(opts, &config)?;
+    let spec = ConstraintSpec::for_config(&config, &model);
+    let constraints =
+        LearnerConstraints::compile(&spec, Some(m), n_s).map_err(|e| CliError(format!("learner constraints: {e}")))?;
+    let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
+    let expert_settings =
+        ExpertSettings { time_limit_s: config.expert.time_budget_ms.map(|ms| ms / 1e3), ..ExpertSettings::default() };
+    let mpc = ExpertMpc::new(problem, expert_settings).map_err(|e| CliError(format!("expert: {e}")))?;
+    let initial_theta = match &opts.theta {
+        None => None,
+        Some(path) => {
+            let theta = Theta::read_json_file(path).map_err(text)?;
+            if theta.n_s() != n_s || theta.m() != m {
+                return Err(CliError(format!(
+                    "{}: theta is {}×{} (n_s × m) but the configured plant needs {n_s}×{m}",
+                    path.display(),
+                    theta.n_s(),
+                    theta.m()
+                )));
+            }
+            Some(theta)
+        }
+    };
+    Ok(Plan { config, model, checked, constraints, mpc, initial_theta, n_s })
+}
+
+/// Opens the ports, publishes the initial θ when no θ exists yet, starts the learner and
+/// writes the ready file: the loop, ready for its first state.
+pub(super) fn open(opts: &RunOptions) -> Result<TrainerLoop, CliError> {
+    let plan = plan(opts)?;
+    let (n, m, ny, n_s) = (plan.model.n(), plan.model.m(), plan.model.p(), plan.n_s);
+    let ns = &opts.namespace;
+    let (node, _) = create_node(ns, "trainer").map_err(text)?;
+    let mut invalid = InvalidCounts::default();
+    // The ports the controller publishes to first (its actions and their event), and for the
+    // whole run: made and dropped later, each would connect to the controller inside a tick.
+    let action_sub = Subscriber::<ActionMsg>::create(
+        &node,
+        ns,
+        Topic::Action.qos().subscriber_max_buffer_size,
+        InputDims { m },
+        SequenceTracker::allowing_restarts("action"),
+    )
+    .map_err(text)?;
+    let action_waiter = Waiter::create(&node, ns, Topic::Action).map_err(text)?;
+    let mut actions = Actions::new(action_sub, action_waiter, m);
+    let history = read_theta_history(&node, ns, ThetaDims { n_s, m }, &mut invalid, actions.subscriber())?;
+    let publisher = Publisher::<ThetaMsg>::create(&node, ns).map_err(text)?;
+    let watch =
+        Subscriber::<ThetaMsg>::create(&node, ns, 8, ThetaDims { n_s, m }, SequenceTracker::allowing_restarts("theta"))
+            .map_err(text)?;
+    let mut theta_out = ThetaOut::new(publisher, watch, history.as_ref().map(|(v, _)| *v));
+    let expert_pub = Publisher::<ExpertMsg>::create(&node, ns).map_err(text)?;
+    let state_sub = Subscriber::<StateMsg>::create(
+        &node,
+        ns,
+        Topic::State.qos().subscriber_max_buffer_size,
+        StateDims { n, ny },
+        SequenceTracker::allowing_restarts("state"),
+    )
+    .map_err(text)?;
+    let state_waiter = Waiter::create(&node, ns, Topic::State).map_err(text)?;
+    let states = States::new(state_sub, state_waiter, plan.checked.mode);
+
+    match (&history, &plan.initial_theta) {
+        (None, Some(theta)) => {
+            theta_out.publish(theta, None);
+        }
+        (Some((v, _)), Some(_)) => {
+            log::info!("theta version {v} exists already: the --theta file is not published, versions continue")
+        }
+        _ => {}
+    }
+    let history_theta = history.as_ref().and_then(|(_, t)| *t);
+    let (learner, realtime_setup) = start_learner(opts, &plan, history_theta)?;
+    let c = &plan.checked;
+    log::info!(
+        "trainer run: namespace {ns}, {:?}, method {:?}, refit every {} samples (or {:.1} % growth) on the newest {}, t_cut {:?}, theta versions from {}",
+        c.mode,
+        c.method,
+        c.refit_every,
+        100.0 * c.refit_growth,
+        c.max_samples,
+        c.t_cut,
+        theta_out.next_version
+    );
+    if let Some(path) = &opts.ready_file {
+        std::fs::write(path, b"").map_err(|e| CliError(format!("--ready-file {}: {e}", path.display())))?;
+    }
+    let settings = Settings {
+        namespace: ns.as_str().to_string(),
+        mode: c.mode,
+        method: c.method,
+        t_cut: c.t_cut,
+        refit_every: c.refit_every,
+        refit_growth: c.refit_growth,
+        max_samples: c.max_samples,
+        ts: plan.config.plant.sample_period,
+        m,
+        log_rows: opts.log.is_some(),
+        realtime_setup,
+    };
+    Ok(TrainerLoop::new(
+        settings, plan.model, plan.mpc, states, actions, expert_pub, theta_out, learner, invalid, node, n_s,
+    ))
+}
+
+/// The online learner (from the `--theta` file, the topic's θ or a neutral θ), or the learning
+/// thread, started after the CPU pinning so that it inherits the affinity; and that pinning.
+fn start_learner(
+    opts: &RunOptions,
+    plan: &Plan,
+    history_theta: Option<Theta>,
+) -> Result<(Learner, Vec<shared::rt::RtStep>), CliError> {
+    let (n_s, m) = (plan.n_s, plan.model.m());
+    let online_error = |e: &dyn std::fmt::Display| CliError(format!("online learner: {e}"));
+    let online = match plan.checked.method {
+        LearnMethod::Online => {
+            let theta0 = match (&plan.initial_theta, history_theta) {
+                (Some(t), _) => *t,
+                (None, Some(t)) => t,
+                (None, None) => OnlineLearner::neutral_theta(n_s, m).map_err(|e| online_error(&e))?,
+            };
+            Some(OnlineLearner::new(plan.constraints.clone(), theta0, 0.5).map_err(|e| online_error(&e))?)
+        }
+        _ => None,
+    };
+    let realtime_setup =
+        shared::rt::apply_and_log(&shared::rt::RtOptions { cpu: opts.cpu, ..shared::rt::RtOptions::default() });
+    if let Some(learner) = online {
+        return Ok((Learner::Online(Box::new(learner)), realtime_setup));
+    }
+    let batch =
+        if plan.checked.method == LearnMethod::Inverse { BatchMethod::Inverse } else { BatchMethod::Regression };
+    let (to_learner, learner_inbox) = mpsc::channel::<ToLearner>();
+    let (learner_outbox, fits_rx) = mpsc::channel::<FitDone>();
+    let c = plan.constraints.clone();
+    let max_iter = opts.lmi_max_iter;
+    let horizon_samples = plan.checked.t_cut.unwrap_or(plan.config.run.duration) / plan.config.plant.sample_period;
+    // The regression stores the applied action's row too.
+    let rows_per_state = if batch == BatchMethod::Regression { 2 } else { 1 };
+    let capacity = (horizon_samples.clamp(64.0, 20_000.0) as usize) * rows_per_state;
+    let max_rows = plan.checked.max_samples.saturating_mul(rows_per_state);
+    let thread = std::thread::Builder::new()
+        .name("trainer-learning".into())
+        .spawn(move || {
+            learning::learning_loop(batch, c, n_s, m, capacity, max_rows, max_iter, learner_inbox, learner_outbox)
+        })
+        .map_err(|e| CliError(format!("cannot start the learning thread: {e}")))?;
+    Ok((Learner::Batch(Batch::new(to_learner, fits_rx, thread)), realtime_setup))
+}

@@ -1,0 +1,426 @@
+//! The IPC thread's loop of `trainer run`, as named steps: between states (θ topic, late
+//! subscribers, finished fits, actions), receive a state, process it (the expert's advice, the
+//! controller's action, t_cut, the sample, the refit), send the acknowledgement, record the row.
+//! Each step returns what it did as a value.
+
+use super::actions::{Actions, SeenAction};
+use super::fits::{FitStats, Learner, RefitOutcome};
+use super::learning::ToLearner;
+use super::report::{DatasetReport, ErrorStats, InvalidCounts, LatencySummary, LogRow, TrainerReport};
+use super::states::{Received, States};
+use super::theta_out::ThetaOut;
+use super::{refit_due, signal_name, UPDATE_CONNECTIONS_EVERY};
+use crate::ExpertMpc;
+use shared::config::{LearnMethod, RunMode};
+use shared::ipc::{termination_signal, Publisher};
+use shared::limits::MAX_INPUTS;
+use shared::messages::{expert_flags, Continuity, ExpertMsg, StateMsg};
+use shared::plant::DiscreteModel;
+use shared::stats::LatencyRecorder;
+use std::time::Instant;
+
+/// The run's settings, fixed at start.
+pub(super) struct Settings {
+    pub(super) namespace: String,
+    pub(super) mode: RunMode,
+    pub(super) method: LearnMethod,
+    pub(super) t_cut: Option<f64>,
+    pub(super) refit_every: usize,
+    pub(super) refit_growth: f64,
+    pub(super) max_samples: usize,
+    /// Ts, s.
+    pub(super) ts: f64,
+    /// Inputs.
+    pub(super) m: usize,
+    /// Whether the rows are kept for the CSV log.
+    pub(super) log_rows: bool,
+    pub(super) realtime_setup: Vec<shared::rt::RtStep>,
+}
+
+/// The counters of the report.
+#[derive(Debug, Default)]
+struct Counts {
+    states_received: u64,
+    samples: u64,
+    applied_action_rows: u64,
+    expert_solves: u64,
+    expert_failures: u64,
+    skipped_states: u64,
+    plant_restarts: u64,
+}
+
+/// The expert's advice u^et_k for one state (in [`TrainerLoop::u_et`] when solved).
+#[derive(Debug, Clone, Copy)]
+enum Advice {
+    /// Solved, with its cost J(ŝ_k, u^et_k).
+    Solved { value: f64 },
+    /// Not solved (no steady state for r, or the MPC did not solve): no advice, no sample.
+    Failed,
+}
+
+/// What the sample step did with a state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SampleOutcome {
+    /// Learnt from (online step, or sent to the learning thread).
+    Learnt,
+    /// The expert gave no advice.
+    NoAdvice,
+    /// At or after t_cut: θ is frozen.
+    AfterTCut,
+}
+
+/// One processed state, for the acknowledgement and the row.
+struct Processed {
+    k: u64,
+    t: f64,
+    advice: Advice,
+    solve_ns: u64,
+    action: Option<SeenAction>,
+}
+
+/// The IPC thread's state.
+pub(super) struct TrainerLoop {
+    settings: Settings,
+    model: DiscreteModel,
+    mpc: ExpertMpc,
+    states: States,
+    actions: Actions,
+    expert_pub: Publisher<ExpertMsg>,
+    theta_out: ThetaOut,
+    learner: Learner,
+    invalid: InvalidCounts,
+    /// ŝ_k and u^et_k.
+    s: Vec<f64>,
+    u_et: Vec<f64>,
+    /// Last: the ports above belong to it (kept, never read).
+    _node: shared::ipc::IpcNode,
+    fits: FitStats,
+    counts: Counts,
+    since_fit: usize,
+    t_cut_k: Option<u64>,
+    last_connections: Instant,
+    expert_ns: LatencyRecorder,
+    err_before: ErrorStats,
+    err_after: ErrorStats,
+    rows: Vec<LogRow>,
+}
+
+impl TrainerLoop {
+    /// The loop over the opened ports, before its first state.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn new(
+        settings: Settings,
+        model: DiscreteModel,
+        mpc: ExpertMpc,
+        states: States,
+        actions: Actions,
+        expert_pub: Publisher<ExpertMsg>,
+        theta_out: ThetaOut,
+        learner: Learner,
+        invalid: InvalidCounts,
+        node: shared::ipc::IpcNode,
+        n_s: usize,
+    ) -> TrainerLoop {
+        let rows = Vec::with_capacity(if settings.log_rows { 16_384 } else { 0 });
+        let m = settings.m;
+        TrainerLoop {
+            settings,
+            model,
+            mpc,
+            states,
+            actions,
+            expert_pub,
+            theta_out,
+            learner,
+            invalid,
+            s: vec![0.0; n_s],
+            u_et: vec![0.0; m],
+            _node: node,
+            fits: FitStats::default(),
+            counts: Counts::default(),
+            since_fit: 0,
+            t_cut_k: None,
+            last_connections: Instant::now(),
+            expert_ns: LatencyRecorder::new(),
+            err_before: ErrorStats::default(),
+            err_after: ErrorStats::default(),
+            rows,
+        }
+    }
+
+    /// Runs until a termination signal or the state listener stops; returns what stopped it.
+    pub(super) fn run(&mut self) -> String {
+        loop {
+            if let Some(stop) = self.between_states() {
+                return stop;
+            }
+            let state = match self.receive() {
+                Received::State(state, _) => state,
+                Received::Again => continue,
+                Received::Stop(stop) => return stop,
+            };
+            let processed = match self.process(&state) {
+                Ok(processed) => processed,
+                Err(stop) => return stop,
+            };
+            let theta_now = self.send(&processed);
+            self.record(&processed, theta_now);
+        }
+    }
+
+    /// Between states: θs pushed by others, the θ publisher's late subscribers, finished
+    /// background fits, the controller's actions. A termination signal ends the run.
+    fn between_states(&mut self) -> Option<String> {
+        self.theta_out.observe();
+        if let Some(signal) = termination_signal() {
+            return Some(signal_name(signal));
+        }
+        if self.last_connections.elapsed() >= UPDATE_CONNECTIONS_EVERY {
+            if let Err(e) = self.theta_out.publisher.update_connections() {
+                log::warn!("theta update_connections: {e}");
+            }
+            self.last_connections = Instant::now();
+        }
+        if let Learner::Batch(batch) = &mut self.learner {
+            batch.collect(&mut self.fits, &mut self.theta_out, self.t_cut_k.is_some());
+        }
+        self.actions.drain(&mut self.invalid, &mut self.theta_out.in_use);
+        None
+    }
+
+    /// The next state, counted; a new plant session restarts the acknowledgements' session.
+    fn receive(&mut self) -> Received {
+        let received = self.states.receive(&mut self.invalid);
+        if let Received::State(state, continuity) = &received {
+            match continuity {
+                Continuity::Gap { missed } => {
+                    self.counts.skipped_states = self.counts.skipped_states.saturating_add(*missed)
+                }
+                Continuity::NewSession => {
+                    self.counts.plant_restarts += 1;
+                    // Our acks echo the plant's k, which starts at 0 again.
+                    self.expert_pub.restart_session();
+                    log::info!("the plant restarted (new session) at k = {}", state.k());
+                }
+                Continuity::First | Continuity::Next => {}
+            }
+            self.counts.states_received += 1;
+        }
+        received
+    }
+
+    /// The state's steps: the expert's advice, the controller's action, t_cut, the sample and
+    /// the refit. Err: a termination signal came while lockstep waited for a fit.
+    fn process(&mut self, state: &StateMsg) -> Result<Processed, String> {
+        let (k, t) = (state.k(), state.sim_time);
+        shared::features::write_features(state.x(), state.x_r(), &mut self.s);
+        let (advice, solve_ns) = self.advise(state);
+        let wait = self.settings.mode == RunMode::Lockstep;
+        let action = self.actions.of_state(k, wait, &mut self.invalid, &mut self.theta_out.in_use);
+        self.check_t_cut(k, t);
+        if self.sample(state, advice, action) == SampleOutcome::Learnt {
+            if let RefitOutcome::Stopped(stop) = self.refit(k, t) {
+                return Err(stop);
+            }
+        }
+        Ok(Processed { k, t, advice, solve_ns, action })
+    }
+
+    /// The expert MPC (20) for u^et_k, timed.
+    fn advise(&mut self, state: &StateMsg) -> (Advice, u64) {
+        let (k, x, x_r) = (state.k(), state.x(), state.x_r());
+        let r = state.r().first().copied().unwrap_or(0.0);
+        let started = Instant::now();
+        let advice = match self.model.steady_state(r) {
+            Ok((_, u_r)) => {
+                let rep = self.mpc.solve(x, x_r, u_r.as_slice(), &mut self.u_et);
+                if rep.outcome.is_solved() {
+                    Advice::Solved { value: rep.value }
+                } else {
+                    log::warn!("k = {k}: the expert MPC did not solve: {}", rep.outcome);
+                    Advice::Failed
+                }
+            }
+            Err(e) => {
+                log::warn!("k = {k}: no steady state for r = {r}: {e}");
+                Advice::Failed
+            }
+        };
+        let solve_ns = u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        self.counts.expert_solves += 1;
+        self.expert_ns.record(solve_ns);
+        if matches!(advice, Advice::Failed) {
+            self.counts.expert_failures += 1;
+        }
+        (advice, solve_ns)
+    }
+
+    /// From the first sample with t ≥ t_cut on, θ is frozen.
+    fn check_t_cut(&mut self, k: u64, t: f64) {
+        let Some(cut) = self.settings.t_cut else { return };
+        if t >= cut && self.t_cut_k.is_none() {
+            self.t_cut_k = Some(k);
+            if let Learner::Batch(batch) = &mut self.learner {
+                batch.forget_pending();
+            }
+            log::info!(
+                "t_cut = {cut} s reached at k = {k}: no more samples, theta frozen at version {:?}",
+                self.theta_out.last
+            );
+        }
+    }
+
+    /// The sample (ŝ_k, u^et_k, J): an online step, or rows for the learning thread (the
+    /// regression also gets the controller's applied action with its cost).
+    fn sample(&mut self, state: &StateMsg, advice: Advice, action: Option<SeenAction>) -> SampleOutcome {
+        let Advice::Solved { value } = advice else { return SampleOutcome::NoAdvice };
+        if self.t_cut_k.is_some() {
+            return SampleOutcome::AfterTCut;
+        }
+        self.counts.samples += 1;
+        self.since_fit += 1;
+        let m = self.settings.m;
+        match &mut self.learner {
+            Learner::Online(learner) => {
+                learner.step(&self.s, &self.u_et);
+            }
+            Learner::Batch(batch) => {
+                let sample = ToLearner::Sample { s: self.s.clone(), u: self.u_et.clone(), value, expert: true };
+                let _ = batch.to_learner.send(sample);
+                let r = state.r().first().copied().unwrap_or(0.0);
+                if self.settings.method == LearnMethod::Regression {
+                    if let (Some(a), Ok((_, u_r))) = (action, self.model.steady_state(r)) {
+                        let j = self.mpc.cost_with_first_input(state.x(), &a.u[..m], state.x_r(), u_r.as_slice());
+                        if j.outcome.is_solved() {
+                            self.counts.applied_action_rows += 1;
+                            let applied = ToLearner::Sample {
+                                s: self.s.clone(),
+                                u: a.u[..m].to_vec(),
+                                value: j.value,
+                                expert: false,
+                            };
+                            let _ = batch.to_learner.send(applied);
+                        }
+                    }
+                }
+            }
+        }
+        SampleOutcome::Learnt
+    }
+
+    /// A refit on the schedule, and at the last sample before t_cut; None when none is due.
+    fn refit(&mut self, k: u64, t: f64) -> RefitOutcome {
+        let (ts, every, growth) = (self.settings.ts, self.settings.refit_every, self.settings.refit_growth);
+        let last_before_cut = self.settings.t_cut.is_some_and(|cut| t + ts >= cut - 1e-9 * cut.abs().max(1.0));
+        if !(refit_due(self.since_fit, self.counts.samples, every, growth) || last_before_cut) {
+            return RefitOutcome::NotDue;
+        }
+        self.since_fit = 0;
+        match &mut self.learner {
+            Learner::Online(learner) => {
+                let theta = *learner.theta();
+                self.fits.count_online();
+                self.theta_out.publish(&theta, Some(k));
+                RefitOutcome::Online
+            }
+            Learner::Batch(batch) => batch.refit(k, self.settings.mode, &mut self.fits, &mut self.theta_out),
+        }
+    }
+
+    /// The acknowledgement of k: u^et_k when solved, the θ version published, and whether θ_k
+    /// was published before it. Returns that θ version.
+    fn send(&mut self, p: &Processed) -> u64 {
+        let theta_now = self.theta_out.current();
+        let theta_k_published = self.t_cut_k.is_none() && self.theta_out.trained_through == Some(p.k);
+        let solved = matches!(p.advice, Advice::Solved { .. });
+        let u_et = &self.u_et;
+        let sent = self.expert_pub.publish(p.k, |msg| {
+            msg.theta_version = theta_now;
+            msg.compute_ns = p.solve_ns;
+            if solved {
+                msg.set_u(u_et)?;
+            }
+            if theta_k_published {
+                msg.flags |= expert_flags::THETA_PUBLISHED;
+            }
+            Ok(())
+        });
+        if let Err(e) = sent {
+            log::warn!("expert message {} not sent: {e}", p.k);
+        }
+        theta_now
+    }
+
+    /// The input error ‖u_learner − u^et‖₂ of k, and its log row.
+    fn record(&mut self, p: &Processed, theta_now: u64) {
+        let m = self.settings.m;
+        let solved = matches!(p.advice, Advice::Solved { .. });
+        let mut row = LogRow {
+            k: p.k,
+            t: p.t,
+            u_expert: [f64::NAN; MAX_INPUTS],
+            u_learner: [f64::NAN; MAX_INPUTS],
+            input_error: f64::NAN,
+            theta_used: p.action.map(|a| a.theta_version),
+            theta_published: theta_now,
+            expert_solve_ns: p.solve_ns,
+        };
+        if solved {
+            row.u_expert[..m].copy_from_slice(&self.u_et);
+        }
+        if let Some(a) = p.action {
+            row.u_learner[..m].copy_from_slice(&a.u[..m]);
+            if solved {
+                let e = (0..m).map(|i| (a.u[i] - self.u_et[i]).powi(2)).sum::<f64>().sqrt();
+                row.input_error = e;
+                if self.t_cut_k.is_some() {
+                    self.err_after.add(e);
+                } else {
+                    self.err_before.add(e);
+                }
+            }
+        }
+        if self.settings.log_rows {
+            self.rows.push(row);
+        }
+    }
+
+    /// Inputs m (the log's columns).
+    pub(super) fn inputs(&self) -> usize {
+        self.settings.m
+    }
+
+    /// Ends the learning thread; the report and the log rows.
+    pub(super) fn finish(self, stop: String) -> (TrainerReport, Vec<LogRow>) {
+        if let Learner::Batch(batch) = self.learner {
+            batch.shut_down();
+        }
+        let (c, s) = (&self.counts, &self.settings);
+        let report = TrainerReport {
+            namespace: s.namespace.clone(),
+            mode: s.mode,
+            method: s.method,
+            stop,
+            states_received: c.states_received,
+            samples: c.samples,
+            applied_action_rows: c.applied_action_rows,
+            expert_solves: c.expert_solves,
+            expert_failures: c.expert_failures,
+            skipped_states: c.skipped_states,
+            plant_restarts: c.plant_restarts,
+            actions_matched: self.actions.matched,
+            actions_missing: self.actions.missing,
+            fits: self.fits.report(),
+            dataset: DatasetReport { max_samples: s.max_samples, forgotten_at_last_fit: self.fits.forgotten },
+            theta_versions: self.theta_out.versions(),
+            t_cut: s.t_cut,
+            t_cut_k: self.t_cut_k,
+            invalid_messages: self.invalid.clone(),
+            expert_solve_ns: LatencySummary::of(&self.expert_ns),
+            input_error: self.err_before.summary(),
+            input_error_after_t_cut: self.err_after.summary(),
+            realtime_setup: s.realtime_setup.clone(),
+        };
+        (report, self.rows)
+    }
+}

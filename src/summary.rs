@@ -19,6 +19,7 @@
 //! JSON and "unknown" with its reason in the text.
 
 use crate::supervisor::instance_path;
+use plant_sim::run::RunReport as PlantReport;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -48,7 +49,8 @@ struct DeadlineMisses {
     plant_left_too_little: u64,
 }
 
-/// The part of a controller report the summary uses.
+/// The part of a controller report the summary uses (until the controller crate has its own
+/// report type).
 #[derive(Debug, Clone, Deserialize)]
 struct ControllerReport {
     ticks: u64,
@@ -60,13 +62,6 @@ struct ControllerReport {
     missed_states: u64,
     wake_mode: String,
     rehearse: bool,
-}
-
-/// The part of the plant's report the summary uses.
-#[derive(Debug, Clone, Deserialize)]
-struct PlantReport {
-    ticks: u64,
-    misses: u64,
 }
 
 /// The controller's late actions by cause, summed over its instances' reports.
@@ -436,6 +431,48 @@ mod tests {
         std::fs::write(dir.join(name), text).unwrap();
     }
 
+    /// A plant report of a realtime run of `ticks` samples with `misses` misses, as JSON.
+    fn plant_report(ticks: u64, misses: u64) -> String {
+        let q = plant_sim::run::Quantiles { count: ticks, p50: 1, p99: 2, p999: 3, max: 4, mean: 1.5 };
+        let report = PlantReport {
+            mode: shared::config::RunMode::Realtime,
+            stopped_by: plant_sim::run::StopReason::Completed,
+            namespace: "ns".into(),
+            driver: shared::config::Driver::Learner,
+            wait_trainer: false,
+            samples_planned: ticks,
+            ticks,
+            misses,
+            on_time: ticks - misses,
+            late_actions: 0,
+            outage_ticks: 0,
+            outage_episodes: 0,
+            safe_action_ticks: 0,
+            hold_ticks: misses,
+            learner_ticks: ticks - misses,
+            expert_ticks: 0,
+            invalid_messages: shared::messages::RefusalCounts::default(),
+            states_published: ticks,
+            publish_errors: 0,
+            lateness_ns: Some(q),
+            drift_ns: Some(0),
+            work_ns: q,
+            tick_ns: Some(q),
+            receive_step_ns: Some(q),
+            notify_ns: q,
+            listeners_notified: 0,
+            wait_ns: None,
+            duration_s: ticks as f64 * 0.5,
+            wall_s: ticks as f64 * 0.5,
+            sample_period_s: 0.5,
+            rate_hz: Some(2.0),
+            t_cut_s: None,
+            log_rows_dropped: 0,
+            realtime_setup: Vec::new(),
+        };
+        serde_json::to_string(&report).unwrap()
+    }
+
     /// A trainer log with rows every 0.5 s from `from` to `to`, input error `e` (empty for NaN).
     fn trainer_log(from: f64, to: f64, e: &str) -> String {
         let mut text = "k,t,input_error\n".to_string();
@@ -450,7 +487,7 @@ mod tests {
     #[test]
     fn the_input_error_comes_from_the_trainer_instance_whose_rows_cover_that_time() {
         let dir = tempfile::tempdir().unwrap();
-        write(dir.path(), "plant_report.json", r#"{"ticks": 200, "misses": 0}"#);
+        write(dir.path(), "plant_report.json", &plant_report(200, 0));
         // Instance 0 was killed (no log); instance 1 logged from t = 93.5 s to the end.
         write(dir.path(), "trainer_log.1.csv", &trainer_log(93.5, 100.0, "3.55e-6"));
         let s = summarize(&files(dir.path(), 0, 2), "ns".into(), 1.0);
@@ -467,7 +504,7 @@ mod tests {
     #[test]
     fn a_trainer_row_without_an_input_error_is_unknown_not_nan() {
         let dir = tempfile::tempdir().unwrap();
-        write(dir.path(), "plant_report.json", r#"{"ticks": 20, "misses": 0}"#);
+        write(dir.path(), "plant_report.json", &plant_report(20, 0));
         write(dir.path(), "trainer_log.csv", &trainer_log(0.0, 10.0, ""));
         write(dir.path(), "plant_log.csv", "t,y0,r0\n0,,\n");
         let s = summarize(&files(dir.path(), 0, 1), "ns".into(), 1.0);
@@ -486,7 +523,7 @@ mod tests {
     #[test]
     fn misses_come_from_the_plant_and_what_no_controller_report_explains_is_said() {
         let dir = tempfile::tempdir().unwrap();
-        write(dir.path(), "plant_report.json", r#"{"ticks": 200, "misses": 3738}"#);
+        write(dir.path(), "plant_report.json", &plant_report(200, 3738));
         // Instance 0 was killed (no report); instance 1 reported.
         write(dir.path(), "controller_report.1.json", CONTROLLER);
         let s = summarize(&files(dir.path(), 2, 0), "ns".into(), 1.0);
@@ -506,7 +543,7 @@ mod tests {
     #[test]
     fn counts_are_summed_over_the_controller_instances() {
         let dir = tempfile::tempdir().unwrap();
-        write(dir.path(), "plant_report.json", r#"{"ticks": 200, "misses": 14}"#);
+        write(dir.path(), "plant_report.json", &plant_report(200, 14));
         write(dir.path(), "controller_report.json", CONTROLLER);
         write(dir.path(), "controller_report.1.json", CONTROLLER);
         let s = summarize(&files(dir.path(), 2, 0), "ns".into(), 1.0);
@@ -515,10 +552,17 @@ mod tests {
         assert_eq!(s.unexplained_misses, Some(0));
     }
 
+    /// The plant report of [`plant_report`] with `field` removed.
+    fn plant_report_without(field: &str) -> String {
+        let mut json: serde_json::Value = serde_json::from_str(&plant_report(200, 0)).unwrap();
+        json.as_object_mut().unwrap().remove(field).expect("the field exists");
+        json.to_string()
+    }
+
     #[test]
     fn a_report_without_a_key_is_named_as_unreadable_not_read_as_zero() {
         let dir = tempfile::tempdir().unwrap();
-        write(dir.path(), "plant_report.json", r#"{"ticks": 200}"#);
+        write(dir.path(), "plant_report.json", &plant_report_without("misses"));
         write(dir.path(), "controller_report.json", r#"{"ticks": 5}"#);
         let s = summarize(&files(dir.path(), 1, 0), "ns".into(), 1.0);
         assert_eq!(s.samples, None);
@@ -529,5 +573,32 @@ mod tests {
         let text = render(&s);
         assert!(text.contains("unknown samples") || text.starts_with("mimic run: unknown samples"), "{text}");
         assert!(text.contains("plant misses unknown"), "{text}");
+    }
+
+    #[test]
+    fn a_plant_report_without_a_nullable_field_or_a_reason_is_named_as_unreadable() {
+        for (field, text) in [
+            ("lateness_ns", plant_report_without("lateness_ns")),
+            ("sequence_ahead", plant_report(200, 0).replace(r#""sequence_ahead":0,"#, "")),
+        ] {
+            let dir = tempfile::tempdir().unwrap();
+            write(dir.path(), "plant_report.json", &text);
+            let s = summarize(&files(dir.path(), 0, 0), "ns".into(), 1.0);
+            assert_eq!(s.samples, None, "{field}");
+            assert!(
+                s.unreadable.iter().any(|u| u.contains("plant_report.json: unreadable") && u.contains(field)),
+                "{field}: {:?}",
+                s.unreadable
+            );
+        }
+    }
+
+    #[test]
+    fn a_plant_report_with_a_renamed_field_is_named_as_unreadable() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "plant_report.json", &plant_report(200, 0).replace(r#""misses":"#, r#""missed":"#));
+        let s = summarize(&files(dir.path(), 0, 0), "ns".into(), 1.0);
+        assert_eq!(s.plant_misses, None);
+        assert!(s.unreadable.iter().any(|u| u.contains("unreadable") && u.contains("missed")), "{:?}", s.unreadable);
     }
 }

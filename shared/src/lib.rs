@@ -18,6 +18,8 @@ pub mod ipc;
 pub mod messages;
 pub mod plant;
 pub mod reference;
+pub mod refusal;
+pub mod report;
 pub mod rt;
 pub mod stats;
 pub mod theta;

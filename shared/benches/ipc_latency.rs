@@ -138,12 +138,9 @@ fn run(mode: Mode, samples: u64) -> Figures {
     Figures { skipped: samples - measured, latencies, wait_allocs, publish_allocs }
 }
 
+/// In microseconds; NaN when nothing was measured.
 fn percentile(sorted: &[u64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let idx = ((sorted.len() as f64 - 1.0) * p).round() as usize;
-    sorted[idx] as f64 / 1000.0
+    shared::stats::percentile(sorted, p).map_or(f64::NAN, |ns| ns as f64 / 1000.0)
 }
 
 fn main() {

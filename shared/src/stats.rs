@@ -8,6 +8,10 @@
 //! upper end of their bucket, at most a factor 1 + 2^−([`PRECISION_BITS`] − 1) (0.8 %) above
 //! the true sample and never above the exact maximum. That is the HdrHistogram trade: bounded
 //! relative error, bounded memory, unbounded number of samples.
+//!
+//! Where the samples are kept anyway (benches, the analysis of a finished run), [`percentile`]
+//! gives the exact figure of a sorted sample by the same nearest-rank rule, so a percentile
+//! means the same wherever mimic prints one.
 
 use serde::Serialize;
 use std::time::Duration;
@@ -41,6 +45,27 @@ fn bucket_upper(b: usize) -> u64 {
     let mantissa = (b - EXACT) % HALF + HALF;
     // (mantissa + 1) << shift can reach 2^64 for the top bucket: saturate.
     ((mantissa + 1) << shift).wrapping_sub(1).max(mantissa << shift)
+}
+
+/// The 1-based nearest rank of the q-quantile among `n` samples: ⌈q·n⌉, at least 1. `q` is
+/// clamped to [0, 1] and NaN is read as the median, so a bad `q` still names a sample.
+#[inline]
+fn nearest_rank(q: f64, n: u64) -> u64 {
+    let q = if q.is_nan() { 0.5 } else { q.clamp(0.0, 1.0) };
+    // ⌈q·N⌉ in f64 is exact enough: N < 2^53 in any realistic run.
+    ((q * n as f64).ceil() as u64).clamp(1, n.max(1))
+}
+
+/// The q-quantile of an ascending `sorted` sample by nearest rank: the smallest value with at
+/// least ⌈q·N⌉ samples at or below it (q = 0 gives the minimum, q = 1 the maximum; `q` is
+/// clamped, NaN reads as 0.5). `None` when the sample is empty. The histogram's
+/// [`LatencyRecorder::quantile`] follows the same rule on its buckets.
+pub fn percentile<T: Copy>(sorted: &[T], q: f64) -> Option<T> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let rank = nearest_rank(q, sorted.len() as u64);
+    Some(sorted[(rank - 1) as usize])
 }
 
 /// Percentiles and moments of the recorded samples, in nanoseconds.
@@ -177,9 +202,7 @@ impl LatencyRecorder {
         if self.count == 0 {
             return None;
         }
-        let q = if q.is_nan() { 0.5 } else { q.clamp(0.0, 1.0) };
-        // ⌈q·N⌉ in f64 is exact enough: N < 2^53 in any realistic run.
-        let rank = ((q * self.count as f64).ceil() as u64).clamp(1, self.count);
+        let rank = nearest_rank(q, self.count);
         let mut seen = 0;
         let occupied = self.occupied();
         for (b, &c) in self.counts[occupied.clone()].iter().enumerate() {
@@ -225,11 +248,20 @@ impl LatencyRecorder {
 mod tests {
     use super::*;
 
-    /// The reference: nearest-rank quantile of a sorted array.
-    fn sorted_quantile(sorted: &[u64], q: f64) -> u64 {
-        let n = sorted.len() as u64;
-        let rank = ((q * n as f64).ceil() as u64).clamp(1, n);
-        sorted[(rank - 1) as usize]
+    #[test]
+    fn the_percentile_of_a_sorted_sample_is_the_nearest_rank() {
+        let v: Vec<u64> = (1..=100).collect();
+        assert_eq!(percentile(&v, 0.5), Some(50));
+        assert_eq!(percentile(&v, 0.99), Some(99));
+        assert_eq!(percentile(&v, 0.995), Some(100));
+        assert_eq!(percentile(&v, 0.0), Some(1));
+        assert_eq!(percentile(&v, 1.0), Some(100));
+        // Out of range and NaN still name a sample, as the histogram does.
+        assert_eq!(percentile(&v, -1.0), Some(1));
+        assert_eq!(percentile(&v, 7.0), Some(100));
+        assert_eq!(percentile(&v, f64::NAN), Some(50));
+        assert_eq!(percentile(&[2.5f64], 0.999), Some(2.5));
+        assert_eq!(percentile::<f64>(&[], 0.5), None);
     }
 
     /// A deterministic spread over many magnitudes (xorshift, no rand dependency).
@@ -272,7 +304,7 @@ mod tests {
             let mut sorted = data.clone();
             sorted.sort_unstable();
             for q in [0.0, 0.001, 0.1, 0.5, 0.9, 0.99, 0.999, 1.0] {
-                let exact = sorted_quantile(&sorted, q);
+                let exact = percentile(&sorted, q).unwrap();
                 let got = rec.quantile(q).unwrap();
                 assert!(got >= exact, "n={n} q={q}: {got} < {exact}");
                 let bound = exact + exact / HALF;

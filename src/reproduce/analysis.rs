@@ -42,12 +42,8 @@ pub fn rms_between(t: &[f64], v: &[f64], from: f64, to: f64) -> Option<f64> {
 /// The q-quantile (0 ≤ q ≤ 1, nearest rank) of the finite values.
 pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
     let mut sorted: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-    if sorted.is_empty() {
-        return None;
-    }
     sorted.sort_by(f64::total_cmp);
-    let rank = (q.clamp(0.0, 1.0) * sorted.len() as f64).ceil() as usize;
-    Some(sorted[rank.saturating_sub(1).min(sorted.len() - 1)])
+    shared::stats::percentile(&sorted, q)
 }
 
 /// Share of the finite inputs within `tolerance` of a bound of the box `[lo, hi]`.

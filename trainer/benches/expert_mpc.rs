@@ -7,7 +7,7 @@ use std::time::Instant;
 use trainer::{ExpertMpc, ExpertProblem, ExpertSettings};
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+    shared::stats::percentile(sorted, p).expect("the bench has samples")
 }
 
 fn run(label: &str, settings: ExpertSettings, samples: usize) {

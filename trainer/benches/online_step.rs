@@ -8,7 +8,7 @@ use std::time::Instant;
 use trainer::online::OnlineLearner;
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+    shared::stats::percentile(sorted, p).expect("the bench has samples")
 }
 
 fn main() {

@@ -1,7 +1,5 @@
-//! The matrix exponential by scaling and squaring with the degree-13 Padé approximant
-//! (Higham, "The scaling and squaring method for the matrix exponential revisited", SIAM J.
-//! Matrix Anal. Appl. 26(4), 2005, Algorithm 2.3), and the exact zero-order-hold discretization
-//! built on it.
+//! The matrix exponential, nalgebra's, behind the checks a model built from a configuration
+//! needs, and the exact zero-order-hold discretization built on it.
 
 use nalgebra::DMatrix;
 
@@ -34,36 +32,19 @@ pub enum ExpmError {
     },
 }
 
-/// Padé(13) coefficients b₀…b₁₃ (Higham 2005, Table 2.3 / eq. (2.12)).
-const B13: [f64; 14] = [
-    64764752532480000.0,
-    32382376266240000.0,
-    7771770303897600.0,
-    1187353796428800.0,
-    129060195264000.0,
-    10559470521600.0,
-    670442572800.0,
-    33522128640.0,
-    1323241920.0,
-    40840800.0,
-    960960.0,
-    16380.0,
-    182.0,
-    1.0,
-];
-
-/// θ₁₃: the largest ‖A‖₁ for which Padé(13) alone reaches unit roundoff (Higham 2005, Table 2.3).
-const THETA13: f64 = 5.371920351148152;
+/// The largest ‖A‖₁ handed to nalgebra as it is: its choice of scaling bounds a high power of
+/// |A|, which overflows f64 for huge norms and then asks for more squarings than a u64 counts.
+/// Larger matrices are scaled down by a power of two first (exactly) and squared back, as
+/// scaling and squaring does anyway.
+const MAX_NORM_AS_GIVEN: f64 = 1048576.0;
 
 /// The 1-norm (largest absolute column sum).
 pub fn norm1(a: &DMatrix<f64>) -> f64 {
     a.column_iter().map(|c| c.iter().map(|v| v.abs()).sum::<f64>()).fold(0.0, f64::max)
 }
 
-/// e^A by scaling and squaring with the degree-13 Padé approximant.
-///
-/// Accurate to a few units of roundoff relative to ‖e^A‖ for the matrices of plant models
-/// (verified in the tests against nalgebra's `exp`, a long Taylor series and closed forms).
+/// e^A by nalgebra's scaling and squaring with Padé approximants, which panics on what this
+/// refuses.
 ///
 /// # Errors
 /// [`ExpmError`] when A is not square, has a non-finite entry, or e^A overflows.
@@ -83,26 +64,11 @@ pub fn expm(a: &DMatrix<f64>) -> Result<DMatrix<f64>, ExpmError> {
         return Ok(DMatrix::zeros(0, 0));
     }
     let norm = norm1(a);
-    // s = max(0, ⌈log₂(‖A‖₁/θ₁₃)⌉), so that ‖A/2ˢ‖₁ ≤ θ₁₃.
-    let s = if norm > THETA13 { (norm / THETA13).log2().ceil() as i32 } else { 0 };
+    let s = if norm > MAX_NORM_AS_GIVEN { (norm / MAX_NORM_AS_GIVEN).log2().ceil() as i32 } else { 0 };
     if s > 1000 {
         return Err(ExpmError::Overflow { norm });
     }
-    let a = a * 2f64.powi(-s);
-    let id = DMatrix::<f64>::identity(n, n);
-    let a2 = &a * &a;
-    let a4 = &a2 * &a2;
-    let a6 = &a4 * &a2;
-    let b = &B13;
-    // U = A [A6 (b13 A6 + b11 A4 + b9 A2) + b7 A6 + b5 A4 + b3 A2 + b1 I]
-    let u_inner = &a6 * (&a6 * b[13] + &a4 * b[11] + &a2 * b[9]) + &a6 * b[7] + &a4 * b[5] + &a2 * b[3] + &id * b[1];
-    let u = &a * u_inner;
-    // V = A6 (b12 A6 + b10 A4 + b8 A2) + b6 A6 + b4 A4 + b2 A2 + b0 I
-    let v = &a6 * (&a6 * b[12] + &a4 * b[10] + &a2 * b[8]) + &a6 * b[6] + &a4 * b[4] + &a2 * b[2] + &id * b[0];
-    // R = (V − U)⁻¹ (V + U). V − U is well conditioned for ‖A‖₁ ≤ θ₁₃ (Higham 2005, §2).
-    let p = &v + &u;
-    let q = &v - &u;
-    let mut r = q.lu().solve(&p).ok_or(ExpmError::Overflow { norm })?;
+    let mut r = if s == 0 { a.exp() } else { (a * 2f64.powi(-s)).exp() };
     for _ in 0..s {
         r = &r * &r;
     }
@@ -174,7 +140,7 @@ mod tests {
     }
 
     #[test]
-    fn expm_agrees_with_taylor_series_and_with_nalgebra() {
+    fn expm_agrees_with_taylor_series() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         for trial in 0..200 {
             let n = 1 + trial % 6;
@@ -182,9 +148,7 @@ mod tests {
             let a = DMatrix::from_fn(n, n, |_, _| rng.gen_range(-1.0..1.0) * scale);
             let e = expm(&a).unwrap();
             let t = expm_taylor(&a);
-            assert!(rel(&e, &t) < 1e-12, "trial {trial}: Padé vs Taylor {}", rel(&e, &t));
-            let nal = a.clone().exp();
-            assert!(rel(&nal, &t) < 1e-11, "trial {trial}: nalgebra vs Taylor {}", rel(&nal, &t));
+            assert!(rel(&e, &t) < 1e-12, "trial {trial}: expm vs Taylor {}", rel(&e, &t));
         }
     }
 
@@ -195,6 +159,80 @@ mod tests {
         assert!((expm(&a).unwrap() - exact).amax() < 1e-14);
     }
 
+    /// e^{A t} of a 2×2 matrix in closed form: e^{μt} [cos νt I + sin νt / ν (A − μI)] with
+    /// μ = tr A / 2 and ν² = det A − μ² > 0 (complex eigenvalues μ ± iν).
+    fn expm_2x2_oscillatory(a: &DMatrix<f64>, t: f64) -> DMatrix<f64> {
+        let mu = (a[(0, 0)] + a[(1, 1)]) / 2.0;
+        let det = a[(0, 0)] * a[(1, 1)] - a[(0, 1)] * a[(1, 0)];
+        let nu = (det - mu * mu).sqrt();
+        let shifted = a - DMatrix::<f64>::identity(2, 2) * mu;
+        (DMatrix::<f64>::identity(2, 2) * (nu * t).cos() + shifted * ((nu * t).sin() / nu)) * (mu * t).exp()
+    }
+
+    /// e^{T t} of an upper triangular T with distinct diagonal by Parlett's recurrence.
+    fn expm_triangular(a: &DMatrix<f64>, t: f64) -> DMatrix<f64> {
+        let n = a.nrows();
+        let at = a * t;
+        let mut f = DMatrix::<f64>::zeros(n, n);
+        for i in 0..n {
+            f[(i, i)] = at[(i, i)].exp();
+        }
+        for d in 1..n {
+            for i in 0..n - d {
+                let j = i + d;
+                let mut num = at[(i, j)] * (f[(j, j)] - f[(i, i)]);
+                for k in i + 1..j {
+                    num += at[(i, k)] * f[(k, j)] - f[(i, k)] * at[(k, j)];
+                }
+                f[(i, j)] = num / (at[(j, j)] - at[(i, i)]);
+            }
+        }
+        f
+    }
+
+    #[test]
+    fn zoh_of_the_helicopter_and_stiff_plants_is_the_closed_form() {
+        let config = crate::config::Config::default_config();
+        let (ha, hb, _) = crate::plant::Helicopter::from_config(&config.plant.helicopter).linearization();
+        // Fast poles put ‖A Ts‖ far above 1: an exponential that scales too much loses digits here.
+        let stiff = DMatrix::from_row_slice(3, 3, &[-1.0, 0.5, 0.0, 0.0, -1e3, 20.0, 0.0, 0.0, -1e4]);
+        let fast_oscillator = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, -4e6, -40.0]);
+        let cases = [
+            ("helicopter", expm_2x2_oscillatory(&ha, config.plant.sample_period), ha, hb, config.plant.sample_period),
+            (
+                "stiff three-pole",
+                expm_triangular(&stiff, 0.02),
+                stiff,
+                DMatrix::from_row_slice(3, 1, &[0.0, 1.0, 1e4]),
+                0.02,
+            ),
+            (
+                "fast oscillator",
+                expm_2x2_oscillatory(&fast_oscillator, 0.01),
+                fast_oscillator,
+                DMatrix::from_row_slice(2, 1, &[0.0, 4e6]),
+                0.01,
+            ),
+        ];
+        for (name, exact_ad, a, b, ts) in cases {
+            let (ad, bd) = zoh(&a, &b, ts).unwrap();
+            // A is invertible in every case, so B_d = A⁻¹ (A_d − I) B.
+            let n = a.nrows();
+            let exact_bd = a.clone().try_inverse().unwrap() * (&exact_ad - DMatrix::<f64>::identity(n, n)) * &b;
+            assert!(rel(&ad, &exact_ad) <= 1e-12, "{name}: A_d relative error {:e}", rel(&ad, &exact_ad));
+            assert!(rel(&bd, &exact_bd) <= 1e-12, "{name}: B_d relative error {:e}", rel(&bd, &exact_bd));
+        }
+    }
+
+    #[test]
+    fn expm_of_a_huge_stable_matrix_decays_to_zero_instead_of_overflowing() {
+        for scale in [1e7, 1e12, 1e300] {
+            let a = DMatrix::from_row_slice(2, 2, &[-scale, 0.0, 1.0, -scale]);
+            let e = expm(&a).unwrap();
+            assert!(e.iter().all(|v| *v == 0.0), "scale {scale}: {e}");
+        }
+    }
+
     #[test]
     fn expm_refuses_bad_matrices() {
         assert!(matches!(expm(&DMatrix::zeros(2, 3)), Err(ExpmError::NotSquare { rows: 2, cols: 3 })));
@@ -202,6 +240,10 @@ mod tests {
         a[(1, 0)] = f64::NAN;
         assert!(matches!(expm(&a), Err(ExpmError::NotFinite { row: 1, col: 0, .. })));
         assert!(matches!(expm(&DMatrix::from_element(1, 1, 1e6)), Err(ExpmError::Overflow { .. })));
+        let growing = DMatrix::from_row_slice(2, 2, &[1e3, 1.0, 0.0, 1e3]);
+        assert!(matches!(expm(&growing), Err(ExpmError::Overflow { .. })));
+        let huge = DMatrix::from_row_slice(2, 2, &[1e12, 1.0, 0.0, 1e12]);
+        assert!(matches!(expm(&huge), Err(ExpmError::Overflow { .. })));
     }
 
     /// Fine-step RK4 of ẋ = A x + B u from x = e_i (u = 0) and from x = 0 (u = e_j): an

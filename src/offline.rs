@@ -12,6 +12,7 @@
 
 use crate::binaries::Binaries;
 use serde::Serialize;
+use shared::csvread::{CsvLines, StringRecord};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -104,12 +105,18 @@ fn number(v: &serde_json::Value, key: &str, what: &str) -> Result<f64, String> {
 
 /// Reads a CSV of numbers with a header, returning the header and the rows.
 fn read_table(path: &Path) -> Result<(Vec<String>, Vec<Vec<String>>), String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<String> =
-        lines.next().ok_or(format!("{}: empty", path.display()))?.split(',').map(str::to_string).collect();
-    let rows = lines.filter(|l| !l.is_empty()).map(|l| l.split(',').map(str::to_string).collect()).collect();
-    Ok((header, rows))
+    let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut reader = CsvLines::new(file);
+    let mut record = StringRecord::new();
+    let mut records = Vec::new();
+    while reader.next_record(&mut record).map_err(|e| format!("{}: {e}", path.display()))?.is_some() {
+        records.push(record.iter().map(str::to_string).collect());
+    }
+    if records.is_empty() {
+        return Err(format!("{}: empty", path.display()));
+    }
+    let header = records.remove(0);
+    Ok((header, records))
 }
 
 fn column(header: &[String], name: &str, path: &Path) -> Result<usize, String> {

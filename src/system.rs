@@ -20,6 +20,7 @@ use crate::binaries::Binaries;
 use crate::summary::{summarize, RunFiles};
 pub use crate::summary::{ControllerMisses, SystemSummary};
 use crate::supervisor::{ChildArg, ChildSpec, RestartPolicy, Supervisor, SupervisorEvent};
+use shared::csvread::{CsvLines, StringRecord};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -92,15 +93,14 @@ pub(crate) fn read_json(path: &Path) -> Option<serde_json::Value> {
 /// Columns of a CSV file by header name (numbers; empty cells are NaN); `None` when the file
 /// or a column is missing.
 pub(crate) fn read_columns(path: &Path, names: &[&str]) -> Option<Vec<Vec<f64>>> {
-    let text = std::fs::read_to_string(path).ok()?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next()?.split(',').collect();
-    let idx: Vec<usize> = names.iter().map(|n| header.iter().position(|h| h == n)).collect::<Option<_>>()?;
+    let mut reader = CsvLines::new(std::fs::File::open(path).ok()?);
+    let mut record = StringRecord::new();
+    reader.next_record(&mut record).ok()??;
+    let idx: Vec<usize> = names.iter().map(|n| record.iter().position(|h| h == *n)).collect::<Option<_>>()?;
     let mut cols = vec![Vec::new(); names.len()];
-    for line in lines {
-        let cells: Vec<&str> = line.split(',').collect();
+    while reader.next_record(&mut record).ok()?.is_some() {
         for (c, &i) in idx.iter().enumerate() {
-            cols[c].push(cells.get(i).and_then(|s| s.parse().ok()).unwrap_or(f64::NAN));
+            cols[c].push(record.get(i).and_then(|s| s.parse().ok()).unwrap_or(f64::NAN));
         }
     }
     Some(cols)

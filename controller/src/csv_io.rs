@@ -359,14 +359,13 @@ mod tests {
         let values = [0.1 + 0.2, -1e-300, 24.0, f64::MIN_POSITIVE, 1.0 / 3.0, -0.0];
         let statuses = [SolveStatus::Optimal, SolveStatus::Infeasible, SolveStatus::IterationLimit];
         write_inputs(&out, 2, &values, &statuses).unwrap();
-        let text = std::fs::read_to_string(&out).unwrap();
-        let mut lines = text.lines();
-        assert_eq!(lines.next(), Some("u0,u1,status"));
+        let mut reader = csv::Reader::from_path(&out).unwrap();
+        assert_eq!(reader.headers().unwrap(), vec!["u0", "u1", "status"]);
         let mut back = Vec::new();
         let mut words = Vec::new();
-        for line in lines {
-            let cells: Vec<&str> = line.split(',').collect();
-            back.extend(cells[..2].iter().map(|c| c.parse::<f64>().unwrap()));
+        for record in reader.records() {
+            let cells = record.unwrap();
+            back.extend(cells.iter().take(2).map(|c| c.parse::<f64>().unwrap()));
             words.push(cells[2].to_string());
         }
         assert_eq!(back.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), values.map(f64::to_bits).to_vec());

@@ -1,37 +1,12 @@
 //! The policy allocates nothing after set-up: ≥ 10⁴ evaluations with a changing state and two θ
-//! changes in between, counted by a global allocator. Its own binary (harness = false), so that
-//! no test-harness thread allocates while the counter is armed.
+//! changes in between, counted by the test kit's per-thread allocator. Its own binary (harness =
+//! false), so that the policy runs on the main thread, alone.
 
 use shared::constraints::{ConstraintSpec, LearnerConstraints, StateConstraintSpec};
 use shared::{Policy, SolverSettings, Theta};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-
-struct CountingAllocator;
-
-static ARMED: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.alloc(layout)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.realloc(ptr, layout, new_size)
-    }
-}
 
 #[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
+static GLOBAL: testkit::CountingAllocator = testkit::CountingAllocator;
 
 fn main() {
     // Two inputs, six features, an input box and state constraints through a nominal model.
@@ -58,7 +33,7 @@ fn main() {
     let mut s = [0.0; 6];
     let mut non_optimal = 0usize;
     let mut iterations = 0u64;
-    ARMED.store(true, Ordering::SeqCst);
+    let before = testkit::thread_allocations();
     for t in 0..30_000usize {
         if t == 10_000 {
             policy.set_theta(&theta_b).unwrap();
@@ -77,8 +52,7 @@ fn main() {
         iterations += u64::from(report.iterations);
         assert!(u.iter().all(|x| x.is_finite()));
     }
-    ARMED.store(false, Ordering::SeqCst);
-    let count = ALLOCATIONS.load(Ordering::SeqCst);
+    let count = testkit::thread_allocations() - before;
     println!("no_allocation: 30000 evaluations, 2 theta changes, {iterations} iterations, {non_optimal} non-optimal, {count} allocations");
     if count != 0 {
         eprintln!("FAILED: the policy allocated {count} times after set-up");

@@ -471,17 +471,12 @@ fn start_plant(ns: &Namespace, dir: &Path, config: &str, clock: &[&str]) -> Proc
 
 /// The plant's CSV log as (k, u_applied0, source) per row; asserts every applied input is finite.
 fn applied_inputs(log: &Path) -> Vec<(u64, f64, String)> {
-    let text = std::fs::read_to_string(log).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("{name} in {header:?}"));
-    let (k_col, u_col, src_col) = (col("k"), col("u_applied0"), col("source"));
-    lines
-        .map(|l| {
-            let row: Vec<&str> = l.split(',').collect();
-            let (k, u): (u64, f64) = (row[k_col].parse().unwrap(), row[u_col].parse().unwrap());
+    let log = testkit::CsvLog::read(log);
+    (0..log.rows.len())
+        .map(|r| {
+            let (k, u): (u64, f64) = (log.text(r, "k").parse().unwrap(), log.num(r, "u_applied0"));
             assert!(u.is_finite(), "sample {k}: applied {u}");
-            (k, u, row[src_col].to_string())
+            (k, u, log.text(r, "source").to_string())
         })
         .collect()
 }

@@ -248,18 +248,10 @@ type Reports = (serde_json::Value, serde_json::Value, Option<serde_json::Value>,
 
 /// The plant's CSV log: (k, source, u_applied0, u_learner0) per row.
 fn plant_rows(path: &Path) -> Vec<Row> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
-    let (k, src, ua, ul) = (col("k"), col("source"), col("u_applied0"), col("u_learner0"));
-    lines
-        .map(|l| {
-            let c: Vec<&str> = l.split(',').collect();
-            let num = |i: usize| c[i].parse::<f64>().unwrap_or(f64::NAN);
-            (c[k].parse().unwrap(), c[src].to_string(), num(ua), num(ul))
-        })
-        .collect()
+    let log = testkit::CsvLog::read(path);
+    let (k, source) = (log.texts("k"), log.texts("source"));
+    let (applied, learner) = (log.numbers("u_applied0"), log.numbers("u_learner0"));
+    (0..log.rows.len()).map(|r| (k[r].parse().unwrap(), source[r].to_string(), applied[r], learner[r])).collect()
 }
 
 /// utime + stime of a process, in seconds.

@@ -290,11 +290,8 @@ fn two_systems_side_by_side_do_not_see_each_other() {
         assert_eq!(trainer["states_received"], samples, "the trainer saw its own plant only: {trainer}");
         assert_eq!(trainer["invalid_messages"]["total"], 0, "{trainer}");
         // The reference in the log is this system's: ±amplitude only.
-        let log = std::fs::read_to_string(dir.join("plant.csv")).unwrap();
-        let mut lines = log.lines();
-        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-        let r_col = header.iter().position(|h| *h == "r0").unwrap();
-        let rs: BTreeSet<String> = lines.map(|l| l.split(',').nth(r_col).unwrap().to_string()).collect();
+        let log = testkit::CsvLog::read(&dir.join("plant.csv"));
+        let rs: BTreeSet<String> = log.texts("r0").into_iter().map(str::to_string).collect();
         let want: BTreeSet<String> = [amplitude, -amplitude].iter().map(|v: &f64| v.to_string()).collect();
         assert_eq!(rs, want, "{}", ns);
     }

@@ -63,16 +63,13 @@ fn assert_fails_naming(out: &Output, needles: &[&str]) {
 
 /// U.csv as (header, inputs per row, status per row).
 fn read_u(path: &Path) -> (String, Vec<Vec<f64>>, Vec<String>) {
-    let text = std::fs::read_to_string(path).expect("U.csv exists");
-    let mut lines = text.lines();
-    let header = lines.next().expect("header").to_string();
+    let log = testkit::CsvLog::read(path);
     let (mut inputs, mut statuses) = (Vec::new(), Vec::new());
-    for line in lines {
-        let mut cells: Vec<&str> = line.split(',').collect();
-        statuses.push(cells.pop().expect("status").to_string());
+    for mut cells in log.rows {
+        statuses.push(cells.pop().expect("status"));
         inputs.push(cells.iter().map(|c| c.parse::<f64>().expect("a number")).collect());
     }
-    (header, inputs, statuses)
+    (log.header.join(","), inputs, statuses)
 }
 
 fn csv_of(n_s: usize, states: &[Vec<f64>]) -> String {

@@ -26,9 +26,10 @@ fn replay_writes_one_row_per_sample_and_reads_back_exactly() {
     // Compare with the library: same numbers, bit for bit (saturation at 24 V included).
     let config = shared::config::Config::default_config();
     let mut sim = plant_sim::Simulator::from_config(&config.plant, "default").unwrap();
+    let log = testkit::CsvLog::read(&dir.path().join("x.csv"));
     for (k, u) in [6.8, 6.8, 100.0].iter().enumerate() {
         sim.step(&[*u]).unwrap();
-        let f: Vec<f64> = lines[k + 2].split(',').map(|s| s.parse().unwrap()).collect();
+        let f: Vec<f64> = log.rows[k + 1].iter().map(|s| s.parse().unwrap()).collect();
         assert_eq!(f[0], (k + 1) as f64 * 0.02);
         assert_eq!(&f[1..3], sim.state());
         assert_eq!(f[3], sim.state()[0]);

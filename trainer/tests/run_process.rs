@@ -487,8 +487,9 @@ fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns
     assert_eq!(lines.len(), n as usize + 1);
     // Between the refits at 119 and 159 the controller used θ version 3 (θ_119), and the
     // trainer had published 3 until it published 4 before the ack of 159.
+    let rows = testkit::CsvLog::read(&trainer.path("log.csv")).rows;
     for k in 120..160usize {
-        let row: Vec<&str> = lines[k + 1].split(',').collect();
+        let row = &rows[k];
         assert_eq!(row[0], k.to_string());
         assert!(row[5].is_empty() || row[5] == "3", "k = {k}: {}", lines[k + 1]);
         assert_eq!(row[6], if k == 159 { "4" } else { "3" });

@@ -161,51 +161,11 @@ pub fn spawn_plant_sim(args: &[&str], dir: &Path) -> Child {
         .unwrap()
 }
 
-/// stderr as text.
-pub fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
+pub use testkit::{read_json as read_report, stderr_text as stderr, CsvLog as Log};
 
 /// Writes a config file and returns its path.
 pub fn write_config(dir: &Path, text: &str) -> PathBuf {
-    let p = dir.join("config.toml");
-    std::fs::write(&p, text).unwrap();
-    p
-}
-
-/// The report as JSON.
-pub fn read_report(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
-/// A parsed log: header names and rows of fields.
-pub struct Log {
-    pub header: Vec<String>,
-    pub rows: Vec<Vec<String>>,
-}
-
-impl Log {
-    pub fn read(path: &Path) -> Log {
-        let text = std::fs::read_to_string(path).unwrap();
-        let mut lines = text.lines();
-        let header = lines.next().unwrap().split(',').map(str::to_string).collect();
-        let rows = lines.map(|l| l.split(',').map(str::to_string).collect()).collect();
-        Log { header, rows }
-    }
-
-    fn col(&self, name: &str) -> usize {
-        self.header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}"))
-    }
-
-    /// A numeric field.
-    pub fn num(&self, k: usize, name: &str) -> f64 {
-        self.rows[k][self.col(name)].parse().unwrap()
-    }
-
-    /// A text field.
-    pub fn text(&self, k: usize, name: &str) -> &str {
-        &self.rows[k][self.col(name)]
-    }
+    testkit::write_file(dir, "config.toml", text)
 }
 
 /// Environment of a fake controller *process* (see [`ControllerProcess`]).

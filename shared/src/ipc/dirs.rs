@@ -223,10 +223,10 @@ mod tests {
 
     /// A configuration whose iceoryx2 root is `root`.
     fn config_with_root(root: &Path) -> Config {
-        use iceoryx2_bb_container::semantic_string::SemanticString as _;
+        use iceoryx2::prelude::SemanticString as _;
         let mut config = Config::default();
         let text = format!("{}/", root.display());
-        config.global.set_root_path(&iceoryx2_bb_system_types::path::Path::new(text.as_bytes()).unwrap());
+        config.global.set_root_path(&iceoryx2::prelude::Path::new(text.as_bytes()).unwrap());
         config
     }
 

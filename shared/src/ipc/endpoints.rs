@@ -276,8 +276,9 @@ impl<T: TopicMessage> Publisher<T> {
     /// Wakes every listener of the topic's event service ([`super::Waiter`]s); returns how many
     /// were signalled. Listeners that have not collected the previous wake-up yet, and a topic
     /// without listeners (spinning readers only), cost no system call (iceoryx2 skips them);
-    /// waking a sleeping listener is one `FUTEX_WAKE` ([`super::futex_event`]), whose cost on a
-    /// VM is mostly the cross-CPU wake-up (`plant_sim/BENCH_NOTES.md`).
+    /// waking a sleeping listener is one Unix-datagram send (one `FUTEX_WAKE` with the
+    /// `futex-event` feature), whose cost on a VM is mostly the cross-CPU wake-up
+    /// (`plant_sim/BENCH_NOTES.md`).
     ///
     /// Tick-safe: no allocation.
     ///

@@ -36,10 +36,9 @@ use core::ptr::NonNull;
 use core::sync::atomic::{AtomicU32, Ordering};
 use core::time::Duration;
 use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2::prelude::{FileName, Path};
 use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
 use iceoryx2_bb_lock_free::mpmc::counting_bit_set::RelocatableCountingBitSet;
-use iceoryx2_bb_system_types::file_name::FileName;
-use iceoryx2_bb_system_types::path::Path;
 use iceoryx2_cal::dynamic_storage::{self, DynamicStorage};
 use iceoryx2_cal::event::common::EventImpl;
 use iceoryx2_cal::event::event_state::EventState;
@@ -272,7 +271,7 @@ fn futex_wake(word: &AtomicU32) -> Result<(), libc::c_int> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use iceoryx2_bb_container::semantic_string::SemanticString;
+    use iceoryx2::prelude::SemanticString;
     use std::time::Instant;
 
     fn name() -> FileName {

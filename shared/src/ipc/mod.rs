@@ -1,4 +1,4 @@
-//! iceoryx2 services of a running mimic system (DESIGN.md §4).
+//! iceoryx2 services of a running mimic system.
 //!
 //! # Services
 //! Every name starts with a user-given, validated [`Namespace`] `<ns>`, so two systems on one
@@ -46,8 +46,9 @@
 //! # Permissions
 //! iceoryx2 0.10 has no configuration for segment permissions: they are compile-time constants in
 //! `iceoryx2-cal`. Without its `dev_permissions` feature (which we do not enable) every service
-//! and node segment is created owner-only (`0600` shared memory, `0700`/`0750` directories;
-//! events are futexes inside such segments, see [`futex_event`]). The one exception is
+//! and node segment is created owner-only (`0600` shared memory, `0700`/`0750` directories,
+//! owner-only Unix sockets for events; with the `futex-event` feature, futexes inside such
+//! segments). The one exception is
 //! iceoryx2's global node-id counter segment (`GlobalManagementSegment`, one `AtomicU32` in
 //! `/dev/shm/<prefix>…global_mgmt`), created world read-write by design (`enable_global_access(true)`, no option to change it);
 //! another user could reset the counter and make node ids collide. [`create_node`] therefore
@@ -58,12 +59,14 @@
 //! # Tick safety
 //! [`Publisher::publish`], [`Subscriber::latest`], [`Subscriber::oldest`], [`Waiter::wait`] and
 //! [`termination_requested`] allocate nothing in steady state and make no system call other than
-//! the IPC's own (the event's `futex` wake and wait); `shared/benches/ipc_latency.rs` counts
+//! the IPC's own (the event's socket send and receive, or `futex` wake and wait with the
+//! `futex-event` feature); `shared/benches/ipc_latency.rs` counts
 //! allocations to check. Everything that creates nodes, services or ports allocates and is for
 //! set-up only.
 
 pub mod dirs;
 mod endpoints;
+#[cfg(feature = "futex-event")]
 pub mod futex_event;
 mod signal;
 mod wait;
@@ -78,9 +81,17 @@ use iceoryx2::node::{Node, NodeBuilder};
 use iceoryx2::prelude::{NodeName, ServiceName, SignalHandlingMode};
 use std::fmt;
 
-/// The iceoryx2 service variant used everywhere: inter-process, single-threaded ports
-/// (Publisher/Subscriber are not `Send`; use one thread per node), `ipc::Service` but for its
-/// event trigger, a futex ([`futex_event`]).
+/// The iceoryx2 service variant used everywhere: iceoryx2's own inter-process service with
+/// single-threaded ports (Publisher/Subscriber are not `Send`; use one thread per node), so any
+/// iceoryx2 client in the same namespace (Rust, C, C++, Python) can subscribe, publish and wait
+/// on the events.
+#[cfg(not(feature = "futex-event"))]
+pub type IpcService = iceoryx2::service::ipc::Service;
+
+/// The iceoryx2 service variant used everywhere: `ipc::Service` but for its event trigger, a
+/// futex (`futex_event`), which wakes a listener sooner; clients built on iceoryx2's own
+/// `ipc::Service` then cannot use this system's events (see `futex_event`).
+#[cfg(feature = "futex-event")]
 pub type IpcService = futex_event::MimicService;
 
 /// An iceoryx2 node of a mimic process.
@@ -639,10 +650,10 @@ mod tests {
 
     /// A configuration whose iceoryx2 root is `root`.
     fn config_with_root(root: &std::path::Path) -> Config {
-        use iceoryx2_bb_container::semantic_string::SemanticString as _;
+        use iceoryx2::prelude::SemanticString as _;
         let mut config = config();
         let text = format!("{}/", root.display());
-        config.global.set_root_path(&iceoryx2_bb_system_types::path::Path::new(text.as_bytes()).unwrap());
+        config.global.set_root_path(&iceoryx2::prelude::Path::new(text.as_bytes()).unwrap());
         config
     }
 
@@ -665,7 +676,7 @@ mod tests {
     /// file's path still fits), iceoryx2 leaves the details behind. create_node removes them.
     #[test]
     fn a_failed_node_creation_leaves_no_details_file_behind() {
-        use iceoryx2_bb_container::semantic_string::SemanticString as _;
+        use iceoryx2::prelude::SemanticString as _;
         let ns = Namespace::unique("failnode").unwrap();
         let dir = tempfile::tempdir().unwrap();
         // The node id's length (a decimal number; it grows slowly with a machine-wide counter).
@@ -690,7 +701,7 @@ mod tests {
         let root_len = config.global.root_path().as_str().len();
         let node_dir_len = path_limit - 2 - 19 - id_len;
         let directory = format!("nodes/{}", "n".repeat(node_dir_len - root_len - "nodes/".len()));
-        config.global.node.directory = iceoryx2_bb_system_types::path::Path::new(directory.as_bytes()).unwrap();
+        config.global.node.directory = iceoryx2::prelude::Path::new(directory.as_bytes()).unwrap();
         let node_dir = std::path::PathBuf::from(config.global.node_dir().as_str());
         assert_eq!(node_dir.as_os_str().len(), node_dir_len);
         let err = create_node_with_config(&ns, "doomed", &config).unwrap_err();

@@ -7,11 +7,17 @@
 //! acknowledgement) waits on them one after the other: notifications are latched in each
 //! listener, so none is lost and the total wait is the later of the two.
 //!
-//! Why `Listener::timed_wait` is cheap here: mimic's service variant wakes listeners with a futex
-//! ([`super::futex_event`]), so a wait is one `futex` call when nothing is pending and none when
-//! a notification already is. (With iceoryx2's Unix-datagram trigger the same call was seven
-//! system calls per wake-up, and mimic used `ppoll` on the socket instead.) The trigger has no
-//! file descriptor, which is why a WaitSet could not be used even if it did not allocate.
+//! How a wait sleeps depends on the event's trigger ([`super::IpcService`]):
+//! - iceoryx2's own, a Unix-datagram socket (the default): `ppoll` on the listener's socket, then
+//!   `Listener::try_wait` to collect, two system calls per wake-up (one `ppoll`, one `recvfrom`);
+//!   iceoryx2's own `Listener::timed_wait` switches the socket to blocking mode and sets its
+//!   receive timeout on every call and its drain switches it back, seven system calls per
+//!   wake-up, each one more kernel path a cold wake-up runs through. The socket stays
+//!   non-blocking for good.
+//! - the futex trigger (feature `futex-event`, `super::futex_event`): `Listener::timed_wait`,
+//!   one `futex` call when nothing is pending and none when a notification already is. That
+//!   trigger has no file descriptor, which is why a WaitSet could not be used with it even if it
+//!   did not allocate.
 
 use super::endpoints::open_event;
 use super::signal::{termination_requested, termination_signal};
@@ -58,7 +64,7 @@ pub enum StopReason {
 /// log::info!("stopped: {:?}", waiter.stop_reason());
 /// ```
 pub struct Waiter {
-    listener: Option<Listener<IpcService>>,
+    listener: Option<Sleeper>,
     _event: Option<iceoryx2::service::port_factory::event::PortFactory<IpcService>>,
     stop: Option<StopReason>,
     signal_slot: Option<usize>,
@@ -96,7 +102,7 @@ impl Waiter {
         })?;
         // Waiter is not Send (the listener is not), so this thread is the one that will wait.
         let signal_slot = super::signal::register_waiter_thread();
-        Ok(Waiter { listener: Some(listener), _event: Some(event), stop: None, signal_slot })
+        Ok(Waiter { listener: Some(Sleeper::new(listener)), _event: Some(event), stop: None, signal_slot })
     }
 
     /// A busy-poll waiter (the controller's `--spin` mode): [`Waiter::wait`] returns
@@ -109,8 +115,8 @@ impl Waiter {
     /// Blocks until a notification arrives or `timeout` passes; `None` once SIGINT/SIGTERM was
     /// received or the listener failed (see [`Waiter::stop_reason`]), and from then on.
     ///
-    /// Tick-safe: no allocation; one `futex` wait when no notification is pending, none when one
-    /// is (and none in spin mode; see the module documentation). SIGINT/SIGTERM interrupt the
+    /// Tick-safe: no allocation; one `ppoll` and, once readable, one `recvfrom` (one `futex` wait
+    /// with the futex trigger; nothing in spin mode; see the module documentation). SIGINT/SIGTERM interrupt the
     /// wait at once, whichever thread the kernel delivered them to (the handler forwards the
     /// signal to every thread that owns a `Waiter`, up to 16); [`super::request_termination`]
     /// is seen at the latest after `timeout`.
@@ -126,9 +132,9 @@ impl Waiter {
             core::hint::spin_loop();
             return Some(Wake::Poll);
         };
-        let mut count = 0u64;
-        match listener.timed_wait(|activation| count += activation.count.max(1), timeout) {
-            Ok(_) => {}
+        match listener.wait(timeout) {
+            Ok(0) => {}
+            Ok(count) => return Some(Wake::Notified { count }),
             Err(ListenerWaitError::InterruptSignal) => {
                 // A signal that is not ours to act on (SIGCHLD, SIGWINCH, …) just ends this wait.
                 if let Some(signal) = termination_signal() {
@@ -140,9 +146,6 @@ impl Waiter {
                 self.stop = Some(StopReason::Failed(e));
                 return None;
             }
-        }
-        if count > 0 {
-            return Some(Wake::Notified { count });
         }
         // The timeout, a spurious wake-up or a foreign signal: nothing collected.
         if termination_requested() {
@@ -162,9 +165,9 @@ impl Waiter {
             return None;
         }
         let Some(listener) = &self.listener else { return Some(0) };
-        let mut count = 0u64;
-        match listener.try_wait(|activation| count += activation.count.max(1)) {
-            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Some(count),
+        match listener.drain() {
+            Ok(count) => Some(count),
+            Err(ListenerWaitError::InterruptSignal) => Some(0),
             Err(e) => {
                 self.stop = Some(StopReason::Failed(e));
                 None
@@ -189,7 +192,8 @@ impl Waiter {
     /// listener: it sleeps the same slices with `clock_nanosleep` and only the deadline or a
     /// stop ends them.
     ///
-    /// Tick-safe: no allocation; one `futex` wait per slice (none if the deadline passed).
+    /// Tick-safe: no allocation; one wait of [`Waiter::wait`]'s kind per slice (none if the
+    /// deadline passed).
     pub fn sleep_until(&mut self, deadline_ns: u64) -> Option<Wake> {
         self.sleep_slices(deadline_ns, true)
     }
@@ -231,19 +235,15 @@ impl Waiter {
                 };
                 continue;
             };
-            let mut count = 0u64;
-            match listener
-                .timed_wait(|activation| count += activation.count.max(1), Duration::from_nanos(until_ns - now))
-            {
+            match listener.wait(Duration::from_nanos(until_ns - now)) {
+                Ok(0) => {}
+                Ok(count) => return Some(Wake::Notified { count }),
                 // A foreign signal ends the slice only; ours is seen at the loop's top.
-                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(ListenerWaitError::InterruptSignal) => {}
                 Err(e) => {
                     self.stop = Some(StopReason::Failed(e));
                     return None;
                 }
-            }
-            if count > 0 {
-                return Some(Wake::Notified { count });
             }
         }
     }
@@ -251,6 +251,68 @@ impl Waiter {
     /// Why the waiter stopped, once [`Waiter::wait`] returned `None`.
     pub fn stop_reason(&self) -> Option<StopReason> {
         self.stop
+    }
+}
+
+/// A listener and the way this build sleeps on it (see the module documentation).
+struct Sleeper {
+    listener: Listener<IpcService>,
+    /// The listener's socket (owned by the listener; valid while it lives).
+    #[cfg(not(feature = "futex-event"))]
+    fd: libc::c_int,
+}
+
+impl Sleeper {
+    fn new(listener: Listener<IpcService>) -> Sleeper {
+        #[cfg(not(feature = "futex-event"))]
+        {
+            use iceoryx2::prelude::FileDescriptorBased;
+            // SAFETY: only read for ppoll; the listener owns and closes the descriptor, and it
+            // lives as long as this Sleeper.
+            let fd = unsafe { listener.file_descriptor().native_handle() };
+            Sleeper { listener, fd }
+        }
+        #[cfg(feature = "futex-event")]
+        Sleeper { listener }
+    }
+
+    /// Collects pending notifications without blocking; how many.
+    #[inline]
+    fn drain(&self) -> Result<u64, ListenerWaitError> {
+        let mut count = 0u64;
+        self.listener.try_wait(|activation| count += activation.count.max(1))?;
+        Ok(count)
+    }
+
+    /// Sleeps until a notification arrives or `timeout` passes, then collects; how many
+    /// notifications (0 after the timeout or a spurious wake-up).
+    #[cfg(feature = "futex-event")]
+    #[inline]
+    fn wait(&self, timeout: Duration) -> Result<u64, ListenerWaitError> {
+        let mut count = 0u64;
+        self.listener.timed_wait(|activation| count += activation.count.max(1), timeout)?;
+        Ok(count)
+    }
+
+    /// Sleeps until the listener's socket is readable or `timeout` passes, then collects; how
+    /// many notifications (0 after the timeout, or when another reader of the socket took them).
+    #[cfg(not(feature = "futex-event"))]
+    #[inline]
+    fn wait(&self, timeout: Duration) -> Result<u64, ListenerWaitError> {
+        let mut fds = libc::pollfd { fd: self.fd, events: libc::POLLIN, revents: 0 };
+        let ts = libc::timespec {
+            tv_sec: libc::time_t::try_from(timeout.as_secs()).unwrap_or(libc::time_t::MAX),
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+        match unsafe { libc::ppoll(&mut fds, 1, &ts, core::ptr::null()) } {
+            0 => Ok(0),
+            rc if rc > 0 => self.drain(),
+            _ => match std::io::Error::last_os_error().raw_os_error() {
+                Some(libc::EINTR) => Err(ListenerWaitError::InterruptSignal),
+                _ => Err(ListenerWaitError::InternalFailure),
+            },
+        }
     }
 }
 

@@ -7,8 +7,8 @@
 //! Everything the plant thread does in a tick of a real run, from the moment `clock_nanosleep`
 //! returns at the tick's deadline to the end of the tick's bookkeeping: drain the action and
 //! expert subscribers, choose the input, step the plant (RK4), take the next sample, send state
-//! k, **wake the listening controller** (the notify: one `FUTEX_WAKE` of its sleeping
-//! Waiter) and append the log row (the run writes a CSV log, as `mimic run` does). That is the
+//! k, **wake the listening controller** (the notify: one Unix-datagram send to its sleeping
+//! Waiter, one `FUTEX_WAKE` with the `futex-event` feature) and append the log row (the run writes a CSV log, as `mimic run` does). That is the
 //! report's `tick_ns`; `work_ns` is the same without the log row (the critical path to the
 //! controller), `notify_ns` the wake-up alone. By default the fake controller is event-driven
 //! (it sleeps in a [`Waiter`], as `controller run` does without `--spin`), so every tick pays
@@ -17,14 +17,18 @@
 //! (`StateMsg::deadline_ns`, [`Waiter::sleep_until`]) and poll from there, keeping its listener
 //! as the fallback, so it is awake when the state comes and the notify finds nobody asleep.
 //!
+//! It also prints the fake controller's state → action latency (state k's publish stamp to
+//! action k sent), which holds the event's wake-up; compare the event triggers with
+//! `--features futex-event`.
+//!
 //! `--wake-cost` measures instead what one wake-up of a sleeping thread costs the waker on this
-//! machine, by mechanism (a futex, as mimic's event uses; a Unix-datagram send, as iceoryx2's own does; the same send
+//! machine, by mechanism (a futex, as the `futex-event` feature's trigger; a Unix-datagram send, as iceoryx2's own; the same send
 //! to a reader that is not asleep, an empty system call), 3 000 of each at 1 kHz: the floor
 //! under `notify_ns` whatever the event mechanism.
 //!
 //! A program that prints figures, not a test:
-//! `cargo bench -p plant_sim --bench realtime_loop -- [TICKS] [--spin | --time-triggered | --wake-cost]` (default
-//! 10 000 ticks = 10 s).
+//! `cargo bench -p plant_sim --bench realtime_loop [--features futex-event] -- [TICKS] [--spin | --time-triggered |
+//! --wake-cost]` (default 10 000 ticks = 10 s).
 
 use plant_sim::run::{run, RunOptions, RunReport};
 use shared::config::RunMode;
@@ -87,7 +91,8 @@ const POLL_BUDGET_NS: u64 = 200_000;
 /// is late too (about the plant's lateness), and it must be awake before the plant publishes.
 const WAKE_LEAD_NS: u64 = 50_000;
 
-fn fake_controller(ns: Namespace, mode: Wait, stop: Arc<AtomicBool>, ready: std::sync::mpsc::Sender<()>) {
+/// The fake controller's loop; returns its state → action latencies (ns), one per action sent.
+fn fake_controller(ns: Namespace, mode: Wait, stop: Arc<AtomicBool>, ready: std::sync::mpsc::Sender<()>) -> Vec<u64> {
     let (node, _) = create_node(&ns, "controller").expect("controller node");
     let dims = StateDims { n: 2, ny: 1 };
     let mut states = Subscriber::<StateMsg>::create(&node, &ns, 4, dims, SequenceTracker::allowing_restarts("state"))
@@ -98,6 +103,8 @@ fn fake_controller(ns: Namespace, mode: Wait, stop: Arc<AtomicBool>, ready: std:
         Waiter::create(&node, &ns, Topic::State).expect("state waiter")
     };
     let actions = Publisher::<ActionMsg>::create(&node, &ns).expect("action publisher");
+    // Room for a long run, so recording never reallocates inside the loop.
+    let mut reactions = Vec::with_capacity(1 << 21);
     let _ = ready.send(());
     let mut due: Option<u64> = None;
     while !stop.load(Ordering::Relaxed) {
@@ -120,16 +127,22 @@ fn fake_controller(ns: Namespace, mode: Wait, stop: Arc<AtomicBool>, ready: std:
         while let Ok(Some(state)) = states.latest() {
             let u = 7.0 - 20.0 * state.x()[0];
             let (k, publish_ns) = (state.header.sequence, state.header.publish_ns);
-            let _ = actions.publish(k, |a| {
+            let sent = actions.publish(k, |a| {
                 a.state_publish_ns = publish_ns;
                 a.set_u(&[u])
             });
+            if sent.is_ok() && reactions.len() < reactions.capacity() {
+                reactions.push(shared::messages::monotonic_ns().saturating_sub(publish_ns));
+            }
             due = (state.deadline_ns != 0).then_some(state.deadline_ns);
         }
     }
+    reactions
 }
 
-fn run_once(ticks: u64, mode: Wait) -> (RunReport, u64) {
+/// One run: the plant's report, the plant thread's allocations, the fake controller's state →
+/// action latencies.
+fn run_once(ticks: u64, mode: Wait) -> (RunReport, u64, Vec<u64>) {
     let ns = Namespace::unique("bench-rt").expect("namespace");
     let stop = Arc::new(AtomicBool::new(false));
     let (tx, rx) = std::sync::mpsc::channel();
@@ -162,8 +175,8 @@ fn run_once(ticks: u64, mode: Wait) -> (RunReport, u64) {
     };
     let plant_allocs = allocs() - before;
     stop.store(true, Ordering::Relaxed);
-    let _ = controller.join();
-    (report, plant_allocs)
+    let reactions = controller.join().unwrap_or_default();
+    (report, plant_allocs, reactions)
 }
 
 fn us(ns: u64) -> f64 {
@@ -311,8 +324,8 @@ fn main() {
         Wait::Event
     };
     let short = 1_000.min(ticks);
-    let (_, allocs_short) = run_once(short, mode);
-    let (r, allocs_long) = run_once(ticks, mode);
+    let (_, allocs_short, _) = run_once(short, mode);
+    let (r, allocs_long, mut reactions) = run_once(ticks, mode);
     let l = r.lateness_ns.expect("realtime reports lateness");
     let w = r.work_ns;
     println!(
@@ -365,6 +378,20 @@ fn main() {
         "misses {} of {} ({} late actions, {} outage episodes, {} safe-action ticks), invalid messages {}",
         r.misses, r.ticks, r.late_actions, r.outage_episodes, r.safe_action_ticks, r.invalid_messages["total"]
     );
+    reactions.sort_unstable();
+    if !reactions.is_empty() {
+        let q = |f: f64| us(reactions[((reactions.len() as f64 * f) as usize).min(reactions.len() - 1)]);
+        println!(
+            "state → action (fake controller, state publish → action sent; {} event trigger): p50 {:.2} us, \
+             p99 {:.2} us, p99.9 {:.2} us, max {:.2} us ({} actions)",
+            if cfg!(feature = "futex-event") { "futex" } else { "iceoryx2's datagram" },
+            q(0.5),
+            q(0.99),
+            q(0.999),
+            us(*reactions.last().unwrap_or(&0)),
+            reactions.len()
+        );
+    }
     if ticks > short {
         let per_tick = (allocs_long as f64 - allocs_short as f64) / (ticks - short) as f64;
         println!(

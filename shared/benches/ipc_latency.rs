@@ -8,8 +8,9 @@
 //! CLOCK_MONOTONIC, so the same figures hold across processes. The publisher sends a state every
 //! `PERIOD` so the reader is idle (spinning or asleep) when it arrives.
 //!
-//! `CARGO_TARGET_DIR=/work/target-ipc cargo bench -p shared --bench ipc_latency`
-//! (optional argument: number of samples per mode, default 20000).
+//! `cargo bench -p shared --bench ipc_latency [--features futex-event]`
+//! (optional argument: number of samples per mode, default 20000). The event's trigger is
+//! iceoryx2's Unix-datagram socket, or a futex with the `futex-event` feature.
 
 use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
 use shared::messages::{SequenceTracker, StateDims, StateMsg};
@@ -149,8 +150,10 @@ fn percentile(sorted: &[u64], p: f64) -> f64 {
 fn main() {
     let samples: u64 = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(20_000);
     println!(
-        "one-way latency publish -> receive, StateMsg ({} bytes), {samples} samples per mode, period {PERIOD:?}",
-        std::mem::size_of::<StateMsg>()
+        "one-way latency publish -> receive, StateMsg ({} bytes), {samples} samples per mode, period {PERIOD:?}, \
+         event trigger: {}",
+        std::mem::size_of::<StateMsg>(),
+        if cfg!(feature = "futex-event") { "futex" } else { "iceoryx2's Unix datagram" }
     );
     println!(
         "{:<14} {:>9} {:>9} {:>9} {:>9} {:>6} {:>14} {:>14}",

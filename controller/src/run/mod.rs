@@ -473,8 +473,7 @@ fn build_controller(args: &RunArgs, config: &Config) -> Result<(LearnedControlle
     let (n, m) = (model.n(), model.m());
     let n_s = shared::features::feature_dim(n);
     let spec = ConstraintSpec::for_config(config, &model);
-    let constraints =
-        spec.compile(Some(m), n_s).map_err(|e| format!("learner constraints: {e}"))?;
+    let constraints = spec.compile(Some(m), n_s).map_err(|e| format!("learner constraints: {e}"))?;
     let mut settings = SolverSettings::default();
     if let Some(limit) = args.max_iterations {
         settings.max_iterations = limit;

@@ -42,8 +42,7 @@ fn plan(opts: &RunOptions) -> Result<Plan, CliError> {
     let n_s = shared::features::feature_dim(n);
     let checked = check_options(opts, &config)?;
     let spec = ConstraintSpec::for_config(&config, &model);
-    let constraints =
-        spec.compile(Some(m), n_s).map_err(|e| CliError(format!("learner constraints: {e}")))?;
+    let constraints = spec.compile(Some(m), n_s).map_err(|e| CliError(format!("learner constraints: {e}")))?;
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
     let expert_settings =
         ExpertSettings { time_limit_s: config.expert.time_budget_ms.map(|ms| ms / 1e3), ..ExpertSettings::default() };

@@ -28,14 +28,14 @@
 //! (p50 / p99 / p99.9 / max), VmRSS; then first against last minute. What the scheduler
 //! causes shows in the plant's lateness and the misses by cause, which are printed too.
 
+use ipc::{create_node, Namespace, Publisher, Subscriber};
+use ipc::{messages::SequenceTracker, messages::TelemetryMsg, messages::ThetaMsg};
+use learner::Theta;
 use mimic::binaries::Binaries;
-use shared::ipc::{create_node, Namespace, Publisher, Subscriber};
-use shared::messages::{SequenceTracker, TelemetryMsg, ThetaMsg};
-use shared::Theta;
-use shared::ThetaJson;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use support::ThetaJson;
 
 /// Parsed command line.
 struct Options {
@@ -260,7 +260,7 @@ fn main() {
 fn run() -> Result<(), String> {
     let opts = parse_args()?;
     let bins = Binaries::locate()?;
-    let config = shared::config::Config::load(None).map_err(|e| e.to_string())?;
+    let config = model::config::Config::load(None).map_err(|e| e.to_string())?;
     let ts = config.plant.sample_period;
     let samples = (opts.seconds as f64 * opts.rate_hz).round();
     let tmp = tempfile::tempdir().map_err(|e| format!("temporary directory: {e}"))?;

@@ -191,7 +191,7 @@ fn main() -> ExitCode {
                 log::set_max_level(log::LevelFilter::Warn);
             }
             // Refused here, before anything starts, with the line each process would print.
-            let config = match shared::config::Config::load(opts.config.as_deref()) {
+            let config = match model::config::Config::load(opts.config.as_deref()) {
                 Ok(c) => c,
                 Err(e) => {
                     eprintln!("mimic run: {e}");

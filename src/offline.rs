@@ -12,9 +12,9 @@
 
 use crate::binaries::Binaries;
 use serde::Serialize;
-use shared::csvread::{CsvLines, StringRecord};
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use support::{csvread::CsvLines, csvread::StringRecord};
 
 /// Options of `mimic offline`.
 #[derive(Debug, Clone)]
@@ -80,10 +80,11 @@ fn write_states(path: &Path, count: usize, rng: &mut SplitMix) -> Result<(), Str
     write_file(path, &text)
 }
 
-/// Writes one file of the pipeline through `shared::fsutil::write_output`: atomically, so that
+/// Writes one file of the pipeline through `support::fsutil::write_output`: atomically, so that
 /// a failed run (a full disk) never leaves a truncated file behind or damages an earlier one.
 fn write_file(path: &Path, text: &str) -> Result<(), String> {
-    shared::fsutil::write_output(path, |w| w.write_all(text.as_bytes())).map_err(|e| format!("{}: {e}", path.display()))
+    support::fsutil::write_output(path, |w| w.write_all(text.as_bytes()))
+        .map_err(|e| format!("{}: {e}", path.display()))
 }
 
 fn run(cmd: &mut Command, what: &str) -> Result<String, String> {

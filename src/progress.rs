@@ -3,9 +3,9 @@
 //! figures of its last window. Cosmetic: when stderr is not a terminal there is no line, and
 //! when the topics cannot be opened the line shows only the wall time.
 
-use shared::config::Config;
-use shared::ipc::{create_node, IpcNode, Namespace, Subscriber};
-use shared::messages::{SequenceTracker, StateDims, StateMsg, TelemetryMsg};
+use ipc::{create_node, IpcNode, Namespace, Subscriber};
+use ipc::{messages::SequenceTracker, messages::StateDims, messages::StateMsg, messages::TelemetryMsg};
+use model::config::Config;
 use std::time::Instant;
 
 /// What the status line reads.
@@ -40,7 +40,7 @@ impl LiveStatus {
         let watcher = show
             .then(|| {
                 let ns = Namespace::new(namespace).ok()?;
-                let model = shared::plant::nominal_model(&config.plant).ok()?;
+                let model = model::plant::nominal_model(&config.plant).ok()?;
                 let (node, _) = create_node(&ns, "status").ok()?;
                 let dims = StateDims { n: model.n(), ny: model.p() };
                 let states =

@@ -435,10 +435,10 @@ mod tests {
     fn plant_report(ticks: u64, misses: u64) -> String {
         let q = plant_sim::run::Quantiles { count: ticks, p50: 1, p99: 2, p999: 3, max: 4, mean: 1.5 };
         let report = PlantReport {
-            mode: shared::config::RunMode::Realtime,
+            mode: model::config::RunMode::Realtime,
             stopped_by: plant_sim::run::StopReason::Completed,
             namespace: "ns".into(),
-            driver: shared::config::Driver::Learner,
+            driver: model::config::Driver::Learner,
             wait_trainer: false,
             samples_planned: ticks,
             ticks,
@@ -451,7 +451,7 @@ mod tests {
             hold_ticks: misses,
             learner_ticks: ticks - misses,
             expert_ticks: 0,
-            invalid_messages: shared::messages::RefusalCounts::default(),
+            invalid_messages: ipc::messages::RefusalCounts::default(),
             states_published: ticks,
             publish_errors: 0,
             lateness_ns: Some(q),

@@ -20,11 +20,11 @@ use crate::binaries::Binaries;
 use crate::summary::{summarize, RunFiles};
 pub use crate::summary::{ControllerMisses, SystemSummary};
 use crate::supervisor::{ChildArg, ChildSpec, RestartPolicy, Supervisor, SupervisorEvent};
-use shared::csvread::{CsvLines, StringRecord};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use support::{csvread::CsvLines, csvread::StringRecord};
 
 /// Options of `mimic run`.
 #[derive(Debug, Clone)]
@@ -128,10 +128,10 @@ pub fn run_system_observed(
 ) -> Result<SystemSummary, String> {
     // The same loader and checks as every child's: a bad file is refused here, once, with the
     // file and the field, before any process starts (and restarts on it).
-    let config = shared::config::Config::load(opts.config.as_deref()).map_err(|e| e.to_string())?;
+    let config = model::config::Config::load(opts.config.as_deref()).map_err(|e| e.to_string())?;
     // Refused here, before any child starts, by the check the plant applies to it.
     if let Some(rate) = opts.rate {
-        shared::config::check_rate_hz(rate).map_err(|message| format!("--rate: {message}"))?;
+        model::config::check_rate_hz(rate).map_err(|message| format!("--rate: {message}"))?;
     }
     if opts.rt_layout {
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());

@@ -1,22 +1,25 @@
 //! Bad messages over real shared memory (issue 7.2): the real controller, plant_sim and
 //! `trainer push` binaries, each in its own namespace, fed hand-made messages by this test, which
-//! plays the other processes through `shared::ipc` (a topic takes one publisher, so the test
+//! plays the other processes through `ipc` (a topic takes one publisher, so the test
 //! *is* the plant, the controller or the trainer it needs).
 //!
 //! Each refusal is observed, not waited for by time: the test reads the binary's log (stderr)
 //! and waits for the line that names the refused message before sending the next one.
 //! Needs the workspace's binaries built (`cargo build --workspace`).
 
+use ipc::{create_node, IpcNode, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
+use ipc::{
+    messages::ActionMsg, messages::InputDims, messages::SequenceTracker, messages::StateDims, messages::StateMsg,
+    messages::ThetaMsg, messages::MAX_THETA_VERSION,
+};
+use learner::Theta;
 use mimic::binaries::Binaries;
-use shared::ipc::{create_node, IpcNode, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
-use shared::messages::{ActionMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaMsg, MAX_THETA_VERSION};
-use shared::Theta;
-use shared::ThetaJson;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
+use support::ThetaJson;
 
 /// Generous: the machine is shared; nothing here measures time.
 const PATIENCE: Duration = Duration::from_secs(30);

@@ -10,16 +10,18 @@
 //!
 //! Needs the workspace's binaries built (`cargo test` builds them for the root package's tests).
 
+use ipc::{create_node, list_nodes, Namespace, NodeLiveness, Subscriber};
+use ipc::{
+    messages::ActionMsg, messages::InputDims, messages::SequenceTracker, messages::ThetaDims, messages::ThetaMsg,
+};
+use learner::Theta;
 use mimic::binaries::Binaries;
-use shared::ipc::{create_node, list_nodes, Namespace, NodeLiveness, Subscriber};
-use shared::messages::{ActionMsg, InputDims, SequenceTracker, ThetaDims, ThetaMsg};
-use shared::Theta;
-use shared::ThetaJson;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
+use support::ThetaJson;
 
 /// One system at a time (see the module docs).
 fn one_at_a_time() -> MutexGuard<'static, ()> {

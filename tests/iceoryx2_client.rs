@@ -4,17 +4,17 @@
 //! telemetry and receives it, while the real plant_sim and controller run.
 //!
 //! The client here is this test process: a plain iceoryx2 node with mimic's iceoryx2
-//! configuration ([`shared::ipc::config`]), opening the services by name with no settings of its
+//! configuration ([`::ipc::config`]), opening the services by name with no settings of its
 //! own. Needs the workspace's binaries built (`cargo build --workspace --bins`).
 
+use ::ipc::messages::{kind, StateMsg, TelemetryMsg};
+use ::ipc::{Namespace, Topic};
 use iceoryx2::node::NodeBuilder;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ServiceName;
 use iceoryx2::service::ipc;
 use mimic::binaries::Binaries;
-use shared::ipc::{Namespace, Topic};
-use shared::messages::{kind, StateMsg, TelemetryMsg};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -131,7 +131,7 @@ impl Client {
 fn a_plain_iceoryx2_client_is_woken_by_the_state_event_and_receives_the_controller_telemetry() {
     let ns = Namespace::unique("client").unwrap();
     let system = System::start(&ns);
-    let node = NodeBuilder::new().config(&shared::ipc::config()).create::<ipc::Service>().unwrap();
+    let node = NodeBuilder::new().config(&::ipc::config()).create::<ipc::Service>().unwrap();
 
     let service = |topic| ServiceName::new(&ns.service_name(topic)).unwrap();
     let event_name = ServiceName::new(&ns.event_service_name(Topic::State)).unwrap();

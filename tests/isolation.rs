@@ -11,8 +11,8 @@
 use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::prelude::CallbackProgression;
 use iceoryx2::service::Service as _;
+use ipc::{IpcService, Namespace, Topic};
 use mimic::binaries::Binaries;
-use shared::ipc::{IpcService, Namespace, Topic};
 use std::collections::{BTreeMap, BTreeSet};
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
@@ -32,7 +32,7 @@ fn spawn(program: &Path, args: &[&str]) -> Child {
 /// The iceoryx2 nodes of these processes: name by pid.
 fn nodes_of(pids: &[u32]) -> BTreeMap<u32, Vec<String>> {
     let mut out: BTreeMap<u32, Vec<String>> = BTreeMap::new();
-    for node in shared::ipc::list_nodes(None).unwrap() {
+    for node in ipc::list_nodes(None).unwrap() {
         if let (Some(pid), Some(name)) = (node.pid, node.name) {
             if pids.contains(&(pid as u32)) {
                 out.entry(pid as u32).or_default().push(name);
@@ -45,7 +45,7 @@ fn nodes_of(pids: &[u32]) -> BTreeMap<u32, Vec<String>> {
 /// Every iceoryx2 service one of these processes' nodes is attached to, by name.
 fn services_of(pids: &[u32]) -> BTreeSet<String> {
     let mut names = BTreeSet::new();
-    IpcService::list(&shared::ipc::config(), |service| {
+    IpcService::list(&ipc::config(), |service| {
         let attached = service.dynamic_details.as_ref().is_some_and(|d| {
             d.nodes.iter().any(|n| match n {
                 NodeState::Alive(v) => {
@@ -221,7 +221,7 @@ fn a_running_system_stays_in_its_namespace_and_its_files_are_not_world_writable(
     // Files: segments, sockets, and the nodes' directories under iceoryx2's root.
     let mut files = files_of(&pids);
     assert!(files.keys().filter(|p| p.starts_with("/dev/shm")).count() >= 8, "segments found: {files:?}");
-    let root = PathBuf::from(shared::ipc::config().global.root_path().as_str());
+    let root = PathBuf::from(ipc::config().global.root_path().as_str());
     if let Ok(entries) = std::fs::read_dir(root.join("nodes")) {
         for entry in entries.flatten() {
             // A node directory holds the node's details file, which names the node.
@@ -245,7 +245,7 @@ fn a_running_system_stays_in_its_namespace_and_its_files_are_not_world_writable(
         }
     }
     // iceoryx2's machine-wide node-id counter: used at node creation, then unmapped, and created
-    // world read-write by iceoryx2; shared::ipc::create_node narrows it.
+    // world read-write by iceoryx2; ipc::create_node narrows it.
     for entry in std::fs::read_dir("/dev/shm").unwrap().flatten() {
         if entry.file_name().to_string_lossy().ends_with(".global_mgmt") {
             files.insert(entry.path(), entry.metadata().unwrap().permissions().mode() & 0o7777);

@@ -5,7 +5,7 @@
 //!
 //! Needs the workspace's binaries built (`cargo build --workspace --bins`).
 
-use shared::ipc::Namespace;
+use ipc::Namespace;
 use std::path::Path;
 use std::process::{Command, Output};
 

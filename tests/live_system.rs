@@ -1,13 +1,13 @@
 //! The live system end to end: the real trainer, controller and plant_sim over shared memory.
 //! Needs the workspace's binaries built (`cargo test --workspace` builds them).
 
+use ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
+use ipc::{messages::ActionMsg, messages::InputDims, messages::SequenceTracker, messages::StateMsg};
+use learner::Theta;
 use mimic::binaries::Binaries;
-use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
-use shared::messages::{ActionMsg, InputDims, SequenceTracker, StateMsg};
-use shared::Theta;
-use shared::ThetaJson;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use support::ThetaJson;
 
 /// `<name>_report.json` of a `mimic run --out dir` (controller, plant or trainer).
 fn report(dir: &std::path::Path, name: &str) -> serde_json::Value {
@@ -53,7 +53,7 @@ fn in_lockstep_the_learner_converges_to_the_expert_within_ten_seconds() {
     // A clean end leaves nothing behind: every process dropped its node (and with it its
     // services' shared memory).
     let ns = Namespace::new(s["namespace"].as_str().unwrap()).unwrap();
-    let left = shared::ipc::list_nodes(Some(&ns)).unwrap();
+    let left = ipc::list_nodes(Some(&ns)).unwrap();
     assert!(left.is_empty(), "nodes left in {ns:?} after the run: {left:?}");
 }
 

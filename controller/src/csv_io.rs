@@ -4,21 +4,21 @@
 //! Reading is strict, because a silently misread state gives a plausible but wrong U.csv: the
 //! header must be exactly the feature names in order, every row must have n_s cells, and every
 //! cell must be a finite number. The rest is the rules all CSV readers share
-//! (`shared::csvread`): a byte order mark and blank lines are skipped, whitespace around cells
+//! (`support::csvread`): a byte order mark and blank lines are skipped, whitespace around cells
 //! is trimmed (`1.0, 2.0` is common and harmless). Every error names the file, the line and,
 //! for cells, the column, and echoes at most a short, printable prefix of the bad text.
 //!
-//! Writing goes through [`shared::fsutil::write_output`]: a regular file is replaced atomically
+//! Writing goes through [`support::fsutil::write_output`]: a regular file is replaced atomically
 //! (a failed run never leaves a truncated file in place of a previous one), `-` is standard
 //! output, and a device or FIFO is written in place and stays what it is. Numbers are written in Rust's shortest round-trip form, so reading
 //! the file back gives exactly the computed values.
 
-use shared::csvread::{quote, CsvLines, CsvReadError};
-use shared::SolveStatus;
+use learner::SolveStatus;
 use std::fmt::Write as _;
 use std::fs::File;
 use std::io::{Read, Write};
 use std::path::Path;
+use support::{csvread::quote, csvread::CsvLines, csvread::CsvReadError};
 
 /// The header of a state file for feature dimension `n_s`: `s0,s1,…,s{n_s−1}`.
 pub fn state_header(n_s: usize) -> String {
@@ -91,7 +91,7 @@ pub enum StateFileError {
         line: u64,
         /// The column's name (`s3`).
         column: String,
-        /// The cell's text, quoted for the message (`shared::csvread::quote`).
+        /// The cell's text, quoted for the message (`support::csvread::quote`).
         text: String,
     },
     /// A cell is NaN or infinite.
@@ -103,7 +103,7 @@ pub enum StateFileError {
         line: u64,
         /// The column's name.
         column: String,
-        /// The cell's text, quoted for the message (`shared::csvread::quote`).
+        /// The cell's text, quoted for the message (`support::csvread::quote`).
         text: String,
     },
     /// The header is there but no state follows.
@@ -254,7 +254,7 @@ pub enum InputFileError {
 }
 
 /// Writes `u0,…,u{m−1},status` and one row per status (`inputs` holds m numbers per row,
-/// row-major) through [`shared::fsutil::write_output`]: a regular file atomically, `-` to
+/// row-major) through [`support::fsutil::write_output`]: a regular file atomically, `-` to
 /// standard output, a device or FIFO in place.
 ///
 /// # Errors
@@ -265,7 +265,7 @@ pub fn write_inputs(path: &Path, m: usize, inputs: &[f64], statuses: &[SolveStat
     if inputs.len() != m * statuses.len() || m == 0 {
         return Err(InputFileError::Shape { path: name, inputs: inputs.len(), rows: statuses.len(), m });
     }
-    shared::fsutil::write_output(path, |out| write_rows(out, m, inputs, statuses))
+    support::fsutil::write_output(path, |out| write_rows(out, m, inputs, statuses))
         .map_err(|source| InputFileError::Write { path: name, source })
 }
 

@@ -12,16 +12,18 @@
 //! reported separately as `timer_overhead_ns`.
 
 use crate::csv_io::{self, InputFileError, StateFileError};
+use learner::limits::MAX_INPUTS;
+use learner::policy::PolicyError;
+use learner::{LearnerConstraints, Policy, SolveStatus, SolverSettings, Theta};
+use model::constraints::ConstraintSpec;
+use model::ConstraintSpecError;
 use serde::Serialize;
-use shared::constraints::ConstraintSpec;
-use shared::limits::MAX_INPUTS;
-use shared::policy::PolicyError;
-use shared::stats::LatencyRecorder;
-use shared::theta::ThetaFileError;
-use shared::{ConstraintSpecError, LearnerConstraints, Policy, SolveStatus, SolverSettings, Theta, ThetaJson};
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use support::stats::LatencyRecorder;
+use support::theta_file::ThetaFileError;
+use support::ThetaJson;
 
 /// Number of back-to-back clock reads whose median is `timer_overhead_ns`.
 const TIMER_OVERHEAD_PAIRS: usize = 100_000;
@@ -176,7 +178,7 @@ pub enum EvalError {
     Output(#[from] InputFileError),
 }
 
-/// The file errors of `shared` already start with the file name; the others get it here.
+/// The file errors of `support` (the θ file) and `model` already start with the file name; the others get it here.
 fn constraint_message(path: &str, source: &ConstraintSpecError) -> String {
     match source {
         ConstraintSpecError::File { .. } => source.to_string(),
@@ -228,7 +230,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<EvalSummary, EvalError> {
 }
 
 /// Reads and compiles the constraints against θ's dimensions, naming the field whose number
-/// of inputs differs from θ's m (shared's `Mismatch` names the dimension, not the field).
+/// of inputs differs from θ's m (the learner's `Mismatch` names the dimension, not the field).
 fn read_constraints(path: &Path, theta_path: &Path, theta: &Theta) -> Result<LearnerConstraints, EvalError> {
     let name = path.display().to_string();
     let spec =

@@ -6,12 +6,12 @@
 //! an index. So the tick never pays for a factorization, and a rejected θ never disturbs the one
 //! in use.
 
-use shared::constraints::LearnerConstraints;
-use shared::features::write_features;
-use shared::limits::MAX_FEATURES;
-use shared::policy::PolicyError;
-use shared::qp::SolveReport;
-use shared::{Policy, SolverSettings, Theta};
+use learner::constraints::LearnerConstraints;
+use learner::features::write_features;
+use learner::limits::MAX_FEATURES;
+use learner::policy::PolicyError;
+use learner::qp::SolveReport;
+use learner::{Policy, SolverSettings, Theta};
 
 /// Why a θ was not staged.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -47,11 +47,11 @@ impl LearnedController {
     /// # Errors
     /// When the constraints were not built for n_s = 3n.
     pub fn new(constraints: LearnerConstraints, n: usize, settings: SolverSettings) -> Result<Self, String> {
-        if constraints.n_s() != shared::features::feature_dim(n) {
+        if constraints.n_s() != learner::features::feature_dim(n) {
             return Err(format!(
                 "the constraints are for n_s = {} features but {n} states give n_s = {}",
                 constraints.n_s(),
-                shared::features::feature_dim(n)
+                learner::features::feature_dim(n)
             ));
         }
         Ok(LearnedController {
@@ -112,13 +112,13 @@ impl LearnedController {
 
     /// Prefetches what the next [`compute`](Self::compute) reads (the features buffer and the
     /// policy the tick will use): called at wake-up, before the receive, so the solve does not
-    /// stall on the cache misses a sleep leaves behind (see `shared::prefetch`). With a θ
+    /// stall on the cache misses a sleep leaves behind (see `learner::prefetch`). With a θ
     /// staged, that is the standby policy, which the tick swaps in: it was factorized off the
     /// tick, possibly on the other CPU, so its lines are the coldest of all.
     pub fn prefetch(&self) {
-        shared::prefetch::prefetch(&self.s[..(3 * self.n).min(self.s.len())]);
-        shared::prefetch::prefetch(&self.n);
-        shared::prefetch::prefetch(&self.active);
+        learner::prefetch::prefetch(&self.s[..(3 * self.n).min(self.s.len())]);
+        learner::prefetch::prefetch(&self.n);
+        learner::prefetch::prefetch(&self.active);
         self.policies[self.next_tick_policy()].prefetch();
     }
 
@@ -171,8 +171,8 @@ impl LearnedController {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared::constraints::ConstraintSpec;
-    use shared::qp::SolveStatus;
+    use learner::qp::SolveStatus;
+    use model::constraints::ConstraintSpec;
 
     fn controller() -> LearnedController {
         let c = ConstraintSpec::input_box(&[-1.0], &[1.0]).compile(Some(1), 6).unwrap();

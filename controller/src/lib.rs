@@ -7,10 +7,10 @@
 //! - [`run`]: `controller run`, the hard loop of a running system, with [`tick`] (a state in,
 //!   the action and its outcome out), [`learned`] (the double-buffered policy) and [`alloc`]
 //!   (the allocator that counts what the tick allocates and pools what the loop's thread does);
-//!   its real-time set-up is `shared::rt`, which the plant uses too; [`slow_ticks`] keeps the
+//!   its real-time set-up is `support::rt`, which the plant uses too; [`slow_ticks`] keeps the
 //!   ticks whose compute time exceeded the target, to be matched against a kernel trace;
 //!
-//! The mathematics (θ, constraints, the active-set solver, the policy) is in `shared`; this
+//! The mathematics (θ, constraints, the active-set solver, the policy) is in the `learner` crate; this
 //! crate links neither clarabel nor BLAS.
 #![warn(missing_docs)]
 
@@ -23,4 +23,4 @@ pub mod slow_ticks;
 pub mod tick;
 
 pub use eval::{run_eval, BenchReport, EvalArgs, EvalError, EvalSummary};
-pub use shared::stats::{LatencyRecorder, LatencySummary};
+pub use support::{stats::LatencyRecorder, stats::LatencySummary};

@@ -6,11 +6,11 @@
 use clap::{Args, Parser, Subcommand};
 use controller::run::{run, RunArgs, WakeMode};
 use controller::{run_eval, EvalArgs, EvalSummary};
-use shared::rt::RtOptions;
-use shared::ThetaJson;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
+use support::rt::RtOptions;
+use support::ThetaJson;
 
 // Counts what the hard loop's ticks allocate and serves iceoryx2's per-publish block from a
 // preallocated pool (controller::alloc).
@@ -133,13 +133,13 @@ fn main() -> ExitCode {
                 s => s.map(Duration::from_secs_f64),
             };
             // The loop runs on this thread: a pre-fault beyond its stack would overflow it.
-            match shared::rt::prefault_stack_limit_kib() {
+            match support::rt::prefault_stack_limit_kib() {
                 Some(limit) if r.prefault_kib > limit => {
                     eprintln!(
                         "error: --prefault-kib {}: this thread has {limit} KiB of stack left to pre-fault (RLIMIT_STACK \
                          less what is in use and a {} KiB margin); raise `ulimit -s` or ask for less",
                         r.prefault_kib,
-                        shared::rt::STACK_MARGIN_KIB
+                        support::rt::STACK_MARGIN_KIB
                     );
                     return ExitCode::from(2);
                 }
@@ -179,11 +179,11 @@ fn main() -> ExitCode {
             };
             // Checked before the run so that a refused input is told apart (exit 2) from a
             // run that failed.
-            if let Err(e) = shared::config::Config::load(args.config.as_deref()) {
+            if let Err(e) = model::config::Config::load(args.config.as_deref()) {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
-            if let Some(Err(e)) = args.theta.as_deref().map(shared::Theta::read_json_file) {
+            if let Some(Err(e)) = args.theta.as_deref().map(learner::Theta::read_json_file) {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
@@ -208,7 +208,7 @@ fn main() -> ExitCode {
             }
         }
         Command::Eval(e) => {
-            if e.bench.is_some() && shared::fsutil::is_stdout(&e.out) {
+            if e.bench.is_some() && support::fsutil::is_stdout(&e.out) {
                 eprintln!(
                     "error: --out -: the inputs and the --bench report would both go to standard output; write the inputs to a file"
                 );
@@ -230,7 +230,7 @@ fn main() -> ExitCode {
 fn report_eval(args: &EvalArgs, summary: &EvalSummary) -> ExitCode {
     let c = &summary.status_counts;
     let out =
-        if shared::fsutil::is_stdout(&args.out) { "standard output".into() } else { args.out.display().to_string() };
+        if support::fsutil::is_stdout(&args.out) { "standard output".into() } else { args.out.display().to_string() };
     eprintln!(
         "{out}: {} rows written, {} not optimal (iteration_limit {}, infeasible {}, invalid_input {}, not_ready {}, \
          inaccurate {})",

@@ -8,9 +8,9 @@
 //! the policy's documented fallback).
 
 use crate::learned::LearnedController;
-use shared::limits::MAX_INPUTS;
-use shared::messages::monotonic_ns;
-use shared::qp::SolveStatus;
+use ipc::messages::monotonic_ns;
+use learner::limits::MAX_INPUTS;
+use learner::qp::SolveStatus;
 
 /// Status codes written into `ActionMsg::status`: the index of the status in
 /// [`SolveStatus::ALL`].
@@ -125,8 +125,8 @@ impl Tick {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared::constraints::ConstraintSpec;
-    use shared::{SolverSettings, Theta};
+    use learner::{SolverSettings, Theta};
+    use model::constraints::ConstraintSpec;
 
     fn tick() -> Tick {
         let c = ConstraintSpec::input_box(&[-1.0], &[1.0]).compile(Some(1), 6).unwrap();

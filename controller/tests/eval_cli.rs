@@ -1,10 +1,10 @@
 //! End-to-end tests of `controller eval`: the real binary on files in a temporary directory.
 
-use shared::constraints::ConstraintSpec;
-use shared::ThetaJson;
-use shared::{Policy, SolverSettings, Theta};
+use learner::{Policy, SolverSettings, Theta};
+use model::constraints::ConstraintSpec;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use support::ThetaJson;
 
 /// A temporary directory with the four files of a run.
 struct Case {
@@ -84,7 +84,7 @@ fn csv_of(n_s: usize, states: &[Vec<f64>]) -> String {
 }
 
 /// u = clamp(u₀): exactly u₀ where the box is inactive; at the bound within 2 ulp where it is
-/// active, because the solver reaches the bound through R⁻¹v in the scaled space (shared's
+/// active, because the solver reaches the bound through R⁻¹v in the scaled space (the learner's
 /// `finish` does not snap active box rows; with θ_uu = 4 the result can be 1 ulp outside).
 fn assert_saturated_law(u: f64, unconstrained: f64, expected: f64, what: &str) {
     if expected == unconstrained {

@@ -5,8 +5,8 @@
 
 use iceoryx2::node::NodeBuilder;
 use iceoryx2::prelude::ServiceName;
-use shared::ipc::{IpcService, Namespace, Topic};
-use shared::messages::StateMsg;
+use ipc::messages::StateMsg;
+use ipc::{IpcService, Namespace, Topic};
 use std::os::unix::fs::PermissionsExt;
 use std::path::Path;
 use std::process::{Command, Output};
@@ -39,7 +39,7 @@ fn run_controller(ns: &Namespace, cwd: &Path) -> Output {
 fn a_state_service_created_first_with_four_publishers_makes_the_controller_refuse_to_start() {
     let ns = Namespace::unique("foreign-e2e").unwrap();
     let qos = Topic::State.qos();
-    let foreign = NodeBuilder::new().config(&shared::ipc::config()).create::<IpcService>().unwrap();
+    let foreign = NodeBuilder::new().config(&ipc::config()).create::<IpcService>().unwrap();
     let _service = foreign
         .service_builder(&ServiceName::new(&ns.service_name(Topic::State)).unwrap())
         .publish_subscribe::<StateMsg>()

@@ -2,14 +2,17 @@
 //! swaps θ between ticks, allocates nothing in its ticks, publishes its telemetry windows, and
 //! answers a realtime plant in its time-triggered and rehearsed event wake-up modes.
 
-use shared::constraints::ConstraintSpec;
-use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
-use shared::messages::{monotonic_ns, ActionMsg, InputDims, SequenceTracker, StateMsg, TelemetryMsg, ThetaMsg};
-use shared::ThetaJson;
-use shared::{Policy, SolverSettings, Theta};
+use ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
+use ipc::{
+    messages::monotonic_ns, messages::ActionMsg, messages::InputDims, messages::SequenceTracker, messages::StateMsg,
+    messages::TelemetryMsg, messages::ThetaMsg,
+};
+use learner::{Policy, SolverSettings, Theta};
+use model::constraints::ConstraintSpec;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use support::ThetaJson;
 
 fn theta(gain: f64) -> Theta {
     // u = −gain·(θ − r)/θ_uu − 0.1·θ̇ on the helicopter's features [x; x − x_r; x_r].
@@ -42,7 +45,7 @@ struct FakePlant {
 }
 
 impl FakePlant {
-    fn new(node: &shared::ipc::IpcNode, ns: &Namespace) -> FakePlant {
+    fn new(node: &ipc::IpcNode, ns: &Namespace) -> FakePlant {
         FakePlant {
             states: Publisher::create(node, ns).unwrap(),
             actions: Subscriber::create(node, ns, 16, InputDims { m: 1 }, SequenceTracker::allowing_restarts("action"))

@@ -9,13 +9,14 @@ use controller::alloc::{self, TickAllocator, TickGuard};
 use controller::learned::LearnedController;
 use controller::run::RunReport;
 use controller::tick::{Outcome, Tick};
-use shared::config::Config;
-use shared::constraints::ConstraintSpec;
-use shared::ipc::Namespace;
-use shared::{SolverSettings, Theta, ThetaJson};
+use ipc::Namespace;
+use learner::{SolverSettings, Theta};
+use model::config::Config;
+use model::constraints::ConstraintSpec;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use support::ThetaJson;
 
 #[global_allocator]
 static ALLOCATOR: TickAllocator = TickAllocator;
@@ -90,10 +91,10 @@ fn record(dir: &Path, theta_file: &Path, duration: &str) -> (Recorded, RunReport
 /// A tick as `controller run` builds it from the embedded configuration, with `theta` in use.
 fn tick_like_the_controller(theta: &Theta) -> (Tick, Vec<f64>) {
     let config = Config::load(None).unwrap();
-    let model = shared::plant::nominal_model(&config.plant).unwrap();
+    let model = model::plant::nominal_model(&config.plant).unwrap();
     let (n, m) = (model.n(), model.m());
     let spec = ConstraintSpec::for_config(&config, &model);
-    let constraints = spec.compile(Some(m), shared::features::feature_dim(n)).unwrap();
+    let constraints = spec.compile(Some(m), learner::features::feature_dim(n)).unwrap();
     let mut controller = LearnedController::new(constraints, n, SolverSettings::default()).unwrap();
     controller.stage_theta(theta, 0).unwrap();
     controller.swap_if_staged();

@@ -66,7 +66,7 @@ fn trajectory(n_s: usize, len: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<f64>> {
 }
 
 fn percentile(sorted: &[u64], q: f64) -> u64 {
-    shared::stats::percentile(sorted, q).expect("a bench round has samples")
+    support::stats::percentile(sorted, q).expect("a bench round has samples")
 }
 
 fn timer_overhead_ns() -> u64 {

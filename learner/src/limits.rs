@@ -9,3 +9,7 @@ pub const MAX_STATES: usize = 16;
 pub const MAX_FEATURES: usize = 3 * MAX_STATES;
 /// Largest number of learner constraint rows d in M(s) u ≤ W(s).
 pub const MAX_ROWS: usize = 64;
+/// Largest magnitude of a used entry of a state (x, x_r, r, y). Far above any physical state in
+/// SI units and far below the overflow of the features' products, so a state beyond it is
+/// refused as corrupt wherever it arrives.
+pub const MAX_STATE_MAGNITUDE: f64 = 1e12;

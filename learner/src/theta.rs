@@ -14,8 +14,8 @@ pub const THETA_UU_EIG_TOLERANCE: f64 = 1e-9;
 pub const THETA_UU_SYMMETRY_TOLERANCE: f64 = 1e-9;
 /// Largest magnitude of an entry of θ_su or θ_uu. θ ∈ Θ is scale-free above θ_uu ⪰ I, so no
 /// learned θ needs more; below it every product the policy forms — 2θ_uu and its Cholesky
-/// factor, K = −θ_uu⁻¹θ_suᵀ, K s for features of states as large as
-/// a state message may carry — stays finite, so a θ that validates is a θ the
+/// factor, K = −θ_uu⁻¹θ_suᵀ, K s for features of states up to
+/// [`crate::limits::MAX_STATE_MAGNITUDE`] — stays finite, so a θ that validates is a θ the
 /// controller can factorize.
 pub const MAX_THETA_MAGNITUDE: f64 = 1e12;
 /// Why a θ was refused. Every variant names what is wrong; none allocates, so the controller can

@@ -3,9 +3,9 @@
 //! not a test: `cargo bench -p plant_sim --bench clock_drift -- [TICKS]` (default 10 000 ticks
 //! = 10 s; 1 000 000 ticks = 16.7 min).
 
+use model::config::Config;
 use plant_sim::clock::{monotonic_ns, Ticker};
 use plant_sim::{LatencyRecorder, Simulator};
-use shared::config::Config;
 use std::time::{Duration, Instant};
 
 fn main() {

@@ -30,10 +30,10 @@
 //! `cargo bench -p plant_sim --bench realtime_loop [--features futex-event] -- [TICKS] [--spin | --time-triggered |
 //! --wake-cost]` (default 10 000 ticks = 10 s).
 
+use ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter};
+use ipc::{messages::ActionMsg, messages::SequenceTracker, messages::StateDims, messages::StateMsg};
+use model::config::RunMode;
 use plant_sim::run::{run, RunOptions, RunReport};
-use shared::config::RunMode;
-use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter};
-use shared::messages::{ActionMsg, SequenceTracker, StateDims, StateMsg};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -89,7 +89,7 @@ fn fake_controller(ns: Namespace, mode: Wait, stop: Arc<AtomicBool>, ready: std:
                     break;
                 }
                 let give_up = deadline + POLL_BUDGET_NS;
-                while !states.has_samples().unwrap_or(true) && shared::messages::monotonic_ns() < give_up {
+                while !states.has_samples().unwrap_or(true) && ipc::messages::monotonic_ns() < give_up {
                     std::hint::spin_loop();
                 }
                 states.has_samples().unwrap_or(true)
@@ -107,7 +107,7 @@ fn fake_controller(ns: Namespace, mode: Wait, stop: Arc<AtomicBool>, ready: std:
                 a.set_u(&[u])
             });
             if sent.is_ok() && reactions.len() < reactions.capacity() {
-                reactions.push(shared::messages::monotonic_ns().saturating_sub(publish_ns));
+                reactions.push(ipc::messages::monotonic_ns().saturating_sub(publish_ns));
             }
             due = (state.deadline_ns != 0).then_some(state.deadline_ns);
         }
@@ -166,7 +166,7 @@ mod wake_cost {
     const N: usize = 3000;
 
     fn now() -> u64 {
-        shared::messages::monotonic_ns()
+        ipc::messages::monotonic_ns()
     }
 
     /// Waits for the next 1 ms mark, so each wake-up finds the other thread asleep (or polling).

@@ -15,8 +15,8 @@
 //! Every wake-up's lateness (now − deadline after waking) is recorded in a preallocated
 //! [`LatencyRecorder`]; [`Ticker::wait_next`] never allocates.
 
-use shared::stats::LatencyRecorder;
 use std::time::Duration;
+use support::stats::LatencyRecorder;
 
 /// One tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -5,7 +5,7 @@
 //! - [`replay`]: open-loop simulation of a recorded input sequence (`plant_sim replay`);
 //! - [`run`]: the live run (`plant_sim run`): lockstep or realtime, over iceoryx2;
 //! - [`clock`]: the fixed-rate ticker on absolute CLOCK_MONOTONIC deadlines, with a
-//!   preallocated lateness histogram ([`shared::stats::LatencyRecorder`]).
+//!   preallocated lateness histogram ([`support::stats::LatencyRecorder`]).
 #![warn(missing_docs)]
 
 pub mod clock;
@@ -14,5 +14,5 @@ pub mod run;
 pub mod sim;
 
 pub use clock::{TickInfo, Ticker};
-pub use shared::stats::LatencyRecorder;
 pub use sim::{Simulator, StepError};
+pub use support::stats::LatencyRecorder;

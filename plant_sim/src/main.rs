@@ -110,8 +110,8 @@ fn main() -> ExitCode {
                 config,
                 namespace,
                 mode: mode.map(|m| match m {
-                    Mode::Realtime => shared::config::RunMode::Realtime,
-                    Mode::Lockstep => shared::config::RunMode::Lockstep,
+                    Mode::Realtime => model::config::RunMode::Realtime,
+                    Mode::Lockstep => model::config::RunMode::Lockstep,
                 }),
                 rate_hz: rate,
                 duration,
@@ -120,7 +120,7 @@ fn main() -> ExitCode {
                 wait_trainer,
                 report,
                 log,
-                rt: shared::rt::RtOptions { fifo_priority: rt_priority, lock_memory, cpu, prefault_stack_kib: 256 },
+                rt: support::rt::RtOptions { fifo_priority: rt_priority, lock_memory, cpu, prefault_stack_kib: 256 },
             };
             match plant_sim::run::run(&opts) {
                 Ok(r) => {

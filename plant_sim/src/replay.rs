@@ -7,14 +7,14 @@
 //! state (x plus sensor noise when `[plant.noise]` configures it). Numbers are written in
 //! Rust's shortest round-trip form, so they read back bit-exactly.
 //!
-//! The output is written only when the whole run succeeded, through `shared::fsutil::write_output`:
+//! The output is written only when the whole run succeeded, through `support::fsutil::write_output`:
 //! a regular file atomically (a failed run leaves an existing file as it was), `-` to standard
 //! output, a device or FIFO in place.
 
 use crate::sim::{Simulator, StepError};
-use shared::config::{Config, ConfigError};
-use shared::csvread::{quote, CsvLines, CsvReadError, StringRecord};
+use model::{config::Config, config::ConfigError};
 use std::path::{Path, PathBuf};
+use support::{csvread::quote, csvread::CsvLines, csvread::CsvReadError, csvread::StringRecord};
 
 /// Why a replay failed. Every variant names the file, and the line and field where one applies.
 #[derive(Debug, thiserror::Error)]
@@ -110,7 +110,7 @@ impl Inputs {
 }
 
 /// Parses `u0,…` CSV for a plant with `m` inputs; `file` names it in errors. The reading rules
-/// are those of every CSV reader (`shared::csvread`): a byte order mark and blank lines are
+/// are those of every CSV reader (`support::csvread`): a byte order mark and blank lines are
 /// skipped (line numbers still count them), fields may have surrounding spaces, `\r\n` is fine.
 ///
 /// # Errors
@@ -234,7 +234,7 @@ pub fn simulate(sim: &mut Simulator, inputs: &Inputs, file: &str) -> Result<Traj
     Ok(Trajectory { n, p, rows })
 }
 
-/// Writes `traj` as CSV to `out` through `shared::fsutil::write_output` (a regular file
+/// Writes `traj` as CSV to `out` through `support::fsutil::write_output` (a regular file
 /// atomically, `-` to standard output, a device or FIFO in place).
 ///
 /// # Errors
@@ -242,7 +242,7 @@ pub fn simulate(sim: &mut Simulator, inputs: &Inputs, file: &str) -> Result<Traj
 pub fn write_trajectory(out: &Path, traj: &Trajectory) -> Result<(), ReplayError> {
     let name = out.display().to_string();
     let werr = |source: std::io::Error| ReplayError::Write { path: name.clone(), source };
-    shared::fsutil::write_output(out, |w| {
+    support::fsutil::write_output(out, |w| {
         let mut header = String::from("t");
         (0..traj.n).for_each(|i| header.push_str(&format!(",x{i}")));
         (0..traj.p).for_each(|i| header.push_str(&format!(",y{i}")));

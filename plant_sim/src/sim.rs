@@ -8,12 +8,12 @@
 //! held. [`Simulator::measure`] gives the state plus sensor noise v ~ N(0, σ_v²) per state.
 //! Nothing allocates after [`Simulator::from_config`].
 
+use model::{config::ConfigError, config::PlantConfig, config::PlantKind};
+use model::{plant::nominal_model_with_origin, plant::validate_plant_config, plant::DiscreteModel, plant::Helicopter};
 use nalgebra::{DMatrix, DVector};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use shared::config::{ConfigError, PlantConfig, PlantKind};
-use shared::plant::{nominal_model_with_origin, validate_plant_config, DiscreteModel, Helicopter};
 
 /// Why a step was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -82,7 +82,7 @@ impl Simulator {
     /// Builds the configured plant (`[plant]`), in its initial state x0.
     ///
     /// # Errors
-    /// [`ConfigError`] naming `origin` and the field, as `shared::plant::validate_plant_config`.
+    /// [`ConfigError`] naming `origin` and the field, as `model::plant::validate_plant_config`.
     pub fn from_config(config: &PlantConfig, origin: &str) -> Result<Simulator, ConfigError> {
         validate_plant_config(config, origin)?;
         let nominal = nominal_model_with_origin(config, origin)?;
@@ -248,7 +248,7 @@ impl Simulator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared::config::Config;
+    use model::config::Config;
 
     #[test]
     fn inputs_are_saturated_and_bad_inputs_refused() {
@@ -297,7 +297,7 @@ mod tests {
         )
         .unwrap();
         let mut sim = Simulator::from_config(&c.plant, "lti.toml").unwrap();
-        let model = shared::plant::nominal_model(&c.plant).unwrap();
+        let model = model::plant::nominal_model(&c.plant).unwrap();
         let mut x = DVector::from_column_slice(&[1.0, 0.0]);
         for k in 0..100 {
             let u = DVector::from_element(1, (k as f64 * 0.1).sin());

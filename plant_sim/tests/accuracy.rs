@@ -1,11 +1,11 @@
 //! Integration accuracy of the default helicopter and the small-angle linear limit.
 
+use model::config::Config;
+use model::{plant::nominal_model, plant::Helicopter};
 use nalgebra::DVector;
 use plant_sim::replay::{parse_inputs, simulate};
 use plant_sim::Simulator;
 use rand::{Rng, SeedableRng};
-use shared::config::Config;
-use shared::plant::{nominal_model, Helicopter};
 
 /// 200 s of a recorded input at the default Ts = 0.02 s: the paper's square-wave steps
 /// (≈ ±6.8 V for ±0.2 rad), large excursions that reach the saturation and the nonlinear range,

@@ -24,7 +24,7 @@ fn replay_writes_one_row_per_sample_and_reads_back_exactly() {
     assert_eq!(lines.len(), 5);
     assert_eq!(lines[1], "0,0,0,0");
     // Compare with the library: same numbers, bit for bit (saturation at 24 V included).
-    let config = shared::config::Config::default_config();
+    let config = model::config::Config::default_config();
     let mut sim = plant_sim::Simulator::from_config(&config.plant, "default").unwrap();
     let log = testkit::CsvLog::read(&dir.path().join("x.csv"));
     for (k, u) in [6.8, 6.8, 100.0].iter().enumerate() {

@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use shared::ipc::Namespace;
+use ipc::Namespace;
 use std::time::Duration;
 
 /// Saturates at first (30 V > 24 V), then regulates the pitch.
@@ -59,7 +59,7 @@ fn every_sample_gets_the_controllers_action_and_matches_an_offline_run() {
         "the documented columns"
     );
     assert_eq!(log.rows.len(), 100);
-    let config = shared::config::Config::default_config();
+    let config = model::config::Config::default_config();
     let mut sim = plant_sim::Simulator::from_config(&config.plant, "default").unwrap();
     let mut saturated = 0;
     for k in 0..100 {
@@ -303,7 +303,7 @@ fn a_sigkilled_and_restarted_controller_continues_the_lockstep_run_without_losin
     let log = Log::read(&dir.path().join("log.csv"));
     assert_eq!(log.rows.len(), 100);
     let (law1, law2) = (process_law(1), process_law(2));
-    let config = shared::config::Config::default_config();
+    let config = model::config::Config::default_config();
     let mut sim = plant_sim::Simulator::from_config(&config.plant, "default").unwrap();
     for k in 0..100 {
         assert_eq!(log.num(k, "k"), k as f64, "one row per sample, in order");

@@ -5,8 +5,8 @@
 mod common;
 
 use common::*;
-use shared::ipc::{create_node, list_nodes, Namespace, Subscriber, Topic, Waiter};
-use shared::messages::{SequenceTracker, StateMsg};
+use ipc::{create_node, list_nodes, Namespace, Subscriber, Topic, Waiter};
+use ipc::{messages::SequenceTracker, messages::StateMsg};
 use std::time::{Duration, Instant};
 
 fn law(x: &[f64]) -> f64 {

@@ -43,7 +43,7 @@ pub fn rms_between(t: &[f64], v: &[f64], from: f64, to: f64) -> Option<f64> {
 pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
     let mut sorted: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
     sorted.sort_by(f64::total_cmp);
-    shared::stats::percentile(&sorted, q)
+    support::stats::percentile(&sorted, q)
 }
 
 /// Share of the finite inputs within `tolerance` of a bound of the box `[lo, hi]`.

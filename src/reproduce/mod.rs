@@ -32,9 +32,9 @@ use crate::binaries::Binaries;
 use crate::progress::LiveStatus;
 use crate::system::{read_columns, read_json, run_system_observed, SystemOptions};
 use analysis::{first_time_staying_below, max_from, quantile, rms_between, saturated_share, value_at};
+use model::config::Config;
 use plot::Series;
 use serde_json::{json, Map, Value};
-use shared::config::Config;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -230,7 +230,7 @@ fn run_scenario(
             dir.display()
         )));
     }
-    let model = shared::plant::nominal_model(&config.plant).map_err(|e| ReproduceError(e.to_string()))?;
+    let model = model::plant::nominal_model(&config.plant).map_err(|e| ReproduceError(e.to_string()))?;
     let samples =
         summary.samples.ok_or_else(|| ReproduceError(format!("scenario {name}: {}", summary.unreadable.join("; "))))?;
     // No controller report to read it from: the scenario table shows no version in use.
@@ -294,7 +294,7 @@ fn read_previous_run(dir: &Path, config: &Config) -> Result<RunData, ReproduceEr
     };
     let theta_version = controller.as_ref().and_then(|c| c.get("theta_version")?.as_u64()).unwrap_or(0);
     let wall_s = get("wall_s").and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
-    let model = shared::plant::nominal_model(&config.plant).map_err(|e| ReproduceError(e.to_string()))?;
+    let model = model::plant::nominal_model(&config.plant).map_err(|e| ReproduceError(e.to_string()))?;
     read_run(dir, model.p(), wall_s, samples, theta_version)
 }
 
@@ -656,10 +656,10 @@ fn write_curves_csv(path: &Path, curves: &[(&str, &[f64], &[f64])]) -> Result<()
     write_output(path, text.as_bytes())
 }
 
-/// Writes a file of the reproduction through `shared::fsutil::write_output` (a regular file
+/// Writes a file of the reproduction through `support::fsutil::write_output` (a regular file
 /// atomically: a failed run never leaves half a file).
 fn write_output(path: &Path, bytes: &[u8]) -> Result<(), ReproduceError> {
-    shared::fsutil::write_output(path, |w| w.write_all(bytes)).map_err(err(path.display()))
+    support::fsutil::write_output(path, |w| w.write_all(bytes)).map_err(err(path.display()))
 }
 
 fn write_outputs(

@@ -700,9 +700,9 @@ fn linear_label(v: f64, step: f64) -> String {
 }
 
 /// Encodes the RGB buffer as PNG and writes it to `path` atomically
-/// ([`shared::fsutil::write_output`]): on any failure a regular `path` is unchanged.
+/// ([`support::fsutil::write_output`]): on any failure a regular `path` is unchanged.
 fn write_png_atomically(path: &Path, rgb: &[u8]) -> Result<(), PlotError> {
-    shared::fsutil::write_output(path, |w| {
+    support::fsutil::write_output(path, |w| {
         let mut enc = png::Encoder::new(w, WIDTH, HEIGHT);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);

@@ -6,7 +6,7 @@ use nalgebra::DMatrix;
 /// `ts`, from the matrix exponential of [[Ac, Bc], [0, 0]]·Ts written out here from the
 /// configuration's parameters, independently of the model code under test.
 pub fn helicopter(ts: f64) -> (DMatrix<f64>, DMatrix<f64>) {
-    let c = shared::config::Config::default_config();
+    let c = model::config::Config::default_config();
     let h = &c.plant.helicopter;
     let mut aug = DMatrix::<f64>::zeros(3, 3);
     aug[(0, 1)] = 1.0;

@@ -2,17 +2,17 @@
 //! default square-wave reference. Prints percentiles of the wall-clock time of `solve`.
 //! Run: `cargo bench -p trainer --bench expert_mpc`.
 
-use shared::config::Config;
+use model::config::Config;
 use std::time::Instant;
 use trainer::{ExpertMpc, ExpertProblem, ExpertSettings};
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
-    shared::stats::percentile(sorted, p).expect("the bench has samples")
+    support::stats::percentile(sorted, p).expect("the bench has samples")
 }
 
 fn run(label: &str, settings: ExpertSettings, samples: usize) {
     let config = Config::default_config();
-    let model = shared::plant::nominal_model(&config.plant).unwrap();
+    let model = model::plant::nominal_model(&config.plant).unwrap();
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
     let mut mpc = ExpertMpc::new(problem, settings).unwrap();
     let mut x = nalgebra::DVector::from_column_slice(&config.plant.x0);

@@ -2,9 +2,10 @@
 //! input box, data from an in-class expert on random features.
 //! Run: `cargo bench -p trainer --bench lmi_fit` (add `-- quick` to skip T = 20000 for m = 3).
 
+use learner::{Policy, SolverSettings, Theta};
+use model::ConstraintSpec;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::{ConstraintSpec, Policy, SolverSettings, Theta};
 use trainer::lmi::{fit_inverse, LmiSettings};
 use trainer::Dataset;
 

@@ -1,14 +1,15 @@
 //! Online projected subgradient step time (m = 1 and m = 3, n_s = 6, input box).
 //! Run: `cargo bench -p trainer --bench online_step`.
 
+use learner::{Policy, SolverSettings, Theta};
+use model::ConstraintSpec;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::{ConstraintSpec, Policy, SolverSettings, Theta};
 use std::time::Instant;
 use trainer::online::OnlineLearner;
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
-    shared::stats::percentile(sorted, p).expect("the bench has samples")
+    support::stats::percentile(sorted, p).expect("the bench has samples")
 }
 
 fn main() {

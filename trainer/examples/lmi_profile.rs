@@ -1,9 +1,10 @@
 //! One LMI (17) fit with clarabel's log, for profiling: `cargo run --release -p trainer --example
 //! lmi_profile -- M T` (in-class expert on random features, n_s = 6, input box, as the bench).
 
+use learner::{Policy, SolverSettings, Theta};
+use model::ConstraintSpec;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::{ConstraintSpec, Policy, SolverSettings, Theta};
 use trainer::lmi::{fit_inverse, LmiSettings};
 use trainer::Dataset;
 

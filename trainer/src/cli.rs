@@ -5,7 +5,7 @@
 //! - [`run_expert`]: `trainer expert [--config FILE] --states X.csv --out D.csv`.
 //!
 //! Every failure is a [`CliError`] whose message names the file, the line and the column where
-//! that applies. Output files go through [`shared::fsutil::write_output`] only when everything
+//! that applies. Output files go through [`support::fsutil::write_output`] only when everything
 //! succeeded: a regular file is replaced atomically, so a failed run never leaves a partial file
 //! and never replaces a previous one; `-` is standard output; a device or FIFO is written in place.
 
@@ -15,13 +15,14 @@ use crate::lmi::{fit_inverse, LmiSettings};
 use crate::online::{fit_online, OnlineSettings};
 use crate::regression::{fit_regression, RegressionSettings};
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
-use shared::config::Config;
-use shared::csvread::{quote, CsvLines, CsvReadError};
-use shared::limits::{MAX_INPUTS, MAX_ROWS};
-use shared::linalg::ZERO_MAT;
-use shared::ThetaJson;
-use shared::{ActiveSetSolver, ConstraintSpec, LearnerConstraints, SolverSettings};
+use learner::linalg::ZERO_MAT;
+use learner::{limits::MAX_INPUTS, limits::MAX_ROWS};
+use learner::{ActiveSetSolver, LearnerConstraints, SolverSettings};
+use model::config::Config;
+use model::ConstraintSpec;
 use std::path::Path;
+use support::ThetaJson;
+use support::{csvread::quote, csvread::CsvLines, csvread::CsvReadError};
 
 /// A command failed; the message says where and why.
 #[derive(Debug, thiserror::Error)]
@@ -84,13 +85,13 @@ pub enum Method {
     Online,
 }
 
-/// Writes `text` to `path` through [`shared::fsutil::write_output`] (a regular file
+/// Writes `text` to `path` through [`support::fsutil::write_output`] (a regular file
 /// atomically, `-` to standard output, a device or FIFO in place).
 ///
 /// # Errors
 /// A message naming the file.
 pub fn write_text(path: &Path, text: &str) -> Result<(), CliError> {
-    shared::fsutil::write_output(path, |w| w.write_all(text.as_bytes()))
+    support::fsutil::write_output(path, |w| w.write_all(text.as_bytes()))
         .map_err(|e| CliError(format!("{}: {e}", path.display())))
 }
 
@@ -111,7 +112,7 @@ fn check_feasible(data: &Dataset, constraints: &LearnerConstraints, data_name: &
     for t in 0..data.len() {
         constraints.write_rhs(data.s(t), &mut w);
         let rep = solver.solve_qp(&f[..m], &w[..d], &mut u[..m]);
-        if rep.status == shared::SolveStatus::Infeasible {
+        if rep.status == learner::SolveStatus::Infeasible {
             let line = data.file_line(t).map_or_else(|| format!("row {}", t + 1), |l| l.to_string());
             return Err(CliError(format!(
                 "{data_name}:{line}: the constraints admit no input at this row's features (U(s) is empty)"
@@ -201,7 +202,7 @@ pub fn run_expert(
     constraints_out: Option<&Path>,
 ) -> Result<ExpertSummary, CliError> {
     let config = Config::load(config).map_err(|e| CliError(e.to_string()))?;
-    let model = shared::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
+    let model = model::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
     let (n, m) = (model.n(), model.m());
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
     let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).map_err(|e| CliError(e.to_string()))?;
@@ -237,7 +238,7 @@ pub fn run_expert(
     while let Some(line) = reader.next_record(&mut rec).map_err(read_err)? {
         records.push((line, rec.clone()));
     }
-    let n_s = shared::features::feature_dim(n);
+    let n_s = learner::features::feature_dim(n);
     let mut data = Dataset::with_capacity(n_s, m, records.len() * if with_u { 2 } else { 1 });
     let mut times = Vec::with_capacity(records.len());
     let (mut x, mut u_applied, mut u, mut s) = (vec![0.0; n], vec![0.0; m], vec![0.0; m], vec![0.0; n_s]);
@@ -270,7 +271,7 @@ pub fn run_expert(
             return Err(err(line, format!("the expert MPC did not solve from this state: {}", rep.outcome)));
         }
         times.push(rep.solve_time);
-        shared::features::write_features(&x, x_r.as_slice(), &mut s);
+        learner::features::write_features(&x, x_r.as_slice(), &mut s);
         data.push_sample(&s, &u, rep.value, true).map_err(|e| err(line, e.to_string()))?;
         if with_u {
             let j = mpc.cost_with_first_input(&x, &u_applied, x_r.as_slice(), u_r.as_slice());

@@ -14,9 +14,9 @@
 //! action and 0 when it is another action (an applied learner action, useful only to the
 //! regression). Without the column every row counts as an expert row.
 
-use shared::constraints::{ConstraintSpec, StateConstraintSpec};
-use shared::csvread::{quote, CsvLines, CsvReadError};
+use model::{constraints::ConstraintSpec, constraints::StateConstraintSpec};
 use std::path::Path;
+use support::{csvread::quote, csvread::CsvLines, csvread::CsvReadError};
 
 /// Why a sample or a file was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -251,14 +251,14 @@ impl Dataset {
         d
     }
 
-    /// Writes the CSV form (see the module docs) through `shared::fsutil::write_output`: a
+    /// Writes the CSV form (see the module docs) through `support::fsutil::write_output`: a
     /// regular file atomically (a failed write leaves an existing file as it was and no
     /// temporary behind), `-` to standard output, a device or FIFO in place.
     ///
     /// # Errors
     /// An I/O error message naming the file.
     pub fn write_csv(&self, path: &Path) -> Result<(), DatasetError> {
-        shared::fsutil::write_output(path, |file| {
+        support::fsutil::write_output(path, |file| {
             let mut w = csv::Writer::from_writer(file);
             let mut header: Vec<String> = (0..self.n_s).map(|i| format!("s{i}")).collect();
             header.extend((0..self.m).map(|i| format!("u{i}")));

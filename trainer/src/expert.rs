@@ -82,12 +82,12 @@ impl ExpertProblem {
     }
 
     /// From the configuration's `[expert]` section and the plant's input box, on a given discrete
-    /// model (`shared::plant::nominal_model`).
+    /// model (`model::plant::nominal_model`).
     pub fn from_config(
         model_a: &DMatrix<f64>,
         model_b: &DMatrix<f64>,
-        expert: &shared::config::ExpertConfig,
-        plant: &shared::config::PlantConfig,
+        expert: &model::config::ExpertConfig,
+        plant: &model::config::PlantConfig,
     ) -> ExpertProblem {
         let mut p = ExpertProblem::new(
             model_a.clone(),

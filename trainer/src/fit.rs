@@ -1,8 +1,8 @@
 //! What every batch fit shares: its report, its errors, and the map of a fitted θ into Θ.
 
 use crate::clarabel_util::SolveOutcome;
-use shared::linalg::{symmetric_eigen, ZERO_MAT};
-use shared::{Theta, ThetaError};
+use learner::{linalg::symmetric_eigen, linalg::ZERO_MAT};
+use learner::{Theta, ThetaError};
 
 /// What a fit reports (the JSON line printed by `trainer fit`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]

@@ -30,8 +30,8 @@ use crate::dataset::Dataset;
 use crate::fit::{feature_basis, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
-use shared::limits::MAX_ROWS;
-use shared::LearnerConstraints;
+use learner::limits::MAX_ROWS;
+use learner::LearnerConstraints;
 use std::time::Instant;
 
 /// How the per-sample block is posed.

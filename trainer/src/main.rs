@@ -44,7 +44,7 @@ enum Command {
         theta: PathBuf,
         /// IPC namespace of the running system.
         #[arg(long)]
-        namespace: shared::ipc::Namespace,
+        namespace: ipc::Namespace,
         /// Configuration file (for the dimensions; default: the embedded helicopter).
         #[arg(long)]
         config: Option<PathBuf>,
@@ -57,7 +57,7 @@ enum Command {
     Run {
         /// IPC namespace of the running system.
         #[arg(long)]
-        namespace: shared::ipc::Namespace,
+        namespace: ipc::Namespace,
         /// Configuration file (merged over the embedded default, the helicopter).
         #[arg(long)]
         config: Option<PathBuf>,
@@ -160,7 +160,7 @@ fn summary_to_stderr(command: &Command) -> Result<bool, String> {
         }
     };
     let on_stdout: Vec<&str> =
-        outputs.iter().filter(|(_, p)| shared::fsutil::is_stdout(p)).map(|(flag, _)| *flag).collect();
+        outputs.iter().filter(|(_, p)| support::fsutil::is_stdout(p)).map(|(flag, _)| *flag).collect();
     if on_stdout.len() > 1 {
         return Err(format!("{} are both `-`: only one output can go to standard output", on_stdout.join(" and ")));
     }
@@ -217,13 +217,13 @@ fn main() -> ExitCode {
                 namespace,
                 config,
                 method: method.map(|m| match m {
-                    MethodArg::Inverse => shared::config::LearnMethod::Inverse,
-                    MethodArg::Regression => shared::config::LearnMethod::Regression,
-                    MethodArg::Online => shared::config::LearnMethod::Online,
+                    MethodArg::Inverse => model::config::LearnMethod::Inverse,
+                    MethodArg::Regression => model::config::LearnMethod::Regression,
+                    MethodArg::Online => model::config::LearnMethod::Online,
                 }),
                 mode: mode.map(|m| match m {
-                    ModeArg::Lockstep => shared::config::RunMode::Lockstep,
-                    ModeArg::Realtime => shared::config::RunMode::Realtime,
+                    ModeArg::Lockstep => model::config::RunMode::Lockstep,
+                    ModeArg::Realtime => model::config::RunMode::Realtime,
                 }),
                 t_cut,
                 theta,

@@ -11,11 +11,11 @@
 //! O(m³) for the eigen-decomposition and the rebuild of θ_uu, and the policy's per-θ set-up
 //! (O(m³ + d·m²)). Nothing after [`OnlineLearner::new`] allocates.
 
-use shared::limits::{MAX_FEATURES, MAX_INPUTS};
-use shared::linalg::{symmetric_eigen, ZERO_MAT};
-use shared::policy::PolicyError;
-use shared::qp::SolveStatus;
-use shared::{LearnerConstraints, Policy, SolverSettings, Theta};
+use learner::policy::PolicyError;
+use learner::qp::SolveStatus;
+use learner::{limits::MAX_FEATURES, limits::MAX_INPUTS};
+use learner::{linalg::symmetric_eigen, linalg::ZERO_MAT};
+use learner::{LearnerConstraints, Policy, SolverSettings, Theta};
 
 /// What a step reports.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -74,8 +74,8 @@ impl OnlineLearner {
     /// The neutral start θ_su = 0, θ_uu = I (its policy is the input closest to 0 in U(s)).
     ///
     /// # Errors
-    /// [`shared::ThetaError`] for dimensions outside the capacities.
-    pub fn neutral_theta(n_s: usize, m: usize) -> Result<Theta, shared::ThetaError> {
+    /// [`learner::ThetaError`] for dimensions outside the capacities.
+    pub fn neutral_theta(n_s: usize, m: usize) -> Result<Theta, learner::ThetaError> {
         let su = vec![vec![0.0; m]; n_s];
         let uu: Vec<Vec<f64>> = (0..m).map(|i| (0..m).map(|j| if i == j { 1.0 } else { 0.0 }).collect()).collect();
         Theta::new(&su, &uu)

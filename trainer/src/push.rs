@@ -14,20 +14,23 @@
 //!    a mistyped `--namespace` say), it says so on stderr and exits with
 //!    [`EXIT_NOBODY_SUBSCRIBES`] instead of pretending θ was delivered.
 //!
-//! The θ topic allows two publishers (`shared::ipc::Topic::qos`): a running `trainer run` and
+//! The θ topic allows two publishers (`ipc::Topic::qos`): a running `trainer run` and
 //! one `push`. A running trainer watches the topic and continues its versions above a pushed
 //! one, so its next θ still reaches the controller (whose versions only go up). History dies
 //! with the publisher: a controller started after `push` exits does not get the pushed θ from
 //! it (it gets the trainer's current one).
 
 use crate::cli::CliError;
-use shared::config::Config;
-use shared::ipc::{create_node, Namespace, Publisher, Subscriber};
-use shared::messages::{ActionMsg, ExpertMsg, InputDims, SequenceTracker, ThetaDims, ThetaMsg, MAX_THETA_VERSION};
-use shared::Theta;
-use shared::ThetaJson;
+use ipc::{create_node, Namespace, Publisher, Subscriber};
+use ipc::{
+    messages::ActionMsg, messages::ExpertMsg, messages::InputDims, messages::SequenceTracker, messages::ThetaDims,
+    messages::ThetaMsg, messages::MAX_THETA_VERSION,
+};
+use learner::Theta;
+use model::config::Config;
 use std::path::Path;
 use std::time::{Duration, Instant};
+use support::ThetaJson;
 
 /// How long `push` looks for the current version, and then keeps delivering.
 const WAIT: Duration = Duration::from_millis(200);
@@ -81,8 +84,8 @@ pub fn run_push(
     }
     let theta = Theta::read_json_file(theta_path).map_err(|e| CliError(e.to_string()))?;
     let config = Config::load(config).map_err(|e| CliError(e.to_string()))?;
-    let model = shared::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
-    let (n_s, m) = (shared::features::feature_dim(model.n()), model.m());
+    let model = model::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
+    let (n_s, m) = (learner::features::feature_dim(model.n()), model.m());
     if theta.n_s() != n_s || theta.m() != m {
         return Err(CliError(format!(
             "{}: theta is {}×{} (n_s × m) but the configured plant needs {n_s}×{m}; nothing published",

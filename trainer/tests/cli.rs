@@ -1,9 +1,9 @@
 //! The offline commands, run as the real binary: what they print, what they write, and that a
 //! failure names the file, line and column and leaves no (or the previous) θ file.
 
-use shared::ThetaJson;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use support::ThetaJson;
 
 fn trainer(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_trainer")).args(args).output().expect("the binary runs")
@@ -65,12 +65,12 @@ fn expert_then_fit_writes_a_theta_that_reproduces_the_expert_and_prints_one_json
     for key in ["objective", "solve_time", "iterations"] {
         assert!(report[key].is_number(), "{key} in {stdout}");
     }
-    let theta = shared::Theta::read_json_file(&theta).unwrap();
+    let theta = learner::Theta::read_json_file(&theta).unwrap();
     assert_eq!((theta.n_s(), theta.m()), (6, 1));
     // The learned policy reproduces the expert's actions on its data.
     let rows = trainer::Dataset::read_csv(&data).unwrap();
-    let c = shared::ConstraintSpec::input_box(&[-24.0], &[24.0]).compile(Some(1), 6).unwrap();
-    let mut policy = shared::Policy::new(c, shared::SolverSettings::default());
+    let c = model::ConstraintSpec::input_box(&[-24.0], &[24.0]).compile(Some(1), 6).unwrap();
+    let mut policy = learner::Policy::new(c, learner::SolverSettings::default());
     policy.set_theta(&theta).unwrap();
     let mut worst = 0.0f64;
     for t in 0..rows.len() {
@@ -98,7 +98,7 @@ fn regression_and_online_fits_run_from_the_same_files() {
         assert!(out.status.success(), "{method}: {}", String::from_utf8_lossy(&out.stderr));
         let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(report["method"], method);
-        shared::Theta::read_json_file(&theta).unwrap();
+        learner::Theta::read_json_file(&theta).unwrap();
     }
 }
 
@@ -236,7 +236,7 @@ fn a_fit_to_dash_writes_theta_to_standard_output_and_its_report_to_standard_erro
     std::fs::write(&data, data_text).unwrap();
     let out = trainer(&["fit", "--data", s(&data), "--constraints", s(&write_box(dir.path())), "--out", "-"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let theta = shared::Theta::from_json_str(std::str::from_utf8(&out.stdout).unwrap(), "stdout").unwrap();
+    let theta = learner::Theta::from_json_str(std::str::from_utf8(&out.stdout).unwrap(), "stdout").unwrap();
     assert_eq!((theta.n_s(), theta.m()), (6, 1));
     let report: serde_json::Value = serde_json::from_slice(&out.stderr).unwrap();
     assert_eq!(report["status"], "optimal");

@@ -1,9 +1,10 @@
 //! Inverse learning through the LMI (17): recovery of an in-class expert, strong duality with
 //! the suboptimality loss (12), and the agreement of the QP, SOC and PSD forms for m = 1.
 
+use learner::{LearnerConstraints, Policy, SolverSettings, Theta};
+use model::ConstraintSpec;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::{ConstraintSpec, LearnerConstraints, Policy, SolverSettings, Theta};
 use trainer::lmi::{fit_inverse, BlockForm, LmiSettings};
 use trainer::{Dataset, SolveOutcome};
 

@@ -4,10 +4,11 @@
 mod common;
 
 use common::{helicopter, steady_state};
+use learner::features::write_features;
+use learner::{Policy, SolverSettings, Theta};
+use model::ConstraintSpec;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::features::write_features;
-use shared::{ConstraintSpec, Policy, SolverSettings, Theta};
 use trainer::online::OnlineLearner;
 use trainer::regression::{fit_regression, RegressionSettings};
 use trainer::{Dataset, ExpertMpc, ExpertProblem, ExpertSettings};

@@ -4,19 +4,21 @@
 //!
 //! No timed assertions: every wait is bounded only to turn a hang into a clear failure.
 
-use shared::config::Config;
-use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter};
-use shared::messages::{
-    expert_flags, ActionMsg, ExpertMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaDims, ThetaMsg,
+use ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter};
+use ipc::{
+    messages::expert_flags, messages::ActionMsg, messages::ExpertMsg, messages::InputDims, messages::SequenceTracker,
+    messages::StateDims, messages::StateMsg, messages::ThetaDims, messages::ThetaMsg,
 };
-use shared::plant::DiscreteModel;
-use shared::ThetaJson;
-use shared::{ConstraintSpec, LearnerConstraints, Policy, SolverSettings, Theta};
+use learner::{LearnerConstraints, Policy, SolverSettings, Theta};
+use model::config::Config;
+use model::plant::DiscreteModel;
+use model::ConstraintSpec;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use support::ThetaJson;
 use trainer::run::report::TrainerReport;
 use trainer::{ExpertMpc, ExpertProblem, ExpertSettings};
 
@@ -35,8 +37,8 @@ struct Fixture {
 
 fn fixture() -> Fixture {
     let config = Config::default_config();
-    let model = shared::plant::nominal_model(&config.plant).unwrap();
-    let n_s = shared::features::feature_dim(model.n());
+    let model = model::plant::nominal_model(&config.plant).unwrap();
+    let n_s = learner::features::feature_dim(model.n());
     Fixture { config, model, n_s }
 }
 
@@ -170,7 +172,7 @@ fn spawn_controller(ns: Namespace, stop: Arc<AtomicBool>) -> std::thread::JoinHa
             }
             match states.oldest() {
                 Ok(Some(state)) => {
-                    shared::features::write_features(state.x(), state.x_r(), &mut s);
+                    learner::features::write_features(state.x(), state.x_r(), &mut s);
                     let mut u = [0.0];
                     if version > 0 {
                         policy.evaluate(&s, &mut u);
@@ -208,7 +210,7 @@ struct Ack {
 /// increasing by the subscriber's tracker). Returns the states sent, the acks, and the θs with
 /// the ack index after which each was seen.
 struct Plant {
-    node: shared::ipc::IpcNode,
+    node: ipc::IpcNode,
     states: Publisher<StateMsg>,
     experts: Subscriber<ExpertMsg>,
     actions: Subscriber<ActionMsg>,
@@ -383,7 +385,7 @@ fn held_out_error(f: &Fixture, theta: &Theta) -> f64 {
         let measured = [x[0] + w[0], x[1] + w[1]];
         let mut u_e = [0.0];
         assert!(mpc.solve(&measured, x_r.as_slice(), u_r.as_slice(), &mut u_e).outcome.is_solved());
-        shared::features::write_features(&measured, x_r.as_slice(), &mut s);
+        learner::features::write_features(&measured, x_r.as_slice(), &mut s);
         let mut u_l = [0.0];
         policy.evaluate(&s, &mut u_l);
         worst = worst.max((u_l[0] - u_e[0]).abs());
@@ -565,11 +567,7 @@ fn sigterm_ends_an_idle_trainer_cleanly_with_its_report() {
     let mut trainer = TrainerProcess::start(&ns, &[]);
     // Wait (bounded) for the trainer's node to appear, so the signal reaches a running loop.
     let start = Instant::now();
-    while !shared::ipc::list_nodes(Some(&ns))
-        .unwrap()
-        .iter()
-        .any(|n| n.name.as_deref() == Some(&format!("{ns}/trainer")))
-    {
+    while !ipc::list_nodes(Some(&ns)).unwrap().iter().any(|n| n.name.as_deref() == Some(&format!("{ns}/trainer"))) {
         assert!(start.elapsed() < HANG, "the trainer node never appeared; stderr:\n{}", trainer.stderr());
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -721,7 +719,7 @@ fn push_refuses_a_bad_file_and_publishes_nothing() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.json"));
     assert!(thetas.latest().unwrap().is_none(), "nothing was published");
     // No process of the pushes ever joined the namespace.
-    let nodes = shared::ipc::list_nodes(Some(&ns)).unwrap();
+    let nodes = ipc::list_nodes(Some(&ns)).unwrap();
     assert!(nodes.iter().all(|n| n.name.as_deref() == Some(&format!("{ns}/monitor"))), "{nodes:?}");
 }
 

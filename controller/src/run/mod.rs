@@ -23,7 +23,7 @@
 //! - **time-triggered** (`--time-triggered`): every realtime state announces when the next one
 //!   comes (`StateMsg::deadline_ns`, the plant's next tick). The loop sleeps until
 //!   [`WAKE_LEAD_NS`] before it, rehearses the tick's solve on the last state and an
-//!   active-set change (`shared::Policy::rehearse`; results discarded, warm start put back:
+//!   active-set change (`learner::Policy::rehearse`; results discarded, warm start put back:
 //!   the tick's code and data are then warm even when another process shared the CPU in
 //!   between), and polls the subscriber until
 //!   [`POLL_BUDGET_NS`] after it; the listener stays attached as the fallback for a late or
@@ -63,7 +63,7 @@
 //!
 //! # Bad input
 //! - **A state that fails validation** (NaN or infinity, |value| above
-//!   [`shared::messages::MAX_STATE_MAGNITUDE`], wrong dimensions, a bad header, a sequence number
+//!   [`ipc::messages::MAX_STATE_MAGNITUDE`], wrong dimensions, a bad header, a sequence number
 //!   that goes backwards within the plant's session) is skipped: it is never answered, so no
 //!   action is computed from it and none can carry NaN; the plant's miss and outage rule then
 //!   applies its safe action. It is counted by reason in the report's `invalid_states` and
@@ -94,20 +94,22 @@ use crate::alloc::{self, LoopGuard, TickGuard};
 use crate::learned::LearnedController;
 use crate::slow_ticks::{SlowTick, SlowTicks};
 use crate::tick::{Processed, Tick};
+use ipc::{create_node, IpcNode, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
+use ipc::{
+    messages::monotonic_ns, messages::ActionMsg, messages::Continuity, messages::SequenceTracker, messages::StateDims,
+    messages::StateMsg, messages::TelemetryMsg, messages::ThetaDims, messages::ThetaMsg,
+};
+use learner::qp::SolveStatus;
+use learner::{SolverSettings, Theta};
+use model::config::Config;
+use model::constraints::ConstraintSpec;
 use procfs::thread_cpu_ns;
 use reasons::ReasonCounts;
-use shared::config::Config;
-use shared::constraints::ConstraintSpec;
-use shared::ipc::{create_node, IpcNode, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
-use shared::messages::{
-    monotonic_ns, ActionMsg, Continuity, SequenceTracker, StateDims, StateMsg, TelemetryMsg, ThetaDims, ThetaMsg,
-};
-use shared::qp::SolveStatus;
-use shared::rt::{self, RtOptions};
-use shared::stats::LatencyRecorder;
-use shared::{SolverSettings, Theta, ThetaJson};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+use support::stats::LatencyRecorder;
+use support::ThetaJson;
+use support::{rt, rt::RtOptions};
 use telemetry::TelemetryWindow;
 use theta::{receive_reason, stage_waiting_thetas};
 use wake::{Wakeup, Woken};
@@ -242,7 +244,7 @@ pub(crate) struct Loop {
     /// The publish stamp of the last θ staged (for θ publish → use).
     staged_publish_ns: u64,
     /// The last state refused, to be logged off the tick.
-    last_invalid: Option<shared::ipc::ReceiveFailure>,
+    last_invalid: Option<ipc::ReceiveFailure>,
     rejected_states_seen: u64,
     tick_heap_logged: u64,
     loop_heap_logged: u64,
@@ -469,9 +471,9 @@ impl Loop {
 
 /// The policy of the configuration's plant, started from the `--theta` file if given.
 fn build_controller(args: &RunArgs, config: &Config) -> Result<(LearnedController, StateDims, ThetaDims), String> {
-    let model = shared::plant::nominal_model(&config.plant).map_err(|e| e.to_string())?;
+    let model = model::plant::nominal_model(&config.plant).map_err(|e| e.to_string())?;
     let (n, m) = (model.n(), model.m());
-    let n_s = shared::features::feature_dim(n);
+    let n_s = learner::features::feature_dim(n);
     let spec = ConstraintSpec::for_config(config, &model);
     let constraints = spec.compile(Some(m), n_s).map_err(|e| format!("learner constraints: {e}"))?;
     let mut settings = SolverSettings::default();
@@ -495,7 +497,7 @@ fn open_ports(
     states: StateDims,
     thetas: ThetaDims,
 ) -> Result<(Ports, Publisher<TelemetryMsg>, Waiter), String> {
-    let e = |e: shared::ipc::IpcError| e.to_string();
+    let e = |e: ipc::IpcError| e.to_string();
     let ports = Ports {
         states: Subscriber::<StateMsg>::create(node, ns, 2, states, SequenceTracker::allowing_restarts("state"))
             .map_err(e)?,
@@ -523,7 +525,7 @@ fn open_ports(
 fn take_running_theta(args: &RunArgs, ports: &mut Ports, controller: &mut LearnedController) -> ReasonCounts {
     let mut rejected = ReasonCounts::default();
     let until = Instant::now() + args.theta_wait;
-    while Instant::now() < until && !shared::ipc::termination_requested() {
+    while Instant::now() < until && !ipc::termination_requested() {
         let _ = ports.thetas.refresh_connections();
         if stage_waiting_thetas(&mut ports.thetas, controller, &mut rejected).is_some() {
             controller.swap_if_staged();

@@ -32,7 +32,7 @@ fn rusage(who: libc::c_int) -> Option<libc::rusage> {
 /// CPU time of the calling thread, ns (CLOCK_THREAD_CPUTIME_ID, exact to now, not to the last
 /// scheduler tick as getrusage's): a system call, so off the tick only.
 pub(crate) fn thread_cpu_ns() -> Option<u64> {
-    shared::messages::clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
+    ipc::messages::clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
 }
 
 /// CPU time the process used (user + system), seconds.

@@ -6,11 +6,11 @@ use super::procfs::{cpu_seconds, peak_rss_kib};
 use super::wake::WakeMode;
 use super::Loop;
 use crate::slow_ticks::SlowTicks;
+use learner::qp::SolveStatus;
 use serde::{Deserialize, Serialize};
-use shared::qp::SolveStatus;
-use shared::rt::RtStep;
-use shared::stats::LatencySummary;
 use std::collections::BTreeMap;
+use support::rt::RtStep;
+use support::stats::LatencySummary;
 
 /// The JSON report of `controller run`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -179,11 +179,11 @@ impl RunReport {
     }
 }
 
-/// Writes the report as pretty JSON through [`shared::fsutil::write_output`], so that a failed
+/// Writes the report as pretty JSON through [`support::fsutil::write_output`], so that a failed
 /// write (a full disk) leaves the previous report whole instead of truncated.
 pub(crate) fn write_report(path: &std::path::Path, report: &impl Serialize) -> Result<(), String> {
     let json = serde_json::to_string_pretty(report).map_err(|e| format!("{}: {e}", path.display()))?;
-    shared::fsutil::write_output(path, |w| writeln!(w, "{json}")).map_err(|e| format!("{}: {e}", path.display()))
+    support::fsutil::write_output(path, |w| writeln!(w, "{json}")).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 #[cfg(test)]

@@ -4,9 +4,9 @@
 
 use super::procfs::proc_status_kib;
 use super::Record;
-use shared::ipc::Publisher;
-use shared::messages::TelemetryMsg;
-use shared::stats::{LatencyRecorder, LatencySummary};
+use ipc::messages::TelemetryMsg;
+use ipc::Publisher;
+use support::{stats::LatencyRecorder, stats::LatencySummary};
 
 /// The current window and the telemetry publisher.
 pub(crate) struct TelemetryWindow {

@@ -3,14 +3,14 @@
 
 use super::reasons::ReasonCounts;
 use crate::learned::LearnedController;
-use shared::ipc::Subscriber;
-use shared::messages::ThetaMsg;
+use ipc::messages::ThetaMsg;
+use ipc::Subscriber;
 
 /// The report key of a receive failure: the validation reason, or `receive_failed`.
-pub(crate) fn receive_reason(failure: &shared::ipc::ReceiveFailure) -> &'static str {
+pub(crate) fn receive_reason(failure: &ipc::ReceiveFailure) -> &'static str {
     match failure {
-        shared::ipc::ReceiveFailure::Invalid { error, .. } => error.reason(),
-        shared::ipc::ReceiveFailure::Receive(_) => "receive_failed",
+        ipc::ReceiveFailure::Invalid { error, .. } => error.reason(),
+        ipc::ReceiveFailure::Receive(_) => "receive_failed",
     }
 }
 

@@ -1,9 +1,9 @@
 //! How the loop waits for the next state: the wake-up modes (see the `run` module
 //! documentation) and what the loop knows of the plant's clock.
 
+use ipc::{messages::monotonic_ns, messages::StateMsg};
+use ipc::{Subscriber, Waiter, Wake};
 use serde::{Deserialize, Serialize};
-use shared::ipc::{Subscriber, Waiter, Wake};
-use shared::messages::{monotonic_ns, StateMsg};
 use std::time::Duration;
 
 /// How `controller run` waits for states (see the module documentation).

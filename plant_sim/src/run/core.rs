@@ -7,12 +7,12 @@
 use super::report::InvalidCounts;
 use super::rows::{SampleLog, Source};
 use crate::sim::{Simulator, StepError};
-use shared::ipc::{PublishError, Publisher, Subscriber, TopicMessage};
-use shared::limits::{MAX_INPUTS, MAX_STATES};
-use shared::messages::monotonic_ns;
-use shared::messages::{ActionMsg, ExpertMsg, StateMsg, MAX_OUTPUTS};
-use shared::reference::Reference;
-use shared::stats::LatencyRecorder;
+use ipc::messages::monotonic_ns;
+use ipc::{messages::ActionMsg, messages::ExpertMsg, messages::StateMsg, messages::MAX_OUTPUTS};
+use ipc::{PublishError, Publisher, Subscriber, TopicMessage};
+use learner::{limits::MAX_INPUTS, limits::MAX_STATES};
+use model::reference::Reference;
+use support::stats::LatencyRecorder;
 
 /// A received answer that carries (or may carry) an input.
 pub trait Answer: TopicMessage {

@@ -12,10 +12,10 @@
 use super::core::{drain, Answer, Core, Slot};
 use super::report::StopReason;
 use super::{Ports, RunError};
-use shared::ipc::{self, PublishError, Subscriber, Waiter, Wake};
-use shared::messages::{monotonic_ns, StateMsg};
-use shared::stats::LatencyRecorder;
+use ipc::{self, PublishError, Subscriber, Waiter, Wake};
+use ipc::{messages::monotonic_ns, messages::StateMsg};
 use std::time::{Duration, Instant};
+use support::stats::LatencyRecorder;
 
 /// Longest single sleep in a wait: connections are refreshed at least this often.
 pub const SLICE: Duration = Duration::from_millis(50);
@@ -31,7 +31,7 @@ pub(super) enum WaitEnd {
 fn wait_for<T: Answer>(
     sub: &mut Subscriber<T>,
     waiter: &mut Waiter,
-    state_pub: &shared::ipc::Publisher<StateMsg>,
+    state_pub: &ipc::Publisher<StateMsg>,
     k: u64,
     timeout: Duration,
     slot: &mut Slot,

@@ -34,14 +34,16 @@ pub use report::{Quantiles, RunReport, StopReason};
 pub use rows::{SampleLog, Source};
 
 use self::core::{Core, Safe};
-use shared::config::{Config, ConfigError, Driver, RunMode, SafeAction};
-use shared::ipc::{self, IpcError, Namespace, Publisher, Subscriber, Topic, Waiter};
-use shared::limits::MAX_INPUTS;
-use shared::messages::{ActionMsg, ExpertMsg, InputDims, SequenceTracker, StateMsg};
-use shared::reference::Reference;
-use shared::stats::LatencyRecorder;
+use ipc::{self, IpcError, Namespace, Publisher, Subscriber, Topic, Waiter};
+use ipc::{
+    messages::ActionMsg, messages::ExpertMsg, messages::InputDims, messages::SequenceTracker, messages::StateMsg,
+};
+use learner::limits::MAX_INPUTS;
+use model::reference::Reference;
+use model::{config::Config, config::ConfigError, config::Driver, config::RunMode, config::SafeAction};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+use support::stats::LatencyRecorder;
 
 /// Default IPC namespace.
 pub const DEFAULT_NAMESPACE: &str = "mimic";
@@ -75,7 +77,7 @@ pub struct RunOptions {
     pub log: Option<PathBuf>,
     /// Real-time set-up of the thread that runs the clock (priority, affinity, memory lock),
     /// applied after set-up, before the first tick; each step is reported granted or refused.
-    pub rt: shared::rt::RtOptions,
+    pub rt: support::rt::RtOptions,
 }
 
 /// Why a run failed. Every variant names the flag, file, field or service concerned.
@@ -127,7 +129,7 @@ pub enum RunError {
         /// Its simulated time.
         t: f64,
         /// The receivers' check that failed, with the entry and the value.
-        detail: shared::messages::MessageError,
+        detail: ipc::messages::MessageError,
     },
     /// The IPC wait failed.
     #[error("waiting on {service}: {detail}")]
@@ -227,7 +229,7 @@ pub fn settings(opts: &RunOptions) -> Result<Settings, RunError> {
     }
     if let Some(rate) = opts.rate_hz {
         // The flag overrides run.rate_hz, so it is held to the key's bounds, in the key's words.
-        shared::config::check_rate_hz(rate).map_err(|message| bad("--rate", message))?;
+        model::config::check_rate_hz(rate).map_err(|message| bad("--rate", message))?;
         config.run.rate_hz = rate;
     }
     if let Some(d) = opts.duration {
@@ -303,7 +305,7 @@ fn build_core(s: &Settings, log_rows: usize) -> Result<Core, RunError> {
     let c = &s.config;
     let sim = crate::sim::Simulator::from_config(&c.plant, &s.origin)?;
     let reference = Reference::from_config_with_origin(&c.reference, &s.origin)?;
-    let model = shared::plant::nominal_model_with_origin(&c.plant, &s.origin)?;
+    let model = model::plant::nominal_model_with_origin(&c.plant, &s.origin)?;
     let (n, m, p, ts) = (sim.n(), sim.m(), sim.p(), sim.ts());
     let xr_gain: Vec<f64> = match model.steady_state_gain() {
         Ok((x, _)) => x.as_slice().to_vec(),
@@ -350,7 +352,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
             check_writable_dir(flag, p)?;
         }
     }
-    if [&opts.report, &opts.log].iter().all(|p| p.as_deref().is_some_and(shared::fsutil::is_stdout)) {
+    if [&opts.report, &opts.log].iter().all(|p| p.as_deref().is_some_and(support::fsutil::is_stdout)) {
         return Err(bad("--log", "--report and --log are both `-`: only one output can go to standard output".into()));
     }
     let (node, _start) = ipc::create_node(&s.namespace, "plant")?;
@@ -359,7 +361,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
     let mut waits = LatencyRecorder::new();
     let mut receive_step = LatencyRecorder::new();
     // Last: mlockall(MCL_CURRENT) then covers everything set up above.
-    let realtime_setup = shared::rt::apply_and_log(&opts.rt);
+    let realtime_setup = support::rt::apply_and_log(&opts.rt);
     let wall = Instant::now();
     let rc = &s.config.run;
     let (stopped_by, failure, figures) = match s.mode {
@@ -449,7 +451,7 @@ fn check_writable_dir(flag: &str, path: &Path) -> Result<(), RunError> {
     Ok(())
 }
 
-/// Writes the report as pretty JSON through `shared::fsutil::write_output` (a regular file
+/// Writes the report as pretty JSON through `support::fsutil::write_output` (a regular file
 /// atomically, `-` to standard output, a device or FIFO in place).
 ///
 /// # Errors
@@ -457,5 +459,5 @@ fn check_writable_dir(flag: &str, path: &Path) -> Result<(), RunError> {
 pub fn write_report(path: &Path, report: &RunReport) -> Result<(), RunError> {
     let werr = |source: std::io::Error| RunError::Write { path: path.display().to_string(), source };
     let text = serde_json::to_string_pretty(report).map_err(|e| werr(std::io::Error::other(e)))?;
-    shared::fsutil::write_output(path, |w| writeln!(w, "{text}")).map_err(werr)
+    support::fsutil::write_output(path, |w| writeln!(w, "{text}")).map_err(werr)
 }

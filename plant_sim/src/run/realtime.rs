@@ -3,7 +3,7 @@
 //! Tick j wakes at `epoch + j·period` (CLOCK_MONOTONIC, integer nanoseconds, `clock_nanosleep`
 //! with TIMER_ABSTIME: no drift, however many ticks). Tick 0 publishes state 0. Tick k ≥ 1:
 //!
-//! 1. drains the action subscriber and keeps the newest [`ActionMsg`](shared::messages::ActionMsg)
+//! 1. drains the action subscriber and keeps the newest [`ActionMsg`](ipc::messages::ActionMsg)
 //!    with sequence k − 1 published no later than this tick's deadline — the `deadline_ns` that
 //!    state k − 1 carried (zero-order hold: the plant samples the action at the deadline). None:
 //!    a miss, the last input is held; more than `run.outage_ticks` misses in a row: an outage,
@@ -27,9 +27,9 @@ use super::core::{drain, Core, Slot};
 use super::report::StopReason;
 use super::{Ports, RunError};
 use crate::clock::{monotonic_ns, Ticker};
-use shared::ipc::{self, PublishError};
-use shared::stats::LatencyRecorder;
+use ipc::{self, PublishError};
 use std::time::Duration;
+use support::stats::LatencyRecorder;
 
 /// What the realtime loop measured besides the counters.
 pub(super) struct Figures {

@@ -1,11 +1,11 @@
 //! What a live run counts during its ticks (allocation-free counters) and the JSON report
 //! written at exit (`--report FILE`).
 
+use ipc::ReceiveFailure;
+use ipc::{messages::Refusal, messages::RefusalCounts};
+use model::{config::Driver, config::RunMode};
 use serde::{Deserialize, Serialize};
-use shared::config::{Driver, RunMode};
-use shared::ipc::ReceiveFailure;
-use shared::messages::{Refusal, RefusalCounts};
-use shared::stats::LatencyRecorder;
+use support::stats::LatencyRecorder;
 
 /// Refused messages by reason ([`Refusal`], the vocabulary every process counts by), with the
 /// first failure of each kept for the log after the run. `Copy`-only data: counting never
@@ -159,22 +159,22 @@ pub struct RunReport {
     /// State publishes that failed.
     pub publish_errors: u64,
     /// Wake-up lateness of the ticks (realtime; null in lockstep), nanoseconds.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub lateness_ns: Option<Quantiles>,
     /// The last tick's wake-up time minus its ideal time epoch + k·period (realtime; null in
     /// lockstep), nanoseconds.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub drift_ns: Option<i64>,
     /// Plant work per tick, wake-up (or the action's arrival) to the next state published and
     /// its listeners woken: receive, step, send, notify, nanoseconds (the critical path).
     pub work_ns: Quantiles,
     /// Realtime: the whole tick, wake-up to the end of its bookkeeping (`work_ns` plus the log
     /// row), nanoseconds (null in lockstep).
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub tick_ns: Option<Quantiles>,
     /// Realtime: the part of `work_ns` before the publish (drain both subscribers, choose the
     /// input, step the plant), nanoseconds (null in lockstep).
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub receive_step_ns: Option<Quantiles>,
     /// The part of `work_ns` spent waking the state topic's listeners after each state was sent
     /// (one `FUTEX_WAKE` per sleeping listener: the controller's and the trainer's Waiters),
@@ -184,7 +184,7 @@ pub struct RunReport {
     /// `states_published` for listeners per state).
     pub listeners_notified: u64,
     /// Lockstep: time spent waiting for the answers to each sample, nanoseconds (null in realtime).
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub wait_ns: Option<Quantiles>,
     /// Simulated seconds run (ticks · Ts).
     pub duration_s: f64,
@@ -193,13 +193,13 @@ pub struct RunReport {
     /// Ts, seconds.
     pub sample_period_s: f64,
     /// Realtime tick rate, Hz (null in lockstep).
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub rate_hz: Option<f64>,
     /// t_cut, seconds (null: never).
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub t_cut_s: Option<f64>,
     /// Log rows that did not fit the buffer (0 unless something is wrong).
     pub log_rows_dropped: u64,
     /// Real-time set-up (`--rt-priority`, `--cpu`, `--lock-memory`), step by step.
-    pub realtime_setup: Vec<shared::rt::RtStep>,
+    pub realtime_setup: Vec<support::rt::RtStep>,
 }

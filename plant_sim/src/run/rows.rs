@@ -144,7 +144,7 @@ impl SampleLog {
     /// # Errors
     /// The I/O error; the caller names the file.
     pub fn write_csv(&self, path: &Path) -> std::io::Result<()> {
-        shared::fsutil::write_output(path, |w| {
+        support::fsutil::write_output(path, |w| {
             writeln!(w, "{}", self.header())?;
             let width = self.n + 2 * self.p + 3 * self.m;
             for (k, source) in self.sources.iter().enumerate() {

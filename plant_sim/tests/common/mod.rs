@@ -3,8 +3,11 @@
 //! `Send`).
 #![allow(dead_code)]
 
-use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter};
-use shared::messages::{expert_flags, ActionMsg, ExpertMsg, SequenceTracker, StateDims, StateMsg};
+use ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter};
+use ipc::{
+    messages::expert_flags, messages::ActionMsg, messages::ExpertMsg, messages::SequenceTracker, messages::StateDims,
+    messages::StateMsg,
+};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};

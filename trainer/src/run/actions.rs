@@ -3,9 +3,9 @@
 //! the applied-action row), and waited for in lockstep while a controller is in the loop.
 
 use super::report::InvalidCounts;
-use shared::ipc::{Subscriber, Waiter};
-use shared::limits::MAX_INPUTS;
-use shared::messages::ActionMsg;
+use ipc::messages::ActionMsg;
+use ipc::{Subscriber, Waiter};
+use learner::limits::MAX_INPUTS;
 use std::time::{Duration, Instant};
 
 /// In lockstep, how long the trainer waits for the controller's action k before logging the

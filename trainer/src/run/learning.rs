@@ -12,7 +12,7 @@ use crate::dataset::Dataset;
 use crate::fit::FitReport;
 use crate::lmi::{fit_inverse, LmiSettings};
 use crate::regression::{fit_regression, RegressionSettings};
-use shared::{LearnerConstraints, Theta};
+use learner::{LearnerConstraints, Theta};
 use std::sync::mpsc::{Receiver, Sender};
 
 /// The batch method the learning thread runs.
@@ -155,7 +155,8 @@ fn grown(data: &Dataset, max_rows: usize) -> Dataset {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared::{ConstraintSpec, Policy, SolverSettings};
+    use learner::{Policy, SolverSettings};
+    use model::ConstraintSpec;
     use std::sync::mpsc;
 
     const N_S: usize = 6;

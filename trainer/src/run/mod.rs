@@ -12,7 +12,7 @@
 //!   expert and θ publishers and the waiters. Per state k it solves the expert MPC (20) for
 //!   u^et_k (one-step delayed corrective advice), hands the sample
 //!   (ŝ_k, u^et_k, J) to the learning thread, publishes θ when a fit comes back, and acknowledges
-//!   k with an [`ExpertMsg`](shared::messages::ExpertMsg).
+//!   k with an [`ExpertMsg`](ipc::messages::ExpertMsg).
 //! - **The learning thread** ([`learning::learning_loop`]) owns the dataset and the batch fits
 //!   (LMI (17) or regression (14)); it gets samples and fit requests over a channel and sends
 //!   back each fitted θ. The online method needs no thread: one [`OnlineLearner`](crate::online::OnlineLearner) step costs
@@ -22,7 +22,7 @@
 //! - **lockstep**: every state is processed in order; at a refit point (every `refit_every`
 //!   samples, and at the last sample before t_cut) the IPC thread waits for that fit and
 //!   publishes θ_k before it acknowledges k, so the learner's action at k + 1 uses θ_k (paper
-//!   semantics); the ack then carries [`THETA_PUBLISHED`](shared::messages::expert_flags::THETA_PUBLISHED).
+//!   semantics); the ack then carries [`THETA_PUBLISHED`](ipc::messages::expert_flags::THETA_PUBLISHED).
 //! - **realtime**: the IPC thread never waits for a fit: it skips to the newest state (the
 //!   states it could not keep up with are counted as skipped), fits run in the background (one
 //!   at a time; requests made meanwhile are merged) and their θ is published when ready.
@@ -57,9 +57,9 @@ mod theta_out;
 mod trainer_loop;
 
 use crate::cli::CliError;
+use ipc::{Namespace, Waiter};
+use model::{config::Config, config::LearnMethod, config::RunMode};
 use report::{LogRow, TrainerReport};
-use shared::config::{Config, LearnMethod, RunMode};
-use shared::ipc::{Namespace, Waiter};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -213,8 +213,8 @@ pub(crate) fn signal_name(signal: i32) -> String {
 
 pub(crate) fn stop_text(waiter: &Waiter) -> String {
     match waiter.stop_reason() {
-        Some(shared::ipc::StopReason::Signal(s)) => signal_name(s),
-        Some(shared::ipc::StopReason::Failed(e)) => format!("listener failed: {e:?}"),
+        Some(ipc::StopReason::Signal(s)) => signal_name(s),
+        Some(ipc::StopReason::Failed(e)) => format!("listener failed: {e:?}"),
         None => "stopped".into(),
     }
 }

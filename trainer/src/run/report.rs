@@ -4,13 +4,13 @@
 //! The report is a typed struct that readers deserialize: a field missing or renamed is an
 //! error naming it (an `Option` field must be there, `null` when unknown).
 
+use ipc::{messages::Refusal, messages::RefusalCounts};
+use learner::limits::MAX_INPUTS;
+use model::{config::LearnMethod, config::RunMode};
 use serde::{Deserialize, Serialize};
-use shared::config::{LearnMethod, RunMode};
-use shared::limits::MAX_INPUTS;
-use shared::messages::{Refusal, RefusalCounts};
-use shared::stats::LatencyRecorder;
 use std::collections::BTreeMap;
 use std::path::Path;
+use support::stats::LatencyRecorder;
 
 /// Refused messages per topic, counted by [`Refusal`] (the vocabulary every process counts by).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -25,7 +25,7 @@ pub struct InvalidCounts {
 impl InvalidCounts {
     /// Counts one refused message of `topic` and logs its reason (the first 10 per topic and
     /// reason in full, then every 1000th).
-    pub fn record(&mut self, topic: &'static str, failure: &shared::ipc::ReceiveFailure) {
+    pub fn record(&mut self, topic: &'static str, failure: &ipc::ReceiveFailure) {
         let reason = Refusal::from(failure);
         let count = self.by_topic.entry(topic.to_string()).or_default().add(reason);
         self.total += 1;
@@ -66,7 +66,7 @@ fn number(v: f64) -> String {
 }
 
 /// Writes the log (header `k,t,u_expert0..,u_learner0..,input_error,theta_version_used_by_learner,
-/// theta_version_published,expert_solve_ns`; missing values are empty fields) through `shared::fsutil::write_output`.
+/// theta_version_published,expert_solve_ns`; missing values are empty fields) through `support::fsutil::write_output`.
 ///
 /// # Errors
 /// A message naming the file.
@@ -144,16 +144,16 @@ pub struct ErrorSummary {
     /// Errors measured.
     pub count: u64,
     /// Mean.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub mean: Option<f64>,
     /// Root mean square.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub rms: Option<f64>,
     /// Largest.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub max: Option<f64>,
     /// The last one.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub last: Option<f64>,
 }
 
@@ -164,16 +164,16 @@ pub struct LatencySummary {
     /// Samples.
     pub count: u64,
     /// Median.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub p50_ns: Option<u64>,
     /// 99th percentile.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub p99_ns: Option<u64>,
     /// Largest.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub max_ns: Option<u64>,
     /// Mean.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub mean_ns: Option<f64>,
 }
 
@@ -205,19 +205,19 @@ pub struct FitsReport {
     /// Fits that finished after t_cut, whose θ was not published.
     pub discarded_after_t_cut: u64,
     /// The last fit's solver outcome (`optimal`, …).
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub last_status: Option<String>,
     /// The last fit's objective, when finite.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub last_objective: Option<f64>,
     /// The last fit's wall time, s.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub last_solve_time: Option<f64>,
     /// The samples the last fit ran on.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub last_samples: Option<usize>,
     /// The last failed fit: its sample, status and reason.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub last_error: Option<String>,
 }
 
@@ -236,13 +236,13 @@ pub struct DatasetReport {
 #[serde(deny_unknown_fields)]
 pub struct ThetaVersions {
     /// The version found at start (history, or the controller's actions), continued above.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub continued_from: Option<u64>,
     /// The first version this run published.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub first: Option<u64>,
     /// The last version this run published.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub last: Option<u64>,
     /// θs published.
     pub published: u64,
@@ -287,10 +287,10 @@ pub struct TrainerReport {
     /// The θ versions published.
     pub theta_versions: ThetaVersions,
     /// t_cut, s (None: never).
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub t_cut: Option<f64>,
     /// The sample where t_cut was reached.
-    #[serde(deserialize_with = "shared::report::required")]
+    #[serde(deserialize_with = "support::report::required")]
     pub t_cut_k: Option<u64>,
     /// Refused messages.
     pub invalid_messages: InvalidCounts,
@@ -301,7 +301,7 @@ pub struct TrainerReport {
     /// The input error after t_cut.
     pub input_error_after_t_cut: ErrorSummary,
     /// Real-time set-up (`--cpu`), step by step.
-    pub realtime_setup: Vec<shared::rt::RtStep>,
+    pub realtime_setup: Vec<support::rt::RtStep>,
 }
 
 #[cfg(test)]
@@ -311,9 +311,9 @@ mod tests {
     /// A report as a short lockstep run writes it.
     fn a_report() -> TrainerReport {
         let mut invalid = InvalidCounts::default();
-        let failure = shared::ipc::ReceiveFailure::Invalid {
+        let failure = ipc::ReceiveFailure::Invalid {
             sequence: 3,
-            error: shared::messages::MessageError::OutOfRange { what: "state.x", index: 0, value: 1e13, limit: 1e12 },
+            error: ipc::messages::MessageError::OutOfRange { what: "state.x", index: 0, value: 1e13, limit: 1e12 },
         };
         invalid.record("state", &failure);
         let mut errors = ErrorStats::default();

@@ -13,12 +13,17 @@ use super::{check_options, CheckedOptions, RunOptions};
 use crate::cli::CliError;
 use crate::online::OnlineLearner;
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
-use shared::config::{Config, LearnMethod};
-use shared::ipc::{create_node, Publisher, Subscriber, Topic, Waiter};
-use shared::messages::{ActionMsg, ExpertMsg, InputDims, SequenceTracker, StateDims, StateMsg, ThetaDims, ThetaMsg};
-use shared::plant::DiscreteModel;
-use shared::{ConstraintSpec, LearnerConstraints, Theta, ThetaJson};
+use ipc::{create_node, Publisher, Subscriber, Topic, Waiter};
+use ipc::{
+    messages::ActionMsg, messages::ExpertMsg, messages::InputDims, messages::SequenceTracker, messages::StateDims,
+    messages::StateMsg, messages::ThetaDims, messages::ThetaMsg,
+};
+use learner::{LearnerConstraints, Theta};
+use model::plant::DiscreteModel;
+use model::ConstraintSpec;
+use model::{config::Config, config::LearnMethod};
 use std::sync::mpsc;
+use support::ThetaJson;
 
 fn text(e: impl std::fmt::Display) -> CliError {
     CliError(e.to_string())
@@ -37,9 +42,9 @@ struct Plan {
 
 fn plan(opts: &RunOptions) -> Result<Plan, CliError> {
     let config = Config::load(opts.config.as_deref()).map_err(text)?;
-    let model = shared::plant::nominal_model(&config.plant).map_err(text)?;
+    let model = model::plant::nominal_model(&config.plant).map_err(text)?;
     let (n, m) = (model.n(), model.m());
-    let n_s = shared::features::feature_dim(n);
+    let n_s = learner::features::feature_dim(n);
     let checked = check_options(opts, &config)?;
     let spec = ConstraintSpec::for_config(&config, &model);
     let constraints = spec.compile(Some(m), n_s).map_err(|e| CliError(format!("learner constraints: {e}")))?;
@@ -152,7 +157,7 @@ fn start_learner(
     opts: &RunOptions,
     plan: &Plan,
     history_theta: Option<Theta>,
-) -> Result<(Learner, Vec<shared::rt::RtStep>), CliError> {
+) -> Result<(Learner, Vec<support::rt::RtStep>), CliError> {
     let (n_s, m) = (plan.n_s, plan.model.m());
     let online_error = |e: &dyn std::fmt::Display| CliError(format!("online learner: {e}"));
     let online = match plan.checked.method {
@@ -167,7 +172,7 @@ fn start_learner(
         _ => None,
     };
     let realtime_setup =
-        shared::rt::apply_and_log(&shared::rt::RtOptions { cpu: opts.cpu, ..shared::rt::RtOptions::default() });
+        support::rt::apply_and_log(&support::rt::RtOptions { cpu: opts.cpu, ..support::rt::RtOptions::default() });
     if let Some(learner) = online {
         return Ok((Learner::Online(Box::new(learner)), realtime_setup));
     }

@@ -4,9 +4,9 @@
 
 use super::report::InvalidCounts;
 use super::{stop_text, REALTIME_LAG_NS};
-use shared::config::RunMode;
-use shared::ipc::{Subscriber, Waiter, Wake};
-use shared::messages::{Continuity, StateMsg};
+use ipc::{messages::Continuity, messages::StateMsg};
+use ipc::{Subscriber, Waiter, Wake};
+use model::config::RunMode;
 use std::time::Duration;
 
 /// What one look at the state topic gave. Returned once per state: boxing the state would

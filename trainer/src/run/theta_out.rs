@@ -5,9 +5,12 @@
 use super::report::{InvalidCounts, ThetaVersions};
 use super::HISTORY_WAIT;
 use crate::cli::CliError;
-use shared::ipc::{Namespace, Publisher, Subscriber};
-use shared::messages::{ActionMsg, SequenceTracker, ThetaDims, ThetaMsg, MAX_THETA_VERSION};
-use shared::Theta;
+use ipc::{
+    messages::ActionMsg, messages::SequenceTracker, messages::ThetaDims, messages::ThetaMsg,
+    messages::MAX_THETA_VERSION,
+};
+use ipc::{Namespace, Publisher, Subscriber};
+use learner::Theta;
 use std::time::{Duration, Instant};
 
 /// The θ publisher with the version counter.
@@ -76,7 +79,7 @@ impl ThetaOut {
             msg.trained_through_k = through;
             Ok(())
         }) {
-            Ok(_) | Err(shared::ipc::PublishError::Notify(_)) => {
+            Ok(_) | Err(ipc::PublishError::Notify(_)) => {
                 self.next_version = version.saturating_add(1);
                 self.first.get_or_insert(version);
                 self.last = Some(version);
@@ -118,7 +121,7 @@ impl ThetaOut {
 /// version the controller's actions report in use, if any (θ unknown then), read from
 /// `actions`, the run's own action subscriber (the actions read here are only the θ in use).
 pub(super) fn read_theta_history(
-    node: &shared::ipc::IpcNode,
+    node: &ipc::IpcNode,
     ns: &Namespace,
     dims: ThetaDims,
     invalid: &mut InvalidCounts,

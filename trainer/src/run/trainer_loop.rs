@@ -11,13 +11,13 @@ use super::states::{Received, States};
 use super::theta_out::ThetaOut;
 use super::{refit_due, signal_name, UPDATE_CONNECTIONS_EVERY};
 use crate::ExpertMpc;
-use shared::config::{LearnMethod, RunMode};
-use shared::ipc::{termination_signal, Publisher};
-use shared::limits::MAX_INPUTS;
-use shared::messages::{expert_flags, Continuity, ExpertMsg, StateMsg};
-use shared::plant::DiscreteModel;
-use shared::stats::LatencyRecorder;
+use ipc::{messages::expert_flags, messages::Continuity, messages::ExpertMsg, messages::StateMsg};
+use ipc::{termination_signal, Publisher};
+use learner::limits::MAX_INPUTS;
+use model::plant::DiscreteModel;
+use model::{config::LearnMethod, config::RunMode};
 use std::time::Instant;
+use support::stats::LatencyRecorder;
 
 /// The run's settings, fixed at start.
 pub(super) struct Settings {
@@ -34,7 +34,7 @@ pub(super) struct Settings {
     pub(super) m: usize,
     /// Whether the rows are kept for the CSV log.
     pub(super) log_rows: bool,
-    pub(super) realtime_setup: Vec<shared::rt::RtStep>,
+    pub(super) realtime_setup: Vec<support::rt::RtStep>,
 }
 
 /// The counters of the report.
@@ -93,7 +93,7 @@ pub(super) struct TrainerLoop {
     s: Vec<f64>,
     u_et: Vec<f64>,
     /// Last: the ports above belong to it (kept, never read).
-    _node: shared::ipc::IpcNode,
+    _node: ipc::IpcNode,
     fits: FitStats,
     counts: Counts,
     since_fit: usize,
@@ -118,7 +118,7 @@ impl TrainerLoop {
         theta_out: ThetaOut,
         learner: Learner,
         invalid: InvalidCounts,
-        node: shared::ipc::IpcNode,
+        node: ipc::IpcNode,
         n_s: usize,
     ) -> TrainerLoop {
         let rows = Vec::with_capacity(if settings.log_rows { 16_384 } else { 0 });
@@ -213,7 +213,7 @@ impl TrainerLoop {
     /// the refit. Err: a termination signal came while lockstep waited for a fit.
     fn process(&mut self, state: &StateMsg) -> Result<Processed, String> {
         let (k, t) = (state.k(), state.sim_time);
-        shared::features::write_features(state.x(), state.x_r(), &mut self.s);
+        learner::features::write_features(state.x(), state.x_r(), &mut self.s);
         let (advice, solve_ns) = self.advise(state);
         let wait = self.settings.mode == RunMode::Lockstep;
         let action = self.actions.of_state(k, wait, &mut self.invalid, &mut self.theta_out.in_use);

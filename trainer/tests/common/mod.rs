@@ -9,7 +9,7 @@ use nalgebra::{DMatrix, DVector};
 /// Exact ZOH discretization of the linearized helicopter pitch axis at Ts, via the matrix
 /// exponential of [[Ac, Bc], [0, 0]]·Ts.
 pub fn helicopter(ts: f64) -> (DMatrix<f64>, DMatrix<f64>) {
-    let c = shared::config::Config::default_config();
+    let c = model::config::Config::default_config();
     let h = &c.plant.helicopter;
     let mut aug = DMatrix::<f64>::zeros(3, 3);
     aug[(0, 1)] = 1.0;

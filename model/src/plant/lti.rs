@@ -1,7 +1,7 @@
 //! `[plant.lti]`: the matrices of a linear plant, checked field by field.
 
 use crate::config::{ConfigError, LtiConfig};
-use crate::limits::MAX_STATES;
+use learner::limits::MAX_STATES;
 use nalgebra::DMatrix;
 
 /// Reads one matrix given as rows, checking that there are `rows` rows (when given) of `cols`

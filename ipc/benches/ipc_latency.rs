@@ -8,12 +8,12 @@
 //! CLOCK_MONOTONIC, so the same figures hold across processes. The publisher sends a state every
 //! `PERIOD` so the reader is idle (spinning or asleep) when it arrives.
 //!
-//! `cargo bench -p shared --bench ipc_latency [--features futex-event]`
+//! `cargo bench -p ipc --bench ipc_latency [--features futex-event]`
 //! (optional argument: number of samples per mode, default 20000). The event's trigger is
 //! iceoryx2's Unix-datagram socket, or a futex with the `futex-event` feature.
 
-use shared::ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
-use shared::messages::{SequenceTracker, StateDims, StateMsg};
+use ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
+use ipc::{messages::SequenceTracker, messages::StateDims, messages::StateMsg};
 use std::sync::{Arc, Barrier};
 use std::time::{Duration, Instant};
 
@@ -121,7 +121,7 @@ fn run(mode: Mode, samples: u64) -> Figures {
 
 /// In microseconds; NaN when nothing was measured.
 fn percentile(sorted: &[u64], p: f64) -> f64 {
-    shared::stats::percentile(sorted, p).map_or(f64::NAN, |ns| ns as f64 / 1000.0)
+    support::stats::percentile(sorted, p).map_or(f64::NAN, |ns| ns as f64 / 1000.0)
 }
 
 fn main() {

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Deserializer};
 
-/// `#[serde(deserialize_with = "shared::report::required")]` on an `Option` field: `null` is
+/// `#[serde(deserialize_with = "support::report::required")]` on an `Option` field: `null` is
 /// read as `None`, but a missing field is refused (serde reads a missing `Option` as `None`
 /// unless the field has its own deserializer).
 ///

@@ -13,9 +13,9 @@
 //! The CSV path is taken as given (relative paths are relative to the working directory).
 
 use crate::config::{ConfigError, ReferenceConfig, ReferenceKind};
-use crate::csvread::{quote, CsvLines, CsvReadError};
 use crate::plant::{DiscreteModel, SteadyStateError};
 use nalgebra::DVector;
+use support::csvread::{quote, CsvLines, CsvReadError};
 
 /// A reference signal.
 #[derive(Debug, Clone, PartialEq)]
@@ -164,7 +164,7 @@ fn check_fields(config: &ReferenceConfig, origin: &str) -> Result<(), ConfigErro
 }
 
 /// Parses `t,r` CSV: the header, then at least one row of two finite numbers, t strictly
-/// increasing. The reading rules are those of every CSV reader ([`crate::csvread`]: a byte order
+/// increasing. The reading rules are those of every CSV reader ([`support::csvread`]: a byte order
 /// mark and blank lines skipped, line numbers from 1 with the header and blank lines counted).
 fn parse_csv(text: &str, file: &str) -> Result<(Vec<f64>, Vec<f64>), ConfigError> {
     let err = |line: u64, message: String| ConfigError::Parse {

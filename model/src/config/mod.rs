@@ -1,5 +1,5 @@
 //! The configuration every process reads: one TOML file, with the embedded default
-//! (`shared/config/default.toml`, the paper's helicopter scenario) under it.
+//! (`model/config/default.toml`, the paper's helicopter scenario) under it.
 //!
 //! A user's file is merged over the default key by key, so it only needs the keys it changes.
 //! Unknown keys are refused with their name: a misspelt key must not silently fall back to a
@@ -392,8 +392,8 @@ impl Config {
             ));
         }
         let m = p.u_min.len();
-        if m == 0 || m > crate::limits::MAX_INPUTS {
-            return Err(bad("plant.u_min", format!("{m} inputs; 1..={} are supported", crate::limits::MAX_INPUTS)));
+        if m == 0 || m > learner::limits::MAX_INPUTS {
+            return Err(bad("plant.u_min", format!("{m} inputs; 1..={} are supported", learner::limits::MAX_INPUTS)));
         }
         if p.u_max.len() != m {
             return Err(bad("plant.u_max", format!("{} numbers but plant.u_min has {m}", p.u_max.len())));
@@ -411,7 +411,7 @@ impl Config {
             return Err(bad(&format!("plant.x0[{i}]"), format!("{v} is not finite")));
         }
         // A state beyond this is refused by every receiver of the plant's messages.
-        let limit = crate::messages::MAX_STATE_MAGNITUDE;
+        let limit = learner::limits::MAX_STATE_MAGNITUDE;
         if let Some((i, v)) = p.x0.iter().enumerate().find(|(_, v)| v.abs() > limit) {
             return Err(bad(&format!("plant.x0[{i}]"), format!("{v} is out of range (|x0| <= {limit})")));
         }
@@ -463,7 +463,7 @@ impl Config {
             return Err(bad("run.refit_growth", format!("{} is not a fraction in [0, 1]", r.refit_growth)));
         }
         // Fewer samples than θ has free entries (θ_su: n_s·m, θ_uu: m(m+1)/2) cannot determine it.
-        let theta_entries = crate::features::feature_dim(p.x0.len()) * m + m * (m + 1) / 2;
+        let theta_entries = learner::features::feature_dim(p.x0.len()) * m + m * (m + 1) / 2;
         if !(theta_entries..=MAX_MAX_SAMPLES).contains(&r.max_samples) {
             return Err(bad(
                 "run.max_samples",
@@ -544,13 +544,13 @@ impl Config {
 
 impl Config {
     /// Every receiver of the plant's states refuses one with an entry beyond
-    /// [`crate::messages::MAX_STATE_MAGNITUDE`], so a configuration whose states would be beyond
+    /// [`learner::limits::MAX_STATE_MAGNITUDE`], so a configuration whose states would be beyond
     /// it is refused here, naming the field: the reference r(t) at its largest and the state
     /// reference x_r and outputs it gives, the initial state x0 and its outputs, and the state
     /// one sample after x0 under the nominal model for any input in the box. A plant that
     /// leaves the range later (an unstable one) is stopped by plant_sim with the state named.
     fn validate_state_range(&self, origin: &str) -> Result<(), ConfigError> {
-        let limit = crate::messages::MAX_STATE_MAGNITUDE;
+        let limit = learner::limits::MAX_STATE_MAGNITUDE;
         let bad = |field: &str, message: String| ConfigError::Invalid {
             path: origin.to_string(),
             field: field.to_string(),

@@ -12,7 +12,7 @@
 //! or missing reason is named instead of read as 0.
 
 use crate::messages::MessageError;
-use crate::theta::ThetaError;
+use learner::theta::ThetaError;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -133,11 +133,11 @@ impl From<&ThetaError> for Refusal {
     }
 }
 
-impl From<&crate::ipc::ReceiveFailure> for Refusal {
-    fn from(failure: &crate::ipc::ReceiveFailure) -> Refusal {
+impl From<&crate::services::ReceiveFailure> for Refusal {
+    fn from(failure: &crate::services::ReceiveFailure) -> Refusal {
         match failure {
-            crate::ipc::ReceiveFailure::Receive(_) => Refusal::ReceiveFailed,
-            crate::ipc::ReceiveFailure::Invalid { error, .. } => Refusal::from(error),
+            crate::services::ReceiveFailure::Receive(_) => Refusal::ReceiveFailed,
+            crate::services::ReceiveFailure::Invalid { error, .. } => Refusal::from(error),
         }
     }
 }

@@ -14,7 +14,7 @@
 //! iceoryx2's handler, so `Node::wait` and `WaitSet` keep reporting the termination request.
 //! [`termination_requested`] is one relaxed atomic load: tick-safe, and it does not consume.
 //! Neither handler sets `SA_RESTART`, so a blocking wait returns early with an interrupt, and
-//! [`crate::ipc::Waiter::wait`] then reports the stop.
+//! [`crate::services::Waiter::wait`] then reports the stop.
 
 use super::IpcNode;
 use std::sync::atomic::{AtomicI32, AtomicUsize, Ordering};
@@ -27,7 +27,7 @@ static SIGNAL: AtomicI32 = AtomicI32::new(0);
 static PREVIOUS_INT: AtomicUsize = AtomicUsize::new(0);
 static PREVIOUS_TERM: AtomicUsize = AtomicUsize::new(0);
 static INSTALL: Once = Once::new();
-/// Threads blocked in (or about to block in) a [`crate::ipc::Waiter`]: the kernel delivers a
+/// Threads blocked in (or about to block in) a [`crate::services::Waiter`]: the kernel delivers a
 /// process signal to any thread, so the handler forwards the first one to each waiting thread to
 /// interrupt its `recv`.
 static WAITER_TIDS: [AtomicI32; 16] = [const { AtomicI32::new(0) }; 16];

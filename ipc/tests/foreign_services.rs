@@ -7,14 +7,14 @@
 //! variant and with iceoryx2's own `ipc::Service` (which shares its static service files with
 //! mimic's variant, so it is the same service for the publish-subscribe part).
 
+use ::ipc::messages::{SequenceTracker, StateDims, StateMsg};
+use ::ipc::{create_node, IpcError, IpcNode, IpcService, Namespace, Publisher, Subscriber, Topic, Waiter};
 use iceoryx2::node::NodeBuilder;
 use iceoryx2::prelude::{ipc, ServiceName};
-use shared::ipc::{create_node, IpcError, IpcService, Namespace, Publisher, Subscriber, Topic};
-use shared::messages::{SequenceTracker, StateDims, StateMsg};
 
 const STATE_DIMS: StateDims = StateDims { n: 2, ny: 1 };
 
-fn subscribe(node: &shared::ipc::IpcNode, ns: &Namespace) -> Result<Subscriber<StateMsg>, IpcError> {
+fn subscribe(node: &IpcNode, ns: &Namespace) -> Result<Subscriber<StateMsg>, IpcError> {
     Subscriber::<StateMsg>::create(node, ns, 4, STATE_DIMS, SequenceTracker::allowing_restarts("state"))
 }
 
@@ -34,7 +34,7 @@ fn assert_refused<T: std::fmt::Debug>(result: Result<T, IpcError>, service: &str
 macro_rules! create_loose_state_service {
     ($variant:ty, $ns:expr) => {{
         let qos = Topic::State.qos();
-        let node = NodeBuilder::new().config(&shared::ipc::config()).create::<$variant>().unwrap();
+        let node = NodeBuilder::new().config(&::ipc::config()).create::<$variant>().unwrap();
         let name = ServiceName::new(&$ns.service_name(Topic::State)).unwrap();
         let service = node
             .service_builder(&name)
@@ -74,7 +74,7 @@ fn the_same_service_created_by_a_plain_iceoryx2_ipc_process_is_refused_too() {
 fn an_event_service_created_with_more_listeners_is_refused_naming_max_listeners() {
     let ns = Namespace::unique("foreign-event").unwrap();
     let qos = Topic::State.qos();
-    let foreign = NodeBuilder::new().config(&shared::ipc::config()).create::<IpcService>().unwrap();
+    let foreign = NodeBuilder::new().config(&::ipc::config()).create::<IpcService>().unwrap();
     let _event = foreign
         .service_builder(&ServiceName::new(&ns.event_service_name(Topic::State)).unwrap())
         .event()
@@ -87,17 +87,13 @@ fn an_event_service_created_with_more_listeners_is_refused_naming_max_listeners(
     let (node, _) = create_node(&ns, "plant").unwrap();
     // The publish-subscribe service is mimic's own; its event service is not.
     assert_refused(Publisher::<StateMsg>::create(&node, &ns), &ns.event_service_name(Topic::State), "max_listeners");
-    assert_refused(
-        shared::ipc::Waiter::create(&node, &ns, Topic::State),
-        &ns.event_service_name(Topic::State),
-        "max_listeners",
-    );
+    assert_refused(Waiter::create(&node, &ns, Topic::State), &ns.event_service_name(Topic::State), "max_listeners");
 }
 
 #[test]
 fn a_state_service_with_another_payload_type_is_refused_naming_the_service_and_the_type() {
     let ns = Namespace::unique("foreign-type").unwrap();
-    let foreign = NodeBuilder::new().config(&shared::ipc::config()).create::<IpcService>().unwrap();
+    let foreign = NodeBuilder::new().config(&::ipc::config()).create::<IpcService>().unwrap();
     let _service = foreign
         .service_builder(&ServiceName::new(&ns.service_name(Topic::State)).unwrap())
         .publish_subscribe::<u64>()
@@ -115,6 +111,6 @@ fn services_that_mimic_created_itself_are_accepted_by_every_other_mimic_process(
     let (plant, _) = create_node(&ns, "plant").unwrap();
     let (controller, _) = create_node(&ns, "controller").unwrap();
     let _publisher = Publisher::<StateMsg>::create(&plant, &ns).unwrap();
-    let _waiter = shared::ipc::Waiter::create(&controller, &ns, Topic::State).unwrap();
+    let _waiter = Waiter::create(&controller, &ns, Topic::State).unwrap();
     let _subscriber = subscribe(&controller, &ns).unwrap();
 }

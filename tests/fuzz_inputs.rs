@@ -1,5 +1,6 @@
-//! Property tests of every reader of outside data in `shared` (issue 7.4): the configuration
-//! parser, the θ JSON reader, the reference CSV reader and the shared-memory message validation.
+//! Property tests of every reader of outside data: the configuration parser and the reference
+//! CSV reader (`model`), the θ JSON reader (`support`) and the shared-memory message validation
+//! (`ipc`).
 //!
 //! Each property runs thousands of random inputs — random bytes and random mutations of valid
 //! files or messages (NaN/Inf patterns, huge numbers, wrong dimensions, wrong type tags) — and
@@ -7,17 +8,20 @@
 //! an error that names the file and the line or field. The message properties compare
 //! [`Message::validate`] with an independent statement of the rule (an oracle).
 
-use proptest::prelude::*;
-use shared::config::{Config, ConfigError, DEFAULT_CONFIG_TOML};
-use shared::limits::{MAX_FEATURES, MAX_INPUTS, MAX_STATES};
-use shared::messages::{
-    expert_flags, kind, ActionMsg, ExpertMsg, InputDims, Message, MessageHeader, SequenceTracker, StateDims, StateMsg,
-    ThetaDims, ThetaMsg, LAYOUT_VERSION, MAX_OUTPUTS, MAX_STATE_MAGNITUDE, MAX_THETA_VERSION, MESSAGE_MAGIC,
+use ipc::{
+    messages::expert_flags, messages::kind, messages::ActionMsg, messages::ExpertMsg, messages::InputDims,
+    messages::Message, messages::MessageHeader, messages::SequenceTracker, messages::StateDims, messages::StateMsg,
+    messages::ThetaDims, messages::ThetaMsg, messages::LAYOUT_VERSION, messages::MAX_OUTPUTS,
+    messages::MAX_STATE_MAGNITUDE, messages::MAX_THETA_VERSION, messages::MESSAGE_MAGIC,
 };
-use shared::reference::Reference;
-use shared::theta::{Theta, ThetaFileError, MAX_THETA_MAGNITUDE};
-use shared::ThetaJson;
+use learner::{limits::MAX_FEATURES, limits::MAX_INPUTS, limits::MAX_STATES};
+use learner::{theta::Theta, theta::MAX_THETA_MAGNITUDE};
+use model::reference::Reference;
+use model::{config::Config, config::ConfigError, config::DEFAULT_CONFIG_TOML};
+use proptest::prelude::*;
 use std::time::Duration;
+use support::theta_file::ThetaFileError;
+use support::ThetaJson;
 
 const CASES: u32 = 3000;
 
@@ -230,14 +234,14 @@ fn random_text() -> impl Strategy<Value = String> {
 
 /// A configuration that validated must be usable by every process: nothing downstream panics.
 fn use_config(c: &Config) {
-    let model = shared::plant::nominal_model(&c.plant).expect("a validated plant has a nominal model");
+    let model = model::plant::nominal_model(&c.plant).expect("a validated plant has a nominal model");
     assert_eq!(model.n(), c.plant.x0.len());
     assert_eq!(model.m(), c.plant.u_min.len());
     let reference = Reference::from_config(&c.reference).expect("a validated reference builds");
     assert!(reference.value(1.0).is_finite());
     let _ = Duration::from_secs_f64(c.run.lockstep_timeout);
     let _ = Duration::from_secs_f64(c.run.tick_period(c.plant.sample_period));
-    let _ = shared::constraints::ConstraintSpec::for_config(c, &model);
+    let _ = model::constraints::ConstraintSpec::for_config(c, &model);
 }
 
 fn check_config_outcome(result: Result<Config, ConfigError>) {

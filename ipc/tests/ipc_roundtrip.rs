@@ -2,15 +2,15 @@
 //! namespace (`test-<pid>-<nanos>-<n>`), because /dev/shm and /tmp/iceoryx2 are shared by the
 //! whole machine. Publisher and subscriber live on one thread, each with its own node.
 
-use shared::ipc::{
+use ipc::{
     create_node, list_nodes, IpcError, Namespace, NodeLiveness, Publisher, ReceiveFailure, Subscriber, Topic,
     TopicMessage, Waiter, Wake,
 };
-use shared::messages::{
-    monotonic_ns, ActionMsg, Continuity, InputDims, MessageError, SequenceTracker, StateDims, StateMsg, ThetaDims,
-    ThetaMsg,
+use ipc::{
+    messages::monotonic_ns, messages::ActionMsg, messages::Continuity, messages::InputDims, messages::MessageError,
+    messages::SequenceTracker, messages::StateDims, messages::StateMsg, messages::ThetaDims, messages::ThetaMsg,
 };
-use shared::Theta;
+use learner::Theta;
 use std::time::{Duration, Instant};
 
 const DIMS: StateDims = StateDims { n: 2, ny: 1 };
@@ -19,11 +19,11 @@ fn ns() -> Namespace {
     Namespace::unique("test").unwrap()
 }
 
-fn state_subscriber(node: &shared::ipc::IpcNode, ns: &Namespace, buffer: usize) -> Subscriber<StateMsg> {
+fn state_subscriber(node: &ipc::IpcNode, ns: &Namespace, buffer: usize) -> Subscriber<StateMsg> {
     Subscriber::create(node, ns, buffer, DIMS, SequenceTracker::allowing_restarts("state")).unwrap()
 }
 
-fn action_subscriber(node: &shared::ipc::IpcNode, ns: &Namespace) -> Subscriber<ActionMsg> {
+fn action_subscriber(node: &ipc::IpcNode, ns: &Namespace) -> Subscriber<ActionMsg> {
     Subscriber::create(node, ns, 4, InputDims { m: 1 }, SequenceTracker::allowing_restarts("action")).unwrap()
 }
 
@@ -118,7 +118,7 @@ fn invalid_samples_are_refused_with_the_reason() {
 
     // A closure that refuses sends nothing.
     let refused = publisher.publish(9, |m| m.fill(0.0, &[0.0; 20], &[0.0; 20], &[], &[]));
-    assert!(matches!(refused, Err(shared::ipc::PublishError::Fill(MessageError::TooLong { .. }))));
+    assert!(matches!(refused, Err(ipc::PublishError::Fill(MessageError::TooLong { .. }))));
     assert!(subscriber.oldest().unwrap().is_none());
 }
 
@@ -339,7 +339,7 @@ fn segments_are_owner_only() {
     let _w = Waiter::create(&node, &ns, Topic::State).unwrap();
     // iceoryx2's own global node counter is world read-write by design; every other
     // iceoryx2 file must be owner-only.
-    let offending: Vec<_> = shared::ipc::owner_only_segments(std::path::Path::new("/dev/shm"), "iox2_")
+    let offending: Vec<_> = ipc::owner_only_segments(std::path::Path::new("/dev/shm"), "iox2_")
         .unwrap()
         .into_iter()
         .filter(|(name, _)| !name.ends_with(".global_mgmt"))

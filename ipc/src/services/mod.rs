@@ -60,7 +60,7 @@
 //! [`Publisher::publish`], [`Subscriber::latest`], [`Subscriber::oldest`], [`Waiter::wait`] and
 //! [`termination_requested`] allocate nothing in steady state and make no system call other than
 //! the IPC's own (the event's socket send and receive, or `futex` wake and wait with the
-//! `futex-event` feature); `shared/benches/ipc_latency.rs` counts
+//! `futex-event` feature); `ipc/benches/ipc_latency.rs` counts
 //! allocations to check. Everything that creates nodes, services or ports allocates and is for
 //! set-up only.
 

@@ -3,12 +3,12 @@
 //! Every payload is `#[repr(C)]`, `Copy`, free of pointers and heap, and carries an explicit
 //! iceoryx2 `type_name` (`mimic::StateMsg`, …) so that moving a type between modules does not break
 //! matching between processes. Vectors live in fixed-capacity arrays sized from
-//! [`crate::limits`], with the used length stored next to them.
+//! [`learner::limits`], with the used length stored next to them.
 //!
 //! Every payload starts with a [`MessageHeader`]: a magic number and a layout version (so a binary
 //! built from another revision is rejected, not misread), the message kind, a sequence number, a
 //! publisher session id and a CLOCK_MONOTONIC publish stamp. The header is written by
-//! [`crate::ipc::Publisher::publish`]; the payload's own fields by the caller's closure.
+//! [`crate::services::Publisher::publish`]; the payload's own fields by the caller's closure.
 //!
 //! Shared memory is an input like any other: every received message is checked with
 //! [`Message::validate`] (layout, dimensions equal to the configured ones and within capacity,
@@ -29,11 +29,11 @@
 //! nothing here allocates, locks or makes a system call (`clock_gettime(CLOCK_MONOTONIC)` is
 //! served by the vDSO on Linux).
 
-use crate::limits::{MAX_FEATURES, MAX_INPUTS, MAX_STATES};
-use crate::linalg::SmallMat;
 pub use crate::refusal::{Refusal, RefusalCounts};
-use crate::theta::{Theta, ThetaError};
 use iceoryx2::prelude::ZeroCopySend;
+use learner::limits::{MAX_FEATURES, MAX_INPUTS, MAX_STATES};
+use learner::linalg::SmallMat;
+use learner::theta::{Theta, ThetaError};
 
 /// Magic number at offset 0 of every message: the bytes `"MIMC"` read as a little-endian `u32`.
 pub const MESSAGE_MAGIC: u32 = u32::from_le_bytes(*b"MIMC");
@@ -159,7 +159,7 @@ pub enum MessageError {
         /// The largest magnitude accepted.
         limit: f64,
     },
-    /// The publish stamp is 0: the message was not sent through [`crate::ipc::Publisher`].
+    /// The publish stamp is 0: the message was not sent through [`crate::services::Publisher`].
     #[error("{what}: publish stamp missing")]
     MissingStamp {
         /// Which message.
@@ -241,7 +241,7 @@ impl MessageError {
     }
 }
 
-/// The common first field of every payload. Written by [`crate::ipc::Publisher::publish`].
+/// The common first field of every payload. Written by [`crate::services::Publisher::publish`].
 ///
 /// Layout (tested): `magic` @0, `layout_version` @4, `kind` @6, `sequence` @8, `session` @16,
 /// `publish_ns` @24; 32 bytes, 8-aligned.
@@ -301,7 +301,7 @@ impl MessageHeader {
 }
 
 /// What every payload type provides to the generic publisher/subscriber wrappers in
-/// [`crate::ipc`].
+/// [`crate::services`].
 pub trait Message: core::fmt::Debug + Copy + ZeroCopySend + 'static {
     /// The [`kind`] code.
     const KIND: u16;
@@ -433,7 +433,7 @@ impl StateMsg {
     }
 
     /// Writes the sample in place (the sequence number is given to
-    /// [`crate::ipc::Publisher::publish`]). `x` and `x_r` must have the same length.
+    /// [`crate::services::Publisher::publish`]). `x` and `x_r` must have the same length.
     ///
     /// # Errors
     /// [`MessageError::TooLong`] if a slice exceeds its capacity, [`MessageError::Dimension`] if
@@ -944,8 +944,8 @@ impl SequenceTracker {
         SequenceTracker { what, allow_restart: false, accepted_by_reader: false, last: None }
     }
 
-    /// The same tracker, but a [`crate::ipc::Subscriber`] only checks numbers with it: the reader
-    /// records the messages it actually used with [`crate::ipc::Subscriber::confirm`].
+    /// The same tracker, but a [`crate::services::Subscriber`] only checks numbers with it: the reader
+    /// records the messages it actually used with [`crate::services::Subscriber::confirm`].
     pub const fn accepted_by_reader(self) -> Self {
         SequenceTracker { accepted_by_reader: true, ..self }
     }

@@ -143,7 +143,8 @@ fn a_late_theta_subscriber_gets_the_current_theta_from_history() {
     let mut subscriber =
         Subscriber::<ThetaMsg>::create(&controller, &ns, 2, dims, SequenceTracker::strict("theta")).unwrap();
     let mut waiter = Waiter::create(&controller, &ns, Topic::Theta).unwrap();
-    // Nothing until the publisher sends again or updates its connections (DESIGN.md §4).
+    // Nothing until the publisher sends again or updates its connections: iceoryx2 connects a new
+    // subscriber then, not when it is created.
     assert!(subscriber.latest().unwrap().is_none());
     publisher.update_connections().unwrap();
     assert!(matches!(waiter.wait(Duration::from_secs(2)), Some(Wake::Notified { .. })));

@@ -1,4 +1,4 @@
-//! The realtime clock: a fixed-rate ticker on absolute deadlines (DESIGN.md §5).
+//! The realtime clock: a fixed-rate ticker on absolute deadlines.
 //!
 //! Tick k (k = 0, 1, …) has the deadline epoch + (k + 1)·period, computed from k by integer
 //! nanosecond arithmetic, never by adding periods to the previous wake-up: lateness of one tick

@@ -1,4 +1,4 @@
-//! plant_sim: mimic's plant emulator and the clock of the system (DESIGN.md §1, §5).
+//! plant_sim: mimic's plant emulator and the clock of the system.
 //!
 //! - [`sim`]: the helicopter (nonlinear, RK4 under zero-order hold) or an LTI plant, with input
 //!   saturation, seeded sensor noise and input disturbance;

@@ -370,7 +370,7 @@ impl Dataset {
 
 /// The learner's constraints U(s) (Theorem 2) for the expert's model: the input box, and with
 /// `state_bounds`, the expert's state box on the next state pulled back through (A, B)
-/// (DESIGN.md §2), so that W(s) = w₀ + W_s s reads x from the first n features.
+/// (`learner::features`), so that W(s) = w₀ + W_s s reads x from the first n features.
 pub fn learner_constraint_spec(problem: &crate::ExpertProblem, state_bounds: bool) -> ConstraintSpec {
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     let mut spec = ConstraintSpec {

@@ -1,4 +1,4 @@
-//! mimic's teacher (DESIGN.md §1): the expert MPC (20), the dataset of features, expert actions
+//! mimic's teacher: the expert MPC (20), the dataset of features, expert actions
 //! and cost values, inverse learning through the LMI (17), the regression baseline (14), a cheap
 //! online update, and the offline commands of the `trainer` binary.
 //!
@@ -7,7 +7,7 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 // clarabel's SDP cones call LAPACK through blas-src/lapack-src, which do not link a library by
-// themselves (DESIGN.md §6): link Debian's OpenBLAS here.
+// themselves: link Debian's OpenBLAS (libopenblas-dev) here.
 #[link(name = "openblas")]
 extern "C" {}
 

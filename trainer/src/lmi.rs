@@ -15,7 +15,7 @@
 //!   column), (λ_t (d), γ'_t) per t]; λ_t ≥ 0 (and θ_uu − 1 ≥ 0 for m = 1) in one nonnegative
 //!   cone, θ_uu − I in a PSD triangle cone of size m, per sample a PSDTriangleConeT(m+1).
 //!   clarabel's triangle takes the upper triangle column by column, entry (r, c), r ≤ c, at
-//!   c(c+1)/2 + r, off-diagonal entries multiplied by √2 (DESIGN.md §2).
+//!   c(c+1)/2 + r, off-diagonal entries multiplied by √2 (so its inner product is the trace one).
 //!
 //! At the optimum the objective equals Σ_t ℓ_sub(ŝ_t, û_t) of (12) (strong duality, Theorem 2);
 //! the tests check exactly that with the learner's own QP.

@@ -1,5 +1,5 @@
 //! Online learning: one projected subgradient step on the suboptimality loss (12) per sample
-//! (DESIGN.md §2; the paper's extended version).
+//! (the paper's extended version).
 //!
 //! ℓ(θ) = F_θ(ŝ, û) − min_{u ∈ U(ŝ)} F_θ(ŝ, u) is a maximum of functions linear in θ, so with
 //! h = h_θ(ŝ) a subgradient is g = φ(ŝ, û) − φ(ŝ, h), φ(s, u) = (2 s uᵀ, u uᵀ) for (θ_su, θ_uu)

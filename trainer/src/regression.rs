@@ -1,6 +1,6 @@
 //! The regression baseline (14): least squares of F_θ(ŝ_t, û_t) against the MPC's cost values.
 //!
-//! # The choice made here (DESIGN.md §2)
+//! # The choice made here
 //! - **Targets.** The value of a row is J(x, u) = c(x, u) + F*(x, u), the MPC's optimal cost with
 //!   its first input fixed at that row's u (paper (21); [`crate::ExpertMpc::cost_with_first_input`]).
 //!   Values taken only at the expert's own actions lie on the manifold u = u*(s) and cannot

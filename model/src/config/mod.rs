@@ -59,7 +59,7 @@ pub struct RunConfig {
     pub max_samples: usize,
 }
 
-/// The clock of a live run (DESIGN.md §5).
+/// The clock of a live run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RunMode {
@@ -132,7 +132,7 @@ pub struct PlantConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PlantKind {
-    /// The nonlinear 1-DOF helicopter of DESIGN.md §3.
+    /// The nonlinear 1-DOF helicopter's pitch axis ([`crate::plant::Helicopter`]).
     Helicopter,
     /// A linear time-invariant plant from `[plant.lti]`.
     Lti,

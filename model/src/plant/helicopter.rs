@@ -1,4 +1,4 @@
-//! The 1-DOF helicopter's pitch axis (DESIGN.md §3): Jp θ̈ + Dp θ̇ + Ksp sin θ = Kpp V,
+//! The 1-DOF helicopter's pitch axis: Jp θ̈ + Dp θ̇ + Ksp sin θ = Kpp V,
 //! state x = [θ; θ̇] (rad, rad/s), input V (volts), output θ.
 //!
 //! One set of parameters gives both the nonlinear right-hand side (integrated by RK4 under

@@ -1,4 +1,4 @@
-//! The lockstep clock (DESIGN.md §5): publish state k, wait for the controller's action for k
+//! The lockstep clock: publish state k, wait for the controller's action for k
 //! (and, with `--wait-trainer` or while the expert drives, the trainer's message for k), step,
 //! repeat. Deterministic: the trajectory depends only on the answers, never on timing.
 //!

@@ -1,5 +1,5 @@
-//! `plant_sim run`: the live plant on one of the two clocks of DESIGN.md §5, talking to the
-//! controller and the trainer over iceoryx2 (DESIGN.md §4).
+//! `plant_sim run`: the live plant on one of its two clocks (lockstep, realtime), talking to the
+//! controller and the trainer over iceoryx2 (ARCHITECTURE.md, "The live protocol").
 //!
 //! - [`lockstep`]: each sample waits for the controller's action (and, with `--wait-trainer` or
 //!   while the expert drives, the trainer's message), with `run.lockstep_timeout`;

@@ -1,4 +1,4 @@
-//! The realtime clock (DESIGN.md §5): a fixed rate on absolute deadlines.
+//! The realtime clock: a fixed rate on absolute deadlines.
 //!
 //! Tick j wakes at `epoch + j·period` (CLOCK_MONOTONIC, integer nanoseconds, `clock_nanosleep`
 //! with TIMER_ABSTIME: no drift, however many ticks). Tick 0 publishes state 0. Tick k ≥ 1:

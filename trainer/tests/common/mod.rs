@@ -1,4 +1,4 @@
-//! Fixtures shared by the integration tests: the helicopter's discrete model (DESIGN.md §3),
+//! Fixtures shared by the integration tests: the helicopter's discrete model,
 //! its steady state, and an independent (condensed, dense) formulation of the MPC (20).
 #![allow(dead_code, non_snake_case)]
 

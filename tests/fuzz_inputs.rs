@@ -256,6 +256,7 @@ fn check_config_outcome(result: Result<Config, ConfigError>) {
                 }
                 ConfigError::Parse { message, .. } => assert!(!message.is_empty(), "{text}"),
                 ConfigError::Io { .. } => panic!("no file is read here: {text}"),
+                ConfigError::Flag { .. } => panic!("no flag is given here: {text}"),
             }
         }
     }

@@ -13,5 +13,7 @@ pub mod config;
 pub mod constraints;
 pub mod plant;
 pub mod reference;
+pub mod scenario;
 
 pub use constraints::{ConstraintSpec, ConstraintSpecError, StateConstraintSpec};
+pub use scenario::Scenario;

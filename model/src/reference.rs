@@ -37,7 +37,8 @@ impl Reference {
     ///
     /// # Errors
     /// [`ConfigError::Invalid`] naming the field (`reference.period`, …) for the values
-    /// [`validate_reference_config`] refuses, or `reference.path` when the file cannot be read;
+    /// it refuses (a period or amplitude out of range, piecewise times not increasing, …), or
+    /// `reference.path` when the file cannot be read;
     /// [`ConfigError::Parse`] naming the CSV file and line for a malformed file.
     pub fn from_config(config: &ReferenceConfig) -> Result<Reference, ConfigError> {
         Reference::from_config_with_origin(config, "<reference config>")
@@ -217,16 +218,6 @@ fn parse_csv(text: &str, file: &str) -> Result<(Vec<f64>, Vec<f64>), ConfigError
         });
     }
     Ok((ts, rs))
-}
-
-/// Checks the reference section; for `kind = "csv"` also reads and parses the file, so a bad
-/// file is reported when the configuration is loaded.
-///
-/// # Errors
-/// [`ConfigError::Invalid`] naming the field and the value; [`ConfigError::Parse`] naming the
-/// CSV file and line.
-pub fn validate_reference_config(config: &ReferenceConfig, origin: &str) -> Result<(), ConfigError> {
-    Reference::from_config_with_origin(config, origin).map(|_| ())
 }
 
 #[cfg(test)]

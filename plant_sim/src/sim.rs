@@ -9,7 +9,7 @@
 //! Nothing allocates after [`Simulator::from_config`].
 
 use model::{config::ConfigError, config::PlantConfig, config::PlantKind};
-use model::{plant::nominal_model_with_origin, plant::validate_plant_config, plant::DiscreteModel, plant::Helicopter};
+use model::{plant::nominal_model_with_origin, plant::DiscreteModel, plant::Helicopter};
 use nalgebra::{DMatrix, DVector};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -84,8 +84,15 @@ impl Simulator {
     /// # Errors
     /// [`ConfigError`] naming `origin` and the field, as `model::plant::validate_plant_config`.
     pub fn from_config(config: &PlantConfig, origin: &str) -> Result<Simulator, ConfigError> {
-        validate_plant_config(config, origin)?;
-        let nominal = nominal_model_with_origin(config, origin)?;
+        Simulator::with_model(config, nominal_model_with_origin(config, origin)?, origin)
+    }
+
+    /// [`Simulator::from_config`] with the nominal model already built (a
+    /// [`model::Scenario`]'s), so it is not built again.
+    ///
+    /// # Errors
+    /// As [`Simulator::from_config`].
+    pub fn with_model(config: &PlantConfig, nominal: DiscreteModel, origin: &str) -> Result<Simulator, ConfigError> {
         let dynamics = match config.kind {
             PlantKind::Helicopter => Dynamics::Helicopter {
                 model: Helicopter::from_config(&config.helicopter),

@@ -101,8 +101,7 @@ use ipc::{
 };
 use learner::qp::SolveStatus;
 use learner::{SolverSettings, Theta};
-use model::config::Config;
-use model::constraints::ConstraintSpec;
+use model::Scenario;
 use procfs::thread_cpu_ns;
 use reasons::ReasonCounts;
 use std::path::PathBuf;
@@ -469,24 +468,21 @@ impl Loop {
     }
 }
 
-/// The policy of the configuration's plant, started from the `--theta` file if given.
-fn build_controller(args: &RunArgs, config: &Config) -> Result<(LearnedController, StateDims, ThetaDims), String> {
-    let model = model::plant::nominal_model(&config.plant).map_err(|e| e.to_string())?;
-    let (n, m) = (model.n(), model.m());
-    let n_s = learner::features::feature_dim(n);
-    let spec = ConstraintSpec::for_config(config, &model);
-    let constraints = spec.compile(Some(m), n_s).map_err(|e| format!("learner constraints: {e}"))?;
+/// The policy of the scenario's plant, started from the `--theta` file if given.
+fn build_controller(args: &RunArgs, scenario: Scenario) -> Result<(LearnedController, StateDims, ThetaDims), String> {
+    let (n, m, n_s) = (scenario.n(), scenario.m(), scenario.n_s);
+    let ny = scenario.model.c.nrows();
     let mut settings = SolverSettings::default();
     if let Some(limit) = args.max_iterations {
         settings.max_iterations = limit;
     }
-    let mut controller = LearnedController::new(constraints, n, settings)?;
+    let mut controller = LearnedController::new(scenario.constraints, n, settings)?;
     if let Some(path) = &args.theta {
         let theta = Theta::read_json_file(path).map_err(|e| e.to_string())?;
         controller.stage_theta(&theta, 0).map_err(|e| format!("{}: {e}", path.display()))?;
         controller.swap_if_staged();
     }
-    Ok((controller, StateDims { n, ny: model.c.nrows() }, ThetaDims { n_s, m }))
+    Ok((controller, StateDims { n, ny }, ThetaDims { n_s, m }))
 }
 
 /// Opens the loop's services and its waiter.
@@ -542,8 +538,8 @@ fn take_running_theta(args: &RunArgs, ports: &mut Ports, controller: &mut Learne
 /// # Errors
 /// Set-up failures (config, θ file, IPC), each naming what failed; the loop itself never fails.
 pub fn run(args: &RunArgs) -> Result<RunReport, String> {
-    let config = Config::load(args.config.as_deref()).map_err(|e| e.to_string())?;
-    let (mut controller, state_dims, theta_dims) = build_controller(args, &config)?;
+    let scenario = Scenario::load(args.config.as_deref()).map_err(|e| e.to_string())?;
+    let (mut controller, state_dims, theta_dims) = build_controller(args, scenario)?;
     let ns = Namespace::new(&args.namespace).map_err(|e| format!("--namespace {}: {e}", args.namespace))?;
     let (node, start) = create_node(&ns, "controller").map_err(|e| e.to_string())?;
     let (mut ports, telemetry, waiter) = open_ports(args, &node, &ns, state_dims, theta_dims)?;

@@ -5,11 +5,15 @@
 //! Unknown keys are refused with their name: a misspelt key must not silently fall back to a
 //! default.
 
+use crate::plant::DiscreteModel;
+use crate::reference::Reference;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The embedded default configuration.
 pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../config/default.toml");
+/// How errors name the embedded default.
+pub const DEFAULT_ORIGIN: &str = "<embedded default config>";
 
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -316,6 +320,18 @@ pub enum ConfigError {
         /// The parser's message with line and column.
         message: String,
     },
+    /// A command-line flag's value is refused by its key's own check, in the key's words.
+    #[error("{flag}: {message} (it sets {field} over {path})")]
+    Flag {
+        /// The flag (`--rate`).
+        flag: String,
+        /// The configuration it overrides.
+        path: String,
+        /// The key it sets (`run.rate_hz`).
+        field: String,
+        /// What is wrong, with the value.
+        message: String,
+    },
     /// A value is out of range or inconsistent with another.
     #[error("{path}: {field}: {message}")]
     Invalid {
@@ -331,7 +347,7 @@ pub enum ConfigError {
 impl Config {
     /// The embedded default.
     pub fn default_config() -> Config {
-        Config::from_toml_str(DEFAULT_CONFIG_TOML, "<embedded default config>")
+        Config::from_toml_str(DEFAULT_CONFIG_TOML, DEFAULT_ORIGIN)
             .expect("the embedded default config is valid (tested)")
     }
 
@@ -340,18 +356,29 @@ impl Config {
     /// # Errors
     /// [`ConfigError`] naming `origin`, the field and the value.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let config = Config::parse_toml(text, origin)?;
+        config.validate(origin)?;
+        Ok(config)
+    }
+
+    /// Parses `text` merged over the embedded default, without validating it: for a caller
+    /// that changes fields first (CLI overrides) and validates once after, as
+    /// [`crate::Scenario::build`] does.
+    ///
+    /// # Errors
+    /// [`ConfigError::Parse`] naming `origin`: not TOML, an unknown key, a value of the wrong type.
+    pub fn parse_toml(text: &str, origin: &str) -> Result<Config, ConfigError> {
         let parse = |t: &str, o: &str| -> Result<toml::Table, ConfigError> {
             t.parse::<toml::Table>()
                 .map_err(|e| ConfigError::Parse { path: o.to_string(), message: e.to_string().trim_end().to_string() })
         };
-        let mut merged = parse(DEFAULT_CONFIG_TOML, "<embedded default config>")?;
+        let mut merged = parse(DEFAULT_CONFIG_TOML, DEFAULT_ORIGIN)?;
         let user = parse(text, origin)?;
         merge_tables(&mut merged, user);
         let config: Config = merged.try_into().map_err(|e: toml::de::Error| ConfigError::Parse {
             path: origin.to_string(),
             message: e.to_string().trim_end().to_string(),
         })?;
-        config.validate(origin)?;
         Ok(config)
     }
 
@@ -360,13 +387,24 @@ impl Config {
     /// # Errors
     /// [`ConfigError`] naming the file, the field and the value.
     pub fn load(path: Option<&Path>) -> Result<Config, ConfigError> {
+        let (config, origin) = Config::read(path)?;
+        config.validate(&origin)?;
+        Ok(config)
+    }
+
+    /// Reads and parses a file (merged over the default), or the default when `path` is
+    /// `None`, without validating it; returns it with the name its errors give.
+    ///
+    /// # Errors
+    /// [`ConfigError::Io`] or [`ConfigError::Parse`] naming the file.
+    pub fn read(path: Option<&Path>) -> Result<(Config, String), ConfigError> {
         match path {
-            None => Ok(Config::default_config()),
+            None => Ok((Config::parse_toml(DEFAULT_CONFIG_TOML, DEFAULT_ORIGIN)?, DEFAULT_ORIGIN.to_string())),
             Some(p) => {
                 let name = p.display().to_string();
                 let text =
                     std::fs::read_to_string(p).map_err(|source| ConfigError::Io { path: name.clone(), source })?;
-                Config::from_toml_str(&text, &name)
+                Ok((Config::parse_toml(&text, &name)?, name))
             }
         }
     }
@@ -376,6 +414,15 @@ impl Config {
     /// # Errors
     /// [`ConfigError::Invalid`] naming the field and the value.
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        self.check(origin).map(|_| ())
+    }
+
+    /// [`Config::validate`], returning the nominal model and the reference it had to build to
+    /// check the configuration: each is built once ([`crate::Scenario::build`] keeps them).
+    ///
+    /// # Errors
+    /// As [`Config::validate`].
+    pub(crate) fn check(&self, origin: &str) -> Result<(DiscreteModel, Reference), ConfigError> {
         let bad = |field: &str, message: String| ConfigError::Invalid {
             path: origin.to_string(),
             field: field.to_string(),
@@ -429,12 +476,12 @@ impl Config {
                 return Err(bad(field, format!("{v} is not a non-negative number")));
             }
         }
-        crate::plant::validate_plant_config(p, origin)?;
-        // Finite parameters can still give no usable model (the linearization or its ZOH
-        // overflows, e.g. a damping of 1e308): every process needs it, so refuse it here.
-        crate::plant::nominal_model_with_origin(p, origin)?;
-        crate::reference::validate_reference_config(&self.reference, origin)?;
-        self.validate_state_range(origin)?;
+        // The plant's own checks and its model (finite parameters can still give no usable model:
+        // the linearization or its ZOH overflows, e.g. a damping of 1e308), then the reference
+        // (a CSV file is read here, so a bad one is reported at load).
+        let model = crate::plant::nominal_model_with_origin(p, origin)?;
+        let reference = Reference::from_config_with_origin(&self.reference, origin)?;
+        self.validate_state_range(&model, &reference, origin)?;
         let r = &self.run;
         if !(r.duration.is_finite() && r.duration > 0.0) {
             return Err(bad("run.duration", format!("{} is not a positive number of seconds", r.duration)));
@@ -538,7 +585,7 @@ impl Config {
                 ));
             }
         }
-        Ok(())
+        Ok((model, reference))
     }
 }
 
@@ -549,7 +596,12 @@ impl Config {
     /// reference x_r and outputs it gives, the initial state x0 and its outputs, and the state
     /// one sample after x0 under the nominal model for any input in the box. A plant that
     /// leaves the range later (an unstable one) is stopped by plant_sim with the state named.
-    fn validate_state_range(&self, origin: &str) -> Result<(), ConfigError> {
+    fn validate_state_range(
+        &self,
+        model: &DiscreteModel,
+        reference: &Reference,
+        origin: &str,
+    ) -> Result<(), ConfigError> {
         let limit = learner::limits::MAX_STATE_MAGNITUDE;
         let bad = |field: &str, message: String| ConfigError::Invalid {
             path: origin.to_string(),
@@ -557,8 +609,6 @@ impl Config {
             message,
         };
         let beyond = format!("beyond the ±{limit:e} every receiver of the plant's states accepts");
-        let model = crate::plant::nominal_model_with_origin(&self.plant, origin)?;
-        let reference = crate::reference::Reference::from_config_with_origin(&self.reference, origin)?;
         let r_max = reference.magnitude_bound();
         let field = if !(self.reference.offset.abs() <= limit) {
             "reference.offset"

@@ -7,7 +7,7 @@
 //!   Euler) of the helicopter's linearization at θ = 0, or of `[plant.lti]` (taken as given
 //!   when `discrete = true`);
 //! - [`DiscreteModel::steady_state`]: (x_r, u_r) for an output reference r;
-//! - [`validate_plant_config`], called from `Config::validate`;
+//! - [`validate_plant_config`], called by [`continuous_model`] and so by [`nominal_model`];
 //! - [`Helicopter`]: the nonlinear pitch axis (right-hand side, RK4 under ZOH, linearization).
 
 pub mod expm;
@@ -200,7 +200,8 @@ fn lti_section<'a>(config: &'a PlantConfig, origin: &str) -> Result<&'a crate::c
 /// Checks the plant section beyond what `Config::validate` checks generically: the sample
 /// period, the helicopter's parameters (finite, Jp > 0, Kpp ≠ 0, 1 ≤ rk4_substeps ≤
 /// [`MAX_RK4_SUBSTEPS`]) or the LTI matrices (see [`lti::lti_matrices`]), the input count and
-/// the x0 length against the model, and that the ZOH discretization is finite.
+/// the x0 length against the model. That the ZOH discretization is finite is checked where it
+/// is computed, once, by [`nominal_model`].
 ///
 /// # Errors
 /// [`ConfigError::Invalid`] naming `origin`, the field and the value.
@@ -250,12 +251,7 @@ pub fn validate_plant_config(config: &PlantConfig, origin: &str) -> Result<(), C
         }
         PlantKind::Lti => {
             let lti = lti_section(config, origin)?;
-            let (a, b, _) = lti::lti_matrices(lti, m, origin)?;
-            if !lti.discrete {
-                zoh(&a, &b, ts).map_err(|e| {
-                    bad("plant.lti.A", format!("the ZOH discretization at Ts = {ts} s is not representable: {e}"))
-                })?;
-            }
+            let (a, _, _) = lti::lti_matrices(lti, m, origin)?;
             a.nrows()
         }
     };

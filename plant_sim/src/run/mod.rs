@@ -39,8 +39,8 @@ use ipc::{
     messages::ActionMsg, messages::ExpertMsg, messages::InputDims, messages::SequenceTracker, messages::StateMsg,
 };
 use learner::limits::MAX_INPUTS;
-use model::reference::Reference;
-use model::{config::Config, config::ConfigError, config::Driver, config::RunMode, config::SafeAction};
+use model::Scenario;
+use model::{config::ConfigError, config::Driver, config::RunMode, config::SafeAction};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use support::stats::LatencyRecorder;
@@ -179,10 +179,8 @@ pub(crate) fn stop_reason_of(reason: Option<ipc::StopReason>) -> StopReason {
 /// The settings of a run, after the flags were applied over the config.
 #[derive(Debug, Clone)]
 pub struct Settings {
-    /// The merged configuration.
-    pub config: Config,
-    /// Where it came from (for messages).
-    pub origin: String,
+    /// The configuration with the flags applied, validated, and what is built from it.
+    pub scenario: Scenario,
     /// The namespace.
     pub namespace: Namespace,
     /// The clock.
@@ -220,33 +218,18 @@ pub fn parse_driver(text: &str) -> Result<Driver, RunError> {
 /// # Errors
 /// [`RunError::Config`] naming the file and field, [`RunError::Option`] naming the flag.
 pub fn settings(opts: &RunOptions) -> Result<Settings, RunError> {
-    let mut config = Config::load(opts.config.as_deref())?;
-    let origin = opts.config.as_ref().map_or("<embedded default config>".to_string(), |p| p.display().to_string());
     let ns_text = opts.namespace.as_deref().unwrap_or(DEFAULT_NAMESPACE);
     let namespace = Namespace::new(ns_text).map_err(|e| bad("--namespace", format!("{ns_text:?}: {e}")))?;
-    if let Some(mode) = opts.mode {
-        config.run.mode = mode;
-    }
-    if let Some(rate) = opts.rate_hz {
-        // The flag overrides run.rate_hz, so it is held to the key's bounds, in the key's words.
-        model::config::check_rate_hz(rate).map_err(|message| bad("--rate", message))?;
-        config.run.rate_hz = rate;
-    }
-    if let Some(d) = opts.duration {
-        if !(d.is_finite() && d > 0.0) {
-            return Err(bad("--duration", format!("{d} is not a positive number of seconds")));
-        }
-        config.run.duration = d;
-    }
-    if let Some(d) = &opts.driver {
-        config.run.driver = parse_driver(d)?;
-    }
-    if let Some(t) = opts.t_cut {
-        if !(t.is_finite() && t >= 0.0) {
-            return Err(bad("--t-cut", format!("{t} is not a non-negative number of seconds (0 = never)")));
-        }
-        config.run.t_cut = t;
-    }
+    let driver = opts.driver.as_deref().map(parse_driver).transpose()?;
+    // Each flag overrides its key and is checked by the key's own validation, in its words.
+    let scenario = Scenario::load_with(opts.config.as_deref(), |o| {
+        o.set("--mode", "run.mode", opts.mode, |c, v| c.run.mode = v);
+        o.set("--rate", "run.rate_hz", opts.rate_hz, |c, v| c.run.rate_hz = v);
+        o.set("--duration", "run.duration", opts.duration, |c, v| c.run.duration = v);
+        o.set("--driver", "run.driver", driver, |c, v| c.run.driver = v);
+        o.set("--t-cut", "run.t_cut", opts.t_cut, |c, v| c.run.t_cut = v);
+    })?;
+    let config = &scenario.config;
     let ts = config.plant.sample_period;
     let samples_f = (config.run.duration / ts).round();
     let duration_flag = if opts.duration.is_some() { "--duration" } else { "run.duration" };
@@ -273,8 +256,7 @@ pub fn settings(opts: &RunOptions) -> Result<Settings, RunError> {
     }
     let mode = config.run.mode;
     Ok(Settings {
-        config,
-        origin,
+        scenario,
         namespace,
         mode,
         samples: samples_f as u64,
@@ -302,10 +284,9 @@ fn open_ports(node: &ipc::IpcNode, ns: &Namespace, m: usize) -> Result<Ports, Ru
 }
 
 fn build_core(s: &Settings, log_rows: usize) -> Result<Core, RunError> {
-    let c = &s.config;
-    let sim = crate::sim::Simulator::from_config(&c.plant, &s.origin)?;
-    let reference = Reference::from_config_with_origin(&c.reference, &s.origin)?;
-    let model = model::plant::nominal_model_with_origin(&c.plant, &s.origin)?;
+    let c = &s.scenario.config;
+    let (model, reference) = (&s.scenario.model, s.scenario.reference.clone());
+    let sim = crate::sim::Simulator::with_model(&c.plant, model.clone(), &s.scenario.origin)?;
     let (n, m, p, ts) = (sim.n(), sim.m(), sim.p(), sim.ts());
     let xr_gain: Vec<f64> = match model.steady_state_gain() {
         Ok((x, _)) => x.as_slice().to_vec(),
@@ -313,7 +294,7 @@ fn build_core(s: &Settings, log_rows: usize) -> Result<Core, RunError> {
             // Only a problem if the reference is ever non-zero.
             if let Some(k) = (0..s.samples).find(|&k| reference.value(k as f64 * ts) != 0.0) {
                 return Err(RunError::Reference {
-                    origin: s.origin.clone(),
+                    origin: s.scenario.origin.clone(),
                     message: format!("r({} s) = {}: {e}", k as f64 * ts, reference.value(k as f64 * ts)),
                 });
             }
@@ -363,7 +344,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
     // Last: mlockall(MCL_CURRENT) then covers everything set up above.
     let realtime_setup = support::rt::apply_and_log(&opts.rt);
     let wall = Instant::now();
-    let rc = &s.config.run;
+    let rc = &s.scenario.config.run;
     let (stopped_by, failure, figures) = match s.mode {
         RunMode::Lockstep => {
             let timeout = Duration::from_secs_f64(rc.lockstep_timeout);
@@ -434,7 +415,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
 }
 
 fn core_m(s: &Settings) -> usize {
-    s.config.plant.u_min.len()
+    s.scenario.config.plant.u_min.len()
 }
 
 fn check_writable_dir(flag: &str, path: &Path) -> Result<(), RunError> {

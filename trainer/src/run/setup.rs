@@ -20,7 +20,7 @@ use ipc::{
 };
 use learner::{LearnerConstraints, Theta};
 use model::plant::DiscreteModel;
-use model::ConstraintSpec;
+use model::Scenario;
 use model::{config::Config, config::LearnMethod};
 use std::sync::mpsc;
 use support::ThetaJson;
@@ -41,13 +41,9 @@ struct Plan {
 }
 
 fn plan(opts: &RunOptions) -> Result<Plan, CliError> {
-    let config = Config::load(opts.config.as_deref()).map_err(text)?;
-    let model = model::plant::nominal_model(&config.plant).map_err(text)?;
-    let (n, m) = (model.n(), model.m());
-    let n_s = learner::features::feature_dim(n);
+    let Scenario { config, model, n_s, constraints, .. } = Scenario::load(opts.config.as_deref()).map_err(text)?;
+    let m = model.m();
     let checked = check_options(opts, &config)?;
-    let spec = ConstraintSpec::for_config(&config, &model);
-    let constraints = spec.compile(Some(m), n_s).map_err(|e| CliError(format!("learner constraints: {e}")))?;
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
     let expert_settings =
         ExpertSettings { time_limit_s: config.expert.time_budget_ms.map(|ms| ms / 1e3), ..ExpertSettings::default() };

@@ -204,7 +204,15 @@ mod tests {
         assert_eq!(too_much[0].step, format!("prefault {beyond} KiB of stack"));
         assert!(!too_much[0].granted);
         let reason = too_much[0].reason.as_deref().unwrap();
-        assert!(reason.contains(&format!("{limit} KiB of stack left")), "{reason}");
+        // The limit apply computed, a few frames deeper than this test's (how much deeper
+        // depends on the optimization level).
+        let told: usize = reason
+            .split(" KiB of stack left")
+            .next()
+            .and_then(|head| head.rsplit(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no limit in {reason:?}"));
+        assert!((limit.saturating_sub(64)..=limit).contains(&told), "told {told} KiB, measured {limit} KiB: {reason}");
         assert!(fits[0].granted, "{fits:?}");
     }
 }

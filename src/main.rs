@@ -4,13 +4,16 @@
 //! Section V scenarios and draws its figures.
 
 use clap::{Parser, Subcommand};
+use ipc::Namespace;
 use mimic::binaries::Binaries;
 use mimic::offline::{run_offline, OfflineOptions};
 use mimic::progress::LiveStatus;
 use mimic::reproduce::{reproduce, ReproduceOptions, SCENARIOS};
 use mimic::system::{fresh_namespace, run_system_observed, SystemOptions};
+use model::config::{LearnMethod, RunMode};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use support::cli::LogArgs;
 
 #[derive(Parser)]
 #[command(
@@ -21,34 +24,37 @@ use std::process::ExitCode;
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
+    #[command(flatten)]
+    log: LogArgs,
 }
 
 #[derive(clap::Args, Default)]
 struct RunCli {
-    /// Configuration (merged over the embedded helicopter default).
-    #[arg(long)]
+    /// Configuration file, merged over the embedded default (the helicopter).
+    #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Namespace of the system's services (a unique one by default).
-    #[arg(long)]
-    namespace: Option<String>,
+    /// Namespace of the running system: every service is named `<NS>/…` (a unique one by
+    /// default, so that two runs on one machine keep apart).
+    #[arg(long, value_name = "NS")]
+    namespace: Option<Namespace>,
     /// Where the reports and logs go.
     #[arg(long, default_value = "out/run")]
     out: PathBuf,
-    /// Clock: lockstep (deterministic, faster than real time) or realtime.
-    #[arg(long, value_parser = ["lockstep", "realtime"])]
-    mode: Option<String>,
-    /// Simulated seconds.
-    #[arg(long, value_name = "S")]
+    /// The clock (overrides run.mode).
+    #[arg(long, value_enum)]
+    mode: Option<RunMode>,
+    /// Simulated seconds to run (overrides run.duration).
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     duration: Option<f64>,
-    /// Realtime tick rate, Hz.
-    #[arg(long, value_name = "HZ")]
+    /// Realtime tick rate in Hz (overrides run.rate_hz).
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
     rate: Option<f64>,
-    /// The expert leaves at S seconds and θ freezes.
-    #[arg(long, value_name = "S")]
+    /// The expert leaves at S seconds and θ freezes (0 = never; overrides run.t_cut).
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     t_cut: Option<f64>,
-    /// How θ is learned.
-    #[arg(long, value_parser = ["inverse", "regression", "online"])]
-    method: Option<String>,
+    /// How θ is learned (overrides learner.method).
+    #[arg(long, value_enum)]
+    method: Option<LearnMethod>,
     /// Initial θ (for the controller, and the trainer's first version).
     #[arg(long, value_name = "THETA.json")]
     theta: Option<PathBuf>,
@@ -146,10 +152,7 @@ struct ReproduceCli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    // reproduce shows a progress bar and a line per scenario, and returns what failed as its error;
-    // child starts and stops (and iceoryx2's note that it found no config file) are noise there.
-    let level = if matches!(cli.command, Some(Command::Reproduce(_))) { "error" } else { "info" };
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level)).init();
+    cli.log.init();
     // `mimic` alone is `mimic run` with the paper's defaults.
     let command = match cli.command {
         Some(c) => c,
@@ -166,7 +169,7 @@ fn main() -> ExitCode {
         Command::Run(r) => {
             let opts = SystemOptions {
                 config: r.config,
-                namespace: r.namespace,
+                namespace: r.namespace.map(|ns| ns.to_string()),
                 out: r.out,
                 mode: r.mode,
                 duration: r.duration,
@@ -185,20 +188,15 @@ fn main() -> ExitCode {
             let opts =
                 SystemOptions { namespace: Some(opts.namespace.clone().unwrap_or_else(fresh_namespace)), ..opts };
             let show = !opts.verbose && std::io::IsTerminal::is_terminal(&std::io::stderr());
-            if show && std::env::var_os("RUST_LOG").is_none() {
-                // Info lines (children started, exited) would tear the status line; restarts and
-                // failures are in the summary, and warnings still print.
-                log::set_max_level(log::LevelFilter::Warn);
-            }
             // Refused here, before anything starts, with the line each process would print.
-            let config = match model::config::Config::load(opts.config.as_deref()) {
-                Ok(c) => c,
+            let config = match mimic::system::scenario(&opts) {
+                Ok(s) => s.config,
                 Err(e) => {
                     eprintln!("mimic run: {e}");
                     return ExitCode::from(2);
                 }
             };
-            let duration = opts.duration.unwrap_or(config.run.duration);
+            let duration = config.run.duration;
             let mut status = Some(LiveStatus::new(
                 "mimic run",
                 opts.namespace.as_deref().unwrap_or_default(),

@@ -19,14 +19,16 @@
 //! JSON and "unknown" with its reason in the text.
 
 use crate::supervisor::instance_path;
+use controller::run::RunReport as ControllerReport;
 use plant_sim::run::RunReport as PlantReport;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use support::stats::LatencySummary;
 
 /// The times (s) at which the summary gives the input error, those within the run.
 pub const INPUT_ERROR_TIMES: [f64; 5] = [1.0, 10.0, 50.0, 100.0, 200.0];
 
-/// Percentiles as the reports write them.
+/// The percentiles of a report's latency summary that the summary shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Percentiles {
     /// Median.
@@ -39,29 +41,10 @@ pub struct Percentiles {
     pub max_ns: u64,
 }
 
-/// The controller's late actions by cause, as its report writes them.
-#[derive(Debug, Clone, Copy, Default, Deserialize)]
-struct DeadlineMisses {
-    controller_late: u64,
-    scheduler_late: u64,
-    preempted: u64,
-    plant_late: u64,
-    plant_left_too_little: u64,
-}
-
-/// The part of a controller report the summary uses (until the controller crate has its own
-/// report type).
-#[derive(Debug, Clone, Deserialize)]
-struct ControllerReport {
-    ticks: u64,
-    compute_ns: Percentiles,
-    latency_ns: Percentiles,
-    theta_version: u64,
-    theta_swaps: u64,
-    deadline_misses: DeadlineMisses,
-    missed_states: u64,
-    wake_mode: String,
-    rehearse: bool,
+impl Percentiles {
+    fn of(l: &LatencySummary) -> Percentiles {
+        Percentiles { p50_ns: l.p50_ns, p99_ns: l.p99_ns, p999_ns: l.p999_ns, max_ns: l.max_ns }
+    }
 }
 
 /// The controller's late actions by cause, summed over its instances' reports.
@@ -276,13 +259,13 @@ pub fn summarize(files: &RunFiles<'_>, namespace: String, wall_s: f64) -> System
                 misses.unanswered_states = misses.unanswered_states.saturating_add(c.missed_states);
                 theta_swaps = theta_swaps.saturating_add(c.theta_swaps);
                 theta_version = Some(c.theta_version);
-                wake_mode = Some(c.wake_mode);
+                wake_mode = Some(c.wake_mode.describe().to_string());
                 rehearse = Some(c.rehearse);
                 controllers.push(ControllerInstance {
                     report,
                     ticks: Some(c.ticks),
-                    compute_ns: Some(c.compute_ns),
-                    latency_ns: Some(c.latency_ns),
+                    compute_ns: Some(Percentiles::of(&c.compute_ns)),
+                    latency_ns: Some(Percentiles::of(&c.latency_ns)),
                     unknown: None,
                 });
             }
@@ -412,10 +395,35 @@ pub fn render(s: &SystemSummary) -> String {
 mod tests {
     use super::*;
 
-    const CONTROLLER: &str = r#"{"ticks": 100, "compute_ns": {"p50_ns": 1, "p99_ns": 2, "p999_ns": 3, "max_ns": 4},
-        "latency_ns": {"p50_ns": 5, "p99_ns": 6, "p999_ns": 7, "max_ns": 8}, "theta_version": 3, "theta_swaps": 2,
-        "deadline_misses": {"controller_late": 1, "scheduler_late": 2, "preempted": 1, "plant_late": 0,
-        "plant_left_too_little": 0}, "missed_states": 4, "wake_mode": "event", "rehearse": false}"#;
+    /// A controller report of 100 ticks, 4 states unanswered and 4 late actions by cause, as JSON.
+    fn controller_report() -> String {
+        let summary = |p50_ns, p99_ns, p999_ns, max_ns| LatencySummary {
+            count: 100,
+            p50_ns,
+            p99_ns,
+            p999_ns,
+            max_ns,
+            ..LatencySummary::default()
+        };
+        let report = ControllerReport {
+            ticks: 100,
+            compute_ns: summary(1, 2, 3, 4),
+            latency_ns: summary(5, 6, 7, 8),
+            theta_version: 3,
+            theta_swaps: 2,
+            deadline_misses: controller::run::Misses {
+                total: 4,
+                controller_late: 1,
+                scheduler_late: 2,
+                preempted: 1,
+                plant_late: 0,
+                plant_left_too_little: 0,
+            },
+            missed_states: 4,
+            ..ControllerReport::default()
+        };
+        serde_json::to_string(&report).unwrap()
+    }
 
     fn files(dir: &Path, controllers: u32, trainers: u32) -> RunFiles<'_> {
         RunFiles {
@@ -443,13 +451,13 @@ mod tests {
             samples_planned: ticks,
             ticks,
             misses,
-            on_time: ticks - misses,
+            on_time: ticks.saturating_sub(misses),
             late_actions: 0,
             outage_ticks: 0,
             outage_episodes: 0,
             safe_action_ticks: 0,
             hold_ticks: misses,
-            learner_ticks: ticks - misses,
+            learner_ticks: ticks.saturating_sub(misses),
             expert_ticks: 0,
             invalid_messages: ipc::messages::RefusalCounts::default(),
             states_published: ticks,
@@ -525,7 +533,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         write(dir.path(), "plant_report.json", &plant_report(200, 3738));
         // Instance 0 was killed (no report); instance 1 reported.
-        write(dir.path(), "controller_report.1.json", CONTROLLER);
+        write(dir.path(), "controller_report.1.json", &controller_report());
         let s = summarize(&files(dir.path(), 2, 0), "ns".into(), 1.0);
         assert_eq!(s.plant_misses, Some(3738));
         assert_eq!(s.controller_misses.unanswered_states, 4);
@@ -544,8 +552,8 @@ mod tests {
     fn counts_are_summed_over_the_controller_instances() {
         let dir = tempfile::tempdir().unwrap();
         write(dir.path(), "plant_report.json", &plant_report(200, 14));
-        write(dir.path(), "controller_report.json", CONTROLLER);
-        write(dir.path(), "controller_report.1.json", CONTROLLER);
+        write(dir.path(), "controller_report.json", &controller_report());
+        write(dir.path(), "controller_report.1.json", &controller_report());
         let s = summarize(&files(dir.path(), 2, 0), "ns".into(), 1.0);
         assert_eq!(s.theta_swaps, 4);
         assert_eq!(s.controller_misses.explained(), 14);

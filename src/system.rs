@@ -20,6 +20,8 @@ use crate::binaries::Binaries;
 use crate::summary::{summarize, RunFiles};
 pub use crate::summary::{ControllerMisses, SystemSummary};
 use crate::supervisor::{ChildArg, ChildSpec, RestartPolicy, Supervisor, SupervisorEvent};
+use model::config::{ConfigError, LearnMethod, RunMode};
+use model::Scenario;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -35,16 +37,16 @@ pub struct SystemOptions {
     pub namespace: Option<String>,
     /// Where reports and logs go.
     pub out: PathBuf,
-    /// `lockstep` or `realtime` (config `run.mode` otherwise).
-    pub mode: Option<String>,
+    /// The clock (config `run.mode` otherwise).
+    pub mode: Option<RunMode>,
     /// Simulated seconds (config `run.duration` otherwise).
     pub duration: Option<f64>,
     /// Realtime tick rate (config `run.rate_hz` otherwise).
     pub rate: Option<f64>,
     /// The expert leaves at this time (config `run.t_cut` otherwise).
     pub t_cut: Option<f64>,
-    /// `inverse`, `regression` or `online` (config `learner.method` otherwise).
-    pub method: Option<String>,
+    /// How θ is learned (config `learner.method` otherwise).
+    pub method: Option<LearnMethod>,
     /// Run without the trainer (the controller keeps its θ; needs `theta`).
     pub no_trainer: bool,
     /// Initial θ for controller and trainer.
@@ -59,6 +61,21 @@ pub struct SystemOptions {
     pub rt_layout: bool,
     /// Print child events as they happen.
     pub verbose: bool,
+}
+
+/// The configuration with `mimic run`'s flags over their keys, validated once: what the
+/// children will each load and check again, refused here before any starts.
+///
+/// # Errors
+/// The configuration's, or the first flag's, naming it and its key.
+pub fn scenario(opts: &SystemOptions) -> Result<Scenario, ConfigError> {
+    Scenario::load_with(opts.config.as_deref(), |o| {
+        o.set("--mode", "run.mode", opts.mode, |c, v| c.run.mode = v);
+        o.set("--duration", "run.duration", opts.duration, |c, v| c.run.duration = v);
+        o.set("--rate", "run.rate_hz", opts.rate, |c, v| c.run.rate_hz = v);
+        o.set("--t-cut", "run.t_cut", opts.t_cut, |c, v| c.run.t_cut = v);
+        o.set("--method", "learner.method", opts.method, |c, v| c.learner.method = v);
+    })
 }
 
 /// A namespace no other system on the machine uses: `mimic-<pid>-<nanoseconds>`.
@@ -126,13 +143,10 @@ pub fn run_system_observed(
     opts: &SystemOptions,
     observe: &mut dyn FnMut(),
 ) -> Result<SystemSummary, String> {
-    // The same loader and checks as every child's: a bad file is refused here, once, with the
-    // file and the field, before any process starts (and restarts on it).
-    let config = model::config::Config::load(opts.config.as_deref()).map_err(|e| e.to_string())?;
-    // Refused here, before any child starts, by the check the plant applies to it.
-    if let Some(rate) = opts.rate {
-        model::config::check_rate_hz(rate).map_err(|message| format!("--rate: {message}"))?;
-    }
+    // The same loader, overrides and checks as every child's: a bad file or flag is refused
+    // here, once, naming the file or the flag and the field, before any process starts (and
+    // restarts on it).
+    let config = scenario(opts).map_err(|e| e.to_string())?.config;
     if opts.rt_layout {
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
         if cpus < 2 {
@@ -169,10 +183,10 @@ pub fn run_system_observed(
     trainer_args.extend(layout("trainer"));
     trainer_args.extend([text("--report"), file("trainer_report.json"), text("--log"), file("trainer_log.csv")]);
     if let Some(m) = &opts.method {
-        trainer_args.extend([text("--method"), text(m)]);
+        trainer_args.extend([text("--method"), text(m.as_str())]);
     }
     if let Some(m) = &opts.mode {
-        trainer_args.extend([text("--mode"), text(m)]);
+        trainer_args.extend([text("--mode"), text(m.as_str())]);
     }
     if let Some(t) = opts.t_cut {
         trainer_args.extend([text("--t-cut"), ChildArg::Text(t.to_string())]);
@@ -194,7 +208,7 @@ pub fn run_system_observed(
     let mut plant_args = common.clone();
     plant_args.extend([text("--report"), file("plant_report.json"), text("--log"), file("plant_log.csv")]);
     if let Some(m) = &opts.mode {
-        plant_args.extend([text("--mode"), text(m)]);
+        plant_args.extend([text("--mode"), text(m.as_str())]);
     }
     if let Some(d) = opts.duration {
         plant_args.extend([text("--duration"), ChildArg::Text(d.to_string())]);

@@ -6,9 +6,11 @@
 use clap::{Args, Parser, Subcommand};
 use controller::run::{run, RunArgs, WakeMode};
 use controller::{run_eval, EvalArgs, EvalSummary};
+use model::Scenario;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
+use support::cli::{LogArgs, SystemArgs};
 use support::rt::RtOptions;
 use support::ThetaJson;
 
@@ -21,9 +23,10 @@ static ALLOCATOR: controller::alloc::TickAllocator = controller::alloc::TickAllo
 #[derive(Debug, Parser)]
 #[command(name = "controller", version, about)]
 struct Cli {
-    // A subcommand per mode, so that the real-time `run` mode can be added next to `eval`.
     #[command(subcommand)]
     command: Command,
+    #[command(flatten)]
+    log: LogArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -36,12 +39,8 @@ enum Command {
 
 #[derive(Debug, Args)]
 struct RunCli {
-    /// Namespace of the running system (prefix of every service).
-    #[arg(long, default_value = "mimic")]
-    namespace: String,
-    /// Configuration file (merged over the embedded helicopter default).
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
+    #[command(flatten)]
+    system: SystemArgs,
     /// Start from this θ (version 0: any θ from the trainer replaces it).
     #[arg(long, value_name = "THETA.json")]
     theta: Option<PathBuf>,
@@ -60,15 +59,18 @@ struct RunCli {
     #[arg(long, overrides_with_all = ["spin", "time_triggered"])]
     event: bool,
     /// Event wake-up: also wake 50 µs before each state the plant announces, rehearse the tick's
-    /// solve (warms its code and data), and sleep on the event again. Implied by
-    /// --time-triggered; refused with --spin, which never sleeps.
-    #[arg(long)]
+    /// solve (warms its code and data), and sleep on the event again (the default; about 1 % of
+    /// a core at 1 kHz). Implied by --time-triggered; refused with --spin, which never sleeps.
+    #[arg(long, overrides_with = "no_rehearse")]
     rehearse: bool,
+    /// Event wake-up without the rehearsal: one wake-up per state, by its event only.
+    #[arg(long, overrides_with = "rehearse")]
+    no_rehearse: bool,
     /// Length of a telemetry window in milliseconds: its percentiles are published on
     /// `<ns>/controller/telemetry` and logged at its end.
     #[arg(long, value_name = "MS", default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
     telemetry_ms: u64,
-    /// Write a JSON report here at exit.
+    /// Write the JSON report here at exit (`-`: standard output).
     #[arg(long, value_name = "FILE")]
     report: Option<PathBuf>,
     /// Real-time: SCHED_FIFO priority (1-99).
@@ -121,8 +123,8 @@ struct EvalCli {
 }
 
 fn main() -> ExitCode {
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
+    cli.log.init();
     match cli.command {
         Command::Run(r) => {
             let idle_exit = match r.idle_exit {
@@ -152,8 +154,8 @@ fn main() -> ExitCode {
                 return ExitCode::from(2);
             }
             let args = RunArgs {
-                namespace: r.namespace,
-                config: r.config,
+                namespace: r.system.namespace,
+                config: r.system.config,
                 theta: r.theta,
                 wake: if r.spin {
                     WakeMode::Spin
@@ -162,7 +164,8 @@ fn main() -> ExitCode {
                 } else {
                     WakeMode::Event
                 },
-                rehearse: r.rehearse,
+                // The rehearsal is the default wherever the loop sleeps (BENCHMARKS.md, "Defaults").
+                rehearse: !r.spin && !r.no_rehearse,
                 telemetry_period: Duration::from_millis(r.telemetry_ms),
                 report: r.report,
                 rt: RtOptions {
@@ -177,17 +180,20 @@ fn main() -> ExitCode {
                 ready_file: r.ready_file,
                 max_iterations: r.max_iterations,
             };
-            // Checked before the run so that a refused input is told apart (exit 2) from a
-            // run that failed.
-            if let Err(e) = model::config::Config::load(args.config.as_deref()) {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
+            // Loaded before the run so that a refused input is told apart (exit 2) from a run
+            // that failed.
+            let scenario = match Scenario::load(args.config.as_deref()) {
+                Ok(scenario) => scenario,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
             if let Some(Err(e)) = args.theta.as_deref().map(learner::Theta::read_json_file) {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
-            match run(&args) {
+            match run(&args, scenario) {
                 Ok(report) => {
                     eprintln!(
                         "controller: {} ticks, compute p50 {} ns p99.9 {} ns, θ version {} ({} swaps, {} rejected), stop: {}",

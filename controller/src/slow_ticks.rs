@@ -26,7 +26,7 @@ pub struct SlowTick {
 }
 
 /// The slow ticks of a run (see the module documentation).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct SlowTicks {
     /// A tick is slow when its compute time is above this.
     pub threshold_ns: u64,

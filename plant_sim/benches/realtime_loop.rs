@@ -134,7 +134,7 @@ fn run_once(ticks: u64, mode: Wait) -> (RunReport, u64, Vec<u64>) {
     let dir = tempfile::tempdir().expect("temporary directory");
     let opts = RunOptions {
         log: Some(dir.path().join("plant.csv")),
-        namespace: Some(ns.to_string()),
+        namespace: ns.clone(),
         mode: Some(RunMode::Realtime),
         rate_hz: Some(1000.0),
         duration: Some(ticks as f64 * 0.02),

@@ -2,24 +2,19 @@
 //! open loop; `run` is the live plant (lockstep or realtime) over iceoryx2. Exit codes: 0
 //! success, 2 a bad flag, configuration or option value, 1 a run that failed.
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
+use model::config::{Driver, RunMode};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use support::cli::{LogArgs, OutputArgs, SystemArgs};
 
 #[derive(Parser)]
 #[command(name = "plant_sim", version, about = "mimic's plant emulator: the 1-DOF helicopter or any LTI plant")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-/// The clock of a live run.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-enum Mode {
-    /// A fixed rate on absolute deadlines; a late action is a miss.
-    Realtime,
-    /// Each sample waits for its action (deterministic, as fast as the controller).
-    Lockstep,
+    #[command(flatten)]
+    log: LogArgs,
 }
 
 #[derive(Subcommand)]
@@ -27,15 +22,11 @@ enum Command {
     /// Run the plant live: publish each sample on <ns>/plant/state, apply the actions from
     /// <ns>/controller/action (and <ns>/trainer/expert), on a realtime or lockstep clock.
     Run {
-        /// Config file merged over the embedded default (`[run]` gives the defaults below).
-        #[arg(long, value_name = "FILE")]
-        config: Option<PathBuf>,
-        /// IPC namespace: the services are <NS>/plant/state, … (default "mimic").
-        #[arg(long, value_name = "NS")]
-        namespace: Option<String>,
+        #[command(flatten)]
+        system: SystemArgs,
         /// The clock (overrides run.mode).
         #[arg(long, value_enum)]
-        mode: Option<Mode>,
+        mode: Option<RunMode>,
         /// Realtime tick rate in Hz (overrides run.rate_hz; default 1/Ts). Simulated time still
         /// advances Ts per tick.
         #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
@@ -48,18 +39,15 @@ enum Command {
         t_cut: Option<f64>,
         /// Whose action is applied (overrides run.driver): learner (setting (1b)) or expert
         /// (setting (1a): the trainer's expert action until t_cut; lockstep then waits for it).
-        #[arg(long, value_name = "learner|expert")]
-        driver: Option<String>,
+        #[arg(long, value_enum)]
+        driver: Option<Driver>,
         /// Lockstep: also wait for the trainer's message for each sample.
         #[arg(long)]
         wait_trainer: bool,
-        /// Write a JSON report here at exit (ticks, misses, outages, lateness, …).
-        #[arg(long, value_name = "FILE")]
-        report: Option<PathBuf>,
-        /// Write the per-sample CSV log here at exit
-        /// (k,t,x…,r…,y…,u_applied…,u_learner…,u_expert…,source).
-        #[arg(long, value_name = "FILE.csv")]
-        log: Option<PathBuf>,
+        /// The report has ticks, misses, outages, lateness, …; the log's columns are
+        /// k,t,x…,r…,y…,u_applied…,u_learner…,u_expert…,source.
+        #[command(flatten)]
+        output: OutputArgs,
         /// Real-time: SCHED_FIFO priority (1-99) for the clock's thread.
         #[arg(long, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=99))]
         rt_priority: Option<i32>,
@@ -78,7 +66,7 @@ enum Command {
         /// Output: CSV `t,x0,…,y0,…`, one row per sample (row 0 = x0); a regular file is replaced atomically, `-` is standard output.
         #[arg(long, value_name = "X.csv")]
         out: PathBuf,
-        /// Config file merged over the embedded default.
+        /// Configuration file, merged over the embedded default (the helicopter).
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
         /// Sample period in seconds (overrides plant.sample_period).
@@ -88,20 +76,18 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
+    cli.log.init();
     match cli.command {
         Command::Run {
-            config,
-            namespace,
+            system: SystemArgs { namespace, config },
             mode,
             rate,
             duration,
             t_cut,
             driver,
             wait_trainer,
-            report,
-            log,
+            output: OutputArgs { report, log },
             rt_priority,
             lock_memory,
             cpu,
@@ -109,10 +95,7 @@ fn main() -> ExitCode {
             let opts = plant_sim::run::RunOptions {
                 config,
                 namespace,
-                mode: mode.map(|m| match m {
-                    Mode::Realtime => model::config::RunMode::Realtime,
-                    Mode::Lockstep => model::config::RunMode::Lockstep,
-                }),
+                mode,
                 rate_hz: rate,
                 duration,
                 t_cut,

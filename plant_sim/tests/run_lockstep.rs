@@ -232,12 +232,12 @@ fn bad_flags_and_files_are_named() {
         (&["run", "--duration", "0"], "--duration: 0 is not a positive number"),
         (&["run", "--duration", "0.001"], "--duration: 0.001 s is shorter than one sample period"),
         (&["run", "--t-cut", "nan"], "--t-cut: NaN"),
-        (&["run", "--namespace", "a/b"], "--namespace: \"a/b\""),
+        (&["run", "--namespace", "a/b"], "invalid value 'a/b' for '--namespace <NS>'"),
         (&["run", "--config", "missing.toml"], "missing.toml"),
         (&["run", "--report", "no/such/dir/r.json"], "--report: no/such/dir/r.json"),
         (&["run", "--mode", "fast"], "fast"),
-        (&["run", "--driver", "boss"], "--driver: \"boss\" is not a driver; use \"learner\""),
-        (&["run", "--driver", "Expert"], "--driver: \"Expert\" is not a driver"),
+        (&["run", "--driver", "boss"], "invalid value 'boss' for '--driver <DRIVER>'"),
+        (&["run", "--driver", "Expert"], "invalid value 'Expert' for '--driver <DRIVER>'"),
     ];
     for (args, want) in cases {
         let out = plant_sim(args, dir.path());

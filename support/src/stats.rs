@@ -69,7 +69,7 @@ pub fn percentile<T: Copy>(sorted: &[T], q: f64) -> Option<T> {
 }
 
 /// Percentiles and moments of the recorded samples, in nanoseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct LatencySummary {
     /// Number of samples.
     pub count: u64,

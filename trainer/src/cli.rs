@@ -18,8 +18,9 @@ use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
 use learner::linalg::ZERO_MAT;
 use learner::{limits::MAX_INPUTS, limits::MAX_ROWS};
 use learner::{ActiveSetSolver, LearnerConstraints, SolverSettings};
-use model::config::Config;
+use model::config::LearnMethod;
 use model::ConstraintSpec;
+use model::Scenario;
 use std::path::Path;
 use support::ThetaJson;
 use support::{csvread::quote, csvread::CsvLines, csvread::CsvReadError};
@@ -74,17 +75,6 @@ pub struct FitOptions {
     pub max_iter: Option<u32>,
 }
 
-/// How `trainer fit` learns θ.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Method {
-    /// The LMI (17).
-    Inverse,
-    /// Least squares on values (14).
-    Regression,
-    /// Passes of projected subgradient steps.
-    Online,
-}
-
 /// Writes `text` to `path` through [`support::fsutil::write_output`] (a regular file
 /// atomically, `-` to standard output, a device or FIFO in place).
 ///
@@ -132,7 +122,7 @@ pub fn run_fit(
     data_path: &Path,
     constraints_path: &Path,
     out: &Path,
-    method: Method,
+    method: LearnMethod,
     options: FitOptions,
 ) -> Result<FitReport, FitCommandError> {
     let data = Dataset::read_csv(data_path).map_err(|e| CliError(e.to_string()))?;
@@ -145,12 +135,12 @@ pub fn run_fit(
     }
     check_feasible(&data, &constraints, &dname)?;
     let result = match method {
-        Method::Inverse => {
+        LearnMethod::Inverse => {
             let defaults = LmiSettings::default();
             let settings = LmiSettings { max_iter: options.max_iter.unwrap_or(defaults.max_iter), ..defaults };
             fit_inverse(&data, &constraints, &settings)
         }
-        Method::Regression => {
+        LearnMethod::Regression => {
             let defaults = RegressionSettings::default();
             let settings = RegressionSettings { max_iter: options.max_iter.unwrap_or(defaults.max_iter), ..defaults };
             fit_regression(&data, &settings).map_err(|e| match e {
@@ -158,7 +148,7 @@ pub fn run_fit(
                 other => other,
             })
         }
-        Method::Online => fit_online(&data, constraints, &OnlineSettings::default()),
+        LearnMethod::Online => fit_online(&data, constraints, &OnlineSettings::default()),
     }?;
     let Some(theta) = result.theta else {
         return Err(FitCommandError::NotSolved(result.report));
@@ -201,8 +191,7 @@ pub fn run_expert(
     out: &Path,
     constraints_out: Option<&Path>,
 ) -> Result<ExpertSummary, CliError> {
-    let config = Config::load(config).map_err(|e| CliError(e.to_string()))?;
-    let model = model::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
+    let Scenario { config, model, .. } = Scenario::load(config).map_err(|e| CliError(e.to_string()))?;
     let (n, m) = (model.n(), model.m());
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
     let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).map_err(|e| CliError(e.to_string()))?;

@@ -2,10 +2,12 @@
 //! Exit codes: 0 success, 2 a bad flag or a configuration `trainer run` refuses, 1 any other
 //! failure.
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
+use model::config::{LearnMethod, RunMode};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use trainer::cli::{run_expert, run_fit, FitOptions, Method};
+use support::cli::{LogArgs, OutputArgs, SystemArgs};
+use trainer::cli::{run_expert, run_fit, FitOptions};
 use trainer::run::{run_trainer, RunOptions};
 
 #[derive(Parser)]
@@ -13,24 +15,8 @@ use trainer::run::{run_trainer, RunOptions};
 struct Args {
     #[command(subcommand)]
     command: Command,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum MethodArg {
-    /// The LMI (17): suboptimality loss, exact for in-class experts.
-    Inverse,
-    /// Least squares on the cost values J(s, u) (14); needs the `value` column.
-    Regression,
-    /// Passes of projected subgradient steps on the suboptimality loss.
-    Online,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum ModeArg {
-    /// Every state in order; refits finish before the ack (deterministic).
-    Lockstep,
-    /// Skip to the newest state; refits in the background.
-    Realtime,
+    #[command(flatten)]
+    log: LogArgs,
 }
 
 #[derive(Subcommand)]
@@ -42,12 +28,8 @@ enum Command {
     Push {
         /// THETA.json: {"theta_su": [[…]], "theta_uu": [[…]]}.
         theta: PathBuf,
-        /// IPC namespace of the running system.
-        #[arg(long)]
-        namespace: ipc::Namespace,
-        /// Configuration file (for the dimensions; default: the embedded helicopter).
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        system: SystemArgs,
         /// Smallest version to publish.
         #[arg(long, value_name = "V")]
         version: Option<u64>,
@@ -55,41 +37,32 @@ enum Command {
     /// The live trainer: expert advice per state, the dataset, refits, theta publication,
     /// lockstep acknowledgements. Runs until SIGINT/SIGTERM, then writes the report and log.
     Run {
-        /// IPC namespace of the running system.
-        #[arg(long)]
-        namespace: ipc::Namespace,
-        /// Configuration file (merged over the embedded default, the helicopter).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Learning method (default: learner.method of the configuration).
+        #[command(flatten)]
+        system: SystemArgs,
+        /// Learning method (overrides learner.method).
         #[arg(long, value_enum)]
-        method: Option<MethodArg>,
-        /// Clock (default: run.mode of the configuration).
+        method: Option<LearnMethod>,
+        /// The clock (overrides run.mode).
         #[arg(long, value_enum)]
-        mode: Option<ModeArg>,
+        mode: Option<RunMode>,
         /// The expert leaves at S seconds of simulated time and theta freezes (0 = never;
-        /// default: run.t_cut).
-        #[arg(long, value_name = "S")]
+        /// overrides run.t_cut).
+        #[arg(long, value_name = "S", allow_negative_numbers = true)]
         t_cut: Option<f64>,
         /// Initial theta, published as version 1 when no theta exists yet.
         #[arg(long, value_name = "FILE")]
         theta: Option<PathBuf>,
-        /// JSON report written at exit (`-`: standard output, and the final line goes to
-        /// standard error).
-        #[arg(long, value_name = "FILE")]
-        report: Option<PathBuf>,
-        /// CSV log of every sample, written at exit (`-`: standard output, as for --report).
-        #[arg(long, value_name = "FILE.csv")]
-        log: Option<PathBuf>,
-        /// New samples between fits (default: run.refit_every).
+        #[command(flatten)]
+        output: OutputArgs,
+        /// New samples between fits (overrides run.refit_every).
         #[arg(long, value_name = "N")]
         refit_every: Option<usize>,
         /// Also refit once the dataset has grown by this fraction since the last fit; 0 = only
-        /// every --refit-every samples (default: run.refit_growth).
-        #[arg(long, value_name = "FRACTION")]
+        /// every --refit-every samples (overrides run.refit_growth).
+        #[arg(long, value_name = "FRACTION", allow_negative_numbers = true)]
         refit_growth: Option<f64>,
         /// Keep the samples of at most N states, the newest; older ones are forgotten
-        /// (default: run.max_samples).
+        /// (overrides run.max_samples).
         #[arg(long, value_name = "N")]
         max_samples: Option<usize>,
         /// Interior-point iteration bound of each LMI (17) / regression fit (default 200). A fit
@@ -120,15 +93,15 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         #[arg(long, value_enum, default_value = "inverse")]
-        method: MethodArg,
+        method: LearnMethod,
         /// Interior-point iteration bound (inverse and regression; default 200).
         #[arg(long)]
         max_iter: Option<u32>,
     },
     /// Label states with the expert MPC's actions, values and features.
     Expert {
-        /// Configuration file (merged over the embedded default, the helicopter).
-        #[arg(long)]
+        /// Configuration file, merged over the embedded default (the helicopter).
+        #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
         /// X.csv: header x0,…,x{n−1},r[,u0,…,u{m−1}] (state, output reference, optional applied input).
         #[arg(long)]
@@ -147,7 +120,7 @@ enum Command {
 fn summary_to_stderr(command: &Command) -> Result<bool, String> {
     let outputs: Vec<(&str, &PathBuf)> = match command {
         Command::Push { .. } => Vec::new(),
-        Command::Run { report, log, .. } => [("--report", report.as_ref()), ("--log", log.as_ref())]
+        Command::Run { output, .. } => [("--report", output.report.as_ref()), ("--log", output.log.as_ref())]
             .into_iter()
             .filter_map(|(f, p)| Some((f, p?)))
             .collect(),
@@ -168,8 +141,8 @@ fn summary_to_stderr(command: &Command) -> Result<bool, String> {
 }
 
 fn main() -> ExitCode {
-    env_logger::init();
     let args = Args::parse();
+    args.log.init();
     let to_stderr = match summary_to_stderr(&args.command) {
         Ok(b) => b,
         Err(e) => {
@@ -185,7 +158,7 @@ fn main() -> ExitCode {
         }
     };
     let result = match args.command {
-        Command::Push { theta, namespace, config, version } => {
+        Command::Push { theta, system: SystemArgs { namespace, config }, version } => {
             match trainer::push::run_push(&theta, &namespace, config.as_deref(), version) {
                 Ok(r) if r.subscribers == 0 => {
                     println!("{}", serde_json::to_string(&r).expect("the report serializes"));
@@ -198,14 +171,12 @@ fn main() -> ExitCode {
             }
         }
         Command::Run {
-            namespace,
-            config,
+            system: SystemArgs { namespace, config },
             method,
             mode,
             t_cut,
             theta,
-            report,
-            log,
+            output: OutputArgs { report, log },
             refit_every,
             refit_growth,
             max_samples,
@@ -216,15 +187,8 @@ fn main() -> ExitCode {
             let options = RunOptions {
                 namespace,
                 config,
-                method: method.map(|m| match m {
-                    MethodArg::Inverse => model::config::LearnMethod::Inverse,
-                    MethodArg::Regression => model::config::LearnMethod::Regression,
-                    MethodArg::Online => model::config::LearnMethod::Online,
-                }),
-                mode: mode.map(|m| match m {
-                    ModeArg::Lockstep => model::config::RunMode::Lockstep,
-                    ModeArg::Realtime => model::config::RunMode::Realtime,
-                }),
+                method,
+                mode,
                 t_cut,
                 theta,
                 report,
@@ -238,20 +202,18 @@ fn main() -> ExitCode {
             };
             // A configuration or flag it refuses is a usage error (exit 2): `mimic run` does not
             // restart a trainer that would only refuse it again.
-            if let Err(e) = trainer::run::check_run_flags(&options) {
-                eprintln!("trainer: {e}");
-                return ExitCode::from(2);
-            }
-            run_trainer(&options)
+            let scenario = match trainer::run::load_scenario(&options) {
+                Ok(scenario) => scenario,
+                Err(e) => {
+                    eprintln!("trainer: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            run_trainer(&options, scenario)
                 .map(|r| serde_json::to_string(&r).expect("the report serializes"))
                 .map_err(|e| e.to_string())
         }
         Command::Fit { data, constraints, out, method, max_iter } => {
-            let method = match method {
-                MethodArg::Inverse => Method::Inverse,
-                MethodArg::Regression => Method::Regression,
-                MethodArg::Online => Method::Online,
-            };
             match run_fit(&data, &constraints, &out, method, FitOptions { max_iter }) {
                 Ok(r) => Ok(serde_json::to_string(&r).expect("the report serializes")),
                 Err(e) => {

@@ -27,7 +27,7 @@ use ipc::{
     messages::ThetaMsg, messages::MAX_THETA_VERSION,
 };
 use learner::Theta;
-use model::config::Config;
+use model::Scenario;
 use std::path::Path;
 use std::time::{Duration, Instant};
 use support::ThetaJson;
@@ -83,9 +83,8 @@ pub fn run_push(
         )));
     }
     let theta = Theta::read_json_file(theta_path).map_err(|e| CliError(e.to_string()))?;
-    let config = Config::load(config).map_err(|e| CliError(e.to_string()))?;
-    let model = model::plant::nominal_model(&config.plant).map_err(|e| CliError(e.to_string()))?;
-    let (n_s, m) = (learner::features::feature_dim(model.n()), model.m());
+    let scenario = Scenario::load(config).map_err(|e| CliError(e.to_string()))?;
+    let (n_s, m) = (scenario.n_s, scenario.m());
     if theta.n_s() != n_s || theta.m() != m {
         return Err(CliError(format!(
             "{}: theta is {}×{} (n_s × m) but the configured plant needs {n_s}×{m}; nothing published",

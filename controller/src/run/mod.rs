@@ -17,9 +17,16 @@
 //! ```
 //!
 //! # Wake-up modes
-//! - **event** (default): sleeps on the state topic's listener; the plant's notify wakes it.
-//!   Cheapest in CPU, but waking a sleeping thread on another CPU costs the *plant's* tick
-//!   4–6 µs on a VM (BENCHMARKS.md), and the loop's caches go cold while it sleeps.
+//! - **event, rehearsed** (the default; `--event`): sleeps on the state topic's listener, and
+//!   the plant's notify wakes it; but the loop also sleeps until [`WAKE_LEAD_NS`] before the
+//!   announced state, rehearses the tick's solve as the time-triggered mode does (below), and
+//!   goes back to sleep on the event. The reaction is the event's; the rehearsal only warms the
+//!   caches, so a process that shares the CPU between ticks (the trainer's refits) costs the
+//!   tick less. If the state is already there when the timer fires, the rehearsal is skipped.
+//!   Price: a second wake-up per tick.
+//! - **event alone** (`--no-rehearse`): one wake-up per state, by its event. Cheapest in CPU,
+//!   but the loop's caches go cold while it sleeps. Either way, waking a sleeping thread on
+//!   another CPU costs the *plant's* tick 4–6 µs on a VM (BENCHMARKS.md).
 //! - **time-triggered** (`--time-triggered`): every realtime state announces when the next one
 //!   comes (`StateMsg::deadline_ns`, the plant's next tick). The loop sleeps until
 //!   [`WAKE_LEAD_NS`] before it, rehearses the tick's solve on the last state and an
@@ -30,14 +37,8 @@
 //!   missing state (and in lockstep, whose states carry no deadline). The plant's notify then
 //!   finds the listener still holding its last wake-up and costs no system call. Price: the
 //!   poll window, about 5–10 % of a core at 1 kHz.
-//! - **event, rehearsed** (`--event --rehearse`): still woken by the state's event, but the
-//!   loop also sleeps until [`WAKE_LEAD_NS`] before the announced state, rehearses the tick's
-//!   solve as the time-triggered mode does, and goes back to sleep on the event. The reaction is
-//!   the event's; the rehearsal only warms the caches, so a process that shares the CPU between
-//!   ticks (the trainer's refits) costs the tick less. If the state is already there when the
-//!   timer fires, the rehearsal is skipped. Price: a second wake-up per tick.
 //!
-//! In both modes that sleep towards an announced state, the sleep listens on the state event, so
+//! In the two modes that sleep towards an announced state, the sleep listens on the state event, so
 //! a state that comes sooner (a plant restarted at another rate, a deadline that was wrong)
 //! ends it and is answered at once; it only stops listening when it wakes, just before the
 //! state is due, so an on-time state's notify still wakes nobody. And an announced deadline is
@@ -79,7 +80,6 @@
 
 mod misses;
 mod procfs;
-mod reasons;
 pub mod report;
 mod telemetry;
 mod theta;
@@ -94,6 +94,7 @@ use crate::alloc::{self, LoopGuard, TickGuard};
 use crate::learned::LearnedController;
 use crate::slow_ticks::{SlowTick, SlowTicks};
 use crate::tick::{Processed, Tick};
+use ipc::refusal::{Refusal, RefusalCounts};
 use ipc::{create_node, IpcNode, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
 use ipc::{
     messages::monotonic_ns, messages::ActionMsg, messages::Continuity, messages::SequenceTracker, messages::StateDims,
@@ -103,22 +104,21 @@ use learner::qp::SolveStatus;
 use learner::{SolverSettings, Theta};
 use model::Scenario;
 use procfs::thread_cpu_ns;
-use reasons::ReasonCounts;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use support::stats::LatencyRecorder;
 use support::ThetaJson;
 use support::{rt, rt::RtOptions};
 use telemetry::TelemetryWindow;
-use theta::{receive_reason, stage_waiting_thetas};
+use theta::stage_waiting_thetas;
 use wake::{Wakeup, Woken};
 
 /// Options of `controller run`.
 #[derive(Debug, Clone)]
 pub struct RunArgs {
     /// The system's namespace.
-    pub namespace: String,
-    /// Configuration (the embedded default otherwise).
+    pub namespace: Namespace,
+    /// The configuration file it was loaded from (the embedded default otherwise).
     pub config: Option<PathBuf>,
     /// A θ file to start from (version 0: any trainer θ replaces it).
     pub theta: Option<PathBuf>,
@@ -169,8 +169,8 @@ pub(crate) struct Record {
     slow_ticks: SlowTicks,
     misses: Misses,
     status_counts: [u64; SolveStatus::ALL.len()],
-    invalid_states: ReasonCounts,
-    theta_rejected: ReasonCounts,
+    invalid_states: RefusalCounts,
+    theta_rejected: RefusalCounts,
     theta_swaps: u64,
     skipped_states: u64,
     missed_states: u64,
@@ -182,7 +182,7 @@ pub(crate) struct Record {
 }
 
 impl Record {
-    fn new(theta_rejected: ReasonCounts) -> Record {
+    fn new(theta_rejected: RefusalCounts) -> Record {
         Record {
             compute: LatencyRecorder::new(),
             latency: LatencyRecorder::new(),
@@ -193,7 +193,7 @@ impl Record {
             slow_ticks: SlowTicks::new(COMPUTE_TARGET_NS, SLOW_TICKS_KEPT),
             misses: Misses::default(),
             status_counts: [0; SolveStatus::ALL.len()],
-            invalid_states: ReasonCounts::default(),
+            invalid_states: RefusalCounts::default(),
             theta_rejected,
             theta_swaps: 0,
             skipped_states: 0,
@@ -278,7 +278,7 @@ impl Loop {
         // Connection set-up (a plant or trainer that just started) maps segments and
         // allocates: do it here, before the tick, so the tick's receive and send find it done.
         if self.ports.states.refresh_connections().is_err() || self.ports.actions.refresh_connections().is_err() {
-            self.record.invalid_states.add("connection_failed");
+            self.record.invalid_states.add(Refusal::ConnectionFailed);
         }
         let _tick = TickGuard::enter();
         let Some((received, processed)) = self.receive_and_process() else { return };
@@ -295,7 +295,7 @@ impl Loop {
             Ok(Some(state)) => state,
             Ok(None) => return None,
             Err(failure) => {
-                self.record.invalid_states.add(receive_reason(&failure));
+                self.record.invalid_states.add(Refusal::from(&failure));
                 self.last_invalid = Some(failure);
                 return None;
             }
@@ -518,8 +518,8 @@ fn open_ports(
 /// A controller started late, or restarted, takes the current θ before its first tick: the
 /// trainer re-delivers its history sample to new subscribers at least every 100 ms. θ refusals
 /// are counted from here on.
-fn take_running_theta(args: &RunArgs, ports: &mut Ports, controller: &mut LearnedController) -> ReasonCounts {
-    let mut rejected = ReasonCounts::default();
+fn take_running_theta(args: &RunArgs, ports: &mut Ports, controller: &mut LearnedController) -> RefusalCounts {
+    let mut rejected = RefusalCounts::default();
     let until = Instant::now() + args.theta_wait;
     while Instant::now() < until && !ipc::termination_requested() {
         let _ = ports.thetas.refresh_connections();
@@ -536,11 +536,11 @@ fn take_running_theta(args: &RunArgs, ports: &mut Ports, controller: &mut Learne
 /// Runs the hard loop until SIGINT/SIGTERM (or `max_ticks`, or `idle_exit`).
 ///
 /// # Errors
-/// Set-up failures (config, θ file, IPC), each naming what failed; the loop itself never fails.
-pub fn run(args: &RunArgs) -> Result<RunReport, String> {
-    let scenario = Scenario::load(args.config.as_deref()).map_err(|e| e.to_string())?;
+/// Set-up failures (θ file, IPC), each naming what failed; the loop itself never fails.
+/// `scenario` is the configuration [`RunArgs::config`] names, loaded by the caller.
+pub fn run(args: &RunArgs, scenario: Scenario) -> Result<RunReport, String> {
     let (mut controller, state_dims, theta_dims) = build_controller(args, scenario)?;
-    let ns = Namespace::new(&args.namespace).map_err(|e| format!("--namespace {}: {e}", args.namespace))?;
+    let ns = args.namespace.clone();
     let (node, start) = create_node(&ns, "controller").map_err(|e| e.to_string())?;
     let (mut ports, telemetry, waiter) = open_ports(args, &node, &ns, state_dims, theta_dims)?;
 

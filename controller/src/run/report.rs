@@ -6,6 +6,7 @@ use super::procfs::{cpu_seconds, peak_rss_kib};
 use super::wake::WakeMode;
 use super::Loop;
 use crate::slow_ticks::SlowTicks;
+use ipc::refusal::RefusalCounts;
 use learner::qp::SolveStatus;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -13,7 +14,8 @@ use support::rt::RtStep;
 use support::stats::LatencySummary;
 
 /// The JSON report of `controller run`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// Default: a report of nothing, for a reader's tests to change the fields they read.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunReport {
     /// Ticks (actions published).
@@ -45,7 +47,7 @@ pub struct RunReport {
     /// Why, by reason: the message's (`non_finite`, `dimension`, `sequence_backwards`,
     /// `sequence_repeated`, `session_restart_backwards`, …), θ's (`theta_not_above_identity`,
     /// `theta_not_symmetric`, …) or the controller's (`version_not_increasing`).
-    pub theta_rejected_reasons: BTreeMap<String, u64>,
+    pub theta_rejected_reasons: RefusalCounts,
     /// Version of the θ in use at exit.
     pub theta_version: u64,
     /// Deadline misses (realtime only; lockstep states carry no deadline).
@@ -54,7 +56,7 @@ pub struct RunReport {
     pub status_counts: BTreeMap<String, u64>,
     /// State messages refused (skipped, never answered), by reason (`non_finite`,
     /// `out_of_range`, `dimension`, `sequence_backwards`, …).
-    pub invalid_states: BTreeMap<String, u64>,
+    pub invalid_states: RefusalCounts,
     /// States that arrived while a newer one was already there (skipped, never answered).
     pub skipped_states: u64,
     /// States never answered, from gaps in the sequence numbers (skipped ones, and those
@@ -148,11 +150,11 @@ impl RunReport {
             slow_ticks: rec.slow_ticks.clone(),
             theta_swaps: rec.theta_swaps,
             theta_rejected: rec.theta_rejected.total(),
-            theta_rejected_reasons: rec.theta_rejected.to_map(),
+            theta_rejected_reasons: rec.theta_rejected,
             theta_version: lp.tick.version(),
             deadline_misses: rec.misses,
             status_counts,
-            invalid_states: rec.invalid_states.to_map(),
+            invalid_states: rec.invalid_states,
             skipped_states: rec.skipped_states,
             missed_states: rec.missed_states,
             plant_restarts: rec.plant_restarts,
@@ -189,6 +191,7 @@ pub(crate) fn write_report(path: &std::path::Path, report: &impl Serialize) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ipc::refusal::Refusal;
 
     fn report() -> RunReport {
         let zero = LatencySummary { count: 0, min_ns: 0, p50_ns: 0, p99_ns: 0, p999_ns: 0, max_ns: 0, mean_ns: 0.0 };
@@ -203,11 +206,16 @@ mod tests {
             slow_ticks: SlowTicks::new(2_000, 4),
             theta_swaps: 1,
             theta_rejected: 2,
-            theta_rejected_reasons: BTreeMap::from([("version_not_increasing".to_string(), 2)]),
+            theta_rejected_reasons: {
+                let mut counts = RefusalCounts::default();
+                counts.add(Refusal::VersionNotIncreasing);
+                counts.add(Refusal::VersionNotIncreasing);
+                counts
+            },
             theta_version: 7,
             deadline_misses: Misses::default(),
             status_counts: BTreeMap::from([("optimal".to_string(), 3)]),
-            invalid_states: BTreeMap::new(),
+            invalid_states: RefusalCounts::default(),
             skipped_states: 0,
             missed_states: 0,
             plant_restarts: 0,

@@ -1,29 +1,21 @@
 //! θ staging off the tick: the θ messages waiting are validated and factorized into the
 //! standby policy, and the refused ones counted by reason.
 
-use super::reasons::ReasonCounts;
 use crate::learned::LearnedController;
 use ipc::messages::ThetaMsg;
+use ipc::refusal::{Refusal, RefusalCounts};
 use ipc::Subscriber;
-
-/// The report key of a receive failure: the validation reason, or `receive_failed`.
-pub(crate) fn receive_reason(failure: &ipc::ReceiveFailure) -> &'static str {
-    match failure {
-        ipc::ReceiveFailure::Invalid { error, .. } => error.reason(),
-        ipc::ReceiveFailure::Receive(_) => "receive_failed",
-    }
-}
 
 /// Validates a received θ (θ ∈ Θ, [`ThetaMsg::to_theta`]) and stages it with its version.
 ///
 /// # Errors
-/// The reason key for the report and the message for the log; the θ in use is untouched.
-fn stage_received(controller: &mut LearnedController, msg: &ThetaMsg) -> Result<(), (&'static str, String)> {
-    let theta = msg.to_theta().map_err(|e| (e.reason(), e.to_string()))?;
+/// The reason for the report and the message for the log; the θ in use is untouched.
+fn stage_received(controller: &mut LearnedController, msg: &ThetaMsg) -> Result<(), (Refusal, String)> {
+    let theta = msg.to_theta().map_err(|e| (Refusal::from(&e), e.to_string()))?;
     controller.stage_theta(&theta, msg.version()).map_err(|e| {
         let reason = match e {
-            crate::learned::StageError::VersionNotIncreasing { .. } => "version_not_increasing",
-            crate::learned::StageError::Policy(_) => "policy_refused",
+            crate::learned::StageError::VersionNotIncreasing { .. } => Refusal::VersionNotIncreasing,
+            crate::learned::StageError::Policy(_) => Refusal::PolicyRefused,
         };
         (reason, e.to_string())
     })
@@ -39,7 +31,7 @@ fn stage_received(controller: &mut LearnedController, msg: &ThetaMsg) -> Result<
 pub(crate) fn stage_waiting_thetas(
     thetas: &mut Subscriber<ThetaMsg>,
     controller: &mut LearnedController,
-    rejected: &mut ReasonCounts,
+    rejected: &mut RefusalCounts,
 ) -> Option<u64> {
     let mut staged_publish_ns = None;
     loop {
@@ -54,15 +46,15 @@ pub(crate) fn stage_waiting_thetas(
                         staged_publish_ns = Some(header.publish_ns);
                         log::debug!("θ version {version} staged");
                     }
-                    Err((key, reason)) => {
-                        rejected.add(key);
+                    Err((refusal, reason)) => {
+                        rejected.add(refusal);
                         log::warn!("θ version {version} rejected: {reason}; keeping version {}", controller.version());
                     }
                 }
             }
             Ok(None) => return staged_publish_ns,
             Err(failure) => {
-                rejected.add(receive_reason(&failure));
+                rejected.add(Refusal::from(&failure));
                 log::warn!("θ message rejected: {failure}; keeping version {}", controller.version());
                 return staged_publish_ns;
             }

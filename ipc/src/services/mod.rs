@@ -124,6 +124,9 @@ pub enum NamespaceError {
     },
 }
 
+/// The namespace of every process started by hand without `--namespace`.
+pub const DEFAULT_NAMESPACE: &str = "mimic";
+
 /// A validated namespace prefix: 1 to [`MAX_NAMESPACE_LEN`] characters from `[A-Za-z0-9._-]`,
 /// starting with a letter or digit. No `/`, so `<ns>/plant/state` of one system can never be
 /// another system's name.

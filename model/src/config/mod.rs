@@ -65,6 +65,7 @@ pub struct RunConfig {
 
 /// The clock of a live run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum RunMode {
     /// Fixed rate on absolute deadlines.
@@ -75,6 +76,7 @@ pub enum RunMode {
 
 /// Who drives the plant (Figure 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Driver {
     /// Setting (1b): the learner's action is applied.
@@ -259,6 +261,7 @@ pub struct LearnerConfig {
 
 /// How θ is learned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum LearnMethod {
     /// Suboptimality loss through the LMI (17).
@@ -267,6 +270,37 @@ pub enum LearnMethod {
     Regression,
     /// Projected subgradient steps on the suboptimality loss.
     Online,
+}
+
+impl RunMode {
+    /// The word of the configuration and the command line (`realtime`, `lockstep`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunMode::Realtime => "realtime",
+            RunMode::Lockstep => "lockstep",
+        }
+    }
+}
+
+impl Driver {
+    /// The word of the configuration and the command line (`learner`, `expert`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Driver::Learner => "learner",
+            Driver::Expert => "expert",
+        }
+    }
+}
+
+impl LearnMethod {
+    /// The word of the configuration and the command line (`inverse`, `regression`, `online`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LearnMethod::Inverse => "inverse",
+            LearnMethod::Regression => "regression",
+            LearnMethod::Online => "online",
+        }
+    }
 }
 
 /// Shortest sample period and realtime tick period accepted, seconds (1 µs: no loop of three
@@ -677,6 +711,30 @@ fn merge_tables(base: &mut toml::Table, over: toml::Table) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_enum_word_is_the_one_the_configuration_reads() {
+        #[derive(Deserialize)]
+        struct Words {
+            mode: RunMode,
+            driver: Driver,
+            method: LearnMethod,
+        }
+        for (mode, driver, method) in [
+            (RunMode::Realtime, Driver::Learner, LearnMethod::Inverse),
+            (RunMode::Lockstep, Driver::Expert, LearnMethod::Regression),
+            (RunMode::Lockstep, Driver::Expert, LearnMethod::Online),
+        ] {
+            let text = format!(
+                "mode = \"{}\"\ndriver = \"{}\"\nmethod = \"{}\"\n",
+                mode.as_str(),
+                driver.as_str(),
+                method.as_str()
+            );
+            let read: Words = toml::from_str(&text).unwrap();
+            assert_eq!((read.mode, read.driver, read.method), (mode, driver, method), "{text}");
+        }
+    }
 
     #[test]
     fn the_embedded_default_is_the_papers_helicopter_scenario() {

@@ -45,20 +45,17 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use support::stats::LatencyRecorder;
 
-/// Default IPC namespace.
-pub const DEFAULT_NAMESPACE: &str = "mimic";
-
 /// Largest number of samples a run may have (a realtime log row is ≈ 100 bytes: 10⁸ rows would
 /// be 10 GB; refuse instead of failing to allocate).
 pub const MAX_SAMPLES: u64 = 50_000_000;
 
 /// What `plant_sim run` needs. `None` fields take the config's `[run]` value.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct RunOptions {
     /// Config file merged over the embedded default.
     pub config: Option<PathBuf>,
-    /// IPC namespace (default [`DEFAULT_NAMESPACE`]).
-    pub namespace: Option<String>,
+    /// IPC namespace.
+    pub namespace: Namespace,
     /// Overrides `run.mode`.
     pub mode: Option<RunMode>,
     /// Overrides `run.rate_hz` (realtime tick rate).
@@ -67,8 +64,8 @@ pub struct RunOptions {
     pub duration: Option<f64>,
     /// Overrides `run.t_cut`.
     pub t_cut: Option<f64>,
-    /// Overrides `run.driver`: `"learner"` or `"expert"` (checked by [`settings`]).
-    pub driver: Option<String>,
+    /// Overrides `run.driver`.
+    pub driver: Option<Driver>,
     /// Lockstep: also wait for the trainer's message k.
     pub wait_trainer: bool,
     /// Where to write the JSON report.
@@ -78,6 +75,25 @@ pub struct RunOptions {
     /// Real-time set-up of the thread that runs the clock (priority, affinity, memory lock),
     /// applied after set-up, before the first tick; each step is reported granted or refused.
     pub rt: support::rt::RtOptions,
+}
+
+impl Default for RunOptions {
+    /// The configuration's `[run]` for everything, in the namespace [`ipc::DEFAULT_NAMESPACE`].
+    fn default() -> RunOptions {
+        RunOptions {
+            config: None,
+            namespace: Namespace::new(ipc::DEFAULT_NAMESPACE).expect("the default namespace is valid"),
+            mode: None,
+            rate_hz: None,
+            duration: None,
+            t_cut: None,
+            driver: None,
+            wait_trainer: false,
+            report: None,
+            log: None,
+            rt: support::rt::RtOptions::default(),
+        }
+    }
 }
 
 /// Why a run failed. Every variant names the flag, file, field or service concerned.
@@ -195,38 +211,18 @@ fn bad(option: &str, message: String) -> RunError {
     RunError::Option { option: option.to_string(), message }
 }
 
-/// Parses the value of `--driver`.
-///
-/// # Errors
-/// [`RunError::Option`] naming `--driver` and the value, listing the two accepted ones.
-pub fn parse_driver(text: &str) -> Result<Driver, RunError> {
-    match text {
-        "learner" => Ok(Driver::Learner),
-        "expert" => Ok(Driver::Expert),
-        _ => Err(bad(
-            "--driver",
-            format!(
-                "{text:?} is not a driver; use \"learner\" (setting (1b): the controller's action is applied) or \
-                 \"expert\" (setting (1a): the trainer's expert action is applied until t_cut)"
-            ),
-        )),
-    }
-}
-
 /// Loads the config and applies the flags.
 ///
 /// # Errors
 /// [`RunError::Config`] naming the file and field, [`RunError::Option`] naming the flag.
 pub fn settings(opts: &RunOptions) -> Result<Settings, RunError> {
-    let ns_text = opts.namespace.as_deref().unwrap_or(DEFAULT_NAMESPACE);
-    let namespace = Namespace::new(ns_text).map_err(|e| bad("--namespace", format!("{ns_text:?}: {e}")))?;
-    let driver = opts.driver.as_deref().map(parse_driver).transpose()?;
+    let namespace = opts.namespace.clone();
     // Each flag overrides its key and is checked by the key's own validation, in its words.
     let scenario = Scenario::load_with(opts.config.as_deref(), |o| {
         o.set("--mode", "run.mode", opts.mode, |c, v| c.run.mode = v);
         o.set("--rate", "run.rate_hz", opts.rate_hz, |c, v| c.run.rate_hz = v);
         o.set("--duration", "run.duration", opts.duration, |c, v| c.run.duration = v);
-        o.set("--driver", "run.driver", driver, |c, v| c.run.driver = v);
+        o.set("--driver", "run.driver", opts.driver, |c, v| c.run.driver = v);
         o.set("--t-cut", "run.t_cut", opts.t_cut, |c, v| c.run.t_cut = v);
     })?;
     let config = &scenario.config;

@@ -58,7 +58,7 @@ mod trainer_loop;
 
 use crate::cli::CliError;
 use ipc::{Namespace, Waiter};
-use model::{config::Config, config::LearnMethod, config::RunMode};
+use model::{config::Config, config::LearnMethod, config::RunMode, Scenario};
 use report::{LogRow, TrainerReport};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -107,8 +107,8 @@ pub struct RunOptions {
     pub ready_file: Option<PathBuf>,
 }
 
-/// The run's settings from the flags and the configuration, each checked with the bounds and
-/// words of its configuration key.
+/// The run's settings from the flags and the configuration, each checked by its key's
+/// validation ([`load_scenario`]).
 pub(crate) struct CheckedOptions {
     method: LearnMethod,
     mode: RunMode,
@@ -118,53 +118,47 @@ pub(crate) struct CheckedOptions {
     max_samples: usize,
 }
 
-/// Checks the flags of `trainer run` against `config`, before anything is opened: a refusal
-/// here is a usage error, which `main` reports with exit status 2 so that `mimic run` does not
-/// restart a trainer that would only refuse the same flags again.
+/// Loads the configuration with the flags of `trainer run` applied over their keys, validated
+/// once, before anything is opened: a refusal here is a usage error, which `main` reports with
+/// exit status 2 so that `mimic run` does not restart a trainer that would only refuse the
+/// same flags again.
 ///
 /// # Errors
-/// The first refused flag, named.
-pub fn check_run_flags(opts: &RunOptions) -> Result<(), CliError> {
-    let config = Config::load(opts.config.as_deref()).map_err(|e| CliError(e.to_string()))?;
-    check_options(opts, &config).map(|_| ())
+/// The configuration's or the first refused flag's, named with its key.
+pub fn load_scenario(opts: &RunOptions) -> Result<Scenario, CliError> {
+    Scenario::load_with(opts.config.as_deref(), |o| {
+        o.set("--method", "learner.method", opts.method, |c, v| c.learner.method = v);
+        o.set("--mode", "run.mode", opts.mode, |c, v| c.run.mode = v);
+        o.set("--t-cut", "run.t_cut", opts.t_cut, |c, v| c.run.t_cut = v);
+        o.set("--refit-every", "run.refit_every", opts.refit_every, |c, v| c.run.refit_every = v);
+        o.set("--refit-growth", "run.refit_growth", opts.refit_growth, |c, v| c.run.refit_growth = v);
+        o.set("--max-samples", "run.max_samples", opts.max_samples, |c, v| c.run.max_samples = v);
+    })
+    .map_err(|e| CliError(e.to_string()))
 }
 
-pub(crate) fn check_options(opts: &RunOptions, config: &Config) -> Result<CheckedOptions, CliError> {
-    let method = opts.method.unwrap_or(config.learner.method);
-    let mode = opts.mode.unwrap_or(config.run.mode);
-    let t_cut = opts.t_cut.unwrap_or(config.run.t_cut);
-    if !(t_cut.is_finite() && t_cut >= 0.0) {
-        return Err(CliError(format!("--t-cut: {t_cut} is not a number of seconds ≥ 0 (0 = never)")));
-    }
-    let t_cut = (t_cut > 0.0).then_some(t_cut);
-    let refit_every = opts.refit_every.unwrap_or(config.run.refit_every);
-    if refit_every == 0 {
-        return Err(CliError("--refit-every / run.refit_every: 0 samples; give at least 1".into()));
-    }
-    let refit_growth = opts.refit_growth.unwrap_or(config.run.refit_growth);
-    if !(refit_growth.is_finite() && (0.0..=1.0).contains(&refit_growth)) {
-        return Err(CliError(format!("--refit-growth: {refit_growth} is not a fraction in [0, 1]")));
-    }
-    let max_samples = match opts.max_samples {
-        None => config.run.max_samples,
-        Some(n) => {
-            // The same bounds as the configuration's, with the flag's name.
-            let mut checked = config.clone();
-            checked.run.max_samples = n;
-            checked.validate("--max-samples").map_err(|e| CliError(e.to_string()))?;
-            n
+impl CheckedOptions {
+    /// The run's settings, read from the validated configuration the flags were applied to.
+    pub(crate) fn of(config: &Config) -> CheckedOptions {
+        let r = &config.run;
+        CheckedOptions {
+            method: config.learner.method,
+            mode: r.mode,
+            t_cut: r.t_cut(),
+            refit_every: r.refit_every,
+            refit_growth: r.refit_growth,
+            max_samples: r.max_samples,
         }
-    };
-    Ok(CheckedOptions { method, mode, t_cut, refit_every, refit_growth, max_samples })
+    }
 }
 
 /// Runs the trainer until SIGINT/SIGTERM; writes the report and the log; returns the report.
 ///
 /// # Errors
-/// A bad configuration, θ file or flag, or an IPC set-up failure (e.g. another trainer already
+/// A bad θ file, or an IPC set-up failure (e.g. another trainer already
 /// publishes θ in this namespace), with a message naming the file, field or service.
-pub fn run_trainer(opts: &RunOptions) -> Result<TrainerReport, CliError> {
-    let mut trainer = setup::open(opts)?;
+pub fn run_trainer(opts: &RunOptions, scenario: Scenario) -> Result<TrainerReport, CliError> {
+    let mut trainer = setup::open(opts, scenario)?;
     let stop = trainer.run();
     let m = trainer.inputs();
     let (report, rows) = trainer.finish(stop);

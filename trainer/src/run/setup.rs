@@ -9,7 +9,7 @@ use super::report::InvalidCounts;
 use super::states::States;
 use super::theta_out::{read_theta_history, ThetaOut};
 use super::trainer_loop::{Settings, TrainerLoop};
-use super::{check_options, CheckedOptions, RunOptions};
+use super::{CheckedOptions, RunOptions};
 use crate::cli::CliError;
 use crate::online::OnlineLearner;
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
@@ -40,10 +40,10 @@ struct Plan {
     n_s: usize,
 }
 
-fn plan(opts: &RunOptions) -> Result<Plan, CliError> {
-    let Scenario { config, model, n_s, constraints, .. } = Scenario::load(opts.config.as_deref()).map_err(text)?;
+fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
+    let Scenario { config, model, n_s, constraints, .. } = scenario;
     let m = model.m();
-    let checked = check_options(opts, &config)?;
+    let checked = CheckedOptions::of(&config);
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
     let expert_settings =
         ExpertSettings { time_limit_s: config.expert.time_budget_ms.map(|ms| ms / 1e3), ..ExpertSettings::default() };
@@ -68,8 +68,8 @@ fn plan(opts: &RunOptions) -> Result<Plan, CliError> {
 
 /// Opens the ports, publishes the initial θ when no θ exists yet, starts the learner and
 /// writes the ready file: the loop, ready for its first state.
-pub(super) fn open(opts: &RunOptions) -> Result<TrainerLoop, CliError> {
-    let plan = plan(opts)?;
+pub(super) fn open(opts: &RunOptions, scenario: Scenario) -> Result<TrainerLoop, CliError> {
+    let plan = plan(opts, scenario)?;
     let (n, m, ny, n_s) = (plan.model.n(), plan.model.m(), plan.model.p(), plan.n_s);
     let ns = &opts.namespace;
     let (node, _) = create_node(ns, "trainer").map_err(text)?;

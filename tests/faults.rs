@@ -367,7 +367,7 @@ fn a_killed_trainer_leaves_the_loop_running_on_the_last_theta_and_a_restarted_on
         u64_of(&p_rep, "states_published"),
         "controller {c_rep}\nplant {p_rep}"
     );
-    assert_eq!(c_rep["invalid_states"].as_object().unwrap().len(), 0, "{c_rep}");
+    assert_eq!(c_rep["invalid_states"]["total"], 0, "{c_rep}");
 }
 
 /// Starts trainer (θ file as version 1, no refits: θ stays version 1), controller and a 200 Hz

@@ -166,135 +166,146 @@ fn main() -> ExitCode {
         }
     };
     match command {
-        Command::Run(r) => {
-            let opts = SystemOptions {
-                config: r.config,
-                namespace: r.namespace.map(|ns| ns.to_string()),
-                out: r.out,
-                mode: r.mode,
-                duration: r.duration,
-                rate: r.rate,
-                t_cut: r.t_cut,
-                method: r.method,
-                no_trainer: r.no_trainer,
-                controller_args: split_args(r.controller_args),
-                plant_args: split_args(r.plant_args),
-                trainer_args: split_args(r.trainer_args),
-                rt_layout: r.rt,
-                theta: r.theta,
-                verbose: r.verbose,
-            };
-            // The status line needs the namespace and the duration before the run starts.
-            let opts =
-                SystemOptions { namespace: Some(opts.namespace.clone().unwrap_or_else(fresh_namespace)), ..opts };
-            let show = !opts.verbose && std::io::IsTerminal::is_terminal(&std::io::stderr());
-            // Refused here, before anything starts, with the line each process would print.
-            let config = match mimic::system::scenario(&opts) {
-                Ok(s) => s.config,
-                Err(e) => {
-                    eprintln!("mimic run: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            let duration = config.run.duration;
-            let mut status = Some(LiveStatus::new(
-                "mimic run",
-                opts.namespace.as_deref().unwrap_or_default(),
-                &config,
-                duration,
-                show,
-            ));
-            let result = run_system_observed(&bins, &opts, &mut || {
-                if let Some(s) = status.as_mut() {
-                    s.update();
-                }
-            });
-            if let Some(s) = status {
-                s.finish();
-            }
-            match result {
-                Ok(s) => {
-                    println!("{}", mimic::summary::render(&s));
-                    if s.failures.is_empty() {
-                        ExitCode::SUCCESS
-                    } else {
-                        ExitCode::FAILURE
-                    }
-                }
-                Err(e) => {
-                    eprintln!("mimic run: {e}");
-                    ExitCode::FAILURE
-                }
+        Command::Run(r) => run_command(&bins, r),
+        Command::Reproduce(r) => reproduce_command(&bins, r),
+        Command::Offline { out, train, test, seed, config } => offline_command(&bins, out, train, test, seed, config),
+    }
+}
+
+/// `mimic run`: the configuration and flags checked before anything starts, the live system
+/// with its status line, the summary.
+fn run_command(bins: &Binaries, r: RunCli) -> ExitCode {
+    let opts = SystemOptions {
+        config: r.config,
+        namespace: r.namespace.map(|ns| ns.to_string()),
+        out: r.out,
+        mode: r.mode,
+        duration: r.duration,
+        rate: r.rate,
+        t_cut: r.t_cut,
+        method: r.method,
+        no_trainer: r.no_trainer,
+        controller_args: split_args(r.controller_args),
+        plant_args: split_args(r.plant_args),
+        trainer_args: split_args(r.trainer_args),
+        rt_layout: r.rt,
+        theta: r.theta,
+        verbose: r.verbose,
+    };
+    // The status line needs the namespace and the duration before the run starts.
+    let opts = SystemOptions { namespace: Some(opts.namespace.clone().unwrap_or_else(fresh_namespace)), ..opts };
+    let show = !opts.verbose && std::io::IsTerminal::is_terminal(&std::io::stderr());
+    // Refused here, before anything starts, with the line each process would print.
+    let config = match mimic::system::scenario(&opts) {
+        Ok(s) => s.config,
+        Err(e) => {
+            eprintln!("mimic run: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let duration = config.run.duration;
+    let mut status =
+        Some(LiveStatus::new("mimic run", opts.namespace.as_deref().unwrap_or_default(), &config, duration, show));
+    let result = run_system_observed(bins, &opts, &mut || {
+        if let Some(s) = status.as_mut() {
+            s.update();
+        }
+    });
+    if let Some(s) = status {
+        s.finish();
+    }
+    match result {
+        Ok(s) => {
+            println!("{}", mimic::summary::render(&s));
+            if s.failures.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
             }
         }
-        Command::Reproduce(r) => {
-            let opts = ReproduceOptions {
-                out: r.out,
-                config: r.config,
-                duration: r.duration,
-                t_cut: r.t_cut,
-                refit_every: r.refit_every,
-                scenarios: r.scenarios.unwrap_or_else(|| SCENARIOS.iter().map(|s| s.name.to_string()).collect()),
-                r_sweep: r.r_sweep,
-                sweep_duration: r.sweep_duration,
-                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
-                from_logs: r.from_logs,
-            };
-            match reproduce(&bins, &opts) {
-                Ok(report) => {
-                    println!("{}", report.markdown);
-                    println!(
-                        "mimic reproduce: done in {:.0} s; figures, summary.json, summary.md and CSV files in {}",
-                        report.wall_s,
-                        opts.out.display()
-                    );
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("mimic reproduce: {e}");
-                    ExitCode::FAILURE
-                }
-            }
+        Err(e) => {
+            eprintln!("mimic run: {e}");
+            ExitCode::FAILURE
         }
-        Command::Offline { out, train, test, seed, config } => {
-            if train == 0 || test == 0 {
-                eprintln!("mimic: --train and --test must be at least 1");
-                return ExitCode::from(2);
+    }
+}
+
+/// `mimic reproduce`: the paper's scenarios, figures and tables.
+fn reproduce_command(bins: &Binaries, r: ReproduceCli) -> ExitCode {
+    let opts = ReproduceOptions {
+        out: r.out,
+        config: r.config,
+        duration: r.duration,
+        t_cut: r.t_cut,
+        refit_every: r.refit_every,
+        scenarios: r.scenarios.unwrap_or_else(|| SCENARIOS.iter().map(|s| s.name.to_string()).collect()),
+        r_sweep: r.r_sweep,
+        sweep_duration: r.sweep_duration,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        from_logs: r.from_logs,
+    };
+    match reproduce(bins, &opts) {
+        Ok(report) => {
+            println!("{}", report.markdown);
+            println!(
+                "mimic reproduce: done in {:.0} s; figures, summary.json, summary.md and CSV files in {}",
+                report.wall_s,
+                opts.out.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("mimic reproduce: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// `mimic offline`: label, learn and check without shared memory.
+fn offline_command(
+    bins: &Binaries,
+    out: PathBuf,
+    train: usize,
+    test: usize,
+    seed: u64,
+    config: Option<PathBuf>,
+) -> ExitCode {
+    if train == 0 || test == 0 {
+        eprintln!("mimic: --train and --test must be at least 1");
+        return ExitCode::from(2);
+    }
+    let opts = OfflineOptions { out: out.clone(), train, test, seed, config };
+    match run_offline(bins, &opts) {
+        Ok(r) => {
+            println!(
+                "mimic offline: learned the expert MPC's cost from {} states (files in {})",
+                r.train,
+                out.display()
+            );
+            println!(
+                "  held-out states:          {} ({:.1} % with the expert's input saturated)",
+                r.test,
+                100.0 * r.saturated_share
+            );
+            println!(
+                "  |u_learner - u_expert|:   max {:.3e} V, median {:.3e} V",
+                r.max_input_error, r.median_input_error
+            );
+            println!("  LMI (17) fit:             {:.3} s", r.fit_seconds);
+            println!(
+                "  compute per input (p50):  learner {:.0} ns, expert MPC {:.0} ns  ({:.0}x)",
+                r.learner_p50_ns,
+                r.expert_p50_ns,
+                r.expert_p50_ns / r.learner_p50_ns
+            );
+            if let Ok(json) = serde_json::to_string(&r) {
+                println!("{json}");
             }
-            let opts = OfflineOptions { out: out.clone(), train, test, seed, config };
-            match run_offline(&bins, &opts) {
-                Ok(r) => {
-                    println!(
-                        "mimic offline: learned the expert MPC's cost from {} states (files in {})",
-                        r.train,
-                        out.display()
-                    );
-                    println!(
-                        "  held-out states:          {} ({:.1} % with the expert's input saturated)",
-                        r.test,
-                        100.0 * r.saturated_share
-                    );
-                    println!(
-                        "  |u_learner - u_expert|:   max {:.3e} V, median {:.3e} V",
-                        r.max_input_error, r.median_input_error
-                    );
-                    println!("  LMI (17) fit:             {:.3} s", r.fit_seconds);
-                    println!(
-                        "  compute per input (p50):  learner {:.0} ns, expert MPC {:.0} ns  ({:.0}x)",
-                        r.learner_p50_ns,
-                        r.expert_p50_ns,
-                        r.expert_p50_ns / r.learner_p50_ns
-                    );
-                    if let Ok(json) = serde_json::to_string(&r) {
-                        println!("{json}");
-                    }
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("mimic offline: {e}");
-                    ExitCode::FAILURE
-                }
-            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("mimic offline: {e}");
+            ExitCode::FAILURE
         }
     }
 }

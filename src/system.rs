@@ -162,18 +162,105 @@ pub fn run_system_observed(
         signal_hook::flag::register(signal, Arc::clone(&stop))
             .map_err(|e| format!("cannot handle signal {signal}: {e}"))?;
     }
-    let text = |a: &str| ChildArg::Text(a.to_string());
-    // Files each instance of a child writes for itself (numbered per instance).
-    let file = |name: &str| ChildArg::InstanceFile(opts.out.join(name));
-    let mut common = vec![text("run"), text("--namespace"), ChildArg::Text(namespace.clone())];
-    if let Some(c) = &opts.config {
-        common.extend([text("--config"), ChildArg::Text(c.display().to_string())]);
-    }
+    let ChildArgs {
+        trainer: trainer_args,
+        controller: controller_args,
+        plant: plant_args,
+        trainer_ready,
+        controller_ready: ready_file,
+    } = child_args(opts, &namespace);
     let restart = RestartPolicy::OnFailure {
         max_restarts: 5,
         initial_backoff: Duration::from_millis(100),
         max_backoff: Duration::from_secs(2),
     };
+
+    let mut sup = Supervisor::new();
+    let mut failures = Vec::new();
+    let started = Instant::now();
+    let report = |e: &SupervisorEvent, failures: &mut Vec<String>| report_event(e, failures, opts.verbose);
+    let spec = |name: &str, program: &Path, args: Vec<ChildArg>, restart: RestartPolicy| ChildSpec {
+        name: name.to_string(),
+        program: program.to_path_buf(),
+        args,
+        log_file: Some(opts.out.join(format!("{name}.log"))),
+        restart,
+    };
+    // Each process waits for the one before it: the trainer's ports exist before the
+    // controller's first tick (connecting later, they would connect inside a tick), and the
+    // plant, the clock, starts only when the controller's loop runs (it first takes the
+    // current θ), so a realtime run does not begin with misses of a controller starting up.
+    let wait_ready = |sup: &mut Supervisor, name: &str, file: &Path, failures: &mut Vec<String>| {
+        wait_ready(sup, name, file, failures, &stop, opts)
+    };
+    if !opts.no_trainer {
+        let e = sup.spawn(spec("trainer", &bins.trainer, trainer_args, restart))?;
+        report(&e, &mut failures);
+        wait_ready(&mut sup, "trainer", &trainer_ready, &mut failures)?;
+    }
+    let e = sup.spawn(spec("controller", &bins.controller, controller_args, restart))?;
+    report(&e, &mut failures);
+    wait_ready(&mut sup, "controller", &ready_file, &mut failures)?;
+    let e = sup.spawn(spec("plant_sim", &bins.plant_sim, plant_args, RestartPolicy::Never))?;
+    report(&e, &mut failures);
+
+    while !stop.load(Ordering::Relaxed) && sup.finished("plant_sim").is_none() {
+        for e in sup.poll() {
+            report(&e, &mut failures);
+        }
+        observe();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for e in sup.shutdown(Duration::from_secs(5)) {
+        report(&e, &mut failures);
+    }
+    // A restarted controller or trainer writes its ready file again; nothing reads it then.
+    let _ = std::fs::remove_file(&ready_file);
+    let _ = std::fs::remove_file(&trainer_ready);
+    let wall_s = started.elapsed().as_secs_f64();
+    let plant_status = sup.finished("plant_sim");
+    if !stop.load(Ordering::Relaxed) && !plant_status.is_some_and(|s| s.success()) {
+        return Err(format!(
+            "plant_sim failed ({}); its last lines:\n{}",
+            plant_status.map_or("no status".to_string(), |s| s.to_string()),
+            last_lines(&opts.out.join("plant_sim.log"), 5)
+        ));
+    }
+    // Instances started: the first start and each restart.
+    let instances = |name: &str| if name == "trainer" && opts.no_trainer { 0 } else { sup.restarts(name) + 1 };
+    let files = RunFiles {
+        out: &opts.out,
+        controller_instances: instances("controller"),
+        trainer_instances: instances("trainer"),
+        sample_period: config.plant.sample_period,
+        duration: opts.duration.unwrap_or(config.run.duration),
+    };
+    let mut summary = summarize(&files, namespace, wall_s);
+    summary.restarts = ["controller", "trainer"].iter().map(|n| (n.to_string(), sup.restarts(n))).collect();
+    summary.failures = failures;
+    summary.interrupted = stop.load(Ordering::Relaxed);
+    Ok(summary)
+}
+
+/// The command lines of the three children and the ready files the launcher waits for.
+struct ChildArgs {
+    trainer: Vec<ChildArg>,
+    controller: Vec<ChildArg>,
+    plant: Vec<ChildArg>,
+    trainer_ready: PathBuf,
+    controller_ready: PathBuf,
+}
+
+/// Each child's arguments: the common ones, its report and log, the flags it overrides, the
+/// rig layout's and the user's extra arguments.
+fn child_args(opts: &SystemOptions, namespace: &str) -> ChildArgs {
+    let text = |a: &str| ChildArg::Text(a.to_string());
+    // Files each instance of a child writes for itself (numbered per instance).
+    let file = |name: &str| ChildArg::InstanceFile(opts.out.join(name));
+    let mut common = vec![text("run"), text("--namespace"), ChildArg::Text(namespace.to_string())];
+    if let Some(c) = &opts.config {
+        common.extend([text("--config"), ChildArg::Text(c.display().to_string())]);
+    }
     let layout = |process: &str| {
         let args = if opts.rt_layout { rt_layout_args(process) } else { &[] };
         args.iter().map(|a| text(a)).collect::<Vec<ChildArg>>()
@@ -226,101 +313,61 @@ pub fn run_system_observed(
     plant_args.extend(strings(&opts.plant_args));
     trainer_args.extend(strings(&opts.trainer_args));
 
-    let mut sup = Supervisor::new();
-    let mut failures = Vec::new();
-    let started = Instant::now();
-    let report = |e: &SupervisorEvent, failures: &mut Vec<String>| {
-        if let SupervisorEvent::Exited { name, status, success: false } = e {
-            failures.push(format!("{name}: {status}"));
-        }
-        if opts.verbose {
-            eprintln!("mimic: {e}");
-        } else {
-            log::info!("{e}");
-        }
-    };
-    let spec = |name: &str, program: &Path, args: Vec<ChildArg>, restart: RestartPolicy| ChildSpec {
-        name: name.to_string(),
-        program: program.to_path_buf(),
-        args,
-        log_file: Some(opts.out.join(format!("{name}.log"))),
-        restart,
-    };
-    // Each process waits for the one before it: the trainer's ports exist before the
-    // controller's first tick (connecting later, they would connect inside a tick), and the
-    // plant, the clock, starts only when the controller's loop runs (it first takes the
-    // current θ), so a realtime run does not begin with misses of a controller starting up.
-    let wait_ready = |sup: &mut Supervisor, name: &str, file: &Path, failures: &mut Vec<String>| {
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while !file.exists() {
-            let mut refused = None;
-            for e in sup.poll() {
-                report(&e, failures);
-                if let SupervisorEvent::GaveUp { reason, .. } = &e {
-                    refused = Some(reason.clone());
-                }
-            }
-            if stop.load(Ordering::Relaxed) || sup.gave_up(name) || Instant::now() > deadline {
-                let log = sup.log_file(name).unwrap_or_else(|| opts.out.join(format!("{name}.log")));
-                sup.shutdown(Duration::from_secs(5));
-                let why = match refused {
-                    Some(reason) => format!("the {name} did not become ready: {reason}"),
-                    None => format!("the {name} did not become ready"),
-                };
-                return Err(format!("{why}; its last lines ({}):\n{}", log.display(), last_lines(&log, 5)));
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let _ = std::fs::remove_file(file);
-        Ok(())
-    };
-    if !opts.no_trainer {
-        let e = sup.spawn(spec("trainer", &bins.trainer, trainer_args, restart))?;
-        report(&e, &mut failures);
-        wait_ready(&mut sup, "trainer", &trainer_ready, &mut failures)?;
+    ChildArgs {
+        trainer: trainer_args,
+        controller: controller_args,
+        plant: plant_args,
+        trainer_ready,
+        controller_ready: ready_file,
     }
-    let e = sup.spawn(spec("controller", &bins.controller, controller_args, restart))?;
-    report(&e, &mut failures);
-    wait_ready(&mut sup, "controller", &ready_file, &mut failures)?;
-    let e = sup.spawn(spec("plant_sim", &bins.plant_sim, plant_args, RestartPolicy::Never))?;
-    report(&e, &mut failures);
+}
 
-    while !stop.load(Ordering::Relaxed) && sup.finished("plant_sim").is_none() {
+/// Notes a supervisor event: a failed exit is kept for the summary; the event is printed
+/// (`--verbose`) or logged.
+fn report_event(e: &SupervisorEvent, failures: &mut Vec<String>, verbose: bool) {
+    if let SupervisorEvent::Exited { name, status, success: false } = e {
+        failures.push(format!("{name}: {status}"));
+    }
+    if verbose {
+        eprintln!("mimic: {e}");
+    } else {
+        log::info!("{e}");
+    }
+}
+
+/// Waits until `name` has written its ready `file` (up to 30 s), reporting the supervisor's
+/// events; on a stop, a child that gave up or the timeout, shuts everything down and returns
+/// why, with the child's last log lines.
+fn wait_ready(
+    sup: &mut Supervisor,
+    name: &str,
+    file: &Path,
+    failures: &mut Vec<String>,
+    stop: &AtomicBool,
+    opts: &SystemOptions,
+) -> Result<(), String> {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !file.exists() {
+        let mut refused = None;
         for e in sup.poll() {
-            report(&e, &mut failures);
+            report_event(&e, failures, opts.verbose);
+            if let SupervisorEvent::GaveUp { reason, .. } = &e {
+                refused = Some(reason.clone());
+            }
         }
-        observe();
-        std::thread::sleep(Duration::from_millis(20));
+        if stop.load(Ordering::Relaxed) || sup.gave_up(name) || Instant::now() > deadline {
+            let log = sup.log_file(name).unwrap_or_else(|| opts.out.join(format!("{name}.log")));
+            sup.shutdown(Duration::from_secs(5));
+            let why = match refused {
+                Some(reason) => format!("the {name} did not become ready: {reason}"),
+                None => format!("the {name} did not become ready"),
+            };
+            return Err(format!("{why}; its last lines ({}):\n{}", log.display(), last_lines(&log, 5)));
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
-    for e in sup.shutdown(Duration::from_secs(5)) {
-        report(&e, &mut failures);
-    }
-    // A restarted controller or trainer writes its ready file again; nothing reads it then.
-    let _ = std::fs::remove_file(&ready_file);
-    let _ = std::fs::remove_file(&trainer_ready);
-    let wall_s = started.elapsed().as_secs_f64();
-    let plant_status = sup.finished("plant_sim");
-    if !stop.load(Ordering::Relaxed) && !plant_status.is_some_and(|s| s.success()) {
-        return Err(format!(
-            "plant_sim failed ({}); its last lines:\n{}",
-            plant_status.map_or("no status".to_string(), |s| s.to_string()),
-            last_lines(&opts.out.join("plant_sim.log"), 5)
-        ));
-    }
-    // Instances started: the first start and each restart.
-    let instances = |name: &str| if name == "trainer" && opts.no_trainer { 0 } else { sup.restarts(name) + 1 };
-    let files = RunFiles {
-        out: &opts.out,
-        controller_instances: instances("controller"),
-        trainer_instances: instances("trainer"),
-        sample_period: config.plant.sample_period,
-        duration: opts.duration.unwrap_or(config.run.duration),
-    };
-    let mut summary = summarize(&files, namespace, wall_s);
-    summary.restarts = ["controller", "trainer"].iter().map(|n| (n.to_string(), sup.restarts(n))).collect();
-    summary.failures = failures;
-    summary.interrupted = stop.load(Ordering::Relaxed);
-    Ok(summary)
+    let _ = std::fs::remove_file(file);
+    Ok(())
 }
 
 /// The last `n` lines of a file (empty when it cannot be read).

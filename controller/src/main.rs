@@ -126,109 +126,122 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     cli.log.init();
     match cli.command {
-        Command::Run(r) => {
-            let idle_exit = match r.idle_exit {
-                Some(s) if !(s.is_finite() && s > 0.0) => {
-                    eprintln!("error: --idle-exit {s}: must be a positive number of seconds");
-                    return ExitCode::from(2);
-                }
-                s => s.map(Duration::from_secs_f64),
-            };
-            // The loop runs on this thread: a pre-fault beyond its stack would overflow it.
-            match support::rt::prefault_stack_limit_kib() {
-                Some(limit) if r.prefault_kib > limit => {
-                    eprintln!(
-                        "error: --prefault-kib {}: this thread has {limit} KiB of stack left to pre-fault (RLIMIT_STACK \
-                         less what is in use and a {} KiB margin); raise `ulimit -s` or ask for less",
-                        r.prefault_kib,
-                        support::rt::STACK_MARGIN_KIB
-                    );
-                    return ExitCode::from(2);
-                }
-                _ => {}
-            }
-            if r.spin && r.rehearse {
-                eprintln!(
-                    "error: --rehearse: a busy-polling loop (--spin) never sleeps, so it has nothing to rehearse for; use it with the event wake-up"
-                );
-                return ExitCode::from(2);
-            }
-            let args = RunArgs {
-                namespace: r.system.namespace,
-                config: r.system.config,
-                theta: r.theta,
-                wake: if r.spin {
-                    WakeMode::Spin
-                } else if r.time_triggered {
-                    WakeMode::TimeTriggered
-                } else {
-                    WakeMode::Event
-                },
-                // The rehearsal is the default wherever the loop sleeps (BENCHMARKS.md, "Defaults").
-                rehearse: !r.spin && !r.no_rehearse,
-                telemetry_period: Duration::from_millis(r.telemetry_ms),
-                report: r.report,
-                rt: RtOptions {
-                    fifo_priority: r.rt_priority,
-                    lock_memory: r.lock_memory,
-                    cpu: r.cpu,
-                    prefault_stack_kib: r.prefault_kib,
-                },
-                max_ticks: r.max_ticks,
-                idle_exit,
-                theta_wait: Duration::from_millis(r.theta_wait_ms),
-                ready_file: r.ready_file,
-                max_iterations: r.max_iterations,
-            };
-            // Loaded before the run so that a refused input is told apart (exit 2) from a run
-            // that failed.
-            let scenario = match Scenario::load(args.config.as_deref()) {
-                Ok(scenario) => scenario,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            if let Some(Err(e)) = args.theta.as_deref().map(learner::Theta::read_json_file) {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
-            match run(&args, scenario) {
-                Ok(report) => {
-                    eprintln!(
-                        "controller: {} ticks, compute p50 {} ns p99.9 {} ns, θ version {} ({} swaps, {} rejected), stop: {}",
-                        report.ticks,
-                        report.compute_ns.p50_ns,
-                        report.compute_ns.p999_ns,
-                        report.theta_version,
-                        report.theta_swaps,
-                        report.theta_rejected,
-                        report.stop_reason
-                    );
-                    ExitCode::SUCCESS
-                }
-                Err(err) => {
-                    eprintln!("error: {err}");
-                    ExitCode::FAILURE
-                }
-            }
+        Command::Run(r) => run_command(r),
+        Command::Eval(e) => eval_command(e),
+    }
+}
+
+/// `controller run`: the flags checked (exit 2 for a refused one), the scenario loaded, the loop.
+fn run_command(r: RunCli) -> ExitCode {
+    let idle_exit = match run_flags_refused(&r) {
+        Ok(idle_exit) => idle_exit,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
         }
-        Command::Eval(e) => {
-            if e.bench.is_some() && support::fsutil::is_stdout(&e.out) {
-                eprintln!(
-                    "error: --out -: the inputs and the --bench report would both go to standard output; write the inputs to a file"
-                );
-                return ExitCode::from(2);
-            }
-            let args =
-                EvalArgs { theta: e.theta, constraints: e.constraints, states: e.states, out: e.out, bench: e.bench };
-            match run_eval(&args) {
-                Ok(summary) => report_eval(&args, &summary),
-                Err(err) => {
-                    eprintln!("error: {err}");
-                    ExitCode::from(2)
-                }
-            }
+    };
+    let args = RunArgs {
+        namespace: r.system.namespace,
+        config: r.system.config,
+        theta: r.theta,
+        wake: if r.spin {
+            WakeMode::Spin
+        } else if r.time_triggered {
+            WakeMode::TimeTriggered
+        } else {
+            WakeMode::Event
+        },
+        // The rehearsal is the default wherever the loop sleeps (BENCHMARKS.md, "Defaults").
+        rehearse: !r.spin && !r.no_rehearse,
+        telemetry_period: Duration::from_millis(r.telemetry_ms),
+        report: r.report,
+        rt: RtOptions {
+            fifo_priority: r.rt_priority,
+            lock_memory: r.lock_memory,
+            cpu: r.cpu,
+            prefault_stack_kib: r.prefault_kib,
+        },
+        max_ticks: r.max_ticks,
+        idle_exit,
+        theta_wait: Duration::from_millis(r.theta_wait_ms),
+        ready_file: r.ready_file,
+        max_iterations: r.max_iterations,
+    };
+    // Loaded before the run so that a refused input is told apart (exit 2) from a run
+    // that failed.
+    let scenario = match Scenario::load(args.config.as_deref()) {
+        Ok(scenario) => scenario,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Some(Err(e)) = args.theta.as_deref().map(learner::Theta::read_json_file) {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
+    match run(&args, scenario) {
+        Ok(report) => {
+            eprintln!(
+                "controller: {} ticks, compute p50 {} ns p99.9 {} ns, θ version {} ({} swaps, {} rejected), stop: {}",
+                report.ticks,
+                report.compute_ns.p50_ns,
+                report.compute_ns.p999_ns,
+                report.theta_version,
+                report.theta_swaps,
+                report.theta_rejected,
+                report.stop_reason
+            );
+            ExitCode::SUCCESS
+        }
+        Err(err) => {
+            eprintln!("error: {err}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The flags of `controller run` that clap cannot check alone; returns `--idle-exit`.
+fn run_flags_refused(r: &RunCli) -> Result<Option<Duration>, String> {
+    let idle_exit = match r.idle_exit {
+        Some(s) if !(s.is_finite() && s > 0.0) => {
+            return Err(format!("--idle-exit {s}: must be a positive number of seconds"));
+        }
+        s => s.map(Duration::from_secs_f64),
+    };
+    // The loop runs on this thread: a pre-fault beyond its stack would overflow it.
+    if let Some(limit) = support::rt::prefault_stack_limit_kib().filter(|&limit| r.prefault_kib > limit) {
+        return Err(format!(
+            "--prefault-kib {}: this thread has {limit} KiB of stack left to pre-fault (RLIMIT_STACK less what is in \
+             use and a {} KiB margin); raise `ulimit -s` or ask for less",
+            r.prefault_kib,
+            support::rt::STACK_MARGIN_KIB
+        ));
+    }
+    if r.spin && r.rehearse {
+        return Err(
+            "--rehearse: a busy-polling loop (--spin) never sleeps, so it has nothing to rehearse for; use it \
+                    with the event wake-up"
+                .to_string(),
+        );
+    }
+    Ok(idle_exit)
+}
+
+/// `controller eval`: a θ evaluated on a file of states.
+fn eval_command(e: EvalCli) -> ExitCode {
+    if e.bench.is_some() && support::fsutil::is_stdout(&e.out) {
+        eprintln!(
+            "error: --out -: the inputs and the --bench report would both go to standard output; write the inputs to a file"
+        );
+        return ExitCode::from(2);
+    }
+    let args = EvalArgs { theta: e.theta, constraints: e.constraints, states: e.states, out: e.out, bench: e.bench };
+    match run_eval(&args) {
+        Ok(summary) => report_eval(&args, &summary),
+        Err(err) => {
+            eprintln!("error: {err}");
+            ExitCode::from(2)
         }
     }
 }

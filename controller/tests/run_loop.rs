@@ -362,8 +362,8 @@ fn time_triggered_wake_up_answers_a_realtime_plant_from_its_poll_window() {
 }
 
 #[test]
-fn event_wake_up_with_rehearsal_answers_a_realtime_plant_with_the_policy_it_rehearsed() {
-    let report = answer_a_realtime_plant("ctl-rehearse", &["--event", "--rehearse"]);
+fn by_default_the_event_wake_up_rehearses_and_answers_with_the_policy_it_rehearsed() {
+    let report = answer_a_realtime_plant("ctl-rehearse", &[]);
     assert_eq!(report["wake_mode"], "event");
     assert_eq!(report["rehearse"], true);
     // Woken by the event, never by polling; rehearsed before states that had not come yet (how
@@ -375,8 +375,8 @@ fn event_wake_up_with_rehearsal_answers_a_realtime_plant_with_the_policy_it_rehe
 }
 
 #[test]
-fn event_wake_up_without_rehearsal_never_rehearses() {
-    let report = answer_a_realtime_plant("ctl-event", &[]);
+fn event_wake_up_with_no_rehearse_never_rehearses() {
+    let report = answer_a_realtime_plant("ctl-event", &["--event", "--no-rehearse"]);
     assert_eq!(report["wake_mode"], "event");
     assert_eq!(report["rehearse"], false);
     assert_eq!(report["rehearsals"], 0, "{report}");

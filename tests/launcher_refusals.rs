@@ -101,9 +101,10 @@ fn a_child_that_refuses_its_arguments_is_not_restarted_and_its_message_is_shown(
 /// `--max-samples` below its least) is a refusal too: exit 2, not restarted, message shown.
 #[test]
 fn a_trainer_flag_value_it_refuses_is_not_restarted_and_its_message_is_shown() {
-    for (flags, words) in
-        [("--refit-every 0", "--refit-every / run.refit_every: 0 samples"), ("--max-samples 0", "--max-samples")]
-    {
+    for (flags, words) in [
+        ("--refit-every 0", "--refit-every: 0: must be at least 1 (it sets run.refit_every"),
+        ("--max-samples 0", "--max-samples"),
+    ] {
         let dir = tempfile::tempdir().unwrap();
         let out_dir = dir.path().join("run");
         let ns = Namespace::unique("launch-flagval").unwrap();

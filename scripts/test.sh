@@ -26,6 +26,10 @@ cargo test --workspace "$@"
 
 # The controller's real-time thread never calls malloc after start-up, seen from outside
 # (LD_PRELOAD counter, 20 s at 1 kHz with θ pushed every 200 ms; needs gcc).
+if ! command -v gcc >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+  echo "mimic: installing gcc (for scripts/rt_alloc_check.sh's malloc counter)..." >&2
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc >/dev/null
+fi
 if command -v gcc >/dev/null 2>&1; then
   profile=debug
   for arg in "$@"; do [ "$arg" = --release ] && profile=release; done

@@ -6,8 +6,9 @@
 #
 #   scripts/bench_live.sh THETA.json [CONFIG…]
 #
-# Controller and plant only (fixed θ): event, time-triggered, spin, event-pinned, tt-pinned.
-# Full system (trainer in the loop): A (defaults), T (time-triggered), E (T pinned),
+# Controller and plant only (fixed θ): event (the build's default), event-rehearse,
+# event-no-rehearse, time-triggered, spin, event-pinned, tt-pinned.
+# Full system (trainer in the loop): A (defaults), A-rehearse, A-no-rehearse, T (time-triggered), E (T pinned),
 # F (E + SCHED_FIFO 80 and locked memory for controller and plant), G (F with event wake-up),
 # H (G with the trainer on the controller's CPU, below its priority). Default: all of them. Needs release binaries (cargo build --release --workspace --bins),
 # python3, and root (or CAP_SYS_NICE, CAP_IPC_LOCK) for F and G's priorities.
@@ -24,6 +25,11 @@ for cfg in "${configs[@]}"; do
   launch=()
   case $cfg in
     event) args=() ;;
+    # The event wake-up with and without the rehearsal, whatever the build's default.
+    event-rehearse) args=(--controller-args "--event --rehearse") ;;
+    event-no-rehearse) args=(--controller-args "--event --no-rehearse") ;;
+    A-rehearse) args=(--controller-args "--event --rehearse"); trainer=(x) ;;
+    A-no-rehearse) args=(--controller-args "--event --no-rehearse"); trainer=(x) ;;
     time-triggered) args=(--controller-args "--time-triggered") ;;
     spin) args=(--controller-args "--spin") ;;
     event-pinned) args=(--controller-args "--cpu 1" --plant-args "--cpu 0") ;;

@@ -28,14 +28,17 @@
 //! (p50 / p99 / p99.9 / max), VmRSS; then first against last minute. What the scheduler
 //! causes shows in the plant's lateness and the misses by cause, which are printed too.
 
+use controller::run::RunReport as ControllerReport;
 use ipc::{create_node, Namespace, Publisher, Subscriber};
 use ipc::{messages::SequenceTracker, messages::TelemetryMsg, messages::ThetaMsg};
 use learner::Theta;
 use mimic::binaries::Binaries;
+use plant_sim::run::RunReport as PlantReport;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use support::ThetaJson;
+use trainer::run::report::TrainerReport;
 
 /// Parsed command line.
 struct Options {
@@ -245,7 +248,8 @@ fn wait_ready(child: &mut Child, name: &str, ready: &Path, log: &Path) -> Result
     Ok(())
 }
 
-fn read_json(path: &Path) -> Result<serde_json::Value, String> {
+/// A process's report, read as its own type: a missing or renamed field is an error naming it.
+fn read_report<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
 }
@@ -415,14 +419,14 @@ fn run() -> Result<(), String> {
             if !status.success() {
                 return Err(format!("trainer {status}; log in {}", dir.display()));
             }
-            Some(read_json(&dir.join("trainer.json"))?)
+            Some(read_report::<TrainerReport>(&dir.join("trainer.json"))?)
         }
     };
     if !plant_status.success() || !controller_status.success() {
         return Err(format!("plant_sim {plant_status}, controller {controller_status}; logs in {}", dir.display()));
     }
-    let c = read_json(&dir.join("controller.json"))?;
-    let p = read_json(&dir.join("plant.json"))?;
+    let c: ControllerReport = read_report(&dir.join("controller.json"))?;
+    let p: PlantReport = read_report(&dir.join("plant.json"))?;
     // The last full minute is the one before the plant stopped (the final window is partial).
     let full: Vec<&Minute> =
         minutes.iter().filter(|m| m.ticks as f64 >= 0.9 * opts.window_s as f64 * opts.rate_hz).collect();
@@ -436,7 +440,7 @@ fn run() -> Result<(), String> {
         first.rss_kib,
         last.rss_kib,
         last.rss_kib as i64 - first.rss_kib as i64,
-        c["peak_rss_kib"]
+        c.peak_rss_kib.map_or("unknown".to_string(), |k| k.to_string())
     );
     for (name, a, b) in [("compute", first.compute_ns, last.compute_ns), ("latency", first.latency_ns, last.latency_ns)]
     {
@@ -450,38 +454,36 @@ fn run() -> Result<(), String> {
     }
     println!(
         "controller: {} ticks, {} θ swaps ({} pushed, {} rejected), {} heap allocations in ticks, misses {} (controller {}, scheduler {} of which preempted {}, plant {} of which left too little time {}), {} missed states, CPU {:.1} s",
-        c["ticks"],
-        c["theta_swaps"],
+        c.ticks,
+        c.theta_swaps,
         version,
-        c["theta_rejected"],
-        c["tick_heap_allocations"],
-        c["deadline_misses"]["total"],
-        c["deadline_misses"]["controller_late"],
-        c["deadline_misses"]["scheduler_late"],
-        c["deadline_misses"]["preempted"],
-        c["deadline_misses"]["plant_late"],
-        c["deadline_misses"]["plant_left_too_little"],
-        c["missed_states"],
-        c["cpu_s"].as_f64().unwrap_or(f64::NAN)
+        c.theta_rejected,
+        c.tick_heap_allocations,
+        c.deadline_misses.total,
+        c.deadline_misses.controller_late,
+        c.deadline_misses.scheduler_late,
+        c.deadline_misses.preempted,
+        c.deadline_misses.plant_late,
+        c.deadline_misses.plant_left_too_little,
+        c.missed_states,
+        c.cpu_s.unwrap_or(f64::NAN)
     );
     println!(
         "controller wake-up: {}{} ({} rehearsals)",
-        c["wake_mode"].as_str().unwrap_or("?"),
-        if c["rehearse"].as_bool().unwrap_or(false) { ", rehearsed" } else { "" },
-        c["rehearsals"]
+        c.wake_mode.describe(),
+        if c.rehearse { ", rehearsed" } else { "" },
+        c.rehearsals
     );
-    let slow = &c["slow_ticks"];
-    if let Some(kept) = slow["kept"].as_array() {
-        // Iterations tell our slow solves (an active-set change) from time lost around them;
-        // scripts/trace_slow_ticks.sh says where that time went.
-        let changing = kept.iter().filter(|t| t["iterations"].as_u64().unwrap_or(0) > 0).count();
-        println!(
-            "controller slow ticks (compute > {} ns): {} ({} kept, {changing} of them with an active-set change)",
-            slow["threshold_ns"],
-            slow["count"],
-            kept.len()
-        );
-    }
+    // Iterations tell our slow solves (an active-set change) from time lost around them;
+    // scripts/trace_slow_ticks.sh says where that time went.
+    let slow = &c.slow_ticks;
+    let changing = slow.kept.iter().filter(|t| t.iterations > 0).count();
+    println!(
+        "controller slow ticks (compute > {} ns): {} ({} kept, {changing} of them with an active-set change)",
+        slow.threshold_ns,
+        slow.count,
+        slow.kept.len()
+    );
     let host_steal_s = match (steal_at_start, steal_at_end) {
         (Some((a, cpus)), Some((b, _))) => {
             println!(
@@ -493,23 +495,24 @@ fn run() -> Result<(), String> {
         }
         _ => None,
     };
+    let q = |v: Option<u64>| v.map_or("unknown".to_string(), |v| v.to_string());
     println!(
         "plant: {} ticks, {} misses, wake-up lateness p50 {} ns p99 {} ns max {} ns, tick p50 {} ns",
-        p["ticks"],
-        p["misses"],
-        p["lateness_ns"]["p50"],
-        p["lateness_ns"]["p99"],
-        p["lateness_ns"]["max"],
-        p["tick_ns"]["p50"]
+        p.ticks,
+        p.misses,
+        q(p.lateness_ns.map(|l| l.p50)),
+        q(p.lateness_ns.map(|l| l.p99)),
+        q(p.lateness_ns.map(|l| l.max)),
+        q(p.tick_ns.map(|t| t.p50))
     );
     if let Some(t) = &trainer_report {
         println!(
             "trainer: {} states answered by the expert ({} skipped to the newest), {} fits, θ versions {}..{}",
-            t["states_received"],
-            t["skipped_states"],
-            t["fits"]["count"],
-            t["theta_versions"]["first"],
-            t["theta_versions"]["last"]
+            t.states_received,
+            t.skipped_states,
+            t.fits.count,
+            q(t.theta_versions.first),
+            q(t.theta_versions.last)
         );
     }
     if let Some(path) = &opts.json {

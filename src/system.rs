@@ -103,10 +103,6 @@ pub fn rt_layout_args(process: &str) -> &'static [&'static str] {
     }
 }
 
-pub(crate) fn read_json(path: &Path) -> Option<serde_json::Value> {
-    serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
-}
-
 /// Columns of a CSV file by header name (numbers; empty cells are NaN); `None` when the file
 /// or a column is missing.
 pub(crate) fn read_columns(path: &Path, names: &[&str]) -> Option<Vec<Vec<f64>>> {

@@ -30,10 +30,13 @@ pub mod plot;
 
 use crate::binaries::Binaries;
 use crate::progress::LiveStatus;
-use crate::system::{read_columns, read_json, run_system_observed, SystemOptions};
+use crate::system::{read_columns, run_system_observed, SystemOptions};
 use analysis::{first_time_staying_below, max_from, quantile, rms_between, saturated_share, value_at};
+use controller::run::RunReport as ControllerReport;
 use model::config::Config;
+use plant_sim::run::RunReport as PlantReport;
 use plot::Series;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Map, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -261,10 +264,8 @@ fn read_run(
     let tracking_error: Vec<f64> = (0..pc[0].len())
         .map(|k| (0..outputs).map(|i| (pc[2 + 2 * i][k] - pc[3 + 2 * i][k]).powi(2)).sum::<f64>().sqrt())
         .collect();
-    let learner_ns = read_json(&dir.join("controller_report.json")).and_then(|c| {
-        let q = |k: &str| c["compute_ns"].get(k).and_then(Value::as_f64);
-        Some((q("p50_ns")?, q("p99_ns")?))
-    });
+    let learner_ns = read_typed::<ControllerReport>(&dir.join("controller_report.json"))?
+        .map(|c| (c.compute_ns.p50_ns as f64, c.compute_ns.p99_ns as f64));
     Ok(RunData {
         t,
         input_error,
@@ -282,18 +283,37 @@ fn read_run(
     })
 }
 
+/// What `mimic reproduce` records of each scenario it ran (`scenario.json`), for `--from-logs`.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScenarioRecord {
+    wall_s: f64,
+    samples: u64,
+    theta_version: u64,
+}
+
+/// A report or record in `path` as its type; `None` when there is no such file, and an error
+/// naming the file and the field when there is one that does not read as `T`.
+fn read_typed<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Option<T>, ReproduceError> {
+    match std::fs::read_to_string(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(ReproduceError(format!("{}: {e}", path.display()))),
+        Ok(text) => {
+            serde_json::from_str(&text).map(Some).map_err(|e| ReproduceError(format!("{}: {e}", path.display())))
+        }
+    }
+}
+
 /// A scenario folder left by an earlier `mimic reproduce` (for `--from-logs`).
 fn read_previous_run(dir: &Path, config: &Config) -> Result<RunData, ReproduceError> {
-    let record = read_json(&dir.join("scenario.json"));
-    let get = |k: &str| record.as_ref().and_then(|r| r.get(k).cloned());
-    let plant = read_json(&dir.join("plant_report.json"));
-    let controller = read_json(&dir.join("controller_report.json"));
-    let samples = get("samples").and_then(|v| v.as_u64()).or_else(|| plant.as_ref()?.get("ticks")?.as_u64());
-    let Some(samples) = samples else {
+    let record = read_typed::<ScenarioRecord>(&dir.join("scenario.json"))?;
+    let plant = read_typed::<PlantReport>(&dir.join("plant_report.json"))?;
+    let controller = read_typed::<ControllerReport>(&dir.join("controller_report.json"))?;
+    let Some(samples) = record.map(|r| r.samples).or(plant.as_ref().map(|p| p.ticks)) else {
         return Err(ReproduceError(format!("{}: no run found (plant_report.json missing)", dir.display())));
     };
-    let theta_version = controller.as_ref().and_then(|c| c.get("theta_version")?.as_u64()).unwrap_or(0);
-    let wall_s = get("wall_s").and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+    let theta_version = record.map(|r| r.theta_version).or(controller.map(|c| c.theta_version)).unwrap_or(0);
+    let wall_s = record.map_or(f64::NAN, |r| r.wall_s);
     let model = model::plant::nominal_model(&config.plant).map_err(|e| ReproduceError(e.to_string()))?;
     read_run(dir, model.p(), wall_s, samples, theta_version)
 }
@@ -368,8 +388,10 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
             read_previous_run(&dir, &config)?
         } else {
             let data = run_scenario(bins, &dir, sc.name, &table, opts.duration, opts.progress)?;
-            let record = json!({"wall_s": data.wall_s, "samples": data.samples, "theta_version": data.theta_version});
-            write_output(&dir.join("scenario.json"), record.to_string().as_bytes())?;
+            let record =
+                ScenarioRecord { wall_s: data.wall_s, samples: data.samples, theta_version: data.theta_version };
+            let text = serde_json::to_string(&record).map_err(|e| ReproduceError(format!("scenario.json: {e}")))?;
+            write_output(&dir.join("scenario.json"), text.as_bytes())?;
             data
         };
         println!(
@@ -721,4 +743,29 @@ fn write_outputs(
     let json = serde_json::to_string_pretty(&report.summary).map_err(err("summary.json"))?;
     write_output(&out.join("summary.json"), json.as_bytes())?;
     write_output(&out.join("summary.md"), report.markdown.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_record_or_report_with_a_field_missing_or_renamed_is_refused_naming_it_and_an_absent_one_is_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scenario.json");
+        assert!(read_typed::<ScenarioRecord>(&path).unwrap().is_none(), "no file: nothing to read");
+        std::fs::write(&path, r#"{"wall_s": 1.5, "samples": 10, "theta_version": 3}"#).unwrap();
+        let record = read_typed::<ScenarioRecord>(&path).unwrap().unwrap();
+        assert_eq!((record.samples, record.theta_version), (10, 3));
+        std::fs::write(&path, r#"{"wall_s": 1.5, "theta_version": 3}"#).unwrap();
+        let e = read_typed::<ScenarioRecord>(&path).unwrap_err().0;
+        assert!(e.contains("scenario.json") && e.contains("missing field `samples`"), "{e}");
+        std::fs::write(&path, r#"{"wall_s": 1.5, "sample_count": 10, "theta_version": 3}"#).unwrap();
+        let e = read_typed::<ScenarioRecord>(&path).unwrap_err().0;
+        assert!(e.contains("unknown field `sample_count`"), "{e}");
+        let report = dir.path().join("controller_report.json");
+        std::fs::write(&report, r#"{"ticks": 5}"#).unwrap();
+        let e = read_typed::<ControllerReport>(&report).unwrap_err().0;
+        assert!(e.contains("controller_report.json") && e.contains("missing field"), "{e}");
+    }
 }

@@ -12,7 +12,7 @@
 //! output, a device or FIFO in place.
 
 use crate::sim::{Simulator, StepError};
-use model::{config::Config, config::ConfigError};
+use model::{config::ConfigError, Scenario};
 use std::path::{Path, PathBuf};
 use support::{csvread::quote, csvread::CsvLines, csvread::CsvReadError, csvread::StringRecord};
 
@@ -22,14 +22,6 @@ pub enum ReplayError {
     /// The configuration could not be used.
     #[error(transparent)]
     Config(#[from] ConfigError),
-    /// A command-line option has a bad value.
-    #[error("{option}: {message}")]
-    Option {
-        /// The option (`--ts`).
-        option: String,
-        /// What is wrong.
-        message: String,
-    },
     /// The inputs file could not be read.
     #[error("{path}: cannot read: {source}")]
     Read {
@@ -263,24 +255,18 @@ pub fn write_trajectory(out: &Path, traj: &Trajectory) -> Result<(), ReplayError
     .map_err(werr)
 }
 
-/// The whole `replay` command: load the config, apply `--ts`, read the inputs, simulate, write.
+/// The whole `replay` command: load the config with `--ts` over `plant.sample_period`, read the
+/// inputs, simulate, write.
 /// Returns the trajectory written.
 ///
 /// # Errors
 /// [`ReplayError`] naming the file, line or field; no output is written unless everything succeeded.
 pub fn run(opts: &ReplayOptions) -> Result<Trajectory, ReplayError> {
-    let mut config = Config::load(opts.config.as_deref())?;
-    let origin = opts.config.as_ref().map_or("<embedded default config>".to_string(), |p| p.display().to_string());
-    if let Some(ts) = opts.ts {
-        if !(ts.is_finite() && ts > 0.0) {
-            return Err(ReplayError::Option {
-                option: "--ts".to_string(),
-                message: format!("{ts} is not a positive number of seconds"),
-            });
-        }
-        config.plant.sample_period = ts;
-    }
-    let mut sim = Simulator::from_config(&config.plant, &origin)?;
+    // --ts overrides plant.sample_period and is held to that key's bounds, in its words.
+    let scenario = Scenario::load_with(opts.config.as_deref(), |o| {
+        o.set("--ts", "plant.sample_period", opts.ts, |c, v| c.plant.sample_period = v);
+    })?;
+    let mut sim = Simulator::with_model(&scenario.config.plant, scenario.model, &scenario.origin)?;
     let inputs = read_inputs(&opts.inputs, sim.m())?;
     let traj = simulate(&mut sim, &inputs, &opts.inputs.display().to_string())?;
     write_trajectory(&opts.out, &traj)?;

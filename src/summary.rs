@@ -235,8 +235,9 @@ pub fn summarize(files: &RunFiles<'_>, namespace: String, wall_s: f64) -> System
             Err(e) => unreadable.push(e),
         }
     }
-    // The run's simulated end: the plant's last sample, or the duration asked for.
-    let end = plant.as_ref().map_or(files.duration, |p| p.ticks as f64 * files.sample_period);
+    // The run's simulated end: the time of the plant's last sample (k = ticks − 1; no row covers
+    // the duration itself), or the duration asked for.
+    let end = plant.as_ref().map_or(files.duration, |p| p.ticks.saturating_sub(1) as f64 * files.sample_period);
     let input_error_at: Vec<InputErrorAt> =
         INPUT_ERROR_TIMES.iter().filter(|&&t| t <= end + 1e-9).map(|&t| input_error_at(t, &logs)).collect();
     let input_error_last =
@@ -495,7 +496,8 @@ mod tests {
     #[test]
     fn the_input_error_comes_from_the_trainer_instance_whose_rows_cover_that_time() {
         let dir = tempfile::tempdir().unwrap();
-        write(dir.path(), "plant_report.json", &plant_report(200, 0));
+        // Samples k = 0..=200 at Ts = 0.5 s: t = 0..100 s.
+        write(dir.path(), "plant_report.json", &plant_report(201, 0));
         // Instance 0 was killed (no log); instance 1 logged from t = 93.5 s to the end.
         write(dir.path(), "trainer_log.1.csv", &trainer_log(93.5, 100.0, "3.55e-6"));
         let s = summarize(&files(dir.path(), 0, 2), "ns".into(), 1.0);
@@ -512,11 +514,11 @@ mod tests {
     #[test]
     fn a_trainer_row_without_an_input_error_is_unknown_not_nan() {
         let dir = tempfile::tempdir().unwrap();
-        write(dir.path(), "plant_report.json", &plant_report(20, 0));
+        write(dir.path(), "plant_report.json", &plant_report(21, 0));
         write(dir.path(), "trainer_log.csv", &trainer_log(0.0, 10.0, ""));
         write(dir.path(), "plant_log.csv", "t,y0,r0\n0,,\n");
         let s = summarize(&files(dir.path(), 0, 1), "ns".into(), 1.0);
-        assert_eq!(s.input_error_at.len(), 2, "1 s and 10 s are within the 10 s run");
+        assert_eq!(s.input_error_at.len(), 2, "1 s and 10 s are within the run (samples at t = 0..10 s)");
         assert!(s
             .input_error_at
             .iter()

@@ -7,6 +7,7 @@
 //! and waits for the line that names the refused message before sending the next one.
 //! Needs the workspace's binaries built (`cargo build --workspace`).
 
+use ipc::refusal::Refusal;
 use ipc::{create_node, IpcNode, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
 use ipc::{
     messages::ActionMsg, messages::InputDims, messages::SequenceTracker, messages::StateDims, messages::StateMsg,
@@ -517,19 +518,22 @@ fn plant_sim_refuses_nan_actions_and_applies_the_safe_action() {
     });
     let (ok, plant_log) = plant.finish();
     assert!(ok, "plant_sim failed:\n{}", plant_log.join("\n"));
-    let r = read_json(&dir.path().join("plant.json"));
-    assert_eq!(r["ticks"], samples, "{r}");
-    let invalid = &r["invalid_messages"];
-    let refused = invalid["non_finite"].as_u64().unwrap_or(0) + invalid["dimension"].as_u64().unwrap_or(0);
+    // Read as the plant's own report type: a renamed or missing field fails here, by name.
+    let text = std::fs::read_to_string(dir.path().join("plant.json")).unwrap();
+    let r: plant_sim::run::RunReport = serde_json::from_str(&text).unwrap();
+    assert_eq!(r.ticks, samples, "{text}");
+    let invalid = r.invalid_messages;
+    let (non_finite, dimension) = (invalid.get(Refusal::NonFinite), invalid.get(Refusal::Dimension));
+    let refused = non_finite + dimension;
     // Every bad action the plant received is refused and counted (the last one or two may come
     // after its final tick).
-    assert!(refused <= sent_bad && refused + 2 >= sent_bad, "{refused} of {sent_bad} counted: {invalid}");
-    assert_eq!(invalid["total"].as_u64().unwrap(), refused, "nothing else was refused: {invalid}");
-    assert!(invalid["non_finite"].as_u64().unwrap() > 0 && invalid["dimension"].as_u64().unwrap() > 0, "{invalid}");
+    assert!(refused <= sent_bad && refused + 2 >= sent_bad, "{refused} of {sent_bad} counted: {invalid:?}");
+    assert_eq!(invalid.total(), refused, "nothing else was refused: {invalid:?}");
+    assert!(non_finite > 0 && dimension > 0, "{invalid:?}");
     let logged = |words: &[&str]| plant_log.iter().any(|l| words.iter().all(|w| l.contains(w)));
     assert!(logged(&["(non_finite); first: action: sample", "action.u[0] = NaN is not finite"]), "{plant_log:?}");
     assert!(logged(&["(dimension); first: action: sample", "action.m = 2, expected 1"]), "{plant_log:?}");
-    assert!(r["safe_action_ticks"].as_u64().unwrap() >= samples - FIRST_BAD - 3, "{r}");
+    assert!(r.safe_action_ticks >= samples - FIRST_BAD - 3, "{text}");
 
     // The log: what was applied is always finite; from FIRST_BAD on never the learner's; after
     // outage_ticks misses, the safe input.

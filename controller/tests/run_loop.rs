@@ -2,6 +2,7 @@
 //! swaps θ between ticks, allocates nothing in its ticks, publishes its telemetry windows, and
 //! answers a realtime plant in its time-triggered and rehearsed event wake-up modes.
 
+use controller::run::RunReport;
 use ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
 use ipc::{
     messages::monotonic_ns, messages::ActionMsg, messages::InputDims, messages::SequenceTracker, messages::StateMsg,
@@ -78,7 +79,7 @@ impl FakePlant {
     }
 }
 
-fn finish(mut child: Child, dir: &Path) -> serde_json::Value {
+fn finish(mut child: Child, dir: &Path) -> RunReport {
     let status = child.wait().unwrap();
     let mut stderr = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
@@ -129,11 +130,11 @@ fn the_loop_answers_every_state_with_the_policy_and_swaps_theta_between_ticks() 
     let at = swapped_at.expect("θ version 7 was swapped in");
     assert!((150..=151).contains(&at), "swapped at {at}");
     let report = finish(child, dir.path());
-    assert_eq!(report["ticks"], 300);
-    assert_eq!(report["theta_swaps"], 1, "version 7 replaced the θ from the file (loaded before the loop)");
-    assert_eq!(report["theta_version"], 7);
-    assert_eq!(report["status_counts"]["optimal"], 300);
-    assert_eq!(report["tick_heap_allocations"], 0, "{report}");
+    assert_eq!(report.ticks, 300);
+    assert_eq!(report.theta_swaps, 1, "version 7 replaced the θ from the file (loaded before the loop)");
+    assert_eq!(report.theta_version, 7);
+    assert_eq!(report.status_counts["optimal"], 300);
+    assert_eq!(report.tick_heap_allocations, 0, "{report:?}");
 }
 
 #[test]
@@ -179,8 +180,8 @@ fn a_bad_theta_is_rejected_and_the_previous_one_stays() {
         assert_eq!(u, expected[0]);
     }
     let report = finish(child, dir.path());
-    assert_eq!(report["theta_rejected"], 2, "{report}");
-    assert_eq!(report["theta_version"], 0);
+    assert_eq!(report.theta_rejected, 2, "{report:?}");
+    assert_eq!(report.theta_version, 0);
 }
 
 #[test]
@@ -203,11 +204,11 @@ fn the_tick_allocates_nothing_from_the_heap_over_a_hundred_thousand_ticks() {
         plant.exchange(k, x, 0.0);
     }
     let report = finish(child, dir.path());
-    assert_eq!(report["ticks"], ticks);
-    assert_eq!(report["allocation_counting"], true, "the counting allocator is installed");
-    assert_eq!(report["tick_heap_allocations"], 0, "{report}");
+    assert_eq!(report.ticks, ticks);
+    assert!(report.allocation_counting, "the counting allocator is installed");
+    assert_eq!(report.tick_heap_allocations, 0, "{report:?}");
     // iceoryx2 0.10 makes one small allocation per loan; it comes from the pool.
-    assert!(report["tick_pool_allocations"].as_u64().unwrap() <= ticks + 1);
+    assert!(report.tick_pool_allocations <= ticks + 1);
 }
 
 #[test]
@@ -269,33 +270,32 @@ fn telemetry_windows_summarize_the_ticks_and_add_up_to_the_report() {
     // The report's maximum is the largest of the windows' maxima (the last, partial window
     // is merged at exit but not published).
     let windows_max = windows.iter().map(|w| w.compute_ns[3]).max().unwrap();
-    assert!(report["compute_ns"]["max_ns"].as_u64().unwrap() >= windows_max, "{report}");
-    assert_eq!(report["compute_ns"]["count"], ticks);
+    assert!(report.compute_ns.max_ns >= windows_max, "{report:?}");
+    assert_eq!(report.compute_ns.count, ticks);
     // The slow-tick log holds exactly the ticks above the target, in tick order, the slowest
     // (the exact max) among them.
-    let slow = &report["slow_ticks"];
-    let (threshold, max_ns) =
-        (slow["threshold_ns"].as_u64().unwrap(), report["compute_ns"]["max_ns"].as_u64().unwrap());
-    let kept = slow["kept"].as_array().unwrap();
+    let slow = &report.slow_ticks;
+    let (threshold, max_ns) = (slow.threshold_ns, report.compute_ns.max_ns);
+    let kept = &slow.kept;
     assert_eq!(threshold, 2_000);
-    assert_eq!(slow["count"].as_u64().unwrap(), kept.len() as u64, "a short run keeps them all: {slow}");
-    assert!(kept.iter().all(|t| t["compute_ns"].as_u64().unwrap() > threshold), "{slow}");
-    assert!(kept.windows(2).all(|p| p[0]["start_ns"].as_u64() < p[1]["start_ns"].as_u64()), "{slow}");
-    let slowest = kept.iter().map(|t| t["compute_ns"].as_u64().unwrap()).max();
-    assert_eq!(slowest, (max_ns > threshold).then_some(max_ns), "{slow}");
+    assert_eq!(slow.count, kept.len() as u64, "a short run keeps them all: {slow:?}");
+    assert!(kept.iter().all(|t| t.compute_ns > threshold), "{slow:?}");
+    assert!(kept.windows(2).all(|p| p[0].start_ns < p[1].start_ns), "{slow:?}");
+    let slowest = kept.iter().map(|t| t.compute_ns).max();
+    assert_eq!(slowest, (max_ns > threshold).then_some(max_ns), "{slow:?}");
     // Every tick's action is sent, then its listeners are woken, each timed on its own.
-    assert_eq!(report["latency_ns"]["count"], ticks);
-    assert_eq!(report["action_notify_ns"]["count"], ticks);
+    assert_eq!(report.latency_ns.count, ticks);
+    assert_eq!(report.action_notify_ns.count, ticks);
     // The wait's return comes before the receive's stamp.
-    assert_eq!(report["woken_ns"]["count"], ticks);
-    assert!(report["woken_ns"]["p50_ns"].as_u64() <= report["wakeup_ns"]["p50_ns"].as_u64(), "{report}");
-    assert_eq!(report["telemetry_published"].as_u64().unwrap(), windows.len() as u64);
+    assert_eq!(report.woken_ns.count, ticks);
+    assert!(report.woken_ns.p50_ns <= report.wakeup_ns.p50_ns, "{report:?}");
+    assert_eq!(report.telemetry_published, windows.len() as u64);
 }
 
 /// Drives the controller (started with `mode_args`) from a fake 500 Hz realtime plant whose
 /// states announce their deadlines: every answer that comes by the next state is h_θ(s), and
 /// every state is answered or counted as missed. Returns the controller's report.
-fn answer_a_realtime_plant(name: &str, mode_args: &[&str]) -> serde_json::Value {
+fn answer_a_realtime_plant(name: &str, mode_args: &[&str]) -> RunReport {
     let dir = tempfile::tempdir().unwrap();
     let ns = Namespace::unique(name).unwrap();
     let t1 = theta(30.0);
@@ -337,49 +337,49 @@ fn answer_a_realtime_plant(name: &str, mode_args: &[&str]) -> serde_json::Value 
         }
     }
     let report = finish(child, dir.path());
-    let ticks = report["ticks"].as_u64().unwrap();
+    let ticks = report.ticks;
     // missed_states counts every gap in the sequence (the skipped states among them).
-    let missed = report["missed_states"].as_u64().unwrap();
-    assert_eq!(ticks + missed, samples + 1, "every state is answered or counted as missed: {report}");
-    assert!(answered > 0 && answered <= ticks, "answered {answered} by the next tick: {report}");
-    assert_eq!(report["status_counts"]["optimal"].as_u64().unwrap(), ticks);
+    let missed = report.missed_states;
+    assert_eq!(ticks + missed, samples + 1, "every state is answered or counted as missed: {report:?}");
+    assert!(answered > 0 && answered <= ticks, "answered {answered} by the next tick: {report:?}");
+    assert_eq!(report.status_counts["optimal"], ticks);
     report
 }
 
 #[test]
 fn time_triggered_wake_up_answers_a_realtime_plant_from_its_poll_window() {
     let report = answer_a_realtime_plant("ctl-timetrig", &["--time-triggered"]);
-    assert_eq!(report["wake_mode"], "time-triggered");
-    assert_eq!(report["rehearse"], true);
-    let ticks = report["ticks"].as_u64().unwrap();
+    assert_eq!(report.wake_mode.describe(), "time-triggered");
+    assert!(report.rehearse);
+    let ticks = report.ticks;
     // How many came inside the poll window is the scheduler's to decide (on a loaded machine
     // the state may come first and end the sleep); that the mode sleeps towards the announced
     // states and rehearses is ours.
-    let polled = report["time_triggered_polled"].as_u64().unwrap();
-    let early = report["woken_early"].as_u64().unwrap();
-    assert!(polled + early >= 1 && polled + early <= ticks, "{report}");
-    assert!(report["rehearsals"].as_u64().unwrap() >= 1, "{report}");
+    let polled = report.time_triggered_polled;
+    let early = report.woken_early;
+    assert!(polled + early >= 1 && polled + early <= ticks, "{report:?}");
+    assert!(report.rehearsals >= 1, "{report:?}");
 }
 
 #[test]
 fn by_default_the_event_wake_up_rehearses_and_answers_with_the_policy_it_rehearsed() {
     let report = answer_a_realtime_plant("ctl-rehearse", &[]);
-    assert_eq!(report["wake_mode"], "event");
-    assert_eq!(report["rehearse"], true);
+    assert_eq!(report.wake_mode.describe(), "event");
+    assert!(report.rehearse);
     // Woken by the event, never by polling; rehearsed before states that had not come yet (how
     // many, the scheduler decides: a late timer finds the state there and skips it).
-    assert_eq!(report["time_triggered_polled"], 0, "{report}");
-    let (ticks, rehearsals) = (report["ticks"].as_u64().unwrap(), report["rehearsals"].as_u64().unwrap());
-    assert!(rehearsals >= 1 && rehearsals <= ticks, "{report}");
-    assert_eq!(report["tick_heap_allocations"], 0, "{report}");
+    assert_eq!(report.time_triggered_polled, 0, "{report:?}");
+    let (ticks, rehearsals) = (report.ticks, report.rehearsals);
+    assert!(rehearsals >= 1 && rehearsals <= ticks, "{report:?}");
+    assert_eq!(report.tick_heap_allocations, 0, "{report:?}");
 }
 
 #[test]
 fn event_wake_up_with_no_rehearse_never_rehearses() {
     let report = answer_a_realtime_plant("ctl-event", &["--event", "--no-rehearse"]);
-    assert_eq!(report["wake_mode"], "event");
-    assert_eq!(report["rehearse"], false);
-    assert_eq!(report["rehearsals"], 0, "{report}");
+    assert_eq!(report.wake_mode.describe(), "event");
+    assert!(!report.rehearse);
+    assert_eq!(report.rehearsals, 0, "{report:?}");
 }
 
 #[test]
@@ -399,7 +399,7 @@ fn rehearsal_with_busy_polling_is_refused_naming_the_flag() {
 
 /// SIGTERM, then the report; a controller that does not end within the hang guard is killed
 /// and the test fails.
-fn terminate(mut child: Child, dir: &Path) -> serde_json::Value {
+fn terminate(mut child: Child, dir: &Path) -> RunReport {
     // SAFETY: kill(2) on our own child, not yet reaped.
     unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
     let guard = Instant::now();
@@ -416,7 +416,7 @@ fn terminate(mut child: Child, dir: &Path) -> serde_json::Value {
 /// A fake 500 Hz realtime plant whose state 100 announces its deadline an hour ahead (a corrupt
 /// or forged state): the controller (started with `mode_args`) goes on answering the states
 /// after it. Returns the controller's report.
-fn answer_after_a_deadline_an_hour_ahead(name: &str, mode_args: &[&str]) -> serde_json::Value {
+fn answer_after_a_deadline_an_hour_ahead(name: &str, mode_args: &[&str]) -> RunReport {
     let dir = tempfile::tempdir().unwrap();
     let ns = Namespace::unique(name).unwrap();
     let t1 = theta(30.0);
@@ -459,25 +459,25 @@ fn answer_after_a_deadline_an_hour_ahead(name: &str, mode_args: &[&str]) -> serd
         std::thread::sleep(Duration::from_millis(10));
     };
     let report = terminate(child, dir.path());
-    assert!(answered_last, "the last state was never answered: {report}");
-    let ticks = report["ticks"].as_u64().unwrap();
+    assert!(answered_last, "the last state was never answered: {report:?}");
+    let ticks = report.ticks;
     // Every state after the forged one was answered or lost to the VM's scheduling (counted as
     // missed); most were answered. Asleep for the hour, it would have answered none.
-    assert!(ticks > forged + (samples - forged) / 2, "{ticks} ticks of {} states: {report}", samples + 1);
-    assert!(report["resyncs"].as_u64().unwrap() >= 1, "the hour-ahead deadline was not slept towards: {report}");
+    assert!(ticks > forged + (samples - forged) / 2, "{ticks} ticks of {} states: {report:?}", samples + 1);
+    assert!(report.resyncs >= 1, "the hour-ahead deadline was not slept towards: {report:?}");
     report
 }
 
 #[test]
 fn time_triggered_wake_up_does_not_sleep_towards_a_deadline_an_hour_ahead() {
     let report = answer_after_a_deadline_an_hour_ahead("ctl-tt-hour", &["--time-triggered"]);
-    assert_eq!(report["wake_mode"], "time-triggered");
+    assert_eq!(report.wake_mode.describe(), "time-triggered");
 }
 
 #[test]
 fn rehearsed_event_wake_up_does_not_sleep_towards_a_deadline_an_hour_ahead() {
     let report = answer_after_a_deadline_an_hour_ahead("ctl-rh-hour", &["--event", "--rehearse"]);
-    assert_eq!(report["rehearse"], true);
+    assert!(report.rehearse);
 }
 
 /// `controller run` with its stack limited to 8 MiB (the usual `ulimit -s`), whatever the
@@ -515,9 +515,9 @@ fn a_stack_prefault_beyond_the_stack_limit_is_refused_naming_the_limit_and_one_w
     let out = controller_with_8_mib_of_stack(&ns, dir.path(), &["--prefault-kib", "4096", "--idle-exit", "0.2"]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{:?}: {stderr}", out.status);
-    let report: serde_json::Value =
+    let report: RunReport =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap()).unwrap();
-    let steps = report["realtime_setup"].as_array().unwrap();
-    assert_eq!(steps[0]["step"], "prefault 4096 KiB of stack", "{report}");
-    assert_eq!(steps[0]["granted"], true, "{report}");
+    let steps = &report.realtime_setup;
+    assert_eq!(steps[0].step, "prefault 4096 KiB of stack", "{report:?}");
+    assert!(steps[0].granted, "{report:?}");
 }

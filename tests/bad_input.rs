@@ -93,9 +93,9 @@ impl Proc {
     }
 }
 
-fn read_json(path: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap()
+/// The controller's report, read as its type first: a missing or renamed field fails by name.
+fn controller_report(path: &Path) -> serde_json::Value {
+    testkit::read_report_as::<controller::run::RunReport>(path)
 }
 
 fn theta_file(dir: &Path, name: &str, text: &str) -> PathBuf {
@@ -301,7 +301,7 @@ fn the_controller_refuses_bad_theta_keeps_the_last_good_one_and_says_why() {
 
     drop((trainer, plant, node));
     controller.terminate();
-    let r = read_json(&report);
+    let r = controller_report(&report);
     assert_eq!(r["theta_version"], 11, "{r}");
     assert_eq!(r["theta_swaps"], 2, "θ 5 and θ 11 only: {r}");
     assert_eq!(r["theta_rejected"], 9, "{r}");
@@ -387,7 +387,7 @@ fn the_controller_skips_bad_states_counts_them_and_never_emits_nan() {
 
     drop((plant, node));
     controller.terminate();
-    let r = read_json(&report);
+    let r = controller_report(&report);
     assert_eq!(r["ticks"], 3, "states 0, 9 and 10 answered: {r}");
     assert_eq!(r["status_counts"]["optimal"], 3, "{r}");
     assert_eq!(r["missed_states"], 8, "{r}");
@@ -416,7 +416,7 @@ fn forged_sequence_jumps_saturate_the_missed_state_count() {
     assert_eq!(plant.ask(6).0, u0);
     drop((plant, node));
     controller.terminate();
-    let r = read_json(&report);
+    let r = controller_report(&report);
     assert_eq!(r["ticks"], 5, "{r}");
     assert_eq!(r["missed_states"], u64::MAX, "saturated: {r}");
     assert_eq!(r["plant_restarts"], 1, "{r}");
@@ -577,7 +577,7 @@ fn in_lockstep_a_refused_action_is_not_an_answer_and_the_timeout_names_the_sampl
     assert!(logged(&["sample 30", "the controller's action", "run.lockstep_timeout"]), "{plant_log:?}");
     assert!(logged(&["(non_finite); first: action: sample 10", "action.u[0] = NaN is not finite"]), "{plant_log:?}");
     assert!(logged(&["(dimension); first: action: sample 20", "action.m = 2, expected 1"]), "{plant_log:?}");
-    let r = read_json(&dir.path().join("plant.json"));
+    let r = testkit::read_report_as::<plant_sim::run::RunReport>(&dir.path().join("plant.json"));
     assert_eq!(r["ticks"], NAN_ONLY, "samples 0..29 were stepped, 30 waited for: {r}");
     let invalid = &r["invalid_messages"];
     assert_eq!(invalid["non_finite"], 2, "{invalid}");
@@ -705,7 +705,7 @@ fn trainer_push_refuses_bad_files_before_publishing() {
     let v2 = push_until_taken(&mut plant, &push, &theta_file(dir.path(), "good2.json", &good2), v1, &mut k);
     drop((plant, node));
     controller.terminate();
-    let r = read_json(&report);
+    let r = controller_report(&report);
     assert_eq!(r["theta_rejected"], 0, "a bad file never reached the controller: {r}");
     assert!(r["theta_swaps"].as_u64().unwrap() >= 2, "{r}");
     assert_eq!(r["theta_version"], v2, "{r}");

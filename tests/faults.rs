@@ -80,9 +80,21 @@ impl Rig {
         std::fs::read_to_string(self.path(&format!("{log}.log"))).unwrap_or_default()
     }
 
+    /// A process's report, read as its type first (by its name: controller…, plant… or the fast
+    /// plant's, trainer…),
+    /// so a missing or renamed field fails by name; then as JSON.
     fn json(&self, name: &str) -> serde_json::Value {
-        let text = std::fs::read_to_string(self.path(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
-        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{name}: {e}: {text}"))
+        let path = self.path(name);
+        let file = name.rsplit('/').next().unwrap_or(name);
+        if file.starts_with("controller") {
+            testkit::read_report_as::<controller::run::RunReport>(&path)
+        } else if file.starts_with("trainer") {
+            testkit::read_report_as::<trainer::run::report::TrainerReport>(&path)
+        } else if file.starts_with("plant") || file == "fast.json" {
+            testkit::read_report_as::<plant_sim::run::RunReport>(&path)
+        } else {
+            panic!("{name}: no report type for this file")
+        }
     }
 }
 

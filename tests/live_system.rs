@@ -10,10 +10,15 @@ use std::time::{Duration, Instant};
 use support::ThetaJson;
 
 /// `<name>_report.json` of a `mimic run --out dir` (controller, plant or trainer).
+/// Read as the process's report type first, so a missing or renamed field fails by name.
 fn report(dir: &std::path::Path, name: &str) -> serde_json::Value {
     let path = dir.join(format!("{name}_report.json"));
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap()
+    match name {
+        "controller" => testkit::read_report_as::<controller::run::RunReport>(&path),
+        "plant" => testkit::read_report_as::<plant_sim::run::RunReport>(&path),
+        "trainer" => testkit::read_report_as::<trainer::run::report::TrainerReport>(&path),
+        other => panic!("no report type for {other}"),
+    }
 }
 
 fn summary(stdout: &[u8]) -> serde_json::Value {

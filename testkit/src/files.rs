@@ -79,6 +79,20 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
+/// A process's JSON report, read as its report type `T` first (`controller::run::RunReport`,
+/// `plant_sim::run::RunReport`, `trainer::run::report::TrainerReport`), so that a missing or
+/// renamed field fails here, by name, before any assertion; then as JSON for the test.
+///
+/// # Panics
+/// When the file cannot be read or is not a `T`.
+pub fn read_report_as<T: serde::de::DeserializeOwned>(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    if let Err(e) = serde_json::from_str::<T>(&text) {
+        panic!("{}: not a {}: {e}", path.display(), std::any::type_name::<T>());
+    }
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// The last line of `output` that is a JSON object (the summary a command prints last).
 ///
 /// # Panics

@@ -8,4 +8,4 @@ pub mod files;
 pub mod fixtures;
 
 pub use alloc::{thread_allocations, CountingAllocator};
-pub use files::{last_json_line, read_json, stderr_text, wait_for_file, write_file, CsvLog};
+pub use files::{last_json_line, read_json, read_report_as, stderr_text, wait_for_file, write_file, CsvLog};

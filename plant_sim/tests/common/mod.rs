@@ -166,14 +166,9 @@ pub fn spawn_plant_sim(args: &[&str], dir: &Path) -> Child {
 
 pub use testkit::{stderr_text as stderr, CsvLog as Log};
 
-/// The plant's JSON report, read as its own type first, so that a missing or renamed field fails
-/// here by name; then as JSON for the tests' assertions.
+/// The plant's JSON report, read as its `RunReport` first: a missing or renamed field fails by name.
 pub fn read_report(path: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    if let Err(e) = serde_json::from_str::<plant_sim::run::RunReport>(&text) {
-        panic!("{}: not a plant report: {e}", path.display());
-    }
-    serde_json::from_str(&text).unwrap()
+    testkit::read_report_as::<plant_sim::run::RunReport>(path)
 }
 
 /// Writes a config file and returns its path.

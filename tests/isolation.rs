@@ -176,10 +176,6 @@ impl Drop for System {
     }
 }
 
-fn read_json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
-}
-
 /// While a system runs, everything its processes create is under its namespace, and nothing
 /// they use in /dev/shm or as a socket is writable by others.
 #[test]
@@ -276,16 +272,16 @@ fn two_systems_side_by_side_do_not_see_each_other() {
     assert_ne!(ns_a, ns_b);
     let (dir_a, dir_b) = (a.finish(), b.finish());
     for (dir, ns, samples, amplitude) in [(&dir_a, &ns_a, 300u64, 0.2), (&dir_b, &ns_b, 400, 0.05)] {
-        let plant = read_json(&dir.join("plant.json"));
+        let plant = testkit::read_report_as::<plant_sim::run::RunReport>(&dir.join("plant.json"));
         assert_eq!(plant["namespace"], ns.as_str());
         assert_eq!(plant["ticks"], samples, "{plant}");
         assert_eq!(plant["learner_ticks"], samples, "every tick answered by its own controller: {plant}");
         assert_eq!(plant["invalid_messages"]["total"], 0, "{plant}");
-        let controller = read_json(&dir.join("controller.json"));
+        let controller = testkit::read_report_as::<controller::run::RunReport>(&dir.join("controller.json"));
         // Lockstep: the controller answers exactly its own plant's samples, each once.
         assert_eq!(controller["ticks"], samples, "{controller}");
         assert_eq!(controller["missed_states"], 0, "{controller}");
-        let trainer = read_json(&dir.join("trainer.json"));
+        let trainer = testkit::read_report_as::<trainer::run::report::TrainerReport>(&dir.join("trainer.json"));
         assert_eq!(trainer["namespace"], ns.as_str());
         assert_eq!(trainer["states_received"], samples, "the trainer saw its own plant only: {trainer}");
         assert_eq!(trainer["invalid_messages"]["total"], 0, "{trainer}");

@@ -1,4 +1,4 @@
-//! Fixtures shared by the integration tests: the helicopter's discrete model,
+//! Fixtures shared by the integration tests: the helicopter's discrete model (testkit's),
 //! its steady state, and an independent (condensed, dense) formulation of the MPC (20).
 #![allow(dead_code, non_snake_case)]
 
@@ -6,19 +6,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use nalgebra::{DMatrix, DVector};
 
-/// Exact ZOH discretization of the linearized helicopter pitch axis at Ts, via the matrix
-/// exponential of [[Ac, Bc], [0, 0]]·Ts.
-pub fn helicopter(ts: f64) -> (DMatrix<f64>, DMatrix<f64>) {
-    let c = model::config::Config::default_config();
-    let h = &c.plant.helicopter;
-    let mut aug = DMatrix::<f64>::zeros(3, 3);
-    aug[(0, 1)] = 1.0;
-    aug[(1, 0)] = -h.ksp / h.jp;
-    aug[(1, 1)] = -h.dp / h.jp;
-    aug[(1, 2)] = h.kpp / h.jp;
-    let e = (aug * ts).exp();
-    (e.view((0, 0), (2, 2)).into_owned(), e.view((0, 2), (2, 1)).into_owned())
-}
+pub use testkit::fixtures::helicopter;
 
 /// (x_r, u_r) with x_r = A x_r + B u_r and x_r[0] = r (output = first state).
 pub fn steady_state(a: &DMatrix<f64>, b: &DMatrix<f64>, r: f64) -> (Vec<f64>, Vec<f64>) {

@@ -17,7 +17,7 @@ use crate::regression::{fit_regression, RegressionSettings};
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
 use learner::linalg::ZERO_MAT;
 use learner::{limits::MAX_INPUTS, limits::MAX_ROWS};
-use learner::{ActiveSetSolver, LearnerConstraints, SolverSettings};
+use learner::{ActiveSetSolver, LearnerConstraints, SolverSettings, Theta};
 use model::config::LearnMethod;
 use model::ConstraintSpec;
 use model::Scenario;
@@ -73,6 +73,22 @@ pub struct FitOptions {
     /// Interior-point iteration bound for the inverse and regression fits (their defaults when
     /// `None`).
     pub max_iter: Option<u32>,
+}
+
+/// Checks a θ read from `path` against the plant's `n_s` features and `m` inputs.
+///
+/// # Errors
+/// Its dimensions against the plant's, naming the file.
+pub fn check_theta_dims(theta: &Theta, path: &Path, n_s: usize, m: usize) -> Result<(), CliError> {
+    if theta.n_s() != n_s || theta.m() != m {
+        return Err(CliError(format!(
+            "{}: theta is {}×{} (n_s × m) but the configured plant needs {n_s}×{m}",
+            path.display(),
+            theta.n_s(),
+            theta.m()
+        )));
+    }
+    Ok(())
 }
 
 /// Writes `text` to `path` through [`support::fsutil::write_output`] (a regular file

@@ -20,7 +20,7 @@
 //! with the publisher: a controller started after `push` exits does not get the pushed θ from
 //! it (it gets the trainer's current one).
 
-use crate::cli::CliError;
+use crate::cli::{check_theta_dims, CliError};
 use ipc::{create_node, Namespace, Publisher, Subscriber};
 use ipc::{
     messages::ActionMsg, messages::ExpertMsg, messages::InputDims, messages::SequenceTracker, messages::ThetaDims,
@@ -85,14 +85,7 @@ pub fn run_push(
     let theta = Theta::read_json_file(theta_path).map_err(|e| CliError(e.to_string()))?;
     let scenario = Scenario::load(config).map_err(|e| CliError(e.to_string()))?;
     let (n_s, m) = (scenario.n_s, scenario.m());
-    if theta.n_s() != n_s || theta.m() != m {
-        return Err(CliError(format!(
-            "{}: theta is {}×{} (n_s × m) but the configured plant needs {n_s}×{m}; nothing published",
-            theta_path.display(),
-            theta.n_s(),
-            theta.m()
-        )));
-    }
+    check_theta_dims(&theta, theta_path, n_s, m).map_err(|e| CliError(format!("{}; nothing published", e.0)))?;
     let ipc = |e: &dyn std::fmt::Display| CliError(format!("namespace {namespace}: {e}"));
     let (node, _) = create_node(namespace, "trainer-push").map_err(|e| ipc(&e))?;
     let mut thetas =

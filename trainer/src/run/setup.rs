@@ -10,7 +10,7 @@ use super::states::States;
 use super::theta_out::{read_theta_history, ThetaOut};
 use super::trainer_loop::{Settings, TrainerLoop};
 use super::{CheckedOptions, RunOptions};
-use crate::cli::CliError;
+use crate::cli::{check_theta_dims, CliError};
 use crate::online::OnlineLearner;
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
 use ipc::{create_node, Publisher, Subscriber, Topic, Waiter};
@@ -52,14 +52,7 @@ fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
         None => None,
         Some(path) => {
             let theta = Theta::read_json_file(path).map_err(text)?;
-            if theta.n_s() != n_s || theta.m() != m {
-                return Err(CliError(format!(
-                    "{}: theta is {}×{} (n_s × m) but the configured plant needs {n_s}×{m}",
-                    path.display(),
-                    theta.n_s(),
-                    theta.m()
-                )));
-            }
+            check_theta_dims(&theta, path, n_s, m)?;
             Some(theta)
         }
     };

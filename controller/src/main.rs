@@ -176,11 +176,14 @@ fn run_command(r: RunCli) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    if let Some(Err(e)) = args.theta.as_deref().map(learner::Theta::read_json_file) {
-        eprintln!("error: {e}");
-        return ExitCode::from(2);
-    }
-    match run(&args, scenario) {
+    let theta = match args.theta.as_deref().map(learner::Theta::read_json_file).transpose() {
+        Ok(theta) => theta,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(&args, scenario, theta) {
         Ok(report) => {
             eprintln!(
                 "controller: {} ticks, compute p50 {} ns p99.9 {} ns, θ version {} ({} swaps, {} rejected), stop: {}",

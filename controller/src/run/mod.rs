@@ -107,7 +107,6 @@ use procfs::thread_cpu_ns;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use support::stats::LatencyRecorder;
-use support::ThetaJson;
 use support::{rt, rt::RtOptions};
 use telemetry::TelemetryWindow;
 use theta::stage_waiting_thetas;
@@ -217,11 +216,13 @@ struct Received {
     continuity: Continuity,
 }
 
-/// An action sent: when (u in the plant's queue), and whether the send and notify succeeded.
+/// An action sent: when (u in the plant's queue), whether the send and notify succeeded, and its status.
 #[derive(Debug, Clone, Copy)]
 struct Sent {
     at_ns: u64,
     ok: bool,
+    /// The status code the action carried ([`status_code`]), counted by [`Loop::record`].
+    code: u32,
 }
 
 /// The services the loop reads and writes.
@@ -338,7 +339,7 @@ impl Loop {
         let notified = if sent.is_ok() { self.ports.actions.notify() } else { Ok(0) };
         self.record.action_notify.record(monotonic_ns().saturating_sub(at_ns));
         self.record.alloc_where[2] += alloc::tick_system_allocations() - heap_before;
-        Sent { at_ns, ok: sent.is_ok() && notified.is_ok() }
+        Sent { at_ns, ok: sent.is_ok() && notified.is_ok(), code }
     }
 
     /// Records the tick into the preallocated histograms and counters, classifies a missed
@@ -367,7 +368,7 @@ impl Loop {
         }
         rec.ticks += 1;
         self.telemetry.ticks += 1;
-        rec.status_counts[status_code(processed.outcome.status()) as usize] += 1;
+        rec.status_counts[sent.code as usize] += 1;
         self.telemetry.compute.record(processed.compute_ns);
         rec.slow_ticks.record(SlowTick {
             k: received.k,
@@ -468,8 +469,12 @@ impl Loop {
     }
 }
 
-/// The policy of the scenario's plant, started from the `--theta` file if given.
-fn build_controller(args: &RunArgs, scenario: Scenario) -> Result<(LearnedController, StateDims, ThetaDims), String> {
+/// The policy of the scenario's plant, started from `theta` (read from the `--theta` file) if given.
+fn build_controller(
+    args: &RunArgs,
+    scenario: Scenario,
+    theta: Option<Theta>,
+) -> Result<(LearnedController, StateDims, ThetaDims), String> {
     let (n, m, n_s) = (scenario.n(), scenario.m(), scenario.n_s);
     let ny = scenario.model.c.nrows();
     let mut settings = SolverSettings::default();
@@ -477,9 +482,9 @@ fn build_controller(args: &RunArgs, scenario: Scenario) -> Result<(LearnedContro
         settings.max_iterations = limit;
     }
     let mut controller = LearnedController::new(scenario.constraints, n, settings)?;
-    if let Some(path) = &args.theta {
-        let theta = Theta::read_json_file(path).map_err(|e| e.to_string())?;
-        controller.stage_theta(&theta, 0).map_err(|e| format!("{}: {e}", path.display()))?;
+    if let Some(theta) = theta {
+        let path = args.theta.as_deref().map_or("--theta".to_string(), |p| p.display().to_string());
+        controller.stage_theta(&theta, 0).map_err(|e| format!("{path}: {e}"))?;
         controller.swap_if_staged();
     }
     Ok((controller, StateDims { n, ny }, ThetaDims { n_s, m }))
@@ -536,10 +541,11 @@ fn take_running_theta(args: &RunArgs, ports: &mut Ports, controller: &mut Learne
 /// Runs the hard loop until SIGINT/SIGTERM (or `max_ticks`, or `idle_exit`).
 ///
 /// # Errors
-/// Set-up failures (θ file, IPC), each naming what failed; the loop itself never fails.
-/// `scenario` is the configuration [`RunArgs::config`] names, loaded by the caller.
-pub fn run(args: &RunArgs, scenario: Scenario) -> Result<RunReport, String> {
-    let (mut controller, state_dims, theta_dims) = build_controller(args, scenario)?;
+/// Set-up failures (a θ the policy refuses, IPC), each naming what failed; the loop itself
+/// never fails. `scenario` is the configuration [`RunArgs::config`] names and `theta` the θ
+/// the [`RunArgs::theta`] file holds, both read by the caller.
+pub fn run(args: &RunArgs, scenario: Scenario, theta: Option<Theta>) -> Result<RunReport, String> {
+    let (mut controller, state_dims, theta_dims) = build_controller(args, scenario, theta)?;
     let ns = args.namespace.clone();
     let (node, start) = create_node(&ns, "controller").map_err(|e| e.to_string())?;
     let (mut ports, telemetry, waiter) = open_ports(args, &node, &ns, state_dims, theta_dims)?;

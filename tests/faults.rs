@@ -65,15 +65,7 @@ impl Rig {
 
     /// Starts `program run --namespace NS args…`, its output in `<log>.log`.
     fn start(&self, program: &Path, log: &str, args: &[&str]) -> Child {
-        let out = std::fs::File::create(self.path(&format!("{log}.log"))).unwrap();
-        Command::new(program)
-            .args(["run", "--namespace", self.ns.as_str()])
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(out.try_clone().unwrap())
-            .stderr(out)
-            .spawn()
-            .unwrap_or_else(|e| panic!("{}: {e}", program.display()))
+        testkit::spawn_run_logged(program, self.ns.as_str(), &self.path(&format!("{log}.log")), args)
     }
 
     fn log_text(&self, log: &str) -> String {

@@ -15,7 +15,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ServiceName;
 use iceoryx2::service::ipc;
 use mimic::binaries::Binaries;
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
 /// Enough to tell "woken by the plant's states" from a stray notification; at 200 Hz the plant
@@ -36,15 +36,7 @@ impl System {
         let bins = Binaries::locate().expect("workspace binaries (cargo build --workspace --bins)");
         let dir = tempfile::tempdir().unwrap();
         let spawn = |program: &std::path::Path, log: &str, args: &[&str]| {
-            let out = std::fs::File::create(dir.path().join(log)).unwrap();
-            Command::new(program)
-                .args(["run", "--namespace", ns.as_str()])
-                .args(args)
-                .stdin(Stdio::null())
-                .stdout(out.try_clone().unwrap())
-                .stderr(out)
-                .spawn()
-                .unwrap_or_else(|e| panic!("{}: {e}", program.display()))
+            testkit::spawn_run_logged(program, ns.as_str(), &dir.path().join(log), args)
         };
         let controller = spawn(&bins.controller, "controller.log", &["--telemetry-ms", "200"]);
         // 200 Hz so a loaded 2-core machine keeps up; long enough to outlast the test.
@@ -64,15 +56,7 @@ impl System {
 
 impl Drop for System {
     fn drop(&mut self) {
-        for child in &mut self.children {
-            // SAFETY: a signal to our own child, not yet reaped.
-            unsafe {
-                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
-            }
-        }
-        for child in &mut self.children {
-            let _ = child.wait();
-        }
+        testkit::sigterm_all(&mut self.children);
     }
 }
 

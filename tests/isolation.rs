@@ -164,15 +164,7 @@ impl System {
 impl Drop for System {
     /// Ends what is still running with SIGTERM (a clean exit leaves no shared memory behind).
     fn drop(&mut self) {
-        for child in &mut self.children {
-            // SAFETY: a signal to our own child, not yet reaped.
-            unsafe {
-                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
-            }
-        }
-        for child in &mut self.children {
-            let _ = child.wait();
-        }
+        testkit::sigterm_all(&mut self.children);
     }
 }
 

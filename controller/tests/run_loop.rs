@@ -400,16 +400,7 @@ fn rehearsal_with_busy_polling_is_refused_naming_the_flag() {
 /// SIGTERM, then the report; a controller that does not end within the hang guard is killed
 /// and the test fails.
 fn terminate(mut child: Child, dir: &Path) -> RunReport {
-    // SAFETY: kill(2) on our own child, not yet reaped.
-    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
-    let guard = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if guard.elapsed() > Duration::from_secs(30) {
-            let _ = child.kill();
-            panic!("the controller did not end on SIGTERM (hang guard)");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    testkit::sigterm_and_wait(&mut child, Duration::from_secs(30), "the controller did not end on SIGTERM");
     finish(child, dir)
 }
 

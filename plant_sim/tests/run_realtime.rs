@@ -196,18 +196,7 @@ fn sigterm_ends_the_plant_cleanly_with_a_report() {
             seen += 1;
         }
     }
-    // SAFETY: kill(2) on our own child's pid.
-    assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) }, 0);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if guard.elapsed() > Duration::from_secs(60) {
-            let _ = child.kill();
-            panic!("plant_sim did not end on SIGTERM (hang guard)");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = testkit::sigterm_and_wait(&mut child, Duration::from_secs(60), "plant_sim did not end on SIGTERM");
     let out = child.wait_with_output().unwrap();
     assert!(status.success(), "{status:?}: {}", stderr(&out));
     let report = read_report(&dir.path().join("report.json"));
@@ -291,19 +280,11 @@ fn sigterm_ends_a_slow_plant_between_ticks_and_it_still_writes_its_report_and_lo
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_secs(1));
-    // SAFETY: kill(2) on our own child's pid.
-    assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) }, 0);
-    let signalled = Instant::now();
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if signalled.elapsed() > Duration::from_secs(30) {
-            let _ = child.kill();
-            panic!("plant_sim slept through SIGTERM towards its 100 s tick (hang guard)");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = testkit::sigterm_and_wait(
+        &mut child,
+        Duration::from_secs(30),
+        "plant_sim slept through SIGTERM towards its 100 s tick",
+    );
     let out = child.wait_with_output().unwrap();
     assert!(status.success(), "{status:?}: {}", stderr(&out));
     let report = read_report(&dir.path().join("report.json"));

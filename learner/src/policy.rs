@@ -99,18 +99,18 @@ impl Policy {
                 uu_inv[i][j] = (i.max(j)..m).map(|k| l_inv[k][i] * l_inv[k][j]).sum();
             }
         }
-        let mut hessian = ZERO_MAT;
+        let mut hessian = [0.0; MAX_INPUTS * MAX_INPUTS];
         for i in 0..m {
             for j in 0..m {
-                hessian[i][j] = 2.0 * theta.theta_uu(i, j);
+                hessian[i * m + j] = 2.0 * theta.theta_uu(i, j);
             }
         }
         let d = self.constraints.d();
-        let mut rows = [[0.0; MAX_INPUTS]; MAX_ROWS];
-        for (j, row) in rows.iter_mut().enumerate().take(d) {
-            *row = *self.constraints.row(j);
+        let mut rows = [0.0; MAX_INPUTS * MAX_ROWS];
+        for j in 0..d {
+            rows[j * m..(j + 1) * m].copy_from_slice(&self.constraints.row(j)[..m]);
         }
-        self.solver.set_problem(&hessian, m, &rows[..d]).map_err(|_| PolicyError::Factorization)?;
+        self.solver.set_problem(&hessian[..m * m], m, &rows[..d * m]).map_err(|_| PolicyError::Factorization)?;
         for i in 0..m {
             for k in 0..n_s {
                 self.gain[i][k] = -(0..m).map(|j| uu_inv[i][j] * theta.theta_su(k, j)).sum::<f64>();
@@ -158,13 +158,13 @@ impl Policy {
     /// row, which adds that row (`rehearse_active_set_change`). It costs two solves.
     /// Allocation-free; never panics.
     pub fn rehearse(&mut self, s: &[f64]) {
-        let saved = self.solver.warm_start();
+        self.solver.save_warm_start();
         let mut u = [0.0; MAX_INPUTS];
         let m = self.constraints.m().min(MAX_INPUTS);
         if self.evaluate(s, &mut u[..m]).status.is_optimal() {
             self.rehearse_active_set_change(&mut u[..m]);
         }
-        self.solver.restore_warm_start(&saved);
+        self.solver.restore_warm_start();
     }
 
     /// Solves once more with u₀ (of the last [`evaluate`](Self::evaluate)) moved along the first

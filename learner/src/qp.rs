@@ -1,59 +1,88 @@
-//! The learner QP solver: a Goldfarb–Idnani dual active-set method on fixed-capacity storage.
+//! The active-set QP solver of the learner and the expert: a Goldfarb–Idnani dual method on
+//! storage sized when the solver is built.
 //!
-//! It solves the strictly convex QP of the policy (5)/(22),
-//!
-//! ```text
-//!     minimize   ½ uᵀ H u + fᵀ u      subject to   M u ≤ W,        H ≻ 0 (H = 2 θ_uu),
-//! ```
-//!
-//! in the least-distance form that a Cholesky factor H = RᵀR gives: with u = u₀ + R⁻¹v, where
-//! u₀ = −H⁻¹f is the unconstrained minimizer, the problem becomes
+//! It solves strictly convex QPs
 //!
 //! ```text
-//!     minimize   ½ ‖v‖²               subject to   G v ≤ h,   G = M R⁻¹,   h = W − M u₀,
+//!     minimize   ½ uᵀ H u + fᵀ u      subject to   M u ≤ W,        H ≻ 0,
 //! ```
 //!
-//! with every row of G scaled to unit length (so a slack is a distance). Everything that depends
-//! only on H and M — R⁻¹, the scaled rows G — is computed once per θ in [`ActiveSetSolver::set_problem`];
-//! a solve only forms h (d·m flops) and iterates.
+//! with n variables and d rows: the policy (5)/(22) with H = 2 θ_uu (n = m inputs, a few rows),
+//! and the expert MPC (20) condensed into its N·m inputs (hundreds of variables and rows).
+//!
+//! # Least-distance form and the dual Gram matrix
+//! With H = LLᵀ and u = u₀ + L⁻ᵀv, where u₀ = −H⁻¹f is the unconstrained minimizer, the problem
+//! becomes
+//!
+//! ```text
+//!     minimize   ½ ‖v‖²               subject to   G v ≤ h,   G = M L⁻ᵀ,   h = W − M u₀,
+//! ```
+//!
+//! with every row g_j of G scaled to unit length (so a slack is a distance). Its dual variables
+//! λ ≥ 0 give v = −Gᵀλ, and everything the iteration needs is in the Gram matrix D = G Gᵀ
+//! (d×d, unit diagonal): on an active set A, D_AA λ_A = −h_A, and the slack of every row is
+//! s = h + D_{·A} λ_A. So an iteration costs O(k²) for the factor R_AᵀR_A = D_AA of the k active
+//! rows and O(d·k) for the slacks — never O(n²) — which is what makes a condensed MPC with n in
+//! the hundreds a few microseconds when few rows are active. Everything that depends only on H
+//! and M — L⁻¹, D, the columns b_j = L⁻ᵀg_jᵀ that map multipliers back to u = u₀ − Σ λ_a b_a —
+//! is computed once per problem in [`ActiveSetSolver::set_problem`]; a solve forms h (one
+//! product per nonzero of M, so box rows cost one flop) and iterates.
 //!
 //! # The iteration
-//! The dual method starts from the unconstrained optimum v = 0 (or from the previous solve's
-//! active set, see *Warm start*), keeps the multipliers λ ≥ 0 of an active set A whose rows hold
-//! with equality, and repeatedly adds the most violated row p: it moves along the primal
-//! direction z (in the null space of the active rows) and the dual direction r until either p
-//! becomes active (full step) or an active multiplier reaches zero (partial step: that row leaves
-//! A). When p's row is linearly dependent on A (z = 0 — duplicate or parallel rows, degenerate
-//! vertices with more active rows than m) only partial steps are possible; when none is possible
-//! either, no input satisfies the rows: the QP is infeasible. The active rows' normals are kept
-//! as N_A = J₁R_A, J orthogonal, updated by Givens rotations on every add and drop.
+//! The dual method starts from the unconstrained optimum λ = 0 (or from the previous solve's
+//! active set, see *Warm start*), keeps λ ≥ 0 on an active set A whose rows hold with equality,
+//! and repeatedly adds the most violated row p: it moves λ along the dual direction
+//! r = D_AA⁻¹ D_Ap and λ_p up, which moves v along a primal direction z in the null space of
+//! the active rows with ‖z‖² = κ = D_pp − D_pA r, until either p becomes active (full step) or
+//! an active multiplier reaches zero (partial step: that row leaves A). When p's row is
+//! linearly dependent on A (κ ≈ 0 — duplicate or parallel rows, degenerate vertices with more
+//! active rows than n) only partial steps are possible; when none is possible either, no u
+//! satisfies the rows: the QP is infeasible. R_A is extended by one column on an add and
+//! re-triangularized by Givens rotations on a drop.
+//!
+//! Working with D rather than with an orthogonal basis of the active rows (as Goldfarb and
+//! Idnani did) squares the conditioning of the active set, so κ is known to about 10⁻¹⁶ and
+//! a row counts as dependent below [`SolverSettings::dependence_tolerance`]². Before an optimum
+//! is reported the multipliers are recomputed from A alone with one step of iterative
+//! refinement, and the slacks checked with them, so the reported solution is the exact KKT
+//! point of its active set to rounding, whatever path the iteration took.
 //!
 //! # Warm start
-//! Between solves with the same θ the rows G do not change, so the factorization of the previous
-//! active set stays valid and is reused as it is: the multipliers for the new h follow from two
-//! triangular solves. Rows whose multiplier comes out negative are dropped (most negative first)
-//! until the rest is dual feasible, which is a valid starting point for the dual method. On a
-//! slowly moving trajectory the active set rarely changes and a solve needs no iteration at all.
+//! Between solves of the same problem D does not change, so the factor of the previous active
+//! set stays valid: the multipliers for the new h follow from two triangular solves. Rows whose
+//! multiplier comes out negative are dropped (most negative first) until the rest is dual
+//! feasible, which is a valid starting point for the dual method. On a slowly moving trajectory
+//! the active set rarely changes and a solve needs no iteration at all.
+//!
+//! # Storage
+//! The solver holds three buffers (floats, indices, flags) of a [`Storage`]: [`FixedStorage`],
+//! arrays sized for [`MAX_INPUTS`] variables and [`MAX_ROWS`] rows held by value (no allocator,
+//! no_std: the controller's policy), or, with the `alloc` feature, [`HeapStorage`], vectors
+//! allocated once by [`ActiveSetSolver::with_capacity`] from the problem's dimensions (the
+//! expert). A board with less memory implements [`Storage`] with arrays of
+//! [`floats_len`]`(n, d)`, [`indices_len`] and [`flags_len`] for its own capacities. Nothing in
+//! a solve allocates.
 //!
 //! # Outcomes and the safe fallback
 //! [`SolveStatus`] is a value, never an error. On [`SolveStatus::Optimal`] the output is the
 //! minimizer. On every other status the output is the **safe fallback**: the last primal iterate
 //! (for [`SolveStatus::InvalidInput`] and [`SolveStatus::NotReady`]: zero) clamped componentwise
-//! into the input box given to [`ActiveSetSolver::set_fallback_box`]. It is finite, respects the
+//! into the box given to [`ActiveSetSolver::set_fallback_box`]. It is finite, respects the
 //! actuator limits, and is the best the solver knows; the warm start is reset after a failure.
 //! Nothing in a solve panics or allocates; non-finite data is reported, never propagated.
 //!
 //! # Accuracy far outside the box
 //! When u₀ is so far out that its rounding could matter (|M u₀| above about 4.5·10³; see
-//! `finish`), an optimal input with active rows is computed from the active rows and W alone,
-//! not as u₀ + R⁻¹v, so a u₀ of any size far outside the box still gives the saturated input to
-//! rounding. Which rows are active is decided on h = W − M u₀, though, whose rounding grows with
-//! |u₀|; so such an input is also checked against M u ≤ W itself, and one that violates a row
-//! beyond [`SolverSettings::accuracy_tolerance`] is reported as [`SolveStatus::Inaccurate`] (its
-//! output: that input clamped into the box), never as optimal. Ordinary solves pay for neither.
+//! `finish`), an optimal input with active rows is computed with u₀'s part along the active
+//! rows' normals removed before W's is added, and at a vertex (n active rows) from the active
+//! rows and W alone, not as u₀ − Σ λ_a b_a, so a u₀ of any size far outside the box still gives
+//! the saturated input to rounding. Which rows are active is decided on h = W − M u₀, though,
+//! whose rounding grows with |u₀|; so such an input is also checked against M u ≤ W itself, and
+//! one that violates a row beyond [`SolverSettings::accuracy_tolerance`] is reported as
+//! [`SolveStatus::Inaccurate`] (its output: that input clamped into the box), never as optimal.
+//! Ordinary solves pay for neither.
 
 use crate::limits::{MAX_INPUTS, MAX_ROWS};
-use crate::linalg::{cholesky, lower_triangular_inverse, SmallMat, ZERO_MAT};
 
 /// Tuning of the active-set solver.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -63,8 +92,9 @@ pub struct SolverSettings {
     /// A row counts as violated when its slack (a distance in the scaled space) is below
     /// −(`primal_tolerance` · (1 + |h_j|)).
     pub primal_tolerance: f64,
-    /// A new row whose normal has a component of at most this length outside the span of the
-    /// active rows' normals counts as linearly dependent on them.
+    /// A new row whose unit normal has a component of at most this length outside the span of
+    /// the active rows' normals counts as linearly dependent on them. The component's square κ
+    /// comes from the Gram matrix, known to about 10⁻¹⁶, so this is far above √10⁻¹⁶.
     pub dependence_tolerance: f64,
     /// Largest violation of a row, relative to its magnitude at u, that an optimal u may show
     /// when checked against M u ≤ W; beyond it the solve is [`SolveStatus::Inaccurate`]. Far
@@ -79,7 +109,7 @@ impl Default for SolverSettings {
         SolverSettings {
             max_iterations: 500,
             primal_tolerance: 1e-12,
-            dependence_tolerance: 1e-10,
+            dependence_tolerance: 1e-6,
             accuracy_tolerance: 1e-9,
             warm_start: true,
         }
@@ -149,7 +179,7 @@ pub struct SolveReport {
 /// Why a problem could not be set up. These are set-up mistakes, not outcomes.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum SetupError {
-    /// Dimensions outside the capacities or inconsistent with the solver's.
+    /// A dimension outside the solver's capacities.
     #[error("{what} = {value} is outside 1..={max}")]
     Dimension {
         /// Which dimension.
@@ -158,6 +188,32 @@ pub enum SetupError {
         value: usize,
         /// Largest allowed.
         max: usize,
+    },
+    /// A slice's length does not match the dimensions given.
+    #[error("{what} has {len} numbers where {expected} were expected")]
+    Shape {
+        /// Which argument.
+        what: &'static str,
+        /// Its length.
+        len: usize,
+        /// The length the dimensions call for.
+        expected: usize,
+    },
+    /// The rows' length is not a multiple of n.
+    #[error("the rows hold {len} numbers, not a multiple of n = {n}")]
+    RowsLength {
+        /// Their length.
+        len: usize,
+        /// Variables n.
+        n: usize,
+    },
+    /// The storage cannot hold buffers for these capacities.
+    #[error("the solver's storage cannot hold {n} variables and {d} rows")]
+    Capacity {
+        /// Variables asked for.
+        n: usize,
+        /// Rows asked for.
+        d: usize,
     },
     /// H is not (numerically) positive definite or not finite.
     #[error("the Hessian is not positive definite")]
@@ -170,128 +226,197 @@ pub enum SetupError {
     },
 }
 
-/// All solver state, sized by the capacities and held by value (see [`ActiveSetSolver::new`]).
-struct Workspace {
-    // ---- set once per problem (per θ) ----
-    /// Inputs m.
-    m: usize,
-    /// Rows d.
-    d: usize,
-    /// R, upper triangular (m×m), where H = RᵀR.
-    r: SmallMat,
-    /// R⁻¹, upper triangular (m×m).
-    r_inv: SmallMat,
-    /// Rows of M as given (d×m), for h = W − M u₀.
-    m_rows: [[f64; MAX_INPUTS]; MAX_ROWS],
-    /// Unit rows g_j = M_j R⁻¹ / ‖M_j R⁻¹‖ (d×m).
-    g: [[f64; MAX_INPUTS]; MAX_ROWS],
-    /// 1/‖M_j R⁻¹‖, or 0 for a row that is zero in u (then it reads 0 ≤ W_j).
-    g_scale: [f64; MAX_ROWS],
-    /// max_j ‖M_j‖₁: with ‖u₀‖∞ it bounds |M_j u₀|, and so the rounding of h.
-    max_row_l1: f64,
-    /// Fallback box.
-    u_lo: [f64; MAX_INPUTS],
-    u_hi: [f64; MAX_INPUTS],
-    ready: bool,
-
-    // ---- per solve ----
-    /// Scaled right-hand sides h_j (d).
-    h: [f64; MAX_ROWS],
-    /// Primal iterate in the scaled space (m).
-    v: [f64; MAX_INPUTS],
-    /// Unconstrained minimizer u₀ of this solve (m).
-    u0: [f64; MAX_INPUTS],
-
-    // ---- the active set and its factorization, kept between solves ----
-    warm: WarmStart,
-
-    // ---- scratch (m) ----
-    dvec: [f64; MAX_INPUTS],
-    z: [f64; MAX_INPUTS],
-    rdir: [f64; MAX_INPUTS],
+/// Floats of the buffer for problems of up to n variables and d rows.
+pub const fn floats_len(n: usize, d: usize) -> usize {
+    2 * n + problem_floats(n, d)
 }
 
-/// The state a solve leaves for the next one: the active set, its multipliers and the
-/// factorization J, R. Kept in the workspace; a copy is what [`ActiveSetSolver::warm_start`]
-/// returns.
-#[derive(Clone, Copy)]
-pub struct WarmStart {
-    /// Number of active rows k ≤ m.
-    k: usize,
-    /// Active rows in the column order of R.
-    active: [usize; MAX_INPUTS],
-    /// Whether row j is active (d).
-    is_active: [bool; MAX_ROWS],
-    /// Multipliers of the active rows, in the column order of R.
-    lambda: [f64; MAX_INPUTS],
-    /// Orthogonal J (m×m): N_A = J[:, ..k] R.
-    j: SmallMat,
-    /// Upper triangular R (k×k) in the leading block.
-    r: SmallMat,
-    /// Givens rotations applied to J since it was last rebuilt from the identity.
-    rotations: u32,
+/// Indices of the buffer for problems of up to n variables and d rows.
+pub const fn indices_len(n: usize, d: usize) -> usize {
+    let k = if n < d { n } else { d };
+    2 * k + 2 * d
 }
 
-/// Rebuild J and R from scratch after this many rotations, so rounding in the kept
-/// factorization cannot accumulate over millions of warm-started solves.
-const REFACTOR_AFTER_ROTATIONS: u32 = 4096;
+/// Flags of the buffer for problems of up to d rows.
+pub const fn flags_len(d: usize) -> usize {
+    2 * d
+}
 
-/// The dual active-set solver for the learner QP. See the module documentation.
+/// Floats of one problem's layout (after the fallback box): see [`Work`].
+const fn problem_floats(n: usize, d: usize) -> usize {
+    let k = if n < d { n } else { d };
+    2 * d * n + d * d + n * n + 2 * k * k + 4 * k + 3 * d + n
+}
+
+/// Where a solver keeps its buffers. See the module documentation.
+pub trait Storage {
+    /// The floats: [`floats_len`] of the capacities.
+    type Floats: AsRef<[f64]> + AsMut<[f64]>;
+    /// The indices: [`indices_len`] of the capacities.
+    type Indices: AsRef<[usize]> + AsMut<[usize]>;
+    /// The flags: [`flags_len`] of the capacities.
+    type Flags: AsRef<[bool]> + AsMut<[bool]>;
+    /// Zeroed buffers for problems of up to `n` variables and `d` rows, or `None` when this
+    /// storage cannot hold them.
+    fn allocate(n: usize, d: usize) -> Option<(Self::Floats, Self::Indices, Self::Flags)>;
+}
+
+/// Arrays held by value, for up to [`MAX_INPUTS`] variables and [`MAX_ROWS`] rows (about
+/// 45 KiB): the policy's storage, without an allocator.
+#[derive(Debug, Clone, Copy)]
+pub struct FixedStorage;
+
+const FIXED_FLOATS: usize = floats_len(MAX_INPUTS, MAX_ROWS);
+const FIXED_INDICES: usize = indices_len(MAX_INPUTS, MAX_ROWS);
+const FIXED_FLAGS: usize = flags_len(MAX_ROWS);
+
+impl Storage for FixedStorage {
+    type Floats = [f64; FIXED_FLOATS];
+    type Indices = [usize; FIXED_INDICES];
+    type Flags = [bool; FIXED_FLAGS];
+    fn allocate(n: usize, d: usize) -> Option<(Self::Floats, Self::Indices, Self::Flags)> {
+        (n <= MAX_INPUTS && d <= MAX_ROWS).then_some(([0.0; FIXED_FLOATS], [0; FIXED_INDICES], [false; FIXED_FLAGS]))
+    }
+}
+
+/// Vectors allocated once from the capacities (the `alloc` feature): the expert's storage.
+#[cfg(feature = "alloc")]
+#[derive(Debug, Clone, Copy)]
+pub struct HeapStorage;
+
+#[cfg(feature = "alloc")]
+impl Storage for HeapStorage {
+    type Floats = alloc::vec::Vec<f64>;
+    type Indices = alloc::vec::Vec<usize>;
+    type Flags = alloc::vec::Vec<bool>;
+    fn allocate(n: usize, d: usize) -> Option<(Self::Floats, Self::Indices, Self::Flags)> {
+        Some((alloc::vec![0.0; floats_len(n, d)], alloc::vec![0; indices_len(n, d)], alloc::vec![false; flags_len(d)]))
+    }
+}
+
+/// The dual active-set solver. See the module documentation.
 ///
 /// # Memory allocation
-/// None: the solver holds its workspace of about 10 KiB by value, sized by [`MAX_INPUTS`] and
-/// [`MAX_ROWS`] (a std caller that keeps it on the heap boxes it once). Nothing it does
+/// None after it is built: its buffers come from its [`Storage`] once, and nothing it does
 /// allocates.
-pub struct ActiveSetSolver {
-    ws: Workspace,
+pub struct ActiveSetSolver<S: Storage = FixedStorage> {
+    floats: S::Floats,
+    indices: S::Indices,
+    flags: S::Flags,
     settings: SolverSettings,
+    /// Capacities the buffers were sized for.
+    n_cap: usize,
+    d_cap: usize,
+    // ---- set once per problem ----
+    /// Variables n, rows d, and k_max = min(n, d), the most rows that can be active.
+    n: usize,
+    d: usize,
+    k_max: usize,
+    /// max_j ‖M_j‖₁: with ‖u₀‖∞ it bounds |M_j u₀|, and so the rounding of h.
+    max_row_l1: f64,
+    ready: bool,
+    // ---- the active set, kept between solves ----
+    k: usize,
+    /// Adds and drops since the factor was last computed from D.
+    updates: u32,
+    /// The number of active rows of the saved warm start.
+    saved_k: usize,
+    saved_updates: u32,
 }
 
-impl core::fmt::Debug for ActiveSetSolver {
+/// Recompute the factor R_A from D after this many adds and drops, so rounding in the kept
+/// factor cannot accumulate over millions of warm-started solves.
+const REFACTOR_AFTER_UPDATES: u32 = 4096;
+
+impl<S: Storage> core::fmt::Debug for ActiveSetSolver<S> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("ActiveSetSolver")
-            .field("m", &self.ws.m)
-            .field("d", &self.ws.d)
-            .field("ready", &self.ws.ready)
+            .field("n", &self.n)
+            .field("d", &self.d)
+            .field("ready", &self.ready)
             .field("settings", &self.settings)
             .finish()
     }
 }
 
-impl ActiveSetSolver {
-    /// A solver with no problem yet; set it with [`set_problem`](Self::set_problem).
-    pub fn new(settings: SolverSettings) -> ActiveSetSolver {
-        ActiveSetSolver {
-            ws: Workspace {
-                m: 0,
-                d: 0,
-                r: ZERO_MAT,
-                r_inv: ZERO_MAT,
-                m_rows: [[0.0; MAX_INPUTS]; MAX_ROWS],
-                g: [[0.0; MAX_INPUTS]; MAX_ROWS],
-                g_scale: [0.0; MAX_ROWS],
-                max_row_l1: 0.0,
-                u_lo: [f64::NEG_INFINITY; MAX_INPUTS],
-                u_hi: [f64::INFINITY; MAX_INPUTS],
-                ready: false,
-                h: [0.0; MAX_ROWS],
-                v: [0.0; MAX_INPUTS],
-                u0: [0.0; MAX_INPUTS],
-                warm: WarmStart {
-                    k: 0,
-                    active: [0; MAX_INPUTS],
-                    is_active: [false; MAX_ROWS],
-                    lambda: [0.0; MAX_INPUTS],
-                    j: ZERO_MAT,
-                    r: ZERO_MAT,
-                    rotations: 0,
-                },
-                dvec: [0.0; MAX_INPUTS],
-                z: [0.0; MAX_INPUTS],
-                rdir: [0.0; MAX_INPUTS],
-            },
-            settings,
+impl ActiveSetSolver<FixedStorage> {
+    /// A solver on [`FixedStorage`] with no problem yet; set it with
+    /// [`set_problem`](Self::set_problem).
+    pub fn new(settings: SolverSettings) -> ActiveSetSolver<FixedStorage> {
+        let buffers = ([0.0; FIXED_FLOATS], [0; FIXED_INDICES], [false; FIXED_FLAGS]);
+        ActiveSetSolver::from_buffers(buffers, MAX_INPUTS, MAX_ROWS, settings)
+    }
+}
+
+impl<S: Storage> ActiveSetSolver<S> {
+    /// A solver whose storage holds problems of up to `n_cap` variables and `d_cap` rows,
+    /// allocated (or checked, for fixed arrays) now and never again.
+    ///
+    /// # Errors
+    /// [`SetupError::Capacity`] when the storage cannot hold them.
+    pub fn with_capacity(n_cap: usize, d_cap: usize, settings: SolverSettings) -> Result<Self, SetupError> {
+        let capacity = SetupError::Capacity { n: n_cap, d: d_cap };
+        let buffers = S::allocate(n_cap, d_cap).ok_or(capacity)?;
+        let fits = buffers.0.as_ref().len() >= floats_len(n_cap, d_cap)
+            && buffers.1.as_ref().len() >= indices_len(n_cap, d_cap)
+            && buffers.2.as_ref().len() >= flags_len(d_cap);
+        if !fits {
+            return Err(capacity);
         }
+        Ok(Self::from_buffers(buffers, n_cap, d_cap, settings))
+    }
+
+    fn from_buffers(
+        (floats, indices, flags): (S::Floats, S::Indices, S::Flags),
+        n_cap: usize,
+        d_cap: usize,
+        settings: SolverSettings,
+    ) -> Self {
+        let mut solver = ActiveSetSolver {
+            floats,
+            indices,
+            flags,
+            settings,
+            n_cap,
+            d_cap,
+            n: 0,
+            d: 0,
+            k_max: 0,
+            max_row_l1: 0.0,
+            ready: false,
+            k: 0,
+            updates: 0,
+            saved_k: 0,
+            saved_updates: 0,
+        };
+        solver.set_fallback_box(&[], &[]);
+        solver
+    }
+
+    /// The views of the buffers that a solve uses, for the current problem's layout.
+    #[inline(always)]
+    fn work(&mut self) -> Work<'_> {
+        let (fallback, mut f) = self.floats.as_mut().split_at_mut(2 * self.n_cap);
+        let (mut ix, mut fl) = (self.indices.as_mut(), self.flags.as_mut());
+        Work::split(self.n, self.d, self.k_max, &mut self.k, &mut self.updates, fallback, &mut f, &mut ix, &mut fl)
+    }
+
+    /// All views of the buffers for the current problem's layout: what a solve uses
+    /// ([`work`](Self::work), which splits off only that: a bounds check per view), and L⁻¹
+    /// and the saved warm start after it.
+    fn views(&mut self) -> (Work<'_>, Cold<'_>) {
+        let (n, d, k) = (self.n, self.d, self.k_max);
+        let (fallback, mut f) = self.floats.as_mut().split_at_mut(2 * self.n_cap);
+        let (mut ix, mut fl) = (self.indices.as_mut(), self.flags.as_mut());
+        let work = Work::split(n, d, k, &mut self.k, &mut self.updates, fallback, &mut f, &mut ix, &mut fl);
+        let cold = Cold {
+            l_inv: take(&mut f, n * n),
+            lambda_saved: take(&mut f, k),
+            chol_saved: take(&mut f, k * k),
+            active_saved: take(&mut ix, k),
+            is_active_saved: take(&mut fl, d),
+        };
+        (work, cold)
     }
 
     /// The settings.
@@ -305,339 +430,415 @@ impl ActiveSetSolver {
         self.reset_warm_start();
     }
 
-    /// Sets the per-θ part: the Hessian H (m×m leading block, symmetric positive definite) and
-    /// the d constraint rows of M (the first m entries of each). Factorizes H, scales the rows
-    /// and forgets the warm start. Allocation-free; O(m³ + d·m²).
+    /// Sets the problem's fixed part: the Hessian H (`hessian`: n×n, row-major, symmetric
+    /// positive definite) and the d constraint rows of M (`rows`: d×n, row-major). Factorizes
+    /// H, scales the rows, forms the Gram matrix D and the back-mapping columns, and forgets
+    /// the warm start. Allocation-free; O(n³ + d²·n).
     ///
     /// # Errors
-    /// [`SetupError`] for dimensions outside the capacities, an H that is not positive definite
-    /// or a non-finite row. The solver is then not ready: solves return the fallback with
-    /// [`SolveStatus::NotReady`].
-    pub fn set_problem(&mut self, hessian: &SmallMat, m: usize, rows: &[[f64; MAX_INPUTS]]) -> Result<(), SetupError> {
-        let ws = &mut self.ws;
-        ws.ready = false;
-        let d = rows.len();
-        if m == 0 || m > MAX_INPUTS {
-            return Err(SetupError::Dimension { what: "m", value: m, max: MAX_INPUTS });
+    /// [`SetupError`] for dimensions outside the capacities, slices of the wrong length, an H
+    /// that is not positive definite or a non-finite row. The solver is then not ready: solves
+    /// return the fallback with [`SolveStatus::NotReady`].
+    pub fn set_problem(&mut self, hessian: &[f64], n: usize, rows: &[f64]) -> Result<(), SetupError> {
+        self.ready = false;
+        self.n = 0;
+        self.d = 0;
+        self.k_max = 0;
+        self.k = 0;
+        // A saved warm start belongs to the problem it was saved for, and the flags of the
+        // last layout must not show through in the new one.
+        self.saved_k = 0;
+        self.flags.as_mut().fill(false);
+        if n == 0 || n > self.n_cap {
+            return Err(SetupError::Dimension { what: "n", value: n, max: self.n_cap });
         }
-        if d > MAX_ROWS {
-            return Err(SetupError::Dimension { what: "d", value: d, max: MAX_ROWS });
+        if hessian.len() != n * n {
+            return Err(SetupError::Shape { what: "the Hessian", len: hessian.len(), expected: n * n });
         }
-        let l = cholesky(hessian, m).ok_or(SetupError::NotPositiveDefinite)?;
-        // R = Lᵀ, so R⁻¹ = (L⁻¹)ᵀ.
-        let l_inv = lower_triangular_inverse(&l, m);
-        for i in 0..m {
-            for jj in 0..m {
-                ws.r[i][jj] = l[jj][i];
-                ws.r_inv[i][jj] = l_inv[jj][i];
+        let d = rows.len() / n;
+        if rows.len() != d * n {
+            return Err(SetupError::RowsLength { len: rows.len(), n });
+        }
+        if d > self.d_cap {
+            return Err(SetupError::Dimension { what: "d", value: d, max: self.d_cap });
+        }
+        self.n = n;
+        self.d = d;
+        self.k_max = n.min(d);
+        let (mut ws, cold) = self.views();
+        if !factorize_hessian(cold.l_inv, n, hessian) {
+            self.n = 0;
+            self.d = 0;
+            self.k_max = 0;
+            return Err(SetupError::NotPositiveDefinite);
+        }
+        match ws.set_rows(cold.l_inv, rows) {
+            Ok(max_row_l1) => self.max_row_l1 = max_row_l1,
+            Err(e) => {
+                self.n = 0;
+                self.d = 0;
+                self.k_max = 0;
+                return Err(e);
             }
         }
-        ws.max_row_l1 = 0.0;
-        for (jrow, row) in rows.iter().enumerate() {
-            if row[..m].iter().any(|x| !x.is_finite()) {
-                return Err(SetupError::NonFiniteRow { row: jrow });
-            }
-            ws.max_row_l1 = ws.max_row_l1.max(row[..m].iter().map(|x| x.abs()).sum());
-            ws.m_rows[jrow] = [0.0; MAX_INPUTS];
-            ws.m_rows[jrow][..m].copy_from_slice(&row[..m]);
-            // g = M_j R⁻¹ (R⁻¹ upper triangular: column c uses rows ..= c).
-            let mut norm2 = 0.0;
-            let mut row_norm = 0.0f64;
-            for c in 0..m {
-                let mut x = 0.0;
-                for i in 0..=c {
-                    x += row[i] * ws.r_inv[i][c];
-                }
-                ws.g[jrow][c] = x;
-                norm2 += x * x;
-                row_norm = row_norm.max(row[c].abs());
-            }
-            let norm = crate::math::sqrt(norm2);
-            // A row that vanishes in u does not constrain u: it only says 0 ≤ W_j.
-            if norm <= 1e-300 || row_norm == 0.0 {
-                ws.g_scale[jrow] = 0.0;
-                ws.g[jrow] = [0.0; MAX_INPUTS];
-            } else {
-                ws.g_scale[jrow] = 1.0 / norm;
-                for c in 0..m {
-                    ws.g[jrow][c] /= norm;
-                }
-            }
-        }
-        ws.m = m;
-        ws.d = d;
-        ws.ready = true;
+        self.ready = true;
         self.reset_warm_start();
         Ok(())
     }
 
-    /// Sets the box the safe fallback is clamped into (±∞ where open). Only the first m entries
-    /// are read. Non-finite or crossed bounds leave that component open.
+    /// Sets the box the safe fallback is clamped into (±∞ where open). Non-finite or crossed
+    /// bounds, and components beyond the slices, are left open.
     pub fn set_fallback_box(&mut self, u_lo: &[f64], u_hi: &[f64]) {
-        let ws = &mut self.ws;
-        for i in 0..MAX_INPUTS {
+        let n_cap = self.n_cap;
+        let (lo_buf, rest) = self.floats.as_mut().split_at_mut(n_cap);
+        let hi_buf = &mut rest[..n_cap];
+        for i in 0..n_cap {
             let (lo, hi) =
                 (u_lo.get(i).copied().unwrap_or(f64::NEG_INFINITY), u_hi.get(i).copied().unwrap_or(f64::INFINITY));
             if lo.is_nan() || hi.is_nan() || lo > hi {
-                ws.u_lo[i] = f64::NEG_INFINITY;
-                ws.u_hi[i] = f64::INFINITY;
+                lo_buf[i] = f64::NEG_INFINITY;
+                hi_buf[i] = f64::INFINITY;
             } else {
-                ws.u_lo[i] = lo;
-                ws.u_hi[i] = hi;
+                lo_buf[i] = lo;
+                hi_buf[i] = hi;
             }
         }
     }
 
-    /// What the next solve starts from (the active set and its factorization), to put back
-    /// with [`restore_warm_start`](Self::restore_warm_start). About 1.3 KiB, on the stack.
-    pub fn warm_start(&self) -> WarmStart {
-        self.ws.warm
+    /// Saves what the next solve starts from (the active set, its multipliers and factor) in
+    /// the solver's own storage, to put back with [`restore_warm_start`](Self::restore_warm_start).
+    pub fn save_warm_start(&mut self) {
+        let (k, kc) = (self.k, self.k_max);
+        let (ws, cold) = self.views();
+        cold.lambda_saved[..k].copy_from_slice(&ws.lambda[..k]);
+        cold.chol_saved[..k * kc].copy_from_slice(&ws.chol[..k * kc]);
+        cold.active_saved[..k].copy_from_slice(&ws.active[..k]);
+        cold.is_active_saved.copy_from_slice(ws.is_active);
+        self.saved_k = k;
+        self.saved_updates = self.updates;
     }
 
-    /// Puts back a warm start taken from this solver with [`warm_start`](Self::warm_start), for
-    /// the same problem: the next solve then runs exactly as if the solves in between had not
-    /// happened (the per-solve data — u₀, h, the iterate — is recomputed by every solve).
-    pub fn restore_warm_start(&mut self, saved: &WarmStart) {
-        self.ws.warm = *saved;
+    /// Puts back the warm start saved by [`save_warm_start`](Self::save_warm_start) for the
+    /// same problem: the next solve then runs exactly as if the solves in between had not
+    /// happened (the per-solve data — u₀, h, the slacks — is recomputed by every solve).
+    pub fn restore_warm_start(&mut self) {
+        let (k, kc) = (self.saved_k.min(self.k_max), self.k_max);
+        let (ws, cold) = self.views();
+        ws.lambda[..k].copy_from_slice(&cold.lambda_saved[..k]);
+        ws.chol[..k * kc].copy_from_slice(&cold.chol_saved[..k * kc]);
+        ws.active[..k].copy_from_slice(&cold.active_saved[..k]);
+        ws.is_active.copy_from_slice(cold.is_active_saved);
+        self.k = k;
+        self.updates = self.saved_updates;
     }
 
     /// Forgets the active set: the next solve starts cold.
     pub fn reset_warm_start(&mut self) {
-        let ws = &mut self.ws;
-        ws.warm.k = 0;
-        ws.warm.is_active = [false; MAX_ROWS];
-        ws.warm.rotations = 0;
-        ws.warm.j = ZERO_MAT;
-        for i in 0..MAX_INPUTS {
-            ws.warm.j[i][i] = 1.0;
-        }
+        self.work().clear_active();
     }
 
-    /// Inputs m of the problem set.
-    pub fn m(&self) -> usize {
-        self.ws.m
+    /// Variables n of the problem set.
+    pub fn n(&self) -> usize {
+        self.n
     }
 
     /// Rows d of the problem set.
     pub fn d(&self) -> usize {
-        self.ws.d
+        self.d
     }
 
-    /// Solves with the unconstrained minimizer u₀ = −H⁻¹f given (the policy has it as K s) and
-    /// the right-hand side W (d entries). Writes m entries of `u`.
+    /// Solves with the unconstrained minimizer u₀ = −H⁻¹f given (the policy has it as K s, the
+    /// expert as an affine map of the state) and the right-hand side W (d entries). Writes n
+    /// entries of `u`.
     ///
-    /// Never panics for slices of at least m (u₀, u) and d (W) entries; shorter slices are a
+    /// Never panics for slices of at least n (u₀, u) and d (W) entries; shorter slices are a
     /// programming error and report [`SolveStatus::InvalidInput`] with the fallback.
     pub fn solve(&mut self, u0: &[f64], w: &[f64], u: &mut [f64]) -> SolveReport {
-        let (m, d) = (self.ws.m, self.ws.d);
-        if !self.ws.ready {
+        let (n, d) = (self.n, self.d);
+        if !self.ready {
             return self.fallback_zero(u, SolveStatus::NotReady);
         }
-        if u0.len() < m || w.len() < d || u.len() < m {
+        if u0.len() < n || w.len() < d || u.len() < n {
             return self.fallback_zero(u, SolveStatus::InvalidInput);
         }
-        if u0[..m].iter().chain(&w[..d]).any(|x| !x.is_finite()) {
+        if u0[..n].iter().chain(&w[..d]).any(|x| !x.is_finite()) {
             return self.fallback_zero(u, SolveStatus::InvalidInput);
         }
-        self.ws.u0[..m].copy_from_slice(&u0[..m]);
-        self.solve_prepared(w, u)
-    }
-
-    /// Prefetches what the next [`solve`](Self::solve) reads (the rows, the factorization and
-    /// the active set of the current problem, not the whole workspace), so an event-driven tick
-    /// can overlap those cache misses with its receive. No allocation, no effect on results.
-    pub fn prefetch(&self) {
-        use crate::prefetch::prefetch;
-        let ws = &self.ws;
-        let (m, d) = (ws.m.min(MAX_INPUTS), ws.d.min(MAX_ROWS));
-        prefetch(&self.settings);
-        prefetch(&ws.m);
-        prefetch(&ws.warm.k);
-        for j in 0..d {
-            prefetch(&ws.m_rows[j][..m]);
-            prefetch(&ws.g[j][..m]);
-        }
-        for i in 0..m {
-            prefetch(&ws.r_inv[i][..m]);
-            prefetch(&ws.warm.j[i][..m]);
-            prefetch(&ws.warm.r[i][..m]);
-        }
-        prefetch(&ws.g_scale[..d]);
-        prefetch(&ws.h[..d]);
-        prefetch(&ws.warm.is_active[..d]);
-        for small in [&ws.v, &ws.u0, &ws.warm.lambda, &ws.dvec, &ws.z, &ws.rdir, &ws.u_lo, &ws.u_hi] {
-            prefetch(&small[..m]);
-        }
-        prefetch(&ws.warm.active[..m]);
+        let (settings, max_row_l1) = (self.settings, self.max_row_l1);
+        let ws = self.work();
+        ws.u0.copy_from_slice(&u0[..n]);
+        ws.iterate(&settings, max_row_l1, w, u)
     }
 
     /// Solves the QP in its original form, ½uᵀHu + fᵀu subject to M u ≤ W: computes
-    /// u₀ = −H⁻¹f (O(m²)) and calls [`solve`](Self::solve).
+    /// u₀ = −H⁻¹f (O(n²)) and solves as [`solve`](Self::solve) does.
     pub fn solve_qp(&mut self, f: &[f64], w: &[f64], u: &mut [f64]) -> SolveReport {
-        let m = self.ws.m;
-        if !self.ws.ready {
+        let (n, d) = (self.n, self.d);
+        if !self.ready {
             return self.fallback_zero(u, SolveStatus::NotReady);
         }
-        if f.len() < m || w.len() < self.ws.d || u.len() < m || f[..m].iter().any(|x| !x.is_finite()) {
+        if f.len() < n || w.len() < d || u.len() < n || f[..n].iter().any(|x| !x.is_finite()) {
             return self.fallback_zero(u, SolveStatus::InvalidInput);
         }
-        // u₀ = −R⁻¹ R⁻ᵀ f.
-        let ws = &mut self.ws;
-        let mut y = [0.0; MAX_INPUTS];
-        for c in 0..m {
-            let mut x = 0.0;
-            for i in 0..=c {
-                x += ws.r_inv[i][c] * f[i];
-            }
-            y[c] = x;
+        let (settings, max_row_l1) = (self.settings, self.max_row_l1);
+        let (ws, cold) = self.views();
+        // u₀ = −L⁻ᵀ L⁻¹ f, through the first n entries of `u` as scratch.
+        for i in 0..n {
+            let row = &cold.l_inv[i * n..i * n + i + 1];
+            u[i] = row.iter().zip(&f[..=i]).map(|(a, b)| a * b).sum();
         }
-        for i in 0..m {
+        for i in 0..n {
             let mut x = 0.0;
-            for c in i..m {
-                x += ws.r_inv[i][c] * y[c];
+            for c in i..n {
+                x += cold.l_inv[c * n + i] * u[c];
             }
             ws.u0[i] = -x;
         }
-        if ws.u0[..m].iter().chain(&w[..ws.d]).any(|x| !x.is_finite()) {
+        if ws.u0.iter().chain(&w[..d]).any(|x| !x.is_finite()) {
             return self.fallback_zero(u, SolveStatus::InvalidInput);
         }
-        self.solve_prepared(w, u)
+        ws.iterate(&settings, max_row_l1, w, u)
+    }
+
+    /// Prefetches what the next [`solve`](Self::solve) reads (the current problem's part of the
+    /// buffers, not the whole capacity), so an event-driven tick can overlap those cache misses
+    /// with its receive. No allocation, no effect on results.
+    pub fn prefetch(&self) {
+        use crate::prefetch::prefetch;
+        let (n, d) = (self.n, self.d);
+        prefetch(&self.settings);
+        prefetch(&self.k);
+        let floats = self.floats.as_ref();
+        // u₀ … the Gram matrix, in the order of [`Work`]: all but L⁻¹ and the saved warm start.
+        let k = self.k_max;
+        let hot = 2 * self.n_cap + n + 3 * d + 3 * k + k * k + 2 * d * n + d * d;
+        prefetch(&floats[..hot.min(floats.len())]);
+        let indices = self.indices.as_ref();
+        prefetch(&indices[..(self.k_max + 2 * d).min(indices.len())]);
+        prefetch(&self.flags.as_ref()[..d.min(self.flags.as_ref().len())]);
     }
 
     /// The multipliers μ ≥ 0 of the last solve for the rows M u ≤ W as given (d entries; zero
     /// for inactive rows), such that H u + f + Mᵀμ = 0 at an optimal solve.
     pub fn multipliers(&self, mu: &mut [f64]) {
-        let ws = &self.ws;
-        for x in mu.iter_mut().take(ws.d) {
+        let d = self.d;
+        // g_scale and λ in the order of [`Work`]: after u₀, h and the slacks.
+        let base = 2 * self.n_cap + self.n + 2 * d;
+        let floats = self.floats.as_ref();
+        let (g_scale, lambda) = (&floats[base..base + d], &floats[base + d..base + d + self.k]);
+        for x in mu.iter_mut().take(d) {
             *x = 0.0;
         }
-        for a in 0..ws.warm.k {
-            let row = ws.warm.active[a];
+        for (&row, &la) in self.active_set().iter().zip(lambda) {
             if row < mu.len() {
-                mu[row] = ws.warm.lambda[a] * ws.g_scale[row];
+                mu[row] = la * g_scale[row];
             }
         }
     }
 
     /// The active rows of the last solve, in factorization order.
     pub fn active_set(&self) -> &[usize] {
-        &self.ws.warm.active[..self.ws.warm.k]
+        &self.indices.as_ref()[..self.k]
     }
 
     fn fallback_zero(&mut self, u: &mut [f64], status: SolveStatus) -> SolveReport {
-        let ws = &self.ws;
-        for (i, ui) in u.iter_mut().enumerate().take(MAX_INPUTS) {
-            *ui = 0.0f64.max(ws.u_lo[i]).min(ws.u_hi[i]);
+        {
+            let ws = self.work();
+            for (i, ui) in u.iter_mut().enumerate().take(ws.u_lo.len()) {
+                *ui = 0.0f64.max(ws.u_lo[i]).min(ws.u_hi[i]);
+            }
         }
         self.reset_warm_start();
         SolveReport { status, iterations: 0, active_rows: 0 }
     }
+}
+
+/// L⁻¹ of H = LLᵀ into `l_inv`; false when H is not numerically positive definite.
+fn factorize_hessian(l: &mut [f64], n: usize, hessian: &[f64]) -> bool {
+    l.fill(0.0);
+    for j in 0..n {
+        let mut diag = hessian[j * n + j];
+        for k in 0..j {
+            diag -= l[j * n + k] * l[j * n + k];
+        }
+        if !(diag > 0.0) || !diag.is_finite() {
+            return false;
+        }
+        let ljj = crate::math::sqrt(diag);
+        l[j * n + j] = ljj;
+        for i in (j + 1)..n {
+            // The lower triangle of a symmetric H; its upper triangle is not read.
+            let mut v = hessian[i * n + j];
+            for k in 0..j {
+                v -= l[i * n + k] * l[j * n + k];
+            }
+            l[i * n + j] = v / ljj;
+        }
+    }
+    // In place, column by column: column j of L⁻¹ needs L's entries right of it (not yet
+    // overwritten) and the entries of L⁻¹ above it in the same column (just written).
+    for j in 0..n {
+        l[j * n + j] = 1.0 / l[j * n + j];
+        for i in (j + 1)..n {
+            let mut v = 0.0;
+            for k in j..i {
+                v += l[i * n + k] * l[k * n + j];
+            }
+            l[i * n + j] = -v / l[i * n + i];
+        }
+    }
+    true
+}
+
+/// Splits the first `len` elements off `rest`.
+fn take<'a, T>(rest: &mut &'a mut [T], len: usize) -> &'a mut [T] {
+    let (head, tail) = core::mem::take(rest).split_at_mut(len);
+    *rest = tail;
+    head
+}
+
+/// The buffers of one problem's layout, split into named views: the per-solve vectors first,
+/// then the factor, the rows, the Gram matrix, L⁻¹ and the saved warm start.
+struct Work<'a> {
+    n: usize,
+    d: usize,
+    /// Capacity (and stride) of the active set: min(n, d).
+    kc: usize,
+    /// Active rows k.
+    k: &'a mut usize,
+    updates: &'a mut u32,
+    u_lo: &'a mut [f64],
+    u_hi: &'a mut [f64],
+    /// Unconstrained minimizer of this solve (n).
+    u0: &'a mut [f64],
+    /// Scaled right-hand sides h_j (d).
+    h: &'a mut [f64],
+    /// Slacks s = h + D_{·A} λ_A (d).
+    slack: &'a mut [f64],
+    /// 1/‖M_j L⁻ᵀ‖, or 0 for a row that is zero in u (then it reads 0 ≤ W_j) (d).
+    g_scale: &'a mut [f64],
+    /// Multipliers of the active rows, in the column order of R_A (k).
+    lambda: &'a mut [f64],
+    /// l = R_A⁻ᵀ D_Ap of the last direction (k), scratch elsewhere.
+    lvec: &'a mut [f64],
+    /// The dual direction r = R_A⁻¹ l (k), scratch elsewhere.
+    rdir: &'a mut [f64],
+    /// Upper triangular R_A with R_AᵀR_A = D_AA (k×k, stride kc).
+    chol: &'a mut [f64],
+    /// Rows of M as given (d×n), for h = W − M u₀.
+    m_rows: &'a mut [f64],
+    /// b_j = L⁻ᵀ g_jᵀ (d×n): u = u₀ − Σ λ_a b_a.
+    back: &'a mut [f64],
+    /// D = G Gᵀ (d×d).
+    gram: &'a mut [f64],
+    /// Active rows in the column order of R_A (k).
+    active: &'a mut [usize],
+    /// The nonzero entries of row j of M lie in row_first[j]..row_end[j].
+    row_first: &'a mut [usize],
+    row_end: &'a mut [usize],
+    /// Whether row j is active (d).
+    is_active: &'a mut [bool],
+}
+
+/// The buffers a solve does not touch: L⁻¹ (set-up, [`ActiveSetSolver::solve_qp`]) and the
+/// saved warm start.
+struct Cold<'a> {
+    /// L⁻¹, lower triangular (n×n), where H = L Lᵀ.
+    l_inv: &'a mut [f64],
+    lambda_saved: &'a mut [f64],
+    chol_saved: &'a mut [f64],
+    active_saved: &'a mut [usize],
+    is_active_saved: &'a mut [bool],
+}
+
+impl<'a> Work<'a> {
+    /// Splits a solve's views off the front of the buffers (after the fallback box), leaving
+    /// the rest in them.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn split(
+        n: usize,
+        d: usize,
+        kc: usize,
+        k: &'a mut usize,
+        updates: &'a mut u32,
+        fallback: &'a mut [f64],
+        f: &mut &'a mut [f64],
+        ix: &mut &'a mut [usize],
+        fl: &mut &'a mut [bool],
+    ) -> Work<'a> {
+        let (u_lo, u_hi) = fallback.split_at_mut(fallback.len() / 2);
+        Work {
+            n,
+            d,
+            kc,
+            k,
+            updates,
+            u_lo,
+            u_hi,
+            u0: take(f, n),
+            h: take(f, d),
+            slack: take(f, d),
+            g_scale: take(f, d),
+            lambda: take(f, kc),
+            lvec: take(f, kc),
+            rdir: take(f, kc),
+            chol: take(f, kc * kc),
+            m_rows: take(f, d * n),
+            back: take(f, d * n),
+            gram: take(f, d * d),
+            active: take(ix, kc),
+            row_first: take(ix, d),
+            row_end: take(ix, d),
+            is_active: take(fl, d),
+        }
+    }
 
     /// The dual iteration, with u₀ in the workspace and W validated.
-    fn solve_prepared(&mut self, w: &[f64], u: &mut [f64]) -> SolveReport {
-        let settings = self.settings;
-        let ws = &mut self.ws;
-        let (m, d) = (ws.m, ws.d);
-
-        // h_j = (W_j − M_j u₀) / ‖M_j R⁻¹‖; a zero row only checks 0 ≤ W_j.
-        let mut infeasible_zero_row = false;
-        for jrow in 0..d {
-            let mut x = w[jrow];
-            for c in 0..m {
-                x -= ws.m_rows[jrow][c] * ws.u0[c];
-            }
-            if ws.g_scale[jrow] == 0.0 {
-                if x < -settings.primal_tolerance * (1.0 + w[jrow].abs()) {
-                    infeasible_zero_row = true;
-                }
-                ws.h[jrow] = f64::INFINITY;
-            } else {
-                ws.h[jrow] = x * ws.g_scale[jrow];
-            }
+    #[inline]
+    fn iterate(mut self, settings: &SolverSettings, max_row_l1: f64, w: &[f64], u: &mut [f64]) -> SolveReport {
+        let ws = &mut self;
+        if ws.form_h(w, settings.primal_tolerance) {
+            ws.clear_active();
+            return ws.finish(settings, max_row_l1, w, u, SolveStatus::Infeasible, 0);
         }
-        if infeasible_zero_row {
-            ws.v = [0.0; MAX_INPUTS];
-            return finish(ws, &settings, w, u, SolveStatus::Infeasible, 0);
-        }
-
-        let mut iterations = 0u32;
         if !settings.warm_start {
             ws.clear_active();
-        } else if ws.warm.rotations > REFACTOR_AFTER_ROTATIONS {
-            ws.refactor();
+        } else if *ws.updates > REFACTOR_AFTER_UPDATES {
+            ws.refactor(settings.dependence_tolerance);
         }
-        iterations += ws.warm_start_multipliers();
-
-        // Main loop of the dual method.
+        let mut iterations = ws.exact_multipliers();
+        // Whether λ is the exact solution on A (just recomputed) rather than the iteration's.
+        let mut exact = true;
+        let dependent_below = settings.dependence_tolerance * settings.dependence_tolerance;
         loop {
-            // Step 1: the most violated inactive row.
-            let mut p = usize::MAX;
-            let mut worst = 0.0;
-            for jrow in 0..d {
-                if ws.warm.is_active[jrow] || ws.g_scale[jrow] == 0.0 {
-                    continue;
+            let Some((p, worst)) = ws.most_violated(settings.primal_tolerance) else {
+                if exact {
+                    return ws.finish(settings, max_row_l1, w, u, SolveStatus::Optimal, iterations);
                 }
-                let mut gv = 0.0;
-                for c in 0..m {
-                    gv += ws.g[jrow][c] * ws.v[c];
-                }
-                let slack = ws.h[jrow] - gv;
-                let tol = settings.primal_tolerance * (1.0 + ws.h[jrow].abs());
-                if slack < -tol && slack < worst {
-                    worst = slack;
-                    p = jrow;
-                }
-            }
-            if p == usize::MAX {
-                return finish(ws, &settings, w, u, SolveStatus::Optimal, iterations);
-            }
+                iterations += ws.exact_multipliers();
+                exact = true;
+                continue;
+            };
+            exact = false;
             let mut lambda_p = 0.0;
             let mut slack_p = worst;
-            // Step 2: steps towards making p active.
+            // Steps towards making p active.
             loop {
                 if iterations >= settings.max_iterations {
-                    return finish(ws, &settings, w, u, SolveStatus::IterationLimit, iterations);
+                    return ws.finish(settings, max_row_l1, w, u, SolveStatus::IterationLimit, iterations);
                 }
-                // d = Jᵀ n_p with n_p = −g_p.
-                for i in 0..m {
-                    let mut x = 0.0;
-                    for c in 0..m {
-                        x -= ws.warm.j[c][i] * ws.g[p][c];
-                    }
-                    ws.dvec[i] = x;
-                }
-                let k = ws.warm.k;
-                // z = J₂ d₂ (primal direction), ‖z‖² = ‖d₂‖².
-                let mut z_norm2 = 0.0;
-                for i in k..m {
-                    z_norm2 += ws.dvec[i] * ws.dvec[i];
-                }
-                let dependent = crate::math::sqrt(z_norm2) <= settings.dependence_tolerance;
-                if dependent {
-                    ws.z = [0.0; MAX_INPUTS];
-                } else {
-                    for c in 0..m {
-                        let mut x = 0.0;
-                        for i in k..m {
-                            x += ws.warm.j[c][i] * ws.dvec[i];
-                        }
-                        ws.z[c] = x;
-                    }
-                }
-                // r = R⁻¹ d₁ (dual direction), by back substitution.
-                for a in (0..k).rev() {
-                    let mut x = ws.dvec[a];
-                    for b in (a + 1)..k {
-                        x -= ws.warm.r[a][b] * ws.rdir[b];
-                    }
-                    ws.rdir[a] = x / ws.warm.r[a][a];
-                }
+                let kappa = ws.direction(p);
+                // With k = min(n, d) rows active a further row cannot be independent: a κ
+                // above the tolerance there is rounding.
+                let dependent = kappa <= dependent_below || *ws.k >= ws.kc;
+                let k = *ws.k;
                 // Partial step t₁: the first active multiplier to reach zero.
                 let mut t1 = f64::INFINITY;
                 let mut leave = usize::MAX;
                 for a in 0..k {
                     if ws.rdir[a] > 1e-14 {
-                        let t = ws.warm.lambda[a] / ws.rdir[a];
+                        let t = ws.lambda[a] / ws.rdir[a];
                         if t < t1 {
                             t1 = t;
                             leave = a;
@@ -645,246 +846,179 @@ impl ActiveSetSolver {
                     }
                 }
                 // Full step t₂: row p becomes active.
-                let t2 = if dependent { f64::INFINITY } else { -slack_p / z_norm2 };
+                let t2 = if dependent { f64::INFINITY } else { (-slack_p / kappa).max(0.0) };
                 if t1 == f64::INFINITY && t2 == f64::INFINITY {
-                    return finish(ws, &settings, w, u, SolveStatus::Infeasible, iterations);
+                    return ws.finish(settings, max_row_l1, w, u, SolveStatus::Infeasible, iterations);
                 }
                 let t = t1.min(t2);
                 for a in 0..k {
-                    ws.warm.lambda[a] -= t * ws.rdir[a];
+                    ws.lambda[a] -= t * ws.rdir[a];
                 }
                 lambda_p += t;
                 iterations += 1;
                 if t2 <= t1 {
-                    for c in 0..m {
-                        ws.v[c] += t * ws.z[c];
-                    }
-                    ws.add_row(p, lambda_p);
+                    ws.add_row(p, lambda_p, kappa);
                     break;
                 }
-                if !dependent {
-                    for c in 0..m {
-                        ws.v[c] += t * ws.z[c];
-                    }
-                }
                 ws.drop_row(leave);
-                let mut gv = 0.0;
-                for c in 0..m {
-                    gv += ws.g[p][c] * ws.v[c];
-                }
                 // Still violated (a partial step stops short of p's boundary): step again.
-                slack_p = ws.h[p] - gv;
+                slack_p = ws.slack_of(p, lambda_p);
             }
         }
     }
-}
 
-/// Maps the iterate back to u, checks an optimal u against the rows, applies the fallback on
-/// failure, and reports.
-///
-/// When u₀ is far out ([`Workspace::u0_is_far_out`]), an optimal u with active rows is computed
-/// from the rows and W alone ([`Workspace::input_on_active_set`]) rather than as u₀ + R⁻¹v,
-/// which then cancels almost all of u₀ and keeps only its rounding (|u₀| = 10¹⁸ leaves an error
-/// of about 100 on an input of 24), and it is checked against the rows.
-fn finish(
-    ws: &mut Workspace,
-    settings: &SolverSettings,
-    w: &[f64],
-    u: &mut [f64],
-    status: SolveStatus,
-    iterations: u32,
-) -> SolveReport {
-    let m = ws.m;
-    let far_out = status == SolveStatus::Optimal && ws.u0_is_far_out(settings.accuracy_tolerance);
-    if far_out && ws.warm.k > 0 {
-        ws.input_on_active_set(w, u);
-    } else {
-        for i in 0..m {
-            let mut x = ws.u0[i];
-            for c in i..m {
-                x += ws.r_inv[i][c] * ws.v[c];
+    /// Copies and scales the rows, forms D and the back-mapping columns. Returns max_j ‖M_j‖₁.
+    fn set_rows(&mut self, l_inv: &[f64], rows: &[f64]) -> Result<f64, SetupError> {
+        let (n, d) = (self.n, self.d);
+        let mut max_row_l1 = 0.0f64;
+        for j in 0..d {
+            let row = &rows[j * n..(j + 1) * n];
+            if row.iter().any(|x| !x.is_finite()) {
+                return Err(SetupError::NonFiniteRow { row: j });
             }
-            u[i] = x;
-        }
-    }
-    let mut status = status;
-    if status == SolveStatus::Optimal && u[..m].iter().any(|x| !x.is_finite()) {
-        status = SolveStatus::InvalidInput;
-    }
-    if far_out && !ws.satisfies_rows(w, u, settings.accuracy_tolerance) {
-        status = SolveStatus::Inaccurate;
-    }
-    // On the fallback this is the documented clamp; on an optimal solve it only removes the
-    // last-bit rounding that can leave a saturated input 1 ulp outside its box.
-    for i in 0..m {
-        let x = if u[i].is_finite() { u[i] } else { 0.0 };
-        u[i] = x.max(ws.u_lo[i]).min(ws.u_hi[i]);
-    }
-    if status != SolveStatus::Optimal {
-        ws.clear_active();
-    }
-    SolveReport { status, iterations, active_rows: ws.warm.k as u32 }
-}
-
-impl Workspace {
-    /// The minimizer on the current active set A, from W alone. In w = R u the active rows read
-    /// g_aᵀw = W_a/‖M_a R⁻¹‖ =: b_a, whatever u₀ is, and with G_A = −R_Aᵀ J₁ᵀ (N_A = J₁R_A) they
-    /// fix J₁ᵀw = −R_A⁻ᵀ b_A. The rest of w is w₀ = R u₀'s part in the null space of the active
-    /// rows, J₂J₂ᵀw₀, as the optimum v ∈ span(N_A) leaves it. Then u = R⁻¹w. At a vertex
-    /// (k = m) u₀ does not enter at all.
-    fn input_on_active_set(&self, w: &[f64], u: &mut [f64]) {
-        let (m, k) = (self.m, self.warm.k);
-        let mut y = [0.0; MAX_INPUTS];
-        for a in 0..k {
-            let row = self.warm.active[a];
-            let mut x = -w[row] * self.g_scale[row];
-            for b in 0..a {
-                x -= self.warm.r[b][a] * y[b];
-            }
-            y[a] = x / self.warm.r[a][a];
-        }
-        let mut w_opt = [0.0; MAX_INPUTS];
-        for c in 0..m {
-            let mut x = 0.0;
-            for a in 0..k {
-                x += self.warm.j[c][a] * y[a];
-            }
-            w_opt[c] = x;
-        }
-        if k < m {
-            let mut w0 = [0.0; MAX_INPUTS];
-            for i in 0..m {
+            max_row_l1 = max_row_l1.max(row.iter().map(|x| x.abs()).sum());
+            self.m_rows[j * n..(j + 1) * n].copy_from_slice(row);
+            let first = row.iter().position(|&x| x != 0.0).unwrap_or(0);
+            let end = row.iter().rposition(|&x| x != 0.0).map_or(0, |i| i + 1);
+            self.row_first[j] = first;
+            self.row_end[j] = end.max(first);
+            // g = L⁻¹ M_jᵀ (L⁻¹ lower triangular), into `back` for now.
+            let g = &mut self.back[j * n..(j + 1) * n];
+            let mut norm2 = 0.0;
+            for c in 0..n {
                 let mut x = 0.0;
-                for c in i..m {
-                    x += self.r[i][c] * self.u0[c];
+                for i in first..=c.min(end.saturating_sub(1)) {
+                    x += l_inv[c * n + i] * row[i];
                 }
-                w0[i] = x;
+                g[c] = x;
+                norm2 += x * x;
             }
-            for i in k..m {
-                let mut t = 0.0;
-                for c in 0..m {
-                    t += self.warm.j[c][i] * w0[c];
-                }
-                for c in 0..m {
-                    w_opt[c] += self.warm.j[c][i] * t;
+            let norm = crate::math::sqrt(norm2);
+            // A row that vanishes in u does not constrain u: it only says 0 ≤ W_j.
+            if norm <= 1e-300 || end == 0 {
+                self.g_scale[j] = 0.0;
+                g.fill(0.0);
+            } else {
+                self.g_scale[j] = 1.0 / norm;
+                for x in g.iter_mut() {
+                    *x /= norm;
                 }
             }
         }
-        for i in 0..m {
-            let mut x = 0.0;
-            for c in i..m {
-                x += self.r_inv[i][c] * w_opt[c];
+        for j in 0..d {
+            for p in j..d {
+                let x: f64 =
+                    self.back[j * n..(j + 1) * n].iter().zip(&self.back[p * n..(p + 1) * n]).map(|(a, b)| a * b).sum();
+                self.gram[j * d + p] = x;
+                self.gram[p * d + j] = x;
             }
-            u[i] = x;
         }
-    }
-
-    /// Whether u₀ is so far out that rounding matters: whether the rounding of h = W − M u₀ and
-    /// of u₀ + R⁻¹v, about ε·|M_j u₀| ≤ ε·‖M_j‖₁‖u₀‖∞, can reach a thousandth of `tolerance`.
-    /// Below that u₀ + R⁻¹v is exact to far inside the tolerance, the iteration's own tolerance
-    /// is too, and checking u against the rows ([`Workspace::satisfies_rows`], d·m flops) could
-    /// only pass: ordinary solves skip both.
-    fn u0_is_far_out(&self, tolerance: f64) -> bool {
-        let u0_max = self.u0[..self.m].iter().fold(0.0f64, |acc, x| acc.max(x.abs()));
-        f64::EPSILON * self.max_row_l1 * u0_max > 1e-3 * tolerance
-    }
-
-    /// Whether u satisfies every row, M_j u ≤ W_j, within `tolerance` relative to the row's
-    /// magnitude at u (|W_j| + Σ|M_jc u_c|, at least 1): rounding stays far inside it, an input
-    /// placed by a u₀ too large for double precision does not.
-    fn satisfies_rows(&self, w: &[f64], u: &[f64], tolerance: f64) -> bool {
-        let m = self.m;
-        (0..self.d).all(|j| {
-            let row = &self.m_rows[j];
-            let (mut value, mut scale) = (0.0, w[j].abs().max(1.0));
-            for c in 0..m {
-                value += row[c] * u[c];
-                scale += (row[c] * u[c]).abs();
+        // b_j = L⁻ᵀ g_j, in place: entry i needs g's entries from i on, not yet overwritten.
+        for j in 0..d {
+            let b = &mut self.back[j * n..(j + 1) * n];
+            for i in 0..n {
+                let mut x = 0.0;
+                for c in i..n {
+                    x += l_inv[c * n + i] * b[c];
+                }
+                b[i] = x;
             }
-            value - w[j] <= tolerance * scale
-        })
+        }
+        Ok(max_row_l1)
     }
 
     fn clear_active(&mut self) {
-        for a in 0..self.warm.k {
-            self.warm.is_active[self.warm.active[a]] = false;
+        for a in 0..*self.k {
+            self.is_active[self.active[a]] = false;
         }
-        self.warm.k = 0;
-        self.v = [0.0; MAX_INPUTS];
-        if self.warm.rotations > 0 {
-            self.warm.j = ZERO_MAT;
-            for i in 0..MAX_INPUTS {
-                self.warm.j[i][i] = 1.0;
-            }
-            self.warm.rotations = 0;
-        }
+        *self.k = 0;
+        *self.updates = 0;
     }
 
-    /// Rebuilds J and R of the current active set from the identity.
-    fn refactor(&mut self) {
-        let (k, active) = (self.warm.k, self.warm.active);
-        self.clear_active();
-        self.warm.j = ZERO_MAT;
-        for i in 0..MAX_INPUTS {
-            self.warm.j[i][i] = 1.0;
-        }
-        for &row in active.iter().take(k) {
-            let m = self.m;
-            for i in 0..m {
-                let mut x = 0.0;
-                for c in 0..m {
-                    x -= self.warm.j[c][i] * self.g[row][c];
+    /// h_j = (W_j − M_j u₀)·scale_j over the row's nonzeros. Returns true when a zero row's
+    /// 0 ≤ W_j fails: then no u is feasible.
+    #[inline]
+    fn form_h(&mut self, w: &[f64], primal_tolerance: f64) -> bool {
+        let n = self.n;
+        let mut infeasible_zero_row = false;
+        for j in 0..self.d {
+            let (first, end) = (self.row_first[j], self.row_end[j]);
+            let row = &self.m_rows[j * n + first..j * n + end];
+            let mut x = w[j];
+            for (a, b) in row.iter().zip(&self.u0[first..end]) {
+                x -= a * b;
+            }
+            if self.g_scale[j] == 0.0 {
+                if x < -primal_tolerance * (1.0 + w[j].abs()) {
+                    infeasible_zero_row = true;
                 }
-                self.dvec[i] = x;
+                self.h[j] = f64::INFINITY;
+            } else {
+                self.h[j] = x * self.g_scale[j];
             }
-            self.add_row(row, 0.0);
         }
-        self.warm.rotations = 0;
+        infeasible_zero_row
     }
 
-    /// Multipliers of the kept active set for the new h; drops rows (most negative multiplier
-    /// first) until the set is dual feasible, and sets v to the primal optimum on it. Returns
-    /// the number of rows dropped.
-    fn warm_start_multipliers(&mut self) -> u32 {
+    /// Solves R_AᵀR_A x = c for the current A: c in `x` on entry, x on exit; `tmp` k entries.
+    #[inline(always)]
+    fn chol_solve(chol: &[f64], kc: usize, k: usize, x: &mut [f64], tmp: &mut [f64]) {
+        for a in 0..k {
+            let mut v = x[a];
+            for b in 0..a {
+                v -= chol[b * kc + a] * tmp[b];
+            }
+            tmp[a] = v / chol[a * kc + a];
+        }
+        for a in (0..k).rev() {
+            let mut v = tmp[a];
+            for b in (a + 1)..k {
+                v -= chol[a * kc + b] * x[b];
+            }
+            x[a] = v / chol[a * kc + a];
+        }
+    }
+
+    /// The multipliers of the kept active set for this h, exactly: D_AA λ = −h_A with one step
+    /// of iterative refinement. Drops rows (most negative multiplier first) until the set is dual
+    /// feasible. Returns the number of rows dropped.
+    #[inline(always)]
+    fn exact_multipliers(&mut self) -> u32 {
         let mut dropped = 0;
         loop {
-            let k = self.warm.k;
+            let (k, kc, d) = (*self.k, self.kc, self.d);
             if k == 0 {
-                self.v = [0.0; MAX_INPUTS];
                 return dropped;
             }
-            // Active rows hold with equality: n_aᵀv = −h_a with v = N_A λ, N_A = J₁R:
-            // RᵀR λ = −h_A, y = R⁻ᵀ(−h_A), λ = R⁻¹ y, v = J₁ y.
-            let mut y = [0.0; MAX_INPUTS];
             for a in 0..k {
-                let mut x = -self.h[self.warm.active[a]];
-                for b in 0..a {
-                    x -= self.warm.r[b][a] * y[b];
+                self.lambda[a] = -self.h[self.active[a]];
+            }
+            Self::chol_solve(self.chol, kc, k, self.lambda, self.lvec);
+            // Refinement: the residual −h_A − D_AA λ, solved with the same factor. A single
+            // row's multiplier is one division, exact to an ulp or two: no refinement there.
+            for a in 0..if k > 1 { k } else { 0 } {
+                let row = &self.gram[self.active[a] * d..self.active[a] * d + d];
+                let mut r = -self.h[self.active[a]];
+                for b in 0..k {
+                    r -= row[self.active[b]] * self.lambda[b];
                 }
-                y[a] = x / self.warm.r[a][a];
+                self.rdir[a] = r;
+            }
+            if k > 1 {
+                Self::chol_solve(self.chol, kc, k, self.rdir, self.lvec);
+                for a in 0..k {
+                    self.lambda[a] += self.rdir[a];
+                }
             }
             let mut most_negative = 0.0;
             let mut leave = usize::MAX;
-            for a in (0..k).rev() {
-                let mut x = y[a];
-                for b in (a + 1)..k {
-                    x -= self.warm.r[a][b] * self.warm.lambda[b];
-                }
-                self.warm.lambda[a] = x / self.warm.r[a][a];
-                if self.warm.lambda[a] < most_negative {
-                    most_negative = self.warm.lambda[a];
+            for a in 0..k {
+                if self.lambda[a] < most_negative {
+                    most_negative = self.lambda[a];
                     leave = a;
                 }
             }
             if leave == usize::MAX {
-                let m = self.m;
-                for c in 0..m {
-                    let mut x = 0.0;
-                    for a in 0..k {
-                        x += self.warm.j[c][a] * y[a];
-                    }
-                    self.v[c] = x;
-                }
                 return dropped;
             }
             self.drop_row(leave);
@@ -892,70 +1026,265 @@ impl Workspace {
         }
     }
 
-    /// Adds row p with multiplier `lambda_p`; `dvec` holds Jᵀn_p. Rotates d₂ into its first
-    /// entry, updating J, and appends the column to R.
-    fn add_row(&mut self, p: usize, lambda_p: f64) {
-        let (m, k) = (self.m, self.warm.k);
-        for i in ((k + 1)..m).rev() {
-            let (a, b) = (self.dvec[i - 1], self.dvec[i]);
-            if b == 0.0 {
+    /// The slacks of every row at the current λ, and the most violated inactive row with its
+    /// slack, if any.
+    #[inline]
+    fn most_violated(&mut self, primal_tolerance: f64) -> Option<(usize, f64)> {
+        let (d, k) = (self.d, *self.k);
+        // Without active rows the slacks are h itself.
+        let slack: &[f64] = if k == 0 {
+            self.h
+        } else {
+            let (a0, l0) = (self.active[0], self.lambda[0]);
+            for ((s, h), g) in self.slack.iter_mut().zip(&*self.h).zip(&self.gram[a0 * d..a0 * d + d]) {
+                *s = h + g * l0;
+            }
+            for a in 1..k {
+                let la = self.lambda[a];
+                let row = &self.gram[self.active[a] * d..self.active[a] * d + d];
+                for (s, g) in self.slack.iter_mut().zip(row) {
+                    *s += g * la;
+                }
+            }
+            self.slack
+        };
+        let mut p = None;
+        let mut worst = 0.0;
+        for j in 0..d {
+            let s = slack[j];
+            if self.is_active[j] || s >= worst {
                 continue;
             }
-            let hyp = crate::math::hypot(a, b);
-            let (c, s) = (a / hyp, b / hyp);
-            self.dvec[i - 1] = hyp;
-            self.dvec[i] = 0.0;
-            for row in self.warm.j.iter_mut().take(m) {
-                let (x, y) = (row[i - 1], row[i]);
-                row[i - 1] = c * x + s * y;
-                row[i] = -s * x + c * y;
+            if s < -primal_tolerance * (1.0 + self.h[j].abs()) {
+                worst = s;
+                p = Some(j);
             }
-            self.warm.rotations += 1;
         }
-        for a in 0..=k {
-            self.warm.r[a][k] = self.dvec[a];
-        }
-        self.warm.active[k] = p;
-        self.warm.lambda[k] = lambda_p;
-        self.warm.is_active[p] = true;
-        self.warm.k = k + 1;
+        p.map(|p| (p, worst))
     }
 
-    /// Drops the active row at position `l`, restoring R's triangular form by Givens rotations.
+    /// The slack of row p with multiplier λ_p on top of the active rows' λ.
+    #[inline]
+    fn slack_of(&self, p: usize, lambda_p: f64) -> f64 {
+        let d = self.d;
+        let mut s = self.h[p] + lambda_p * self.gram[p * d + p];
+        for a in 0..*self.k {
+            s += self.gram[self.active[a] * d + p] * self.lambda[a];
+        }
+        s
+    }
+
+    /// The step towards row p: l = R_A⁻ᵀ D_Ap into `lvec`, r = R_A⁻¹ l into `rdir`; returns
+    /// κ = D_pp − ‖l‖², the squared length of the primal direction.
+    #[inline]
+    fn direction(&mut self, p: usize) -> f64 {
+        let (k, kc, d) = (*self.k, self.kc, self.d);
+        let mut kappa = self.gram[p * d + p];
+        for a in 0..k {
+            let mut x = self.gram[self.active[a] * d + p];
+            for b in 0..a {
+                x -= self.chol[b * kc + a] * self.lvec[b];
+            }
+            let la = x / self.chol[a * kc + a];
+            self.lvec[a] = la;
+            kappa -= la * la;
+        }
+        for a in (0..k).rev() {
+            let mut x = self.lvec[a];
+            for b in (a + 1)..k {
+                x -= self.chol[a * kc + b] * self.rdir[b];
+            }
+            self.rdir[a] = x / self.chol[a * kc + a];
+        }
+        kappa
+    }
+
+    /// Adds row p with multiplier `lambda_p`; `lvec` holds l of [`direction`](Self::direction)
+    /// and κ its pivot², so R_A gains the column [l; √κ].
+    fn add_row(&mut self, p: usize, lambda_p: f64, kappa: f64) {
+        let (k, kc) = (*self.k, self.kc);
+        if k >= kc {
+            // The caller treats a row as dependent when A is full; nothing to add to.
+            return;
+        }
+        for a in 0..k {
+            self.chol[a * kc + k] = self.lvec[a];
+            self.chol[k * kc + a] = 0.0;
+        }
+        self.chol[k * kc + k] = crate::math::sqrt(kappa);
+        self.active[k] = p;
+        self.lambda[k] = lambda_p;
+        self.is_active[p] = true;
+        *self.k = k + 1;
+        *self.updates += 1;
+    }
+
+    /// Drops the active row at position `l`, restoring R_A's triangular form by Givens rotations.
     fn drop_row(&mut self, l: usize) {
-        let (m, k) = (self.m, self.warm.k);
-        self.warm.is_active[self.warm.active[l]] = false;
+        let (k, kc) = (*self.k, self.kc);
+        self.is_active[self.active[l]] = false;
         for a in l..(k - 1) {
-            self.warm.active[a] = self.warm.active[a + 1];
-            self.warm.lambda[a] = self.warm.lambda[a + 1];
-            for row in self.warm.r.iter_mut().take(k) {
-                row[a] = row[a + 1];
+            self.active[a] = self.active[a + 1];
+            self.lambda[a] = self.lambda[a + 1];
+            for row in 0..k {
+                self.chol[row * kc + a] = self.chol[row * kc + a + 1];
             }
         }
-        for row in self.warm.r.iter_mut().take(k) {
-            row[k - 1] = 0.0;
+        for row in 0..k {
+            self.chol[row * kc + k - 1] = 0.0;
         }
         for a in l..(k - 1) {
-            let (x, y) = (self.warm.r[a][a], self.warm.r[a + 1][a]);
+            let (x, y) = (self.chol[a * kc + a], self.chol[(a + 1) * kc + a]);
             if y == 0.0 {
                 continue;
             }
             let hyp = crate::math::hypot(x, y);
             let (c, s) = (x / hyp, y / hyp);
             for col in a..(k - 1) {
-                let (p, q) = (self.warm.r[a][col], self.warm.r[a + 1][col]);
-                self.warm.r[a][col] = c * p + s * q;
-                self.warm.r[a + 1][col] = -s * p + c * q;
+                let (p, q) = (self.chol[a * kc + col], self.chol[(a + 1) * kc + col]);
+                self.chol[a * kc + col] = c * p + s * q;
+                self.chol[(a + 1) * kc + col] = -s * p + c * q;
             }
-            self.warm.r[a + 1][a] = 0.0;
-            for row in self.warm.j.iter_mut().take(m) {
-                let (p, q) = (row[a], row[a + 1]);
-                row[a] = c * p + s * q;
-                row[a + 1] = -s * p + c * q;
-            }
-            self.warm.rotations += 1;
+            self.chol[(a + 1) * kc + a] = 0.0;
         }
-        self.warm.k = k - 1;
+        *self.k = k - 1;
+        *self.updates += 1;
+    }
+
+    /// Recomputes R_A of the current active set from D, re-adding its rows in order (a row
+    /// that has become dependent through rounding is left out).
+    fn refactor(&mut self, dependence_tolerance: f64) {
+        let k = *self.k;
+        self.clear_active();
+        for a in 0..k {
+            // Read before the adds so far (at positions ≤ a) can overwrite it.
+            let p = self.active[a];
+            let kappa = self.direction(p);
+            if kappa > dependence_tolerance * dependence_tolerance {
+                self.add_row(p, 0.0, kappa);
+            }
+        }
+        *self.updates = 0;
+    }
+
+    /// u = u₀ − Σ λ_a b_a.
+    #[inline]
+    fn primal(&self, u: &mut [f64]) {
+        let n = self.n;
+        u[..n].copy_from_slice(self.u0);
+        for a in 0..*self.k {
+            let (la, row) = (self.lambda[a], self.active[a]);
+            for (x, b) in u[..n].iter_mut().zip(&self.back[row * n..(row + 1) * n]) {
+                *x -= la * b;
+            }
+        }
+    }
+
+    /// The minimizer on the current active set computed without u₀'s part along the active
+    /// rows' normals: that part is removed first (at a vertex, k = n, it is all of u₀, so u₀
+    /// does not enter), then W's is added. u = [u₀ − Σ z_a b_a] + Σ y_a b_a with
+    /// D_AA z = scale_A·M_A u₀ and D_AA y = scale_A·W_A.
+    fn input_on_active_set(&mut self, w: &[f64], u: &mut [f64]) {
+        let (n, k, kc) = (self.n, *self.k, self.kc);
+        if k < n {
+            for a in 0..k {
+                let j = self.active[a];
+                let row = &self.m_rows[j * n..(j + 1) * n];
+                self.rdir[a] = self.g_scale[j] * row.iter().zip(&*self.u0).map(|(x, y)| x * y).sum::<f64>();
+            }
+            Self::chol_solve(self.chol, kc, k, self.rdir, self.lvec);
+            u[..n].copy_from_slice(self.u0);
+            for a in 0..k {
+                let (za, row) = (self.rdir[a], self.active[a]);
+                for (x, b) in u[..n].iter_mut().zip(&self.back[row * n..(row + 1) * n]) {
+                    *x -= za * b;
+                }
+            }
+        } else {
+            u[..n].fill(0.0);
+        }
+        for a in 0..k {
+            let j = self.active[a];
+            self.rdir[a] = self.g_scale[j] * w[j];
+        }
+        Self::chol_solve(self.chol, kc, k, self.rdir, self.lvec);
+        for a in 0..k {
+            let (ya, row) = (self.rdir[a], self.active[a]);
+            for (x, b) in u[..n].iter_mut().zip(&self.back[row * n..(row + 1) * n]) {
+                *x += ya * b;
+            }
+        }
+    }
+
+    /// Whether u₀ is so far out that rounding matters: whether the rounding of h = W − M u₀ and
+    /// of u₀ − Σ λ_a b_a, about ε·|M_j u₀| ≤ ε·‖M_j‖₁‖u₀‖∞, can reach a thousandth of
+    /// `tolerance`. Below that the ordinary input is exact to far inside the tolerance, and
+    /// checking u against the rows ([`Work::satisfies_rows`], d·n flops) could only pass:
+    /// ordinary solves skip both.
+    #[inline(always)]
+    fn u0_is_far_out(&self, max_row_l1: f64, tolerance: f64) -> bool {
+        let u0_max = self.u0.iter().fold(0.0f64, |acc, x| acc.max(x.abs()));
+        f64::EPSILON * max_row_l1 * u0_max > 1e-3 * tolerance
+    }
+
+    /// Whether u satisfies every row, M_j u ≤ W_j, within `tolerance` relative to the row's
+    /// magnitude at u (|W_j| + Σ|M_jc u_c|, at least 1): rounding stays far inside it, an input
+    /// placed by a u₀ too large for double precision does not.
+    fn satisfies_rows(&self, w: &[f64], u: &[f64], tolerance: f64) -> bool {
+        let n = self.n;
+        (0..self.d).all(|j| {
+            let row = &self.m_rows[j * n..(j + 1) * n];
+            let (mut value, mut scale) = (0.0, w[j].abs().max(1.0));
+            for c in 0..n {
+                value += row[c] * u[c];
+                scale += (row[c] * u[c]).abs();
+            }
+            value - w[j] <= tolerance * scale
+        })
+    }
+
+    /// Maps the multipliers back to u, checks an optimal u against the rows when u₀ is far out,
+    /// applies the fallback on failure, and reports.
+    ///
+    /// When u₀ is far out ([`Work::u0_is_far_out`]), an optimal u with active rows comes from
+    /// [`Work::input_on_active_set`] rather than u₀ − Σ λ_a b_a, which then cancels almost all
+    /// of u₀ and keeps only its rounding (|u₀| = 10¹⁸ leaves an error of about 100 on an input
+    /// of 24), and it is checked against the rows.
+    #[inline]
+    fn finish(
+        &mut self,
+        settings: &SolverSettings,
+        max_row_l1: f64,
+        w: &[f64],
+        u: &mut [f64],
+        status: SolveStatus,
+        iterations: u32,
+    ) -> SolveReport {
+        let n = self.n;
+        let far_out = status == SolveStatus::Optimal && self.u0_is_far_out(max_row_l1, settings.accuracy_tolerance);
+        if far_out && *self.k > 0 {
+            self.input_on_active_set(w, u);
+        } else {
+            self.primal(u);
+        }
+        let mut status = status;
+        if status == SolveStatus::Optimal && u[..n].iter().any(|x| !x.is_finite()) {
+            status = SolveStatus::InvalidInput;
+        }
+        if far_out && !self.satisfies_rows(w, u, settings.accuracy_tolerance) {
+            status = SolveStatus::Inaccurate;
+        }
+        // On the fallback this is the documented clamp; on an optimal solve it only removes the
+        // last-bit rounding that can leave a saturated input 1 ulp outside its box.
+        for i in 0..n {
+            let x = if u[i].is_finite() { u[i] } else { 0.0 };
+            u[i] = x.max(self.u_lo[i]).min(self.u_hi[i]);
+        }
+        let active_rows = *self.k as u32;
+        if status != SolveStatus::Optimal {
+            self.clear_active();
+        }
+        SolveReport { status, iterations, active_rows }
     }
 }
 
@@ -965,27 +1294,14 @@ mod tests {
     use std::vec;
     use std::vec::Vec;
 
-    fn mat(rows: &[&[f64]]) -> SmallMat {
-        let mut a = ZERO_MAT;
-        for (i, r) in rows.iter().enumerate() {
-            a[i][..r.len()].copy_from_slice(r);
-        }
-        a
-    }
-
-    fn rows(rows: &[&[f64]]) -> Vec<[f64; MAX_INPUTS]> {
-        rows.iter()
-            .map(|r| {
-                let mut x = [0.0; MAX_INPUTS];
-                x[..r.len()].copy_from_slice(r);
-                x
-            })
-            .collect()
+    /// Row-major, n columns.
+    fn flat(rows: &[&[f64]]) -> Vec<f64> {
+        rows.iter().flat_map(|r| r.iter().copied()).collect()
     }
 
     fn solver(h: &[&[f64]], m_rows: &[&[f64]]) -> ActiveSetSolver {
         let mut s = ActiveSetSolver::new(SolverSettings::default());
-        s.set_problem(&mat(h), h.len(), &rows(m_rows)).unwrap();
+        s.set_problem(&flat(h), h.len(), &flat(m_rows)).unwrap();
         s
     }
 
@@ -1137,9 +1453,20 @@ mod tests {
     #[test]
     fn set_up_mistakes_are_errors() {
         let mut s = ActiveSetSolver::new(SolverSettings::default());
-        assert_eq!(s.set_problem(&mat(&[&[-1.0]]), 1, &[]), Err(SetupError::NotPositiveDefinite));
-        assert!(matches!(s.set_problem(&mat(&[&[1.0]]), 9, &[]), Err(SetupError::Dimension { what: "m", .. })));
-        assert_eq!(s.set_problem(&mat(&[&[1.0]]), 1, &rows(&[&[f64::NAN]])), Err(SetupError::NonFiniteRow { row: 0 }));
+        assert_eq!(s.set_problem(&[-1.0], 1, &[]), Err(SetupError::NotPositiveDefinite));
+        let identity9: Vec<f64> = (0..81).map(|i| f64::from(u8::from(i % 10 == 0))).collect();
+        assert_eq!(s.set_problem(&identity9, 9, &[]), Err(SetupError::Dimension { what: "n", value: 9, max: 8 }));
+        assert_eq!(s.set_problem(&[1.0], 1, &[f64::NAN]), Err(SetupError::NonFiniteRow { row: 0 }));
+        assert_eq!(
+            s.set_problem(&[1.0, 0.0], 1, &[]),
+            Err(SetupError::Shape { what: "the Hessian", len: 2, expected: 1 })
+        );
+        assert_eq!(
+            s.set_problem(&[1.0, 0.0, 0.0, 1.0], 2, &[1.0, 0.0, 1.0]),
+            Err(SetupError::RowsLength { len: 3, n: 2 })
+        );
+        let rows65 = vec![1.0; 65];
+        assert_eq!(s.set_problem(&[1.0], 1, &rows65), Err(SetupError::Dimension { what: "d", value: 65, max: 64 }));
     }
 
     #[test]
@@ -1170,20 +1497,18 @@ mod tests {
     fn warm_starts_take_fewer_iterations_than_cold_starts_on_a_slow_trajectory() {
         // m = 3 with a box and six general rows; u₀ moves slowly along a curve that crosses
         // several faces, as the state does from tick to tick.
-        let h = mat(&[&[3.0, 0.5, 0.2], &[0.5, 2.0, 0.1], &[0.2, 0.1, 1.5]]);
+        let h = flat(&[&[3.0, 0.5, 0.2], &[0.5, 2.0, 0.1], &[0.2, 0.1, 1.5]]);
         let mut m_rows = vec![];
         for i in 0..3 {
-            let mut r = [0.0; MAX_INPUTS];
+            let mut r = [0.0; 3];
             r[i] = 1.0;
-            m_rows.push(r);
+            m_rows.extend(r);
             r[i] = -1.0;
-            m_rows.push(r);
+            m_rows.extend(r);
         }
         for k in 0..6 {
             let a = k as f64;
-            let mut r = [0.0; MAX_INPUTS];
-            r[..3].copy_from_slice(&[a.cos(), a.sin(), 0.5 * (2.0 * a).cos()]);
-            m_rows.push(r);
+            m_rows.extend([a.cos(), a.sin(), 0.5 * (2.0 * a).cos()]);
         }
         let w = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.2, 1.2, 1.2, 1.2, 1.2, 1.2];
         let run = |warm: bool| -> (u32, Vec<[f64; 3]>) {

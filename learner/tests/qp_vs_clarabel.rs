@@ -55,7 +55,7 @@ fn clarabel_solve_with(qp: &Qp, tol: f64) -> Reference {
 }
 
 fn solve_ours(solver: &mut ActiveSetSolver, qp: &Qp) -> (SolveStatus, Vec<f64>, Vec<f64>) {
-    solver.set_problem(&qp.h, qp.m, &qp.rows).unwrap();
+    solver.set_problem(&qp.flat_hessian(), qp.m, &qp.flat_rows()).unwrap();
     let mut u = vec![0.0; qp.m];
     let rep = solver.solve_qp(&qp.f, &qp.w, &mut u);
     let mut mu = vec![0.0; qp.rows.len()];

@@ -15,7 +15,6 @@ use crate::lmi::{fit_inverse, LmiSettings};
 use crate::online::{fit_online, OnlineSettings};
 use crate::regression::{fit_regression, RegressionSettings};
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
-use learner::linalg::ZERO_MAT;
 use learner::{limits::MAX_INPUTS, limits::MAX_ROWS};
 use learner::{ActiveSetSolver, LearnerConstraints, SolverSettings, Theta};
 use model::config::LearnMethod;
@@ -108,11 +107,8 @@ fn check_feasible(data: &Dataset, constraints: &LearnerConstraints, data_name: &
         return Ok(());
     }
     let mut solver = ActiveSetSolver::new(SolverSettings::default());
-    let mut hessian = ZERO_MAT;
-    for i in 0..m {
-        hessian[i][i] = 1.0;
-    }
-    let rows: Vec<[f64; MAX_INPUTS]> = (0..d).map(|j| *constraints.row(j)).collect();
+    let hessian: Vec<f64> = (0..m * m).map(|i| f64::from(u8::from(i % (m + 1) == 0))).collect();
+    let rows: Vec<f64> = (0..d).flat_map(|j| constraints.row(j)[..m].to_vec()).collect();
     solver.set_problem(&hessian, m, &rows).map_err(|e| CliError(format!("constraints: {e}")))?;
     let (mut w, mut u, f) = ([0.0; MAX_ROWS], [0.0; MAX_INPUTS], [0.0; MAX_INPUTS]);
     for t in 0..data.len() {

@@ -18,6 +18,18 @@ pub struct Qp {
     pub known_solution: Option<Vec<f64>>,
 }
 
+impl Qp {
+    /// H row-major, m×m, as the solver takes it.
+    pub fn flat_hessian(&self) -> Vec<f64> {
+        self.h[..self.m].iter().flat_map(|row| row[..self.m].iter().copied()).collect()
+    }
+
+    /// M row-major, d×m, as the solver takes it.
+    pub fn flat_rows(&self) -> Vec<f64> {
+        self.rows.iter().flat_map(|row| row[..self.m].iter().copied()).collect()
+    }
+}
+
 pub fn normal(rng: &mut ChaCha8Rng) -> f64 {
     // Box–Muller; good enough for test data.
     let (a, b): (f64, f64) = (rng.gen_range(1e-12..1.0), rng.gen());

@@ -1,4 +1,6 @@
-//! The expert MPC (20): what it must equal, and how it reports what it cannot do.
+//! The expert MPC (20): what it must equal, and how it reports what it cannot do, for both of
+//! its solvers — the condensed active-set default (exact: the KKT conditions of (20) itself hold
+//! to rounding) and clarabel (exact to its tolerances).
 
 mod common;
 
@@ -9,10 +11,19 @@ use trainer::{ExpertMpc, ExpertProblem, ExpertSettings, SolveOutcome};
 
 const TS: f64 = 0.02;
 
-fn helicopter_expert(horizon: usize, u_max: f64) -> ExpertMpc {
+/// The two solvers: the default (condensed, active set) and clarabel with tight tolerances.
+fn solvers() -> [ExpertSettings; 2] {
+    [ExpertSettings::default(), ExpertSettings::tight()]
+}
+
+fn helicopter_expert_with(horizon: usize, u_max: f64, settings: ExpertSettings) -> ExpertMpc {
     let (a, b) = helicopter(TS);
     let problem = ExpertProblem::new(a, b, &[100.0, 1.0], &[0.01], horizon, &[-u_max], &[u_max]);
-    ExpertMpc::new(problem, ExpertSettings::tight()).unwrap()
+    ExpertMpc::new(problem, settings).unwrap()
+}
+
+fn helicopter_expert(horizon: usize, u_max: f64) -> ExpertMpc {
+    helicopter_expert_with(horizon, u_max, ExpertSettings::default())
 }
 
 fn reference_solution(mpc: &ExpertMpc, x0: &[f64], x_r: &[f64], u_r: &[f64]) -> (Vec<f64>, f64) {
@@ -27,8 +38,13 @@ fn reference_solution(mpc: &ExpertMpc, x0: &[f64], x_r: &[f64], u_r: &[f64]) -> 
 
 #[test]
 fn without_constraints_the_mpc_is_the_lqr_law_and_its_value_is_the_riccati_cost() {
-    let mpc_open = helicopter_expert(75, f64::INFINITY);
-    let mut mpc = mpc_open;
+    for settings in solvers() {
+        without_constraints_with(settings);
+    }
+}
+
+fn without_constraints_with(settings: ExpertSettings) {
+    let mut mpc = helicopter_expert_with(75, f64::INFINITY, settings);
     let p = mpc.terminal_weight().clone();
     let (a, b) = helicopter(TS);
     let k = lqr_gain(&a, &b, &mpc.problem().r, &p).unwrap();
@@ -50,7 +66,13 @@ fn without_constraints_the_mpc_is_the_lqr_law_and_its_value_is_the_riccati_cost(
 
 #[test]
 fn with_a_saturating_input_box_it_matches_the_condensed_formulation() {
-    let mut mpc = helicopter_expert(75, 24.0);
+    for settings in solvers() {
+        saturating_box_with(settings);
+    }
+}
+
+fn saturating_box_with(settings: ExpertSettings) {
+    let mut mpc = helicopter_expert_with(75, 24.0, settings);
     let (a, b) = helicopter(TS);
     let mut saturated = 0;
     for &(x0, x1, r) in &[(0.2, 0.0, -0.2), (-0.2, 0.0, 0.2), (0.0, 0.0, 0.2), (0.1, 0.5, 0.0), (0.19, 0.02, 0.2)] {
@@ -70,11 +92,17 @@ fn with_a_saturating_input_box_it_matches_the_condensed_formulation() {
 
 #[test]
 fn with_state_bounds_it_matches_the_condensed_formulation() {
+    for settings in solvers() {
+        state_bounds_with(settings);
+    }
+}
+
+fn state_bounds_with(settings: ExpertSettings) {
     let (a, b) = helicopter(TS);
     let mut problem = ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[0.01], 40, &[-24.0], &[24.0]);
     problem.x_min = Some(vec![-0.25, -0.6]);
     problem.x_max = Some(vec![0.25, 0.6]);
-    let mut mpc = ExpertMpc::new(problem, ExpertSettings::tight()).unwrap();
+    let mut mpc = ExpertMpc::new(problem, settings).unwrap();
     for &(x0, x1, r) in &[(0.2, 0.0, -0.2), (-0.2, 0.3, 0.2), (0.0, 0.0, 0.2)] {
         let (x_r, u_r) = steady_state(&a, &b, r);
         let mut u = [0.0];
@@ -88,7 +116,13 @@ fn with_state_bounds_it_matches_the_condensed_formulation() {
 
 #[test]
 fn over_a_closed_loop_trajectory_every_solve_is_optimal_and_consistent_with_its_tail() {
-    let mut mpc = helicopter_expert(75, 24.0);
+    for settings in solvers() {
+        closed_loop_with(settings);
+    }
+}
+
+fn closed_loop_with(settings: ExpertSettings) {
+    let mut mpc = helicopter_expert_with(75, 24.0, settings);
     let (a, b) = helicopter(TS);
     let mut x = vec![0.0, 0.0];
     let mut checked = 0;
@@ -128,11 +162,17 @@ fn over_a_closed_loop_trajectory_every_solve_is_optimal_and_consistent_with_its_
 
 #[test]
 fn an_infeasible_state_is_an_outcome_not_a_panic() {
+    for settings in [ExpertSettings::default(), ExpertSettings::clarabel()] {
+        infeasible_with(settings);
+    }
+}
+
+fn infeasible_with(settings: ExpertSettings) {
     let (a, b) = helicopter(TS);
     let mut problem = ExpertProblem::new(a, b, &[100.0, 1.0], &[0.01], 20, &[-1.0], &[1.0]);
     problem.x_min = Some(vec![-0.1, -0.1]);
     problem.x_max = Some(vec![0.1, 0.1]);
-    let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).unwrap();
+    let mut mpc = ExpertMpc::new(problem, settings).unwrap();
     let mut u = [0.0];
     let rep = mpc.solve(&[0.0, 5.0], &[0.0, 0.0], &[0.0], &mut u);
     assert_eq!(rep.outcome, SolveOutcome::Infeasible);
@@ -175,4 +215,110 @@ fn set_up_mistakes_are_errors_that_name_the_field() {
             .unwrap_err();
     assert!(e.to_string().contains("u_min[0]"), "{e}");
     let _ = DMatrix::<f64>::zeros(1, 1);
+}
+
+#[test]
+fn a_horizon_too_long_to_condense_is_refused_with_the_way_out() {
+    let (a, b) = helicopter(TS);
+    let mut problem = ExpertProblem::new(a, b, &[100.0, 1.0], &[0.01], 5000, &[-24.0], &[24.0]);
+    problem.x_min = Some(vec![-1.0, -1.0]);
+    problem.x_max = Some(vec![1.0, 1.0]);
+    let e = ExpertMpc::new(problem, ExpertSettings::default()).unwrap_err();
+    assert!(e.to_string().contains("use expert.solver = \"clarabel\""), "{e}");
+}
+
+/// The worst KKT residual of problem (20) itself at the expert's plan, with the multipliers it
+/// reports, relative to the size of the terms: stationarity of the Lagrangian by the adjoint
+/// recursion, feasibility and complementarity by simulating the plan — nothing of the condensed
+/// matrices the solver used.
+fn kkt_of_problem_20(mpc: &mut ExpertMpc, x0: &[f64], x_r: &[f64], u_r: &[f64]) -> f64 {
+    let p = mpc.problem().clone();
+    let (n, m, h) = (p.n(), p.m(), p.horizon);
+    let (mut plan, mut nu, mut sigma) = (vec![0.0; h * m], vec![0.0; h * m], vec![0.0; h * n]);
+    mpc.plan_into(&mut plan);
+    assert!(mpc.bound_multipliers(&mut nu, &mut sigma), "the active-set expert reports multipliers");
+    let dv = |v: &[f64]| nalgebra::DVector::from_column_slice(v);
+    let mut xs = vec![dv(x0)];
+    for i in 0..h {
+        let next = &p.a * &xs[i] + &p.b * dv(&plan[i * m..(i + 1) * m]);
+        xs.push(next);
+    }
+    let (xr, ur) = (dv(x_r), dv(u_r));
+    let mut worst: f64 = 0.0;
+    let mut lambda = nalgebra::DVector::<f64>::zeros(n);
+    for i in (0..h).rev() {
+        // λ_{i+1} = 2 W_{i+1}(x_{i+1} − x_r) + σ_{i+1} + Aᵀ λ_{i+2}.
+        let weight = if i + 1 == h { mpc.terminal_weight().clone() } else { p.q.clone() };
+        let state_term = 2.0 * &weight * (&xs[i + 1] - &xr);
+        lambda = &state_term + dv(&sigma[i * n..(i + 1) * n]) + p.a.transpose() * &lambda;
+        let input_term = 2.0 * &p.r * (dv(&plan[i * m..(i + 1) * m]) - &ur);
+        let adjoint_term = p.b.transpose() * &lambda;
+        let grad = &input_term + &adjoint_term + dv(&nu[i * m..(i + 1) * m]);
+        let scale = 1.0 + input_term.amax() + adjoint_term.amax() + state_term.amax();
+        worst = worst.max(grad.amax() / scale);
+    }
+    let check = |value: f64, lo: f64, hi: f64, mult: f64| -> f64 {
+        let scale = 1.0 + value.abs();
+        let violation = (value - hi).max(lo - value).max(0.0) / scale;
+        // An upper bound's multiplier is positive, a lower one's negative; each only where its
+        // bound holds with equality.
+        let slack = if mult > 0.0 {
+            hi - value
+        } else if mult < 0.0 {
+            value - lo
+        } else {
+            0.0
+        };
+        violation.max(mult.abs() * slack / scale / (1.0 + mult.abs()))
+    };
+    for i in 0..h {
+        for c in 0..m {
+            worst = worst.max(check(plan[i * m + c], p.u_min[c], p.u_max[c], nu[i * m + c]));
+        }
+        for c in 0..n {
+            let lo = p.x_min.as_ref().map_or(f64::NEG_INFINITY, |v| v[c]);
+            let hi = p.x_max.as_ref().map_or(f64::INFINITY, |v| v[c]);
+            worst = worst.max(check(xs[i + 1][c], lo, hi, sigma[i * n + c]));
+        }
+    }
+    worst
+}
+
+#[test]
+fn the_active_set_expert_satisfies_the_kkt_conditions_of_20_to_rounding_along_closed_loops() {
+    let (a, b) = helicopter(TS);
+    // The paper's MPC (R = 0.005), a strongly saturated one (R = 1e-4), and a pitch-rate bound
+    // |θ̇| ≤ 0.5 rad/s that the steps make active (R = 1e-3).
+    let mut rate_bounded = ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[1e-3], 75, &[-24.0], &[24.0]);
+    rate_bounded.x_min = Some(vec![f64::NEG_INFINITY, -0.5]);
+    rate_bounded.x_max = Some(vec![f64::INFINITY, 0.5]);
+    let cases = [
+        ("R = 0.005", ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[0.005], 75, &[-24.0], &[24.0])),
+        ("R = 1e-4", ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[1e-4], 75, &[-24.0], &[24.0])),
+        ("|θ̇| ≤ 0.5", rate_bounded),
+    ];
+    for (name, problem) in cases {
+        let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).unwrap();
+        let (mut worst, mut active_states) = (0.0f64, 0);
+        // The paper's closed loop: the MPC drives, a square reference of ±0.2 rad.
+        let mut x = vec![0.0, 0.0];
+        for k in 0..1000 {
+            let r = if (k / 250) % 2 == 0 { 0.2 } else { -0.2 };
+            let (x_r, u_r) = steady_state(&a, &b, r);
+            let mut u = [0.0];
+            let rep = mpc.solve(&x, &x_r, &u_r, &mut u);
+            assert_eq!(rep.outcome, SolveOutcome::Optimal, "{name}, sample {k}");
+            let residual = kkt_of_problem_20(&mut mpc, &x, &x_r, &u_r);
+            assert!(residual <= 1e-11, "{name}, sample {k}: KKT residual {residual:e}");
+            worst = worst.max(residual);
+            let (mut nu, mut sigma) = (vec![0.0; 75], vec![0.0; 150]);
+            mpc.bound_multipliers(&mut nu, &mut sigma);
+            active_states += usize::from(sigma.iter().any(|&s| s != 0.0));
+            x = step(&a, &b, &x, &u);
+        }
+        eprintln!("{name}: worst KKT residual {worst:.1e}, {active_states} states with an active state bound");
+        if name.starts_with('|') {
+            assert!(active_states >= 20, "{name}: the rate bound is meant to bind ({active_states} states)");
+        }
+    }
 }

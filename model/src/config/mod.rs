@@ -244,11 +244,39 @@ pub struct ExpertConfig {
     /// Optional upper state bounds for the MPC (n numbers).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub x_max: Option<Vec<f64>>,
-    /// Optional time budget per expert solve, milliseconds (clarabel's time limit). A solve
-    /// that runs over it gives no advice for that sample (counted in the trainer's
-    /// `expert_failures`); the loop goes on. None: no budget (the iteration bound remains).
+    /// Which solver solves the MPC.
+    #[serde(default)]
+    pub solver: ExpertSolver,
+    /// Optional time budget per expert solve, milliseconds (clarabel's time limit; only with
+    /// `solver = "clarabel"`). A solve that runs over it gives no advice for that sample
+    /// (counted in the trainer's `expert_failures`); the loop goes on. None: no budget (the
+    /// iteration bound remains).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub time_budget_ms: Option<f64>,
+}
+
+/// The expert's solver.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum ExpertSolver {
+    /// The MPC condensed into its inputs, on the learner's dual active-set solver, warm-started
+    /// from the previous sample: exact to rounding, microseconds per sample.
+    #[default]
+    ActiveSet,
+    /// The sparse MPC on clarabel's interior-point method: exact to its tolerances, about a
+    /// millisecond per sample; the reference, and the solver for horizons too long to condense.
+    Clarabel,
+}
+
+impl ExpertSolver {
+    /// The word of the configuration and the command line (`active_set`, `clarabel`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ExpertSolver::ActiveSet => "active_set",
+            ExpertSolver::Clarabel => "clarabel",
+        }
+    }
 }
 
 /// `[learner]`.
@@ -606,6 +634,15 @@ impl Config {
                 return Err(bad(&format!("{field}[{i}]"), format!("{v} is not finite")));
             }
         }
+        if e.time_budget_ms.is_some() && e.solver != ExpertSolver::Clarabel {
+            return Err(bad(
+                "expert.time_budget_ms",
+                format!(
+                    "is clarabel's time limit, but expert.solver = \"{}\" (bounded by its iterations instead)",
+                    e.solver.as_str()
+                ),
+            ));
+        }
         if let Some(b) = e.time_budget_ms {
             if !(b.is_finite() && b > 0.0) {
                 return Err(bad("expert.time_budget_ms", format!("{b} is not a positive number of milliseconds")));
@@ -811,8 +848,12 @@ mod tests {
             ("[expert]\nx_min = [0.0]\n", "c.toml: expert.x_min: 1 numbers but the plant has 2 states"),
             ("[expert]\nx_max = [1.0, nan]\n", "c.toml: expert.x_max[1]: NaN is not finite"),
             (
-                "[expert]\ntime_budget_ms = 0.0\n",
+                "[expert]\nsolver = \"clarabel\"\ntime_budget_ms = 0.0\n",
                 "c.toml: expert.time_budget_ms: 0 is not a positive number of milliseconds",
+            ),
+            (
+                "[expert]\ntime_budget_ms = 5.0\n",
+                "c.toml: expert.time_budget_ms: is clarabel's time limit, but expert.solver = \"active_set\"",
             ),
             (
                 "[expert]\nx_min = [1.0, 0.0]\nx_max = [0.0, 1.0]\n",

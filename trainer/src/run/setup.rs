@@ -45,8 +45,11 @@ fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
     let m = model.m();
     let checked = CheckedOptions::of(&config);
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
-    let expert_settings =
-        ExpertSettings { time_limit_s: config.expert.time_budget_ms.map(|ms| ms / 1e3), ..ExpertSettings::default() };
+    let expert_settings = ExpertSettings {
+        solver: config.expert.solver,
+        time_limit_s: config.expert.time_budget_ms.map(|ms| ms / 1e3),
+        ..ExpertSettings::default()
+    };
     let mpc = ExpertMpc::new(problem, expert_settings).map_err(|e| CliError(format!("expert: {e}")))?;
     let initial_theta = match &opts.theta {
         None => None,

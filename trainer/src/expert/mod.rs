@@ -10,25 +10,31 @@
 //! F*(x, u) = V_{N−1}*(A x + B u) (optimal cost after the first input u), and the MPC's cost with
 //! the first input fixed, J(x, u) = c(x, u) + F*(x, u), whose minimum over u is V_N*(x).
 //!
-//! # Formulation
-//! Sparse, in absolute variables z = [u₀, x₁, u₁, x₂, …, u_{N−1}, x_N]: equality rows for the
-//! dynamics (x₀ enters only the right-hand side of the first n rows), one inequality row per finite
-//! bound. The problem is built once; a solve only overwrites q (when the target (x_r, u_r)
-//! changes) and the first n entries of b (x₀) through clarabel's `update_q`/`update_b`, so
-//! presolve is off (it would forbid updates). J(x, u) uses a second problem of horizon N − 1
-//! started at x₁ = A x + B u, built on first use.
+//! # Two solvers of the same problem
+//! [`ExpertSolver::ActiveSet`] (the default, [`condensed`]): the states eliminated, the N·m
+//! inputs the only variables, solved by the learner's own dual active-set method warm-started
+//! from the previous sample's active set — exact to rounding, and microseconds per sample.
+//! [`ExpertSolver::Clarabel`] ([`clarabel`]): the sparse formulation for clarabel's interior
+//! point method, exact to its tolerances; kept as the reference and for horizons too long to
+//! condense. Both give V_N*(x), the tail F*(x, u₀*) and J(x, u); J(x, u) uses a second problem
+//! of horizon N − 1 started at x₁ = A x + B u, built on first use.
 //!
 //! # What can go wrong
-//! Set-up mistakes (dimensions, non-finite weights, R not positive definite, no Riccati solution)
-//! are [`ExpertError`]s. Per solve, an infeasible state (only possible with state bounds), an
-//! iteration limit or a numerical failure are [`SolveOutcome`] values in the [`ExpertReport`];
-//! a non-finite x or target gives [`SolveOutcome::InvalidInput`] without calling clarabel.
+//! Set-up mistakes (dimensions, non-finite weights, R not positive definite, no Riccati solution,
+//! a condensed problem too large to hold) are [`ExpertError`]s. Per solve, an infeasible state
+//! (only possible with state bounds), an iteration limit or a numerical failure are
+//! [`SolveOutcome`] values in the [`ExpertReport`]; a non-finite x or target gives
+//! [`SolveOutcome::InvalidInput`] without calling a solver.
 
-use crate::clarabel_util::{ColumnBuilder, SolveOutcome};
+pub mod clarabel;
+pub mod condensed;
+
+use crate::clarabel_util::SolveOutcome;
 use crate::riccati::{solve_dare, RiccatiError};
-use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
+use ::clarabel::solver::{DefaultSettings, DefaultSettingsBuilder};
 use nalgebra::{DMatrix, DVector};
+
+pub use model::config::ExpertSolver;
 
 /// The MPC problem data (20). Bounds use ±∞ for "open".
 #[derive(Debug, Clone, PartialEq)]
@@ -131,11 +137,14 @@ pub enum ExpertError {
     Clarabel(String),
 }
 
-/// Tuning of the interior-point solves. The defaults are clarabel's, with presolve off (data
-/// updates need it off) and quiet output.
+/// Which solver, and the tuning of clarabel's interior-point solves (clarabel's defaults, with
+/// presolve off — data updates need it off — and quiet output).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ExpertSettings {
-    /// Iteration bound per solve.
+    /// Which solver solves the MPC.
+    pub solver: ExpertSolver,
+    /// Iteration bound per solve (clarabel's; the active-set solver's is
+    /// [`condensed::max_iterations`] of the problem's size).
     pub max_iter: u32,
     /// Absolute duality-gap tolerance.
     pub tol_gap_abs: f64,
@@ -145,14 +154,16 @@ pub struct ExpertSettings {
     pub tol_feas: f64,
     /// Ruiz equilibration of the data (done once at set-up).
     pub equilibrate: bool,
-    /// Time budget per solve, seconds (`None`: none). A solve over it ends with
-    /// [`SolveOutcome::IterationLimit`] and no advice.
+    /// Time budget per clarabel solve, seconds (`None`: none). A solve over it ends with
+    /// [`SolveOutcome::IterationLimit`] and no advice. The active-set solver has no clock (it
+    /// is the learner's, no_std): its iteration bound is its budget.
     pub time_limit_s: Option<f64>,
 }
 
 impl Default for ExpertSettings {
     fn default() -> Self {
         ExpertSettings {
+            solver: ExpertSolver::ActiveSet,
             max_iter: 100,
             tol_gap_abs: 1e-8,
             tol_gap_rel: 1e-8,
@@ -164,9 +175,20 @@ impl Default for ExpertSettings {
 }
 
 impl ExpertSettings {
-    /// Tight tolerances (1e-11) for reference solutions in tests.
+    /// clarabel with its default tolerances (1e-8).
+    pub fn clarabel() -> ExpertSettings {
+        ExpertSettings { solver: ExpertSolver::Clarabel, ..ExpertSettings::default() }
+    }
+
+    /// clarabel with tight tolerances (1e-11), for reference solutions in tests.
     pub fn tight() -> ExpertSettings {
-        ExpertSettings { tol_gap_abs: 1e-11, tol_gap_rel: 1e-11, tol_feas: 1e-11, ..ExpertSettings::default() }
+        ExpertSettings {
+            solver: ExpertSolver::Clarabel,
+            tol_gap_abs: 1e-11,
+            tol_gap_rel: 1e-11,
+            tol_feas: 1e-11,
+            ..ExpertSettings::default()
+        }
     }
 
     pub(crate) fn to_clarabel(self) -> DefaultSettings<f64> {
@@ -193,26 +215,62 @@ pub struct ExpertReport {
     pub value: f64,
     /// The tail cost F*(x, u₀) of (21): the optimal cost after the first input.
     pub tail: f64,
-    /// Interior-point iterations.
+    /// Iterations: rows added and dropped (active set), or interior-point iterations.
     pub iterations: u32,
-    /// clarabel's solve time, seconds.
+    /// The solver's time for this solve, seconds: clarabel's own timer, or the active-set
+    /// solve timed around the call (the u₀, W and value computations excluded).
     pub solve_time: f64,
 }
 
 impl ExpertReport {
-    fn failed(outcome: SolveOutcome) -> ExpertReport {
+    pub(crate) fn failed(outcome: SolveOutcome) -> ExpertReport {
         ExpertReport { outcome, value: f64::NAN, tail: f64::NAN, iterations: 0, solve_time: 0.0 }
     }
 }
 
-/// One clarabel problem of horizon H ≥ 1 in the sparse formulation of the module docs.
-struct HorizonQp {
-    horizon: usize,
-    solver: DefaultSolver<f64>,
-    q_vec: Vec<f64>,
-    b_vec: Vec<f64>,
-    /// The target of the current q.
-    target: Vec<f64>,
+/// One horizon's problem, in the form of the chosen solver.
+enum Horizon {
+    Condensed(Box<condensed::CondensedQp>),
+    Clarabel(Box<clarabel::HorizonQp>),
+}
+
+impl Horizon {
+    fn build(
+        problem: &ExpertProblem,
+        p_terminal: &DMatrix<f64>,
+        horizon: usize,
+        settings: ExpertSettings,
+    ) -> Result<Horizon, ExpertError> {
+        Ok(match settings.solver {
+            ExpertSolver::ActiveSet => {
+                Horizon::Condensed(Box::new(condensed::CondensedQp::build(problem, p_terminal, horizon)?))
+            }
+            ExpertSolver::Clarabel => {
+                Horizon::Clarabel(Box::new(clarabel::HorizonQp::build(problem, p_terminal, horizon, settings)?))
+            }
+        })
+    }
+
+    fn solve(
+        &mut self,
+        problem: &ExpertProblem,
+        p_terminal: &DMatrix<f64>,
+        x0: &[f64],
+        x_r: &[f64],
+        u_r: &[f64],
+    ) -> ExpertReport {
+        match self {
+            Horizon::Condensed(qp) => qp.solve(problem, p_terminal, x0, x_r, u_r),
+            Horizon::Clarabel(qp) => qp.solve(problem, p_terminal, x0, x_r, u_r),
+        }
+    }
+
+    fn first_input(&self, m: usize) -> &[f64] {
+        match self {
+            Horizon::Condensed(qp) => &qp.plan()[..m],
+            Horizon::Clarabel(qp) => qp.first_input(m),
+        }
+    }
 }
 
 /// The expert MPC (20) for one LTI model, built once, solved per sample.
@@ -220,9 +278,9 @@ pub struct ExpertMpc {
     problem: ExpertProblem,
     p_terminal: DMatrix<f64>,
     settings: ExpertSettings,
-    main: HorizonQp,
+    main: Horizon,
     /// Horizon N − 1 problem for J(x, u); `None` until first needed (and always for N = 1).
-    tail: Option<HorizonQp>,
+    tail: Option<Horizon>,
     /// Scratch x₁ = A x + B u (n).
     x1: Vec<f64>,
 }
@@ -246,7 +304,8 @@ fn check_finite(what: &str, v: &[f64]) -> Result<(), ExpertError> {
 
 impl ExpertMpc {
     /// Validates the problem, solves the Riccati equation when no terminal weight is given, and
-    /// builds the clarabel problem. The only place that allocates, besides clarabel's own solves.
+    /// builds the problem for the chosen solver. The only place that allocates, besides
+    /// clarabel's own solves.
     ///
     /// # Errors
     /// [`ExpertError`] naming the field that is wrong.
@@ -317,7 +376,7 @@ impl ExpertMpc {
         let mut problem = problem;
         problem.q = q_sym;
         problem.r = r_sym;
-        let main = HorizonQp::build(&problem, &p_terminal, problem.horizon, settings)?;
+        let main = Horizon::build(&problem, &p_terminal, problem.horizon, settings)?;
         Ok(ExpertMpc { problem, p_terminal, settings, main, tail: None, x1: vec![0.0; n] })
     }
 
@@ -339,8 +398,8 @@ impl ExpertMpc {
     /// Solves the MPC (20) from x for the target (x_r, u_r); writes u₀* into `u0` (m entries) and
     /// reports V_N*(x) and the tail F*(x, u₀*) = V_N*(x) − c(x, u₀*).
     ///
-    /// On an outcome other than solved, `u0` is left as clarabel's last iterate clamped into the
-    /// input box (or untouched for [`SolveOutcome::InvalidInput`]) and the values are NaN.
+    /// On an outcome other than solved, `u0` is left as the solver's last iterate clamped into
+    /// the input box (or untouched for [`SolveOutcome::InvalidInput`]) and the values are NaN.
     ///
     /// # Panics
     /// When a slice is shorter than n (x, x_r) or m (u_r, u0): a programming error.
@@ -351,8 +410,7 @@ impl ExpertMpc {
             return ExpertReport::failed(SolveOutcome::InvalidInput);
         }
         let report = self.main.solve(&self.problem, &self.p_terminal, x, x_r, u_r);
-        let z = &self.main.solver.solution.x;
-        u0[..m].copy_from_slice(&z[..m]);
+        u0[..m].copy_from_slice(self.main.first_input(m));
         if !report.outcome.is_solved() {
             for i in 0..m {
                 u0[i] = u0[i].max(self.problem.u_min[i]).min(self.problem.u_max[i]);
@@ -361,6 +419,38 @@ impl ExpertMpc {
         }
         let c0 = self.stage_cost(x, &u0[..m], x_r, u_r);
         ExpertReport { tail: report.value - c0, ..report }
+    }
+
+    /// The plan u₀* … u_{N−1}* of the last [`solve`](Self::solve) (N·m entries of `plan`).
+    ///
+    /// # Panics
+    /// When `plan` is shorter than N·m: a programming error.
+    pub fn plan_into(&self, plan: &mut [f64]) {
+        let (n, m, horizon) = (self.problem.n(), self.problem.m(), self.problem.horizon);
+        match &self.main {
+            Horizon::Condensed(qp) => plan[..horizon * m].copy_from_slice(qp.plan()),
+            Horizon::Clarabel(qp) => {
+                for i in 0..horizon {
+                    plan[i * m..(i + 1) * m].copy_from_slice(&qp.variables()[i * (n + m)..i * (n + m) + m]);
+                }
+            }
+        }
+    }
+
+    /// The net multipliers of the last [`solve`](Self::solve)'s bounds (see
+    /// [`condensed::CondensedQp::bound_multipliers`]), for the active-set solver; `false` (and
+    /// nothing written) for clarabel, whose duals are not exact.
+    ///
+    /// # Panics
+    /// When `inputs` is shorter than N·m or `states` than N·n.
+    pub fn bound_multipliers(&mut self, inputs: &mut [f64], states: &mut [f64]) -> bool {
+        match &mut self.main {
+            Horizon::Condensed(qp) => {
+                qp.bound_multipliers(inputs, states);
+                true
+            }
+            Horizon::Clarabel(_) => false,
+        }
     }
 
     /// The MPC's cost with the first input fixed at `u`: J(x, u) = c(x, u) + F*(x, u), where
@@ -408,7 +498,7 @@ impl ExpertMpc {
             };
         }
         if self.tail.is_none() {
-            match HorizonQp::build(&self.problem, &self.p_terminal, self.problem.horizon - 1, self.settings) {
+            match Horizon::build(&self.problem, &self.p_terminal, self.problem.horizon - 1, self.settings) {
                 Ok(t) => self.tail = Some(t),
                 // The main problem of the same structure was accepted, so this does not happen;
                 // it is reported, not panicked.
@@ -425,7 +515,7 @@ impl ExpertMpc {
 }
 
 /// (v − c)ᵀ W (v − c).
-fn quad(w: &DMatrix<f64>, v: &[f64], c: &[f64]) -> f64 {
+pub(crate) fn quad(w: &DMatrix<f64>, v: &[f64], c: &[f64]) -> f64 {
     let k = w.nrows();
     let mut total = 0.0;
     for i in 0..k {
@@ -438,152 +528,4 @@ fn quad(w: &DMatrix<f64>, v: &[f64], c: &[f64]) -> f64 {
         }
     }
     total
-}
-
-impl HorizonQp {
-    /// Variable offsets: block k (k < H) holds u_k at k(m+n) and x_{k+1} at k(m+n)+m.
-    fn build(
-        problem: &ExpertProblem,
-        p_terminal: &DMatrix<f64>,
-        horizon: usize,
-        settings: ExpertSettings,
-    ) -> Result<HorizonQp, ExpertError> {
-        let (n, m) = (problem.n(), problem.m());
-        let blk = n + m;
-        let nz = horizon * blk;
-        let u_at = |k: usize| k * blk;
-        let x_at = |k: usize| (k - 1) * blk + m; // x_k for k ≥ 1
-                                                 // P (upper triangle): ½zᵀPz with P = 2 blockdiag(R, Q, R, Q, …, R, P_f).
-        let mut p = ColumnBuilder::new(nz, nz);
-        for k in 0..horizon {
-            for i in 0..m {
-                for j in i..m {
-                    if problem.r[(i, j)] != 0.0 || i == j {
-                        p.add(u_at(k) + i, u_at(k) + j, 2.0 * problem.r[(i, j)]);
-                    }
-                }
-            }
-            let w = if k + 1 == horizon { p_terminal } else { &problem.q };
-            for i in 0..n {
-                for j in i..n {
-                    if w[(i, j)] != 0.0 || i == j {
-                        p.add(x_at(k + 1) + i, x_at(k + 1) + j, 2.0 * w[(i, j)]);
-                    }
-                }
-            }
-        }
-        // Rows: n·H dynamics equalities, then one row per finite bound.
-        let mut rows_b: Vec<f64> = vec![0.0; n * horizon];
-        let mut entries: Vec<(usize, usize, f64)> = Vec::new();
-        for k in 0..horizon {
-            for i in 0..n {
-                let row = k * n + i;
-                entries.push((row, x_at(k + 1) + i, 1.0));
-                for j in 0..m {
-                    if problem.b[(i, j)] != 0.0 {
-                        entries.push((row, u_at(k) + j, -problem.b[(i, j)]));
-                    }
-                }
-                if k >= 1 {
-                    for j in 0..n {
-                        if problem.a[(i, j)] != 0.0 {
-                            entries.push((row, x_at(k) + j, -problem.a[(i, j)]));
-                        }
-                    }
-                }
-            }
-        }
-        let n_eq = rows_b.len();
-        for k in 0..horizon {
-            for i in 0..m {
-                if problem.u_max[i].is_finite() {
-                    entries.push((rows_b.len(), u_at(k) + i, 1.0));
-                    rows_b.push(problem.u_max[i]);
-                }
-                if problem.u_min[i].is_finite() {
-                    entries.push((rows_b.len(), u_at(k) + i, -1.0));
-                    rows_b.push(-problem.u_min[i]);
-                }
-            }
-            for i in 0..n {
-                if let Some(hi) = problem.x_max.as_ref().filter(|hi| hi[i].is_finite()) {
-                    entries.push((rows_b.len(), x_at(k + 1) + i, 1.0));
-                    rows_b.push(hi[i]);
-                }
-                if let Some(lo) = problem.x_min.as_ref().filter(|lo| lo[i].is_finite()) {
-                    entries.push((rows_b.len(), x_at(k + 1) + i, -1.0));
-                    rows_b.push(-lo[i]);
-                }
-            }
-        }
-        let n_rows = rows_b.len();
-        let mut a = ColumnBuilder::new(n_rows, nz);
-        for (r, c, v) in entries {
-            a.add(r, c, v);
-        }
-        let mut cones = vec![SupportedConeT::ZeroConeT(n_eq)];
-        if n_rows > n_eq {
-            cones.push(SupportedConeT::NonnegativeConeT(n_rows - n_eq));
-        }
-        let p_mat: CscMatrix<f64> = p.build();
-        let a_mat: CscMatrix<f64> = a.build();
-        let q_vec = vec![0.0; nz];
-        let solver = DefaultSolver::new(&p_mat, &q_vec, &a_mat, &rows_b, &cones, settings.to_clarabel())
-            .map_err(|e| ExpertError::Clarabel(e.to_string()))?;
-        Ok(HorizonQp { horizon, solver, q_vec, b_vec: rows_b, target: vec![0.0; n + m] })
-    }
-
-    /// Updates q (when the target changed) and b (x₀), solves, and reports the optimal cost
-    /// computed from the trajectory (not from clarabel's objective, which omits constants).
-    fn solve(
-        &mut self,
-        problem: &ExpertProblem,
-        p_terminal: &DMatrix<f64>,
-        x0: &[f64],
-        x_r: &[f64],
-        u_r: &[f64],
-    ) -> ExpertReport {
-        let (n, m) = (problem.n(), problem.m());
-        let blk = n + m;
-        let h = self.horizon;
-        let target_changed = self.target[..n] != *x_r || self.target[n..] != *u_r;
-        if target_changed {
-            self.target[..n].copy_from_slice(x_r);
-            self.target[n..].copy_from_slice(u_r);
-            // q: −2R u_r on u_k, −2Q x_r on x_k, −2P x_r on x_N.
-            for k in 0..h {
-                for i in 0..m {
-                    self.q_vec[k * blk + i] = -2.0 * (0..m).map(|j| problem.r[(i, j)] * u_r[j]).sum::<f64>();
-                }
-                let w = if k + 1 == h { p_terminal } else { &problem.q };
-                for i in 0..n {
-                    self.q_vec[k * blk + m + i] = -2.0 * (0..n).map(|j| w[(i, j)] * x_r[j]).sum::<f64>();
-                }
-            }
-            if self.solver.update_q(&self.q_vec).is_err() {
-                return ExpertReport::failed(SolveOutcome::NumericalError);
-            }
-        }
-        for i in 0..n {
-            self.b_vec[i] = (0..n).map(|j| problem.a[(i, j)] * x0[j]).sum();
-        }
-        if self.solver.update_b(&self.b_vec).is_err() {
-            return ExpertReport::failed(SolveOutcome::NumericalError);
-        }
-        self.solver.solve();
-        let sol = &self.solver.solution;
-        let outcome = SolveOutcome::from_clarabel(sol.status);
-        let (iterations, solve_time) = (sol.iterations, sol.solve_time);
-        if !outcome.is_solved() {
-            return ExpertReport { outcome, value: f64::NAN, tail: f64::NAN, iterations, solve_time };
-        }
-        let z = &sol.x;
-        let mut value = 0.0;
-        for k in 0..h {
-            let xk: &[f64] = if k == 0 { x0 } else { &z[(k - 1) * blk + m..k * blk] };
-            value += quad(&problem.q, xk, x_r) + quad(&problem.r, &z[k * blk..k * blk + m], u_r);
-        }
-        value += quad(p_terminal, &z[(h - 1) * blk + m..h * blk], x_r);
-        ExpertReport { outcome, value, tail: f64::NAN, iterations, solve_time }
-    }
 }

@@ -1,0 +1,303 @@
+//! The MPC (20) condensed into its inputs, on the learner's dual active-set solver: the
+//! default expert.
+//!
+//! With U = (u₀, …, u_{H−1}) and X = (x₁, …, x_H) = Φ x + Γ U, where Φ stacks A^{i+1} and Γ has
+//! the blocks A^{i−j} B (j ≤ i), the cost of (20) is, up to terms without U,
+//!
+//! ```text
+//!     ½ Uᵀ 𝐇 U + fᵀ U,   𝐇 = 2 (Γᵀ Q̄ Γ + R̄),   f = 2 Γᵀ Q̄ (Φ x − X_r) − 2 R̄ U_r,
+//! ```
+//!
+//! with Q̄ = blkdiag(Q, …, Q, P), R̄ = blkdiag(R, …, R), and X_r, U_r the target repeated. The
+//! input box is one row per finite bound and step (one nonzero: its slack costs one flop); a
+//! bound on component c of x_{i+1} is the row ±Γ_{(i,c)} with right-hand side ±bound ∓ (Φ x)_{(i,c)}.
+//! 𝐇 and the rows are fixed, so the solver factorizes them once. Per sample only u₀ = −𝐇⁻¹f
+//! and W change, both affine in (x, x_r, u_r) with gains computed here once: a sample costs
+//! O(N·m·n) before the solve, and the solve starts from the previous sample's active set, which
+//! along a closed loop rarely changes.
+//!
+//! The value V_N*(x) is summed along the trajectory the plan gives (not from the QP's objective,
+//! whose constant terms are dropped), as the clarabel formulation does.
+//!
+//! Memory: the solver keeps the Gram matrix of the d rows (d² numbers), so the condensed form is
+//! refused beyond [`MAX_SOLVER_BYTES`]; `expert.solver = "clarabel"` solves such horizons.
+
+use super::{quad, ExpertError, ExpertProblem, ExpertReport};
+use crate::clarabel_util::SolveOutcome;
+use learner::qp::{floats_len, ActiveSetSolver, HeapStorage, SolveStatus, SolverSettings};
+use nalgebra::DMatrix;
+use std::time::Instant;
+
+/// Largest workspace the condensed expert's solver may hold.
+pub const MAX_SOLVER_BYTES: usize = 256 << 20;
+
+/// The iteration bound of a condensed problem with `inputs` variables and `rows` rows: a cold
+/// solve adds each active row once and drops few, so a bound of several times the sizes is
+/// only reached by a solver that cycles.
+pub fn max_iterations(inputs: usize, rows: usize) -> u32 {
+    u32::try_from(4 * (inputs + rows)).unwrap_or(u32::MAX).max(500)
+}
+
+/// One horizon H of the MPC, condensed, with its solver.
+pub struct CondensedQp {
+    horizon: usize,
+    n: usize,
+    m: usize,
+    solver: ActiveSetSolver<HeapStorage>,
+    /// u₀ = K_x x + K_t [x_r; u_r]: K_x (H·m × n) and K_t (H·m × (n + m)), row-major.
+    k_x: Vec<f64>,
+    k_target: Vec<f64>,
+    /// W = W₀ + W_x x, where W_x is zero on the input rows (the first `first_state_row`) and
+    /// held, row-major, for the state rows after them.
+    w0: Vec<f64>,
+    w_x: Vec<f64>,
+    first_state_row: usize,
+    /// What each row bounds: (step i, component c, +1 for an upper bound, −1 for a lower one);
+    /// input rows first (c an input), then state rows (c a state of x_{i+1}).
+    row_bounds: Vec<(usize, usize, f64)>,
+    /// Scratch for the multipliers (d).
+    mu: Vec<f64>,
+    /// The target of `u0_target` (NaN before the first solve, so it is computed then).
+    target: Vec<f64>,
+    u0_target: Vec<f64>,
+    u0: Vec<f64>,
+    w: Vec<f64>,
+    /// The last solve's inputs u₀ … u_{H−1} (the safe fallback on a failed solve).
+    plan: Vec<f64>,
+    /// Scratch for the value's trajectory (2n).
+    x_scratch: Vec<f64>,
+}
+
+impl CondensedQp {
+    /// Condenses the problem for horizon H and sets up the solver. O(H³m³ + d²·H·m).
+    ///
+    /// # Errors
+    /// [`ExpertError::Invalid`] when the condensed problem would exceed [`MAX_SOLVER_BYTES`] or
+    /// its Hessian is not numerically positive definite.
+    pub fn build(
+        problem: &ExpertProblem,
+        p_terminal: &DMatrix<f64>,
+        horizon: usize,
+    ) -> Result<CondensedQp, ExpertError> {
+        let (n, m) = (problem.n(), problem.m());
+        let nu = horizon * m;
+        let input_rows = problem.u_max.iter().chain(&problem.u_min).filter(|b| b.is_finite()).count();
+        let finite = |v: &Option<Vec<f64>>| v.as_ref().map_or(0, |v| v.iter().filter(|b| b.is_finite()).count());
+        let state_rows = finite(&problem.x_max) + finite(&problem.x_min);
+        let d = horizon * (input_rows + state_rows);
+        let bytes = floats_len(nu, d).saturating_mul(8);
+        if bytes > MAX_SOLVER_BYTES {
+            return Err(ExpertError::Invalid(format!(
+                "condensed, N = {horizon} gives {nu} inputs and {d} constraint rows, whose active-set solver would \
+                 hold {} MiB (at most {} MiB): use expert.solver = \"clarabel\" for this horizon",
+                bytes >> 20,
+                MAX_SOLVER_BYTES >> 20
+            )));
+        }
+        // x_{i+1} = A^{i+1} x + Σ_{j≤i} A^{i−j} B u_j.
+        let mut powers = vec![DMatrix::<f64>::identity(n, n)];
+        for i in 0..horizon {
+            powers.push(&problem.a * &powers[i]);
+        }
+        let mut phi = DMatrix::<f64>::zeros(n * horizon, n);
+        let mut gamma = DMatrix::<f64>::zeros(n * horizon, nu);
+        for i in 0..horizon {
+            phi.view_mut((i * n, 0), (n, n)).copy_from(&powers[i + 1]);
+            for j in 0..=i {
+                gamma.view_mut((i * n, j * m), (n, m)).copy_from(&(&powers[i - j] * &problem.b));
+            }
+        }
+        // Q̄Γ, block row by block row (Q̄ is block diagonal).
+        let mut qg = DMatrix::<f64>::zeros(n * horizon, nu);
+        for i in 0..horizon {
+            let weight = if i + 1 == horizon { p_terminal } else { &problem.q };
+            qg.view_mut((i * n, 0), (n, nu)).copy_from(&(weight * gamma.view((i * n, 0), (n, nu))));
+        }
+        let mut hessian = gamma.transpose() * &qg;
+        for i in 0..horizon {
+            let mut block = hessian.view_mut((i * m, i * m), (m, m));
+            block += &problem.r;
+        }
+        hessian *= 2.0;
+        let hessian = 0.5 * (&hessian + hessian.transpose());
+        // f = F_x x + F_r x_r + F_u u_r, and u₀ = −𝐇⁻¹ f.
+        let f_x = 2.0 * qg.transpose() * &phi;
+        let mut f_t = DMatrix::<f64>::zeros(nu, n + m);
+        for i in 0..horizon {
+            let mut xr_part = f_t.view_mut((0, 0), (nu, n));
+            xr_part -= 2.0 * qg.view((i * n, 0), (n, nu)).transpose();
+            let mut ur_part = f_t.view_mut((i * m, n), (m, m));
+            ur_part -= 2.0 * &problem.r;
+        }
+        let chol = hessian
+            .clone()
+            .cholesky()
+            .ok_or_else(|| ExpertError::Invalid("the condensed MPC's Hessian is not positive definite".into()))?;
+        let k_x = -chol.solve(&f_x);
+        let k_t = -chol.solve(&f_t);
+
+        // Rows, row-major: the input box step by step, then the state bounds.
+        let mut rows = vec![0.0; d * nu];
+        let mut w0 = vec![0.0; d];
+        let mut row_bounds = Vec::with_capacity(d);
+        let mut row = 0;
+        for i in 0..horizon {
+            for c in 0..m {
+                for (bound, sign) in [(problem.u_max[c], 1.0), (problem.u_min[c], -1.0)] {
+                    if bound.is_finite() {
+                        rows[row * nu + i * m + c] = sign;
+                        w0[row] = sign * bound;
+                        row_bounds.push((i, c, sign));
+                        row += 1;
+                    }
+                }
+            }
+        }
+        let first_state_row = row;
+        let mut w_x = vec![0.0; (d - first_state_row) * n];
+        for i in 0..horizon {
+            for c in 0..n {
+                let bounds =
+                    [(problem.x_max.as_ref().map(|v| v[c]), 1.0), (problem.x_min.as_ref().map(|v| v[c]), -1.0)];
+                for (bound, sign) in bounds {
+                    let Some(bound) = bound.filter(|b| b.is_finite()) else { continue };
+                    for j in 0..nu {
+                        rows[row * nu + j] = sign * gamma[(i * n + c, j)];
+                    }
+                    w0[row] = sign * bound;
+                    for k in 0..n {
+                        w_x[(row - first_state_row) * n + k] = -sign * phi[(i * n + c, k)];
+                    }
+                    row_bounds.push((i, c, sign));
+                    row += 1;
+                }
+            }
+        }
+        debug_assert_eq!(row, d);
+
+        let settings = SolverSettings { max_iterations: max_iterations(nu, d), ..SolverSettings::default() };
+        let setup = |e: learner::qp::SetupError| ExpertError::Invalid(format!("condensed MPC: {e}"));
+        let mut solver = ActiveSetSolver::<HeapStorage>::with_capacity(nu, d, settings).map_err(setup)?;
+        solver.set_problem(hessian.as_slice(), nu, &rows).map_err(setup)?;
+        let repeat = |v: &[f64]| -> Vec<f64> { (0..horizon).flat_map(|_| v.iter().copied()).collect() };
+        solver.set_fallback_box(&repeat(&problem.u_min), &repeat(&problem.u_max));
+        let row_major = |a: &DMatrix<f64>| -> Vec<f64> { a.transpose().as_slice().to_vec() };
+        Ok(CondensedQp {
+            horizon,
+            n,
+            m,
+            solver,
+            k_x: row_major(&k_x),
+            k_target: row_major(&k_t),
+            w0,
+            w_x,
+            first_state_row,
+            row_bounds,
+            mu: vec![0.0; d],
+            target: vec![f64::NAN; n + m],
+            u0_target: vec![0.0; nu],
+            u0: vec![0.0; nu],
+            w: vec![0.0; d],
+            plan: vec![0.0; nu],
+            x_scratch: vec![0.0; 2 * n],
+        })
+    }
+
+    /// The inputs u₀ … u_{H−1} of the last solve (H·m entries).
+    pub fn plan(&self) -> &[f64] {
+        &self.plan
+    }
+
+    /// The solver (its active set after a solve).
+    pub fn solver(&self) -> &ActiveSetSolver<HeapStorage> {
+        &self.solver
+    }
+
+    /// The multipliers of the last solve, net per bounded quantity (upper minus lower bound's):
+    /// `inputs[i·m + c]` for u_i's component c, `states[i·n + c]` for x_{i+1}'s. With them the
+    /// Lagrangian of (20) is stationary at the plan: 2R(u_i − u_r) + Bᵀλ_{i+1} + inputs_i = 0
+    /// with the adjoint λ_i = 2Q(x_i − x_r) + states_{i−1} + Aᵀλ_{i+1}.
+    pub fn bound_multipliers(&mut self, inputs: &mut [f64], states: &mut [f64]) {
+        let (n, m, fs) = (self.n, self.m, self.first_state_row);
+        inputs[..self.horizon * m].fill(0.0);
+        states[..self.horizon * n].fill(0.0);
+        self.solver.multipliers(&mut self.mu);
+        for (row, &(i, c, sign)) in self.row_bounds.iter().enumerate() {
+            if row < fs {
+                inputs[i * m + c] += sign * self.mu[row];
+            } else {
+                states[i * n + c] += sign * self.mu[row];
+            }
+        }
+    }
+
+    /// Forms u₀ and W for (x₀, x_r, u_r), solves from the previous active set, and reports
+    /// V_H*(x₀) summed along the plan's trajectory. Allocation-free.
+    pub fn solve(
+        &mut self,
+        problem: &ExpertProblem,
+        p_terminal: &DMatrix<f64>,
+        x0: &[f64],
+        x_r: &[f64],
+        u_r: &[f64],
+    ) -> ExpertReport {
+        let (n, m) = (self.n, self.m);
+        let nt = n + m;
+        if self.target[..n] != *x_r || self.target[n..] != *u_r {
+            self.target[..n].copy_from_slice(x_r);
+            self.target[n..].copy_from_slice(u_r);
+            for (i, out) in self.u0_target.iter_mut().enumerate() {
+                *out = self.k_target[i * nt..(i + 1) * nt].iter().zip(&self.target).map(|(k, t)| k * t).sum();
+            }
+        }
+        for (i, out) in self.u0.iter_mut().enumerate() {
+            *out = self.u0_target[i] + self.k_x[i * n..(i + 1) * n].iter().zip(x0).map(|(k, x)| k * x).sum::<f64>();
+        }
+        let fs = self.first_state_row;
+        self.w[..fs].copy_from_slice(&self.w0[..fs]);
+        for (r, out) in self.w[fs..].iter_mut().enumerate() {
+            *out = self.w0[fs + r] + self.w_x[r * n..(r + 1) * n].iter().zip(x0).map(|(k, x)| k * x).sum::<f64>();
+        }
+        let start = Instant::now();
+        let report = self.solver.solve(&self.u0, &self.w, &mut self.plan);
+        let solve_time = start.elapsed().as_secs_f64();
+        let outcome = match report.status {
+            SolveStatus::Optimal => SolveOutcome::Optimal,
+            SolveStatus::IterationLimit => SolveOutcome::IterationLimit,
+            SolveStatus::Infeasible => SolveOutcome::Infeasible,
+            SolveStatus::InvalidInput => SolveOutcome::InvalidInput,
+            SolveStatus::NotReady | SolveStatus::Inaccurate => SolveOutcome::NumericalError,
+        };
+        let iterations = report.iterations;
+        if !outcome.is_solved() {
+            return ExpertReport { outcome, value: f64::NAN, tail: f64::NAN, iterations, solve_time };
+        }
+        let value = self.trajectory_cost(problem, p_terminal, x0, x_r, u_r);
+        ExpertReport { outcome, value, tail: f64::NAN, iterations, solve_time }
+    }
+
+    /// Σ_{i<H} ‖x_i − x_r‖²_Q + ‖u_i − u_r‖²_R + ‖x_H − x_r‖²_P along the plan from x₀.
+    fn trajectory_cost(
+        &mut self,
+        problem: &ExpertProblem,
+        p_terminal: &DMatrix<f64>,
+        x0: &[f64],
+        x_r: &[f64],
+        u_r: &[f64],
+    ) -> f64 {
+        let (n, m) = (self.n, self.m);
+        let (x, next) = self.x_scratch.split_at_mut(n);
+        x.copy_from_slice(x0);
+        let mut value = 0.0;
+        for i in 0..self.horizon {
+            let u = &self.plan[i * m..(i + 1) * m];
+            value += quad(&problem.q, x, x_r) + quad(&problem.r, u, u_r);
+            for r in 0..n {
+                next[r] = (0..n).map(|c| problem.a[(r, c)] * x[c]).sum::<f64>()
+                    + (0..m).map(|c| problem.b[(r, c)] * u[c]).sum::<f64>();
+            }
+            x.copy_from_slice(next);
+        }
+        value + quad(p_terminal, x, x_r)
+    }
+}

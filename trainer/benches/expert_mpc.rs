@@ -1,8 +1,20 @@
-//! Expert MPC (20) per-sample time on the helicopter, N = 75, over a closed loop with the
-//! default square-wave reference. Prints percentiles of the wall-clock time of `solve`.
-//! Run: `cargo bench -p trainer --bench expert_mpc`.
+//! Expert MPC (20) per-sample time on the helicopter, N = 75, along the paper's closed loop:
+//! the default configuration (square reference of ±0.2 rad, period 20 s, 200 s = 10 000
+//! samples), the expert driving the nominal model. Two problems: the paper's MPC (R = 0.005,
+//! input box) and one with a pitch-rate bound |θ̇| ≤ 0.5 rad/s that the steps make active
+//! (R = 1e-3). Each with the active-set expert (the default) and clarabel, on the same states.
+//!
+//! Per solve it prints p50/p99/max of the whole `ExpertMpc::solve` call (forming u₀ and W, the
+//! solve, the value along the plan) and of the solver alone (`solve_time`), the share of samples
+//! with an active row, and how far clarabel's first input is from the active-set expert's.
+//!
+//! `cargo bench -p trainer --bench expert_mpc`. With `MIMIC_MPC_DUMP=DIR` it also writes each
+//! problem's condensed QP sequence (𝐇, the state rows, f and W per sample, the active-set plan
+//! and its times) to `DIR/mpc_{name}.json`, which `scripts/expert_compare.py` solves with DAQP
+//! warm-started, timed by DAQP's own C timer, side by side.
 
 use model::config::Config;
+use serde::Serialize;
 use std::time::Instant;
 use trainer::{ExpertMpc, ExpertProblem, ExpertSettings};
 
@@ -10,60 +22,157 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     support::stats::percentile(sorted, p).expect("the bench has samples")
 }
 
-fn run(label: &str, settings: ExpertSettings, samples: usize) {
+/// One problem's condensed QP sequence, for DAQP.
+#[derive(Serialize)]
+struct Dump {
+    name: String,
+    inputs: usize,
+    hessian: Vec<f64>,
+    /// Simple bounds on every input.
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    /// The state rows (row-major) and, per sample, their right-hand sides.
+    rows: Vec<f64>,
+    f: Vec<Vec<f64>>,
+    b: Vec<Vec<f64>>,
+    plan: Vec<Vec<f64>>,
+    /// The active-set solve alone, ns.
+    solve_ns: Vec<f64>,
+}
+
+struct Case {
+    name: &'static str,
+    r: f64,
+    rate_bound: Option<f64>,
+}
+
+/// The closed loop under the active-set expert; returns its states and targets.
+fn closed_loop(case: &Case, samples: usize, dump: Option<&std::path::Path>) -> Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> {
     let config = Config::default_config();
     let model = model::plant::nominal_model(&config.plant).unwrap();
-    let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
-    let mut mpc = ExpertMpc::new(problem, settings).unwrap();
+    let reference = model::reference::Reference::from_config(&config.reference).unwrap();
+    let problem = problem_of(case);
+    let mut mpc = ExpertMpc::new(problem.clone(), ExpertSettings::default()).unwrap();
     let mut x = nalgebra::DVector::from_column_slice(&config.plant.x0);
-    let mut times = Vec::with_capacity(samples);
-    let mut iters = Vec::with_capacity(samples);
-    let mut saturated = 0;
-    let mut u = [0.0];
+    let (mut whole, mut alone, mut states) = (vec![], vec![], vec![]);
+    let (mut active, mut u) = (0usize, [0.0]);
+    let inputs = problem.horizon * problem.m();
+    let mut record = Dump {
+        name: case.name.into(),
+        inputs,
+        hessian: vec![],
+        lo: (0..inputs).map(|i| problem.u_min[i % problem.m()]).collect(),
+        hi: (0..inputs).map(|i| problem.u_max[i % problem.m()]).collect(),
+        rows: vec![],
+        f: vec![],
+        b: vec![],
+        plan: vec![],
+        solve_ns: vec![],
+    };
     for k in 0..samples {
-        let t = k as f64 * config.plant.sample_period;
-        // Square wave of amplitude 0.2 rad and period 4 s (steps every 100 samples).
-        let r = if (t / 2.0).floor() as i64 % 2 == 0 { 0.2 } else { -0.2 };
+        let r = reference.value(k as f64 * config.plant.sample_period);
         let (x_r, u_r) = model.steady_state(r).unwrap();
         let start = Instant::now();
         let rep = mpc.solve(x.as_slice(), x_r.as_slice(), u_r.as_slice(), &mut u);
-        times.push(start.elapsed().as_secs_f64() * 1e3);
-        iters.push(rep.iterations as f64);
-        assert!(rep.outcome.is_solved(), "sample {k}: {}", rep.outcome);
-        if u[0].abs() > 23.999 {
-            saturated += 1;
+        whole.push(start.elapsed().as_secs_f64() * 1e6);
+        alone.push(rep.solve_time * 1e6);
+        assert!(rep.outcome.is_solved(), "{} sample {k}: {}", case.name, rep.outcome);
+        let qp = mpc.condensed().expect("the default expert is condensed");
+        active += usize::from(!qp.solver().active_set().is_empty());
+        if dump.is_some() {
+            let data = qp.data();
+            if k == 0 {
+                record.hessian = data.hessian.to_vec();
+                record.rows = data.rows[data.first_state_row * inputs..].to_vec();
+            }
+            // f = −𝐇 u₀.
+            let f = (0..inputs)
+                .map(|i| -(0..inputs).map(|j| data.hessian[i * inputs + j] * data.u0[j]).sum::<f64>())
+                .collect();
+            record.f.push(f);
+            record.b.push(data.w[data.first_state_row..].to_vec());
+            record.plan.push(qp.plan().to_vec());
+            record.solve_ns.push(rep.solve_time * 1e9);
         }
+        states.push((x.as_slice().to_vec(), x_r.as_slice().to_vec(), u_r.as_slice().to_vec()));
         x = model.step(&x, &nalgebra::DVector::from_column_slice(&u));
     }
-    times.sort_by(f64::total_cmp);
-    iters.sort_by(f64::total_cmp);
+    if let Some(dir) = dump {
+        let path = dir.join(format!("mpc_{}.json", case.name));
+        std::fs::write(&path, serde_json::to_string(&record).unwrap()).unwrap();
+        eprintln!("wrote {}", path.display());
+    }
+    print_row(case.name, "active set", &mut whole, &mut alone, active as f64 / samples as f64, None);
+    states
+}
+
+fn problem_of(case: &Case) -> ExpertProblem {
+    let config = Config::default_config();
+    let model = model::plant::nominal_model(&config.plant).unwrap();
+    let mut problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
+    problem.r = nalgebra::DMatrix::from_element(1, 1, case.r);
+    if let Some(bound) = case.rate_bound {
+        problem.x_min = Some(vec![f64::NEG_INFINITY, -bound]);
+        problem.x_max = Some(vec![f64::INFINITY, bound]);
+    }
+    problem
+}
+
+/// clarabel on the same states; prints its times and its distance from the active-set inputs.
+fn clarabel_on(case: &Case, states: &[(Vec<f64>, Vec<f64>, Vec<f64>)]) {
+    let mut exact = ExpertMpc::new(problem_of(case), ExpertSettings::default()).unwrap();
+    let mut mpc = ExpertMpc::new(problem_of(case), ExpertSettings::clarabel()).unwrap();
+    let (mut whole, mut alone, mut diff) = (vec![], vec![], vec![]);
+    let (mut u, mut u_exact) = ([0.0], [0.0]);
+    for (x, x_r, u_r) in states {
+        let start = Instant::now();
+        let rep = mpc.solve(x, x_r, u_r, &mut u);
+        whole.push(start.elapsed().as_secs_f64() * 1e6);
+        alone.push(rep.solve_time * 1e6);
+        assert!(rep.outcome.is_solved());
+        exact.solve(x, x_r, u_r, &mut u_exact);
+        diff.push((u[0] - u_exact[0]).abs());
+    }
+    diff.sort_by(f64::total_cmp);
+    print_row(case.name, "clarabel", &mut whole, &mut alone, f64::NAN, Some(&diff));
+}
+
+fn print_row(name: &str, solver: &str, whole: &mut [f64], alone: &mut [f64], active: f64, diff: Option<&[f64]>) {
+    whole.sort_by(f64::total_cmp);
+    alone.sort_by(f64::total_cmp);
+    let active = if active.is_nan() { "      ".to_string() } else { format!("{:5.1}%", 100.0 * active) };
+    let diff = diff.map_or(String::new(), |d| {
+        format!("{:.1e} {:.1e} {:.1e}", percentile(d, 0.5), percentile(d, 0.99), d[d.len() - 1])
+    });
     println!(
-        "{label:<38} samples {samples}  p50 {:.3} ms  p90 {:.3} ms  p99 {:.3} ms  max {:.3} ms  iterations p50 {}  saturated {saturated}",
-        percentile(&times, 0.5),
-        percentile(&times, 0.9),
-        percentile(&times, 0.99),
-        times[times.len() - 1],
-        percentile(&iters, 0.5),
+        "{name:<10} {solver:<10} | {:8.2} {:8.2} {:9.2} | {:8.2} {:8.2} {:9.2} | {active} | {diff}",
+        percentile(whole, 0.5),
+        percentile(whole, 0.99),
+        whole[whole.len() - 1],
+        percentile(alone, 0.5),
+        percentile(alone, 0.99),
+        alone[alone.len() - 1],
     );
 }
 
 fn main() {
-    let samples = 2000;
-    run("default (tol 1e-8, equilibrate on)", ExpertSettings::default(), samples);
-    run(
-        "tol 1e-6",
-        ExpertSettings { tol_gap_abs: 1e-6, tol_gap_rel: 1e-6, tol_feas: 1e-6, ..ExpertSettings::default() },
-        samples,
+    let samples = 10_000;
+    let dump = std::env::var_os("MIMIC_MPC_DUMP").map(std::path::PathBuf::from);
+    if let Some(dir) = &dump {
+        std::fs::create_dir_all(dir).unwrap();
+    }
+    println!("N = 75, {samples} samples of the paper's closed loop; times in µs per sample");
+    println!(
+        "{:<10} {:<10} | {:>8} {:>8} {:>9} | {:>8} {:>8} {:>9} | active | |u − u_active_set| p50 p99 max (V)",
+        "problem", "solver", "call p50", "p99", "max", "solve p50", "p99", "max"
     );
-    run(
-        "tol 1e-6, equilibrate off",
-        ExpertSettings {
-            tol_gap_abs: 1e-6,
-            tol_gap_rel: 1e-6,
-            tol_feas: 1e-6,
-            equilibrate: false,
-            ..ExpertSettings::default()
-        },
-        samples,
-    );
+    let cases = [
+        Case { name: "paper", r: 0.005, rate_bound: None },
+        Case { name: "rate_bound", r: 1e-3, rate_bound: Some(0.5) },
+    ];
+    for case in &cases {
+        let states = closed_loop(case, samples, dump.as_deref());
+        clarabel_on(case, &states);
+    }
+    println!("(call: the whole ExpertMpc::solve, u₀ and W and the value included; solve: the solver alone)");
 }

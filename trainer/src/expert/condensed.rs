@@ -22,7 +22,7 @@
 //! Memory: the solver keeps the Gram matrix of the d rows (d² numbers), so the condensed form is
 //! refused beyond [`MAX_SOLVER_BYTES`]; `expert.solver = "clarabel"` solves such horizons.
 
-use super::{quad, ExpertError, ExpertProblem, ExpertReport};
+use super::{ExpertError, ExpertProblem, ExpertReport};
 use crate::clarabel_util::SolveOutcome;
 use learner::qp::{floats_len, ActiveSetSolver, HeapStorage, SolveStatus, SolverSettings};
 use nalgebra::DMatrix;
@@ -38,12 +38,33 @@ pub fn max_iterations(inputs: usize, rows: usize) -> u32 {
     u32::try_from(4 * (inputs + rows)).unwrap_or(u32::MAX).max(500)
 }
 
+/// The condensed QP of the last solve (see [`CondensedQp::data`]).
+#[derive(Debug, Clone, Copy)]
+pub struct CondensedData<'a> {
+    /// Variables H·m.
+    pub inputs: usize,
+    /// 𝐇, row-major.
+    pub hessian: &'a [f64],
+    /// M, row-major (d × H·m): the input box's rows first, then the state bounds'.
+    pub rows: &'a [f64],
+    /// The first state bound's row.
+    pub first_state_row: usize,
+    /// The unconstrained minimizer u₀ = −𝐇⁻¹f.
+    pub u0: &'a [f64],
+    /// W.
+    pub w: &'a [f64],
+}
+
 /// One horizon H of the MPC, condensed, with its solver.
 pub struct CondensedQp {
     horizon: usize,
     n: usize,
     m: usize,
     solver: ActiveSetSolver<HeapStorage>,
+    /// 𝐇 (H·m × H·m) and the rows M (d × H·m), row-major, as given to the solver: for
+    /// [`CondensedQp::data`].
+    hessian: Vec<f64>,
+    rows: Vec<f64>,
     /// u₀ = K_x x + K_t [x_r; u_r]: K_x (H·m × n) and K_t (H·m × (n + m)), row-major.
     k_x: Vec<f64>,
     k_target: Vec<f64>,
@@ -64,7 +85,9 @@ pub struct CondensedQp {
     w: Vec<f64>,
     /// The last solve's inputs u₀ … u_{H−1} (the safe fallback on a failed solve).
     plan: Vec<f64>,
-    /// Scratch for the value's trajectory (2n).
+    /// A, B, Q, R and P row-major, for the value along the plan.
+    model: [Vec<f64>; 5],
+    /// Scratch for the value's trajectory (3n).
     x_scratch: Vec<f64>,
 }
 
@@ -179,14 +202,16 @@ impl CondensedQp {
         let setup = |e: learner::qp::SetupError| ExpertError::Invalid(format!("condensed MPC: {e}"));
         let mut solver = ActiveSetSolver::<HeapStorage>::with_capacity(nu, d, settings).map_err(setup)?;
         solver.set_problem(hessian.as_slice(), nu, &rows).map_err(setup)?;
+        let hessian = hessian.as_slice().to_vec();
         let repeat = |v: &[f64]| -> Vec<f64> { (0..horizon).flat_map(|_| v.iter().copied()).collect() };
         solver.set_fallback_box(&repeat(&problem.u_min), &repeat(&problem.u_max));
-        let row_major = |a: &DMatrix<f64>| -> Vec<f64> { a.transpose().as_slice().to_vec() };
         Ok(CondensedQp {
             horizon,
             n,
             m,
             solver,
+            hessian,
+            rows,
             k_x: row_major(&k_x),
             k_target: row_major(&k_t),
             w0,
@@ -199,13 +224,27 @@ impl CondensedQp {
             u0: vec![0.0; nu],
             w: vec![0.0; d],
             plan: vec![0.0; nu],
-            x_scratch: vec![0.0; 2 * n],
+            model: [&problem.a, &problem.b, &problem.q, &problem.r, p_terminal].map(row_major),
+            x_scratch: vec![0.0; 3 * n],
         })
     }
 
     /// The inputs u₀ … u_{H−1} of the last solve (H·m entries).
     pub fn plan(&self) -> &[f64] {
         &self.plan
+    }
+
+    /// The QP of the last solve, ½ Uᵀ𝐇U + fᵀU subject to M U ≤ W with f = −𝐇u₀: for an
+    /// independent solver to solve the same problem (`scripts/expert_compare.py`).
+    pub fn data(&self) -> CondensedData<'_> {
+        CondensedData {
+            inputs: self.horizon * self.m,
+            hessian: &self.hessian,
+            rows: &self.rows,
+            first_state_row: self.first_state_row,
+            u0: &self.u0,
+            w: &self.w,
+        }
     }
 
     /// The solver (its active set after a solve).
@@ -233,14 +272,7 @@ impl CondensedQp {
 
     /// Forms u₀ and W for (x₀, x_r, u_r), solves from the previous active set, and reports
     /// V_H*(x₀) summed along the plan's trajectory. Allocation-free.
-    pub fn solve(
-        &mut self,
-        problem: &ExpertProblem,
-        p_terminal: &DMatrix<f64>,
-        x0: &[f64],
-        x_r: &[f64],
-        u_r: &[f64],
-    ) -> ExpertReport {
+    pub fn solve(&mut self, x0: &[f64], x_r: &[f64], u_r: &[f64]) -> ExpertReport {
         let (n, m) = (self.n, self.m);
         let nt = n + m;
         if self.target[..n] != *x_r || self.target[n..] != *u_r {
@@ -272,32 +304,67 @@ impl CondensedQp {
         if !outcome.is_solved() {
             return ExpertReport { outcome, value: f64::NAN, tail: f64::NAN, iterations, solve_time };
         }
-        let value = self.trajectory_cost(problem, p_terminal, x0, x_r, u_r);
+        let value = self.trajectory_cost(x0, x_r, u_r);
         ExpertReport { outcome, value, tail: f64::NAN, iterations, solve_time }
     }
 
     /// Σ_{i<H} ‖x_i − x_r‖²_Q + ‖u_i − u_r‖²_R + ‖x_H − x_r‖²_P along the plan from x₀.
-    fn trajectory_cost(
-        &mut self,
-        problem: &ExpertProblem,
-        p_terminal: &DMatrix<f64>,
-        x0: &[f64],
-        x_r: &[f64],
-        u_r: &[f64],
-    ) -> f64 {
+    fn trajectory_cost(&mut self, x0: &[f64], x_r: &[f64], u_r: &[f64]) -> f64 {
         let (n, m) = (self.n, self.m);
-        let (x, next) = self.x_scratch.split_at_mut(n);
-        x.copy_from_slice(x0);
-        let mut value = 0.0;
-        for i in 0..self.horizon {
-            let u = &self.plan[i * m..(i + 1) * m];
-            value += quad(&problem.q, x, x_r) + quad(&problem.r, u, u_r);
-            for r in 0..n {
-                next[r] = (0..n).map(|c| problem.a[(r, c)] * x[c]).sum::<f64>()
-                    + (0..m).map(|c| problem.b[(r, c)] * u[c]).sum::<f64>();
-            }
-            x.copy_from_slice(next);
+        let [a, b, q, r, p] = &self.model;
+        let (x, rest) = self.x_scratch.split_at_mut(n);
+        let (next, dx) = rest.split_at_mut(n);
+        let (mut x, mut next) = (x, next);
+        for c in 0..n {
+            x[c] = x0[c];
         }
-        value + quad(p_terminal, x, x_r)
+        let mut value = 0.0;
+        for u in self.plan.chunks_exact(m) {
+            for c in 0..n {
+                dx[c] = x[c] - x_r[c];
+            }
+            value += weighted(q, dx);
+            for c in 0..m {
+                let mut ru = 0.0;
+                for k in 0..m {
+                    ru += r[c * m + k] * (u[k] - u_r[k]);
+                }
+                value += ru * (u[c] - u_r[c]);
+            }
+            for row in 0..n {
+                let mut v = 0.0;
+                for c in 0..n {
+                    v += a[row * n + c] * x[c];
+                }
+                for c in 0..m {
+                    v += b[row * m + c] * u[c];
+                }
+                next[row] = v;
+            }
+            core::mem::swap(&mut x, &mut next);
+        }
+        for c in 0..n {
+            dx[c] = x[c] - x_r[c];
+        }
+        value + weighted(p, dx)
     }
+}
+
+/// A matrix's entries row by row.
+fn row_major(a: &DMatrix<f64>) -> Vec<f64> {
+    a.transpose().as_slice().to_vec()
+}
+
+/// vᵀ W v for W row-major (len(v)²).
+fn weighted(w: &[f64], v: &[f64]) -> f64 {
+    let k = v.len();
+    let mut total = 0.0;
+    for i in 0..k {
+        let mut wv = 0.0;
+        for j in 0..k {
+            wv += w[i * k + j] * v[j];
+        }
+        total += wv * v[i];
+    }
+    total
 }

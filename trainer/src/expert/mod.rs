@@ -260,7 +260,7 @@ impl Horizon {
         u_r: &[f64],
     ) -> ExpertReport {
         match self {
-            Horizon::Condensed(qp) => qp.solve(problem, p_terminal, x0, x_r, u_r),
+            Horizon::Condensed(qp) => qp.solve(x0, x_r, u_r),
             Horizon::Clarabel(qp) => qp.solve(problem, p_terminal, x0, x_r, u_r),
         }
     }
@@ -434,6 +434,14 @@ impl ExpertMpc {
                     plan[i * m..(i + 1) * m].copy_from_slice(&qp.variables()[i * (n + m)..i * (n + m) + m]);
                 }
             }
+        }
+    }
+
+    /// The condensed problem of the active-set solver (`None` for clarabel).
+    pub fn condensed(&self) -> Option<&condensed::CondensedQp> {
+        match &self.main {
+            Horizon::Condensed(qp) => Some(qp),
+            Horizon::Clarabel(_) => None,
         }
     }
 

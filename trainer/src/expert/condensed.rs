@@ -315,9 +315,7 @@ impl CondensedQp {
         let (x, rest) = self.x_scratch.split_at_mut(n);
         let (next, dx) = rest.split_at_mut(n);
         let (mut x, mut next) = (x, next);
-        for c in 0..n {
-            x[c] = x0[c];
-        }
+        x.copy_from_slice(&x0[..n]);
         let mut value = 0.0;
         for u in self.plan.chunks_exact(m) {
             for c in 0..n {

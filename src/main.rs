@@ -293,11 +293,14 @@ fn offline_command(
             );
             println!("  LMI (17) fit:             {:.3} s", r.fit_seconds);
             println!(
-                "  compute per input (p50):  learner {:.0} ns, expert MPC {:.0} ns  ({:.0}x)",
+                "  compute per input (p50):  learner {:.0} ns, expert MPC {:.0} ns active set ({:.1}x), {:.0} ns clarabel ({:.0}x)",
                 r.learner_p50_ns,
                 r.expert_p50_ns,
-                r.expert_p50_ns / r.learner_p50_ns
+                r.expert_p50_ns / r.learner_p50_ns,
+                r.expert_clarabel_p50_ns,
+                r.expert_clarabel_p50_ns / r.learner_p50_ns
             );
+            println!("  clarabel vs active set:   max |Δu| {:.1e} V", r.clarabel_max_input_difference);
             if let Ok(json) = serde_json::to_string(&r) {
                 println!("{json}");
             }

@@ -6,7 +6,9 @@
 //! 2. `trainer expert` labels both sets with the MPC's actions (and writes the learner's C.toml);
 //! 3. `trainer fit` learns θ by the LMI (17) on the training set;
 //! 4. `controller eval --bench` evaluates the learned policy on the held-out states;
-//! 5. the report compares the learner's inputs with the expert's and the two compute times.
+//! 5. the report compares the learner's inputs with the expert's and the compute times: the
+//!    learner's against the expert's with its default active-set solver, and against clarabel's,
+//!    which labels the held-out states once more for that (and for how far its inputs are).
 //!
 //! Everything it writes stays in `--out DIR`, so each step can be rerun by hand.
 
@@ -48,8 +50,12 @@ pub struct OfflineReport {
     pub fit_seconds: f64,
     /// The learner's per-evaluation time, p50, nanoseconds.
     pub learner_p50_ns: f64,
-    /// The expert MPC's per-solve time, p50, nanoseconds.
+    /// The expert MPC's per-solve time with its active-set solver, p50, nanoseconds.
     pub expert_p50_ns: f64,
+    /// The same with clarabel, on the held-out states, p50, nanoseconds.
+    pub expert_clarabel_p50_ns: f64,
+    /// Largest |u_clarabel − u_active_set| over the held-out states, volts.
+    pub clarabel_max_input_difference: f64,
 }
 
 /// A small deterministic generator (SplitMix64), so the state sets are reproducible without a
@@ -138,6 +144,9 @@ pub fn run_offline(bins: &Binaries, opts: &OfflineOptions) -> Result<OfflineRepo
     let expert = |states: &str, out: &str, constraints: bool| -> Result<serde_json::Value, String> {
         let mut cmd = Command::new(&bins.trainer);
         cmd.arg("expert").arg("--states").arg(path(states)).arg("--out").arg(path(out));
+        if out.contains("clarabel") {
+            cmd.arg("--solver").arg("clarabel");
+        }
         if let Some(c) = &opts.config {
             cmd.arg("--config").arg(c);
         }
@@ -146,8 +155,9 @@ pub fn run_offline(bins: &Binaries, opts: &OfflineOptions) -> Result<OfflineRepo
         }
         json_line(&run(&mut cmd, "trainer expert")?, "trainer expert")
     };
-    let train_summary = expert("train_states.csv", "train_data.csv", true)?;
-    expert("test_states.csv", "test_data.csv", false)?;
+    expert("train_states.csv", "train_data.csv", true)?;
+    let test_summary = expert("test_states.csv", "test_data.csv", false)?;
+    let clarabel_summary = expert("test_states.csv", "test_data_clarabel.csv", false)?;
 
     let fit = run(
         Command::new(&bins.trainer)
@@ -162,14 +172,23 @@ pub fn run_offline(bins: &Binaries, opts: &OfflineOptions) -> Result<OfflineRepo
     )?;
     let fit = json_line(&fit, "trainer fit")?;
 
-    // The held-out features and the expert's inputs.
+    // The held-out features and the expert's inputs, and clarabel's for the same states.
     let test_path = path("test_data.csv");
     let (header, rows) = read_table(&test_path)?;
+    let clarabel_path = path("test_data_clarabel.csv");
+    let (clarabel_header, clarabel_rows) = read_table(&clarabel_path)?;
+    let clarabel_u0 = column(&clarabel_header, "u0", &clarabel_path)?;
     let n_s = header.iter().filter(|h| h.starts_with('s')).count();
     let u0 = column(&header, "u0", &test_path)?;
     let mut states = (0..n_s).map(|i| format!("s{i}")).collect::<Vec<_>>().join(",");
     states.push('\n');
     let mut expert_u = Vec::with_capacity(rows.len());
+    let mut clarabel_difference: f64 = 0.0;
+    for (row, clarabel_row) in rows.iter().zip(&clarabel_rows) {
+        let parse =
+            |text: &str| text.parse::<f64>().map_err(|e| format!("{}: u0 `{text}`: {e}", clarabel_path.display()));
+        clarabel_difference = clarabel_difference.max((parse(&row[u0])? - parse(&clarabel_row[clarabel_u0])?).abs());
+    }
     for row in &rows {
         states.push_str(&row[..n_s].join(","));
         states.push('\n');
@@ -213,6 +232,8 @@ pub fn run_offline(bins: &Binaries, opts: &OfflineOptions) -> Result<OfflineRepo
         saturated_share: saturated as f64 / expert_u.len().max(1) as f64,
         fit_seconds: number(&fit, "solve_time", "trainer fit")?,
         learner_p50_ns: number(&eval, "p50_ns", "controller eval")?,
-        expert_p50_ns: 1e9 * number(&train_summary, "solve_time_p50", "trainer expert")?,
+        expert_p50_ns: 1e9 * number(&test_summary, "solve_time_p50", "trainer expert")?,
+        expert_clarabel_p50_ns: 1e9 * number(&clarabel_summary, "solve_time_p50", "trainer expert --solver clarabel")?,
+        clarabel_max_input_difference: clarabel_difference,
     })
 }

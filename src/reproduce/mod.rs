@@ -26,6 +26,7 @@
 //! over 10⁴ samples is ~40 minutes; this schedule keeps the run within minutes.
 
 pub mod analysis;
+pub mod expert_replay;
 pub mod plot;
 
 use crate::binaries::Binaries;
@@ -434,8 +435,23 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
         sweep.push(row);
     }
 
+    // Both expert solvers on the timing run's states, in this process.
+    let timing_name = ["inverse", "inverse_tcut"].into_iter().find(|n| runs.contains_key(n));
+    let replay = match timing_name {
+        Some(name) => {
+            let replay = expert_replay::replay(&opts.out.join(name))?;
+            println!(
+                "mimic reproduce: expert replayed on {} states of {name}: active set p50 {:.1} µs, clarabel p50 {:.1} µs",
+                replay.samples,
+                replay.active_set.p50 / 1e3,
+                replay.clarabel.p50 / 1e3
+            );
+            Some(replay)
+        }
+        None => None,
+    };
     let wall_s = started.elapsed().as_secs_f64();
-    let report = summarize(opts, &config, &runs, &sweep, wall_s)?;
+    let report = summarize(opts, &config, &runs, &sweep, replay.as_ref(), wall_s)?;
     write_outputs(opts, &runs, &report)?;
     Ok(report)
 }
@@ -446,6 +462,7 @@ fn summarize(
     config: &Config,
     runs: &BTreeMap<&'static str, RunData>,
     sweep: &[Value],
+    replay: Option<&expert_replay::ExpertReplay>,
     wall_s: f64,
 ) -> Result<ReproduceReport, ReproduceError> {
     let ts = config.plant.sample_period;
@@ -493,12 +510,28 @@ fn summarize(
     let learner_ns = timing_run.and_then(|d| d.learner_ns);
     let mpc_ns = timing_run.and_then(|d| Some((quantile(&d.expert_ns, 0.5)?, quantile(&d.expert_ns, 0.99)?)));
     let ratio = learner_ns.zip(mpc_ns).map(|(l, m)| (m.0 / l.0, m.1 / l.1));
+    let replayed = |p: expert_replay::Percentiles| {
+        json!({
+            "p50": p.p50,
+            "p99": p.p99,
+            "ratio": learner_ns.map(|l| p.p50 / l.0),
+            "ratio_p99": learner_ns.map(|l| p.p99 / l.1),
+        })
+    };
     let timing = json!({
         "run": timing_run.map(|_| if runs.contains_key("inverse") { "inverse" } else { "inverse_tcut" }),
         "learner_ns": learner_ns.map(|(p50, p99)| json!({"p50": p50, "p99": p99})),
+        "mpc_solver": config.expert.solver.as_str(),
         "mpc_ns": mpc_ns.map(|(p50, p99)| json!({"p50": p50, "p99": p99})),
         "ratio": ratio.map(|r| r.0),
         "ratio_p99": ratio.map(|r| r.1),
+        "replay": replay.map(|r| json!({
+            "samples": r.samples,
+            "active_set_ns": replayed(r.active_set),
+            "clarabel_ns": replayed(r.clarabel),
+            "clarabel_max_input_difference": r.max_input_difference,
+            "clarabel_p99_input_difference": r.p99_input_difference,
+        })),
     });
 
     // The targets, each with the figure that decides it.
@@ -624,14 +657,30 @@ fn markdown(s: &Value, times: &[f64], range: f64) -> String {
     ));
     let tm = &s["timing"];
     let ns = |v: &Value| v.as_f64().map_or("—".into(), |v| format!("{:.0} ns", v));
+    let times = |v: &Value| v.as_f64().map_or("—".into(), |v| format!("{v:.1}×"));
+    let horizon = &s["paper_scenario"]["horizon"];
     md.push_str(&format!(
-        "\n### Compute time per input (same run: `{}`)\n\n| | p50 | p99 |\n|---|---:|---:|\n| learner (controller, QP (5)) | {} | {} |\n| expert MPC (N = {}) | {} | {} |\n| ratio | {} | {} |\n",
+        "\n### Compute time per input (same run: `{}`)\n\n| | p50 | p99 | expert / learner (p50, p99) |\n|---|---:|---:|---:|\n| learner (controller, QP (5)) | {} | {} | |\n| expert MPC, N = {horizon}, `{}` (trainer, in the loop) | {} | {} | {}, {} |\n",
         tm["run"].as_str().unwrap_or("—"),
         ns(&tm["learner_ns"]["p50"]), ns(&tm["learner_ns"]["p99"]),
-        s["paper_scenario"]["horizon"], ns(&tm["mpc_ns"]["p50"]), ns(&tm["mpc_ns"]["p99"]),
-        tm["ratio"].as_f64().map_or("—".into(), |v| format!("{v:.0}×")),
-        tm["ratio_p99"].as_f64().map_or("—".into(), |v| format!("{v:.0}×")),
+        tm["mpc_solver"].as_str().unwrap_or("—"),
+        ns(&tm["mpc_ns"]["p50"]), ns(&tm["mpc_ns"]["p99"]),
+        times(&tm["ratio"]), times(&tm["ratio_p99"]),
     ));
+    let rp = &tm["replay"];
+    if rp.is_object() {
+        for (label, key) in [("active set", "active_set_ns"), ("clarabel", "clarabel_ns")] {
+            md.push_str(&format!(
+                "| expert MPC, N = {horizon}, {label} (the run's {} states replayed in one process) | {} | {} | {}, {} |\n",
+                rp["samples"], ns(&rp[key]["p50"]), ns(&rp[key]["p99"]), times(&rp[key]["ratio"]), times(&rp[key]["ratio_p99"]),
+            ));
+        }
+        md.push_str(&format!(
+            "\nThe active-set expert is exact to rounding; clarabel (interior point, tolerance 1e-8) is off from it by up to {} V on these states (p99 {} V).\n",
+            fmt_e(rp["clarabel_max_input_difference"].as_f64()),
+            fmt_e(rp["clarabel_p99_input_difference"].as_f64()),
+        ));
+    }
     md.push_str("\n### Targets\n\n| target | met | figure |\n|---|---|---|\n");
     for t in s["targets"].as_array().into_iter().flatten() {
         let met = match t["met"].as_bool() {

@@ -14,7 +14,7 @@ use crate::fit::{FitError, FitReport};
 use crate::lmi::{fit_inverse, LmiSettings};
 use crate::online::{fit_online, OnlineSettings};
 use crate::regression::{fit_regression, RegressionSettings};
-use crate::{ExpertMpc, ExpertProblem, ExpertSettings};
+use crate::{ExpertMpc, ExpertProblem, ExpertSettings, ExpertSolver};
 use learner::{limits::MAX_INPUTS, limits::MAX_ROWS};
 use learner::{ActiveSetSolver, LearnerConstraints, SolverSettings, Theta};
 use model::config::LearnMethod;
@@ -177,9 +177,11 @@ pub struct ExpertSummary {
     pub states: usize,
     /// Rows written (states plus applied-action rows).
     pub rows: usize,
-    /// Median clarabel solve time of the expert MPC, seconds.
+    /// The solver that labelled them (`active_set`, `clarabel`).
+    pub solver: &'static str,
+    /// Median time of one expert MPC solve (the whole call, wall clock), seconds.
     pub solve_time_p50: f64,
-    /// Largest clarabel solve time, seconds.
+    /// Largest such time, seconds.
     pub solve_time_max: f64,
 }
 
@@ -202,11 +204,18 @@ pub fn run_expert(
     states: &Path,
     out: &Path,
     constraints_out: Option<&Path>,
+    solver: Option<ExpertSolver>,
 ) -> Result<ExpertSummary, CliError> {
     let Scenario { config, model, .. } = Scenario::load(config).map_err(|e| CliError(e.to_string()))?;
     let (n, m) = (model.n(), model.m());
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
-    let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).map_err(|e| CliError(e.to_string()))?;
+    let solver = solver.unwrap_or(config.expert.solver);
+    let settings = ExpertSettings {
+        solver,
+        time_limit_s: config.expert.time_budget_ms.filter(|_| solver == ExpertSolver::Clarabel).map(|ms| ms / 1e3),
+        ..ExpertSettings::default()
+    };
+    let mut mpc = ExpertMpc::new(problem, settings).map_err(|e| CliError(e.to_string()))?;
 
     let sname = states.display().to_string();
     let err = |line: u64, msg: String| CliError(format!("{sname}:{line}: {msg}"));
@@ -267,11 +276,12 @@ pub fn run_expert(
             }
         }
         let (x_r, u_r) = model.steady_state(r).map_err(|e| err(line, format!("column r: {e}")))?;
+        let started = std::time::Instant::now();
         let rep = mpc.solve(&x, x_r.as_slice(), u_r.as_slice(), &mut u);
+        times.push(started.elapsed().as_secs_f64());
         if !rep.outcome.is_solved() {
             return Err(err(line, format!("the expert MPC did not solve from this state: {}", rep.outcome)));
         }
-        times.push(rep.solve_time);
         learner::features::write_features(&x, x_r.as_slice(), &mut s);
         data.push_sample(&s, &u, rep.value, true).map_err(|e| err(line, e.to_string()))?;
         if with_u {
@@ -295,6 +305,7 @@ pub fn run_expert(
     Ok(ExpertSummary {
         states: records.len(),
         rows: data.len(),
+        solver: solver.as_str(),
         solve_time_p50: times[times.len() / 2],
         solve_time_max: *times.last().expect("non-empty"),
     })

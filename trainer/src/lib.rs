@@ -16,7 +16,7 @@ pub mod expert;
 pub mod riccati;
 
 pub use clarabel_util::SolveOutcome;
-pub use expert::{ExpertError, ExpertMpc, ExpertProblem, ExpertReport, ExpertSettings};
+pub use expert::{ExpertError, ExpertMpc, ExpertProblem, ExpertReport, ExpertSettings, ExpertSolver};
 pub mod dataset;
 pub mod fit;
 pub mod lmi;

@@ -3,7 +3,7 @@
 //! failure.
 
 use clap::{Parser, Subcommand};
-use model::config::{LearnMethod, RunMode};
+use model::config::{ExpertSolver, LearnMethod, RunMode};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use support::cli::{LogArgs, OutputArgs, SystemArgs};
@@ -112,6 +112,9 @@ enum Command {
         /// Also write the learner's constraints for this expert as a C.toml.
         #[arg(long)]
         constraints_out: Option<PathBuf>,
+        /// The expert's solver, instead of the configuration's `expert.solver`.
+        #[arg(long, value_enum)]
+        solver: Option<ExpertSolver>,
     },
 }
 
@@ -225,8 +228,8 @@ fn main() -> ExitCode {
                 }
             }
         }
-        Command::Expert { config, states, out, constraints_out } => {
-            run_expert(config.as_deref(), &states, &out, constraints_out.as_deref())
+        Command::Expert { config, states, out, constraints_out, solver } => {
+            run_expert(config.as_deref(), &states, &out, constraints_out.as_deref(), solver)
                 .map(|r| serde_json::to_string(&r).expect("the summary serializes"))
                 .map_err(|e| e.to_string())
         }

@@ -862,8 +862,8 @@ fn an_infeasible_state_box_gives_counted_infeasible_ticks_and_expert_failures_an
     assert!(u64_of(&t_rep, "expert_failures") >= 1, "{t_rep}");
 }
 
-/// 6c. An expert MPC that runs over its budget (`expert.time_budget_ms`, here 1 ns: every solve
-///     is over it): no advice for any sample, each counted as an expert failure, the acks still
+/// 6c. An expert MPC that runs over its budget (clarabel's `expert.time_budget_ms`, here 1 ns:
+///     every solve is over it): no advice for any sample, each counted as an expert failure, the acks still
 ///     sent (the lockstep plant waits for them) and the loop runs to the end on the θ file.
 #[test]
 fn an_expert_over_its_time_budget_gives_counted_failures_and_the_loop_goes_on() {
@@ -871,7 +871,7 @@ fn an_expert_over_its_time_budget_gives_counted_failures_and_the_loop_goes_on() 
     let rig = Rig::new("fault-budget");
     let theta = rig.theta_file("theta.json", 40.0);
     let th = theta.to_str().unwrap();
-    let config = "[expert]\ntime_budget_ms = 0.000001\n[run]\nrefit_every = 10\n";
+    let config = "[expert]\nsolver = \"clarabel\"\ntime_budget_ms = 0.000001\n[run]\nrefit_every = 10\n";
     let (c_rep, p_rep, t_rep, rows) = lockstep_system(&rig, config, "2", &["--theta", th], Some(&["--theta", th]));
     let t_rep = t_rep.unwrap();
     assert_eq!(u64_of(&p_rep, "ticks"), 100, "{p_rep}");

@@ -245,7 +245,7 @@ pub const fn flags_len(d: usize) -> usize {
 /// Floats of one problem's layout (after the fallback box): see [`Work`].
 const fn problem_floats(n: usize, d: usize) -> usize {
     let k = if n < d { n } else { d };
-    2 * d * n + d * d + n * n + 2 * k * k + 4 * k + 3 * d + n
+    2 * d * n + d * d + n * n + 2 * k * k + 5 * k + 3 * d + n
 }
 
 /// Where a solver keeps its buffers. See the module documentation.
@@ -259,6 +259,9 @@ pub trait Storage {
     /// Zeroed buffers for problems of up to `n` variables and `d` rows, or `None` when this
     /// storage cannot hold them.
     fn allocate(n: usize, d: usize) -> Option<(Self::Floats, Self::Indices, Self::Flags)>;
+    /// The capacities, when the type fixes them: the layout's strides are then constants the
+    /// compiler folds into every index (as it would for arrays of arrays).
+    const CAPACITY: Option<(usize, usize)> = None;
 }
 
 /// Arrays held by value, for up to [`MAX_INPUTS`] variables and [`MAX_ROWS`] rows (about
@@ -271,6 +274,7 @@ const FIXED_INDICES: usize = indices_len(MAX_INPUTS, MAX_ROWS);
 const FIXED_FLAGS: usize = flags_len(MAX_ROWS);
 
 impl Storage for FixedStorage {
+    const CAPACITY: Option<(usize, usize)> = Some((MAX_INPUTS, MAX_ROWS));
     type Floats = [f64; FIXED_FLOATS];
     type Indices = [usize; FIXED_INDICES];
     type Flags = [bool; FIXED_FLAGS];
@@ -396,25 +400,35 @@ impl<S: Storage> ActiveSetSolver<S> {
     /// The views of the buffers that a solve uses, for the current problem's layout.
     #[inline(always)]
     fn work(&mut self) -> Work<'_> {
-        let (fallback, mut f) = self.floats.as_mut().split_at_mut(2 * self.n_cap);
+        let (ns, ds) = self.strides();
+        let (fallback, mut f) = self.floats.as_mut().split_at_mut(2 * ns);
         let (mut ix, mut fl) = (self.indices.as_mut(), self.flags.as_mut());
-        Work::split(self.n, self.d, self.k_max, &mut self.k, &mut self.updates, fallback, &mut f, &mut ix, &mut fl)
+        let dims = Dims { n: self.n, d: self.d, ns, ds };
+        Work::split(dims, &mut self.k, &mut self.updates, fallback, &mut f, &mut ix, &mut fl)
+    }
+
+    /// The layout's strides: the capacities, constants for a [`Storage`] that fixes them.
+    #[inline(always)]
+    fn strides(&self) -> (usize, usize) {
+        S::CAPACITY.unwrap_or((self.n_cap, self.d_cap))
     }
 
     /// All views of the buffers for the current problem's layout: what a solve uses
     /// ([`work`](Self::work), which splits off only that: a bounds check per view), and L⁻¹
     /// and the saved warm start after it.
     fn views(&mut self) -> (Work<'_>, Cold<'_>) {
-        let (n, d, k) = (self.n, self.d, self.k_max);
-        let (fallback, mut f) = self.floats.as_mut().split_at_mut(2 * self.n_cap);
+        let (ns, ds) = self.strides();
+        let kc = ns.min(ds);
+        let (fallback, mut f) = self.floats.as_mut().split_at_mut(2 * ns);
         let (mut ix, mut fl) = (self.indices.as_mut(), self.flags.as_mut());
-        let work = Work::split(n, d, k, &mut self.k, &mut self.updates, fallback, &mut f, &mut ix, &mut fl);
+        let dims = Dims { n: self.n, d: self.d, ns, ds };
+        let work = Work::split(dims, &mut self.k, &mut self.updates, fallback, &mut f, &mut ix, &mut fl);
         let cold = Cold {
-            l_inv: take(&mut f, n * n),
-            lambda_saved: take(&mut f, k),
-            chol_saved: take(&mut f, k * k),
-            active_saved: take(&mut ix, k),
-            is_active_saved: take(&mut fl, d),
+            l_inv: take(&mut f, ns * ns),
+            lambda_saved: take(&mut f, kc),
+            chol_saved: take(&mut f, kc * kc),
+            active_saved: take(&mut ix, kc),
+            is_active_saved: take(&mut fl, ds),
         };
         (work, cold)
     }
@@ -466,7 +480,7 @@ impl<S: Storage> ActiveSetSolver<S> {
         self.d = d;
         self.k_max = n.min(d);
         let (mut ws, cold) = self.views();
-        if !factorize_hessian(cold.l_inv, n, hessian) {
+        if !factorize_hessian(cold.l_inv, n, ws.ns, hessian) {
             self.n = 0;
             self.d = 0;
             self.k_max = 0;
@@ -489,7 +503,7 @@ impl<S: Storage> ActiveSetSolver<S> {
     /// Sets the box the safe fallback is clamped into (±∞ where open). Non-finite or crossed
     /// bounds, and components beyond the slices, are left open.
     pub fn set_fallback_box(&mut self, u_lo: &[f64], u_hi: &[f64]) {
-        let n_cap = self.n_cap;
+        let n_cap = self.strides().0;
         let (lo_buf, rest) = self.floats.as_mut().split_at_mut(n_cap);
         let hi_buf = &mut rest[..n_cap];
         for i in 0..n_cap {
@@ -508,8 +522,9 @@ impl<S: Storage> ActiveSetSolver<S> {
     /// Saves what the next solve starts from (the active set, its multipliers and factor) in
     /// the solver's own storage, to put back with [`restore_warm_start`](Self::restore_warm_start).
     pub fn save_warm_start(&mut self) {
-        let (k, kc) = (self.k, self.k_max);
+        let k = self.k;
         let (ws, cold) = self.views();
+        let kc = ws.kc;
         cold.lambda_saved[..k].copy_from_slice(&ws.lambda[..k]);
         cold.chol_saved[..k * kc].copy_from_slice(&ws.chol[..k * kc]);
         cold.active_saved[..k].copy_from_slice(&ws.active[..k]);
@@ -522,12 +537,16 @@ impl<S: Storage> ActiveSetSolver<S> {
     /// same problem: the next solve then runs exactly as if the solves in between had not
     /// happened (the per-solve data — u₀, h, the slacks — is recomputed by every solve).
     pub fn restore_warm_start(&mut self) {
-        let (k, kc) = (self.saved_k.min(self.k_max), self.k_max);
+        let k = self.saved_k.min(self.k_max);
         let (ws, cold) = self.views();
+        let kc = ws.kc;
         ws.lambda[..k].copy_from_slice(&cold.lambda_saved[..k]);
         ws.chol[..k * kc].copy_from_slice(&cold.chol_saved[..k * kc]);
         ws.active[..k].copy_from_slice(&cold.active_saved[..k]);
         ws.is_active.copy_from_slice(cold.is_active_saved);
+        for a in 0..k {
+            ws.diag_inv[a] = 1.0 / ws.chol[a * kc + a];
+        }
         self.k = k;
         self.updates = self.saved_updates;
     }
@@ -565,8 +584,8 @@ impl<S: Storage> ActiveSetSolver<S> {
             return self.fallback_zero(u, SolveStatus::InvalidInput);
         }
         let (settings, max_row_l1) = (self.settings, self.max_row_l1);
-        let ws = self.work();
-        ws.u0.copy_from_slice(&u0[..n]);
+        let mut ws = self.work();
+        ws.u0[..n].copy_from_slice(&u0[..n]);
         ws.iterate(&settings, max_row_l1, w, u)
     }
 
@@ -581,20 +600,21 @@ impl<S: Storage> ActiveSetSolver<S> {
             return self.fallback_zero(u, SolveStatus::InvalidInput);
         }
         let (settings, max_row_l1) = (self.settings, self.max_row_l1);
-        let (ws, cold) = self.views();
+        let (mut ws, cold) = self.views();
         // u₀ = −L⁻ᵀ L⁻¹ f, through the first n entries of `u` as scratch.
+        let ns = ws.ns;
         for i in 0..n {
-            let row = &cold.l_inv[i * n..i * n + i + 1];
+            let row = &cold.l_inv[i * ns..i * ns + i + 1];
             u[i] = row.iter().zip(&f[..=i]).map(|(a, b)| a * b).sum();
         }
         for i in 0..n {
             let mut x = 0.0;
             for c in i..n {
-                x += cold.l_inv[c * n + i] * u[c];
+                x += cold.l_inv[c * ns + i] * u[c];
             }
             ws.u0[i] = -x;
         }
-        if ws.u0.iter().chain(&w[..d]).any(|x| !x.is_finite()) {
+        if ws.u0[..n].iter().chain(&w[..d]).any(|x| !x.is_finite()) {
             return self.fallback_zero(u, SolveStatus::InvalidInput);
         }
         ws.iterate(&settings, max_row_l1, w, u)
@@ -605,16 +625,41 @@ impl<S: Storage> ActiveSetSolver<S> {
     /// with its receive. No allocation, no effect on results.
     pub fn prefetch(&self) {
         use crate::prefetch::prefetch;
-        let (n, d) = (self.n, self.d);
+        let (n, d, k) = (self.n, self.d, self.k);
+        let at = Offsets::of(self.strides());
+        let (ns, ds, kc) = (at.ns, at.ds, at.kc);
         prefetch(&self.settings);
         prefetch(&self.k);
-        let floats = self.floats.as_ref();
-        // u₀ … the Gram matrix, in the order of [`Work`]: all but L⁻¹ and the saved warm start.
-        let k = self.k_max;
-        let hot = 2 * self.n_cap + n + 3 * d + 3 * k + k * k + 2 * d * n + d * d;
-        prefetch(&floats[..hot.min(floats.len())]);
+        let f = self.floats.as_ref();
+        if f.len() < at.end {
+            return;
+        }
+        for start in [0, ns, at.u0] {
+            prefetch(&f[start..start + n]);
+        }
+        for start in [at.h, at.h + ds, at.h + 2 * ds] {
+            prefetch(&f[start..start + d]);
+        }
+        prefetch(&f[at.lambda..at.lambda + 4 * kc]);
+        for a in 0..k.min(kc) {
+            prefetch(&f[at.chol + a * kc..at.chol + a * kc + k]);
+        }
+        for j in 0..d {
+            prefetch(&f[at.m_rows + j * ns..at.m_rows + j * ns + n]);
+        }
         let indices = self.indices.as_ref();
-        prefetch(&indices[..(self.k_max + 2 * d).min(indices.len())]);
+        for &row in indices.iter().take(k.min(kc)) {
+            let (b, g) = (at.back + row.min(ds) * ns, at.gram + row.min(ds) * ds);
+            if g + d <= f.len() {
+                prefetch(&f[b..b + n]);
+                prefetch(&f[g..g + d]);
+            }
+        }
+        prefetch(&indices[..kc.min(indices.len())]);
+        if indices.len() >= kc + 2 * ds {
+            prefetch(&indices[kc..kc + d]);
+            prefetch(&indices[kc + ds..kc + ds + d]);
+        }
         prefetch(&self.flags.as_ref()[..d.min(self.flags.as_ref().len())]);
     }
 
@@ -622,10 +667,9 @@ impl<S: Storage> ActiveSetSolver<S> {
     /// for inactive rows), such that H u + f + Mᵀμ = 0 at an optimal solve.
     pub fn multipliers(&self, mu: &mut [f64]) {
         let d = self.d;
-        // g_scale and λ in the order of [`Work`]: after u₀, h and the slacks.
-        let base = 2 * self.n_cap + self.n + 2 * d;
+        let at = Offsets::of(self.strides());
         let floats = self.floats.as_ref();
-        let (g_scale, lambda) = (&floats[base..base + d], &floats[base + d..base + d + self.k]);
+        let (g_scale, lambda) = (&floats[at.g_scale..at.g_scale + d], &floats[at.lambda..at.lambda + self.k]);
         for x in mu.iter_mut().take(d) {
             *x = 0.0;
         }
@@ -654,37 +698,37 @@ impl<S: Storage> ActiveSetSolver<S> {
 }
 
 /// L⁻¹ of H = LLᵀ into `l_inv`; false when H is not numerically positive definite.
-fn factorize_hessian(l: &mut [f64], n: usize, hessian: &[f64]) -> bool {
+fn factorize_hessian(l: &mut [f64], n: usize, ns: usize, hessian: &[f64]) -> bool {
     l.fill(0.0);
     for j in 0..n {
         let mut diag = hessian[j * n + j];
         for k in 0..j {
-            diag -= l[j * n + k] * l[j * n + k];
+            diag -= l[j * ns + k] * l[j * ns + k];
         }
         if !(diag > 0.0) || !diag.is_finite() {
             return false;
         }
         let ljj = crate::math::sqrt(diag);
-        l[j * n + j] = ljj;
+        l[j * ns + j] = ljj;
         for i in (j + 1)..n {
             // The lower triangle of a symmetric H; its upper triangle is not read.
             let mut v = hessian[i * n + j];
             for k in 0..j {
-                v -= l[i * n + k] * l[j * n + k];
+                v -= l[i * ns + k] * l[j * ns + k];
             }
-            l[i * n + j] = v / ljj;
+            l[i * ns + j] = v / ljj;
         }
     }
     // In place, column by column: column j of L⁻¹ needs L's entries right of it (not yet
     // overwritten) and the entries of L⁻¹ above it in the same column (just written).
     for j in 0..n {
-        l[j * n + j] = 1.0 / l[j * n + j];
+        l[j * ns + j] = 1.0 / l[j * ns + j];
         for i in (j + 1)..n {
             let mut v = 0.0;
             for k in j..i {
-                v += l[i * n + k] * l[k * n + j];
+                v += l[i * ns + k] * l[k * ns + j];
             }
-            l[i * n + j] = -v / l[i * n + i];
+            l[i * ns + j] = -v / l[i * ns + i];
         }
     }
     true
@@ -697,13 +741,60 @@ fn take<'a, T>(rest: &mut &'a mut [T], len: usize) -> &'a mut [T] {
     head
 }
 
-/// The buffers of one problem's layout, split into named views: the per-solve vectors first,
-/// then the factor, the rows, the Gram matrix, L⁻¹ and the saved warm start.
+/// Where [`Work::split`] puts the views in the floats, for the readers that do not split
+/// (multipliers, prefetch): the same order, the same lengths.
+struct Offsets {
+    ns: usize,
+    ds: usize,
+    kc: usize,
+    u0: usize,
+    h: usize,
+    g_scale: usize,
+    lambda: usize,
+    chol: usize,
+    m_rows: usize,
+    back: usize,
+    gram: usize,
+    end: usize,
+}
+
+impl Offsets {
+    fn of((ns, ds): (usize, usize)) -> Offsets {
+        let kc = ns.min(ds);
+        let u0 = 2 * ns;
+        let h = u0 + ns;
+        let g_scale = h + 2 * ds;
+        let lambda = g_scale + ds;
+        let chol = lambda + 4 * kc;
+        let m_rows = chol + kc * kc;
+        let back = m_rows + ds * ns;
+        let gram = back + ds * ns;
+        Offsets { ns, ds, kc, u0, h, g_scale, lambda, chol, m_rows, back, gram, end: gram + ds * ds }
+    }
+}
+
+/// A problem's dimensions and the layout's strides (the capacities).
+#[derive(Clone, Copy)]
+struct Dims {
+    n: usize,
+    d: usize,
+    ns: usize,
+    ds: usize,
+}
+
+/// The buffers split into named views, each sized and strided by the capacities (so a matrix
+/// row j starts at j·stride whatever the problem's n and d): the per-solve vectors first, then
+/// the factor, the rows, the Gram matrix; L⁻¹ and the saved warm start after them ([`Cold`]).
 struct Work<'a> {
     n: usize,
     d: usize,
-    /// Capacity (and stride) of the active set: min(n, d).
+    /// Strides of the n- and d-long rows: the capacities.
+    ns: usize,
+    ds: usize,
+    /// Capacity (and stride) of the active set's factor: min(ns, ds).
     kc: usize,
+    /// The most rows that can be active: min(n, d).
+    k_full: usize,
     /// Active rows k.
     k: &'a mut usize,
     updates: &'a mut u32,
@@ -723,6 +814,8 @@ struct Work<'a> {
     lvec: &'a mut [f64],
     /// The dual direction r = R_A⁻¹ l (k), scratch elsewhere.
     rdir: &'a mut [f64],
+    /// 1/(R_A)_aa (k): the triangular solves multiply instead of dividing.
+    diag_inv: &'a mut [f64],
     /// Upper triangular R_A with R_AᵀR_A = D_AA (k×k, stride kc).
     chol: &'a mut [f64],
     /// Rows of M as given (d×n), for h = W − M u₀.
@@ -757,9 +850,7 @@ impl<'a> Work<'a> {
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn split(
-        n: usize,
-        d: usize,
-        kc: usize,
+        dims: Dims,
         k: &'a mut usize,
         updates: &'a mut u32,
         fallback: &'a mut [f64],
@@ -767,37 +858,43 @@ impl<'a> Work<'a> {
         ix: &mut &'a mut [usize],
         fl: &mut &'a mut [bool],
     ) -> Work<'a> {
-        let (u_lo, u_hi) = fallback.split_at_mut(fallback.len() / 2);
+        let Dims { n, d, ns, ds } = dims;
+        let kc = ns.min(ds);
+        let (u_lo, u_hi) = fallback.split_at_mut(ns);
         Work {
             n,
             d,
+            ns,
+            ds,
             kc,
+            k_full: n.min(d),
             k,
             updates,
             u_lo,
             u_hi,
-            u0: take(f, n),
-            h: take(f, d),
-            slack: take(f, d),
-            g_scale: take(f, d),
+            u0: take(f, ns),
+            h: take(f, ds),
+            slack: take(f, ds),
+            g_scale: take(f, ds),
             lambda: take(f, kc),
             lvec: take(f, kc),
             rdir: take(f, kc),
+            diag_inv: take(f, kc),
             chol: take(f, kc * kc),
-            m_rows: take(f, d * n),
-            back: take(f, d * n),
-            gram: take(f, d * d),
+            m_rows: take(f, ds * ns),
+            back: take(f, ds * ns),
+            gram: take(f, ds * ds),
             active: take(ix, kc),
-            row_first: take(ix, d),
-            row_end: take(ix, d),
-            is_active: take(fl, d),
+            row_first: take(ix, ds),
+            row_end: take(ix, ds),
+            is_active: take(fl, ds),
         }
     }
 
     /// The dual iteration, with u₀ in the workspace and W validated.
     #[inline]
-    fn iterate(mut self, settings: &SolverSettings, max_row_l1: f64, w: &[f64], u: &mut [f64]) -> SolveReport {
-        let ws = &mut self;
+    fn iterate(&mut self, settings: &SolverSettings, max_row_l1: f64, w: &[f64], u: &mut [f64]) -> SolveReport {
+        let ws = self;
         if ws.form_h(w, settings.primal_tolerance) {
             ws.clear_active();
             return ws.finish(settings, max_row_l1, w, u, SolveStatus::Infeasible, 0);
@@ -831,7 +928,7 @@ impl<'a> Work<'a> {
                 let kappa = ws.direction(p);
                 // With k = min(n, d) rows active a further row cannot be independent: a κ
                 // above the tolerance there is rounding.
-                let dependent = kappa <= dependent_below || *ws.k >= ws.kc;
+                let dependent = kappa <= dependent_below || *ws.k >= ws.k_full;
                 let k = *ws.k;
                 // Partial step t₁: the first active multiplier to reach zero.
                 let mut t1 = f64::INFINITY;
@@ -869,7 +966,7 @@ impl<'a> Work<'a> {
 
     /// Copies and scales the rows, forms D and the back-mapping columns. Returns max_j ‖M_j‖₁.
     fn set_rows(&mut self, l_inv: &[f64], rows: &[f64]) -> Result<f64, SetupError> {
-        let (n, d) = (self.n, self.d);
+        let (n, d, ns, ds) = (self.n, self.d, self.ns, self.ds);
         let mut max_row_l1 = 0.0f64;
         for j in 0..d {
             let row = &rows[j * n..(j + 1) * n];
@@ -877,18 +974,18 @@ impl<'a> Work<'a> {
                 return Err(SetupError::NonFiniteRow { row: j });
             }
             max_row_l1 = max_row_l1.max(row.iter().map(|x| x.abs()).sum());
-            self.m_rows[j * n..(j + 1) * n].copy_from_slice(row);
+            self.m_rows[j * ns..j * ns + n].copy_from_slice(row);
             let first = row.iter().position(|&x| x != 0.0).unwrap_or(0);
             let end = row.iter().rposition(|&x| x != 0.0).map_or(0, |i| i + 1);
             self.row_first[j] = first;
             self.row_end[j] = end.max(first);
             // g = L⁻¹ M_jᵀ (L⁻¹ lower triangular), into `back` for now.
-            let g = &mut self.back[j * n..(j + 1) * n];
+            let g = &mut self.back[j * ns..j * ns + n];
             let mut norm2 = 0.0;
             for c in 0..n {
                 let mut x = 0.0;
                 for i in first..=c.min(end.saturating_sub(1)) {
-                    x += l_inv[c * n + i] * row[i];
+                    x += l_inv[c * ns + i] * row[i];
                 }
                 g[c] = x;
                 norm2 += x * x;
@@ -907,19 +1004,22 @@ impl<'a> Work<'a> {
         }
         for j in 0..d {
             for p in j..d {
-                let x: f64 =
-                    self.back[j * n..(j + 1) * n].iter().zip(&self.back[p * n..(p + 1) * n]).map(|(a, b)| a * b).sum();
-                self.gram[j * d + p] = x;
-                self.gram[p * d + j] = x;
+                let x: f64 = self.back[j * ns..j * ns + n]
+                    .iter()
+                    .zip(&self.back[p * ns..p * ns + n])
+                    .map(|(a, b)| a * b)
+                    .sum();
+                self.gram[j * ds + p] = x;
+                self.gram[p * ds + j] = x;
             }
         }
         // b_j = L⁻ᵀ g_j, in place: entry i needs g's entries from i on, not yet overwritten.
         for j in 0..d {
-            let b = &mut self.back[j * n..(j + 1) * n];
+            let b = &mut self.back[j * ns..j * ns + n];
             for i in 0..n {
                 let mut x = 0.0;
                 for c in i..n {
-                    x += l_inv[c * n + i] * b[c];
+                    x += l_inv[c * ns + i] * b[c];
                 }
                 b[i] = x;
             }
@@ -939,11 +1039,11 @@ impl<'a> Work<'a> {
     /// 0 ≤ W_j fails: then no u is feasible.
     #[inline]
     fn form_h(&mut self, w: &[f64], primal_tolerance: f64) -> bool {
-        let n = self.n;
+        let ns = self.ns;
         let mut infeasible_zero_row = false;
         for j in 0..self.d {
             let (first, end) = (self.row_first[j], self.row_end[j]);
-            let row = &self.m_rows[j * n + first..j * n + end];
+            let row = &self.m_rows[j * ns + first..j * ns + end];
             let mut x = w[j];
             for (a, b) in row.iter().zip(&self.u0[first..end]) {
                 x -= a * b;
@@ -962,20 +1062,41 @@ impl<'a> Work<'a> {
 
     /// Solves R_AᵀR_A x = c for the current A: c in `x` on entry, x on exit; `tmp` k entries.
     #[inline(always)]
-    fn chol_solve(chol: &[f64], kc: usize, k: usize, x: &mut [f64], tmp: &mut [f64]) {
+    fn chol_solve(chol: &[f64], diag_inv: &[f64], kc: usize, k: usize, x: &mut [f64], tmp: &mut [f64]) {
+        Self::chol_solve_with(chol, kc, k, x, tmp, |v, a| v * diag_inv[a]);
+    }
+
+    /// [`chol_solve`](Self::chol_solve) dividing by the diagonal rather than multiplying by its
+    /// reciprocal: one rounding less per entry, for the far-out path, where a vertex's input
+    /// should come out as the bound itself.
+    fn chol_solve_dividing(chol: &[f64], kc: usize, k: usize, x: &mut [f64], tmp: &mut [f64]) {
+        Self::chol_solve_with(chol, kc, k, x, tmp, |v, a| v / chol[a * kc + a]);
+    }
+
+    /// Forward then back substitution; `by_diagonal(v, a)` is v / (R_A)_aa, computed one way or
+    /// the other.
+    #[inline(always)]
+    fn chol_solve_with(
+        chol: &[f64],
+        kc: usize,
+        k: usize,
+        x: &mut [f64],
+        tmp: &mut [f64],
+        by_diagonal: impl Fn(f64, usize) -> f64,
+    ) {
         for a in 0..k {
             let mut v = x[a];
             for b in 0..a {
                 v -= chol[b * kc + a] * tmp[b];
             }
-            tmp[a] = v / chol[a * kc + a];
+            tmp[a] = by_diagonal(v, a);
         }
         for a in (0..k).rev() {
             let mut v = tmp[a];
             for b in (a + 1)..k {
                 v -= chol[a * kc + b] * x[b];
             }
-            x[a] = v / chol[a * kc + a];
+            x[a] = by_diagonal(v, a);
         }
     }
 
@@ -986,18 +1107,18 @@ impl<'a> Work<'a> {
     fn exact_multipliers(&mut self) -> u32 {
         let mut dropped = 0;
         loop {
-            let (k, kc, d) = (*self.k, self.kc, self.d);
+            let (k, kc, ds) = (*self.k, self.kc, self.ds);
             if k == 0 {
                 return dropped;
             }
             for a in 0..k {
                 self.lambda[a] = -self.h[self.active[a]];
             }
-            Self::chol_solve(self.chol, kc, k, self.lambda, self.lvec);
+            Self::chol_solve(self.chol, self.diag_inv, kc, k, self.lambda, self.lvec);
             // Refinement: the residual −h_A − D_AA λ, solved with the same factor. A single
             // row's multiplier is one division, exact to an ulp or two: no refinement there.
             for a in 0..if k > 1 { k } else { 0 } {
-                let row = &self.gram[self.active[a] * d..self.active[a] * d + d];
+                let row = &self.gram[self.active[a] * ds..self.active[a] * ds + ds];
                 let mut r = -self.h[self.active[a]];
                 for b in 0..k {
                     r -= row[self.active[b]] * self.lambda[b];
@@ -1005,7 +1126,7 @@ impl<'a> Work<'a> {
                 self.rdir[a] = r;
             }
             if k > 1 {
-                Self::chol_solve(self.chol, kc, k, self.rdir, self.lvec);
+                Self::chol_solve(self.chol, self.diag_inv, kc, k, self.rdir, self.lvec);
                 for a in 0..k {
                     self.lambda[a] += self.rdir[a];
                 }
@@ -1030,18 +1151,18 @@ impl<'a> Work<'a> {
     /// slack, if any.
     #[inline]
     fn most_violated(&mut self, primal_tolerance: f64) -> Option<(usize, f64)> {
-        let (d, k) = (self.d, *self.k);
+        let (d, ds, k) = (self.d, self.ds, *self.k);
         // Without active rows the slacks are h itself.
         let slack: &[f64] = if k == 0 {
             self.h
         } else {
             let (a0, l0) = (self.active[0], self.lambda[0]);
-            for ((s, h), g) in self.slack.iter_mut().zip(&*self.h).zip(&self.gram[a0 * d..a0 * d + d]) {
+            for ((s, h), g) in self.slack[..d].iter_mut().zip(&*self.h).zip(&self.gram[a0 * ds..a0 * ds + d]) {
                 *s = h + g * l0;
             }
             for a in 1..k {
                 let la = self.lambda[a];
-                let row = &self.gram[self.active[a] * d..self.active[a] * d + d];
+                let row = &self.gram[self.active[a] * ds..self.active[a] * ds + d];
                 for (s, g) in self.slack.iter_mut().zip(row) {
                     *s += g * la;
                 }
@@ -1066,10 +1187,10 @@ impl<'a> Work<'a> {
     /// The slack of row p with multiplier λ_p on top of the active rows' λ.
     #[inline]
     fn slack_of(&self, p: usize, lambda_p: f64) -> f64 {
-        let d = self.d;
-        let mut s = self.h[p] + lambda_p * self.gram[p * d + p];
+        let ds = self.ds;
+        let mut s = self.h[p] + lambda_p * self.gram[p * ds + p];
         for a in 0..*self.k {
-            s += self.gram[self.active[a] * d + p] * self.lambda[a];
+            s += self.gram[self.active[a] * ds + p] * self.lambda[a];
         }
         s
     }
@@ -1078,14 +1199,14 @@ impl<'a> Work<'a> {
     /// κ = D_pp − ‖l‖², the squared length of the primal direction.
     #[inline]
     fn direction(&mut self, p: usize) -> f64 {
-        let (k, kc, d) = (*self.k, self.kc, self.d);
-        let mut kappa = self.gram[p * d + p];
+        let (k, kc, ds) = (*self.k, self.kc, self.ds);
+        let mut kappa = self.gram[p * ds + p];
         for a in 0..k {
-            let mut x = self.gram[self.active[a] * d + p];
+            let mut x = self.gram[self.active[a] * ds + p];
             for b in 0..a {
                 x -= self.chol[b * kc + a] * self.lvec[b];
             }
-            let la = x / self.chol[a * kc + a];
+            let la = x * self.diag_inv[a];
             self.lvec[a] = la;
             kappa -= la * la;
         }
@@ -1094,7 +1215,7 @@ impl<'a> Work<'a> {
             for b in (a + 1)..k {
                 x -= self.chol[a * kc + b] * self.rdir[b];
             }
-            self.rdir[a] = x / self.chol[a * kc + a];
+            self.rdir[a] = x * self.diag_inv[a];
         }
         kappa
     }
@@ -1103,7 +1224,7 @@ impl<'a> Work<'a> {
     /// and κ its pivot², so R_A gains the column [l; √κ].
     fn add_row(&mut self, p: usize, lambda_p: f64, kappa: f64) {
         let (k, kc) = (*self.k, self.kc);
-        if k >= kc {
+        if k >= self.k_full {
             // The caller treats a row as dependent when A is full; nothing to add to.
             return;
         }
@@ -1111,7 +1232,9 @@ impl<'a> Work<'a> {
             self.chol[a * kc + k] = self.lvec[a];
             self.chol[k * kc + a] = 0.0;
         }
-        self.chol[k * kc + k] = crate::math::sqrt(kappa);
+        let pivot = crate::math::sqrt(kappa);
+        self.chol[k * kc + k] = pivot;
+        self.diag_inv[k] = 1.0 / pivot;
         self.active[k] = p;
         self.lambda[k] = lambda_p;
         self.is_active[p] = true;
@@ -1147,6 +1270,9 @@ impl<'a> Work<'a> {
             }
             self.chol[(a + 1) * kc + a] = 0.0;
         }
+        for a in l..(k - 1) {
+            self.diag_inv[a] = 1.0 / self.chol[a * kc + a];
+        }
         *self.k = k - 1;
         *self.updates += 1;
     }
@@ -1170,11 +1296,11 @@ impl<'a> Work<'a> {
     /// u = u₀ − Σ λ_a b_a.
     #[inline]
     fn primal(&self, u: &mut [f64]) {
-        let n = self.n;
-        u[..n].copy_from_slice(self.u0);
+        let (n, ns) = (self.n, self.ns);
+        u[..n].copy_from_slice(&self.u0[..n]);
         for a in 0..*self.k {
             let (la, row) = (self.lambda[a], self.active[a]);
-            for (x, b) in u[..n].iter_mut().zip(&self.back[row * n..(row + 1) * n]) {
+            for (x, b) in u[..n].iter_mut().zip(&self.back[row * ns..row * ns + n]) {
                 *x -= la * b;
             }
         }
@@ -1185,18 +1311,18 @@ impl<'a> Work<'a> {
     /// does not enter), then W's is added. u = [u₀ − Σ z_a b_a] + Σ y_a b_a with
     /// D_AA z = scale_A·M_A u₀ and D_AA y = scale_A·W_A.
     fn input_on_active_set(&mut self, w: &[f64], u: &mut [f64]) {
-        let (n, k, kc) = (self.n, *self.k, self.kc);
+        let (n, ns, k, kc) = (self.n, self.ns, *self.k, self.kc);
         if k < n {
             for a in 0..k {
                 let j = self.active[a];
-                let row = &self.m_rows[j * n..(j + 1) * n];
+                let row = &self.m_rows[j * ns..j * ns + n];
                 self.rdir[a] = self.g_scale[j] * row.iter().zip(&*self.u0).map(|(x, y)| x * y).sum::<f64>();
             }
-            Self::chol_solve(self.chol, kc, k, self.rdir, self.lvec);
-            u[..n].copy_from_slice(self.u0);
+            Self::chol_solve_dividing(self.chol, kc, k, self.rdir, self.lvec);
+            u[..n].copy_from_slice(&self.u0[..n]);
             for a in 0..k {
                 let (za, row) = (self.rdir[a], self.active[a]);
-                for (x, b) in u[..n].iter_mut().zip(&self.back[row * n..(row + 1) * n]) {
+                for (x, b) in u[..n].iter_mut().zip(&self.back[row * ns..row * ns + n]) {
                     *x -= za * b;
                 }
             }
@@ -1207,10 +1333,10 @@ impl<'a> Work<'a> {
             let j = self.active[a];
             self.rdir[a] = self.g_scale[j] * w[j];
         }
-        Self::chol_solve(self.chol, kc, k, self.rdir, self.lvec);
+        Self::chol_solve_dividing(self.chol, kc, k, self.rdir, self.lvec);
         for a in 0..k {
             let (ya, row) = (self.rdir[a], self.active[a]);
-            for (x, b) in u[..n].iter_mut().zip(&self.back[row * n..(row + 1) * n]) {
+            for (x, b) in u[..n].iter_mut().zip(&self.back[row * ns..row * ns + n]) {
                 *x += ya * b;
             }
         }
@@ -1223,7 +1349,7 @@ impl<'a> Work<'a> {
     /// ordinary solves skip both.
     #[inline(always)]
     fn u0_is_far_out(&self, max_row_l1: f64, tolerance: f64) -> bool {
-        let u0_max = self.u0.iter().fold(0.0f64, |acc, x| acc.max(x.abs()));
+        let u0_max = self.u0[..self.n].iter().fold(0.0f64, |acc, x| acc.max(x.abs()));
         f64::EPSILON * max_row_l1 * u0_max > 1e-3 * tolerance
     }
 
@@ -1231,9 +1357,9 @@ impl<'a> Work<'a> {
     /// magnitude at u (|W_j| + Σ|M_jc u_c|, at least 1): rounding stays far inside it, an input
     /// placed by a u₀ too large for double precision does not.
     fn satisfies_rows(&self, w: &[f64], u: &[f64], tolerance: f64) -> bool {
-        let n = self.n;
+        let (n, ns) = (self.n, self.ns);
         (0..self.d).all(|j| {
-            let row = &self.m_rows[j * n..(j + 1) * n];
+            let row = &self.m_rows[j * ns..j * ns + n];
             let (mut value, mut scale) = (0.0, w[j].abs().max(1.0));
             for c in 0..n {
                 value += row[c] * u[c];

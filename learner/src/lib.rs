@@ -1,8 +1,10 @@
 //! The learner's mathematics: the learned cost θ and its validation, the feature map, the
 //! learner's constraints, the active-set QP solver and the policy h_θ(s).
 //!
-//! `#![no_std]` and without an allocator: everything is sized by [`limits`] and held by value,
-//! so the policy runs wherever a controller runs, a board without an operating system included.
+//! `#![no_std]` and without an allocator: everything the policy uses is sized by [`limits`] and
+//! held by value, so it runs wherever a controller runs, a board without an operating system
+//! included. The `alloc` feature (on with `std`) adds only the solver's heap storage, which the
+//! expert MPC sizes from its problem ([`qp::HeapStorage`]).
 //! Nothing here reads files, links clarabel or BLAS, or knows about processes; the controller's
 //! tick is built from this crate alone.
 #![no_std]

@@ -1004,11 +1004,8 @@ impl<'a> Work<'a> {
         }
         for j in 0..d {
             for p in j..d {
-                let x: f64 = self.back[j * ns..j * ns + n]
-                    .iter()
-                    .zip(&self.back[p * ns..p * ns + n])
-                    .map(|(a, b)| a * b)
-                    .sum();
+                let x: f64 =
+                    self.back[j * ns..j * ns + n].iter().zip(&self.back[p * ns..p * ns + n]).map(|(a, b)| a * b).sum();
                 self.gram[j * ds + p] = x;
                 self.gram[p * ds + j] = x;
             }

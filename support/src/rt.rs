@@ -134,6 +134,22 @@ pub fn apply_and_log(opts: &RtOptions) -> Vec<RtStep> {
     steps
 }
 
+/// Moves the calling thread to SCHED_IDLE: it runs only when no other thread of the CPU wants
+/// to, and a waking thread of the normal class always preempts it. For background work that
+/// must never delay the process's loop (the trainer's refits against its expert answering
+/// every state). Lowering a priority needs no privilege; a refusal is reported.
+pub fn lower_to_background() -> RtStep {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain syscall on this thread with a valid parameter struct.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+    let step = outcome("sched_idle".to_string(), rc);
+    match &step.reason {
+        None => log::info!("real-time set-up: sched_idle (this thread): granted"),
+        Some(r) => log::warn!("real-time set-up: sched_idle (this thread): refused ({r})"),
+    }
+    step
+}
+
 /// Applies the options in a fixed order (affinity, priority, memory lock, pre-fault) and
 /// reports each step.
 pub fn apply(opts: &RtOptions) -> Vec<RtStep> {
@@ -171,6 +187,21 @@ pub fn apply(opts: &RtOptions) -> Vec<RtStep> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_thread_moved_to_the_background_is_in_sched_idle_and_others_are_not() {
+        let (step, policy) = std::thread::spawn(|| {
+            let step = lower_to_background();
+            // SAFETY: plain syscall on this thread.
+            (step, unsafe { libc::sched_getscheduler(0) })
+        })
+        .join()
+        .unwrap();
+        assert!(step.granted, "{step:?}");
+        assert_eq!(policy, libc::SCHED_IDLE);
+        // SAFETY: plain syscall on this thread.
+        assert_ne!(unsafe { libc::sched_getscheduler(0) }, libc::SCHED_IDLE, "only the calling thread moves");
+    }
 
     #[test]
     fn every_requested_step_is_reported_granted_or_refused_with_a_reason() {

@@ -2,7 +2,8 @@
 //! and cost values, inverse learning through the LMI (17), the regression baseline (14), a cheap
 //! online update, and the offline commands of the `trainer` binary.
 //!
-//! clarabel is used for the expert and for the batch fits; the controller never links this crate.
+//! The expert runs on the learner's active-set solver (condensed) or on clarabel (sparse);
+//! clarabel does the batch fits. The controller never links this crate.
 #![warn(missing_docs)]
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 

@@ -791,3 +791,72 @@ fn a_theta_pushed_into_a_running_system_is_delivered_and_the_trainer_continues_a
     let (ok, _) = trainer.terminate();
     assert!(ok, "trainer exit; stderr:\n{}", trainer.stderr());
 }
+
+/// Publishes states `ks` back to back, each announcing the next state at `deadline_ns`, and
+/// collects the trainer's acks until the one for the last of them.
+fn burst(plant: &mut Plant, f: &Fixture, ks: std::ops::Range<u64>, deadline_ns: u64) -> Vec<u64> {
+    let last = ks.end - 1;
+    for k in ks {
+        let w = wiggle(k);
+        let (x, r) = ([0.05 + w[0], w[1]], reference(k));
+        let (x_r, _) = f.model.steady_state(r).unwrap();
+        let xr = [x_r[0], x_r[1]];
+        plant
+            .states
+            .publish(k, |m| {
+                m.deadline_ns = deadline_ns;
+                m.fill(k as f64 * f.config.plant.sample_period, &x, &xr, &[r], &x[..1])
+            })
+            .unwrap();
+    }
+    let (mut acked, start) = (Vec::new(), Instant::now());
+    loop {
+        match plant.experts.oldest() {
+            Ok(Some(e)) => {
+                acked.push(e.k());
+                if e.k() == last {
+                    return acked;
+                }
+            }
+            Ok(None) => {
+                assert!(start.elapsed() < HANG, "no ExpertMsg {last}; acked {acked:?}");
+                let _ = plant.expert_waiter.wait(Duration::from_millis(100));
+            }
+            Err(e) => panic!("invalid expert message: {e}"),
+        }
+    }
+}
+
+#[test]
+fn in_realtime_every_state_is_answered_in_order_and_only_a_backlog_long_past_is_skipped_to_the_newest() {
+    let f = fixture();
+    let ns = Namespace::unique("test").unwrap();
+    let marker = tempfile::tempdir().unwrap();
+    let ready = marker.path().join("trainer.ready");
+    let mut plant = Plant::new(&ns, f.n_s);
+    let mut trainer = TrainerProcess::start(
+        &ns,
+        &["--mode", "realtime", "--refit-every", "1000", "--ready-file", ready.to_str().unwrap()],
+    );
+    let start = Instant::now();
+    while !ready.exists() {
+        assert!(start.elapsed() < HANG, "no ready file; stderr:\n{}", trainer.stderr());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    plant.states.update_connections().unwrap();
+    // Thirty states at once whose successors are announced a second ahead: a late wake-up, not
+    // a backlog. Every one is answered, in order.
+    let now = ipc::messages::monotonic_ns();
+    assert_eq!(burst(&mut plant, &f, 0..30, now + 1_000_000_000), (0..30).collect::<Vec<_>>());
+    // Thirty more, each announcing a successor due a second ago: the trainer is far behind the
+    // plant, answers the first it reads, then only the newest.
+    let acked = burst(&mut plant, &f, 30..60, now - 1_000_000_000);
+    assert_eq!(acked.first(), Some(&30));
+    assert!(acked.windows(2).all(|w| w[0] < w[1]), "in order: {acked:?}");
+    let (ok, _) = trainer.terminate();
+    assert!(ok, "stderr:\n{}", trainer.stderr());
+    let report = trainer.report();
+    assert_eq!(report.states_received as usize, 30 + acked.len(), "{report:?}");
+    assert_eq!(report.skipped_states as usize, 30 - acked.len(), "{report:?}");
+    assert!(report.skipped_states > 0, "the backlog long past is skipped: acked {acked:?}");
+}

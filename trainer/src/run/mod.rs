@@ -23,9 +23,12 @@
 //!   samples, and at the last sample before t_cut) the IPC thread waits for that fit and
 //!   publishes θ_k before it acknowledges k, so the learner's action at k + 1 uses θ_k (paper
 //!   semantics); the ack then carries [`THETA_PUBLISHED`](ipc::messages::expert_flags::THETA_PUBLISHED).
-//! - **realtime**: the IPC thread never waits for a fit: it skips to the newest state (the
-//!   states it could not keep up with are counted as skipped), fits run in the background (one
-//!   at a time; requests made meanwhile are merged) and their θ is published when ready.
+//! - **realtime**: the IPC thread never waits for a fit: it answers every state in order (the
+//!   expert takes microseconds, the subscriber buffers 256 states across a late wake-up), and
+//!   only when it is more than [`REALTIME_BACKLOG_NS`] behind — an expert slower than the plant,
+//!   clarabel at 1 kHz — it skips to the newest state, counting the ones it passed over as
+//!   skipped. Fits run in the background (on the learning thread, in SCHED_IDLE, one at a
+//!   time; requests made meanwhile are merged) and their θ is published when ready.
 //!   When it has caught up, it does not sleep on the state event: each state announces when
 //!   the next one comes (`deadline_ns`), so it sleeps until [`REALTIME_LAG_NS`] after that and
 //!   reads it then (the event stays the fallback for a late state). A sleeping listener would
@@ -66,6 +69,11 @@ use std::time::Duration;
 /// Realtime, caught up: how long after the announced arrival of the next state the IPC thread
 /// wakes to read it (the plant's own wake-up is late by tens of µs).
 pub const REALTIME_LAG_NS: u64 = 50_000;
+
+/// Realtime: how far behind the states' arrival the IPC thread may fall before it skips to the
+/// newest. Far above a late wake-up on a loaded machine (milliseconds), far below the age at
+/// which advice stops mattering; at 1 kHz, 20 states.
+pub const REALTIME_BACKLOG_NS: u64 = 20_000_000;
 
 /// How often the θ (and expert) publisher delivers its history to late subscribers: a
 /// (re)started controller waits for it before its first tick, so this bounds that part of its

@@ -179,11 +179,22 @@ fn start_learner(
     let rows_per_state = if batch == BatchMethod::Regression { 2 } else { 1 };
     let capacity = (horizon_samples.clamp(64.0, 20_000.0) as usize) * rows_per_state;
     let max_rows = plan.checked.max_samples.saturating_mul(rows_per_state);
+    // The refits run in the background class, so the IPC thread's expert answers every state
+    // however long an LMI takes on a machine with few cores; the thread says how that went.
+    let (background_tx, background_rx) = mpsc::sync_channel(1);
     let thread = std::thread::Builder::new()
         .name("trainer-learning".into())
         .spawn(move || {
+            let _ = background_tx.send(support::rt::lower_to_background());
             learning::learning_loop(batch, c, n_s, m, capacity, max_rows, max_iter, learner_inbox, learner_outbox)
         })
         .map_err(|e| CliError(format!("cannot start the learning thread: {e}")))?;
+    let mut realtime_setup = realtime_setup;
+    match background_rx.recv() {
+        Ok(step) => {
+            realtime_setup.push(support::rt::RtStep { step: format!("learning thread: {}", step.step), ..step })
+        }
+        Err(_) => return Err(CliError("the learning thread ended before it started".into())),
+    }
     Ok((Learner::Batch(Batch::new(to_learner, fits_rx, thread)), realtime_setup))
 }

@@ -1,9 +1,10 @@
-//! The plant's states as `trainer run` reads them: every state in order (lockstep) or the
-//! newest (realtime), and, when none is there, the wait for the next one (realtime, caught up:
-//! a sleep until just after its announced arrival, so the plant's publish wakes nobody).
+//! The plant's states as `trainer run` reads them: every state in order (lockstep, and realtime
+//! while it keeps up; realtime more than [`REALTIME_BACKLOG_NS`] behind: the newest), and, when
+//! none is there, the wait for the next one (realtime, caught up: a sleep until just after its
+//! announced arrival, so the plant's publish wakes nobody).
 
 use super::report::InvalidCounts;
-use super::{stop_text, REALTIME_LAG_NS};
+use super::{stop_text, REALTIME_BACKLOG_NS, REALTIME_LAG_NS};
 use ipc::{messages::Continuity, messages::StateMsg};
 use ipc::{Subscriber, Waiter, Wake};
 use model::config::RunMode;
@@ -28,19 +29,24 @@ pub(super) struct States {
     mode: RunMode,
     /// Realtime: when the next state is due (the last state's deadline_ns), once caught up.
     next_due: Option<u64>,
+    /// Realtime: the last state's deadline_ns, kept (unlike `next_due`) across reads.
+    last_due: Option<u64>,
 }
 
 impl States {
     /// States from `subscriber`, woken by `waiter`, read as `mode` reads them.
     pub(super) fn new(subscriber: Subscriber<StateMsg>, waiter: Waiter, mode: RunMode) -> States {
-        States { subscriber, waiter, mode, next_due: None }
+        States { subscriber, waiter, mode, next_due: None, last_due: None }
     }
 
     /// The next state to process, or a wait for it.
     pub(super) fn receive(&mut self, invalid: &mut InvalidCounts) -> Received {
+        // The arrival of the state after the last one read: passed by more than the backlog
+        // allows, the states up to now are too old to be worth answering.
+        let behind = self.last_due.is_some_and(|due| ipc::messages::monotonic_ns() > due + REALTIME_BACKLOG_NS);
         let next = match self.mode {
-            RunMode::Lockstep => self.subscriber.oldest(),
-            RunMode::Realtime => self.subscriber.latest(),
+            RunMode::Realtime if behind => self.subscriber.latest(),
+            RunMode::Realtime | RunMode::Lockstep => self.subscriber.oldest(),
         };
         match next {
             Err(f) => {
@@ -53,6 +59,7 @@ impl States {
                 let state = *rec;
                 if self.mode == RunMode::Realtime && state.deadline_ns != 0 {
                     self.next_due = Some(state.deadline_ns);
+                    self.last_due = Some(state.deadline_ns);
                 }
                 Received::State(state, rec.continuity())
             }

@@ -575,16 +575,32 @@ fn summarize(
         over.map(|o| o <= 1.10),
         format!("learner {} rad, MPC {} rad", fmt_e(learner_rms), fmt_e(mpc_rms)),
     );
+    // The paper set its learner against a general-purpose solver's MPC: that comparison is
+    // clarabel's. Against the exact active-set expert the ratio is what it is; it is shown,
+    // with no target, so that neither figure passes for the other.
+    let clarabel_ratio = replay.and_then(|r| learner_ns.map(|l| r.clarabel.p50 / l.0));
     target(
-        "learner vs MPC compute ratio ≥ 1000 (p50)",
-        ratio.map(|r| r.0),
-        ratio.map(|r| r.0 >= 1000.0),
+        "learner vs the clarabel MPC compute ratio ≥ 1000 (p50; the paper's comparison)",
+        clarabel_ratio,
+        clarabel_ratio.map(|r| r >= 1000.0),
         format!(
-            "learner p50 {} ns, MPC p50 {} ns",
+            "learner p50 {} ns, clarabel MPC p50 {} ns (replayed on the run's states)",
             learner_ns.map_or("—".into(), |l| format!("{:.0}", l.0)),
-            mpc_ns.map_or("—".into(), |m| format!("{:.0}", m.0))
+            replay.map_or("—".into(), |r| format!("{:.0}", r.clarabel.p50))
         ),
     );
+    targets.push(json!({
+        "target": "learner vs the active-set MPC (the honest ratio; no target)",
+        "value": ratio.map(|r| r.0),
+        "met": null,
+        "informative": true,
+        "detail": format!(
+            "learner p50 {} ns, active-set MPC p50 {} ns in the loop: {}",
+            learner_ns.map_or("—".into(), |l| format!("{:.0}", l.0)),
+            mpc_ns.map_or("—".into(), |m| format!("{:.0}", m.0)),
+            ratio.map_or("—".into(), |r| format!("{:.1}×", r.0))
+        ),
+    }));
 
     let scenarios: Vec<Value> = runs
         .iter()
@@ -686,6 +702,7 @@ fn markdown(s: &Value, times: &[f64], range: f64) -> String {
         let met = match t["met"].as_bool() {
             Some(true) => "yes",
             Some(false) => "**no**",
+            None if t["informative"].as_bool() == Some(true) => "—",
             None => "not evaluated",
         };
         md.push_str(&format!(

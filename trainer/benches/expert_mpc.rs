@@ -118,40 +118,45 @@ fn problem_of(case: &Case) -> ExpertProblem {
     problem
 }
 
-/// clarabel on the same states; prints its times and its distance from the active-set inputs.
+/// clarabel on the same states; prints its call's times and its distance from the active-set
+/// inputs.
 fn clarabel_on(case: &Case, states: &[(Vec<f64>, Vec<f64>, Vec<f64>)]) {
     let mut exact = ExpertMpc::new(problem_of(case), ExpertSettings::default()).unwrap();
     let mut mpc = ExpertMpc::new(problem_of(case), ExpertSettings::clarabel()).unwrap();
-    let (mut whole, mut alone, mut diff) = (vec![], vec![], vec![]);
+    let (mut whole, mut diff) = (vec![], vec![]);
     let (mut u, mut u_exact) = ([0.0], [0.0]);
     for (x, x_r, u_r) in states {
         let start = Instant::now();
         let rep = mpc.solve(x, x_r, u_r, &mut u);
         whole.push(start.elapsed().as_secs_f64() * 1e6);
-        alone.push(rep.solve_time * 1e6);
         assert!(rep.outcome.is_solved());
         exact.solve(x, x_r, u_r, &mut u_exact);
         diff.push((u[0] - u_exact[0]).abs());
     }
     diff.sort_by(f64::total_cmp);
-    print_row(case.name, "clarabel", &mut whole, &mut alone, f64::NAN, Some(&diff));
+    // clarabel's own solve_time reads several times the wall clock of the whole call here, so
+    // only the call is shown.
+    print_row(case.name, "clarabel", &mut whole, &mut [], f64::NAN, Some(&diff));
 }
 
+/// One row of the table; `alone` empty prints no solver-alone figures.
 fn print_row(name: &str, solver: &str, whole: &mut [f64], alone: &mut [f64], active: f64, diff: Option<&[f64]>) {
     whole.sort_by(f64::total_cmp);
     alone.sort_by(f64::total_cmp);
+    let alone = if alone.is_empty() {
+        format!("{:>8} {:>8} {:>9}", "—", "—", "—")
+    } else {
+        format!("{:8.2} {:8.2} {:9.2}", percentile(alone, 0.5), percentile(alone, 0.99), alone[alone.len() - 1])
+    };
     let active = if active.is_nan() { "      ".to_string() } else { format!("{:5.1}%", 100.0 * active) };
     let diff = diff.map_or(String::new(), |d| {
         format!("{:.1e} {:.1e} {:.1e}", percentile(d, 0.5), percentile(d, 0.99), d[d.len() - 1])
     });
     println!(
-        "{name:<10} {solver:<10} | {:8.2} {:8.2} {:9.2} | {:8.2} {:8.2} {:9.2} | {active} | {diff}",
+        "{name:<10} {solver:<10} | {:8.2} {:8.2} {:9.2} | {alone} | {active} | {diff}",
         percentile(whole, 0.5),
         percentile(whole, 0.99),
         whole[whole.len() - 1],
-        percentile(alone, 0.5),
-        percentile(alone, 0.99),
-        alone[alone.len() - 1],
     );
 }
 

@@ -10,7 +10,8 @@
 //!
 //! `cargo bench -p trainer --bench expert_mpc`. With `MIMIC_MPC_DUMP=DIR` it also writes each
 //! problem's condensed QP sequence (𝐇, the state rows, f and W per sample, the active-set plan
-//! and its times) to `DIR/mpc_{name}.json`, which `scripts/expert_compare.py` solves with DAQP
+//! and its times) to `DIR/mpc_{name}.json`, and 2 000 random states of each problem to
+//! `DIR/mpc_{name}_random.json`, which `scripts/expert_compare.py` solves with DAQP
 //! warm-started, timed by DAQP's own C timer, side by side.
 
 use model::config::Config;
@@ -46,6 +47,73 @@ struct Case {
     rate_bound: Option<f64>,
 }
 
+/// The condensed QP of the last solve into the dump (f = −𝐇u₀, the state rows' W, the plan).
+fn record_qp(record: &mut Dump, mpc: &ExpertMpc, solve_time: f64) {
+    let qp = mpc.condensed().expect("the default expert is condensed");
+    let (data, inputs) = (qp.data(), record.inputs);
+    if record.hessian.is_empty() {
+        record.hessian = data.hessian.to_vec();
+        record.rows = data.rows[data.first_state_row * inputs..].to_vec();
+    }
+    let f = (0..inputs).map(|i| -(0..inputs).map(|j| data.hessian[i * inputs + j] * data.u0[j]).sum::<f64>()).collect();
+    record.f.push(f);
+    record.b.push(data.w[data.first_state_row..].to_vec());
+    record.plan.push(qp.plan().to_vec());
+    record.solve_ns.push(solve_time * 1e9);
+}
+
+fn empty_dump(name: String, problem: &ExpertProblem) -> Dump {
+    let (inputs, m) = (problem.horizon * problem.m(), problem.m());
+    Dump {
+        name,
+        inputs,
+        hessian: vec![],
+        lo: (0..inputs).map(|i| problem.u_min[i % m]).collect(),
+        hi: (0..inputs).map(|i| problem.u_max[i % m]).collect(),
+        rows: vec![],
+        f: vec![],
+        b: vec![],
+        plan: vec![],
+        solve_ns: vec![],
+    }
+}
+
+fn write_dump(dir: &std::path::Path, record: &Dump) {
+    let path = dir.join(format!("mpc_{}.json", record.name));
+    std::fs::write(&path, serde_json::to_string(record).unwrap()).unwrap();
+    eprintln!("wrote {}", path.display());
+}
+
+/// Random states (pitch ±0.4 rad, rate ±0.6 rad/s, reference ±0.2 rad or 0), one after the
+/// other: the warm start helps little. Only with a dump: for DAQP to check the answers away from
+/// a trajectory.
+fn random_states(case: &Case, samples: usize, dir: &std::path::Path) {
+    let config = Config::default_config();
+    let model = model::plant::nominal_model(&config.plant).unwrap();
+    let problem = problem_of(case);
+    let mut mpc = ExpertMpc::new(problem.clone(), ExpertSettings::default()).unwrap();
+    let mut record = empty_dump(format!("{}_random", case.name), &problem);
+    let mut seed = 0x2545_f491_4f6c_dd1du64;
+    let mut uniform = move |lo: f64, hi: f64| {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        lo + (hi - lo) * (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut u = [0.0];
+    while record.f.len() < samples {
+        let x = [uniform(-0.4, 0.4), uniform(-0.6, 0.6)];
+        let r = [-0.2, 0.0, 0.2][(uniform(0.0, 3.0) as usize).min(2)];
+        let (x_r, u_r) = model.steady_state(r).unwrap();
+        let rep = mpc.solve(&x, x_r.as_slice(), u_r.as_slice(), &mut u);
+        // A rate that one step cannot bring inside a rate bound has no feasible plan.
+        if rep.outcome.is_solved() {
+            record_qp(&mut record, &mpc, rep.solve_time);
+        }
+    }
+    write_dump(dir, &record);
+}
+
 /// The closed loop under the active-set expert; returns its states and targets.
 fn closed_loop(case: &Case, samples: usize, dump: Option<&std::path::Path>) -> Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> {
     let config = Config::default_config();
@@ -56,19 +124,7 @@ fn closed_loop(case: &Case, samples: usize, dump: Option<&std::path::Path>) -> V
     let mut x = nalgebra::DVector::from_column_slice(&config.plant.x0);
     let (mut whole, mut alone, mut states) = (vec![], vec![], vec![]);
     let (mut active, mut u) = (0usize, [0.0]);
-    let inputs = problem.horizon * problem.m();
-    let mut record = Dump {
-        name: case.name.into(),
-        inputs,
-        hessian: vec![],
-        lo: (0..inputs).map(|i| problem.u_min[i % problem.m()]).collect(),
-        hi: (0..inputs).map(|i| problem.u_max[i % problem.m()]).collect(),
-        rows: vec![],
-        f: vec![],
-        b: vec![],
-        plan: vec![],
-        solve_ns: vec![],
-    };
+    let mut record = empty_dump(case.name.into(), &problem);
     for k in 0..samples {
         let r = reference.value(k as f64 * config.plant.sample_period);
         let (x_r, u_r) = model.steady_state(r).unwrap();
@@ -80,27 +136,13 @@ fn closed_loop(case: &Case, samples: usize, dump: Option<&std::path::Path>) -> V
         let qp = mpc.condensed().expect("the default expert is condensed");
         active += usize::from(!qp.solver().active_set().is_empty());
         if dump.is_some() {
-            let data = qp.data();
-            if k == 0 {
-                record.hessian = data.hessian.to_vec();
-                record.rows = data.rows[data.first_state_row * inputs..].to_vec();
-            }
-            // f = −𝐇 u₀.
-            let f = (0..inputs)
-                .map(|i| -(0..inputs).map(|j| data.hessian[i * inputs + j] * data.u0[j]).sum::<f64>())
-                .collect();
-            record.f.push(f);
-            record.b.push(data.w[data.first_state_row..].to_vec());
-            record.plan.push(qp.plan().to_vec());
-            record.solve_ns.push(rep.solve_time * 1e9);
+            record_qp(&mut record, &mpc, rep.solve_time);
         }
         states.push((x.as_slice().to_vec(), x_r.as_slice().to_vec(), u_r.as_slice().to_vec()));
         x = model.step(&x, &nalgebra::DVector::from_column_slice(&u));
     }
     if let Some(dir) = dump {
-        let path = dir.join(format!("mpc_{}.json", case.name));
-        std::fs::write(&path, serde_json::to_string(&record).unwrap()).unwrap();
-        eprintln!("wrote {}", path.display());
+        write_dump(dir, &record);
     }
     print_row(case.name, "active set", &mut whole, &mut alone, active as f64 / samples as f64, None);
     states
@@ -178,6 +220,9 @@ fn main() {
     for case in &cases {
         let states = closed_loop(case, samples, dump.as_deref());
         clarabel_on(case, &states);
+        if let Some(dir) = &dump {
+            random_states(case, 2_000, dir);
+        }
     }
     println!("(call: the whole ExpertMpc::solve, u₀ and W and the value included; solve: the solver alone)");
 }

@@ -322,3 +322,83 @@ fn the_active_set_expert_satisfies_the_kkt_conditions_of_20_to_rounding_along_cl
         }
     }
 }
+
+#[test]
+fn the_active_set_expert_satisfies_the_kkt_conditions_of_20_to_rounding_from_random_states() {
+    // States a closed loop does not visit in order: no useful warm start, pitch up to ±0.4 rad,
+    // rate up to ±0.6 rad/s, references of ±0.2 rad; with and without a binding rate bound.
+    let (a, b) = helicopter(TS);
+    let mut rate_bounded = ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[1e-3], 75, &[-24.0], &[24.0]);
+    rate_bounded.x_min = Some(vec![f64::NEG_INFINITY, -0.5]);
+    rate_bounded.x_max = Some(vec![f64::INFINITY, 0.5]);
+    let boxed = ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[0.005], 75, &[-24.0], &[24.0]);
+    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+    let mut uniform = move |lo: f64, hi: f64| {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        lo + (hi - lo) * (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for (name, problem) in [("input box", boxed), ("|θ̇| ≤ 0.5", rate_bounded)] {
+        let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).unwrap();
+        let (mut solved, mut saturated, mut worst) = (0, 0, 0.0f64);
+        for _ in 0..300 {
+            let x = [uniform(-0.4, 0.4), uniform(-0.6, 0.6)];
+            let (x_r, u_r) = steady_state(&a, &b, [-0.2, 0.0, 0.2][(uniform(0.0, 3.0) as usize).min(2)]);
+            let mut u = [0.0];
+            let rep = mpc.solve(&x, &x_r, &u_r, &mut u);
+            if rep.outcome == SolveOutcome::Infeasible {
+                // Only a rate beyond what one step can bring back inside the bound.
+                assert!(name.starts_with('|') && x[1].abs() > 0.5, "{name}: {x:?} infeasible");
+                continue;
+            }
+            assert_eq!(rep.outcome, SolveOutcome::Optimal, "{name}: {x:?}");
+            let residual = kkt_of_problem_20(&mut mpc, &x, &x_r, &u_r);
+            assert!(residual <= 1e-11, "{name}, x = {x:?}: KKT residual {residual:e}");
+            worst = worst.max(residual);
+            solved += 1;
+            saturated += usize::from(u[0].abs() == 24.0);
+        }
+        eprintln!("{name}: {solved} states solved, {saturated} saturated, worst KKT residual {worst:.1e}");
+        assert!(solved >= 150 && saturated >= 30, "{name}: the states are meant to saturate ({saturated} of {solved})");
+    }
+}
+
+#[test]
+fn a_plant_with_two_inputs_and_three_states_gives_the_same_mpc_on_both_solvers() {
+    // Lightly damped, coupled, both inputs acting on every state; bounds on inputs and states.
+    let a = DMatrix::from_row_slice(3, 3, &[1.0, 0.1, 0.0, -0.05, 0.98, 0.1, 0.0, -0.1, 0.95]);
+    let b = DMatrix::from_row_slice(3, 2, &[0.0, 0.05, 0.1, 0.0, 0.05, 0.1]);
+    let mut problem = ExpertProblem::new(a, b, &[10.0, 1.0, 1.0], &[0.1, 0.05], 20, &[-1.0, -2.0], &[1.0, 0.5]);
+    problem.x_min = Some(vec![-1.0, f64::NEG_INFINITY, -0.8]);
+    problem.x_max = Some(vec![1.0, f64::INFINITY, 0.8]);
+    let mut exact = ExpertMpc::new(problem.clone(), ExpertSettings::default()).unwrap();
+    let mut reference = ExpertMpc::new(problem, ExpertSettings::tight()).unwrap();
+    let (x_r, u_r) = ([0.0; 3], [0.0; 2]);
+    let (mut compared, mut at_bound) = (0, 0);
+    for i in 0..60 {
+        let t = i as f64 * 0.37;
+        let x = [0.9 * t.sin(), 2.0 * (1.3 * t).cos(), 0.7 * (0.7 * t).sin()];
+        let (mut u, mut u_ref) = ([0.0; 2], [0.0; 2]);
+        let rep = exact.solve(&x, &x_r, &u_r, &mut u);
+        let rep_ref = reference.solve(&x, &x_r, &u_r, &mut u_ref);
+        assert_eq!(
+            rep.outcome.is_solved(),
+            rep_ref.outcome.is_solved(),
+            "x = {x:?}: {} vs {}",
+            rep.outcome,
+            rep_ref.outcome
+        );
+        if !rep.outcome.is_solved() {
+            continue;
+        }
+        assert!(kkt_of_problem_20(&mut exact, &x, &x_r, &u_r) <= 1e-11, "x = {x:?}");
+        for c in 0..2 {
+            assert!((u[c] - u_ref[c]).abs() <= 1e-6, "x = {x:?}: u = {u:?}, clarabel {u_ref:?}");
+        }
+        assert!((rep.value - rep_ref.value).abs() <= 1e-6 * (1.0 + rep.value), "x = {x:?}");
+        compared += 1;
+        at_bound += usize::from(u[0].abs() == 1.0 || u[1] == -2.0 || u[1] == 0.5);
+    }
+    assert!(compared >= 40 && at_bound >= 5, "{compared} states compared, {at_bound} at an input bound");
+}

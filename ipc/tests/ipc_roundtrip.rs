@@ -278,17 +278,22 @@ fn a_sleep_to_a_far_deadline_is_ended_by_a_notification() {
 }
 
 /// Waits for sample `k` on `subscriber`, sleeping in `waiter` while it is not there; returns how
-/// many waits of 2 s timed out on the way (each one a lost wake-up: the sample was sent).
+/// many waits of 2 s timed out on the way (each one a lost wake-up: the sample was sent). A wait
+/// that ends early with nothing collected — a spurious wake-up, which [`Wake::Timeout`] also
+/// reports — only means looking again.
 fn await_sample<T: TopicMessage>(subscriber: &mut Subscriber<T>, waiter: &mut Waiter, k: u64) -> u64 {
+    const WAIT: Duration = Duration::from_secs(2);
     let mut timeouts = 0;
     loop {
         if let Some(sample) = subscriber.latest().unwrap() {
             assert_eq!(sample.header().sequence, k, "{}", T::WHAT);
             return timeouts;
         }
-        match waiter.wait(Duration::from_secs(2)) {
+        let started = std::time::Instant::now();
+        match waiter.wait(WAIT) {
             Some(Wake::Notified { .. }) => {}
-            Some(Wake::Timeout) => timeouts += 1,
+            Some(Wake::Timeout) if started.elapsed() >= WAIT => timeouts += 1,
+            Some(Wake::Timeout) => {}
             other => panic!("{} {k}: the wait ended with {other:?}", T::WHAT),
         }
         assert!(timeouts < 3, "{} {k}: woken by nothing in {timeouts} waits of 2 s", T::WHAT);

@@ -1040,10 +1040,11 @@ impl<'a> Work<'a> {
         let mut infeasible_zero_row = false;
         for j in 0..self.d {
             let (first, end) = (self.row_first[j], self.row_end[j]);
-            let row = &self.m_rows[j * ns + first..j * ns + end];
             let mut x = w[j];
-            for (a, b) in row.iter().zip(&self.u0[first..end]) {
-                x -= a * b;
+            // Index by index: most rows have one or two nonzeros (a box), too few for the set-up
+            // of iterators over two slices to pay.
+            for c in first..end {
+                x -= self.m_rows[j * ns + c] * self.u0[c];
             }
             if self.g_scale[j] == 0.0 {
                 if x < -primal_tolerance * (1.0 + w[j].abs()) {
@@ -1293,13 +1294,15 @@ impl<'a> Work<'a> {
     /// u = u₀ − Σ λ_a b_a.
     #[inline]
     fn primal(&self, u: &mut [f64]) {
-        let (n, ns) = (self.n, self.ns);
-        u[..n].copy_from_slice(&self.u0[..n]);
-        for a in 0..*self.k {
-            let (la, row) = (self.lambda[a], self.active[a]);
-            for (x, b) in u[..n].iter_mut().zip(&self.back[row * ns..row * ns + n]) {
-                *x -= la * b;
+        let (n, ns, k) = (self.n, self.ns, *self.k);
+        // Entry by entry rather than a copy and k updates: in the policy n is a few entries,
+        // where a call to memcpy costs more than the arithmetic.
+        for (i, ui) in u[..n].iter_mut().enumerate() {
+            let mut x = self.u0[i];
+            for a in 0..k {
+                x -= self.lambda[a] * self.back[self.active[a] * ns + i];
             }
+            *ui = x;
         }
     }
 

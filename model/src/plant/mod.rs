@@ -36,6 +36,67 @@ pub struct DiscreteModel {
     pub ts: f64,
 }
 
+/// The steady state for r = 1 ([`DiscreteModel::steady_state_gain`], or why there is none),
+/// kept: (x_r, u_r) = r·(x̄, ū) for any r, as [`DiscreteModel::steady_state`] gives it, without
+/// solving again — for a loop that needs it every sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SteadyStateGain {
+    n: usize,
+    m: usize,
+    gain: Result<StateAndInput, SteadyStateError>,
+}
+
+/// (x, u).
+type StateAndInput = (DVector<f64>, DVector<f64>);
+
+impl SteadyStateGain {
+    /// Solves for (x̄, ū) once (an SVD).
+    pub fn of(model: &DiscreteModel) -> SteadyStateGain {
+        SteadyStateGain { n: model.n(), m: model.m(), gain: model.steady_state_gain() }
+    }
+
+    /// (x̄, ū) to scale by r, `None` for r = 0 (the origin, which every model holds), or the
+    /// error of [`DiscreteModel::steady_state`].
+    fn for_reference(&self, r: f64) -> Result<Option<&StateAndInput>, SteadyStateError> {
+        if !r.is_finite() {
+            return Err(SteadyStateError::NotFinite(r));
+        }
+        match &self.gain {
+            _ if r == 0.0 => Ok(None),
+            Ok(gain) => Ok(Some(gain)),
+            Err(SteadyStateError::Unreachable { residual, .. }) => {
+                Err(SteadyStateError::Unreachable { r, residual: residual * r.abs() })
+            }
+            Err(e) => Err(e.clone()),
+        }
+    }
+
+    /// (x_r, u_r) for r.
+    ///
+    /// # Errors
+    /// As [`DiscreteModel::steady_state`].
+    pub fn at(&self, r: f64) -> Result<(DVector<f64>, DVector<f64>), SteadyStateError> {
+        Ok(match self.for_reference(r)? {
+            Some((x, u)) => (x * r, u * r),
+            None => (DVector::zeros(self.n), DVector::zeros(self.m)),
+        })
+    }
+
+    /// u_r for r, into the first m entries of `u_r`, without allocating.
+    ///
+    /// # Errors
+    /// As [`DiscreteModel::steady_state`].
+    pub fn input_into(&self, r: f64, u_r: &mut [f64]) -> Result<(), SteadyStateError> {
+        let m = self.m.min(u_r.len());
+        let u_r = &mut u_r[..m];
+        match self.for_reference(r)? {
+            Some((_, u)) => u.iter().zip(u_r.iter_mut()).for_each(|(g, out)| *out = g * r),
+            None => u_r.fill(0.0),
+        }
+        Ok(())
+    }
+}
+
 /// Why a steady state could not be found.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SteadyStateError {
@@ -85,26 +146,14 @@ impl DiscreteModel {
     /// For the helicopter this is x_r = [r, 0], u_r = Ksp r / Kpp (the linearization's
     /// steady state, which is what the expert MPC (20) uses).
     ///
-    /// (x_r, u_r) is linear in r: [`DiscreteModel::steady_state_gain`] gives the values for
-    /// r = 1 once, so a loop can scale them without solving again.
+    /// (x_r, u_r) is linear in r: [`SteadyStateGain`] keeps the values for r = 1, so a loop can
+    /// scale them without solving again.
     ///
     /// # Errors
     /// [`SteadyStateError::NotFinite`] for a NaN or infinite r, [`SteadyStateError::Unreachable`]
     /// when no steady state has C₀ x = r (r ≠ 0).
     pub fn steady_state(&self, r: f64) -> Result<(DVector<f64>, DVector<f64>), SteadyStateError> {
-        if !r.is_finite() {
-            return Err(SteadyStateError::NotFinite(r));
-        }
-        if r == 0.0 {
-            return Ok((DVector::zeros(self.n()), DVector::zeros(self.m())));
-        }
-        let (x, u) = self.steady_state_gain().map_err(|e| match e {
-            SteadyStateError::Unreachable { residual, .. } => {
-                SteadyStateError::Unreachable { r, residual: residual * r.abs() }
-            }
-            other => other,
-        })?;
-        Ok((x * r, u * r))
+        SteadyStateGain::of(self).at(r)
     }
 
     /// (x̄, ū), the steady state for r = 1, so that (x_r, u_r) = r·(x̄, ū) for every r.
@@ -319,6 +368,36 @@ mod tests {
         let e = model.steady_state(1.0).unwrap_err();
         assert!(matches!(e, SteadyStateError::Unreachable { .. }), "{e}");
         assert!(model.steady_state(0.0).is_ok());
+    }
+
+    #[test]
+    fn the_kept_gain_gives_every_reference_what_the_model_solves_for() {
+        let model = DiscreteModel {
+            a: DMatrix::from_element(1, 1, 0.5),
+            b: DMatrix::from_row_slice(1, 2, &[1.0, 1.0]),
+            c: DMatrix::from_element(1, 1, 1.0),
+            ts: 0.1,
+        };
+        let gain = SteadyStateGain::of(&model);
+        let mut u_r = [9.0; 2];
+        for r in [2.0, -0.3, 0.0] {
+            let (x, u) = model.steady_state(r).unwrap();
+            assert_eq!(gain.at(r).unwrap(), (x, u.clone()));
+            gain.input_into(r, &mut u_r).unwrap();
+            assert_eq!(u_r.as_slice(), u.as_slice(), "r = {r}");
+        }
+        assert!(matches!(gain.input_into(f64::NAN, &mut u_r), Err(SteadyStateError::NotFinite(r)) if r.is_nan()));
+        // Unreachable for r ≠ 0 with the residual of that r; the origin still holds.
+        let model = DiscreteModel {
+            a: DMatrix::from_row_slice(2, 2, &[1.0, 0.1, 0.0, 1.0]),
+            b: DMatrix::from_row_slice(2, 1, &[0.005, 0.1]),
+            c: DMatrix::from_row_slice(1, 2, &[0.0, 1.0]),
+            ts: 0.1,
+        };
+        let gain = SteadyStateGain::of(&model);
+        assert_eq!(gain.input_into(2.0, &mut u_r).unwrap_err(), model.steady_state(2.0).unwrap_err());
+        gain.input_into(0.0, &mut u_r).unwrap();
+        assert_eq!(u_r[0], 0.0);
     }
 
     #[test]

@@ -14,7 +14,7 @@ use crate::ExpertMpc;
 use ipc::{messages::expert_flags, messages::Continuity, messages::ExpertMsg, messages::StateMsg};
 use ipc::{termination_signal, Publisher};
 use learner::limits::MAX_INPUTS;
-use model::plant::{DiscreteModel, SteadyStateError};
+use model::plant::{DiscreteModel, SteadyStateGain};
 use model::{config::LearnMethod, config::RunMode};
 use std::time::Instant;
 use support::stats::LatencyRecorder;
@@ -81,7 +81,6 @@ struct Processed {
 /// The IPC thread's state.
 pub(super) struct TrainerLoop {
     settings: Settings,
-    model: DiscreteModel,
     mpc: ExpertMpc,
     states: States,
     actions: Actions,
@@ -92,9 +91,9 @@ pub(super) struct TrainerLoop {
     /// ŝ_k and u^et_k.
     s: Vec<f64>,
     u_et: Vec<f64>,
-    /// u_r of the current state, and ū (u_r for r = 1) once solved for.
+    /// u_r of the current state, from the steady state for r = 1 solved for once.
     u_r: Vec<f64>,
-    steady_gain: Option<Result<nalgebra::DVector<f64>, SteadyStateError>>,
+    steady: SteadyStateGain,
     /// Last: the ports above belong to it (kept, never read).
     _node: ipc::IpcNode,
     fits: FitStats,
@@ -128,7 +127,6 @@ impl TrainerLoop {
         let m = settings.m;
         TrainerLoop {
             settings,
-            model,
             mpc,
             states,
             actions,
@@ -139,7 +137,7 @@ impl TrainerLoop {
             s: vec![0.0; n_s],
             u_et: vec![0.0; m],
             u_r: vec![0.0; m],
-            steady_gain: None,
+            steady: SteadyStateGain::of(&model),
             _node: node,
             fits: FitStats::default(),
             counts: Counts::default(),
@@ -236,7 +234,7 @@ impl TrainerLoop {
         let (k, x, x_r) = (state.k(), state.x(), state.x_r());
         let r = state.r().first().copied().unwrap_or(0.0);
         let mut solve_ns = 0;
-        let advice = match input_reference(&mut self.steady_gain, &self.model, &mut self.u_r, r) {
+        let advice = match self.steady.input_into(r, &mut self.u_r) {
             Ok(_) => {
                 let started = Instant::now();
                 let rep = self.mpc.solve(x, x_r, &self.u_r, &mut self.u_et);
@@ -295,8 +293,7 @@ impl TrainerLoop {
                 let _ = batch.to_learner.send(sample);
                 let r = state.r().first().copied().unwrap_or(0.0);
                 if self.settings.method == LearnMethod::Regression {
-                    let u_r = input_reference(&mut self.steady_gain, &self.model, &mut self.u_r, r);
-                    if let (Some(a), Ok(())) = (action, u_r) {
+                    if let (Some(a), Ok(())) = (action, self.steady.input_into(r, &mut self.u_r)) {
                         let j = self.mpc.cost_with_first_input(state.x(), &a.u[..m], state.x_r(), &self.u_r);
                         if j.outcome.is_solved() {
                             self.counts.applied_action_rows += 1;
@@ -429,35 +426,5 @@ impl TrainerLoop {
             realtime_setup: s.realtime_setup.clone(),
         };
         (report, self.rows)
-    }
-}
-
-/// u_r for the reference r into `u_r`: r·ū with ū the model's steady state for r = 1, solved
-/// for (an SVD) on first use and kept in `steady_gain`, rather than per sample.
-fn input_reference(
-    steady_gain: &mut Option<Result<nalgebra::DVector<f64>, SteadyStateError>>,
-    model: &DiscreteModel,
-    u_r: &mut [f64],
-    r: f64,
-) -> Result<(), SteadyStateError> {
-    if !r.is_finite() {
-        return Err(SteadyStateError::NotFinite(r));
-    }
-    match steady_gain.get_or_insert_with(|| model.steady_state_gain().map(|(_, u)| u)) {
-        Ok(u_bar) => {
-            for (out, g) in u_r.iter_mut().zip(u_bar.iter()) {
-                *out = g * r;
-            }
-            Ok(())
-        }
-        // r = 0 is the origin whatever the model.
-        Err(_) if r == 0.0 => {
-            u_r.fill(0.0);
-            Ok(())
-        }
-        Err(SteadyStateError::Unreachable { residual, .. }) => {
-            Err(SteadyStateError::Unreachable { r, residual: *residual * r.abs() })
-        }
-        Err(e) => Err(e.clone()),
     }
 }

@@ -480,18 +480,16 @@ impl<S: Storage> ActiveSetSolver<S> {
         self.d = d;
         self.k_max = n.min(d);
         let (mut ws, cold) = self.views();
-        if !factorize_hessian(cold.l_inv, n, ws.ns, hessian) {
-            self.n = 0;
-            self.d = 0;
-            self.k_max = 0;
-            return Err(SetupError::NotPositiveDefinite);
-        }
-        match ws.set_rows(cold.l_inv, rows) {
+        let factored = if factorize_hessian(cold.l_inv, n, ws.ns, hessian) {
+            ws.set_rows(cold.l_inv, rows)
+        } else {
+            Err(SetupError::NotPositiveDefinite)
+        };
+        match factored {
             Ok(max_row_l1) => self.max_row_l1 = max_row_l1,
             Err(e) => {
-                self.n = 0;
-                self.d = 0;
-                self.k_max = 0;
+                // Not ready, and no layout a later call could read through.
+                (self.n, self.d, self.k_max) = (0, 0, 0);
                 return Err(e);
             }
         }
@@ -894,26 +892,25 @@ impl<'a> Work<'a> {
     /// The dual iteration, with u₀ in the workspace and W validated.
     #[inline]
     fn iterate(&mut self, settings: &SolverSettings, max_row_l1: f64, w: &[f64], u: &mut [f64]) -> SolveReport {
-        let ws = self;
-        if ws.form_h(w, settings.primal_tolerance) {
-            ws.clear_active();
-            return ws.finish(settings, max_row_l1, w, u, SolveStatus::Infeasible, 0);
+        if self.form_h(w, settings.primal_tolerance) {
+            self.clear_active();
+            return self.finish(settings, max_row_l1, w, u, SolveStatus::Infeasible, 0);
         }
         if !settings.warm_start {
-            ws.clear_active();
-        } else if *ws.updates > REFACTOR_AFTER_UPDATES {
-            ws.refactor(settings.dependence_tolerance);
+            self.clear_active();
+        } else if *self.updates > REFACTOR_AFTER_UPDATES {
+            self.refactor(settings.dependence_tolerance);
         }
-        let mut iterations = ws.exact_multipliers();
+        let mut iterations = self.exact_multipliers();
         // Whether λ is the exact solution on A (just recomputed) rather than the iteration's.
         let mut exact = true;
         let dependent_below = settings.dependence_tolerance * settings.dependence_tolerance;
         loop {
-            let Some((p, worst)) = ws.most_violated(settings.primal_tolerance) else {
+            let Some((p, worst)) = self.most_violated(settings.primal_tolerance) else {
                 if exact {
-                    return ws.finish(settings, max_row_l1, w, u, SolveStatus::Optimal, iterations);
+                    return self.finish(settings, max_row_l1, w, u, SolveStatus::Optimal, iterations);
                 }
-                iterations += ws.exact_multipliers();
+                iterations += self.exact_multipliers();
                 exact = true;
                 continue;
             };
@@ -923,19 +920,19 @@ impl<'a> Work<'a> {
             // Steps towards making p active.
             loop {
                 if iterations >= settings.max_iterations {
-                    return ws.finish(settings, max_row_l1, w, u, SolveStatus::IterationLimit, iterations);
+                    return self.finish(settings, max_row_l1, w, u, SolveStatus::IterationLimit, iterations);
                 }
-                let kappa = ws.direction(p);
+                let kappa = self.direction(p);
                 // With k = min(n, d) rows active a further row cannot be independent: a κ
                 // above the tolerance there is rounding.
-                let dependent = kappa <= dependent_below || *ws.k >= ws.k_full;
-                let k = *ws.k;
+                let dependent = kappa <= dependent_below || *self.k >= self.k_full;
+                let k = *self.k;
                 // Partial step t₁: the first active multiplier to reach zero.
                 let mut t1 = f64::INFINITY;
                 let mut leave = usize::MAX;
                 for a in 0..k {
-                    if ws.rdir[a] > 1e-14 {
-                        let t = ws.lambda[a] / ws.rdir[a];
+                    if self.rdir[a] > 1e-14 {
+                        let t = self.lambda[a] / self.rdir[a];
                         if t < t1 {
                             t1 = t;
                             leave = a;
@@ -945,21 +942,21 @@ impl<'a> Work<'a> {
                 // Full step t₂: row p becomes active.
                 let t2 = if dependent { f64::INFINITY } else { (-slack_p / kappa).max(0.0) };
                 if t1 == f64::INFINITY && t2 == f64::INFINITY {
-                    return ws.finish(settings, max_row_l1, w, u, SolveStatus::Infeasible, iterations);
+                    return self.finish(settings, max_row_l1, w, u, SolveStatus::Infeasible, iterations);
                 }
                 let t = t1.min(t2);
                 for a in 0..k {
-                    ws.lambda[a] -= t * ws.rdir[a];
+                    self.lambda[a] -= t * self.rdir[a];
                 }
                 lambda_p += t;
                 iterations += 1;
                 if t2 <= t1 {
-                    ws.add_row(p, lambda_p, kappa);
+                    self.add_row(p, lambda_p, kappa);
                     break;
                 }
-                ws.drop_row(leave);
+                self.drop_row(leave);
                 // Still violated (a partial step stops short of p's boundary): step again.
-                slack_p = ws.slack_of(p, lambda_p);
+                slack_p = self.slack_of(p, lambda_p);
             }
         }
     }
@@ -1114,16 +1111,16 @@ impl<'a> Work<'a> {
             }
             Self::chol_solve(self.chol, self.diag_inv, kc, k, self.lambda, self.lvec);
             // Refinement: the residual −h_A − D_AA λ, solved with the same factor. A single
-            // row's multiplier is one division, exact to an ulp or two: no refinement there.
-            for a in 0..if k > 1 { k } else { 0 } {
-                let row = &self.gram[self.active[a] * ds..self.active[a] * ds + ds];
-                let mut r = -self.h[self.active[a]];
-                for b in 0..k {
-                    r -= row[self.active[b]] * self.lambda[b];
-                }
-                self.rdir[a] = r;
-            }
+            // row's multiplier is one product, exact to an ulp or two: no refinement there.
             if k > 1 {
+                for a in 0..k {
+                    let row = &self.gram[self.active[a] * ds..self.active[a] * ds + ds];
+                    let mut r = -self.h[self.active[a]];
+                    for b in 0..k {
+                        r -= row[self.active[b]] * self.lambda[b];
+                    }
+                    self.rdir[a] = r;
+                }
                 Self::chol_solve(self.chol, self.diag_inv, kc, k, self.rdir, self.lvec);
                 for a in 0..k {
                     self.lambda[a] += self.rdir[a];
@@ -1429,6 +1426,23 @@ mod tests {
         let mut s = ActiveSetSolver::new(SolverSettings::default());
         s.set_problem(&flat(h), h.len(), &flat(m_rows)).unwrap();
         s
+    }
+
+    #[test]
+    fn the_offsets_the_readers_use_are_where_the_solves_views_lie() {
+        // `multipliers` and `prefetch` read the floats by offset; a solve through views split
+        // off in order: one layout, two descriptions, kept equal here.
+        fn check<S: Storage>(mut s: ActiveSetSolver<S>) {
+            let base = s.floats.as_ref().as_ptr() as usize;
+            let at = Offsets::of(s.strides());
+            let (ws, _) = s.views();
+            let offset = |v: &[f64]| (v.as_ptr() as usize - base) / core::mem::size_of::<f64>();
+            let views = [ws.u0, ws.h, ws.g_scale, ws.lambda, ws.chol, ws.m_rows, ws.back, ws.gram].map(|v| offset(v));
+            assert_eq!(views, [at.u0, at.h, at.g_scale, at.lambda, at.chol, at.m_rows, at.back, at.gram]);
+            assert_eq!(offset(ws.gram) + ws.gram.len(), at.end);
+        }
+        check(ActiveSetSolver::new(SolverSettings::default()));
+        check(ActiveSetSolver::<HeapStorage>::with_capacity(75, 300, SolverSettings::default()).unwrap());
     }
 
     #[test]

@@ -15,6 +15,8 @@
 //! warm-started, timed by DAQP's own C timer, side by side.
 
 use model::config::Config;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::time::Instant;
 use trainer::{ExpertMpc, ExpertProblem, ExpertSettings};
@@ -93,17 +95,11 @@ fn random_states(case: &Case, samples: usize, dir: &std::path::Path) {
     let problem = problem_of(case);
     let mut mpc = ExpertMpc::new(problem.clone(), ExpertSettings::default()).unwrap();
     let mut record = empty_dump(format!("{}_random", case.name), &problem);
-    let mut seed = 0x2545_f491_4f6c_dd1du64;
-    let mut uniform = move |lo: f64, hi: f64| {
-        seed ^= seed << 13;
-        seed ^= seed >> 7;
-        seed ^= seed << 17;
-        lo + (hi - lo) * (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = ChaCha8Rng::seed_from_u64(19);
     let mut u = [0.0];
     while record.f.len() < samples {
-        let x = [uniform(-0.4, 0.4), uniform(-0.6, 0.6)];
-        let r = [-0.2, 0.0, 0.2][(uniform(0.0, 3.0) as usize).min(2)];
+        let x = [rng.gen_range(-0.4..0.4), rng.gen_range(-0.6..0.6)];
+        let r = [-0.2, 0.0, 0.2][rng.gen_range(0..3)];
         let (x_r, u_r) = model.steady_state(r).unwrap();
         let rep = mpc.solve(&x, x_r.as_slice(), u_r.as_slice(), &mut u);
         // A rate that one step cannot bring inside a rate bound has no feasible plan.

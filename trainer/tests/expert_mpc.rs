@@ -6,6 +6,8 @@ mod common;
 
 use common::{condensed_mpc, helicopter, steady_state, step};
 use nalgebra::DMatrix;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use trainer::riccati::lqr_gain;
 use trainer::{ExpertMpc, ExpertProblem, ExpertSettings, SolveOutcome};
 
@@ -20,6 +22,15 @@ fn helicopter_expert_with(horizon: usize, u_max: f64, settings: ExpertSettings) 
     let (a, b) = helicopter(TS);
     let problem = ExpertProblem::new(a, b, &[100.0, 1.0], &[0.01], horizon, &[-u_max], &[u_max]);
     ExpertMpc::new(problem, settings).unwrap()
+}
+
+/// The helicopter's MPC, N = 75, with input weight `r` and the pitch rate bounded by ±`rate`.
+fn helicopter_rate_bounded(r: f64, rate: f64) -> ExpertProblem {
+    let (a, b) = helicopter(TS);
+    let mut problem = ExpertProblem::new(a, b, &[100.0, 1.0], &[r], 75, &[-24.0], &[24.0]);
+    problem.x_min = Some(vec![f64::NEG_INFINITY, -rate]);
+    problem.x_max = Some(vec![f64::INFINITY, rate]);
+    problem
 }
 
 fn helicopter_expert(horizon: usize, u_max: f64) -> ExpertMpc {
@@ -289,9 +300,7 @@ fn the_active_set_expert_satisfies_the_kkt_conditions_of_20_to_rounding_along_cl
     let (a, b) = helicopter(TS);
     // The paper's MPC (R = 0.005), a strongly saturated one (R = 1e-4), and a pitch-rate bound
     // |θ̇| ≤ 0.5 rad/s that the steps make active (R = 1e-3).
-    let mut rate_bounded = ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[1e-3], 75, &[-24.0], &[24.0]);
-    rate_bounded.x_min = Some(vec![f64::NEG_INFINITY, -0.5]);
-    rate_bounded.x_max = Some(vec![f64::INFINITY, 0.5]);
+    let rate_bounded = helicopter_rate_bounded(1e-3, 0.5);
     let cases = [
         ("R = 0.005", ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[0.005], 75, &[-24.0], &[24.0])),
         ("R = 1e-4", ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[1e-4], 75, &[-24.0], &[24.0])),
@@ -328,23 +337,15 @@ fn the_active_set_expert_satisfies_the_kkt_conditions_of_20_to_rounding_from_ran
     // States a closed loop does not visit in order: no useful warm start, pitch up to ±0.4 rad,
     // rate up to ±0.6 rad/s, references of ±0.2 rad; with and without a binding rate bound.
     let (a, b) = helicopter(TS);
-    let mut rate_bounded = ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[1e-3], 75, &[-24.0], &[24.0]);
-    rate_bounded.x_min = Some(vec![f64::NEG_INFINITY, -0.5]);
-    rate_bounded.x_max = Some(vec![f64::INFINITY, 0.5]);
+    let rate_bounded = helicopter_rate_bounded(1e-3, 0.5);
     let boxed = ExpertProblem::new(a.clone(), b.clone(), &[100.0, 1.0], &[0.005], 75, &[-24.0], &[24.0]);
-    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-    let mut uniform = move |lo: f64, hi: f64| {
-        seed ^= seed << 13;
-        seed ^= seed >> 7;
-        seed ^= seed << 17;
-        lo + (hi - lo) * (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = ChaCha8Rng::seed_from_u64(19);
     for (name, problem) in [("input box", boxed), ("|θ̇| ≤ 0.5", rate_bounded)] {
         let mut mpc = ExpertMpc::new(problem, ExpertSettings::default()).unwrap();
         let (mut solved, mut saturated, mut worst) = (0, 0, 0.0f64);
         for _ in 0..300 {
-            let x = [uniform(-0.4, 0.4), uniform(-0.6, 0.6)];
-            let (x_r, u_r) = steady_state(&a, &b, [-0.2, 0.0, 0.2][(uniform(0.0, 3.0) as usize).min(2)]);
+            let x = [rng.gen_range(-0.4..0.4), rng.gen_range(-0.6..0.6)];
+            let (x_r, u_r) = steady_state(&a, &b, [-0.2, 0.0, 0.2][rng.gen_range(0..3)]);
             let mut u = [0.0];
             let rep = mpc.solve(&x, &x_r, &u_r, &mut u);
             if rep.outcome == SolveOutcome::Infeasible {

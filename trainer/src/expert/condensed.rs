@@ -87,7 +87,7 @@ pub struct CondensedQp {
     plan: Vec<f64>,
     /// A, B, Q, R and P row-major, for the value along the plan.
     model: [Vec<f64>; 5],
-    /// Scratch for the value's trajectory (3n).
+    /// Scratch for the value's trajectory: x, x⁺, x − x_r (n each) and u − u_r (m).
     x_scratch: Vec<f64>,
 }
 
@@ -225,7 +225,7 @@ impl CondensedQp {
             w: vec![0.0; d],
             plan: vec![0.0; nu],
             model: [&problem.a, &problem.b, &problem.q, &problem.r, p_terminal].map(row_major),
-            x_scratch: vec![0.0; 3 * n],
+            x_scratch: vec![0.0; 3 * n + m],
         })
     }
 
@@ -313,7 +313,8 @@ impl CondensedQp {
         let (n, m) = (self.n, self.m);
         let [a, b, q, r, p] = &self.model;
         let (x, rest) = self.x_scratch.split_at_mut(n);
-        let (next, dx) = rest.split_at_mut(n);
+        let (next, rest) = rest.split_at_mut(n);
+        let (dx, du) = rest.split_at_mut(n);
         let (mut x, mut next) = (x, next);
         x.copy_from_slice(&x0[..n]);
         let mut value = 0.0;
@@ -323,12 +324,9 @@ impl CondensedQp {
             }
             value += weighted(q, dx);
             for c in 0..m {
-                let mut ru = 0.0;
-                for k in 0..m {
-                    ru += r[c * m + k] * (u[k] - u_r[k]);
-                }
-                value += ru * (u[c] - u_r[c]);
+                du[c] = u[c] - u_r[c];
             }
+            value += weighted(r, du);
             for row in 0..n {
                 let mut v = 0.0;
                 for c in 0..n {

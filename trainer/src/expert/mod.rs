@@ -1,4 +1,5 @@
-//! The expert: the tracking MPC (20) with horizon N, solved by clarabel.
+//! The expert: the tracking MPC (20) with horizon N, on the learner's active-set solver or on
+//! clarabel.
 //!
 //! ```text
 //!   V_N*(x) = min  Σ_{i<N} ‖x_i − x_r‖²_Q + ‖u_i − u_r‖²_R + ‖x_N − x_r‖²_P          (19), (20)

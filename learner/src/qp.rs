@@ -43,9 +43,11 @@
 //! Working with D rather than with an orthogonal basis of the active rows (as Goldfarb and
 //! Idnani did) squares the conditioning of the active set, so κ is known to about 10⁻¹⁶ and
 //! a row counts as dependent below [`SolverSettings::dependence_tolerance`]². Before an optimum
-//! is reported the multipliers are recomputed from A alone with one step of iterative
-//! refinement, and the slacks checked with them, so the reported solution is the exact KKT
-//! point of its active set to rounding, whatever path the iteration took.
+//! is reported the multipliers are recomputed from A alone and the slacks checked with them,
+//! so the reported solution is the KKT point of its active set to rounding, whatever path the
+//! iteration took. (A step of iterative refinement with the same factor was measured to change
+//! nothing beyond the last bits, neither on nearly parallel rows nor on the condensed MPC: the
+//! rounding that remains is that of forming D and h, which refinement with D cannot remove.)
 //!
 //! # Warm start
 //! Between solves of the same problem D does not change, so the factor of the previous active
@@ -583,7 +585,10 @@ impl<S: Storage> ActiveSetSolver<S> {
         }
         let (settings, max_row_l1) = (self.settings, self.max_row_l1);
         let mut ws = self.work();
-        ws.u0[..n].copy_from_slice(&u0[..n]);
+        // Entry by entry: n is a few entries in the policy, fewer than a call to memcpy pays for.
+        for (x, &y) in ws.u0[..n].iter_mut().zip(&u0[..n]) {
+            *x = y;
+        }
         ws.iterate(&settings, max_row_l1, w, u)
     }
 
@@ -889,12 +894,20 @@ impl<'a> Work<'a> {
         }
     }
 
-    /// The dual iteration, with u₀ in the workspace and W validated.
+    /// The dual iteration and the input it gives, with u₀ in the workspace and W validated.
     #[inline]
     fn iterate(&mut self, settings: &SolverSettings, max_row_l1: f64, w: &[f64], u: &mut [f64]) -> SolveReport {
+        let (status, iterations) = self.dual_iteration(settings, w);
+        self.finish(settings, max_row_l1, w, u, status, iterations)
+    }
+
+    /// The dual iteration on λ, with u₀ in the workspace and W validated: its outcome and the
+    /// iterations taken.
+    #[inline(always)]
+    fn dual_iteration(&mut self, settings: &SolverSettings, w: &[f64]) -> (SolveStatus, u32) {
         if self.form_h(w, settings.primal_tolerance) {
             self.clear_active();
-            return self.finish(settings, max_row_l1, w, u, SolveStatus::Infeasible, 0);
+            return (SolveStatus::Infeasible, 0);
         }
         if !settings.warm_start {
             self.clear_active();
@@ -908,7 +921,7 @@ impl<'a> Work<'a> {
         loop {
             let Some((p, worst)) = self.most_violated(settings.primal_tolerance) else {
                 if exact {
-                    return self.finish(settings, max_row_l1, w, u, SolveStatus::Optimal, iterations);
+                    return (SolveStatus::Optimal, iterations);
                 }
                 iterations += self.exact_multipliers();
                 exact = true;
@@ -920,7 +933,7 @@ impl<'a> Work<'a> {
             // Steps towards making p active.
             loop {
                 if iterations >= settings.max_iterations {
-                    return self.finish(settings, max_row_l1, w, u, SolveStatus::IterationLimit, iterations);
+                    return (SolveStatus::IterationLimit, iterations);
                 }
                 let kappa = self.direction(p);
                 // With k = min(n, d) rows active a further row cannot be independent: a κ
@@ -942,7 +955,7 @@ impl<'a> Work<'a> {
                 // Full step t₂: row p becomes active.
                 let t2 = if dependent { f64::INFINITY } else { (-slack_p / kappa).max(0.0) };
                 if t1 == f64::INFINITY && t2 == f64::INFINITY {
-                    return self.finish(settings, max_row_l1, w, u, SolveStatus::Infeasible, iterations);
+                    return (SolveStatus::Infeasible, iterations);
                 }
                 let t = t1.min(t2);
                 for a in 0..k {
@@ -1095,14 +1108,14 @@ impl<'a> Work<'a> {
         }
     }
 
-    /// The multipliers of the kept active set for this h, exactly: D_AA λ = −h_A with one step
-    /// of iterative refinement. Drops rows (most negative multiplier first) until the set is dual
+    /// The multipliers of the kept active set for this h, exactly: D_AA λ = −h_A by two
+    /// triangular solves with R_A. Drops rows (most negative multiplier first) until the set is dual
     /// feasible. Returns the number of rows dropped.
     #[inline(always)]
     fn exact_multipliers(&mut self) -> u32 {
         let mut dropped = 0;
         loop {
-            let (k, kc, ds) = (*self.k, self.kc, self.ds);
+            let (k, kc) = (*self.k, self.kc);
             if k == 0 {
                 return dropped;
             }
@@ -1110,22 +1123,6 @@ impl<'a> Work<'a> {
                 self.lambda[a] = -self.h[self.active[a]];
             }
             Self::chol_solve(self.chol, self.diag_inv, kc, k, self.lambda, self.lvec);
-            // Refinement: the residual −h_A − D_AA λ, solved with the same factor. A single
-            // row's multiplier is one product, exact to an ulp or two: no refinement there.
-            if k > 1 {
-                for a in 0..k {
-                    let row = &self.gram[self.active[a] * ds..self.active[a] * ds + ds];
-                    let mut r = -self.h[self.active[a]];
-                    for b in 0..k {
-                        r -= row[self.active[b]] * self.lambda[b];
-                    }
-                    self.rdir[a] = r;
-                }
-                Self::chol_solve(self.chol, self.diag_inv, kc, k, self.rdir, self.lvec);
-                for a in 0..k {
-                    self.lambda[a] += self.rdir[a];
-                }
-            }
             let mut most_negative = 0.0;
             let mut leave = usize::MAX;
             for a in 0..k {
@@ -1373,7 +1370,7 @@ impl<'a> Work<'a> {
     /// [`Work::input_on_active_set`] rather than u₀ − Σ λ_a b_a, which then cancels almost all
     /// of u₀ and keeps only its rounding (|u₀| = 10¹⁸ leaves an error of about 100 on an input
     /// of 24), and it is checked against the rows.
-    #[inline]
+    #[inline(always)]
     fn finish(
         &mut self,
         settings: &SolverSettings,
@@ -1522,6 +1519,31 @@ mod tests {
         let mut mu = [0.0];
         s.multipliers(&mut mu);
         assert!((mu[0] - 0.5).abs() < 1e-15);
+    }
+
+    #[test]
+    fn nearly_parallel_active_rows_give_the_vertex_exactly_and_the_multipliers_to_conditioning() {
+        // min ½‖u − u₀‖² subject to u₁ ≤ 1 and u₁ + δu₂ ≤ 1 + δ, with u₀ = (3, 1 + δ): both rows
+        // hold at the vertex (1, 1) with μ = (1, 1). The rows' angle is about δ, so D_AA's
+        // condition number is about 4/δ², and μ is known to about ε·4/δ², u to rounding.
+        for delta in [1e-2, 1e-4] {
+            let mut s = solver(&[&[1.0, 0.0], &[0.0, 1.0]], &[&[1.0, 0.0], &[1.0, delta]]);
+            let mut u = [0.0; 2];
+            let rep = s.solve_qp(&[-3.0, -1.0 - delta], &[1.0, 1.0 + delta], &mut u);
+            assert_eq!((rep.status, rep.active_rows), (SolveStatus::Optimal, 2), "δ = {delta}");
+            assert!((u[0] - 1.0).abs() <= 1e-15 && (u[1] - 1.0).abs() <= 1e-12, "δ = {delta}: {u:?}");
+            let mut mu = [0.0; 2];
+            s.multipliers(&mut mu);
+            let bound = 10.0 * f64::EPSILON * 4.0 / (delta * delta);
+            assert!(mu.iter().all(|x| (x - 1.0).abs() <= bound), "δ = {delta}: μ = {mu:?}");
+        }
+        // At δ = 10⁻⁶ (κ below the dependence tolerance²) the second row counts as dependent:
+        // one row active, and the input satisfies both rows to δ².
+        let mut s = solver(&[&[1.0, 0.0], &[0.0, 1.0]], &[&[1.0, 0.0], &[1.0, 1e-6]]);
+        let mut u = [0.0; 2];
+        let rep = s.solve_qp(&[-3.0, -1.0 - 1e-6], &[1.0, 1.0 + 1e-6], &mut u);
+        assert_eq!((rep.status, rep.active_rows), (SolveStatus::Optimal, 1));
+        assert!(u[0] <= 1.0 && u[0] + 1e-6 * u[1] <= 1.0 + 1e-6 + 1e-11, "{u:?}");
     }
 
     #[test]

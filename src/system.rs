@@ -69,13 +69,15 @@ pub struct SystemOptions {
 /// # Errors
 /// The configuration's, or the first flag's, naming it and its key.
 pub fn scenario(opts: &SystemOptions) -> Result<Scenario, ConfigError> {
-    Scenario::load_with(opts.config.as_deref(), |o| {
+    let scenario = Scenario::load_with(opts.config.as_deref(), |o| {
         o.set("--mode", "run.mode", opts.mode, |c, v| c.run.mode = v);
         o.set("--duration", "run.duration", opts.duration, |c, v| c.run.duration = v);
         o.set("--rate", "run.rate_hz", opts.rate, |c, v| c.run.rate_hz = v);
         o.set("--t-cut", "run.t_cut", opts.t_cut, |c, v| c.run.t_cut = v);
         o.set("--method", "learner.method", opts.method, |c, v| c.learner.method = v);
-    })
+    })?;
+    scenario.require_one_step_learner("mimic run")?;
+    Ok(scenario)
 }
 
 /// A namespace no other system on the machine uses: `mimic-<pid>-<nanoseconds>`.

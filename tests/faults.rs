@@ -186,7 +186,7 @@ impl Observer {
                 &node,
                 &ns,
                 8,
-                ThetaDims { n_s: 6, m: 1 },
+                ThetaDims { n_s: 6, q: 1 },
                 SequenceTracker::allowing_restarts("t"),
             )
             .unwrap();

@@ -14,7 +14,7 @@ use ipc::{
     messages::ThetaDims, messages::ThetaMsg, messages::LAYOUT_VERSION, messages::MAX_OUTPUTS,
     messages::MAX_STATE_MAGNITUDE, messages::MAX_THETA_VERSION, messages::MESSAGE_MAGIC,
 };
-use learner::{limits::MAX_FEATURES, limits::MAX_INPUTS, limits::MAX_STATES};
+use learner::{limits::MAX_DECISION, limits::MAX_FEATURES, limits::MAX_INPUTS, limits::MAX_STATES};
 use learner::{theta::Theta, theta::MAX_THETA_MAGNITUDE};
 use model::reference::Reference;
 use model::{config::Config, config::ConfigError, config::DEFAULT_CONFIG_TOML};
@@ -282,7 +282,7 @@ proptest! {
         match Theta::from_json_str(&text, "t.json") {
             Ok(theta) => {
                 theta.validate().unwrap();
-                prop_assert!(theta.n_s() >= 1 && theta.m() >= 1);
+                prop_assert!(theta.n_s() >= 1 && theta.decision_dim() >= 1);
                 prop_assert!(theta.theta_uu_min_eigenvalue() >= 1.0 - 1e-9);
             }
             Err(e) => {
@@ -537,15 +537,15 @@ proptest! {
         m in 1usize..=2,
         diag in prop_oneof![Just(0.5), Just(1.0), 1.0f64..100.0, nasty_f64()],
     ) {
-        let dims = ThetaDims { n_s, m };
+        let dims = ThetaDims { n_s, q: m };
         let mut msg = from_bytes(ThetaMsg::zeroed(), &r.bytes);
         prepare_header(&mut msg.header, kind::THETA, &r);
         if r.fix_dims {
-            (msg.n_s, msg.m) = (n_s as u32, m as u32);
+            (msg.n_s, msg.q) = (n_s as u32, m as u32);
         } else if r.dim < 64 {
-            msg.m = r.dim;
+            msg.q = r.dim;
         }
-        let (un_s, um) = ((msg.n_s as usize).min(MAX_FEATURES), (msg.m as usize).min(MAX_INPUTS));
+        let (un_s, um) = ((msg.n_s as usize).min(MAX_FEATURES), (msg.q as usize).min(MAX_DECISION));
         if r.clean {
             for row in msg.theta_su.iter_mut().take(un_s) {
                 row[..um].fill(0.3);
@@ -564,7 +564,7 @@ proptest! {
         let expected = header_ok(&msg.header, kind::THETA)
             && msg.version() <= MAX_THETA_VERSION
             && msg.n_s as usize == n_s
-            && msg.m as usize == m
+            && msg.q as usize == m
             && finite;
         prop_assert_eq!(result.is_ok(), expected, "{:?}", result);
         // θ ∈ Θ is the second gate; it never panics, and what it accepts is valid.
@@ -572,7 +572,7 @@ proptest! {
             Ok(theta) => {
                 theta.validate().unwrap();
                 prop_assert!(expected || !header_ok(&msg.header, kind::THETA) || msg.n_s as usize != n_s
-                    || msg.m as usize != m || msg.version() > MAX_THETA_VERSION);
+                    || msg.q as usize != m || msg.version() > MAX_THETA_VERSION);
             }
             Err(e) => prop_assert!(e.reason().starts_with("theta_"), "{}", e.reason()),
         }

@@ -146,8 +146,22 @@ pub enum EvalError {
         /// What is wrong.
         source: ConstraintSpecError,
     },
+    /// The constraint file's horizon does not divide θ's decision dimension m·H.
+    #[error(
+        "{path}: horizon = {horizon}, but theta {theta} has {q} decisions, not m·{horizon} for any number of inputs m"
+    )]
+    Horizon {
+        /// The constraint file.
+        path: String,
+        /// Its horizon H.
+        horizon: usize,
+        /// The θ file.
+        theta: String,
+        /// θ's decision dimension.
+        q: usize,
+    },
     /// A field of the constraint file has a number of inputs other than θ's m.
-    #[error("{path}: {field}: {found} numbers where {m} were expected (theta {theta} has m = {m} inputs)")]
+    #[error("{path}: {field}: {found} numbers where {m} were expected (theta {theta} has m = {m} inputs per step)")]
     InputDimension {
         /// The constraint file.
         path: String,
@@ -193,8 +207,8 @@ fn constraint_message(path: &str, source: &ConstraintSpecError) -> String {
 /// unchanged.
 pub fn run_eval(args: &EvalArgs) -> Result<EvalSummary, EvalError> {
     let theta = Theta::read_json_file(&args.theta)?;
-    let (m, n_s) = (theta.m(), theta.n_s());
     let constraints = read_constraints(&args.constraints, &args.theta, &theta)?;
+    let (m, n_s) = (constraints.m(), theta.n_s());
     let constraint_rows = constraints.d();
     let mut policy = Policy::new(constraints, SolverSettings::default());
     policy.set_theta(&theta).map_err(|source| EvalError::Policy {
@@ -229,13 +243,17 @@ pub fn run_eval(args: &EvalArgs) -> Result<EvalSummary, EvalError> {
     Ok(EvalSummary { states: states.len(), n_s, m, constraint_rows, status_counts, first_non_optimal, bench })
 }
 
-/// Reads and compiles the constraints against θ's dimensions, naming the field whose number
-/// of inputs differs from θ's m (the learner's `Mismatch` names the dimension, not the field).
+/// Reads and compiles the constraints against θ's dimensions (m = θ's m·H over the file's
+/// horizon H), naming the field whose number of inputs differs from that m (the learner's `Mismatch` names the dimension, not the field).
 fn read_constraints(path: &Path, theta_path: &Path, theta: &Theta) -> Result<LearnerConstraints, EvalError> {
     let name = path.display().to_string();
     let spec =
         ConstraintSpec::read_toml_file(path).map_err(|source| EvalError::Constraints { path: name.clone(), source })?;
-    let m = theta.m();
+    let (q, horizon) = (theta.decision_dim(), spec.horizon);
+    if horizon == 0 || q % horizon != 0 {
+        return Err(EvalError::Horizon { path: name, horizon, theta: theta_path.display().to_string(), q });
+    }
+    let m = q / horizon;
     let mut fields: Vec<(String, usize)> = Vec::new();
     if let Some(v) = &spec.u_min {
         fields.push(("u_min".into(), v.len()));

@@ -31,7 +31,9 @@ pub enum StageError {
 
 /// The learned controller. See the module documentation.
 pub struct LearnedController {
-    policies: [Policy; 2],
+    /// On the heap, allocated once here: a policy holds its solver's workspace by value
+    /// (hundreds of kB at the learner's largest horizon), too much to move on a thread's stack.
+    policies: [Box<Policy>; 2],
     versions: [u64; 2],
     active: usize,
     staged: bool,
@@ -55,7 +57,10 @@ impl LearnedController {
             ));
         }
         Ok(LearnedController {
-            policies: [Policy::new(constraints.clone(), settings), Policy::new(constraints, settings)],
+            policies: [
+                Box::new(Policy::new(constraints.clone(), settings)),
+                Box::new(Policy::new(constraints, settings)),
+            ],
             versions: [0, 0],
             active: 0,
             staged: false,

@@ -31,7 +31,7 @@
 
 pub use crate::refusal::{Refusal, RefusalCounts};
 use iceoryx2::prelude::ZeroCopySend;
-use learner::limits::{MAX_FEATURES, MAX_INPUTS, MAX_STATES};
+use learner::limits::{MAX_DECISION, MAX_FEATURES, MAX_INPUTS, MAX_STATES};
 use learner::linalg::SmallMat;
 use learner::theta::{Theta, ThetaError};
 
@@ -40,7 +40,7 @@ pub const MESSAGE_MAGIC: u32 = u32::from_le_bytes(*b"MIMC");
 
 /// Version of the message layout. Bump it whenever any payload's field order, size or meaning
 /// changes; a receiver refuses messages of another layout version.
-pub const LAYOUT_VERSION: u16 = 3;
+pub const LAYOUT_VERSION: u16 = 4;
 
 /// Largest number of plant outputs y (and of reference entries r, which track outputs).
 pub const MAX_OUTPUTS: usize = MAX_STATES;
@@ -704,8 +704,8 @@ impl Message for ExpertMsg {
 pub struct ThetaDims {
     /// Feature dimension n_s.
     pub n_s: usize,
-    /// Input dimension m.
-    pub m: usize,
+    /// Decision dimension q = m·H (the plant's inputs m times the learner horizon H).
+    pub q: usize,
 }
 
 /// A learned θ (`<ns>/trainer/theta`), with history 1 so a late controller gets the current θ.
@@ -723,11 +723,11 @@ pub struct ThetaMsg {
     pub trained_through_k: u64,
     /// Feature dimension n_s.
     pub n_s: u32,
-    /// Input dimension m.
-    pub m: u32,
-    /// θ_su, row-major (leading n_s×m block used).
-    pub theta_su: [[f64; MAX_INPUTS]; MAX_FEATURES],
-    /// θ_uu (leading m×m block used).
+    /// Decision dimension q = m·H.
+    pub q: u32,
+    /// θ_su, row-major (leading n_s×q block used).
+    pub theta_su: [[f64; MAX_DECISION]; MAX_FEATURES],
+    /// θ_uu (leading q×q block used).
     pub theta_uu: SmallMat,
 }
 
@@ -738,13 +738,13 @@ impl ThetaMsg {
             header: MessageHeader::new(kind::THETA),
             trained_through_k: 0,
             n_s: 0,
-            m: 0,
-            theta_su: [[0.0; MAX_INPUTS]; MAX_FEATURES],
-            theta_uu: [[0.0; MAX_INPUTS]; MAX_INPUTS],
+            q: 0,
+            theta_su: [[0.0; MAX_DECISION]; MAX_FEATURES],
+            theta_uu: [[0.0; MAX_DECISION]; MAX_DECISION],
         }
     }
 
-    /// A θ message by value (3.6 kB; prefer [`ThetaMsg::write_theta`] inside a publish closure).
+    /// A θ message by value (20 KiB; prefer [`ThetaMsg::write_theta`] inside a publish closure).
     pub fn from_theta(theta: &Theta, version: u64) -> Self {
         let mut msg = ThetaMsg::zeroed();
         msg.header.sequence = version;
@@ -756,7 +756,7 @@ impl ThetaMsg {
     /// as [`Theta`] keeps them).
     pub fn write_theta(&mut self, theta: &Theta) {
         self.n_s = theta.n_s() as u32;
-        self.m = theta.m() as u32;
+        self.q = theta.decision_dim() as u32;
         self.theta_su = *theta.theta_su_array();
         self.theta_uu = *theta.theta_uu_array();
     }
@@ -772,7 +772,7 @@ impl ThetaMsg {
     /// # Errors
     /// [`MessageError::Theta`] naming what is wrong.
     pub fn to_theta(&self) -> Result<Theta, MessageError> {
-        Theta::from_arrays(self.n_s as usize, self.m as usize, &self.theta_su, &self.theta_uu)
+        Theta::from_arrays(self.n_s as usize, self.q as usize, &self.theta_su, &self.theta_uu)
             .map_err(MessageError::Theta)
     }
 }
@@ -794,8 +794,8 @@ impl Message for ThetaMsg {
         self.header.validate(Self::WHAT, Self::KIND)?;
         check_version("theta", self.version())?;
         check_dim("theta.n_s", self.n_s, dims.n_s, MAX_FEATURES)?;
-        check_dim("theta.m", self.m, dims.m, MAX_INPUTS)?;
-        let (n_s, m) = (self.n_s as usize, self.m as usize);
+        check_dim("theta.q", self.q, dims.q, MAX_DECISION)?;
+        let (n_s, m) = (self.n_s as usize, self.q as usize);
         for i in 0..n_s {
             for j in 0..m {
                 let value = self.theta_su[i][j];
@@ -1049,7 +1049,7 @@ mod tests {
         assert_eq!(size_of::<StateMsg>(), 32 + 8 + 8 + 8 + 4 * 16 * 8);
         assert_eq!(size_of::<ActionMsg>(), 32 + 4 * 8 + 8 + 8 * 8);
         assert_eq!(size_of::<ExpertMsg>(), 32 + 2 * 8 + 8 + 8 * 8);
-        assert_eq!(size_of::<ThetaMsg>(), 32 + 8 + 8 + 48 * 8 * 8 + 8 * 8 * 8);
+        assert_eq!(size_of::<ThetaMsg>(), 32 + 8 + 8 + 48 * 32 * 8 + 32 * 32 * 8);
         assert_eq!(size_of::<TelemetryMsg>(), 32 + 10 * 8 + 8 * 8);
         assert_eq!(offset_of!(TelemetryMsg, compute_ns), 32 + 10 * 8);
         for align in [
@@ -1066,7 +1066,7 @@ mod tests {
         assert_eq!(offset_of!(StateMsg, x), 56);
         assert_eq!(offset_of!(ActionMsg, u), 72);
         assert_eq!(offset_of!(ThetaMsg, theta_su), 48);
-        assert_eq!(offset_of!(ThetaMsg, theta_uu), 48 + 48 * 64);
+        assert_eq!(offset_of!(ThetaMsg, theta_uu), 48 + 48 * 32 * 8);
     }
 
     #[test]
@@ -1183,15 +1183,15 @@ mod tests {
         let theta = Theta::new(&[vec![0.5], vec![0.1], vec![2.0]], &[vec![1.5]]).unwrap();
         let msg = stamped(ThetaMsg::from_theta(&theta, 4), 4);
         assert_eq!(msg.version(), 4);
-        msg.validate(&ThetaDims { n_s: 3, m: 1 }).unwrap();
+        msg.validate(&ThetaDims { n_s: 3, q: 1 }).unwrap();
         assert_eq!(msg.to_theta().unwrap(), theta);
-        assert!(matches!(msg.validate(&ThetaDims { n_s: 6, m: 1 }), Err(MessageError::Dimension { .. })));
+        assert!(matches!(msg.validate(&ThetaDims { n_s: 6, q: 1 }), Err(MessageError::Dimension { .. })));
         let mut bad = msg;
         bad.theta_uu[0][0] = 0.5;
         assert!(matches!(bad.to_theta(), Err(MessageError::Theta(ThetaError::NotAboveIdentity { .. }))));
         let mut bad = msg;
         bad.theta_su[2][0] = f64::NAN;
-        assert!(matches!(bad.validate(&ThetaDims { n_s: 3, m: 1 }), Err(MessageError::NonFinite { index: 2, .. })));
+        assert!(matches!(bad.validate(&ThetaDims { n_s: 3, q: 1 }), Err(MessageError::NonFinite { index: 2, .. })));
     }
 
     #[test]
@@ -1229,7 +1229,7 @@ mod tests {
 
     #[test]
     fn theta_versions_above_the_largest_are_refused() {
-        let dims = ThetaDims { n_s: 3, m: 1 };
+        let dims = ThetaDims { n_s: 3, q: 1 };
         let theta = Theta::new(&[vec![0.0], vec![1.0], vec![0.0]], &[vec![1.0]]).unwrap();
         let at_max = stamped(ThetaMsg::from_theta(&theta, MAX_THETA_VERSION), MAX_THETA_VERSION);
         assert_eq!(at_max.validate(&dims), Ok(()));

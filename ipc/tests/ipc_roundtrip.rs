@@ -139,7 +139,7 @@ fn a_late_theta_subscriber_gets_the_current_theta_from_history() {
     }
     // The controller starts after three versions were published.
     let (controller, _) = create_node(&ns, "controller").unwrap();
-    let dims = ThetaDims { n_s: 3, m: 1 };
+    let dims = ThetaDims { n_s: 3, q: 1 };
     let mut subscriber =
         Subscriber::<ThetaMsg>::create(&controller, &ns, 2, dims, SequenceTracker::strict("theta")).unwrap();
     let mut waiter = Waiter::create(&controller, &ns, Topic::Theta).unwrap();

@@ -1,11 +1,14 @@
-//! The learner's feasible set U(s) = {u : M u ≤ W(s)} (Theorem 2).
+//! The learner's feasible set U(s) = {U : M U ≤ W(s)} (Theorem 2).
 //!
-//! Three kinds of rows, in the order they are usually added:
-//! 1. the input box u_min ≤ u ≤ u_max (one row per finite bound), [`LearnerConstraints::add_input_box`];
-//! 2. constant rows M u ≤ W, [`LearnerConstraints::add_row`];
-//! 3. state constraints pulled back through a nominal model x⁺ = A x + B u:
-//!    H (A x + B u) ≤ h, i.e. rows H B u ≤ h − H A x, [`LearnerConstraints::add_state_rows`].
-//!    The state x is the first n features of s.
+//! The decision U = (u₀, …, u_{H−1}) is the first H inputs of a plan, q = m·H numbers; H = 1 (the
+//! paper) is the single input u. Three kinds of rows, in the order they are usually added, each
+//! repeated for every step of the plan:
+//! 1. the input box u_min ≤ u_k ≤ u_max (one row per finite bound), [`LearnerConstraints::add_input_box`];
+//! 2. constant rows M u_k ≤ W, [`LearnerConstraints::add_row`];
+//! 3. state constraints on the predicted states x₁ … x_H of a nominal model x⁺ = A x + B u:
+//!    G x_k ≤ g with x_k = A^k x + Σ_{j<k} A^{k−1−j} B u_j, i.e. rows
+//!    Σ_j G A^{k−1−j} B u_j ≤ g − G A^k x, [`LearnerConstraints::add_state_rows`]. The state x
+//!    is the first n features of s.
 //!
 //! So M is constant and W(s) = w₀ + W_s s is affine in s: everything that depends on M is
 //! prepared once per θ, and a solve only evaluates W(s).
@@ -13,7 +16,7 @@
 //! [`LearnerConstraints`] is the validated, fixed-capacity form used in the hard loop; it is
 //! built from slices, without allocating. Every error names the field and the index.
 
-use crate::limits::{MAX_FEATURES, MAX_INPUTS, MAX_ROWS, MAX_STATES};
+use crate::limits::{MAX_DECISION, MAX_FEATURES, MAX_HORIZON, MAX_INPUTS, MAX_ROWS, MAX_STATES};
 
 /// What is wrong with a constraint description. The message names the field and the value;
 /// no variant allocates.
@@ -101,27 +104,34 @@ impl core::fmt::Display for RowSuffix {
     }
 }
 
-/// The validated rows M u ≤ w₀ + W_s s in fixed capacity.
+/// The validated rows M U ≤ w₀ + W_s s in fixed capacity.
 #[derive(Clone, PartialEq)]
 pub struct LearnerConstraints {
+    /// Plant inputs m.
     m: usize,
+    /// Learner horizon H: the decision is the first H inputs of a plan.
+    horizon: usize,
+    /// Decision dimension q = m·H.
+    q: usize,
     n_s: usize,
     d: usize,
     /// Number of leading features W_s reads (0 without state constraints, n with them).
     n_w: usize,
-    rows: [[f64; MAX_INPUTS]; MAX_ROWS],
+    rows: [[f64; MAX_DECISION]; MAX_ROWS],
     w0: [f64; MAX_ROWS],
     w_s: [[f64; MAX_STATES]; MAX_ROWS],
     /// Index of the first row whose right-hand side depends on s (d while there is none).
     first_state_row: usize,
-    u_lo: [f64; MAX_INPUTS],
-    u_hi: [f64; MAX_INPUTS],
+    /// The input box repeated for every step of the plan (q entries).
+    u_lo: [f64; MAX_DECISION],
+    u_hi: [f64; MAX_DECISION],
 }
 
 impl core::fmt::Debug for LearnerConstraints {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("LearnerConstraints")
             .field("m", &self.m)
+            .field("horizon", &self.horizon)
             .field("n_s", &self.n_s)
             .field("d", &self.d)
             .field("state_rows", &(self.d - self.first_state_row))
@@ -157,34 +167,57 @@ fn check_rows<R: AsRef<[f64]>>(
 }
 
 impl LearnerConstraints {
-    /// No rows yet, for m inputs and n_s features; the input box is open.
+    /// No rows yet, for m inputs and n_s features, at the paper's horizon H = 1; the input box
+    /// is open.
     ///
     /// # Errors
     /// [`ConstraintError::Capacity`] when m is 0 or above [`MAX_INPUTS`], or n_s above
     /// [`MAX_FEATURES`].
     pub fn new(m: usize, n_s: usize) -> Result<LearnerConstraints, ConstraintError> {
+        LearnerConstraints::with_horizon(m, n_s, 1)
+    }
+
+    /// No rows yet, for m inputs, n_s features and a plan of H inputs; the input box is open.
+    ///
+    /// # Errors
+    /// [`ConstraintError::Capacity`] when m is 0 or above [`MAX_INPUTS`], H is 0 or above
+    /// [`MAX_HORIZON`], m·H above [`MAX_DECISION`], or n_s above [`MAX_FEATURES`].
+    pub fn with_horizon(m: usize, n_s: usize, horizon: usize) -> Result<LearnerConstraints, ConstraintError> {
         if m == 0 || m > MAX_INPUTS {
             return Err(ConstraintError::Capacity { what: "number of inputs m", value: m, max: MAX_INPUTS });
+        }
+        if horizon == 0 || horizon > MAX_HORIZON {
+            return Err(ConstraintError::Capacity { what: "learner horizon H", value: horizon, max: MAX_HORIZON });
+        }
+        if m * horizon > MAX_DECISION {
+            return Err(ConstraintError::Capacity {
+                what: "decision dimension m·H",
+                value: m * horizon,
+                max: MAX_DECISION,
+            });
         }
         if n_s > MAX_FEATURES {
             return Err(ConstraintError::Capacity { what: "feature dimension n_s", value: n_s, max: MAX_FEATURES });
         }
         Ok(LearnerConstraints {
             m,
+            horizon,
+            q: m * horizon,
             n_s,
             d: 0,
             n_w: 0,
-            rows: [[0.0; MAX_INPUTS]; MAX_ROWS],
+            rows: [[0.0; MAX_DECISION]; MAX_ROWS],
             w0: [0.0; MAX_ROWS],
             w_s: [[0.0; MAX_STATES]; MAX_ROWS],
             first_state_row: 0,
-            u_lo: [f64::NEG_INFINITY; MAX_INPUTS],
-            u_hi: [f64::INFINITY; MAX_INPUTS],
+            u_lo: [f64::NEG_INFINITY; MAX_DECISION],
+            u_hi: [f64::INFINITY; MAX_DECISION],
         })
     }
 
-    /// Sets the input box u_min ≤ u ≤ u_max (`None`: that side open) and adds one row per
-    /// finite bound, upper before lower for each input. The box is also the solver's fallback.
+    /// Sets the input box u_min ≤ u_k ≤ u_max for every step k of the plan (`None`: that side
+    /// open) and adds one row per finite bound and step, upper before lower for each input. The
+    /// box is also the solver's fallback.
     ///
     /// # Errors
     /// A bound of the wrong length or not finite, a lower bound above its upper bound, or too
@@ -211,42 +244,48 @@ impl LearnerConstraints {
                 });
             }
         }
-        let finite = (0..m).map(|i| usize::from(hi[i].is_finite()) + usize::from(lo[i].is_finite())).sum();
-        self.check_room(finite)?;
-        self.u_lo = lo;
-        self.u_hi = hi;
-        for i in 0..m {
-            if hi[i].is_finite() {
-                let mut row = [0.0; MAX_INPUTS];
-                row[i] = 1.0;
-                self.push_constant_row(&row, hi[i]);
-            }
-            if lo[i].is_finite() {
-                let mut row = [0.0; MAX_INPUTS];
-                row[i] = -1.0;
-                self.push_constant_row(&row, -lo[i]);
+        let finite: usize = (0..m).map(|i| usize::from(hi[i].is_finite()) + usize::from(lo[i].is_finite())).sum();
+        self.check_room(finite * self.horizon)?;
+        for step in 0..self.horizon {
+            for i in 0..m {
+                let at = step * m + i;
+                self.u_lo[at] = lo[i];
+                self.u_hi[at] = hi[i];
+                if hi[i].is_finite() {
+                    let mut row = [0.0; MAX_DECISION];
+                    row[at] = 1.0;
+                    self.push_constant_row(&row, hi[i]);
+                }
+                if lo[i].is_finite() {
+                    let mut row = [0.0; MAX_DECISION];
+                    row[at] = -1.0;
+                    self.push_constant_row(&row, -lo[i]);
+                }
             }
         }
         Ok(())
     }
 
-    /// Adds the constant rows M u ≤ W: `m_rows` rows of m numbers and `w` one number per row.
+    /// Adds the constant rows M u_k ≤ W for every step k of the plan: `m_rows` rows of m numbers
+    /// and `w` one number per row.
     ///
     /// # Errors
     /// Shape, finiteness or capacity errors, naming `M` or `W`. On error nothing is added.
     pub fn add_rows<R: AsRef<[f64]>>(&mut self, m_rows: &[R], w: &[f64]) -> Result<(), ConstraintError> {
         check_rows("M", m_rows, m_rows.len(), self.m)?;
         check_len("W", None, w, m_rows.len())?;
-        self.check_room(m_rows.len())?;
-        for (row, &w) in m_rows.iter().zip(w) {
-            let mut r = [0.0; MAX_INPUTS];
-            r[..self.m].copy_from_slice(row.as_ref());
-            self.push_constant_row(&r, w);
+        self.check_room(m_rows.len() * self.horizon)?;
+        for step in 0..self.horizon {
+            for (row, &w) in m_rows.iter().zip(w) {
+                let mut r = [0.0; MAX_DECISION];
+                r[step * self.m..(step + 1) * self.m].copy_from_slice(row.as_ref());
+                self.push_constant_row(&r, w);
+            }
         }
         Ok(())
     }
 
-    /// Adds one constant row `row` · u ≤ `w` (m numbers).
+    /// Adds one constant row `row` · u_k ≤ `w` (m numbers) for every step k.
     ///
     /// # Errors
     /// Shape, finiteness or capacity errors.
@@ -254,10 +293,11 @@ impl LearnerConstraints {
         self.add_rows(&[row], &[w])
     }
 
-    /// Adds state constraints through the nominal model x⁺ = A x + B u (A: n rows of n
-    /// numbers, B: n rows of m): the bounds x_min ≤ x⁺ ≤ x_max (`None`: open) and the general
-    /// rows H x⁺ ≤ h, as rows H B u ≤ h − H A x where x is the first n features. Upper bounds
-    /// come first, then lower bounds, then the rows of H.
+    /// Adds state constraints on the predicted states x₁ … x_H of the nominal model
+    /// x⁺ = A x + B u (A: n rows of n numbers, B: n rows of m): the bounds x_min ≤ x_k ≤ x_max
+    /// (`None`: open) and the general rows G x_k ≤ g (`h_rows`, `h`), as rows in U whose
+    /// right-hand side reads x from the first n features. For each step, upper bounds come first,
+    /// then lower bounds, then the rows of G.
     ///
     /// # Errors
     /// A shape, finiteness, capacity or dimension error naming its field (`state.A`, …). On
@@ -295,21 +335,23 @@ impl LearnerConstraints {
         check_rows("state.H", h_rows, h_rows.len(), n)?;
         check_len("state.h", None, h, h_rows.len())?;
         let bounds = x_max.map_or(0, <[f64]>::len) + x_min.map_or(0, <[f64]>::len);
-        self.check_room(bounds + h_rows.len())?;
+        self.check_room((bounds + h_rows.len()) * self.horizon)?;
         if self.n_w == 0 {
             self.first_state_row = self.d;
         }
         self.n_w = n;
         let unit = |i: usize, sign: f64| move |k: usize| if k == i { sign } else { 0.0 };
-        for (i, &v) in x_max.unwrap_or(&[]).iter().enumerate() {
-            self.push_state_row(unit(i, 1.0), v, a, b);
-        }
-        for (i, &v) in x_min.unwrap_or(&[]).iter().enumerate() {
-            self.push_state_row(unit(i, -1.0), -v, a, b);
-        }
-        for (row, &v) in h_rows.iter().zip(h) {
-            let row = row.as_ref();
-            self.push_state_row(|k| row[k], v, a, b);
+        for step in 1..=self.horizon {
+            for (i, &v) in x_max.unwrap_or(&[]).iter().enumerate() {
+                self.push_state_row(unit(i, 1.0), v, a, b, step);
+            }
+            for (i, &v) in x_min.unwrap_or(&[]).iter().enumerate() {
+                self.push_state_row(unit(i, -1.0), -v, a, b, step);
+            }
+            for (row, &v) in h_rows.iter().zip(h) {
+                let row = row.as_ref();
+                self.push_state_row(|k| row[k], v, a, b, step);
+            }
         }
         Ok(())
     }
@@ -345,7 +387,7 @@ impl LearnerConstraints {
     }
 
     /// Appends a row whose right-hand side does not depend on s; room was checked.
-    fn push_constant_row(&mut self, row: &[f64; MAX_INPUTS], w: f64) {
+    fn push_constant_row(&mut self, row: &[f64; MAX_DECISION], w: f64) {
         self.rows[self.d] = *row;
         self.w0[self.d] = w;
         self.d += 1;
@@ -354,18 +396,33 @@ impl LearnerConstraints {
         }
     }
 
-    /// Appends the row h_row · (A x + B u) ≤ rhs as (H B) u ≤ rhs − (H A) x; room was checked.
-    fn push_state_row<R: AsRef<[f64]>>(&mut self, h_row: impl Fn(usize) -> f64, rhs: f64, a: &[R], b: &[R]) {
+    /// Appends the row g·x_k ≤ rhs for step k ≥ 1 of the plan, with x_k = A^k x +
+    /// Σ_{j<k} A^{k−1−j} B u_j: the coefficients of u_j are g A^{k−1−j} B, and the right-hand
+    /// side is rhs − g A^k x. Room was checked.
+    fn push_state_row<R: AsRef<[f64]>>(&mut self, g: impl Fn(usize) -> f64, rhs: f64, a: &[R], b: &[R], step: usize) {
         let (m, n, idx) = (self.m, a.len(), self.d);
-        let mut row = [0.0; MAX_INPUTS];
-        for (j, r) in row.iter_mut().enumerate().take(m) {
-            *r = (0..n).map(|k| h_row(k) * b[k].as_ref()[j]).sum();
+        // g A^t for t = 0, 1, …: the row for input u_{k−1−t}, then after k products the state's.
+        let mut g_a = [0.0; MAX_STATES];
+        for (i, x) in g_a.iter_mut().enumerate().take(n) {
+            *x = g(i);
+        }
+        let mut row = [0.0; MAX_DECISION];
+        for t in 0..step {
+            let j = step - 1 - t;
+            for c in 0..m {
+                row[j * m + c] = (0..n).map(|i| g_a[i] * b[i].as_ref()[c]).sum();
+            }
+            let mut next = [0.0; MAX_STATES];
+            for (c, x) in next.iter_mut().enumerate().take(n) {
+                *x = (0..n).map(|i| g_a[i] * a[i].as_ref()[c]).sum();
+            }
+            g_a = next;
         }
         self.rows[idx] = row;
         self.w0[idx] = rhs;
         self.d += 1;
         for i in 0..n {
-            self.w_s[idx][i] = -(0..n).map(|k| h_row(k) * a[k].as_ref()[i]).sum::<f64>();
+            self.w_s[idx][i] = -g_a[i];
         }
     }
 
@@ -379,9 +436,19 @@ impl LearnerConstraints {
         Ok(c)
     }
 
-    /// Number of inputs m.
+    /// Number of plant inputs m.
     pub fn m(&self) -> usize {
         self.m
+    }
+
+    /// The learner horizon H: the decision is the first H inputs of a plan.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// The decision dimension q = m·H, the QP's number of variables.
+    pub fn decision_dim(&self) -> usize {
+        self.q
     }
 
     /// Feature dimension n_s these constraints were checked against.
@@ -394,14 +461,19 @@ impl LearnerConstraints {
         self.d
     }
 
-    /// Row j of M (capacity-sized; entries beyond m are zero).
-    pub fn row(&self, j: usize) -> &[f64; MAX_INPUTS] {
+    /// Row j of M (capacity-sized; entries beyond q are zero).
+    pub fn row(&self, j: usize) -> &[f64; MAX_DECISION] {
         &self.rows[j]
     }
 
-    /// The input box (−∞/+∞ where open).
+    /// The input box of one input (−∞/+∞ where open).
     pub fn input_box(&self) -> (&[f64], &[f64]) {
         (&self.u_lo[..self.m], &self.u_hi[..self.m])
+    }
+
+    /// The input box repeated over the plan: the box of the decision U (q entries).
+    pub fn decision_box(&self) -> (&[f64], &[f64]) {
+        (&self.u_lo[..self.q], &self.u_hi[..self.q])
     }
 
     /// Whether any row's right-hand side depends on s.
@@ -419,8 +491,8 @@ impl LearnerConstraints {
         for j in self.first_state_row.min(d)..d {
             prefetch(&self.w_s[j][..self.n_w.min(MAX_STATES)]);
         }
-        prefetch(&self.u_lo[..self.m.min(MAX_INPUTS)]);
-        prefetch(&self.u_hi[..self.m.min(MAX_INPUTS)]);
+        prefetch(&self.u_lo[..self.q.min(MAX_DECISION)]);
+        prefetch(&self.u_hi[..self.q.min(MAX_DECISION)]);
     }
 
     /// W(s) = w₀ + W_s s into `w` (length ≥ d). Allocation-free; O(d) plus O(n·rows) for the
@@ -437,10 +509,10 @@ impl LearnerConstraints {
         }
     }
 
-    /// Clamps u into the input box, componentwise.
+    /// Clamps u (an input, or a plan of up to H inputs) into the input box, componentwise.
     #[inline]
     pub fn clamp_to_box(&self, u: &mut [f64]) {
-        for (i, ui) in u.iter_mut().enumerate().take(self.m) {
+        for (i, ui) in u.iter_mut().enumerate().take(self.q) {
             *ui = ui.max(self.u_lo[i]).min(self.u_hi[i]);
         }
     }
@@ -484,6 +556,66 @@ mod tests {
     }
 
     #[test]
+    fn a_horizon_repeats_the_box_on_every_step_of_the_plan() {
+        let mut c = LearnerConstraints::with_horizon(2, 6, 3).unwrap();
+        c.add_input_box(Some(&[-1.0, -2.0]), Some(&[1.0, 2.0])).unwrap();
+        assert_eq!((c.m(), c.horizon(), c.decision_dim(), c.d()), (2, 3, 6, 12));
+        // Step k, input i: rows 2(k·m + i) (upper) and 2(k·m + i) + 1 (lower), on entry k·m + i.
+        assert_eq!((c.row(8)[4], c.row(9)[4], c.row(8)[0]), (1.0, -1.0, 0.0));
+        assert_eq!(c.decision_box(), (&[-1.0, -2.0, -1.0, -2.0, -1.0, -2.0][..], &[1.0, 2.0, 1.0, 2.0, 1.0, 2.0][..]));
+        assert_eq!(c.input_box(), (&[-1.0, -2.0][..], &[1.0, 2.0][..]));
+        let mut plan = [5.0, -5.0, 0.5, 3.0, -3.0, 0.0];
+        c.clamp_to_box(&mut plan);
+        assert_eq!(plan, [1.0, -2.0, 0.5, 2.0, -1.0, 0.0]);
+    }
+
+    #[test]
+    fn state_rows_of_a_horizon_bound_every_predicted_state() {
+        // x⁺ = A x + B u with two states and one input: the row for G x_k ≤ g at step k, at any
+        // (x, U), reads exactly g − G x_k for the simulated x_k.
+        let (a, b): (&[&[f64]], &[&[f64]]) = (&[&[1.0, 0.1], &[-0.2, 0.9]], &[&[0.05], &[0.5]]);
+        let h = 4;
+        let mut c = LearnerConstraints::with_horizon(1, 6, h).unwrap();
+        c.add_state_rows(a, b, Some(&[-1.0, -3.0]), Some(&[2.0, 3.0]), &[&[1.0, -1.0][..]], &[0.5]).unwrap();
+        assert_eq!(c.d(), 5 * h, "two upper, two lower and one general row per step");
+        let x = [0.3, -0.7];
+        let plan = [0.9, -0.4, 0.25, 1.5];
+        let s = [x[0], x[1], 0.0, 0.0, 0.0, 0.0];
+        let mut w = [0.0; 5 * 4];
+        c.write_rhs(&s, &mut w);
+        let mut xk = x;
+        for k in 1..=h {
+            xk = [
+                a[0][0] * xk[0] + a[0][1] * xk[1] + b[0][0] * plan[k - 1],
+                a[1][0] * xk[0] + a[1][1] * xk[1] + b[1][0] * plan[k - 1],
+            ];
+            let g_x = [xk[0], xk[1], -xk[0], -xk[1], xk[0] - xk[1]];
+            let g = [2.0, 3.0, 1.0, 3.0, 0.5];
+            for r in 0..5 {
+                let j = (k - 1) * 5 + r;
+                let slack: f64 = w[j] - (0..h).map(|i| c.row(j)[i] * plan[i]).sum::<f64>();
+                assert!((slack - (g[r] - g_x[r])).abs() < 1e-14, "step {k}, row {r}: {slack} vs {}", g[r] - g_x[r]);
+                assert!(c.row(j)[k..].iter().all(|&v| v == 0.0), "x_k does not depend on u_k or later");
+            }
+        }
+    }
+
+    #[test]
+    fn a_horizon_beyond_the_capacities_is_refused_by_name() {
+        let e = LearnerConstraints::with_horizon(1, 6, 0).unwrap_err();
+        assert_eq!(e, ConstraintError::Capacity { what: "learner horizon H", value: 0, max: MAX_HORIZON });
+        let e = LearnerConstraints::with_horizon(2, 6, 17).unwrap_err();
+        assert_eq!(e, ConstraintError::Capacity { what: "decision dimension m·H", value: 34, max: MAX_DECISION });
+        // 32 steps of a two-sided box and two state bounds: 128 rows fit, one more row does not.
+        let mut c = LearnerConstraints::with_horizon(1, 6, 32).unwrap();
+        c.add_input_box(Some(&[-1.0]), Some(&[1.0])).unwrap();
+        let (a, b): (&[&[f64]], &[&[f64]]) = (&[&[1.0, 0.1], &[0.0, 1.0]], &[&[0.0], &[0.5]]);
+        c.add_state_rows(a, b, Some(&[-1.0, -1.0]), None, &[], &[]).unwrap();
+        assert_eq!(c.d(), MAX_ROWS);
+        assert!(matches!(c.add_row(&[1.0], 1.0), Err(ConstraintError::Capacity { .. })));
+    }
+
+    #[test]
     fn errors_name_the_field_and_the_index() {
         let e = input_box(&[1.0], &[0.0], 2).unwrap_err();
         assert_eq!(
@@ -521,7 +653,10 @@ mod tests {
             c.add_row(&[1.0], 1.0).unwrap();
         }
         let e = c.add_row(&[1.0], 1.0).unwrap_err();
-        assert_eq!(e, ConstraintError::Capacity { what: "number of constraint rows d", value: 65, max: MAX_ROWS });
+        assert_eq!(
+            e,
+            ConstraintError::Capacity { what: "number of constraint rows d", value: MAX_ROWS + 1, max: MAX_ROWS }
+        );
         assert_eq!(c.d(), MAX_ROWS);
     }
 

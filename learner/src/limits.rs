@@ -1,14 +1,19 @@
 //! Compile-time capacities. Every fixed-size buffer in the hard loop and in shared-memory
 //! messages is sized from these, so nothing is allocated after set-up.
 
-/// Largest number of plant inputs m (columns of θ_su, size of θ_uu).
+/// Largest number of plant inputs m.
 pub const MAX_INPUTS: usize = 8;
+/// Largest learner horizon H: the policy decides the first H inputs of a plan.
+pub const MAX_HORIZON: usize = 32;
+/// Largest decision dimension m·H of the learner's QP (columns of θ_su, size of θ_uu).
+pub const MAX_DECISION: usize = 32;
 /// Largest number of plant states n.
 pub const MAX_STATES: usize = 16;
 /// Largest feature dimension n_s. The default feature map s = [x; x − x_r; x_r] has n_s = 3n.
 pub const MAX_FEATURES: usize = 3 * MAX_STATES;
-/// Largest number of learner constraint rows d in M(s) u ≤ W(s).
-pub const MAX_ROWS: usize = 64;
+/// Largest number of learner constraint rows d in M U ≤ W(s): room for the input box and two
+/// state bounds on each of the 32 steps of the longest horizon of one input.
+pub const MAX_ROWS: usize = 128;
 /// Largest magnitude of a used entry of a state (x, x_r, r, y). Far above any physical state in
 /// SI units and far below the overflow of the features' products, so a state beyond it is
 /// refused as corrupt wherever it arrives.

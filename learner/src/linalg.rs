@@ -1,16 +1,16 @@
 //! Small dense linear algebra on fixed-capacity arrays, allocation-free.
 //!
-//! The hard loop uses runtime dimensions (m ≤ [`MAX_INPUTS`]) inside compile-time capacities,
+//! The hard loop uses runtime dimensions (m·H ≤ [`MAX_DECISION`]) inside compile-time capacities,
 //! which nalgebra's fixed-size types cannot express without one monomorphization per m. These
 //! routines are the few that the solver and θ validation need.
 
-use crate::limits::MAX_INPUTS;
+use crate::limits::MAX_DECISION;
 
-/// A square matrix of capacity [`MAX_INPUTS`], row-major; only the leading m×m block is used.
-pub type SmallMat = [[f64; MAX_INPUTS]; MAX_INPUTS];
+/// A square matrix of capacity [`MAX_DECISION`], row-major; only the leading m×m block is used.
+pub type SmallMat = [[f64; MAX_DECISION]; MAX_DECISION];
 
 /// The zero matrix.
-pub const ZERO_MAT: SmallMat = [[0.0; MAX_INPUTS]; MAX_INPUTS];
+pub const ZERO_MAT: SmallMat = [[0.0; MAX_DECISION]; MAX_DECISION];
 
 /// Cholesky factorization A = L Lᵀ of the leading m×m block of a symmetric matrix.
 ///
@@ -59,7 +59,7 @@ pub fn lower_triangular_inverse(l: &SmallMat, m: usize) -> SmallMat {
 /// Eigenvalues of the leading m×m block of a symmetric matrix, ascending, by cyclic Jacobi
 /// rotations (exact to rounding for the small m here). Also returns the eigenvectors as the
 /// columns of the second matrix.
-pub fn symmetric_eigen(a: &SmallMat, m: usize) -> ([f64; MAX_INPUTS], SmallMat) {
+pub fn symmetric_eigen(a: &SmallMat, m: usize) -> ([f64; MAX_DECISION], SmallMat) {
     let mut a = *a;
     let mut v = ZERO_MAT;
     for (i, row) in v.iter_mut().enumerate().take(m) {
@@ -111,7 +111,7 @@ pub fn symmetric_eigen(a: &SmallMat, m: usize) -> ([f64; MAX_INPUTS], SmallMat) 
             }
         }
     }
-    let mut eig = [0.0; MAX_INPUTS];
+    let mut eig = [0.0; MAX_DECISION];
     for i in 0..m {
         eig[i] = a[i][i];
     }

@@ -1,12 +1,15 @@
 //! The learner's policy h_θ(s) = argmin_{M u ≤ W(s)} uᵀθ_uu u + 2 sᵀθ_su u, eqs. (5) and (22).
 //!
+//! With a learner horizon H the decision is the plan U = (u₀, …, u_{H−1}) of q = m·H entries
+//! ([`crate::constraints`]) and the policy applies its first input; H = 1 is the paper's.
+//!
 //! Per θ ([`Policy::set_theta`]): validate θ, factorize H = 2θ_uu and the rows of M, and form the
-//! unconstrained gain K = −θ_uu⁻¹ θ_suᵀ (m×n_s). Per evaluation ([`Policy::evaluate`]): u₀ = K s,
+//! unconstrained gain K = −θ_uu⁻¹ θ_suᵀ (q×n_s). Per evaluation ([`Policy::evaluate`]): U₀ = K s,
 //! W(s), one active-set solve. Nothing allocates: the policy holds its arrays by value (a std
 //! caller that keeps it on the heap boxes it once).
 
 use crate::constraints::LearnerConstraints;
-use crate::limits::{MAX_FEATURES, MAX_INPUTS, MAX_ROWS};
+use crate::limits::{MAX_DECISION, MAX_FEATURES, MAX_ROWS};
 use crate::linalg::{cholesky, lower_triangular_inverse, SmallMat, ZERO_MAT};
 use crate::qp::{ActiveSetSolver, SolveReport, SolveStatus, SolverSettings};
 use crate::theta::{Theta, ThetaError};
@@ -20,7 +23,7 @@ pub enum PolicyError {
     /// θ's dimensions differ from the constraints'.
     #[error("theta has {what} = {theta} but the constraints were built for {constraints}")]
     Mismatch {
-        /// `m` or `n_s`.
+        /// The decision dimension or `n_s`.
         what: &'static str,
         /// θ's value.
         theta: usize,
@@ -36,10 +39,12 @@ pub enum PolicyError {
 pub struct Policy {
     constraints: LearnerConstraints,
     solver: ActiveSetSolver,
-    /// K = −θ_uu⁻¹θ_suᵀ, m×n_s: the unconstrained minimizer is u₀ = K s.
-    gain: [[f64; MAX_FEATURES]; MAX_INPUTS],
+    /// K = −θ_uu⁻¹θ_suᵀ, q×n_s: the unconstrained minimizer is U₀ = K s.
+    gain: [[f64; MAX_FEATURES]; MAX_DECISION],
     theta: Option<Theta>,
-    u0: [f64; MAX_INPUTS],
+    u0: [f64; MAX_DECISION],
+    /// The plan of the last evaluation (q entries); its first m entries are the input applied.
+    plan: [f64; MAX_DECISION],
     w: [f64; MAX_ROWS],
     /// The first row of M that is not zero: the one [`rehearse`](Self::rehearse) pushes u₀
     /// through. Fixed with the constraints, so found once, in [`new`](Self::new).
@@ -60,17 +65,18 @@ impl Policy {
     /// [`SolveStatus::NotReady`] until [`set_theta`](Self::set_theta)).
     pub fn new(constraints: LearnerConstraints, settings: SolverSettings) -> Policy {
         let mut solver = ActiveSetSolver::new(settings);
-        let (lo, hi) = constraints.input_box();
+        let (lo, hi) = constraints.decision_box();
         solver.set_fallback_box(lo, hi);
-        let m = constraints.m().min(MAX_INPUTS);
+        let q = constraints.decision_dim().min(MAX_DECISION);
         let rehearsal_row =
-            (0..constraints.d().min(MAX_ROWS)).find(|&j| constraints.row(j)[..m].iter().any(|&x| x != 0.0));
+            (0..constraints.d().min(MAX_ROWS)).find(|&j| constraints.row(j)[..q].iter().any(|&x| x != 0.0));
         Policy {
             constraints,
             solver,
-            gain: [[0.0; MAX_FEATURES]; MAX_INPUTS],
+            gain: [[0.0; MAX_FEATURES]; MAX_DECISION],
             theta: None,
-            u0: [0.0; MAX_INPUTS],
+            u0: [0.0; MAX_DECISION],
+            plan: [0.0; MAX_DECISION],
             w: [0.0; MAX_ROWS],
             rehearsal_row,
         }
@@ -83,54 +89,59 @@ impl Policy {
     /// [`PolicyError`] naming what is wrong.
     pub fn set_theta(&mut self, theta: &Theta) -> Result<(), PolicyError> {
         theta.validate()?;
-        let (m, n_s) = (theta.m(), theta.n_s());
-        if m != self.constraints.m() {
-            return Err(PolicyError::Mismatch { what: "m", theta: m, constraints: self.constraints.m() });
+        let (q, n_s) = (theta.decision_dim(), theta.n_s());
+        if q != self.constraints.decision_dim() {
+            return Err(PolicyError::Mismatch {
+                what: "decision dimension m·H",
+                theta: q,
+                constraints: self.constraints.decision_dim(),
+            });
         }
         if n_s != self.constraints.n_s() {
             return Err(PolicyError::Mismatch { what: "n_s", theta: n_s, constraints: self.constraints.n_s() });
         }
         // θ_uu⁻¹ = L⁻ᵀL⁻¹ from θ_uu = LLᵀ.
-        let l = cholesky(theta.theta_uu_array(), m).ok_or(PolicyError::Factorization)?;
-        let l_inv = lower_triangular_inverse(&l, m);
+        let l = cholesky(theta.theta_uu_array(), q).ok_or(PolicyError::Factorization)?;
+        let l_inv = lower_triangular_inverse(&l, q);
         let mut uu_inv: SmallMat = ZERO_MAT;
-        for i in 0..m {
-            for j in 0..m {
-                uu_inv[i][j] = (i.max(j)..m).map(|k| l_inv[k][i] * l_inv[k][j]).sum();
+        for i in 0..q {
+            for j in 0..q {
+                uu_inv[i][j] = (i.max(j)..q).map(|k| l_inv[k][i] * l_inv[k][j]).sum();
             }
         }
-        let mut hessian = [0.0; MAX_INPUTS * MAX_INPUTS];
-        for i in 0..m {
-            for j in 0..m {
-                hessian[i * m + j] = 2.0 * theta.theta_uu(i, j);
+        let mut hessian = [0.0; MAX_DECISION * MAX_DECISION];
+        for i in 0..q {
+            for j in 0..q {
+                hessian[i * q + j] = 2.0 * theta.theta_uu(i, j);
             }
         }
         let d = self.constraints.d();
-        let mut rows = [0.0; MAX_INPUTS * MAX_ROWS];
+        let mut rows = [0.0; MAX_DECISION * MAX_ROWS];
         for j in 0..d {
-            rows[j * m..(j + 1) * m].copy_from_slice(&self.constraints.row(j)[..m]);
+            rows[j * q..(j + 1) * q].copy_from_slice(&self.constraints.row(j)[..q]);
         }
-        self.solver.set_problem(&hessian[..m * m], m, &rows[..d * m]).map_err(|_| PolicyError::Factorization)?;
-        for i in 0..m {
+        self.solver.set_problem(&hessian[..q * q], q, &rows[..d * q]).map_err(|_| PolicyError::Factorization)?;
+        for i in 0..q {
             for k in 0..n_s {
-                self.gain[i][k] = -(0..m).map(|j| uu_inv[i][j] * theta.theta_su(k, j)).sum::<f64>();
+                self.gain[i][k] = -(0..q).map(|j| uu_inv[i][j] * theta.theta_su(k, j)).sum::<f64>();
             }
         }
         self.theta = Some(*theta);
         Ok(())
     }
 
-    /// u = h_θ(s). `s` needs n_s entries and `u` m entries. A non-finite s reports
+    /// u = h_θ(s): the first input of the plan (m entries of `u`; the whole plan is then
+    /// [`plan`](Self::plan)). `s` needs n_s entries. A non-finite s reports
     /// [`SolveStatus::InvalidInput`] with the solver's safe fallback; never panics, never NaN.
     #[inline]
     pub fn evaluate(&mut self, s: &[f64], u: &mut [f64]) -> SolveReport {
-        let (m, n_s) = (self.constraints.m(), self.constraints.n_s());
+        let (m, q, n_s) = (self.constraints.m(), self.constraints.decision_dim(), self.constraints.n_s());
         if s.len() < n_s || u.len() < m || self.theta.is_none() {
             let status = if self.theta.is_none() { SolveStatus::NotReady } else { SolveStatus::InvalidInput };
             return self.fallback(u, status);
         }
         let s = &s[..n_s];
-        for i in 0..m {
+        for i in 0..q {
             let mut x = 0.0;
             for (k, &sk) in s.iter().enumerate() {
                 x += self.gain[i][k] * sk;
@@ -139,11 +150,22 @@ impl Policy {
         }
         self.constraints.write_rhs(s, &mut self.w);
         let d = self.constraints.d();
-        // A NaN in s reaches u₀ or W and the solver reports it.
+        // A NaN in s reaches U₀ or W and the solver reports it.
         if s.iter().any(|x| !x.is_finite()) {
             return self.fallback(u, SolveStatus::InvalidInput);
         }
-        self.solver.solve(&self.u0[..m], &self.w[..d], u)
+        let report = self.solver.solve(&self.u0[..q], &self.w[..d], &mut self.plan[..q]);
+        // Entry by entry: m is an input or two, fewer than a call to memcpy pays for.
+        for (x, &y) in u[..m].iter_mut().zip(&self.plan[..m]) {
+            *x = y;
+        }
+        report
+    }
+
+    /// The plan U = (u₀, …, u_{H−1}) of the last [`evaluate`](Self::evaluate) (q = m·H
+    /// entries; the fallback's on a failed one).
+    pub fn plan(&self) -> &[f64] {
+        &self.plan[..self.constraints.decision_dim().min(MAX_DECISION)]
     }
 
     /// Evaluates h_θ(s) and throws the result away, leaving the warm start as it was: the next
@@ -159,10 +181,10 @@ impl Policy {
     /// Allocation-free; never panics.
     pub fn rehearse(&mut self, s: &[f64]) {
         self.solver.save_warm_start();
-        let mut u = [0.0; MAX_INPUTS];
-        let m = self.constraints.m().min(MAX_INPUTS);
+        let mut u = [0.0; MAX_DECISION];
+        let m = self.constraints.m().min(MAX_DECISION);
         if self.evaluate(s, &mut u[..m]).status.is_optimal() {
-            self.rehearse_active_set_change(&mut u[..m]);
+            self.rehearse_active_set_change(&mut u);
         }
         self.solver.restore_warm_start();
     }
@@ -171,21 +193,21 @@ impl Policy {
     /// constraint row's normal Mⱼ to one unit of |Mⱼ|² past its bound: row j is then violated,
     /// and the solver adds it (after dropping what the warm start held, if that no longer
     /// fits). Changes the warm start; [`rehearse`](Self::rehearse) restores it. Returns the
-    /// iterations made (0 without constraints).
-    fn rehearse_active_set_change(&mut self, u: &mut [f64]) -> u32 {
-        let (m, d) = (self.constraints.m().min(MAX_INPUTS), self.constraints.d().min(MAX_ROWS));
+    /// iterations made (0 without constraints). `u` is scratch for the plan.
+    fn rehearse_active_set_change(&mut self, u: &mut [f64; MAX_DECISION]) -> u32 {
+        let (q, d) = (self.constraints.decision_dim().min(MAX_DECISION), self.constraints.d().min(MAX_ROWS));
         let Some(j) = self.rehearsal_row else {
             return 0;
         };
         let row = self.constraints.row(j);
-        let norm2: f64 = row[..m].iter().map(|x| x * x).sum();
-        let slack = self.w[j] - (0..m).map(|i| row[i] * self.u0[i]).sum::<f64>();
+        let norm2: f64 = row[..q].iter().map(|x| x * x).sum();
+        let slack = self.w[j] - (0..q).map(|i| row[i] * self.u0[i]).sum::<f64>();
         let t = slack.max(0.0) / norm2 + 1.0;
-        let mut pushed = [0.0; MAX_INPUTS];
-        for i in 0..m {
+        let mut pushed = [0.0; MAX_DECISION];
+        for i in 0..q {
             pushed[i] = self.u0[i] + t * row[i];
         }
-        self.solver.solve(&pushed[..m], &self.w[..d], u).iterations
+        self.solver.solve(&pushed[..q], &self.w[..d], &mut u[..q]).iterations
     }
 
     /// Prefetches what the next [`evaluate`](Self::evaluate) reads: the gain K, the
@@ -196,22 +218,23 @@ impl Policy {
         // The arrays are held by value: only their leading blocks, which a solve reads, and the
         // line with θ's presence flag.
         prefetch_first_line(&self.theta);
-        let (m, n_s) = (self.constraints.m().min(MAX_INPUTS), self.constraints.n_s().min(MAX_FEATURES));
-        for row in self.gain.iter().take(m) {
+        let (q, n_s) = (self.constraints.decision_dim().min(MAX_DECISION), self.constraints.n_s().min(MAX_FEATURES));
+        for row in self.gain.iter().take(q) {
             prefetch(&row[..n_s]);
         }
-        prefetch(&self.u0[..m]);
+        prefetch(&self.u0[..q]);
+        prefetch(&self.plan[..q]);
         prefetch(&self.w[..self.constraints.d().min(MAX_ROWS)]);
         self.constraints.prefetch();
         self.solver.prefetch();
     }
 
     fn fallback(&mut self, u: &mut [f64], status: SolveStatus) -> SolveReport {
+        let q = self.constraints.decision_dim().min(MAX_DECISION);
+        self.plan[..q].fill(0.0);
+        self.constraints.clamp_to_box(&mut self.plan[..q]);
         let m = self.constraints.m().min(u.len());
-        for x in u.iter_mut().take(m) {
-            *x = 0.0;
-        }
-        self.constraints.clamp_to_box(&mut u[..m]);
+        u[..m].copy_from_slice(&self.plan[..m]);
         self.solver.reset_warm_start();
         SolveReport { status, iterations: 0, active_rows: 0 }
     }
@@ -236,17 +259,18 @@ impl Policy {
         &mut self.solver
     }
 
-    /// The suboptimality loss (12) of a pair (s, û): ℓ_sub = F_θ(s, û) − min_{u ∈ U(s)} F_θ(s, u),
-    /// computed with this policy's QP. Returns `None` when the QP is not solved to optimality.
+    /// The suboptimality loss (12) of a pair (s, Û): ℓ_sub = F_θ(s, Û) − min_{U ∈ U(s)} F_θ(s, U),
+    /// computed with this policy's QP, for a decision Û of q = m·H entries. Returns `None` when
+    /// the QP is not solved to optimality.
     pub fn suboptimality_loss(&mut self, s: &[f64], u_hat: &[f64]) -> Option<f64> {
-        let m = self.constraints.m();
-        let mut u = [0.0; MAX_INPUTS];
+        let mut u = [0.0; MAX_DECISION];
+        let m = self.constraints.m().min(MAX_DECISION);
         let rep = self.evaluate(s, &mut u[..m]);
         if !rep.status.is_optimal() {
             return None;
         }
         let theta = self.theta.as_ref()?;
-        Some(theta.cost(s, u_hat) - theta.cost(s, &u[..m]))
+        Some(theta.cost(s, u_hat) - theta.cost(s, self.plan()))
     }
 }
 
@@ -254,6 +278,7 @@ impl Policy {
 mod tests {
     use super::*;
     use std::vec;
+    use std::vec::Vec;
 
     /// θ_uu = 2, θ_su = [1; 0.5] (one input, two features) ⇒ u₀ = −(s₀ + 0.5 s₁)/2, under `constraints`.
     fn boxed(lo: &[f64], hi: &[f64], n_s: usize) -> LearnerConstraints {
@@ -316,12 +341,13 @@ mod tests {
         assert_eq!(p.evaluate(&[1.0, 0.0], &mut u).iterations, 0);
         // The extra solve adds the first row (u ≤ 1 or −u ≤ 1, whichever comes first) and
         // lands on that bound.
-        assert!(p.rehearse_active_set_change(&mut u) >= 1);
-        assert_eq!(u[0].abs(), 1.0);
+        let mut plan = [0.0; MAX_DECISION];
+        assert!(p.rehearse_active_set_change(&mut plan) >= 1);
+        assert_eq!(plan[0].abs(), 1.0);
         // Without constraints there is nothing to rehearse.
         let mut q = scalar_policy(LearnerConstraints::new(1, 2).unwrap());
         q.evaluate(&[1.0, 0.0], &mut u);
-        assert_eq!(q.rehearse_active_set_change(&mut u), 0);
+        assert_eq!(q.rehearse_active_set_change(&mut plan), 0);
     }
 
     #[test]
@@ -353,6 +379,73 @@ mod tests {
         let bad = Theta::new(&[vec![1.0]], &[vec![1.0]]).unwrap();
         assert_eq!(p.set_theta(&bad), Err(PolicyError::Mismatch { what: "n_s", theta: 1, constraints: 2 }));
         assert_eq!(p.theta(), Some(&good));
+    }
+
+    /// The H-step cost of x⁺ = a x + b u with stage cost x² + r u² and terminal weight p, in the
+    /// class: F(s, U) = Uᵀθ_UU U + 2 s θ_sU U + const for the single feature s = x.
+    fn scalar_lq_theta(a: f64, b: f64, r: f64, p: f64, h: usize) -> Theta {
+        // x_k = a^k x + Σ_{j<k} a^{k−1−j} b u_j for k = 1..h; weight 1 on x_1..x_{h−1}, p on x_h.
+        let gamma = |k: usize, j: usize| if j < k { a.powi((k - 1 - j) as i32) * b } else { 0.0 };
+        let weight = |k: usize| if k == h { p } else { 1.0 };
+        let uu: Vec<Vec<f64>> = (0..h)
+            .map(|i| {
+                (0..h)
+                    .map(|j| {
+                        let stage: f64 = (1..=h).map(|k| weight(k) * gamma(k, i) * gamma(k, j)).sum();
+                        stage + if i == j { r } else { 0.0 }
+                    })
+                    .collect()
+            })
+            .collect();
+        let su = vec![(0..h).map(|j| (1..=h).map(|k| weight(k) * a.powi(k as i32) * gamma(k, j)).sum()).collect()];
+        // Scaled into Θ: the policy does not change.
+        let scale = 1.0 / r;
+        let scaled = |m: Vec<Vec<f64>>| -> Vec<Vec<f64>> {
+            m.into_iter().map(|row| row.into_iter().map(|v| v * scale).collect()).collect()
+        };
+        Theta::new(&scaled(su), &scaled(uu)).unwrap()
+    }
+
+    #[test]
+    fn an_h_step_policy_applies_the_first_input_of_the_plan_it_solves_for() {
+        let h = 3;
+        let theta = scalar_lq_theta(1.1, 0.5, 0.1, 5.0, h);
+        let mut c = LearnerConstraints::with_horizon(1, 1, h).unwrap();
+        c.add_input_box(Some(&[-1.0]), Some(&[1.0])).unwrap();
+        let mut p = Policy::new(c, SolverSettings::default());
+        p.set_theta(&theta).unwrap();
+        for x in [0.05, 0.4, -1.5, 3.0] {
+            let mut u = [f64::NAN];
+            assert!(p.evaluate(&[x], &mut u).status.is_optimal());
+            let plan = p.plan().to_vec();
+            assert_eq!((plan.len(), u[0]), (h, plan[0]));
+            // KKT of the H-step QP: the gradient 2θ_UU U + 2θ_sUᵀ s vanishes on free entries
+            // and points out of the box on saturated ones.
+            for i in 0..h {
+                let g: f64 =
+                    2.0 * (0..h).map(|j| theta.theta_uu(i, j) * plan[j]).sum::<f64>() + 2.0 * theta.theta_su(0, i) * x;
+                let scale = 1.0 + g.abs();
+                match plan[i] {
+                    v if v >= 1.0 - 1e-12 => {
+                        assert!(g <= 1e-12 * scale, "x = {x}, entry {i} at the upper bound, gradient {g}")
+                    }
+                    v if v <= -1.0 + 1e-12 => {
+                        assert!(g >= -1e-12 * scale, "x = {x}, entry {i} at the lower bound, gradient {g}")
+                    }
+                    _ => assert!(g.abs() <= 1e-12 * scale, "x = {x}, entry {i} free, gradient {g}"),
+                }
+            }
+        }
+        // A small state leaves the box inactive: the plan is the unconstrained K s.
+        let mut u = [0.0];
+        p.evaluate(&[0.05], &mut u);
+        assert_eq!(p.solver().active_set().len(), 0);
+        // θ of the one-step class does not fit an H-step policy: the dimension is named.
+        let one_step = Theta::new(&[vec![1.0]], &[vec![1.0]]).unwrap();
+        assert_eq!(
+            p.set_theta(&one_step),
+            Err(PolicyError::Mismatch { what: "decision dimension m·H", theta: 1, constraints: h })
+        );
     }
 
     #[test]

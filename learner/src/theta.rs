@@ -1,11 +1,13 @@
 //! The learned cost θ of the hypothesis class (7)–(10).
 //!
 //! F_θ(s, u) = [s; u]ᵀ θ [s; u] with θ = [[θ_ss, θ_su], [θ_suᵀ, θ_uu]]. The policy (5) does not
-//! depend on θ_ss, so θ_ss = 0 as in (10), and Θ requires θ_uu ⪰ I_m, which makes the learner QP
-//! strictly convex. θ is stored in fixed-capacity arrays so that a θ arriving from shared memory
+//! depend on θ_ss, so θ_ss = 0 as in (10), and Θ requires θ_uu ⪰ I, which makes the learner QP
+//! strictly convex. With a learner horizon H the decision u is the plan U = (u₀, …, u_{H−1}) of
+//! q = m·H entries (θ_su is n_s × q, θ_uu q × q); H = 1 is the paper's class, q = m.
+//! θ is stored in fixed-capacity arrays so that a θ arriving from shared memory
 //! can be validated and swapped in without allocating.
 
-use crate::limits::{MAX_FEATURES, MAX_INPUTS};
+use crate::limits::{MAX_DECISION, MAX_FEATURES};
 use crate::linalg::{symmetric_eigen, SmallMat, ZERO_MAT};
 
 /// Tolerance on λ_min(θ_uu) ≥ 1: θ is accepted when λ_min ≥ 1 − this.
@@ -25,7 +27,7 @@ pub enum ThetaError {
     /// A dimension is zero or above its capacity.
     #[error("{what} = {value} is outside 1..={max}")]
     Dimension {
-        /// Which dimension (`n_s` or `m`).
+        /// Which dimension (`n_s` or the decision dimension).
         what: &'static str,
         /// The value found.
         value: usize,
@@ -117,16 +119,18 @@ impl ThetaError {
     }
 }
 
-/// The cost parameters θ_su ∈ R^{n_s×m} and θ_uu ∈ S^m (θ_ss = 0).
+/// The cost parameters θ_su ∈ R^{n_s×q} and θ_uu ∈ S^q (θ_ss = 0), q = m·H the decision
+/// dimension.
 ///
 /// Construct through [`Theta::new`] or [`Theta::from_arrays`], which validate; a `Theta` that
 /// came from elsewhere (shared memory) is checked with [`Theta::validate`] before use.
 #[derive(Clone, Copy, PartialEq)]
 pub struct Theta {
     n_s: usize,
-    m: usize,
-    /// θ_su, row-major: `theta_su[i][j]` couples feature i with input j.
-    theta_su: [[f64; MAX_INPUTS]; MAX_FEATURES],
+    /// The decision dimension q = m·H.
+    q: usize,
+    /// θ_su, row-major: `theta_su[i][j]` couples feature i with decision entry j.
+    theta_su: [[f64; MAX_DECISION]; MAX_FEATURES],
     /// θ_uu, symmetric.
     theta_uu: SmallMat,
 }
@@ -135,22 +139,22 @@ impl core::fmt::Debug for Theta {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Theta")
             .field("n_s", &self.n_s)
-            .field("m", &self.m)
-            .field("theta_su", &Rows { rows: &self.theta_su[..self.n_s], m: self.m })
-            .field("theta_uu", &Rows { rows: &self.theta_uu[..self.m], m: self.m })
+            .field("q", &self.q)
+            .field("theta_su", &Rows { rows: &self.theta_su[..self.n_s], q: self.q })
+            .field("theta_uu", &Rows { rows: &self.theta_uu[..self.q], q: self.q })
             .finish()
     }
 }
 
-/// The leading m entries of each row, printed as a list of lists.
+/// The leading q entries of each row, printed as a list of lists.
 struct Rows<'a> {
-    rows: &'a [[f64; MAX_INPUTS]],
-    m: usize,
+    rows: &'a [[f64; MAX_DECISION]],
+    q: usize,
 }
 
 impl core::fmt::Debug for Rows<'_> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_list().entries(self.rows.iter().map(|row| &row[..self.m])).finish()
+        f.debug_list().entries(self.rows.iter().map(|row| &row[..self.q])).finish()
     }
 }
 
@@ -161,59 +165,59 @@ impl Theta {
     /// # Errors
     /// A [`ThetaError`] naming the first problem found.
     pub fn new<R: AsRef<[f64]>>(theta_su: &[R], theta_uu: &[R]) -> Result<Theta, ThetaError> {
-        let m = theta_uu.len();
+        let q = theta_uu.len();
         let n_s = theta_su.len();
-        check_dim("m", m, MAX_INPUTS)?;
+        check_dim("decision dimension q = m·H", q, MAX_DECISION)?;
         check_dim("n_s", n_s, MAX_FEATURES)?;
-        let mut theta = Theta { n_s, m, theta_su: [[0.0; MAX_INPUTS]; MAX_FEATURES], theta_uu: ZERO_MAT };
+        let mut theta = Theta { n_s, q, theta_su: [[0.0; MAX_DECISION]; MAX_FEATURES], theta_uu: ZERO_MAT };
         for (i, row) in theta_su.iter().map(AsRef::as_ref).enumerate() {
-            if row.len() != m {
+            if row.len() != q {
                 return Err(ThetaError::Shape {
                     what: "theta_su row",
                     row: Some(i),
                     found: row.len(),
-                    expected: m,
+                    expected: q,
                     unit: "entries",
                 });
             }
-            theta.theta_su[i][..m].copy_from_slice(row);
+            theta.theta_su[i][..q].copy_from_slice(row);
         }
         for (i, row) in theta_uu.iter().map(AsRef::as_ref).enumerate() {
-            if row.len() != m {
+            if row.len() != q {
                 return Err(ThetaError::Shape {
                     what: "theta_uu row",
                     row: Some(i),
                     found: row.len(),
-                    expected: m,
+                    expected: q,
                     unit: "entries",
                 });
             }
-            theta.theta_uu[i][..m].copy_from_slice(row);
+            theta.theta_uu[i][..q].copy_from_slice(row);
         }
         theta.validate()?;
         theta.symmetrize();
         Ok(theta)
     }
 
-    /// Builds θ from fixed-capacity arrays (only the leading n_s×m and m×m blocks are read), as a
+    /// Builds θ from fixed-capacity arrays (only the leading n_s×q and q×q blocks are read), as a
     /// message from shared memory provides them; validates without allocating.
     ///
     /// # Errors
     /// A [`ThetaError`] naming the first problem found.
     pub fn from_arrays(
         n_s: usize,
-        m: usize,
-        theta_su: &[[f64; MAX_INPUTS]; MAX_FEATURES],
+        q: usize,
+        theta_su: &[[f64; MAX_DECISION]; MAX_FEATURES],
         theta_uu: &SmallMat,
     ) -> Result<Theta, ThetaError> {
-        check_dim("m", m, MAX_INPUTS)?;
+        check_dim("decision dimension q = m·H", q, MAX_DECISION)?;
         check_dim("n_s", n_s, MAX_FEATURES)?;
-        let mut theta = Theta { n_s, m, theta_su: [[0.0; MAX_INPUTS]; MAX_FEATURES], theta_uu: ZERO_MAT };
+        let mut theta = Theta { n_s, q, theta_su: [[0.0; MAX_DECISION]; MAX_FEATURES], theta_uu: ZERO_MAT };
         for i in 0..n_s {
-            theta.theta_su[i][..m].copy_from_slice(&theta_su[i][..m]);
+            theta.theta_su[i][..q].copy_from_slice(&theta_su[i][..q]);
         }
-        for i in 0..m {
-            theta.theta_uu[i][..m].copy_from_slice(&theta_uu[i][..m]);
+        for i in 0..q {
+            theta.theta_uu[i][..q].copy_from_slice(&theta_uu[i][..q]);
         }
         theta.validate()?;
         theta.symmetrize();
@@ -227,11 +231,11 @@ impl Theta {
     /// # Errors
     /// A [`ThetaError`] naming the first problem found.
     pub fn validate(&self) -> Result<(), ThetaError> {
-        check_dim("m", self.m, MAX_INPUTS)?;
+        check_dim("decision dimension q = m·H", self.q, MAX_DECISION)?;
         check_dim("n_s", self.n_s, MAX_FEATURES)?;
-        let m = self.m;
+        let q = self.q;
         for i in 0..self.n_s {
-            for j in 0..m {
+            for j in 0..q {
                 let value = self.theta_su[i][j];
                 if !value.is_finite() {
                     return Err(ThetaError::NonFinite { what: "theta_su", row: i, col: j, value });
@@ -241,8 +245,8 @@ impl Theta {
                 }
             }
         }
-        for i in 0..m {
-            for j in 0..m {
+        for i in 0..q {
+            for j in 0..q {
                 let value = self.theta_uu[i][j];
                 if !value.is_finite() {
                     return Err(ThetaError::NonFinite { what: "theta_uu", row: i, col: j, value });
@@ -252,8 +256,8 @@ impl Theta {
                 }
             }
         }
-        for i in 0..m {
-            for j in (i + 1)..m {
+        for i in 0..q {
+            for j in (i + 1)..q {
                 let (upper, lower) = (self.theta_uu[i][j], self.theta_uu[j][i]);
                 let scale = 1f64.max(upper.abs()).max(lower.abs());
                 if (upper - lower).abs() > THETA_UU_SYMMETRY_TOLERANCE * scale {
@@ -269,8 +273,8 @@ impl Theta {
     }
 
     fn symmetrize(&mut self) {
-        for i in 0..self.m {
-            for j in (i + 1)..self.m {
+        for i in 0..self.q {
+            for j in (i + 1)..self.q {
                 let avg = 0.5 * (self.theta_uu[i][j] + self.theta_uu[j][i]);
                 self.theta_uu[i][j] = avg;
                 self.theta_uu[j][i] = avg;
@@ -280,7 +284,7 @@ impl Theta {
 
     /// The smallest eigenvalue of θ_uu.
     pub fn theta_uu_min_eigenvalue(&self) -> f64 {
-        symmetric_eigen(&self.theta_uu, self.m).0[0]
+        symmetric_eigen(&self.theta_uu, self.q).0[0]
     }
 
     /// Feature dimension n_s.
@@ -288,42 +292,43 @@ impl Theta {
         self.n_s
     }
 
-    /// Input dimension m.
-    pub fn m(&self) -> usize {
-        self.m
+    /// The decision dimension q = m·H (m at the paper's H = 1).
+    pub fn decision_dim(&self) -> usize {
+        self.q
     }
 
-    /// θ_su\[i\]\[j\], i < n_s, j < m.
+    /// θ_su\[i\]\[j\], i < n_s, j < q.
     pub fn theta_su(&self, i: usize, j: usize) -> f64 {
         self.theta_su[i][j]
     }
 
-    /// θ_uu\[i\]\[j\], i, j < m.
+    /// θ_uu\[i\]\[j\], i, j < q.
     pub fn theta_uu(&self, i: usize, j: usize) -> f64 {
         self.theta_uu[i][j]
     }
 
-    /// The fixed-capacity θ_su array (rows beyond n_s and columns beyond m are zero).
-    pub fn theta_su_array(&self) -> &[[f64; MAX_INPUTS]; MAX_FEATURES] {
+    /// The fixed-capacity θ_su array (rows beyond n_s and columns beyond q are zero).
+    pub fn theta_su_array(&self) -> &[[f64; MAX_DECISION]; MAX_FEATURES] {
         &self.theta_su
     }
 
-    /// The fixed-capacity θ_uu array (entries beyond m are zero).
+    /// The fixed-capacity θ_uu array (entries beyond q are zero).
     pub fn theta_uu_array(&self) -> &SmallMat {
         &self.theta_uu
     }
 
-    /// F_θ(s, u) = uᵀθ_uu u + 2 sᵀθ_su u (θ_ss = 0), the learner's cost (7).
+    /// F_θ(s, u) = uᵀθ_uu u + 2 sᵀθ_su u (θ_ss = 0), the learner's cost (7), for a decision u of q
+    /// entries.
     pub fn cost(&self, s: &[f64], u: &[f64]) -> f64 {
-        let m = self.m;
+        let q = self.q;
         let mut value = 0.0;
-        for i in 0..m {
-            for j in 0..m {
+        for i in 0..q {
+            for j in 0..q {
                 value += u[i] * self.theta_uu[i][j] * u[j];
             }
         }
         for (i, si) in s.iter().enumerate().take(self.n_s) {
-            for j in 0..m {
+            for j in 0..q {
                 value += 2.0 * si * self.theta_su[i][j] * u[j];
             }
         }
@@ -354,7 +359,7 @@ mod tests {
     fn a_valid_theta_is_accepted_and_keeps_its_numbers() {
         let (su, uu) = helicopter_like();
         let theta = Theta::new(&su, &uu).unwrap();
-        assert_eq!((theta.n_s(), theta.m()), (6, 1));
+        assert_eq!((theta.n_s(), theta.decision_dim()), (6, 1));
         assert_eq!(theta.theta_su(2, 0), 2.0);
         assert_eq!(theta.theta_uu(0, 0), 1.5);
     }
@@ -407,12 +412,12 @@ mod tests {
         let err = Theta::new(&[vec![0.0, 1.0]], &[vec![2.0]]).unwrap_err();
         assert!(err.to_string().contains("theta_su row 0: 2 entries where 1 were expected"), "{err}");
         let err = Theta::new(&[vec![0.0]], &[]).unwrap_err();
-        assert!(matches!(err, ThetaError::Dimension { what: "m", value: 0, .. }));
-        let too_many = vec![vec![0.0; 9]; 2];
-        let uu: Vec<Vec<f64>> = (0..9).map(|i| (0..9).map(|j| f64::from(u8::from(i == j))).collect()).collect();
+        assert!(matches!(err, ThetaError::Dimension { what: "decision dimension q = m·H", value: 0, .. }));
+        let too_many = vec![vec![0.0; 33]; 2];
+        let uu: Vec<Vec<f64>> = (0..33).map(|i| (0..33).map(|j| f64::from(u8::from(i == j))).collect()).collect();
         assert!(matches!(
             Theta::new(&too_many, &uu).unwrap_err(),
-            ThetaError::Dimension { what: "m", value: 9, max: 8 }
+            ThetaError::Dimension { what: "decision dimension q = m·H", value: 33, max: 32 }
         ));
     }
 

@@ -16,13 +16,13 @@ pub struct StateConstraintSpec {
     /// Nominal B (n rows of m numbers).
     #[serde(rename = "B")]
     pub b: Vec<Vec<f64>>,
-    /// Lower bound on the next state (n numbers; use a large magnitude for "none").
+    /// Lower bound on the predicted states x₁ … x_H (n numbers; use a large magnitude for "none").
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub x_min: Option<Vec<f64>>,
-    /// Upper bound on the next state (n numbers).
+    /// Upper bound on the predicted states x₁ … x_H (n numbers).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub x_max: Option<Vec<f64>>,
-    /// General rows H x⁺ ≤ h (rows of n numbers).
+    /// General rows H x_k ≤ h on the predicted states (rows of n numbers).
     #[serde(rename = "H", default, skip_serializing_if = "Vec::is_empty")]
     pub h_rows: Vec<Vec<f64>>,
     /// Right-hand side of the general rows.
@@ -37,13 +37,14 @@ pub struct StateConstraintSpec {
 /// u_max = [24.0]
 /// M = [[1.0]]          # optional constant rows M u ≤ W
 /// W = [20.0]
-/// [state]              # optional: H (A x + B u) ≤ h, x = the first n features
+/// horizon = 1          # optional: the learner horizon H (the rows hold on every step)
+/// [state]              # optional: G x_k ≤ g on x₁ … x_H, x = the first n features
 /// A = [[1.0, 0.02], [-0.03, 0.99]]
 /// B = [[0.0], [0.0006]]
 /// x_min = [-0.5, -2.0]
 /// x_max = [0.5, 2.0]
 /// ```
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ConstraintSpec {
     /// Lower input bounds (m numbers).
@@ -58,9 +59,27 @@ pub struct ConstraintSpec {
     /// Right-hand side of the constant rows.
     #[serde(rename = "W", default, skip_serializing_if = "Vec::is_empty")]
     pub w: Vec<f64>,
-    /// State constraints through the nominal model.
+    /// The learner horizon H: the decision is the first H inputs of a plan (1 when absent).
+    /// Before `state`: TOML puts a table's keys after every plain key.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub horizon: usize,
+    /// State constraints through the nominal model, on every predicted state x₁ … x_H.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state: Option<StateConstraintSpec>,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(h: &usize) -> bool {
+    *h == 1
+}
+
+impl Default for ConstraintSpec {
+    fn default() -> ConstraintSpec {
+        ConstraintSpec { u_min: None, u_max: None, m_rows: Vec::new(), w: Vec::new(), state: None, horizon: 1 }
+    }
 }
 
 /// Why a constraint file could not be used.
@@ -123,7 +142,7 @@ impl ConstraintSpec {
             (Some(m), _) | (None, Some((_, m))) => m,
             (None, None) => return Err(ConstraintError::UnknownInputDimension),
         };
-        let mut c = LearnerConstraints::new(m, n_s)?;
+        let mut c = LearnerConstraints::with_horizon(m, n_s, self.horizon)?;
         c.add_input_box(self.u_min.as_deref(), self.u_max.as_deref())?;
         c.add_rows(&self.m_rows, &self.w)?;
         if let Some(s) = &self.state {
@@ -151,6 +170,7 @@ impl ConstraintSpec {
             (0..m.nrows()).map(|i| m.row(i).iter().copied().collect()).collect()
         };
         let mut spec = ConstraintSpec::input_box(&config.plant.u_min, &config.plant.u_max);
+        spec.horizon = config.learner.horizon;
         if config.expert.x_min.is_some() || config.expert.x_max.is_some() {
             spec.state = Some(StateConstraintSpec {
                 a: rows(&model.a),

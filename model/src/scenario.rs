@@ -43,10 +43,36 @@ impl Scenario {
         let constraint_spec = ConstraintSpec::for_config(&config, &model);
         let constraints = constraint_spec.compile(Some(model.m()), n_s).map_err(|e| ConfigError::Invalid {
             path: origin.to_string(),
-            field: "expert.x_min/expert.x_max".to_string(),
+            // Too many rows at a horizon above 1 is the horizon's doing: H copies of each row.
+            field: match e {
+                learner::ConstraintError::Capacity { .. } if config.learner.horizon > 1 => "learner.horizon",
+                _ => "expert.x_min/expert.x_max",
+            }
+            .to_string(),
             message: format!("the learner's constraints: {e}"),
         })?;
         Ok(Scenario { config, origin: origin.to_string(), model, reference, n_s, constraint_spec, constraints })
+    }
+
+    /// Refuses a learner horizon above 1 for the live system, which so far runs the one-step
+    /// learner: its messages and its trainer's fits are those of H = 1. The offline commands
+    /// (`trainer expert`, `trainer fit`, `controller eval`) learn and evaluate any H.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming `learner.horizon`.
+    pub fn require_one_step_learner(&self, command: &str) -> Result<(), ConfigError> {
+        let h = self.config.learner.horizon;
+        if h == 1 {
+            return Ok(());
+        }
+        Err(ConfigError::Invalid {
+            path: self.origin.clone(),
+            field: "learner.horizon".to_string(),
+            message: format!(
+                "{h}: `{command}` runs the one-step learner only so far (learner.horizon = 1); `trainer expert`, \
+                 `trainer fit` and `controller eval` learn and evaluate a horizon of {h} offline"
+            ),
+        })
     }
 
     /// Reads the file (merged over the embedded default; the default when `path` is `None`)

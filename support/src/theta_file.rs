@@ -4,24 +4,25 @@
 //! θ itself and its validation are the learner's ([`learner::theta`]); this is only its file
 //! format, which needs serde and the file system.
 
-use learner::limits::{MAX_FEATURES, MAX_INPUTS};
+use learner::limits::{MAX_DECISION, MAX_FEATURES};
 pub use learner::theta::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The largest θ file read: a file above it is refused before it is parsed, so that a huge file
 /// cannot take memory in proportion to its size. The largest θ the limits allow (n_s =
-/// `MAX_FEATURES`, m = `MAX_INPUTS`), pretty-printed with the longest numbers, is about 64
-/// times smaller (a test checks the margin).
+/// `MAX_FEATURES`, q = m·H = `MAX_DECISION`), pretty-printed with the longest numbers, is
+/// several times smaller (a test checks the margin).
 pub const MAX_THETA_FILE_BYTES: u64 = 1 << 20;
 
-/// The JSON form of θ: `theta_su` is n_s rows of m numbers, `theta_uu` m rows of m numbers.
-/// Other keys (such as `version`) are allowed and ignored here.
+/// The JSON form of θ: `theta_su` is n_s rows of q numbers, `theta_uu` q rows of q numbers,
+/// q = m·H the decision dimension (m inputs, learner horizon H). Other keys (such as `version`)
+/// are allowed and ignored here.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ThetaFile {
-    /// n_s rows of m numbers.
+    /// n_s rows of q numbers.
     pub theta_su: Vec<Vec<f64>>,
-    /// m rows of m numbers.
+    /// q rows of q numbers.
     pub theta_uu: Vec<Vec<f64>>,
     /// Version number, when the file came from a trainer.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -52,8 +53,8 @@ pub enum ThetaFileError {
     /// The file is larger than [`MAX_THETA_FILE_BYTES`]; it was not parsed.
     #[error(
         "{path}: {} the {limit} bytes a theta file may have (MAX_THETA_FILE_BYTES: the largest theta, \
-         n_s = {} and m = {}, takes a few tens of kB); not read",
-        .size.map_or_else(|| "longer than".to_string(), |s| format!("{s} bytes, more than")), MAX_FEATURES, MAX_INPUTS
+         n_s = {} and q = m·H = {}, takes well under 200 kB); not read",
+        .size.map_or_else(|| "longer than".to_string(), |s| format!("{s} bytes, more than")), MAX_FEATURES, MAX_DECISION
     )]
     TooLarge {
         /// The file.
@@ -120,8 +121,10 @@ impl ThetaJson for Theta {
 
     fn to_file(&self, version: Option<u64>) -> ThetaFile {
         ThetaFile {
-            theta_su: (0..self.n_s()).map(|i| self.theta_su_array()[i][..self.m()].to_vec()).collect(),
-            theta_uu: (0..self.m()).map(|i| self.theta_uu_array()[i][..self.m()].to_vec()).collect(),
+            theta_su: (0..self.n_s()).map(|i| self.theta_su_array()[i][..self.decision_dim()].to_vec()).collect(),
+            theta_uu: (0..self.decision_dim())
+                .map(|i| self.theta_uu_array()[i][..self.decision_dim()].to_vec())
+                .collect(),
             version,
         }
     }
@@ -159,14 +162,14 @@ mod tests {
     fn the_largest_valid_theta_file_is_far_below_the_file_size_limit() {
         // The longest f64 text, in every entry of the largest θ, pretty-printed as the trainer does.
         let long = -1.234_567_890_123_456_7e-300;
-        let su = vec![vec![long; MAX_INPUTS]; MAX_FEATURES];
-        let mut uu = vec![vec![long; MAX_INPUTS]; MAX_INPUTS];
+        let su = vec![vec![long; MAX_DECISION]; MAX_FEATURES];
+        let mut uu = vec![vec![long; MAX_DECISION]; MAX_DECISION];
         for (i, row) in uu.iter_mut().enumerate() {
             row[i] = 1e300;
         }
         let file = ThetaFile { theta_su: su, theta_uu: uu, version: Some(u64::MAX) };
         let text = serde_json::to_string_pretty(&file).unwrap();
-        assert!((text.len() as u64) * 32 < MAX_THETA_FILE_BYTES, "{} bytes", text.len());
+        assert!((text.len() as u64) * 4 < MAX_THETA_FILE_BYTES, "{} bytes", text.len());
     }
 
     #[test]

@@ -25,6 +25,11 @@ impl ColumnBuilder {
         self.cols[col].push((row, value));
     }
 
+    /// The entries so far, column by column: (row, value) pairs in the order added.
+    pub fn columns(&self) -> &[Vec<(usize, f64)>] {
+        &self.cols
+    }
+
     /// The CSC matrix, rows sorted within each column.
     pub fn build(mut self) -> CscMatrix<f64> {
         let ncols = self.cols.len();

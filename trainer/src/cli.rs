@@ -11,11 +11,12 @@
 
 use crate::dataset::{learner_constraint_spec, Dataset};
 use crate::fit::{FitError, FitReport};
+use crate::kkt::{fit_kkt, KktSettings};
 use crate::lmi::{fit_inverse, LmiSettings};
 use crate::online::{fit_online, OnlineSettings};
 use crate::regression::{fit_regression, RegressionSettings};
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings, ExpertSolver};
-use learner::{limits::MAX_INPUTS, limits::MAX_ROWS};
+use learner::{limits::MAX_DECISION, limits::MAX_ROWS};
 use learner::{ActiveSetSolver, LearnerConstraints, SolverSettings, Theta};
 use model::config::LearnMethod;
 use model::ConstraintSpec;
@@ -74,17 +75,18 @@ pub struct FitOptions {
     pub max_iter: Option<u32>,
 }
 
-/// Checks a θ read from `path` against the plant's `n_s` features and `m` inputs.
+/// Checks a θ read from `path` against the plant's `n_s` features and the learner's decision
+/// dimension `q` = m·H.
 ///
 /// # Errors
 /// Its dimensions against the plant's, naming the file.
-pub fn check_theta_dims(theta: &Theta, path: &Path, n_s: usize, m: usize) -> Result<(), CliError> {
-    if theta.n_s() != n_s || theta.m() != m {
+pub fn check_theta_dims(theta: &Theta, path: &Path, n_s: usize, q: usize) -> Result<(), CliError> {
+    if theta.n_s() != n_s || theta.decision_dim() != q {
         return Err(CliError(format!(
-            "{}: theta is {}×{} (n_s × m) but the configured plant needs {n_s}×{m}",
+            "{}: theta is {}×{} (n_s × m·H) but the configured plant and learner horizon need {n_s}×{q}",
             path.display(),
             theta.n_s(),
-            theta.m()
+            theta.decision_dim()
         )));
     }
     Ok(())
@@ -102,7 +104,7 @@ pub fn write_text(path: &Path, text: &str) -> Result<(), CliError> {
 
 /// Checks that U(ŝ_t) is non-empty for every sample (an empty one makes the LMI unbounded).
 fn check_feasible(data: &Dataset, constraints: &LearnerConstraints, data_name: &str) -> Result<(), CliError> {
-    let (m, d) = (constraints.m(), constraints.d());
+    let (m, d) = (constraints.decision_dim(), constraints.d());
     if d == 0 {
         return Ok(());
     }
@@ -110,7 +112,7 @@ fn check_feasible(data: &Dataset, constraints: &LearnerConstraints, data_name: &
     let hessian: Vec<f64> = (0..m * m).map(|i| f64::from(u8::from(i % (m + 1) == 0))).collect();
     let rows: Vec<f64> = (0..d).flat_map(|j| constraints.row(j)[..m].to_vec()).collect();
     solver.set_problem(&hessian, m, &rows).map_err(|e| CliError(format!("constraints: {e}")))?;
-    let (mut w, mut u, f) = ([0.0; MAX_ROWS], [0.0; MAX_INPUTS], [0.0; MAX_INPUTS]);
+    let (mut w, mut u, f) = ([0.0; MAX_ROWS], [0.0; MAX_DECISION], [0.0; MAX_DECISION]);
     for t in 0..data.len() {
         constraints.write_rhs(data.s(t), &mut w);
         let rep = solver.solve_qp(&f[..m], &w[..d], &mut u[..m]);
@@ -140,13 +142,38 @@ pub fn run_fit(
     let data = Dataset::read_csv(data_path).map_err(|e| CliError(e.to_string()))?;
     let spec = ConstraintSpec::read_toml_file(constraints_path).map_err(|e| CliError(e.to_string()))?;
     let cname = constraints_path.display().to_string();
-    let constraints = spec.compile(Some(data.m()), data.n_s()).map_err(|e| CliError(format!("{cname}: {e}")))?;
     let dname = data_path.display().to_string();
+    let horizon = spec.horizon;
+    if horizon == 0 || data.m() % horizon != 0 {
+        return Err(CliError(format!(
+            "{cname}: horizon = {horizon}, but {dname} has {} decision columns (u0,…), not m·{horizon} for any number of \
+             inputs m",
+            data.m()
+        ))
+        .into());
+    }
+    let constraints =
+        spec.compile(Some(data.m() / horizon), data.n_s()).map_err(|e| CliError(format!("{cname}: {e}")))?;
     if data.is_empty() {
         return Err(CliError(format!("{dname}: no data rows")).into());
     }
     check_feasible(&data, &constraints, &dname)?;
+    if horizon > 1 && method != LearnMethod::Inverse {
+        return Err(CliError(format!(
+            "{cname}: horizon = {horizon} is learned by the inverse method only (the {} fit learns one step)",
+            method.as_str()
+        ))
+        .into());
+    }
     let result = match method {
+        LearnMethod::Inverse if horizon > 1 => {
+            let defaults = KktSettings::default();
+            fit_kkt(
+                &data,
+                &constraints,
+                &KktSettings { max_iter: options.max_iter.unwrap_or(defaults.max_iter), ..defaults },
+            )
+        }
         LearnMethod::Inverse => {
             let defaults = LmiSettings::default();
             let settings = LmiSettings { max_iter: options.max_iter.unwrap_or(defaults.max_iter), ..defaults };
@@ -230,6 +257,16 @@ pub fn run_expert(
     let mut expected: Vec<String> = (0..n).map(|i| format!("x{i}")).collect();
     expected.push("r".into());
     let with_u = header.len() == n + 1 + m;
+    let horizon = config.learner.horizon;
+    if with_u && horizon > 1 {
+        return Err(err(
+            header_line,
+            format!(
+                "applied inputs (u0,…) label the regression's rows, which learns one step; with learner.horizon = \
+                 {horizon} only the states x0,…,r are labelled (drop the u columns)"
+            ),
+        ));
+    }
     if with_u {
         expected.extend((0..m).map(|i| format!("u{i}")));
     }
@@ -249,7 +286,10 @@ pub fn run_expert(
         records.push((line, rec.clone()));
     }
     let n_s = learner::features::feature_dim(n);
-    let mut data = Dataset::with_capacity(n_s, m, records.len() * if with_u { 2 } else { 1 });
+    // The decision the learner fits: the first H inputs of the expert's plan.
+    let q = m * horizon;
+    let mut data = Dataset::with_capacity(n_s, q, records.len() * if with_u { 2 } else { 1 });
+    let mut plan = vec![0.0; config.expert.horizon * m];
     let mut times = Vec::with_capacity(records.len());
     let (mut x, mut u_applied, mut u, mut s) = (vec![0.0; n], vec![0.0; m], vec![0.0; m], vec![0.0; n_s]);
     for (line, rec) in &records {
@@ -283,7 +323,13 @@ pub fn run_expert(
             return Err(err(line, format!("the expert MPC did not solve from this state: {}", rep.outcome)));
         }
         learner::features::write_features(&x, x_r.as_slice(), &mut s);
-        data.push_sample(&s, &u, rep.value, true).map_err(|e| err(line, e.to_string()))?;
+        if horizon == 1 {
+            data.push_sample(&s, &u, rep.value, true).map_err(|e| err(line, e.to_string()))?;
+        } else {
+            mpc.plan_into(&mut plan);
+            let beyond = mpc.active_beyond(horizon);
+            data.push_plan(&s, &plan[..q], rep.value, beyond).map_err(|e| err(line, e.to_string()))?;
+        }
         if with_u {
             let j = mpc.cost_with_first_input(&x, &u_applied, x_r.as_slice(), u_r.as_slice());
             if !j.outcome.is_solved() {
@@ -297,7 +343,7 @@ pub fn run_expert(
     }
     data.write_csv(out).map_err(|e| CliError(e.to_string()))?;
     if let Some(c_out) = constraints_out {
-        let spec = learner_constraint_spec(mpc.problem(), true);
+        let spec = learner_constraint_spec(mpc.problem(), true, horizon);
         let text = toml::to_string(&spec).map_err(|e| CliError(format!("{}: {e}", c_out.display())))?;
         write_text(c_out, &text)?;
     }

@@ -9,10 +9,14 @@
 //! samples (a ring; sample 0 is always the oldest kept).
 //!
 //! The CSV form (`D.csv` of `trainer fit`, written by `trainer expert`) has the header
-//! `s0,…,s{n_s−1},u0,…,u{m−1},value[,expert]`: `value` is J(s, u) of that row (may be empty or
-//! absent for inverse learning), and the optional `expert` column is 1 when u is the expert's
-//! action and 0 when it is another action (an applied learner action, useful only to the
-//! regression). Without the column every row counts as an expert row.
+//! `s0,…,s{n_s−1},u0,…,u{q−1},value[,expert][,beyond_horizon]`: u is the expert's decision — its
+//! action (q = m) or, for a learner horizon H, the first H inputs of its plan (q = m·H) —,
+//! `value` is J(s, u) of that row (may be empty or absent for inverse learning), and the
+//! optional `expert` column is 1 when u is the expert's action and 0 when it is another action
+//! (an applied learner action, useful only to the regression). Without the column every row
+//! counts as an expert row. The optional `beyond_horizon` column is 1 when the expert's plan has
+//! an active constraint after the learner's H inputs: no H-step quadratic reproduces that plan,
+//! and the horizon fit ([`crate::kkt`]) leaves the row out.
 
 use model::{constraints::ConstraintSpec, constraints::StateConstraintSpec};
 use std::path::Path;
@@ -76,6 +80,8 @@ pub struct Dataset {
     value: Vec<f64>,
     /// Whether u is the expert's action.
     expert: Vec<bool>,
+    /// Whether the expert's plan is active beyond the learner horizon.
+    beyond_horizon: Vec<bool>,
     /// The file line of each sample, for a dataset read by [`Dataset::read_csv`] (else empty).
     lines: Vec<u64>,
 }
@@ -93,6 +99,7 @@ impl Dataset {
             u: vec![0.0; capacity * m],
             value: vec![f64::NAN; capacity],
             expert: vec![false; capacity],
+            beyond_horizon: vec![false; capacity],
             lines: Vec::new(),
         }
     }
@@ -117,6 +124,18 @@ impl Dataset {
         self.check(s, u)?;
         self.write(self.slot(self.len), s, u, value, expert);
         self.len += 1;
+        Ok(())
+    }
+
+    /// Stores an expert sample whose decision is the first H inputs of the expert's plan, with
+    /// whether that plan has an active constraint after them (see the module notes).
+    ///
+    /// # Errors
+    /// As [`push`](Self::push).
+    pub fn push_plan(&mut self, s: &[f64], plan: &[f64], value: f64, beyond_horizon: bool) -> Result<(), DatasetError> {
+        self.push_sample(s, plan, value, true)?;
+        let slot = self.slot(self.len - 1);
+        self.beyond_horizon[slot] = beyond_horizon;
         Ok(())
     }
 
@@ -165,6 +184,7 @@ impl Dataset {
         self.u[slot * self.m..(slot + 1) * self.m].copy_from_slice(u);
         self.value[slot] = value;
         self.expert[slot] = expert;
+        self.beyond_horizon[slot] = false;
     }
 
     /// The storage slot of sample t (t < capacity).
@@ -225,6 +245,12 @@ impl Dataset {
         self.expert[self.slot(t)]
     }
 
+    /// Whether the expert's plan of sample t has an active constraint after the learner's
+    /// horizon ([`push_plan`](Self::push_plan); false for other samples).
+    pub fn is_beyond_horizon(&self, t: usize) -> bool {
+        self.beyond_horizon[self.slot(t)]
+    }
+
     /// The line of the file sample t was read from, for a dataset from [`Dataset::read_csv`].
     pub fn file_line(&self, t: usize) -> Option<u64> {
         self.lines.get(t).copied()
@@ -246,7 +272,7 @@ impl Dataset {
     pub fn expert_only(&self) -> Dataset {
         let mut d = Dataset::with_capacity(self.n_s, self.m, self.expert_count());
         for t in (0..self.len).filter(|&t| self.is_expert(t)) {
-            d.push_sample(self.s(t), self.u(t), self.value(t), true).expect("sized and validated");
+            d.push_plan(self.s(t), self.u(t), self.value(t), self.is_beyond_horizon(t)).expect("sized and validated");
         }
         d
     }
@@ -264,6 +290,11 @@ impl Dataset {
             header.extend((0..self.m).map(|i| format!("u{i}")));
             header.push("value".into());
             header.push("expert".into());
+            // Only where it says something: a file without it reads as all 0.
+            let horizon_column = (0..self.len).any(|t| self.is_beyond_horizon(t));
+            if horizon_column {
+                header.push("beyond_horizon".into());
+            }
             w.write_record(&header)?;
             let mut rec: Vec<String> = Vec::with_capacity(header.len());
             for t in 0..self.len {
@@ -272,6 +303,9 @@ impl Dataset {
                 let value = self.value(t);
                 rec.push(if value.is_nan() { String::new() } else { format!("{value:e}") });
                 rec.push(if self.is_expert(t) { "1".into() } else { "0".into() });
+                if horizon_column {
+                    rec.push(if self.is_beyond_horizon(t) { "1".into() } else { "0".into() });
+                }
                 w.write_record(&rec)?;
             }
             w.flush()
@@ -314,11 +348,18 @@ impl Dataset {
         }
         let mut value_col = None;
         let mut expert_col = None;
+        let mut horizon_col = None;
         for (c, h) in header.iter().enumerate().skip(n_s + m) {
             match h.as_str() {
                 "value" => value_col = Some(c),
                 "expert" => expert_col = Some(c),
-                other => return Err(err_h(format!("unknown column {} (expected value or expert)", quote(other)))),
+                "beyond_horizon" => horizon_col = Some(c),
+                other => {
+                    return Err(err_h(format!(
+                        "unknown column {} (expected value, expert or beyond_horizon)",
+                        quote(other)
+                    )))
+                }
             }
         }
         let mut records: Vec<(u64, csv::StringRecord)> = Vec::new();
@@ -353,29 +394,40 @@ impl Dataset {
                 Some(c) if !rec[c].is_empty() => number(c)?,
                 _ => f64::NAN,
             };
-            let expert = match expert_col {
+            let flag = |col: Option<usize>, name: &str, absent: bool| match col {
                 Some(c) => match &rec[c] {
-                    "1" | "true" => true,
-                    "0" | "false" => false,
-                    other => return Err(err(line, format!("column expert: {} is not 0 or 1", quote(other)))),
+                    "1" | "true" => Ok(true),
+                    "0" | "false" => Ok(false),
+                    other => Err(err(line, format!("column {name}: {} is not 0 or 1", quote(other)))),
                 },
-                None => true,
+                None => Ok(absent),
             };
-            d.push_sample(&s, &u, value, expert).map_err(|e| err(line, e.to_string()))?;
+            let expert = flag(expert_col, "expert", true)?;
+            let beyond_horizon = flag(horizon_col, "beyond_horizon", false)?;
+            if beyond_horizon && !expert {
+                return Err(err(line, "beyond_horizon = 1 on a row that is not the expert's plan (expert = 0)".into()));
+            }
+            if expert {
+                d.push_plan(&s, &u, value, beyond_horizon).map_err(|e| err(line, e.to_string()))?;
+            } else {
+                d.push_sample(&s, &u, value, false).map_err(|e| err(line, e.to_string()))?;
+            }
             d.lines.push(line);
         }
         Ok(d)
     }
 }
 
-/// The learner's constraints U(s) (Theorem 2) for the expert's model: the input box, and with
-/// `state_bounds`, the expert's state box on the next state pulled back through (A, B)
-/// (`learner::features`), so that W(s) = w₀ + W_s s reads x from the first n features.
-pub fn learner_constraint_spec(problem: &crate::ExpertProblem, state_bounds: bool) -> ConstraintSpec {
+/// The learner's constraints U(s) (Theorem 2) for the expert's model and a learner horizon H:
+/// the input box on each of the H inputs, and with `state_bounds`, the expert's state box on the
+/// predicted states x₁ … x_H of (A, B) (`learner::features`), so that W(s) = w₀ + W_s s reads x
+/// from the first n features.
+pub fn learner_constraint_spec(problem: &crate::ExpertProblem, state_bounds: bool, horizon: usize) -> ConstraintSpec {
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     let mut spec = ConstraintSpec {
         u_min: finite(&problem.u_min).then(|| problem.u_min.clone()),
         u_max: finite(&problem.u_max).then(|| problem.u_max.clone()),
+        horizon,
         ..ConstraintSpec::default()
     };
     if state_bounds && (problem.x_min.is_some() || problem.x_max.is_some()) {

@@ -1,6 +1,7 @@
 //! mimic's teacher: the expert MPC (20), the dataset of features, expert actions
-//! and cost values, inverse learning through the LMI (17), the regression baseline (14), a cheap
-//! online update, and the offline commands of the `trainer` binary.
+//! and cost values, inverse learning through the LMI (17) (and, for a learner horizon H > 1,
+//! through the KKT conditions of the H-step QP), the regression baseline (14), a cheap online
+//! update, and the offline commands of the `trainer` binary.
 //!
 //! The expert runs on the learner's active-set solver (condensed) or on clarabel (sparse);
 //! clarabel does the batch fits. The controller never links this crate.
@@ -20,6 +21,7 @@ pub use clarabel_util::SolveOutcome;
 pub use expert::{ExpertError, ExpertMpc, ExpertProblem, ExpertReport, ExpertSettings, ExpertSolver};
 pub mod dataset;
 pub mod fit;
+pub mod kkt;
 pub mod lmi;
 
 pub use dataset::Dataset;

@@ -167,8 +167,12 @@ pub fn fit_inverse(
 ) -> Result<FitResult, FitError> {
     let start = Instant::now();
     let (n_s, m, d) = (data.n_s(), data.m(), constraints.d());
-    if data.m() != constraints.m() {
-        return Err(FitError::Mismatch { what: "m", data: data.m(), constraints: constraints.m() });
+    if data.m() != constraints.decision_dim() {
+        return Err(FitError::Mismatch {
+            what: "decision dimension m·H",
+            data: data.m(),
+            constraints: constraints.decision_dim(),
+        });
     }
     if data.n_s() != constraints.n_s() {
         return Err(FitError::Mismatch { what: "n_s", data: data.n_s(), constraints: constraints.n_s() });

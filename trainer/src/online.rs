@@ -13,7 +13,7 @@
 
 use learner::policy::PolicyError;
 use learner::qp::SolveStatus;
-use learner::{limits::MAX_FEATURES, limits::MAX_INPUTS};
+use learner::{limits::MAX_DECISION, limits::MAX_FEATURES};
 use learner::{linalg::symmetric_eigen, linalg::ZERO_MAT};
 use learner::{LearnerConstraints, Policy, SolverSettings, Theta};
 
@@ -34,10 +34,11 @@ pub struct OnlineLearner {
     theta: Theta,
     eta0: f64,
     t: u64,
-    m: usize,
+    /// The decision dimension q = m·H.
+    q: usize,
     n_s: usize,
-    h: [f64; MAX_INPUTS],
-    su: Box<[[f64; MAX_INPUTS]; MAX_FEATURES]>,
+    h: [f64; MAX_DECISION],
+    su: Box<[[f64; MAX_DECISION]; MAX_FEATURES]>,
 }
 
 impl std::fmt::Debug for OnlineLearner {
@@ -56,7 +57,7 @@ impl OnlineLearner {
     /// # Errors
     /// [`PolicyError`] when θ₀ does not fit the constraints' dimensions.
     pub fn new(constraints: LearnerConstraints, theta0: Theta, eta0: f64) -> Result<OnlineLearner, PolicyError> {
-        let (m, n_s) = (constraints.m(), constraints.n_s());
+        let (q, n_s) = (constraints.decision_dim(), constraints.n_s());
         let mut policy = Policy::new(constraints, SolverSettings::default());
         policy.set_theta(&theta0)?;
         Ok(OnlineLearner {
@@ -64,20 +65,21 @@ impl OnlineLearner {
             theta: theta0,
             eta0,
             t: 0,
-            m,
+            q,
             n_s,
-            h: [0.0; MAX_INPUTS],
-            su: Box::new([[0.0; MAX_INPUTS]; MAX_FEATURES]),
+            h: [0.0; MAX_DECISION],
+            su: Box::new([[0.0; MAX_DECISION]; MAX_FEATURES]),
         })
     }
 
-    /// The neutral start θ_su = 0, θ_uu = I (its policy is the input closest to 0 in U(s)).
+    /// The neutral start θ_su = 0, θ_uu = I for a decision of q = m·H entries (its policy is the
+    /// plan closest to 0 in U(s)).
     ///
     /// # Errors
     /// [`learner::ThetaError`] for dimensions outside the capacities.
-    pub fn neutral_theta(n_s: usize, m: usize) -> Result<Theta, learner::ThetaError> {
-        let su = vec![vec![0.0; m]; n_s];
-        let uu: Vec<Vec<f64>> = (0..m).map(|i| (0..m).map(|j| if i == j { 1.0 } else { 0.0 }).collect()).collect();
+    pub fn neutral_theta(n_s: usize, q: usize) -> Result<Theta, learner::ThetaError> {
+        let su = vec![vec![0.0; q]; n_s];
+        let uu: Vec<Vec<f64>> = (0..q).map(|i| (0..q).map(|j| if i == j { 1.0 } else { 0.0 }).collect()).collect();
         Theta::new(&su, &uu)
     }
 
@@ -96,49 +98,52 @@ impl OnlineLearner {
         self.t
     }
 
-    /// One projected subgradient step on ℓ_sub(ŝ, û). `s` needs n_s entries, `u_hat` m.
+    /// One projected subgradient step on ℓ_sub(ŝ, Û). `s` needs n_s entries, `u_hat` the
+    /// expert's decision (q = m·H entries: its plan's first H inputs).
     /// A sample whose QP is not optimal (non-finite s, infeasible U(s)) leaves θ unchanged.
     pub fn step(&mut self, s: &[f64], u_hat: &[f64]) -> OnlineStep {
-        let (m, n_s) = (self.m, self.n_s);
-        if s.len() < n_s || u_hat.len() < m || u_hat[..m].iter().any(|v| !v.is_finite()) {
+        let (q, n_s) = (self.q, self.n_s);
+        if s.len() < n_s || u_hat.len() < q || u_hat[..q].iter().any(|v| !v.is_finite()) {
             return OnlineStep { status: SolveStatus::InvalidInput, loss: f64::NAN, eta: 0.0 };
         }
+        let m = self.policy.constraints().m();
         let rep = self.policy.evaluate(&s[..n_s], &mut self.h[..m]);
         if !rep.status.is_optimal() {
             return OnlineStep { status: rep.status, loss: f64::NAN, eta: 0.0 };
         }
-        let h = &self.h[..m];
+        self.h[..q].copy_from_slice(self.policy.plan());
+        let h = &self.h[..q];
         let loss = self.theta.cost(s, u_hat) - self.theta.cost(s, h);
         self.t += 1;
         let eta = self.eta0 / (self.t as f64).sqrt();
         // θ_su ← θ_su − η·2 s (û − h)ᵀ.
         for i in 0..n_s {
-            for j in 0..m {
+            for j in 0..q {
                 self.su[i][j] = self.theta.theta_su(i, j) - eta * 2.0 * s[i] * (u_hat[j] - h[j]);
             }
         }
         // θ_uu ← Π(θ_uu − η(ûûᵀ − hhᵀ)), eigenvalues clipped at 1.
         let mut uu = ZERO_MAT;
-        for i in 0..m {
-            for j in 0..m {
+        for i in 0..q {
+            for j in 0..q {
                 uu[i][j] = self.theta.theta_uu(i, j) - eta * (u_hat[i] * u_hat[j] - h[i] * h[j]);
             }
         }
-        let (eig, vecs) = symmetric_eigen(&uu, m);
+        let (eig, vecs) = symmetric_eigen(&uu, q);
         let mut projected = ZERO_MAT;
-        for i in 0..m {
-            for j in 0..m {
-                projected[i][j] = (0..m).map(|k| vecs[i][k] * eig[k].max(1.0) * vecs[j][k]).sum();
+        for i in 0..q {
+            for j in 0..q {
+                projected[i][j] = (0..q).map(|k| vecs[i][k] * eig[k].max(1.0) * vecs[j][k]).sum();
             }
         }
-        for i in 0..m {
+        for i in 0..q {
             for j in 0..i {
                 let avg = 0.5 * (projected[i][j] + projected[j][i]);
                 projected[i][j] = avg;
                 projected[j][i] = avg;
             }
         }
-        if let Ok(next) = Theta::from_arrays(n_s, m, &self.su, &projected) {
+        if let Ok(next) = Theta::from_arrays(n_s, q, &self.su, &projected) {
             if self.policy.set_theta(&next).is_ok() {
                 self.theta = next;
             }
@@ -174,8 +179,12 @@ pub fn fit_online(
 ) -> Result<crate::FitResult, crate::FitError> {
     use crate::fit::{FitError, FitReport, FitResult};
     let start = std::time::Instant::now();
-    if data.m() != constraints.m() {
-        return Err(FitError::Mismatch { what: "m", data: data.m(), constraints: constraints.m() });
+    if data.m() != constraints.decision_dim() {
+        return Err(FitError::Mismatch {
+            what: "decision dimension m·H",
+            data: data.m(),
+            constraints: constraints.decision_dim(),
+        });
     }
     if data.n_s() != constraints.n_s() {
         return Err(FitError::Mismatch { what: "n_s", data: data.n_s(), constraints: constraints.n_s() });

@@ -84,12 +84,12 @@ pub fn run_push(
     }
     let theta = Theta::read_json_file(theta_path).map_err(|e| CliError(e.to_string()))?;
     let scenario = Scenario::load(config).map_err(|e| CliError(e.to_string()))?;
-    let (n_s, m) = (scenario.n_s, scenario.m());
-    check_theta_dims(&theta, theta_path, n_s, m).map_err(|e| CliError(format!("{}; nothing published", e.0)))?;
+    let (n_s, m, q) = (scenario.n_s, scenario.m(), scenario.constraints.decision_dim());
+    check_theta_dims(&theta, theta_path, n_s, q).map_err(|e| CliError(format!("{}; nothing published", e.0)))?;
     let ipc = |e: &dyn std::fmt::Display| CliError(format!("namespace {namespace}: {e}"));
     let (node, _) = create_node(namespace, "trainer-push").map_err(|e| ipc(&e))?;
     let mut thetas =
-        Subscriber::<ThetaMsg>::create(&node, namespace, 4, ThetaDims { n_s, m }, SequenceTracker::strict("theta"))
+        Subscriber::<ThetaMsg>::create(&node, namespace, 4, ThetaDims { n_s, q }, SequenceTracker::strict("theta"))
             .map_err(|e| ipc(&e))?;
     let mut actions = Subscriber::<ActionMsg>::create(
         &node,

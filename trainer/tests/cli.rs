@@ -66,7 +66,7 @@ fn expert_then_fit_writes_a_theta_that_reproduces_the_expert_and_prints_one_json
         assert!(report[key].is_number(), "{key} in {stdout}");
     }
     let theta = learner::Theta::read_json_file(&theta).unwrap();
-    assert_eq!((theta.n_s(), theta.m()), (6, 1));
+    assert_eq!((theta.n_s(), theta.decision_dim()), (6, 1));
     // The learned policy reproduces the expert's actions on its data.
     let rows = trainer::Dataset::read_csv(&data).unwrap();
     let c = model::ConstraintSpec::input_box(&[-24.0], &[24.0]).compile(Some(1), 6).unwrap();
@@ -237,7 +237,7 @@ fn a_fit_to_dash_writes_theta_to_standard_output_and_its_report_to_standard_erro
     let out = trainer(&["fit", "--data", s(&data), "--constraints", s(&write_box(dir.path())), "--out", "-"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let theta = learner::Theta::from_json_str(std::str::from_utf8(&out.stdout).unwrap(), "stdout").unwrap();
-    assert_eq!((theta.n_s(), theta.m()), (6, 1));
+    assert_eq!((theta.n_s(), theta.decision_dim()), (6, 1));
     let report: serde_json::Value = serde_json::from_slice(&out.stderr).unwrap();
     assert_eq!(report["status"], "optimal");
     assert!(!dir.path().join("-").exists());

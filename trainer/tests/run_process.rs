@@ -154,7 +154,7 @@ fn spawn_controller(ns: Namespace, stop: Arc<AtomicBool>) -> std::thread::JoinHa
             &node,
             &ns,
             4,
-            ThetaDims { n_s: f.n_s, m: 1 },
+            ThetaDims { n_s: f.n_s, q: 1 },
             SequenceTracker::strict("theta"),
         )
         .unwrap();
@@ -256,7 +256,7 @@ impl Plant {
         )
         .unwrap();
         let thetas =
-            Subscriber::<ThetaMsg>::create(&node, ns, 4, ThetaDims { n_s, m: 1 }, SequenceTracker::strict("theta"))
+            Subscriber::<ThetaMsg>::create(&node, ns, 4, ThetaDims { n_s, q: 1 }, SequenceTracker::strict("theta"))
                 .unwrap();
         let expert_waiter = Waiter::create(&node, ns, Topic::Expert).unwrap();
         let action_waiter = Waiter::create(&node, ns, Topic::Action).unwrap();
@@ -645,7 +645,7 @@ fn push_publishes_a_good_file_with_the_version_after_the_current_one() {
     let good = write_theta_file(dir.path(), "good.json", GOOD_THETA);
     let (node, _) = create_node(&ns, "monitor").unwrap();
     let mut thetas =
-        Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s: f.n_s, m: 1 }, SequenceTracker::strict("theta"))
+        Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s: f.n_s, q: 1 }, SequenceTracker::strict("theta"))
             .unwrap();
     // The running controller uses θ version 7.
     let stop = Arc::new(AtomicBool::new(false));
@@ -697,7 +697,7 @@ fn push_refuses_a_bad_file_and_publishes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let (node, _) = create_node(&ns, "monitor").unwrap();
     let mut thetas =
-        Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s: f.n_s, m: 1 }, SequenceTracker::strict("theta"))
+        Subscriber::<ThetaMsg>::create(&node, &ns, 4, ThetaDims { n_s: f.n_s, q: 1 }, SequenceTracker::strict("theta"))
             .unwrap();
     let cases = [
         ("below_identity.json", r#"{"theta_su": [[0],[0],[0],[0],[0],[0]], "theta_uu": [[0.5]]}"#, "theta_uu"),

@@ -475,7 +475,8 @@ fn build_controller(
     scenario: Scenario,
     theta: Option<Theta>,
 ) -> Result<(LearnedController, StateDims, ThetaDims), String> {
-    let (n, m, n_s) = (scenario.n(), scenario.m(), scenario.n_s);
+    scenario.require_one_step_learner("controller run").map_err(|e| e.to_string())?;
+    let (n, q, n_s) = (scenario.n(), scenario.constraints.decision_dim(), scenario.n_s);
     let ny = scenario.model.c.nrows();
     let mut settings = SolverSettings::default();
     if let Some(limit) = args.max_iterations {
@@ -487,7 +488,7 @@ fn build_controller(
         controller.stage_theta(&theta, 0).map_err(|e| format!("{path}: {e}"))?;
         controller.swap_if_staged();
     }
-    Ok((controller, StateDims { n, ny }, ThetaDims { n_s, m }))
+    Ok((controller, StateDims { n, ny }, ThetaDims { n_s, q }))
 }
 
 /// Opens the loop's services and its waiter.
@@ -561,10 +562,10 @@ pub fn run(args: &RunArgs, scenario: Scenario, theta: Option<Theta>) -> Result<R
     let telemetry_period_ns = u64::try_from(args.telemetry_period.as_nanos()).unwrap_or(u64::MAX);
     let wakeup = Wakeup::new(args.wake, args.rehearse, waiter);
     log::info!(
-        "controller: namespace {}, n = {}, m = {}, n_s = {}, {} wake-up{}, θ version {}",
+        "controller: namespace {}, n = {}, m·H = {}, n_s = {}, {} wake-up{}, θ version {}",
         ns.as_str(),
         state_dims.n,
-        theta_dims.m,
+        theta_dims.q,
         theta_dims.n_s,
         args.wake.describe(),
         if wakeup.rehearses() { " with rehearsal" } else { "" },

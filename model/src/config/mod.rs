@@ -285,6 +285,9 @@ impl ExpertSolver {
 pub struct LearnerConfig {
     /// How θ is learned.
     pub method: LearnMethod,
+    /// The learner horizon H: the policy's decision is the first H inputs of a plan, whose
+    /// first input it applies (1 is the paper's one-step learner).
+    pub horizon: usize,
 }
 
 /// How θ is learned.
@@ -571,8 +574,27 @@ impl Config {
         if !(r.refit_growth.is_finite() && (0.0..=1.0).contains(&r.refit_growth)) {
             return Err(bad("run.refit_growth", format!("{} is not a fraction in [0, 1]", r.refit_growth)));
         }
-        // Fewer samples than θ has free entries (θ_su: n_s·m, θ_uu: m(m+1)/2) cannot determine it.
-        let theta_entries = learner::features::feature_dim(p.x0.len()) * m + m * (m + 1) / 2;
+        let h = self.learner.horizon;
+        if h == 0 || h > self.expert.horizon {
+            return Err(bad(
+                "learner.horizon",
+                format!("{h}: the learner's plan must be 1..={} inputs long (expert.horizon)", self.expert.horizon),
+            ));
+        }
+        if m * h > learner::limits::MAX_DECISION {
+            return Err(bad(
+                "learner.horizon",
+                format!(
+                    "{h} steps of {m} inputs are {} decisions, above the {} the learner holds",
+                    m * h,
+                    learner::limits::MAX_DECISION
+                ),
+            ));
+        }
+        // Fewer samples than θ has free entries (θ_su: n_s·q, θ_uu: q(q+1)/2, q = m·H) cannot
+        // determine it.
+        let q = m * h;
+        let theta_entries = learner::features::feature_dim(p.x0.len()) * q + q * (q + 1) / 2;
         if !(theta_entries..=MAX_MAX_SAMPLES).contains(&r.max_samples) {
             return Err(bad(
                 "run.max_samples",

@@ -284,6 +284,8 @@ pub struct ExpertMpc {
     tail: Option<Horizon>,
     /// Scratch x₁ = A x + B u (n).
     x1: Vec<f64>,
+    /// The state of the last [`solve`](ExpertMpc::solve) (n).
+    last_x: Vec<f64>,
 }
 
 impl std::fmt::Debug for ExpertMpc {
@@ -378,7 +380,7 @@ impl ExpertMpc {
         problem.q = q_sym;
         problem.r = r_sym;
         let main = Horizon::build(&problem, &p_terminal, problem.horizon, settings)?;
-        Ok(ExpertMpc { problem, p_terminal, settings, main, tail: None, x1: vec![0.0; n] })
+        Ok(ExpertMpc { problem, p_terminal, settings, main, tail: None, x1: vec![0.0; n], last_x: vec![0.0; n] })
     }
 
     /// The problem.
@@ -410,6 +412,7 @@ impl ExpertMpc {
         if x.iter().chain(x_r).chain(u_r).any(|v| !v.is_finite()) {
             return ExpertReport::failed(SolveOutcome::InvalidInput);
         }
+        self.last_x.copy_from_slice(x);
         let report = self.main.solve(&self.problem, &self.p_terminal, x, x_r, u_r);
         u0[..m].copy_from_slice(self.main.first_input(m));
         if !report.outcome.is_solved() {
@@ -436,6 +439,41 @@ impl ExpertMpc {
                 }
             }
         }
+    }
+
+    /// Whether the plan of the last [`solve`](Self::solve) has a constraint active after its
+    /// first `steps` inputs: an input bound on u_k, k ≥ `steps`, or a state bound on x_k,
+    /// k > `steps`. Then no `steps`-step quadratic cost reproduces the plan's first inputs
+    /// (`crate::kkt`). The active-set solver says it by a nonzero multiplier; for clarabel, whose
+    /// duals are not exact, a bound within 1e-7 (relative) of the plan or its predicted states
+    /// counts.
+    pub fn active_beyond(&mut self, steps: usize) -> bool {
+        let (n, m, horizon) = (self.problem.n(), self.problem.m(), self.problem.horizon);
+        if steps >= horizon {
+            return false;
+        }
+        let (mut inputs, mut states) = (vec![0.0; horizon * m], vec![0.0; horizon * n]);
+        if self.bound_multipliers(&mut inputs, &mut states) {
+            // states[i·n + c] is x_{i+1}'s: x_k with k > steps is i ≥ steps.
+            return inputs[steps * m..].iter().chain(&states[steps * n..]).any(|&v| v != 0.0);
+        }
+        let mut plan = vec![0.0; horizon * m];
+        self.plan_into(&mut plan);
+        let near = |v: f64, bound: f64| bound.is_finite() && (v - bound).abs() <= 1e-7 * (1.0 + bound.abs());
+        let p = &self.problem;
+        let mut x = DVector::from_column_slice(&self.last_x);
+        for k in 0..horizon {
+            let u = DVector::from_column_slice(&plan[k * m..(k + 1) * m]);
+            if k >= steps && (0..m).any(|c| near(u[c], p.u_min[c]) || near(u[c], p.u_max[c])) {
+                return true;
+            }
+            x = &p.a * x + &p.b * u;
+            let bounded = |bounds: &Option<Vec<f64>>, c: usize| bounds.as_ref().is_some_and(|b| near(x[c], b[c]));
+            if k >= steps && (0..n).any(|c| bounded(&p.x_min, c) || bounded(&p.x_max, c)) {
+                return true;
+            }
+        }
+        false
     }
 
     /// The condensed problem of the active-set solver (`None` for clarabel).

@@ -41,8 +41,8 @@ struct Plan {
 }
 
 fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
+    scenario.require_one_step_learner("trainer run").map_err(|e| CliError(e.to_string()))?;
     let Scenario { config, model, n_s, constraints, .. } = scenario;
-    let m = model.m();
     let checked = CheckedOptions::of(&config);
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
     let expert_settings = ExpertSettings {
@@ -55,7 +55,7 @@ fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
         None => None,
         Some(path) => {
             let theta = Theta::read_json_file(path).map_err(text)?;
-            check_theta_dims(&theta, path, n_s, m)?;
+            check_theta_dims(&theta, path, n_s, constraints.decision_dim())?;
             Some(theta)
         }
     };
@@ -67,6 +67,7 @@ fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
 pub(super) fn open(opts: &RunOptions, scenario: Scenario) -> Result<TrainerLoop, CliError> {
     let plan = plan(opts, scenario)?;
     let (n, m, ny, n_s) = (plan.model.n(), plan.model.m(), plan.model.p(), plan.n_s);
+    let theta_dims = ThetaDims { n_s, q: plan.constraints.decision_dim() };
     let ns = &opts.namespace;
     let (node, _) = create_node(ns, "trainer").map_err(text)?;
     let mut invalid = InvalidCounts::default();
@@ -82,11 +83,10 @@ pub(super) fn open(opts: &RunOptions, scenario: Scenario) -> Result<TrainerLoop,
     .map_err(text)?;
     let action_waiter = Waiter::create(&node, ns, Topic::Action).map_err(text)?;
     let mut actions = Actions::new(action_sub, action_waiter, m);
-    let history = read_theta_history(&node, ns, ThetaDims { n_s, m }, &mut invalid, actions.subscriber())?;
+    let history = read_theta_history(&node, ns, theta_dims, &mut invalid, actions.subscriber())?;
     let publisher = Publisher::<ThetaMsg>::create(&node, ns).map_err(text)?;
-    let watch =
-        Subscriber::<ThetaMsg>::create(&node, ns, 8, ThetaDims { n_s, m }, SequenceTracker::allowing_restarts("theta"))
-            .map_err(text)?;
+    let watch = Subscriber::<ThetaMsg>::create(&node, ns, 8, theta_dims, SequenceTracker::allowing_restarts("theta"))
+        .map_err(text)?;
     let mut theta_out = ThetaOut::new(publisher, watch, history.as_ref().map(|(v, _)| *v));
     let expert_pub = Publisher::<ExpertMsg>::create(&node, ns).map_err(text)?;
     let state_sub = Subscriber::<StateMsg>::create(
@@ -150,14 +150,14 @@ fn start_learner(
     plan: &Plan,
     history_theta: Option<Theta>,
 ) -> Result<(Learner, Vec<support::rt::RtStep>), CliError> {
-    let (n_s, m) = (plan.n_s, plan.model.m());
+    let (n_s, q) = (plan.n_s, plan.constraints.decision_dim());
     let online_error = |e: &dyn std::fmt::Display| CliError(format!("online learner: {e}"));
     let online = match plan.checked.method {
         LearnMethod::Online => {
             let theta0 = match (&plan.initial_theta, history_theta) {
                 (Some(t), _) => *t,
                 (None, Some(t)) => t,
-                (None, None) => OnlineLearner::neutral_theta(n_s, m).map_err(|e| online_error(&e))?,
+                (None, None) => OnlineLearner::neutral_theta(n_s, q).map_err(|e| online_error(&e))?,
             };
             Some(OnlineLearner::new(plan.constraints.clone(), theta0, 0.5).map_err(|e| online_error(&e))?)
         }
@@ -186,7 +186,7 @@ fn start_learner(
         .name("trainer-learning".into())
         .spawn(move || {
             let _ = background_tx.send(support::rt::lower_to_background());
-            learning::learning_loop(batch, c, n_s, m, capacity, max_rows, max_iter, learner_inbox, learner_outbox)
+            learning::learning_loop(batch, c, n_s, q, capacity, max_rows, max_iter, learner_inbox, learner_outbox)
         })
         .map_err(|e| CliError(format!("cannot start the learning thread: {e}")))?;
     let mut realtime_setup = realtime_setup;

@@ -14,30 +14,25 @@
 //! λ_t = −2 (N_tᵀN_t)⁻¹N_tᵀ g_t (N_t = M_Aᵀ), and the rest, P⊥_t g_t, is the residual. The fit is
 //!
 //! ```text
-//!   min Σ_t ‖P⊥_t g_t(θ)‖²   s.t.   (N_tᵀN_t)⁻¹N_tᵀ g_t(θ) ≤ 0 (λ_t ≥ 0),   θ_uu ⪰ I,   tr θ_uu = τ
+//!   min Σ_t ‖P⊥_t g_t(θ)‖²   s.t.   (N_tᵀN_t)⁻¹N_tᵀ g_t(θ) ≤ 0 (λ_t ≥ 0),   θ_uu ⪰ I,   tr θ_uu ≤ τ
 //! ```
 //!
-//! a QP in θ with one PSD cone of size q, solved with clarabel: the quadratic form Σ_t ‖P⊥_t g_t‖²
-//! is accumulated once into a dense matrix over θ's entries, so the problem's size is that of θ
-//! (q(q+1)/2 + r·q variables, r the rank of the features) plus one row per active constraint,
-//! whatever the number of samples. For an input box the active rows are coordinates and P⊥_t
-//! selects the free entries: the form splits into one (q + r)² Gram matrix per entry of U.
+//! a QP in θ with one PSD cone of size q, solved with clarabel. The residual rows are compressed
+//! by QR into at most one row per unknown (their Gram matrix would square their conditioning),
+//! so the problem's size is that of θ (q(q+1)/2 + r·q unknowns, r the rank of the features) plus
+//! one row per active constraint, whatever the number of samples. For an input box the active
+//! rows are coordinates and P⊥_t selects the free entries: the rows split by entry of U, each
+//! compressed on its own (q + r columns).
 //!
 //! At H = 1 this is the LMI (17)'s optimality condition without its suboptimality weighting;
 //! the trainer keeps (17) there ([`crate::lmi`]). For an expert inside the class (its plan's
 //! constraints all within the first H inputs) the optimum is 0 and its θ gives the expert's
 //! plans; a sample whose plan has an active constraint after step H is outside the class at
 //! this H — no H-step quadratic reproduces its plan — and is left out
-//! ([`Dataset::is_beyond_horizon`]). The objective is homogeneous in θ and the policy
-//! invariant to θ → cθ, so the scale is fixed by trace(θ_uu) = τ, large enough (10⁴ per entry)
-//! that θ_uu ⪰ I is inactive at the optimum for any θ_uu of condition number below 10⁴: an
-//! optimum on the boundary of the PSD cone, which a bound tr θ_uu ≤ τ allows, was measured to
-//! leave clarabel far from it.
-//!
-//! # Known limit
-//! On the hard helicopter expert (R = 1e-4) the fit reaches rounding for H ≤ 15 but at H = 20
-//! clarabel stops at a point whose objective is not 0, although θ* has objective 0 here and the
-//! same problem posed through cvxpy reaches it; BENCHMARKS.md, "Issue 20", has the figures.
+//! ([`Dataset::is_beyond_horizon`]). As with (17) the optimal set is a ray for exact data (the
+//! policy is invariant to θ → cθ), and the trace bound τ fixes the scale; the interior-point
+//! method ends deep inside it (θ_uu ⪰ I far from active), where the scaled problem is well
+//! conditioned.
 
 use crate::clarabel_util::{ColumnBuilder, SolveOutcome};
 use crate::dataset::Dataset;
@@ -55,8 +50,8 @@ pub struct KktSettings {
     /// A row is active at the expert's plan when its slack W_j − M_j Û is at most this, relative
     /// to 1 + |W_j|. The exact expert's saturated inputs are at their bounds to rounding.
     pub active_tolerance: f64,
-    /// The scale τ = trace(θ_uu), per decision entry (see the module notes).
-    pub trace_per_entry: f64,
+    /// Upper bound τ on trace(θ_uu), per decision entry (see the module notes).
+    pub trace_bound_per_entry: f64,
     /// Interior-point iteration bound.
     pub max_iter: u32,
     /// Absolute objective-gap tolerance per sample (the optimum is a sum of squares that is 0
@@ -74,7 +69,7 @@ impl Default for KktSettings {
     fn default() -> Self {
         KktSettings {
             active_tolerance: 1e-9,
-            trace_per_entry: 1e4,
+            trace_bound_per_entry: 1e4,
             max_iter: 200,
             tol_gap_abs_per_sample: 1e-13,
             tol_gap_rel: 1e-10,
@@ -224,22 +219,19 @@ pub fn fit_kkt(
     for r_row in triangular_factor(&general_rows, nz) {
         residual_rows.push(r_row.iter().enumerate().map(|(c, &v)| (c, v)).collect());
     }
-    // The objective Σ ‖·‖² = ‖e‖² with e = L z: residual variables with P = I. Divided by the
-    // largest row norm, so that the gap tolerances mean the same for any scale of the data (the
-    // minimizer does not change).
-    let largest =
-        residual_rows.iter().map(|row| row.iter().map(|(_, v)| v * v).sum::<f64>()).fold(0.0f64, f64::max).sqrt();
-    let unit = if largest > 0.0 { 1.0 / largest } else { 1.0 };
+    // The objective Σ ‖·‖² = ‖e‖² with e = L z: residual variables with P = I, in the data's
+    // own scale (normalizing L down, to a largest row norm of 1, was measured to let clarabel
+    // stop early: its gap tolerances are absolute).
     let ne = residual_rows.len();
     let mut residual = ColumnBuilder::new(ne, nz);
     for (row, entries) in residual_rows.iter().enumerate() {
         for &(col, v) in entries {
             if v != 0.0 {
-                residual.add(row, col, v * unit);
+                residual.add(row, col, v);
             }
         }
     }
-    let problem = constraints_problem(layout, ne, &residual, &sign_rows, settings.trace_per_entry * q as f64);
+    let problem = constraints_problem(layout, ne, &residual, &sign_rows, settings.trace_bound_per_entry * q as f64);
     let mut p = ColumnBuilder::new(nz + ne, nz + ne);
     for k in 0..ne {
         p.add(nz + k, nz + k, 2.0);
@@ -263,7 +255,7 @@ pub fn fit_kkt(
     let mut report = FitReport {
         method: "inverse_kkt",
         status,
-        objective: sol.obj_val / (unit * unit),
+        objective: sol.obj_val,
         solve_time: 0.0,
         iterations: sol.iterations,
         samples: big_t,
@@ -379,20 +371,19 @@ fn triangular_factor(rows: &[f64], width: usize) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// A, b and the cones of A [z; e] + s = b: e − L z = 0 (`ne` rows of `residual` = L) and
-/// trace(θ_uu) = τ (zero cone), the sign rows (nonnegative), then θ_uu − I in clarabel's PSD
-/// triangle.
+/// A, b and the cones of A [z; e] + s = b: e − L z = 0 (zero cone, `ne` rows of `residual` =
+/// L), the sign rows and trace(θ_uu) ≤ τ (nonnegative), then θ_uu − I in clarabel's PSD triangle.
 fn constraints_problem(
     layout: Layout,
     ne: usize,
     residual: &ColumnBuilder,
     sign_rows: &[Vec<(usize, f64)>],
-    trace: f64,
+    trace_bound: f64,
 ) -> (CscMatrix<f64>, Vec<f64>, Vec<SupportedConeT<f64>>) {
     let (q, nz) = (layout.q, layout.len());
-    // Zero rows: e − L z = 0, then trace(θ_uu) = τ. Nonnegative rows: the sign rows.
-    let n_zero = ne + 1;
-    let n_nonneg = sign_rows.len();
+    // Zero rows: e − L z = 0. Nonnegative rows: the sign rows, then trace(θ_uu) ≤ τ.
+    let n_zero = ne;
+    let n_nonneg = sign_rows.len() + 1;
     let n_rows = n_zero + n_nonneg + layout.n_uu();
     let mut a = ColumnBuilder::new(n_rows, nz + ne);
     let mut b = vec![0.0; n_rows];
@@ -404,10 +395,6 @@ fn constraints_problem(
     for k in 0..ne {
         a.add(k, nz + k, 1.0);
     }
-    for i in 0..q {
-        a.add(ne, layout.uu(i, i), 1.0);
-    }
-    b[ne] = trace;
     for (row, entries) in sign_rows.iter().enumerate() {
         for &(col, v) in entries {
             if v != 0.0 {
@@ -415,6 +402,11 @@ fn constraints_problem(
             }
         }
     }
+    let trace_row = n_zero + sign_rows.len();
+    for i in 0..q {
+        a.add(trace_row, layout.uu(i, i), 1.0);
+    }
+    b[trace_row] = trace_bound;
     let sqrt2 = std::f64::consts::SQRT_2;
     for c in 0..q {
         for r in 0..=c {
@@ -423,10 +415,7 @@ fn constraints_problem(
             b[at] = if r == c { -1.0 } else { 0.0 };
         }
     }
-    let mut cones = vec![SupportedConeT::ZeroConeT(n_zero)];
-    if n_nonneg > 0 {
-        cones.push(SupportedConeT::NonnegativeConeT(n_nonneg));
-    }
+    let mut cones = vec![SupportedConeT::ZeroConeT(n_zero), SupportedConeT::NonnegativeConeT(n_nonneg)];
     cones.push(if q == 1 { SupportedConeT::NonnegativeConeT(1) } else { SupportedConeT::PSDTriangleConeT(q) });
     (a.build(), b, cones)
 }

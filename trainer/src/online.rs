@@ -30,7 +30,8 @@ pub struct OnlineStep {
 
 /// The online learner: θ, the policy it implies, and the step counter.
 pub struct OnlineLearner {
-    policy: Policy,
+    /// On the heap: a policy holds its solver's fixed workspace by value (hundreds of kB).
+    policy: Box<Policy>,
     theta: Theta,
     eta0: f64,
     t: u64,
@@ -58,7 +59,7 @@ impl OnlineLearner {
     /// [`PolicyError`] when θ₀ does not fit the constraints' dimensions.
     pub fn new(constraints: LearnerConstraints, theta0: Theta, eta0: f64) -> Result<OnlineLearner, PolicyError> {
         let (q, n_s) = (constraints.decision_dim(), constraints.n_s());
-        let mut policy = Policy::new(constraints, SolverSettings::default());
+        let mut policy = Box::new(Policy::new(constraints, SolverSettings::default()));
         policy.set_theta(&theta0)?;
         Ok(OnlineLearner {
             policy,

@@ -201,5 +201,5 @@ fn mismatched_dimensions_and_empty_data_are_errors() {
     let mut wrong = Dataset::with_capacity(N_S, 2, 1);
     wrong.push(&[0.0; N_S], &[0.0, 0.0], f64::NAN).unwrap();
     let e = fit_inverse(&wrong, &constraints, &LmiSettings::default()).unwrap_err();
-    assert_eq!(e.to_string(), "m: the data has 2 but the constraints have 1");
+    assert_eq!(e.to_string(), "decision dimension m·H: the data has 2 but the constraints have 1");
 }

@@ -574,23 +574,7 @@ impl Config {
         if !(r.refit_growth.is_finite() && (0.0..=1.0).contains(&r.refit_growth)) {
             return Err(bad("run.refit_growth", format!("{} is not a fraction in [0, 1]", r.refit_growth)));
         }
-        let h = self.learner.horizon;
-        if h == 0 || h > self.expert.horizon {
-            return Err(bad(
-                "learner.horizon",
-                format!("{h}: the learner's plan must be 1..={} inputs long (expert.horizon)", self.expert.horizon),
-            ));
-        }
-        if m * h > learner::limits::MAX_DECISION {
-            return Err(bad(
-                "learner.horizon",
-                format!(
-                    "{h} steps of {m} inputs are {} decisions, above the {} the learner holds",
-                    m * h,
-                    learner::limits::MAX_DECISION
-                ),
-            ));
-        }
+        let h = self.learner.horizon.clamp(1, learner::limits::MAX_DECISION);
         // Fewer samples than θ has free entries (θ_su: n_s·q, θ_uu: q(q+1)/2, q = m·H) cannot
         // determine it.
         let q = m * h;
@@ -677,6 +661,23 @@ impl Config {
                     format!("[{}, {}] is empty", lo[i], hi[i]),
                 ));
             }
+        }
+        let h = self.learner.horizon;
+        if h == 0 || h > self.expert.horizon {
+            return Err(bad(
+                "learner.horizon",
+                format!("{h}: the learner's plan must be 1..={} inputs long (expert.horizon)", self.expert.horizon),
+            ));
+        }
+        if m * h > learner::limits::MAX_DECISION {
+            return Err(bad(
+                "learner.horizon",
+                format!(
+                    "{h} steps of {m} inputs are {} decisions, above the {} the learner holds",
+                    m * h,
+                    learner::limits::MAX_DECISION
+                ),
+            ));
         }
         Ok((model, reference))
     }
@@ -862,6 +863,12 @@ mod tests {
             ("[reference]\nperiod = -2.0\n", "c.toml: reference.period: -2 is not a positive"),
             ("[reference]\noffset = inf\n", "c.toml: reference.offset: inf is not finite"),
             ("[expert]\nhorizon = 0\n", "c.toml: expert.horizon: 0: the horizon"),
+            ("[learner]\nhorizon = 0\n", "c.toml: learner.horizon: 0: the learner's plan must be 1..=75 inputs"),
+            ("[learner]\nhorizon = 76\n", "c.toml: learner.horizon: 76: the learner's plan must be 1..=75 inputs"),
+            (
+                "[learner]\nhorizon = 33\n",
+                "c.toml: learner.horizon: 33 steps of 1 inputs are 33 decisions, above the 32",
+            ),
             ("[expert]\nhorizon = 1000000\n", "c.toml: expert.horizon: 1000000 is above 10000"),
             ("[expert]\nq = [1.0]\n", "c.toml: expert.q: 1 numbers but the plant has 2 states"),
             ("[expert]\nq = [1.0, -1.0]\n", "c.toml: expert.q[1]: -1 is not a non-negative weight"),

@@ -166,9 +166,9 @@ mod tests {
     }
 
     /// An in-class expert: the learner's policy for θ_su = gains (θ_uu = 1), u = −gains·s inside the box.
-    fn expert(gains: [f64; N_S]) -> Policy {
+    fn expert(gains: [f64; N_S]) -> Box<Policy> {
         let su: Vec<Vec<f64>> = gains.iter().map(|&g| vec![g]).collect();
-        let mut p = Policy::new(constraints(), SolverSettings::default());
+        let mut p = Box::new(Policy::new(constraints(), SolverSettings::default()));
         p.set_theta(&Theta::new(&su, &[vec![1.0]]).unwrap()).unwrap();
         p
     }
@@ -209,7 +209,7 @@ mod tests {
 
     /// The largest |u_θ(s) − u_expert(s)| over fresh features.
     fn policy_error(theta: &Theta, expert: &mut Policy) -> f64 {
-        let mut learned = Policy::new(constraints(), SolverSettings::default());
+        let mut learned = Box::new(Policy::new(constraints(), SolverSettings::default()));
         learned.set_theta(theta).unwrap();
         let (mut a, mut b) = ([0.0], [0.0]);
         (10_000..10_200)

@@ -25,6 +25,26 @@ pub struct FitReport {
     pub scale: f64,
 }
 
+impl FitReport {
+    /// The report of a clarabel solve: its status, objective and iterations; the time and the
+    /// scale are filled in by the fit.
+    pub fn of_clarabel(
+        method: &'static str,
+        solution: &clarabel::solver::DefaultSolution<f64>,
+        samples: usize,
+    ) -> FitReport {
+        FitReport {
+            method,
+            status: SolveOutcome::from_clarabel(solution.status),
+            objective: solution.obj_val,
+            solve_time: 0.0,
+            iterations: solution.iterations,
+            samples,
+            scale: 1.0,
+        }
+    }
+}
+
 /// A fit's result: the report, and θ when the solve succeeded.
 #[derive(Debug, Clone)]
 pub struct FitResult {

@@ -34,7 +34,7 @@
 //! method ends deep inside it (θ_uu ⪰ I far from active), where the scaled problem is well
 //! conditioned.
 
-use crate::clarabel_util::{ColumnBuilder, SolveOutcome};
+use crate::clarabel_util::ColumnBuilder;
 use crate::dataset::Dataset;
 use crate::fit::{feature_basis, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::algebra::CscMatrix;
@@ -251,17 +251,8 @@ pub fn fit_kkt(
             .map_err(|e| FitError::Clarabel(e.to_string()))?;
     solver.solve();
     let sol = &solver.solution;
-    let status = SolveOutcome::from_clarabel(sol.status);
-    let mut report = FitReport {
-        method: "inverse_kkt",
-        status,
-        objective: sol.obj_val,
-        solve_time: 0.0,
-        iterations: sol.iterations,
-        samples: big_t,
-        scale: 1.0,
-    };
-    let theta = if status.is_solved() {
+    let mut report = FitReport::of_clarabel("inverse_kkt", sol, big_t);
+    let theta = if report.status.is_solved() {
         // Back from the scaled coordinates; θ_su = U θ̃_su in the features.
         let (to_uu, to_su) = (1.0 / (sigma_u * sigma_u), 1.0 / (sigma_u * sigma_s));
         let su: Vec<Vec<f64>> = (0..n_s)

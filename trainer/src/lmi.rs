@@ -25,7 +25,7 @@
 //! limit or numerical failure is the report's status, with no θ. Data from an expert that does
 //! not minimize any F_θ in the class still give an optimal θ with a positive objective.
 
-use crate::clarabel_util::{ColumnBuilder, SolveOutcome};
+use crate::clarabel_util::ColumnBuilder;
 use crate::dataset::Dataset;
 use crate::fit::{feature_basis, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::algebra::CscMatrix;
@@ -235,17 +235,8 @@ pub fn fit_inverse(
         }
     }
     let sol = &solver.solution;
-    let status = SolveOutcome::from_clarabel(sol.status);
-    let mut report = FitReport {
-        method: "inverse",
-        status,
-        objective: sol.obj_val,
-        solve_time: 0.0,
-        iterations: sol.iterations,
-        samples: big_t,
-        scale: 1.0,
-    };
-    let theta = if status.is_solved() {
+    let mut report = FitReport::of_clarabel("inverse", sol, big_t);
+    let theta = if report.status.is_solved() {
         // θ_su = U θ̃_su.
         let su: Vec<Vec<f64>> = (0..n_s)
             .map(|i| (0..m).map(|j| (0..r_dim).map(|k| basis[(i, k)] * sol.x[layout.su(k, j)]).sum()).collect())

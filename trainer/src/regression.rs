@@ -20,7 +20,7 @@
 //! the small conic QP with a nonnegative (m = 1) or PSD cone on θ_uu − εI. The reported
 //! objective is the sum of squared residuals Σ_t (F_θ(ŝ_t, û_t) − J_t)².
 
-use crate::clarabel_util::{ColumnBuilder, SolveOutcome};
+use crate::clarabel_util::ColumnBuilder;
 use crate::dataset::Dataset;
 use crate::fit::{feature_basis, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
@@ -174,19 +174,10 @@ pub fn fit_regression(data: &Dataset, settings: &RegressionSettings) -> Result<F
         .map_err(|e| FitError::Clarabel(e.to_string()))?;
     solver.solve();
     let sol = &solver.solution;
-    let status = SolveOutcome::from_clarabel(sol.status);
+    let mut report = FitReport::of_clarabel("regression", sol, data.len());
     // SSR = yᵀy + ½θᵀPθ + qᵀθ in normalized units, scaled back.
-    let objective = (yy + sol.obj_val).max(0.0) * y_rms * y_rms;
-    let mut report = FitReport {
-        method: "regression",
-        status,
-        objective,
-        solve_time: 0.0,
-        iterations: sol.iterations,
-        samples: data.len(),
-        scale: 1.0,
-    };
-    let theta = if status.is_solved() {
+    report.objective = (yy + sol.obj_val).max(0.0) * y_rms * y_rms;
+    let theta = if report.status.is_solved() {
         let su: Vec<Vec<f64>> = (0..n_s)
             .map(|i| {
                 (0..m)

@@ -121,6 +121,21 @@ pub fn into_theta_space(theta_su: &[Vec<f64>], theta_uu: &[Vec<f64>]) -> Result<
     Ok((theta, scale))
 }
 
+/// θ_su = U θ̃_su (n_s rows of `cols` numbers) from the entries θ̃_su(k, j) a fit solved for in
+/// the reduced features s̃ = Uᵀs ([`feature_basis`]), each scaled by `scale`.
+pub fn from_reduced_features(
+    basis: &nalgebra::DMatrix<f64>,
+    cols: usize,
+    scale: f64,
+    reduced: impl Fn(usize, usize) -> f64,
+) -> Vec<Vec<f64>> {
+    (0..basis.nrows())
+        .map(|i| {
+            (0..cols).map(|j| scale * (0..basis.ncols()).map(|k| basis[(i, k)] * reduced(k, j)).sum::<f64>()).collect()
+        })
+        .collect()
+}
+
 /// An orthonormal basis U (n_s×r) of the span of the samples' features, from the eigenvectors
 /// of Σ_t ŝ_t ŝ_tᵀ with eigenvalues above 1e-12 of the largest.
 ///

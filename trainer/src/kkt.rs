@@ -36,7 +36,7 @@
 
 use crate::clarabel_util::ColumnBuilder;
 use crate::dataset::Dataset;
-use crate::fit::{feature_basis, into_theta_space, FitError, FitReport, FitResult};
+use crate::fit::{feature_basis, from_reduced_features, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 use learner::limits::MAX_ROWS;
@@ -255,13 +255,7 @@ pub fn fit_kkt(
     let theta = if report.status.is_solved() {
         // Back from the scaled coordinates; θ_su = U θ̃_su in the features.
         let (to_uu, to_su) = (1.0 / (sigma_u * sigma_u), 1.0 / (sigma_u * sigma_s));
-        let su: Vec<Vec<f64>> = (0..n_s)
-            .map(|i| {
-                (0..q)
-                    .map(|j| to_su * (0..layout.r).map(|k| basis[(i, k)] * sol.x[layout.su(k, j)]).sum::<f64>())
-                    .collect()
-            })
-            .collect();
+        let su = from_reduced_features(&basis, q, to_su, |k, j| sol.x[layout.su(k, j)]);
         let uu: Vec<Vec<f64>> = (0..q).map(|i| (0..q).map(|j| to_uu * sol.x[layout.uu(i, j)]).collect()).collect();
         let (theta, scale) = into_theta_space(&su, &uu)?;
         report.scale = scale;
@@ -304,12 +298,12 @@ fn general_sample(
 ) {
     let (q, p_dim, nz) = (layout.q, layout.q + layout.r, layout.len());
     let normals = DMatrix::<f64>::from_fn(q, active.len(), |i, a| constraints.row(active[a])[i]);
-    // The SVD of the normals padded to q columns: its left singular vectors beyond the rank span
-    // the free directions.
+    // One SVD of the normals padded to q columns: its left singular vectors beyond the rank
+    // span the free directions, and its pseudo-inverse's first rows are the normals'.
     let mut padded = DMatrix::<f64>::zeros(q, q.max(active.len()));
     padded.columns_mut(0, active.len()).copy_from(&normals);
-    let svd = padded.svd(true, false);
-    let Some(left) = &svd.u else { return };
+    let svd = padded.svd(true, true);
+    let Some(left) = svd.u.clone() else { return };
     let largest = svd.singular_values.iter().copied().fold(0.0f64, f64::max);
     let cut = 1e-12 * largest.max(f64::MIN_POSITIVE);
     let rank = svd.singular_values.iter().filter(|&&v| v > cut).count();
@@ -332,7 +326,7 @@ fn general_sample(
         return;
     }
     // λ = −2 N⁺ g: λ ≥ 0 is N⁺ Θ φ ≤ 0, one row per active constraint.
-    let Ok(pinv) = normals.svd(true, true).pseudo_inverse(cut) else { return };
+    let Ok(pinv) = svd.pseudo_inverse(cut) else { return };
     for a in 0..active.len() {
         let mut row = Vec::with_capacity(q * p_dim);
         for i in 0..q {

@@ -27,7 +27,7 @@
 
 use crate::clarabel_util::ColumnBuilder;
 use crate::dataset::Dataset;
-use crate::fit::{feature_basis, into_theta_space, FitError, FitReport, FitResult};
+use crate::fit::{feature_basis, from_reduced_features, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 use learner::limits::MAX_ROWS;
@@ -238,9 +238,7 @@ pub fn fit_inverse(
     let mut report = FitReport::of_clarabel("inverse", sol, big_t);
     let theta = if report.status.is_solved() {
         // θ_su = U θ̃_su.
-        let su: Vec<Vec<f64>> = (0..n_s)
-            .map(|i| (0..m).map(|j| (0..r_dim).map(|k| basis[(i, k)] * sol.x[layout.su(k, j)]).sum()).collect())
-            .collect();
+        let su = from_reduced_features(&basis, m, 1.0, |k, j| sol.x[layout.su(k, j)]);
         let uu_entry = |r: usize, c: usize| match layout.uu_fixed {
             Some(diag) => diag * (r == c) as u8 as f64,
             None => sol.x[layout.uu(r, c)],

@@ -22,7 +22,7 @@
 
 use crate::clarabel_util::ColumnBuilder;
 use crate::dataset::Dataset;
-use crate::fit::{feature_basis, into_theta_space, FitError, FitReport, FitResult};
+use crate::fit::{feature_basis, from_reduced_features, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 use std::time::Instant;
 
@@ -178,13 +178,7 @@ pub fn fit_regression(data: &Dataset, settings: &RegressionSettings) -> Result<F
     // SSR = yᵀy + ½θᵀPθ + qᵀθ in normalized units, scaled back.
     report.objective = (yy + sol.obj_val).max(0.0) * y_rms * y_rms;
     let theta = if report.status.is_solved() {
-        let su: Vec<Vec<f64>> = (0..n_s)
-            .map(|i| {
-                (0..m)
-                    .map(|j| (0..r_dim).map(|k| basis[(i, k)] * sol.x[layout.su(k, j)]).sum::<f64>() * y_rms)
-                    .collect()
-            })
-            .collect();
+        let su = from_reduced_features(&basis, m, y_rms, |k, j| sol.x[layout.su(k, j)]);
         let uu: Vec<Vec<f64>> = (0..m).map(|r| (0..m).map(|c| sol.x[layout.uu(r, c)] * y_rms).collect()).collect();
         let (theta, scale) = into_theta_space(&su, &uu)?;
         report.scale = scale;

@@ -347,15 +347,21 @@ mod tests {
         assert!(matches!(model.steady_state(f64::NAN), Err(SteadyStateError::NotFinite(_))));
     }
 
-    #[test]
-    fn an_lti_steady_state_is_least_norm_when_not_unique() {
-        // Two inputs acting identically on a stable scalar state: u_r splits evenly.
-        let model = DiscreteModel {
+    /// Two inputs acting identically on a stable scalar state: the steady state's input is not
+    /// unique.
+    fn two_inputs_on_a_scalar_state() -> DiscreteModel {
+        DiscreteModel {
             a: DMatrix::from_element(1, 1, 0.5),
             b: DMatrix::from_row_slice(1, 2, &[1.0, 1.0]),
             c: DMatrix::from_element(1, 1, 1.0),
             ts: 0.1,
-        };
+        }
+    }
+
+    #[test]
+    fn an_lti_steady_state_is_least_norm_when_not_unique() {
+        // Two inputs acting identically on a stable scalar state: u_r splits evenly.
+        let model = two_inputs_on_a_scalar_state();
         let (x, u) = model.steady_state(2.0).unwrap();
         assert!((x[0] - 2.0).abs() < 1e-12 && (u[0] - 0.5).abs() < 1e-12 && (u[1] - 0.5).abs() < 1e-12, "{x} {u}");
         // Output = derivative-like state that must be zero at rest: unreachable for r ≠ 0.
@@ -372,12 +378,7 @@ mod tests {
 
     #[test]
     fn the_kept_gain_gives_every_reference_what_the_model_solves_for() {
-        let model = DiscreteModel {
-            a: DMatrix::from_element(1, 1, 0.5),
-            b: DMatrix::from_row_slice(1, 2, &[1.0, 1.0]),
-            c: DMatrix::from_element(1, 1, 1.0),
-            ts: 0.1,
-        };
+        let model = two_inputs_on_a_scalar_state();
         let gain = SteadyStateGain::of(&model);
         let mut u_r = [9.0; 2];
         for r in [2.0, -0.3, 0.0] {

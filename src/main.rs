@@ -55,6 +55,10 @@ struct RunCli {
     /// How θ is learned (overrides learner.method).
     #[arg(long, value_enum)]
     method: Option<LearnMethod>,
+    /// Learner horizon H: learn the cost of the first H inputs of the expert's plan, and solve
+    /// that H-step QP in every tick (overrides learner.horizon).
+    #[arg(long, value_name = "H")]
+    horizon: Option<usize>,
     /// Initial θ (for the controller, and the trainer's first version).
     #[arg(long, value_name = "THETA.json")]
     theta: Option<PathBuf>,
@@ -184,6 +188,7 @@ fn run_command(bins: &Binaries, r: RunCli) -> ExitCode {
         rate: r.rate,
         t_cut: r.t_cut,
         method: r.method,
+        horizon: r.horizon,
         no_trainer: r.no_trainer,
         controller_args: split_args(r.controller_args),
         plant_args: split_args(r.plant_args),

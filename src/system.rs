@@ -47,6 +47,9 @@ pub struct SystemOptions {
     pub t_cut: Option<f64>,
     /// How θ is learned (config `learner.method` otherwise).
     pub method: Option<LearnMethod>,
+    /// The learner horizon H, for the trainer and the controller (config `learner.horizon`
+    /// otherwise).
+    pub horizon: Option<usize>,
     /// Run without the trainer (the controller keeps its θ; needs `theta`).
     pub no_trainer: bool,
     /// Initial θ for controller and trainer.
@@ -69,15 +72,14 @@ pub struct SystemOptions {
 /// # Errors
 /// The configuration's, or the first flag's, naming it and its key.
 pub fn scenario(opts: &SystemOptions) -> Result<Scenario, ConfigError> {
-    let scenario = Scenario::load_with(opts.config.as_deref(), |o| {
+    Scenario::load_with(opts.config.as_deref(), |o| {
         o.set("--mode", "run.mode", opts.mode, |c, v| c.run.mode = v);
         o.set("--duration", "run.duration", opts.duration, |c, v| c.run.duration = v);
         o.set("--rate", "run.rate_hz", opts.rate, |c, v| c.run.rate_hz = v);
         o.set("--t-cut", "run.t_cut", opts.t_cut, |c, v| c.run.t_cut = v);
         o.set("--method", "learner.method", opts.method, |c, v| c.learner.method = v);
-    })?;
-    scenario.require_one_step_learner("mimic run")?;
-    Ok(scenario)
+        o.set("--horizon", "learner.horizon", opts.horizon, |c, v| c.learner.horizon = v);
+    })
 }
 
 /// A namespace no other system on the machine uses: `mimic-<pid>-<nanoseconds>`.
@@ -273,6 +275,9 @@ fn child_args(opts: &SystemOptions, namespace: &str) -> ChildArgs {
     if let Some(m) = &opts.mode {
         trainer_args.extend([text("--mode"), text(m.as_str())]);
     }
+    if let Some(h) = opts.horizon {
+        trainer_args.extend([text("--horizon"), ChildArg::Text(h.to_string())]);
+    }
     if let Some(t) = opts.t_cut {
         trainer_args.extend([text("--t-cut"), ChildArg::Text(t.to_string())]);
     }
@@ -282,6 +287,9 @@ fn child_args(opts: &SystemOptions, namespace: &str) -> ChildArgs {
     let mut controller_args = common.clone();
     controller_args.extend([text("--report"), file("controller_report.json")]);
     controller_args.extend(layout("controller"));
+    if let Some(h) = opts.horizon {
+        controller_args.extend([text("--horizon"), ChildArg::Text(h.to_string())]);
+    }
     controller_args.extend(strings(&opts.controller_args));
     let ready_file = opts.out.join(".controller_ready");
     let _ = std::fs::remove_file(&ready_file);

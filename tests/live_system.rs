@@ -62,6 +62,49 @@ fn in_lockstep_the_learner_converges_to_the_expert_within_ten_seconds() {
     assert!(left.is_empty(), "nodes left in {ns:?} after the run: {left:?}");
 }
 
+/// `mimic run --horizon H` in lockstep on the hard expert (R = 1e-4: after each step of the square
+/// wave the MPC saturates for up to 27 samples), the learner driving, the expert leaving at 40 s
+/// as the reference steps, the 10 s after it held out; the trainer's report.
+fn hard_expert_run(horizon: usize) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("hard.toml");
+    std::fs::write(
+        &config,
+        "[expert]\nr = [1e-4]\n[run]\nduration = 50.0\nt_cut = 40.0\nrefit_every = 250\nrefit_growth = 0.25\n",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(["run", "--mode", "lockstep", "--horizon", &horizon.to_string(), "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(summary(&out.stdout)["failures"].as_array().unwrap().len(), 0);
+    report(dir.path(), "trainer")
+}
+
+#[test]
+fn a_learner_horizon_learns_live_the_mpc_whose_saturation_outlasts_one_step() {
+    let one_step = hard_expert_run(1);
+    let after_cut = |r: &serde_json::Value| r["input_error_after_t_cut"]["max"].as_f64().unwrap();
+    // The control: one quadratic of the first input cannot represent this MPC.
+    assert!(after_cut(&one_step) > 1.0, "H = 1 after t_cut: {} V", after_cut(&one_step));
+
+    let plan = hard_expert_run(20);
+    assert_eq!(plan["horizon"], 20);
+    let (samples, beyond) = (plan["samples"].as_u64().unwrap(), plan["samples_beyond_horizon"].as_u64().unwrap());
+    assert_eq!(samples, 2000, "40 s of advice at Ts = 0.02 s");
+    // Each step's arc starts with plans saturated beyond 20 inputs: those samples are left out.
+    assert!(beyond > 0 && beyond < samples / 10, "{beyond} of {samples} samples beyond the horizon");
+    assert_eq!(plan["fits"]["last_samples"].as_u64().unwrap(), samples - beyond);
+    assert_eq!(plan["fits"]["failed"], 0);
+    // With θ frozen at t_cut the 20-step learner drives through the next step's saturated arc
+    // with the expert's input (issue 20's target: at most 1e-3 V).
+    assert!(after_cut(&plan) <= 1e-3, "H = 20 after t_cut: {} V", after_cut(&plan));
+}
+
 #[test]
 fn a_late_started_controller_takes_the_current_theta_before_its_first_tick() {
     let dir = tempfile::tempdir().unwrap();

@@ -19,7 +19,7 @@ use support::ThetaJson;
 #[global_allocator]
 static ALLOCATOR: controller::alloc::TickAllocator = controller::alloc::TickAllocator;
 
-/// mimic's controller: the learned one-step QP policy.
+/// mimic's controller: the learned QP policy.
 #[derive(Debug, Parser)]
 #[command(name = "controller", version, about)]
 struct Cli {
@@ -98,6 +98,10 @@ struct RunCli {
     /// reaches it publishes the safe fallback with status `iteration_limit`.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     max_iterations: Option<u32>,
+    /// Learner horizon H: each tick solves the H-step QP of θ and applies its first input
+    /// (overrides learner.horizon; must be the trainer's).
+    #[arg(long, value_name = "H")]
+    horizon: Option<usize>,
     /// Create this file once set-up is done and the loop starts.
     #[arg(long, value_name = "FILE")]
     ready_file: Option<PathBuf>,
@@ -133,6 +137,7 @@ fn main() -> ExitCode {
 
 /// `controller run`: the flags checked (exit 2 for a refused one), the scenario loaded, the loop.
 fn run_command(r: RunCli) -> ExitCode {
+    let horizon = r.horizon;
     let idle_exit = match run_flags_refused(&r) {
         Ok(idle_exit) => idle_exit,
         Err(e) => {
@@ -169,7 +174,9 @@ fn run_command(r: RunCli) -> ExitCode {
     };
     // Loaded before the run so that a refused input is told apart (exit 2) from a run
     // that failed.
-    let scenario = match Scenario::load(args.config.as_deref()) {
+    let scenario = match Scenario::load_with(args.config.as_deref(), |o| {
+        o.set("--horizon", "learner.horizon", horizon, |c, v| c.learner.horizon = v)
+    }) {
         Ok(scenario) => scenario,
         Err(e) => {
             eprintln!("error: {e}");

@@ -54,27 +54,6 @@ impl Scenario {
         Ok(Scenario { config, origin: origin.to_string(), model, reference, n_s, constraint_spec, constraints })
     }
 
-    /// Refuses a learner horizon above 1 for the live system, which so far runs the one-step
-    /// learner: its messages and its trainer's fits are those of H = 1. The offline commands
-    /// (`trainer expert`, `trainer fit`, `controller eval`) learn and evaluate any H.
-    ///
-    /// # Errors
-    /// [`ConfigError::Invalid`] naming `learner.horizon`.
-    pub fn require_one_step_learner(&self, command: &str) -> Result<(), ConfigError> {
-        let h = self.config.learner.horizon;
-        if h == 1 {
-            return Ok(());
-        }
-        Err(ConfigError::Invalid {
-            path: self.origin.clone(),
-            field: "learner.horizon".to_string(),
-            message: format!(
-                "{h}: `{command}` runs the one-step learner only so far (learner.horizon = 1); `trainer expert`, \
-                 `trainer fit` and `controller eval` learn and evaluate a horizon of {h} offline"
-            ),
-        })
-    }
-
     /// Reads the file (merged over the embedded default; the default when `path` is `None`)
     /// and builds the scenario.
     ///

@@ -212,6 +212,7 @@ fn run_scenario(
         rate: None,
         t_cut: None,
         method: None,
+        horizon: None,
         no_trainer: false,
         theta: None,
         controller_args: Vec::new(),

@@ -10,9 +10,8 @@
 //! and never replaces a previous one; `-` is standard output; a device or FIFO is written in place.
 
 use crate::dataset::{learner_constraint_spec, Dataset};
+use crate::fit::fit_inverse_at_horizon;
 use crate::fit::{FitError, FitReport};
-use crate::kkt::{fit_kkt, KktSettings};
-use crate::lmi::{fit_inverse, LmiSettings};
 use crate::online::{fit_online, OnlineSettings};
 use crate::regression::{fit_regression, RegressionSettings};
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings, ExpertSolver};
@@ -166,19 +165,7 @@ pub fn run_fit(
         .into());
     }
     let result = match method {
-        LearnMethod::Inverse if horizon > 1 => {
-            let defaults = KktSettings::default();
-            fit_kkt(
-                &data,
-                &constraints,
-                &KktSettings { max_iter: options.max_iter.unwrap_or(defaults.max_iter), ..defaults },
-            )
-        }
-        LearnMethod::Inverse => {
-            let defaults = LmiSettings::default();
-            let settings = LmiSettings { max_iter: options.max_iter.unwrap_or(defaults.max_iter), ..defaults };
-            fit_inverse(&data, &constraints, &settings)
-        }
+        LearnMethod::Inverse => fit_inverse_at_horizon(&data, &constraints, options.max_iter),
         LearnMethod::Regression => {
             let defaults = RegressionSettings::default();
             let settings = RegressionSettings { max_iter: options.max_iter.unwrap_or(defaults.max_iter), ..defaults };

@@ -63,6 +63,33 @@ pub enum DatasetError {
     },
 }
 
+/// What a sample's input is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SampleKind {
+    /// The expert's action, or the first H inputs of its plan; `beyond_horizon` when that plan
+    /// has an active constraint after them (see the module notes).
+    Expert {
+        /// Whether the plan is active beyond the learner horizon.
+        beyond_horizon: bool,
+    },
+    /// Another action with its cost J(s, u) (an applied learner action): the regression's.
+    Applied,
+}
+
+impl SampleKind {
+    /// The expert's action, its plan not active beyond the horizon.
+    pub const EXPERT: SampleKind = SampleKind::Expert { beyond_horizon: false };
+
+    /// The expert's action (`true`) or another one (`false`).
+    pub fn of_expert(expert: bool) -> SampleKind {
+        if expert {
+            SampleKind::EXPERT
+        } else {
+            SampleKind::Applied
+        }
+    }
+}
+
 /// Preallocated samples (ŝ_t, û_t, J_t, expert flag), oldest first.
 #[derive(Debug, Clone)]
 pub struct Dataset {
@@ -118,11 +145,19 @@ impl Dataset {
     /// # Errors
     /// As [`push`](Self::push).
     pub fn push_sample(&mut self, s: &[f64], u: &[f64], value: f64, expert: bool) -> Result<(), DatasetError> {
+        self.push_kind(s, u, value, SampleKind::of_expert(expert))
+    }
+
+    /// Stores a sample of any kind.
+    ///
+    /// # Errors
+    /// As [`push`](Self::push).
+    pub fn push_kind(&mut self, s: &[f64], u: &[f64], value: f64, kind: SampleKind) -> Result<(), DatasetError> {
         if self.len == self.capacity {
             return Err(DatasetError::Full { capacity: self.capacity });
         }
         self.check(s, u)?;
-        self.write(self.slot(self.len), s, u, value, expert);
+        self.write(self.slot(self.len), s, u, value, kind);
         self.len += 1;
         Ok(())
     }
@@ -133,15 +168,12 @@ impl Dataset {
     /// # Errors
     /// As [`push`](Self::push).
     pub fn push_plan(&mut self, s: &[f64], plan: &[f64], value: f64, beyond_horizon: bool) -> Result<(), DatasetError> {
-        self.push_sample(s, plan, value, true)?;
-        let slot = self.slot(self.len - 1);
-        self.beyond_horizon[slot] = beyond_horizon;
-        Ok(())
+        self.push_kind(s, plan, value, SampleKind::Expert { beyond_horizon })
     }
 
-    /// Stores a sample as [`push_sample`](Self::push_sample) does, but a full dataset makes
-    /// room by forgetting its oldest sample: the dataset is then a window on the newest
-    /// `capacity` samples. Returns whether a sample was forgotten.
+    /// Stores a sample as [`push_sample`](Self::push_sample) and [`push_plan`](Self::push_plan)
+    /// do, but a full dataset makes room by forgetting its oldest sample: the dataset is then a
+    /// window on the newest `capacity` samples. Returns whether a sample was forgotten.
     ///
     /// # Errors
     /// A dimension or non-finite s/u (the dataset is then unchanged), or
@@ -151,16 +183,16 @@ impl Dataset {
         s: &[f64],
         u: &[f64],
         value: f64,
-        expert: bool,
+        kind: SampleKind,
     ) -> Result<bool, DatasetError> {
         if self.len < self.capacity {
-            return self.push_sample(s, u, value, expert).map(|()| false);
+            return self.push_kind(s, u, value, kind).map(|()| false);
         }
         if self.capacity == 0 {
             return Err(DatasetError::Full { capacity: 0 });
         }
         self.check(s, u)?;
-        self.write(self.head, s, u, value, expert);
+        self.write(self.head, s, u, value, kind);
         self.head = (self.head + 1) % self.capacity;
         // The samples no longer match the lines of a file they may have come from.
         self.lines.clear();
@@ -179,12 +211,14 @@ impl Dataset {
         Ok(())
     }
 
-    fn write(&mut self, slot: usize, s: &[f64], u: &[f64], value: f64, expert: bool) {
+    fn write(&mut self, slot: usize, s: &[f64], u: &[f64], value: f64, kind: SampleKind) {
         self.s[slot * self.n_s..(slot + 1) * self.n_s].copy_from_slice(s);
         self.u[slot * self.m..(slot + 1) * self.m].copy_from_slice(u);
         self.value[slot] = value;
-        self.expert[slot] = expert;
-        self.beyond_horizon[slot] = false;
+        (self.expert[slot], self.beyond_horizon[slot]) = match kind {
+            SampleKind::Expert { beyond_horizon } => (true, beyond_horizon),
+            SampleKind::Applied => (false, false),
+        };
     }
 
     /// The storage slot of sample t (t < capacity).
@@ -249,6 +283,15 @@ impl Dataset {
     /// horizon ([`push_plan`](Self::push_plan); false for other samples).
     pub fn is_beyond_horizon(&self, t: usize) -> bool {
         self.beyond_horizon[self.slot(t)]
+    }
+
+    /// What sample t's input is.
+    pub fn kind(&self, t: usize) -> SampleKind {
+        if self.is_expert(t) {
+            SampleKind::Expert { beyond_horizon: self.is_beyond_horizon(t) }
+        } else {
+            SampleKind::Applied
+        }
     }
 
     /// The line of the file sample t was read from, for a dataset from [`Dataset::read_csv`].
@@ -472,11 +515,16 @@ mod tests {
 
     #[test]
     fn a_window_keeps_the_newest_samples_oldest_first_with_all_their_fields() {
+        let kind = |i: usize| match i % 3 {
+            0 => SampleKind::EXPERT,
+            1 => SampleKind::Applied,
+            _ => SampleKind::Expert { beyond_horizon: true },
+        };
         let mut d = Dataset::with_capacity(2, 1, 3);
         let mut forgotten = 0;
         for i in 0..8 {
             let (s, u) = sample(i);
-            forgotten += usize::from(d.push_replacing_oldest(&s, &u, i as f64, i % 2 == 0).unwrap());
+            forgotten += usize::from(d.push_replacing_oldest(&s, &u, i as f64, kind(i)).unwrap());
         }
         assert_eq!(forgotten, 5, "eight samples into three slots");
         assert_eq!(d.len(), 3);
@@ -486,10 +534,12 @@ mod tests {
             assert_eq!(d.s(t), sample(i).0);
             assert_eq!(d.u(t), sample(i).1);
             assert_eq!(d.value(t), i as f64);
-            assert_eq!(d.is_expert(t), i % 2 == 0);
+            assert_eq!(d.kind(t), kind(i));
         }
-        assert_eq!(d.expert_count(), 1, "only sample 6 of 5, 6, 7 is an expert's");
-        assert_eq!(firsts(&d.expert_only()), [6.0]);
+        assert_eq!(d.expert_count(), 2, "samples 5 and 6 of 5, 6, 7 are the expert's");
+        let experts = d.expert_only();
+        assert_eq!(firsts(&experts), [5.0, 6.0]);
+        assert_eq!((experts.is_beyond_horizon(0), experts.is_beyond_horizon(1)), (true, false));
     }
 
     #[test]
@@ -497,7 +547,7 @@ mod tests {
         let mut d = Dataset::with_capacity(2, 1, 4);
         for i in 0..6 {
             let (s, u) = sample(i);
-            d.push_replacing_oldest(&s, &u, if i == 4 { f64::NAN } else { i as f64 }, true).unwrap();
+            d.push_replacing_oldest(&s, &u, if i == 4 { f64::NAN } else { i as f64 }, SampleKind::EXPERT).unwrap();
         }
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("D.csv");
@@ -513,12 +563,12 @@ mod tests {
         let mut d = Dataset::with_capacity(2, 1, 2);
         for i in 0..3 {
             let (s, u) = sample(i);
-            d.push_replacing_oldest(&s, &u, 0.0, true).unwrap();
+            d.push_replacing_oldest(&s, &u, 0.0, SampleKind::EXPERT).unwrap();
         }
-        let err = d.push_replacing_oldest(&[f64::NAN, 0.0], &[0.0], 0.0, true).unwrap_err();
+        let err = d.push_replacing_oldest(&[f64::NAN, 0.0], &[0.0], 0.0, SampleKind::EXPERT).unwrap_err();
         assert!(matches!(err, DatasetError::NonFinite { what: "s", index: 0, .. }));
         assert_eq!(firsts(&d), [1.0, 2.0], "the oldest sample is forgotten only for a stored one");
-        let err = d.push_replacing_oldest(&[0.0], &[0.0], 0.0, true).unwrap_err();
+        let err = d.push_replacing_oldest(&[0.0], &[0.0], 0.0, SampleKind::EXPERT).unwrap_err();
         assert!(matches!(err, DatasetError::Dimension { what: "s", found: 1, expected: 2 }));
         assert_eq!(firsts(&d), [1.0, 2.0]);
     }
@@ -527,7 +577,7 @@ mod tests {
     fn a_window_of_capacity_zero_holds_nothing() {
         let mut d = Dataset::with_capacity(2, 1, 0);
         let (s, u) = sample(0);
-        assert_eq!(d.push_replacing_oldest(&s, &u, 0.0, true), Err(DatasetError::Full { capacity: 0 }));
+        assert_eq!(d.push_replacing_oldest(&s, &u, 0.0, SampleKind::EXPERT), Err(DatasetError::Full { capacity: 0 }));
         assert!(d.is_empty());
     }
 }

@@ -45,6 +45,28 @@ impl FitReport {
     }
 }
 
+/// The inverse fit at the horizon of `constraints`: the LMI (17) for H = 1, the KKT fit of the
+/// H-step QP ([`crate::kkt`]) for H > 1, each with its default settings and, when given,
+/// another interior-point iteration bound.
+///
+/// # Errors
+/// As [`crate::lmi::fit_inverse`] and [`crate::kkt::fit_kkt`].
+pub fn fit_inverse_at_horizon(
+    data: &crate::Dataset,
+    constraints: &learner::LearnerConstraints,
+    max_iter: Option<u32>,
+) -> Result<FitResult, FitError> {
+    if constraints.horizon() > 1 {
+        let defaults = crate::kkt::KktSettings::default();
+        let settings = crate::kkt::KktSettings { max_iter: max_iter.unwrap_or(defaults.max_iter), ..defaults };
+        crate::kkt::fit_kkt(data, constraints, &settings)
+    } else {
+        let defaults = crate::lmi::LmiSettings::default();
+        let settings = crate::lmi::LmiSettings { max_iter: max_iter.unwrap_or(defaults.max_iter), ..defaults };
+        crate::lmi::fit_inverse(data, constraints, &settings)
+    }
+}
+
 /// A fit's result: the report, and θ when the solve succeeded.
 #[derive(Debug, Clone)]
 pub struct FitResult {

@@ -42,6 +42,10 @@ enum Command {
         /// Learning method (overrides learner.method).
         #[arg(long, value_enum)]
         method: Option<LearnMethod>,
+        /// Learner horizon H: learn the cost of the first H inputs of the expert's plan
+        /// (overrides learner.horizon).
+        #[arg(long, value_name = "H")]
+        horizon: Option<usize>,
         /// The clock (overrides run.mode).
         #[arg(long, value_enum)]
         mode: Option<RunMode>,
@@ -176,6 +180,7 @@ fn main() -> ExitCode {
         Command::Run {
             system: SystemArgs { namespace, config },
             method,
+            horizon,
             mode,
             t_cut,
             theta,
@@ -191,6 +196,7 @@ fn main() -> ExitCode {
                 namespace,
                 config,
                 method,
+                horizon,
                 mode,
                 t_cut,
                 theta,

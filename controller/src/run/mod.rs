@@ -475,7 +475,6 @@ fn build_controller(
     scenario: Scenario,
     theta: Option<Theta>,
 ) -> Result<(LearnedController, StateDims, ThetaDims), String> {
-    scenario.require_one_step_learner("controller run").map_err(|e| e.to_string())?;
     let (n, q, n_s) = (scenario.n(), scenario.constraints.decision_dim(), scenario.n_s);
     let ny = scenario.model.c.nrows();
     let mut settings = SolverSettings::default();

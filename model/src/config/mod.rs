@@ -679,6 +679,16 @@ impl Config {
                 ),
             ));
         }
+        if h > 1 && self.learner.method != LearnMethod::Inverse {
+            return Err(bad(
+                "learner.method",
+                format!(
+                    "{}: a learner horizon of {h} is learned by the inverse method only (the {} method learns one step)",
+                    self.learner.method.as_str(),
+                    self.learner.method.as_str()
+                ),
+            ));
+        }
         Ok((model, reference))
     }
 }
@@ -865,6 +875,10 @@ mod tests {
             ("[expert]\nhorizon = 0\n", "c.toml: expert.horizon: 0: the horizon"),
             ("[learner]\nhorizon = 0\n", "c.toml: learner.horizon: 0: the learner's plan must be 1..=75 inputs"),
             ("[learner]\nhorizon = 76\n", "c.toml: learner.horizon: 76: the learner's plan must be 1..=75 inputs"),
+            (
+                "[learner]\nhorizon = 5\nmethod = \"online\"\n",
+                "c.toml: learner.method: online: a learner horizon of 5 is learned by the inverse method only",
+            ),
             (
                 "[learner]\nhorizon = 33\n",
                 "c.toml: learner.horizon: 33 steps of 1 inputs are 33 decisions, above the 32",

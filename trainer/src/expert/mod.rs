@@ -286,6 +286,10 @@ pub struct ExpertMpc {
     x1: Vec<f64>,
     /// The state of the last [`solve`](ExpertMpc::solve) (n).
     last_x: Vec<f64>,
+    /// Scratch of [`active_beyond`](ExpertMpc::active_beyond): the bounds' multipliers of the
+    /// inputs (N·m) and of the states (N·n), so the live trainer asks it without allocating.
+    beyond_inputs: Vec<f64>,
+    beyond_states: Vec<f64>,
 }
 
 impl std::fmt::Debug for ExpertMpc {
@@ -380,7 +384,18 @@ impl ExpertMpc {
         problem.q = q_sym;
         problem.r = r_sym;
         let main = Horizon::build(&problem, &p_terminal, problem.horizon, settings)?;
-        Ok(ExpertMpc { problem, p_terminal, settings, main, tail: None, x1: vec![0.0; n], last_x: vec![0.0; n] })
+        let horizon = problem.horizon;
+        Ok(ExpertMpc {
+            problem,
+            p_terminal,
+            settings,
+            main,
+            tail: None,
+            x1: vec![0.0; n],
+            last_x: vec![0.0; n],
+            beyond_inputs: vec![0.0; horizon * m],
+            beyond_states: vec![0.0; horizon * n],
+        })
     }
 
     /// The problem.
@@ -446,16 +461,16 @@ impl ExpertMpc {
     /// k > `steps`. Then no `steps`-step quadratic cost reproduces the plan's first inputs
     /// (`crate::kkt`). The active-set solver says it by a nonzero multiplier; for clarabel, whose
     /// duals are not exact, a bound within 1e-7 (relative) of the plan or its predicted states
-    /// counts.
+    /// counts. Allocation-free for the active-set solver.
     pub fn active_beyond(&mut self, steps: usize) -> bool {
         let (n, m, horizon) = (self.problem.n(), self.problem.m(), self.problem.horizon);
         if steps >= horizon {
             return false;
         }
-        let (mut inputs, mut states) = (vec![0.0; horizon * m], vec![0.0; horizon * n]);
-        if self.bound_multipliers(&mut inputs, &mut states) {
-            // states[i·n + c] is x_{i+1}'s: x_k with k > steps is i ≥ steps.
-            return inputs[steps * m..].iter().chain(&states[steps * n..]).any(|&v| v != 0.0);
+        if let Horizon::Condensed(qp) = &mut self.main {
+            qp.bound_multipliers(&mut self.beyond_inputs, &mut self.beyond_states);
+            // beyond_states[i·n + c] is x_{i+1}'s: x_k with k > steps is i ≥ steps.
+            return self.beyond_inputs[steps * m..].iter().chain(&self.beyond_states[steps * n..]).any(|&v| v != 0.0);
         }
         let mut plan = vec![0.0; horizon * m];
         self.plan_into(&mut plan);

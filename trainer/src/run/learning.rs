@@ -1,6 +1,6 @@
-//! The learning thread of `trainer run`: it owns the dataset and the batch fits (LMI (17) or
-//! regression (14)), receives new samples and fit requests over a channel, and sends back each
-//! fitted θ. The IPC thread never waits on it in realtime; in lockstep it waits for the answer
+//! The learning thread of `trainer run`: it owns the dataset and the batch fits (LMI (17), the
+//! KKT fit of the H-step QP for a learner horizon H > 1, or regression (14)), receives new
+//! samples and fit requests over a channel, and sends back each fitted θ. The IPC thread never waits on it in realtime; in lockstep it waits for the answer
 //! to the fit it requested at sample k before acknowledging k.
 //!
 //! The dataset is a window of at most `max_rows` rows (`run.max_samples`): it grows by doubling
@@ -8,9 +8,8 @@
 //! every sample — 330 000 after ten minutes at 1 kHz, with an LMI over all of them at each refit
 //! (1.2 GiB, BENCHMARKS.md "Soak") — and a run of hours runs out of memory.
 
-use crate::dataset::Dataset;
-use crate::fit::FitReport;
-use crate::lmi::{fit_inverse, LmiSettings};
+use crate::dataset::{Dataset, SampleKind};
+use crate::fit::{fit_inverse_at_horizon, FitReport};
 use crate::regression::{fit_regression, RegressionSettings};
 use learner::{LearnerConstraints, Theta};
 use std::sync::mpsc::{Receiver, Sender};
@@ -18,7 +17,7 @@ use std::sync::mpsc::{Receiver, Sender};
 /// The batch method the learning thread runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BatchMethod {
-    /// The LMI (17) on the expert samples.
+    /// The LMI (17) on the expert samples (the KKT fit at a learner horizon above 1).
     Inverse,
     /// Least squares on J(s, u) (14), expert and applied-action samples.
     Regression,
@@ -27,17 +26,18 @@ pub enum BatchMethod {
 /// A message from the IPC thread to the learning thread.
 #[derive(Debug, Clone)]
 pub enum ToLearner {
-    /// A new sample: features ŝ, an input, its cost J(ŝ, u) (NaN when unknown), and whether the
-    /// input is the expert's.
+    /// A new sample: features ŝ, an input, its cost J(ŝ, u) (NaN when unknown), and what the
+    /// input is.
     Sample {
         /// ŝ (n_s entries).
         s: Vec<f64>,
-        /// The input (m entries).
+        /// The input: u^et (m entries), the first H inputs of the expert's plan (m·H), or an
+        /// applied action (m, the regression's).
         u: Vec<f64>,
         /// J(ŝ, u), or NaN.
         value: f64,
-        /// Whether u is u^et.
-        expert: bool,
+        /// The expert's (and whether its plan is active beyond the horizon), or applied.
+        kind: SampleKind,
     },
     /// Fit on the samples kept (the newest `max_rows`); they are the data up to sample `through_k`.
     Fit {
@@ -74,7 +74,7 @@ pub fn learning_loop(
     method: BatchMethod,
     constraints: LearnerConstraints,
     n_s: usize,
-    m: usize,
+    q: usize,
     initial_capacity: usize,
     max_rows: usize,
     max_iter: Option<u32>,
@@ -82,12 +82,10 @@ pub fn learning_loop(
     outbox: Sender<FitDone>,
 ) {
     let max_rows = max_rows.max(1);
-    let mut data = Dataset::with_capacity(n_s, m, initial_capacity.max(64).min(max_rows));
+    let mut data = Dataset::with_capacity(n_s, q, initial_capacity.max(64).min(max_rows));
     let mut forgotten = 0u64;
-    let mut lmi = LmiSettings::default();
     let mut regression = RegressionSettings::default();
     if let Some(limit) = max_iter {
-        lmi.max_iter = limit;
         regression.max_iter = limit;
     }
     while let Ok(first) = inbox.recv() {
@@ -96,11 +94,11 @@ pub fn learning_loop(
         let mut next = Some(first);
         while let Some(msg) = next.take() {
             match msg {
-                ToLearner::Sample { s, u, value, expert } => {
+                ToLearner::Sample { s, u, value, kind } => {
                     if data.len() == data.capacity() && data.capacity() < max_rows {
                         data = grown(&data, max_rows);
                     }
-                    match data.push_replacing_oldest(&s, &u, value, expert) {
+                    match data.push_replacing_oldest(&s, &u, value, kind) {
                         Ok(replaced) => forgotten += u64::from(replaced),
                         Err(e) => log::warn!("learning thread: sample refused: {e}"),
                     }
@@ -111,7 +109,7 @@ pub fn learning_loop(
         }
         let Some(through_k) = fit_through else { continue };
         let result = match method {
-            BatchMethod::Inverse => fit_inverse(&data, &constraints, &lmi),
+            BatchMethod::Inverse => fit_inverse_at_horizon(&data, &constraints, max_iter),
             BatchMethod::Regression => fit_regression(&data, &regression),
         };
         let done = match result {
@@ -147,7 +145,7 @@ fn grown(data: &Dataset, max_rows: usize) -> Dataset {
     let capacity = data.capacity().saturating_mul(2).max(64).min(max_rows).max(data.len());
     let mut bigger = Dataset::with_capacity(data.n_s(), data.m(), capacity);
     for t in 0..data.len() {
-        bigger.push_sample(data.s(t), data.u(t), data.value(t), data.is_expert(t)).expect("same dimensions, finite");
+        bigger.push_kind(data.s(t), data.u(t), data.value(t), data.kind(t)).expect("same dimensions, finite");
     }
     bigger
 }
@@ -184,7 +182,9 @@ mod tests {
         for k in first..first + count {
             let s = features(k);
             assert!(policy.evaluate(&s, &mut u).status.is_optimal());
-            inbox.send(ToLearner::Sample { s: s.to_vec(), u: u.to_vec(), value: f64::NAN, expert: true }).unwrap();
+            inbox
+                .send(ToLearner::Sample { s: s.to_vec(), u: u.to_vec(), value: f64::NAN, kind: SampleKind::EXPERT })
+                .unwrap();
         }
     }
 

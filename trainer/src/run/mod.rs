@@ -90,6 +90,8 @@ pub struct RunOptions {
     pub config: Option<PathBuf>,
     /// Learning method (default: `learner.method`).
     pub method: Option<LearnMethod>,
+    /// Learner horizon H (default: `learner.horizon`).
+    pub horizon: Option<usize>,
     /// Clock (default: `run.mode`).
     pub mode: Option<RunMode>,
     /// t_cut in seconds, 0 = never (default: `run.t_cut`).
@@ -136,6 +138,7 @@ pub(crate) struct CheckedOptions {
 pub fn load_scenario(opts: &RunOptions) -> Result<Scenario, CliError> {
     Scenario::load_with(opts.config.as_deref(), |o| {
         o.set("--method", "learner.method", opts.method, |c, v| c.learner.method = v);
+        o.set("--horizon", "learner.horizon", opts.horizon, |c, v| c.learner.horizon = v);
         o.set("--mode", "run.mode", opts.mode, |c, v| c.run.mode = v);
         o.set("--t-cut", "run.t_cut", opts.t_cut, |c, v| c.run.t_cut = v);
         o.set("--refit-every", "run.refit_every", opts.refit_every, |c, v| c.run.refit_every = v);

@@ -266,6 +266,11 @@ pub struct TrainerReport {
     pub states_received: u64,
     /// Samples learnt from (expert solved, before t_cut).
     pub samples: u64,
+    /// The learner horizon H.
+    pub horizon: usize,
+    /// Of `samples`, those whose expert plan has an active constraint after the first H inputs:
+    /// no H-step quadratic reproduces them, and the KKT fit leaves them out (0 at H = 1).
+    pub samples_beyond_horizon: u64,
     /// Regression: rows of the controller's applied action added.
     pub applied_action_rows: u64,
     /// Expert MPC solves.
@@ -325,6 +330,8 @@ mod tests {
             stop: "SIGTERM".into(),
             states_received: 10,
             samples: 10,
+            horizon: 1,
+            samples_beyond_horizon: 0,
             applied_action_rows: 0,
             expert_solves: 10,
             expert_failures: 0,

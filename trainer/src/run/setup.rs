@@ -41,7 +41,6 @@ struct Plan {
 }
 
 fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
-    scenario.require_one_step_learner("trainer run").map_err(|e| CliError(e.to_string()))?;
     let Scenario { config, model, n_s, constraints, .. } = scenario;
     let checked = CheckedOptions::of(&config);
     let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
@@ -135,6 +134,7 @@ pub(super) fn open(opts: &RunOptions, scenario: Scenario) -> Result<TrainerLoop,
         max_samples: c.max_samples,
         ts: plan.config.plant.sample_period,
         m,
+        horizon: plan.config.learner.horizon,
         log_rows: opts.log.is_some(),
         realtime_setup,
     };

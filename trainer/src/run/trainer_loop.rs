@@ -10,6 +10,7 @@ use super::report::{DatasetReport, ErrorStats, InvalidCounts, LatencySummary, Lo
 use super::states::{Received, States};
 use super::theta_out::ThetaOut;
 use super::{refit_due, signal_name, UPDATE_CONNECTIONS_EVERY};
+use crate::dataset::SampleKind;
 use crate::ExpertMpc;
 use ipc::{messages::expert_flags, messages::Continuity, messages::ExpertMsg, messages::StateMsg};
 use ipc::{termination_signal, Publisher};
@@ -32,6 +33,8 @@ pub(super) struct Settings {
     pub(super) ts: f64,
     /// Inputs.
     pub(super) m: usize,
+    /// The learner horizon H: a sample's decision is the first H inputs of the expert's plan.
+    pub(super) horizon: usize,
     /// Whether the rows are kept for the CSV log.
     pub(super) log_rows: bool,
     pub(super) realtime_setup: Vec<support::rt::RtStep>,
@@ -42,6 +45,7 @@ pub(super) struct Settings {
 struct Counts {
     states_received: u64,
     samples: u64,
+    samples_beyond_horizon: u64,
     applied_action_rows: u64,
     expert_solves: u64,
     expert_failures: u64,
@@ -91,6 +95,8 @@ pub(super) struct TrainerLoop {
     /// ŝ_k and u^et_k.
     s: Vec<f64>,
     u_et: Vec<f64>,
+    /// The expert's plan of state k (N·m), whose first H inputs a sample holds at H > 1.
+    plan: Vec<f64>,
     /// u_r of the current state, from the steady state for r = 1 solved for once.
     u_r: Vec<f64>,
     steady: SteadyStateGain,
@@ -125,6 +131,7 @@ impl TrainerLoop {
     ) -> TrainerLoop {
         let rows = Vec::with_capacity(if settings.log_rows { 16_384 } else { 0 });
         let m = settings.m;
+        let plan = vec![0.0; mpc.problem().horizon * m];
         TrainerLoop {
             settings,
             mpc,
@@ -136,6 +143,7 @@ impl TrainerLoop {
             invalid,
             s: vec![0.0; n_s],
             u_et: vec![0.0; m],
+            plan,
             u_r: vec![0.0; m],
             steady: SteadyStateGain::of(&model),
             _node: node,
@@ -275,7 +283,9 @@ impl TrainerLoop {
     }
 
     /// The sample (ŝ_k, u^et_k, J): an online step, or rows for the learning thread (the
-    /// regression also gets the controller's applied action with its cost).
+    /// regression also gets the controller's applied action with its cost). At a learner
+    /// horizon H > 1 the sample's decision is the first H inputs of the expert's plan, marked
+    /// when the plan has an active constraint after them.
     fn sample(&mut self, state: &StateMsg, advice: Advice, action: Option<SeenAction>) -> SampleOutcome {
         let Advice::Solved { value } = advice else { return SampleOutcome::NoAdvice };
         if self.t_cut_k.is_some() {
@@ -289,7 +299,16 @@ impl TrainerLoop {
                 learner.step(&self.s, &self.u_et);
             }
             Learner::Batch(batch) => {
-                let sample = ToLearner::Sample { s: self.s.clone(), u: self.u_et.clone(), value, expert: true };
+                let h = self.settings.horizon;
+                let sample = if h > 1 {
+                    self.mpc.plan_into(&mut self.plan);
+                    let beyond_horizon = self.mpc.active_beyond(h);
+                    self.counts.samples_beyond_horizon += u64::from(beyond_horizon);
+                    let u = self.plan[..h * m].to_vec();
+                    ToLearner::Sample { s: self.s.clone(), u, value, kind: SampleKind::Expert { beyond_horizon } }
+                } else {
+                    ToLearner::Sample { s: self.s.clone(), u: self.u_et.clone(), value, kind: SampleKind::EXPERT }
+                };
                 let _ = batch.to_learner.send(sample);
                 let r = state.r().first().copied().unwrap_or(0.0);
                 if self.settings.method == LearnMethod::Regression {
@@ -301,7 +320,7 @@ impl TrainerLoop {
                                 s: self.s.clone(),
                                 u: a.u[..m].to_vec(),
                                 value: j.value,
-                                expert: false,
+                                kind: SampleKind::Applied,
                             };
                             let _ = batch.to_learner.send(applied);
                         }
@@ -407,6 +426,8 @@ impl TrainerLoop {
             stop,
             states_received: c.states_received,
             samples: c.samples,
+            horizon: s.horizon,
+            samples_beyond_horizon: c.samples_beyond_horizon,
             applied_action_rows: c.applied_action_rows,
             expert_solves: c.expert_solves,
             expert_failures: c.expert_failures,

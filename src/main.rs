@@ -140,9 +140,25 @@ struct ReproduceCli {
     /// 50 are known, then every 2 % growth). 1 = the paper's θ_{t−1} at every t, which takes hours.
     #[arg(long, value_name = "N", default_value_t = 10)]
     refit_every: usize,
-    /// Comma-separated scenarios to run (default: all).
+    /// Comma-separated scenarios to run (default: the paper's six); `hard` runs the learner
+    /// horizons against an MPC whose saturation outlasts one step.
     #[arg(long, value_delimiter = ',', value_name = "NAMES")]
     scenarios: Option<Vec<String>>,
+    /// `hard`: the learner horizons H to run, one live system each.
+    #[arg(long, value_delimiter = ',', value_name = "H,...", default_values_t = mimic::reproduce::hard::DEFAULT_HORIZONS)]
+    horizons: Vec<usize>,
+    /// `hard`: the expert's input weight R.
+    #[arg(long, value_name = "R", default_value_t = 1e-4, allow_negative_numbers = true)]
+    hard_r: f64,
+    /// `hard`: simulated seconds per run.
+    #[arg(long, value_name = "S", default_value_t = 60.0, allow_negative_numbers = true)]
+    hard_duration: f64,
+    /// `hard`: when the expert leaves and θ freezes.
+    #[arg(long, value_name = "S", default_value_t = 40.0, allow_negative_numbers = true)]
+    hard_t_cut: f64,
+    /// `hard`: refit θ at least every this many samples (and after every 25 % growth).
+    #[arg(long, value_name = "N", default_value_t = 250)]
+    hard_refit_every: usize,
     /// Also sweep the expert's input weight R over these values (inverse, expert all the run).
     #[arg(long, value_delimiter = ',', value_name = "R,...")]
     r_sweep: Vec<f64>,
@@ -244,6 +260,13 @@ fn reproduce_command(bins: &Binaries, r: ReproduceCli) -> ExitCode {
         t_cut: r.t_cut,
         refit_every: r.refit_every,
         scenarios: r.scenarios.unwrap_or_else(|| SCENARIOS.iter().map(|s| s.name.to_string()).collect()),
+        hard: mimic::reproduce::hard::HardOptions {
+            horizons: r.horizons,
+            r: r.hard_r,
+            duration: r.hard_duration,
+            t_cut: r.hard_t_cut,
+            refit_every: r.hard_refit_every,
+        },
         r_sweep: r.r_sweep,
         sweep_duration: r.sweep_duration,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),

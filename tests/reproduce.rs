@@ -92,6 +92,10 @@ fn bad_options_are_named_before_anything_runs() {
         (&["--duration", "10", "--t-cut", "20"][..], "--t-cut: 20 s must lie inside the run (0, 10 s)"),
         (&["--refit-every", "0"][..], "--refit-every: 0 samples"),
         (&["--r-sweep", "0.01,-1"][..], "--r-sweep: -1 is not a positive weight"),
+        (&["--scenarios", "hard", "--horizons", "1,0"][..], "--horizons: 0 is not a learner horizon of 1..=75"),
+        (&["--scenarios", "hard", "--horizons", "76"][..], "--horizons: 76 is not a learner horizon of 1..=75"),
+        (&["--scenarios", "hard", "--hard-t-cut", "70"][..], "--hard-t-cut: 70 s must lie inside the run (0, 60 s)"),
+        (&["--scenarios", "hard", "--hard-r", "0"][..], "--hard-r: 0 is not a positive weight"),
     ] {
         let out = reproduce(&dir.path().join("o"), args);
         let stderr = String::from_utf8_lossy(&out.stderr);
@@ -105,4 +109,44 @@ fn bad_options_are_named_before_anything_runs() {
     let out = reproduce(&dir.path().join("o"), &["--config", bad.to_str().unwrap()]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && stderr.contains("expert.horizon"), "{stderr}");
+}
+
+#[test]
+fn the_hard_scenario_finds_the_smallest_learner_horizon_that_reproduces_a_saturating_mpc() {
+    let dir = tempfile::tempdir().unwrap();
+    // Two horizons and 50 s (the reference steps at 40 s, as the expert leaves) keep it short.
+    let args = ["--scenarios", "hard", "--horizons", "1,20", "--hard-duration", "50"];
+    let out = reproduce(dir.path(), &args);
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    let read = || -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap()).unwrap()
+    };
+    let summary = read();
+    let hard = &summary["hard"];
+    let learners = hard["learners"].as_array().unwrap();
+    assert_eq!(learners.iter().map(|l| l["horizon"].as_u64().unwrap()).collect::<Vec<_>>(), [1, 20]);
+    let max = |l: &serde_json::Value| l["error_after_t_cut"]["max"].as_f64().unwrap();
+    assert!(max(&learners[0]) > 1.0, "one step cannot follow the saturated arc: {}", learners[0]);
+    assert!(max(&learners[1]) <= 1e-3, "twenty steps can: {}", learners[1]);
+    assert_eq!(hard["targets"]["smallest_horizon_meeting_accuracy"], 20);
+    assert_eq!(learners[0]["samples_beyond_horizon"], 0, "at H = 1 no sample is left out");
+    assert!(learners[1]["samples_beyond_horizon"].as_u64().unwrap() > 0);
+    let over = learners[1]["tracking_over_mpc"].as_f64().unwrap();
+    assert!((0.99..=1.01).contains(&over), "tracking against the expert-driven run: {over}");
+    // Each run left its configuration, to be rerun by hand.
+    let config = std::fs::read_to_string(dir.path().join("hard/h20/config.toml")).unwrap();
+    assert!(config.contains("horizon = 20") && config.contains("r = [0.0001]"), "{config}");
+    let mpc = std::fs::read_to_string(dir.path().join("hard/mpc/config.toml")).unwrap();
+    assert!(mpc.contains("driver = \"expert\""), "{mpc}");
+    for png in ["input_error.png", "input_error_h1.png", "input_error_h20.png"] {
+        assert_eq!(png_size(&dir.path().join("hard").join(png)), (1280, 720), "{png}");
+    }
+    let md = std::fs::read_to_string(dir.path().join("summary.md")).unwrap();
+    assert!(md.contains("| 20 | ") && md.contains("Smallest H"), "{md}");
+
+    // The same tables again from the logs, nothing run.
+    let again = reproduce(dir.path(), &[&args[..], &["--from-logs"]].concat());
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    assert_eq!(read()["hard"]["learners"], summary["hard"]["learners"]);
 }

@@ -14,6 +14,9 @@
 //! | `online`          | learner | online steps     | all the run          |
 //! | `mpc`             | expert  | LMI (17)         | drives (setting 1a)  |
 //!
+//! and, asked for by name (`--scenarios hard`), the learner horizon against an MPC whose
+//! constraints bind over its horizon ([`hard`]).
+//!
 //! The learner's input error ‖u_θ(ŝ_t) − û_t^et‖₂ comes from the trainer's log (the expert's
 //! action is computed for every state, also after t_cut); the tracking error from the plant's
 //! log; the per-input compute times from the `inverse` run's controller and trainer reports.
@@ -27,6 +30,7 @@
 
 pub mod analysis;
 pub mod expert_replay;
+pub mod hard;
 pub mod plot;
 
 use crate::binaries::Binaries;
@@ -62,8 +66,10 @@ pub struct ReproduceOptions {
     pub t_cut: f64,
     /// Refit at least every this many samples.
     pub refit_every: usize,
-    /// The scenarios to run (names as in the module docs), in this order.
+    /// The scenarios to run (names as in the module docs, and `hard`), in this order.
     pub scenarios: Vec<String>,
+    /// What the `hard` scenario runs.
+    pub hard: hard::HardOptions,
     /// Values of the expert's R for the sweep (empty: no sweep).
     pub r_sweep: Vec<f64>,
     /// Simulated seconds per sweep run.
@@ -361,12 +367,14 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
     if opts.refit_every == 0 {
         return Err(ReproduceError("--refit-every: 0 samples; give at least 1".into()));
     }
+    let run_hard = opts.scenarios.iter().any(|n| n == HARD);
     let scenarios: Vec<Scenario> = opts
         .scenarios
         .iter()
+        .filter(|n| *n != HARD)
         .map(|n| {
             scenario(n).ok_or_else(|| {
-                let known: Vec<&str> = SCENARIOS.iter().map(|s| s.name).collect();
+                let known: Vec<&str> = SCENARIOS.iter().map(|s| s.name).chain([HARD]).collect();
                 ReproduceError(format!("--scenarios: unknown scenario {n:?} (known: {})", known.join(", ")))
             })
         })
@@ -378,6 +386,9 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
     let config = Config::load(opts.config.as_deref()).map_err(|e| ReproduceError(e.to_string()))?;
     if config.plant.u_min.len() != 1 && !opts.r_sweep.is_empty() {
         return Err(ReproduceError("--r-sweep needs a plant with one input".into()));
+    }
+    if run_hard {
+        hard::check(&opts.hard, &config)?;
     }
     std::fs::create_dir_all(&opts.out).map_err(err(opts.out.display()))?;
     let started = Instant::now();
@@ -451,11 +462,32 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
         }
         None => None,
     };
+    let hard = match run_hard {
+        true => Some(hard::reproduce_hard(bins, &opts.out, &base, &config, &opts.hard, opts.from_logs, opts.progress)?),
+        false => None,
+    };
     let wall_s = started.elapsed().as_secs_f64();
-    let report = summarize(opts, &config, &runs, &sweep, replay.as_ref(), wall_s)?;
+    if runs.is_empty() && sweep.is_empty() {
+        // The hard scenario alone: its summary is the whole report.
+        let (summary, markdown) = hard.expect("some scenario ran");
+        let summary = json!({ "hard": summary, "wall_s": wall_s });
+        let json = serde_json::to_string_pretty(&summary).map_err(err("summary.json"))?;
+        write_output(&opts.out.join("summary.json"), json.as_bytes())?;
+        write_output(&opts.out.join("summary.md"), markdown.as_bytes())?;
+        return Ok(ReproduceReport { summary, markdown, wall_s });
+    }
+    let mut report = summarize(opts, &config, &runs, &sweep, replay.as_ref(), wall_s)?;
+    if let Some((summary, markdown)) = hard {
+        report.summary["hard"] = summary;
+        report.markdown.push('\n');
+        report.markdown.push_str(&markdown);
+    }
     write_outputs(opts, &runs, &report)?;
     Ok(report)
 }
+
+/// The name that asks for [`hard`].
+pub const HARD: &str = "hard";
 
 /// The numbers of the summary from the runs.
 fn summarize(

@@ -10,6 +10,10 @@
 //! [`Policy::evaluate`] call is timed on its own (u₀ = K s, W(s) and the active-set solve:
 //! everything the loop does per tick). Nothing is subtracted; the cost of the clock itself is
 //! reported separately as `timer_overhead_ns`.
+//!
+//! With `dump_qps = Some(FILE)`, the QPs of the sequence are written as JSON in the form another
+//! QP solver takes (½ UᵀP U + fᵀU, simple bounds on U, general rows A U ≤ b), with the plan we
+//! found for each: `scripts/horizon_daqp.py` times DAQP on exactly these problems.
 
 use crate::csv_io::{self, InputFileError, StateFileError};
 use learner::limits::MAX_INPUTS;
@@ -43,6 +47,31 @@ pub struct EvalArgs {
     pub out: PathBuf,
     /// Solve the whole sequence this many more times and time each solve.
     pub bench: Option<u32>,
+    /// Write the sequence's QPs, and our plans, as JSON here ([`QpDump`]).
+    pub dump_qps: Option<PathBuf>,
+}
+
+/// The QPs of a state sequence in a general QP solver's form: minimize ½ UᵀP U + f_kᵀU subject
+/// to lo ≤ U ≤ hi and A U ≤ b_k, for state k; P = 2θ_UU, f_k = 2θ_sUᵀ s_k. The box rows of the
+/// learner's constraints are the simple bounds; A holds the other rows.
+#[derive(Debug, Clone, Serialize)]
+pub struct QpDump {
+    /// Decision dimension q = m·H.
+    pub q: usize,
+    /// P (q × q).
+    pub p: Vec<Vec<f64>>,
+    /// The general rows A (their number × q).
+    pub a: Vec<Vec<f64>>,
+    /// The decision box.
+    pub lo: Vec<f64>,
+    /// The decision box.
+    pub hi: Vec<f64>,
+    /// f_k per state.
+    pub f: Vec<Vec<f64>>,
+    /// b_k per state.
+    pub b: Vec<Vec<f64>>,
+    /// Our plan U_k per state (q entries).
+    pub u: Vec<Vec<f64>>,
 }
 
 /// Rows per solve status.
@@ -190,6 +219,14 @@ pub enum EvalError {
     /// The output file could not be written (the previous one, if any, is untouched).
     #[error(transparent)]
     Output(#[from] InputFileError),
+    /// The QP dump could not be written.
+    #[error("{path}: {message}")]
+    Dump {
+        /// The dump file.
+        path: String,
+        /// What failed.
+        message: String,
+    },
 }
 
 /// The file errors of `support` (the θ file) and `model` already start with the file name; the others get it here.
@@ -238,6 +275,13 @@ pub fn run_eval(args: &EvalArgs) -> Result<EvalSummary, EvalError> {
     // Written before the benchmark: the file is the first pass, and a long benchmark that is
     // interrupted still leaves it.
     csv_io::write_inputs(&args.out, m, &inputs, &statuses)?;
+    if let Some(path) = &args.dump_qps {
+        let dump = qp_dump(&mut policy, &theta, &states);
+        let text = serde_json::to_string(&dump)
+            .map_err(|e| EvalError::Dump { path: path.display().to_string(), message: e.to_string() })?;
+        support::fsutil::write_output(path, |w| w.write_all(text.as_bytes()))
+            .map_err(|e| EvalError::Dump { path: path.display().to_string(), message: e.to_string() })?;
+    }
 
     let bench = args.bench.map(|passes| bench(&mut policy, &states, m, passes));
     Ok(EvalSummary { states: states.len(), n_s, m, constraint_rows, status_counts, first_non_optimal, bench })
@@ -269,6 +313,33 @@ fn read_constraints(path: &Path, theta_path: &Path, theta: &Theta) -> Result<Lea
         return Err(EvalError::InputDimension { path: name, field, found, theta: theta_path.display().to_string(), m });
     }
     spec.compile(Some(m), theta.n_s()).map_err(|source| EvalError::Constraints { path: name, source: source.into() })
+}
+
+/// The sequence's QPs in a general solver's form, and our plans (one more warm pass).
+fn qp_dump(policy: &mut Policy, theta: &Theta, states: &csv_io::StateTable) -> QpDump {
+    let c = policy.constraints().clone();
+    let (q, n_s) = (c.decision_dim(), theta.n_s());
+    let general: Vec<usize> = (0..c.d()).filter(|&j| !c.is_box_row(j)).collect();
+    let (lo, hi) = c.decision_box();
+    let mut dump = QpDump {
+        q,
+        p: (0..q).map(|i| (0..q).map(|j| 2.0 * theta.theta_uu(i, j)).collect()).collect(),
+        a: general.iter().map(|&j| c.row(j)[..q].to_vec()).collect(),
+        lo: lo.to_vec(),
+        hi: hi.to_vec(),
+        f: Vec::with_capacity(states.len()),
+        b: Vec::with_capacity(states.len()),
+        u: Vec::with_capacity(states.len()),
+    };
+    let (mut w, mut u) = (vec![0.0; c.d()], vec![0.0; c.m()]);
+    for s in states.iter() {
+        dump.f.push((0..q).map(|j| 2.0 * (0..n_s).map(|i| theta.theta_su(i, j) * s[i]).sum::<f64>()).collect());
+        c.write_rhs(s, &mut w);
+        dump.b.push(general.iter().map(|&j| w[j]).collect());
+        policy.evaluate(s, &mut u);
+        dump.u.push(policy.plan().to_vec());
+    }
+    dump
 }
 
 /// `passes` more warm passes over the states, each solve timed on its own.

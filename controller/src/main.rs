@@ -124,6 +124,10 @@ struct EvalCli {
     /// Solve the whole sequence R more times, warm, timing each solve; print one JSON line.
     #[arg(long, value_name = "R", value_parser = clap::value_parser!(u32).range(1..))]
     bench: Option<u32>,
+    /// Also write the states' QPs in a general QP solver's form, with our plans, as JSON (for a
+    /// comparison against another solver: scripts/horizon_daqp.py).
+    #[arg(long, value_name = "QPS.json")]
+    dump_qps: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -246,7 +250,14 @@ fn eval_command(e: EvalCli) -> ExitCode {
         );
         return ExitCode::from(2);
     }
-    let args = EvalArgs { theta: e.theta, constraints: e.constraints, states: e.states, out: e.out, bench: e.bench };
+    let args = EvalArgs {
+        theta: e.theta,
+        constraints: e.constraints,
+        states: e.states,
+        out: e.out,
+        bench: e.bench,
+        dump_qps: e.dump_qps,
+    };
     match run_eval(&args) {
         Ok(summary) => report_eval(&args, &summary),
         Err(err) => {

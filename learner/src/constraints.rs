@@ -476,6 +476,21 @@ impl LearnerConstraints {
         (&self.u_lo[..self.q], &self.u_hi[..self.q])
     }
 
+    /// Whether row j is a bound of the input box: ±1 on one decision entry, the rest 0, and the
+    /// box's bound, constant, on the right (what another solver takes as a simple bound).
+    pub fn is_box_row(&self, j: usize) -> bool {
+        if j >= self.first_state_row.min(self.d) {
+            return false;
+        }
+        let row = &self.rows[j][..self.q];
+        let mut nonzero = row.iter().enumerate().filter(|(_, v)| **v != 0.0);
+        match (nonzero.next(), nonzero.next()) {
+            (Some((i, &1.0)), None) => self.w0[j] == self.u_hi[i],
+            (Some((i, &-1.0)), None) => self.w0[j] == -self.u_lo[i],
+            _ => false,
+        }
+    }
+
     /// Whether any row's right-hand side depends on s.
     pub fn depends_on_state(&self) -> bool {
         self.first_state_row < self.d
@@ -553,6 +568,21 @@ mod tests {
         c.write_rhs(&[1.0, 2.0, 0.0, 0.0, 0.0, 0.0], &mut w);
         assert!((w[2] - (2.0 - (1.0 + 0.2))).abs() < 1e-15);
         assert!((w[3] - (3.0 - 2.0)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_box_rows_are_told_from_rows_that_look_like_them() {
+        let mut c = LearnerConstraints::with_horizon(1, 6, 2).unwrap();
+        c.add_input_box(Some(&[-2.0]), Some(&[3.0])).unwrap();
+        // A unit row with another bound, and a state bound on x_1 whose row is B = 1.
+        c.add_row(&[1.0], 1.0).unwrap();
+        let (a, b): (&[&[f64]], &[&[f64]]) = (&[&[1.0, 0.0], &[0.0, 1.0]], &[&[1.0], &[0.0]]);
+        c.add_state_rows(a, b, None, Some(&[3.0, 9.0]), &[], &[]).unwrap();
+        let kinds: [bool; MAX_ROWS] = core::array::from_fn(|j| c.is_box_row(j));
+        let kinds = &kinds[..c.d()];
+        assert_eq!(c.d(), 10, "4 box rows, the row on 2 steps, x_max of 2 states on 2 steps");
+        assert_eq!(kinds[..4], [true; 4], "u₀ ≤ 3, −u₀ ≤ 2, u₁ ≤ 3, −u₁ ≤ 2");
+        assert!(kinds[4..].iter().all(|k| !k), "the unit rows of M and of the state bounds are not the box: {kinds:?}");
     }
 
     #[test]

@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# The learner horizon H on a state-bounded expert, offline, and the learner's H-step QP against
+# DAQP warm-started on the same QPs, side by side in one run (issue 20).
+#
+#   scripts/horizon_daqp.sh [H ...]          (default: 1 10 20 30)
+#
+# Needs: pip install daqp numpy; the release binaries (cargo build --release --workspace --bins).
+# The expert: the helicopter's MPC with R = 1e-3 and the pitch rate bounded by ±0.5 rad/s (the
+# bound binds along the closed loop), driving the plant for 60 s (`mimic run`, setting (1a)).
+# For each H: the first 40 s of states labelled by `trainer expert` with learner.horizon = H,
+# `trainer fit`, then `controller eval` on the last 20 s: the held-out input error, our solve
+# time (--bench, 20 warm passes) and, right after, DAQP's on the QPs it dumped (20 warm passes,
+# DAQP's own timer), with the largest difference of the two plans.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN="${BIN:-target/release}"
+HS=("$@")
+[ ${#HS[@]} -eq 0 ] && HS=(1 10 20 30)
+WORK="${WORK:-$(mktemp -d)}"
+echo "work directory: $WORK" >&2
+cat > "$WORK/base.toml" <<'TOML'
+[expert]
+r = [1e-3]
+x_min = [-10.0, -0.5]
+x_max = [10.0, 0.5]
+[run]
+driver = "expert"
+duration = 60.0
+t_cut = 0.0
+TOML
+"$BIN/mimic" run --config "$WORK/base.toml" --out "$WORK/loop" > "$WORK/loop.txt" 2>&1
+python3 - "$WORK" <<'PY'
+import csv, sys
+w = sys.argv[1]
+rows = list(csv.DictReader(open(f"{w}/loop/plant_log.csv")))
+for name, keep in (("train", lambda t: t < 40.0), ("test", lambda t: t >= 40.0)):
+    with open(f"{w}/X_{name}.csv", "w") as f:
+        f.write("x0,x1,r\n")
+        for r in rows:
+            if keep(float(r["t"])):
+                f.write(f"{r['x0']},{r['x1']},{r['r0']}\n")
+PY
+printf '%3s | %9s %9s %9s | %8s %8s | %8s %8s | %6s | %s\n' H max p99 median ours_p50 ours_p99 daqp_p50 daqp_p99 ratio "plan diff"
+for H in "${HS[@]}"; do
+  cfg="$WORK/h$H.toml"
+  sed '/^\[run\]/,$d' "$WORK/base.toml" > "$cfg"
+  printf '[learner]\nhorizon = %s\n' "$H" >> "$cfg"
+  "$BIN/trainer" expert --config "$cfg" --states "$WORK/X_train.csv" --out "$WORK/D_train_h$H.csv" \
+    --constraints-out "$WORK/C_h$H.toml" > /dev/null
+  "$BIN/trainer" expert --config "$cfg" --states "$WORK/X_test.csv" --out "$WORK/D_test_h$H.csv" > /dev/null
+  "$BIN/trainer" fit --data "$WORK/D_train_h$H.csv" --constraints "$WORK/C_h$H.toml" --out "$WORK/THETA_h$H.json" \
+    > "$WORK/fit_h$H.json"
+  python3 - "$WORK" "$H" <<'PY'
+import csv, sys
+w, h = sys.argv[1], sys.argv[2]
+rows = list(csv.DictReader(open(f"{w}/D_test_h{h}.csv")))
+s_cols = [c for c in rows[0] if c.startswith("s")]
+with open(f"{w}/S_test_h{h}.csv", "w") as f:
+    f.write(",".join(s_cols) + "\n")
+    for r in rows:
+        f.write(",".join(r[c] for c in s_cols) + "\n")
+PY
+  "$BIN/controller" eval --theta "$WORK/THETA_h$H.json" --constraints "$WORK/C_h$H.toml" --states "$WORK/S_test_h$H.csv" \
+    --out "$WORK/U_h$H.csv" --bench 20 --dump-qps "$WORK/qps_h$H.json" > "$WORK/eval_h$H.json"
+  python3 scripts/horizon_daqp.py --passes=20 "$WORK/qps_h$H.json" > "$WORK/daqp_h$H.json"
+  python3 - "$WORK" "$H" <<'PY'
+import csv, json, sys
+w, h = sys.argv[1], sys.argv[2]
+expert = [float(r["u0"]) for r in csv.DictReader(open(f"{w}/D_test_h{h}.csv"))]
+learner = [float(r["u0"]) for r in csv.DictReader(open(f"{w}/U_h{h}.csv"))]
+err = sorted(abs(a - b) for a, b in zip(expert, learner))
+pick = lambda q: err[round((len(err) - 1) * q)]
+ours = json.loads(open(f"{w}/eval_h{h}.json").read().strip().splitlines()[-1])
+daqp = json.loads(open(f"{w}/daqp_h{h}.json").read())
+print(f"{h:>3} | {err[-1]:9.2e} {pick(.99):9.2e} {pick(.5):9.2e} | {ours['p50_ns']:8} {ours['p99_ns']:8} | "
+      f"{daqp['daqp_warm_p50_ns']:8.0f} {daqp['daqp_warm_p99_ns']:8.0f} | {ours['p50_ns'] / daqp['daqp_warm_p50_ns']:6.2f} | "
+      f"{daqp['max_plan_difference']:.1e}")
+PY
+done
+echo "(input error |u_learner - u_expert| on the held-out 20 s, volts; solve times in ns, p50 ratio = ours / DAQP's)"

@@ -21,8 +21,8 @@ echo "work directory: $WORK" >&2
 cat > "$WORK/base.toml" <<'TOML'
 [expert]
 r = [1e-3]
-x_min = [-10.0, -0.5]
-x_max = [10.0, 0.5]
+x_min = [-inf, -0.5]
+x_max = [inf, 0.5]
 [run]
 driver = "expert"
 duration = 60.0

@@ -151,6 +151,17 @@ fn check_len(field: &'static str, row: Option<usize>, v: &[f64], expected: usize
     Ok(())
 }
 
+/// State bounds: n numbers, each finite or `open` (−∞ for a lower bound, +∞ for an upper one).
+fn check_bounds(field: &'static str, v: &[f64], expected: usize, open: f64) -> Result<(), ConstraintError> {
+    if v.len() != expected {
+        return Err(ConstraintError::Shape { field, row: None, found: v.len(), expected, unit: "numbers" });
+    }
+    match v.iter().position(|x| !x.is_finite() && *x != open) {
+        Some(index) => Err(ConstraintError::NonFinite { field, row: None, index, value: v[index] }),
+        None => Ok(()),
+    }
+}
+
 fn check_rows<R: AsRef<[f64]>>(
     field: &'static str,
     rows: &[R],
@@ -295,7 +306,8 @@ impl LearnerConstraints {
 
     /// Adds state constraints on the predicted states x₁ … x_H of the nominal model
     /// x⁺ = A x + B u (A: n rows of n numbers, B: n rows of m): the bounds x_min ≤ x_k ≤ x_max
-    /// (`None`: open) and the general rows G x_k ≤ g (`h_rows`, `h`), as rows in U whose
+    /// (`None`: open; an entry −∞ in x_min or +∞ in x_max leaves that state open on that side,
+    /// with no row) and the general rows G x_k ≤ g (`h_rows`, `h`), as rows in U whose
     /// right-hand side reads x from the first n features. For each step, upper bounds come first,
     /// then lower bounds, then the rows of G.
     ///
@@ -314,10 +326,10 @@ impl LearnerConstraints {
         let n = a.len();
         self.check_state_model(a, b)?;
         if let Some(hi) = x_max {
-            check_len("state.x_max", None, hi, n)?;
+            check_bounds("state.x_max", hi, n, f64::INFINITY)?;
         }
         if let Some(lo) = x_min {
-            check_len("state.x_min", None, lo, n)?;
+            check_bounds("state.x_min", lo, n, f64::NEG_INFINITY)?;
             for (i, &v) in lo.iter().enumerate() {
                 if let Some(hi) = x_max {
                     if v > hi[i] {
@@ -334,7 +346,8 @@ impl LearnerConstraints {
         }
         check_rows("state.H", h_rows, h_rows.len(), n)?;
         check_len("state.h", None, h, h_rows.len())?;
-        let bounds = x_max.map_or(0, <[f64]>::len) + x_min.map_or(0, <[f64]>::len);
+        let finite = |v: Option<&[f64]>| v.map_or(0, |v| v.iter().filter(|b| b.is_finite()).count());
+        let bounds = finite(x_max) + finite(x_min);
         self.check_room((bounds + h_rows.len()) * self.horizon)?;
         if self.n_w == 0 {
             self.first_state_row = self.d;
@@ -342,10 +355,10 @@ impl LearnerConstraints {
         self.n_w = n;
         let unit = |i: usize, sign: f64| move |k: usize| if k == i { sign } else { 0.0 };
         for step in 1..=self.horizon {
-            for (i, &v) in x_max.unwrap_or(&[]).iter().enumerate() {
+            for (i, &v) in x_max.unwrap_or(&[]).iter().enumerate().filter(|(_, v)| v.is_finite()) {
                 self.push_state_row(unit(i, 1.0), v, a, b, step);
             }
-            for (i, &v) in x_min.unwrap_or(&[]).iter().enumerate() {
+            for (i, &v) in x_min.unwrap_or(&[]).iter().enumerate().filter(|(_, v)| v.is_finite()) {
                 self.push_state_row(unit(i, -1.0), -v, a, b, step);
             }
             for (row, &v) in h_rows.iter().zip(h) {
@@ -568,6 +581,21 @@ mod tests {
         c.write_rhs(&[1.0, 2.0, 0.0, 0.0, 0.0, 0.0], &mut w);
         assert!((w[2] - (2.0 - (1.0 + 0.2))).abs() < 1e-15);
         assert!((w[3] - (3.0 - 2.0)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn an_open_state_bound_adds_no_row_and_one_on_the_wrong_side_is_refused() {
+        let (a, b): (&[&[f64]], &[&[f64]]) = (&[&[1.0, 0.1], &[0.0, 1.0]], &[&[0.0], &[0.5]]);
+        let mut c = LearnerConstraints::with_horizon(1, 6, 3).unwrap();
+        let (lo, hi) = ([f64::NEG_INFINITY, -0.5], [f64::INFINITY, 0.5]);
+        c.add_state_rows(a, b, Some(&lo), Some(&hi), &[], &[]).unwrap();
+        assert_eq!(c.d(), 6, "the rate's two bounds on each of 3 steps, none for the angle");
+        let mut c = LearnerConstraints::with_horizon(1, 6, 3).unwrap();
+        let err = c.add_state_rows(a, b, Some(&[f64::INFINITY, -0.5]), None, &[], &[]).unwrap_err();
+        assert!(matches!(err, ConstraintError::NonFinite { field: "state.x_min", index: 0, .. }), "{err:?}");
+        let err = c.add_state_rows(a, b, None, Some(&[f64::NAN, 0.5]), &[], &[]).unwrap_err();
+        assert!(matches!(err, ConstraintError::NonFinite { field: "state.x_max", index: 0, .. }), "{err:?}");
+        assert_eq!(c.d(), 0, "nothing was added");
     }
 
     #[test]

@@ -238,10 +238,10 @@ pub struct ExpertConfig {
     pub q: Vec<f64>,
     /// Diagonal of R (m numbers).
     pub r: Vec<f64>,
-    /// Optional lower state bounds for the MPC (n numbers).
+    /// Optional lower state bounds for the MPC (n numbers; `-inf` leaves a state unbounded below).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub x_min: Option<Vec<f64>>,
-    /// Optional upper state bounds for the MPC (n numbers).
+    /// Optional upper state bounds for the MPC (n numbers; `inf` leaves a state unbounded above).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub x_max: Option<Vec<f64>>,
     /// Which solver solves the MPC.
@@ -631,13 +631,21 @@ impl Config {
         if let Some((i, v)) = e.q.iter().enumerate().find(|(_, v)| !(v.is_finite() && **v >= 0.0)) {
             return Err(bad(&format!("expert.q[{i}]"), format!("{v} is not a non-negative weight")));
         }
-        for (field, bounds) in [("expert.x_min", &e.x_min), ("expert.x_max", &e.x_max)] {
+        // An infinite bound on the open side leaves that state unbounded there (no rows).
+        for (field, bounds, open) in
+            [("expert.x_min", &e.x_min, f64::NEG_INFINITY), ("expert.x_max", &e.x_max, f64::INFINITY)]
+        {
             let Some(bounds) = bounds else { continue };
             if bounds.len() != n {
                 return Err(bad(field, format!("{} numbers but the plant has {n} states", bounds.len())));
             }
-            if let Some((i, v)) = bounds.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                return Err(bad(&format!("{field}[{i}]"), format!("{v} is not finite")));
+            if let Some((i, v)) = bounds.iter().enumerate().find(|(_, v)| !v.is_finite() && **v != open) {
+                let message = if v.is_nan() {
+                    "NaN is not finite".to_string()
+                } else {
+                    format!("{v} bounds nothing (a state without this bound takes {open})")
+                };
+                return Err(bad(&format!("{field}[{i}]"), message));
             }
         }
         if e.time_budget_ms.is_some() && e.solver != ExpertSolver::Clarabel {
@@ -890,6 +898,10 @@ mod tests {
             ("[expert]\nr = [1.0, 1.0]\n", "c.toml: expert.r: 2 numbers but the plant has 1 inputs"),
             ("[expert]\nx_min = [0.0]\n", "c.toml: expert.x_min: 1 numbers but the plant has 2 states"),
             ("[expert]\nx_max = [1.0, nan]\n", "c.toml: expert.x_max[1]: NaN is not finite"),
+            (
+                "[expert]\nx_max = [-inf, 1.0]\n",
+                "c.toml: expert.x_max[0]: -inf bounds nothing (a state without this bound takes inf)",
+            ),
             (
                 "[expert]\nsolver = \"clarabel\"\ntime_budget_ms = 0.0\n",
                 "c.toml: expert.time_budget_ms: 0 is not a positive number of milliseconds",

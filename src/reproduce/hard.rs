@@ -56,6 +56,9 @@ const TARGET_P99: f64 = 1e-4;
 /// dataset of thousands, so the paper's schedule (every 2 %) would take most of an hour.
 const REFIT_GROWTH: f64 = 0.25;
 
+/// How long a lockstep run waits for an answer, seconds: longer than the slowest fit.
+const LOCKSTEP_TIMEOUT_S: f64 = 300.0;
+
 /// Checks the options before anything runs.
 ///
 /// # Errors
@@ -118,6 +121,9 @@ fn run_table(base: &toml::Table, h: &HardOptions, horizon: Option<usize>, config
     table.insert("learner".into(), learner.into());
     let mut run = section(&mut table, "run");
     run.insert("refit_growth".into(), REFIT_GROWTH.into());
+    // Lockstep waits for each fit before the next sample, and a KKT fit at H = 30 on an
+    // underdetermined early dataset can take its 200 iterations (about 10 s).
+    run.insert("lockstep_timeout".into(), LOCKSTEP_TIMEOUT_S.into());
     table.insert("run".into(), run.into());
     table
 }

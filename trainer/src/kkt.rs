@@ -29,7 +29,10 @@
 //! constraints all within the first H inputs) the optimum is 0 and its θ gives the expert's
 //! plans; a sample whose plan has an active constraint after step H is outside the class at
 //! this H — no H-step quadratic reproduces its plan — and is left out
-//! ([`Dataset::is_beyond_horizon`]). As with (17) the optimal set is a ray for exact data (the
+//! ([`Dataset::is_beyond_horizon`]). Only while *every* sample is beyond the horizon are they all
+//! fitted, for the best θ they allow: a learner driving from rest towards a far reference
+//! (setting (1b)) sees nothing but plans saturated beyond H until it moves, and without a θ it
+//! never would. As with (17) the optimal set is a ray for exact data (the
 //! policy is invariant to θ → cθ), and the trace bound τ fixes the scale; the interior-point
 //! method ends deep inside it (θ_uu ⪰ I far from active), where the scaled problem is well
 //! conditioned.
@@ -131,11 +134,13 @@ pub fn fit_kkt(
     if n_s != constraints.n_s() {
         return Err(FitError::Mismatch { what: "n_s", data: n_s, constraints: constraints.n_s() });
     }
-    let samples: Vec<usize> = (0..data.len()).filter(|&t| data.is_expert(t) && !data.is_beyond_horizon(t)).collect();
+    let mut samples: Vec<usize> =
+        (0..data.len()).filter(|&t| data.is_expert(t) && !data.is_beyond_horizon(t)).collect();
     if samples.is_empty() {
-        return Err(FitError::NoData(
-            "no expert sample whose plan is inside the learner horizon (every plan is active beyond it)".into(),
-        ));
+        samples = (0..data.len()).filter(|&t| data.is_expert(t)).collect();
+    }
+    if samples.is_empty() {
+        return Err(FitError::NoData("no expert sample".into()));
     }
     let basis = feature_basis(n_s, samples.iter().map(|&t| data.s(t)));
     let layout = Layout { q, r: basis.ncols() };

@@ -96,21 +96,35 @@ fn the_horizon_fit_learns_an_mpc_whose_state_bound_binds_on_the_predicted_states
     };
     let mut constraints = LearnerConstraints::with_horizon(1, 6, h).unwrap();
     constraints.add_input_box(Some(&[-24.0]), Some(&[24.0])).unwrap();
-    // A pitch bound far outside the motion stands for "none": the rows take finite numbers.
-    constraints.add_state_rows(&rows(&a), &rows(&b), Some(&[-1e3, -0.5]), Some(&[1e3, 0.5]), &[], &[]).unwrap();
+    let (lo, hi) = ([f64::NEG_INFINITY, -0.5], [f64::INFINITY, 0.5]);
+    constraints.add_state_rows(&rows(&a), &rows(&b), Some(&lo), Some(&hi), &[], &[]).unwrap();
     let (worst, _, state_rows) = held_out_error(&samples, 1200, constraints);
     assert!(state_rows > 10, "the rate bound binds in the learner's QP on held-out states: {state_rows}");
     assert!(worst <= 1e-8, "held-out states inside the horizon: |u − u_expert| up to {worst:e} V");
 }
 
 #[test]
-fn without_usable_samples_the_fit_is_refused_by_name() {
-    let mut data = Dataset::with_capacity(6, 2, 1);
-    data.push_plan(&[0.0; 6], &[24.0, 24.0], f64::NAN, true).unwrap();
+fn plans_all_beyond_the_horizon_are_fitted_rather_than_none_and_no_expert_sample_is_refused() {
+    // A learner at rest far from its reference: every plan saturates beyond H = 2.
+    let mut data = Dataset::with_capacity(6, 2, 3);
+    for s0 in [0.0, 0.01, 0.02] {
+        data.push_plan(&[s0, 0.0, s0 - 0.2, 0.0, 0.2, 0.0], &[24.0, 24.0], f64::NAN, true).unwrap();
+    }
     let mut constraints = LearnerConstraints::with_horizon(1, 6, 2).unwrap();
     constraints.add_input_box(Some(&[-24.0]), Some(&[24.0])).unwrap();
-    let e = fit_kkt(&data, &constraints, &KktSettings::default()).unwrap_err();
-    assert!(e.to_string().contains("every plan is active beyond it"), "{e}");
+    let fit = fit_kkt(&data, &constraints, &KktSettings::default()).unwrap();
+    assert_eq!(fit.report.samples, 3);
+    let theta = fit.theta.expect("a θ to start driving with");
+    let mut policy = Box::new(Policy::new(constraints.clone(), SolverSettings::default()));
+    policy.set_theta(&theta).unwrap();
+    let mut u = [0.0];
+    policy.evaluate(data.s(0), &mut u);
+    assert!(u[0] > 23.0, "the fitted θ pushes towards the reference as the plans do: {}", u[0]);
+
+    let mut applied = Dataset::with_capacity(6, 2, 1);
+    applied.push_sample(&[0.0; 6], &[1.0, 1.0], 3.0, false).unwrap();
+    let e = fit_kkt(&applied, &constraints, &KktSettings::default()).unwrap_err();
+    assert!(e.to_string().contains("no expert sample"), "{e}");
     let one_step = LearnerConstraints::new(1, 6).unwrap();
     let e = fit_kkt(&data, &one_step, &KktSettings::default()).unwrap_err();
     assert!(e.to_string().contains("decision dimension m·H"), "{e}");

@@ -37,7 +37,7 @@
 //! method ends deep inside it (θ_uu ⪰ I far from active), where the scaled problem is well
 //! conditioned.
 
-use crate::clarabel_util::ColumnBuilder;
+use crate::clarabel_util::{ColumnBuilder, SolveOutcome};
 use crate::dataset::Dataset;
 use crate::fit::{feature_basis, from_reduced_features, into_theta_space, FitError, FitReport, FitResult};
 use clarabel::algebra::CscMatrix;
@@ -46,6 +46,12 @@ use learner::limits::MAX_ROWS;
 use learner::LearnerConstraints;
 use nalgebra::{DMatrix, DVector};
 use std::time::Instant;
+
+/// Rounds of cutting planes before the fit takes every sign row at once.
+const MAX_CUT_ROUNDS: usize = 8;
+/// A sign row counts as violated above this, relative to its size and the solution's (the
+/// interior-point solution is accurate to about 1e-8).
+const CUT_TOLERANCE: f64 = 1e-9;
 
 /// Tuning of the KKT fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -173,7 +179,11 @@ pub fn fit_kkt(
     }));
     let mut entry_rows: Vec<Vec<f64>> = vec![Vec::new(); q];
     let mut general_rows: Vec<f64> = Vec::new();
+    // The sign rows of coordinate (box) rows are sparse and always in the problem; those of
+    // general rows are dense over z, and thousands of them make each interior-point iteration
+    // a dense factorization: they enter only once violated (see below).
     let mut sign_rows: Vec<Vec<(usize, f64)>> = Vec::new();
+    let mut general_sign_rows: Vec<Vec<(usize, f64)>> = Vec::new();
     let mut w = [0.0; MAX_ROWS];
     let mut phi = DVector::<f64>::zeros(p_dim);
     let mut active: Vec<usize> = Vec::with_capacity(d);
@@ -212,7 +222,7 @@ pub fn fit_kkt(
                     }
                 }
             }
-            None => general_sample(constraints, &active, &phi, layout, &mut general_rows, &mut sign_rows),
+            None => general_sample(constraints, &active, &phi, layout, &mut general_rows, &mut general_sign_rows),
         }
     }
     let mut residual_rows: Vec<Vec<(usize, f64)>> = Vec::new();
@@ -236,11 +246,11 @@ pub fn fit_kkt(
             }
         }
     }
-    let problem = constraints_problem(layout, ne, &residual, &sign_rows, settings.trace_bound_per_entry * q as f64);
     let mut p = ColumnBuilder::new(nz + ne, nz + ne);
     for k in 0..ne {
         p.add(nz + k, nz + k, 2.0);
     }
+    let p = p.build();
     let big_t = samples.len();
     let clarabel_settings = DefaultSettingsBuilder::default()
         .verbose(settings.verbose)
@@ -251,12 +261,43 @@ pub fn fit_kkt(
         .chordal_decomposition_enable(false)
         .build()
         .map_err(|e| FitError::Clarabel(e.to_string()))?;
-    let mut solver =
-        DefaultSolver::new(&p.build(), &vec![0.0; nz + ne], &problem.0, &problem.1, &problem.2, clarabel_settings)
-            .map_err(|e| FitError::Clarabel(e.to_string()))?;
-    solver.solve();
-    let sol = &solver.solution;
-    let mut report = FitReport::of_clarabel("inverse_kkt", sol, big_t);
+    // The general sign rows as cutting planes: solve with those in use, add every one the
+    // solution violates, solve again; at most `MAX_CUT_ROUNDS` rounds, then all of them. The
+    // exact expert's multipliers are positive, so few (often none) are ever needed.
+    let mut in_use: Vec<bool> = vec![false; general_sign_rows.len()];
+    let mut iterations = 0;
+    let mut round = 0;
+    let sol = loop {
+        round += 1;
+        let all = round > MAX_CUT_ROUNDS;
+        let mut rows = sign_rows.clone();
+        rows.extend(general_sign_rows.iter().zip(&in_use).filter(|(_, u)| all || **u).map(|(r, _)| r.clone()));
+        let problem = constraints_problem(layout, ne, &residual, &rows, settings.trace_bound_per_entry * q as f64);
+        let mut solver =
+            DefaultSolver::new(&p, &vec![0.0; nz + ne], &problem.0, &problem.1, &problem.2, clarabel_settings.clone())
+                .map_err(|e| FitError::Clarabel(e.to_string()))?;
+        solver.solve();
+        iterations += solver.solution.iterations;
+        let sol = solver.solution;
+        if all || !SolveOutcome::from_clarabel(sol.status).is_solved() {
+            break sol;
+        }
+        let scale = sol.x[..nz].iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1.0);
+        let mut added = false;
+        for (row, used) in general_sign_rows.iter().zip(in_use.iter_mut()) {
+            let value: f64 = row.iter().map(|&(c, v)| v * sol.x[c]).sum();
+            let size: f64 = row.iter().map(|&(_, v)| v.abs()).sum();
+            if !*used && value > CUT_TOLERANCE * size * scale {
+                *used = true;
+                added = true;
+            }
+        }
+        if !added {
+            break sol;
+        }
+    };
+    let mut report = FitReport::of_clarabel("inverse_kkt", &sol, big_t);
+    report.iterations = iterations;
     let theta = if report.status.is_solved() {
         // Back from the scaled coordinates; θ_su = U θ̃_su in the features.
         let (to_uu, to_su) = (1.0 / (sigma_u * sigma_u), 1.0 / (sigma_u * sigma_s));

@@ -86,6 +86,24 @@
 
 use crate::limits::{MAX_DECISION, MAX_ROWS};
 
+/// Rows with at most this many nonzeros are formed entry by entry, longer ones by [`dot`].
+const SHORT_ROW: usize = 4;
+
+/// a·b with four independent partial sums, so that the additions overlap.
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ar, br) = (a4.remainder(), b4.remainder());
+    let mut acc = [0.0; 4];
+    for (x, y) in a4.zip(b4) {
+        for i in 0..4 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let tail: f64 = ar.iter().zip(br).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 /// Tuning of the active-set solver.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SolverSettings {
@@ -1051,10 +1069,16 @@ impl<'a> Work<'a> {
         for j in 0..self.d {
             let (first, end) = (self.row_first[j], self.row_end[j]);
             let mut x = w[j];
-            // Index by index: most rows have one or two nonzeros (a box), too few for the set-up
-            // of iterators over two slices to pay.
-            for c in first..end {
-                x -= self.m_rows[j * ns + c] * self.u0[c];
+            if end - first <= SHORT_ROW {
+                // Index by index: most rows have one or two nonzeros (a box), too few for the
+                // set-up of iterators over two slices to pay.
+                for c in first..end {
+                    x -= self.m_rows[j * ns + c] * self.u0[c];
+                }
+            } else {
+                // A state row of a learner horizon reaches back over every earlier input: a
+                // single running sum would wait on each subtraction in turn.
+                x -= dot(&self.m_rows[j * ns + first..j * ns + end], &self.u0[first..end]);
             }
             if self.g_scale[j] == 0.0 {
                 if x < -primal_tolerance * (1.0 + w[j].abs()) {

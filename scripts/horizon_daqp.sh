@@ -10,11 +10,13 @@
 # For each H: the first 40 s of states labelled by `trainer expert` with learner.horizon = H,
 # `trainer fit`, then `controller eval` on the last 20 s: the held-out input error, our solve
 # time (--bench, 20 warm passes) and, right after, DAQP's on the QPs it dumped (20 warm passes,
-# DAQP's own timer), with the largest difference of the two plans.
+# DAQP's own timer), alternated for ROUNDS rounds (default 5), with the largest difference of the
+# two plans.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${BIN:-target/release}"
 HS=("$@")
+ROUNDS="${ROUNDS:-5}"
 [ ${#HS[@]} -eq 0 ] && HS=(1 10 20 30)
 WORK="${WORK:-$(mktemp -d)}"
 echo "work directory: $WORK" >&2
@@ -40,7 +42,7 @@ for name, keep in (("train", lambda t: t < 40.0), ("test", lambda t: t >= 40.0))
             if keep(float(r["t"])):
                 f.write(f"{r['x0']},{r['x1']},{r['r0']}\n")
 PY
-printf '%3s | %9s %9s %9s | %8s %8s | %8s %8s | %6s | %s\n' H max p99 median ours_p50 ours_p99 daqp_p50 daqp_p99 ratio "plan diff"
+printf '%3s | %9s %9s %9s | %8s %8s | %8s %8s | %18s | %s\n' H max p99 median ours_p50 ours_p99 daqp_p50 daqp_p99 ratio "plan diff"
 for H in "${HS[@]}"; do
   cfg="$WORK/h$H.toml"
   sed '/^\[run\]/,$d' "$WORK/base.toml" > "$cfg"
@@ -60,21 +62,30 @@ with open(f"{w}/S_test_h{h}.csv", "w") as f:
     for r in rows:
         f.write(",".join(r[c] for c in s_cols) + "\n")
 PY
-  "$BIN/controller" eval --theta "$WORK/THETA_h$H.json" --constraints "$WORK/C_h$H.toml" --states "$WORK/S_test_h$H.csv" \
-    --out "$WORK/U_h$H.csv" --bench 20 --dump-qps "$WORK/qps_h$H.json" > "$WORK/eval_h$H.json"
-  python3 scripts/horizon_daqp.py --passes=20 "$WORK/qps_h$H.json" > "$WORK/daqp_h$H.json"
-  python3 - "$WORK" "$H" <<'PY'
+  # Alternated rounds: this VM's speed drifts between runs of the same binary, a ratio within
+  # one round does not.
+  for round in $(seq 1 "$ROUNDS"); do
+    "$BIN/controller" eval --theta "$WORK/THETA_h$H.json" --constraints "$WORK/C_h$H.toml" \
+      --states "$WORK/S_test_h$H.csv" --out "$WORK/U_h$H.csv" --bench 20 --dump-qps "$WORK/qps_h$H.json" \
+      > "$WORK/eval_h$H.$round.json"
+    python3 scripts/horizon_daqp.py --passes=20 "$WORK/qps_h$H.json" > "$WORK/daqp_h$H.$round.json"
+  done
+  python3 - "$WORK" "$H" "$ROUNDS" <<'PY'
 import csv, json, sys
 w, h = sys.argv[1], sys.argv[2]
 expert = [float(r["u0"]) for r in csv.DictReader(open(f"{w}/D_test_h{h}.csv"))]
 learner = [float(r["u0"]) for r in csv.DictReader(open(f"{w}/U_h{h}.csv"))]
 err = sorted(abs(a - b) for a, b in zip(expert, learner))
 pick = lambda q: err[round((len(err) - 1) * q)]
-ours = json.loads(open(f"{w}/eval_h{h}.json").read().strip().splitlines()[-1])
-daqp = json.loads(open(f"{w}/daqp_h{h}.json").read())
-print(f"{h:>3} | {err[-1]:9.2e} {pick(.99):9.2e} {pick(.5):9.2e} | {ours['p50_ns']:8} {ours['p99_ns']:8} | "
-      f"{daqp['daqp_warm_p50_ns']:8.0f} {daqp['daqp_warm_p99_ns']:8.0f} | {ours['p50_ns'] / daqp['daqp_warm_p50_ns']:6.2f} | "
-      f"{daqp['max_plan_difference']:.1e}")
+rounds = int(sys.argv[3])
+ours = [json.loads(open(f"{w}/eval_h{h}.{r}.json").read().strip().splitlines()[-1]) for r in range(1, rounds + 1)]
+daqp = [json.loads(open(f"{w}/daqp_h{h}.{r}.json").read()) for r in range(1, rounds + 1)]
+median = lambda v: sorted(v)[len(v) // 2]
+ratios = [o["p50_ns"] / d["daqp_warm_p50_ns"] for o, d in zip(ours, daqp)]
+print(f"{h:>3} | {err[-1]:9.2e} {pick(.99):9.2e} {pick(.5):9.2e} | {median([o['p50_ns'] for o in ours]):8} "
+      f"{median([o['p99_ns'] for o in ours]):8} | {median([d['daqp_warm_p50_ns'] for d in daqp]):8.0f} "
+      f"{median([d['daqp_warm_p99_ns'] for d in daqp]):8.0f} | {median(ratios):6.2f} ({min(ratios):.2f}–{max(ratios):.2f}) | "
+      f"{daqp[0]['max_plan_difference']:.1e}")
 PY
 done
-echo "(input error |u_learner - u_expert| on the held-out 20 s, volts; solve times in ns, p50 ratio = ours / DAQP's)"
+echo "(input error |u_learner - u_expert| on the held-out 20 s, volts; solve times in ns, medians of $ROUNDS alternated rounds; ratio = ours / DAQP's p50 within a round, median (range))"

@@ -21,6 +21,21 @@ fn report(dir: &std::path::Path, name: &str) -> serde_json::Value {
     }
 }
 
+/// `mimic run ARGS --config CONFIG --out DIR`, which must succeed; its JSON summary.
+fn mimic_run(args: &[&str], config: &std::path::Path, dir: &std::path::Path) -> serde_json::Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .arg("run")
+        .args(args)
+        .arg("--config")
+        .arg(config)
+        .arg("--out")
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    summary(&out.stdout)
+}
+
 fn summary(stdout: &[u8]) -> serde_json::Value {
     let text = String::from_utf8_lossy(stdout);
     let line = text.lines().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("no JSON summary in {text}"));
@@ -73,15 +88,8 @@ fn hard_expert_run(horizon: usize) -> serde_json::Value {
         "[expert]\nr = [1e-4]\n[run]\nduration = 50.0\nt_cut = 40.0\nrefit_every = 250\nrefit_growth = 0.25\n",
     )
     .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
-        .args(["run", "--mode", "lockstep", "--horizon", &horizon.to_string(), "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert_eq!(summary(&out.stdout)["failures"].as_array().unwrap().len(), 0);
+    let s = mimic_run(&["--mode", "lockstep", "--horizon", &horizon.to_string()], &config, dir.path());
+    assert_eq!(s["failures"].as_array().unwrap().len(), 0);
     report(dir.path(), "trainer")
 }
 
@@ -164,15 +172,7 @@ fn in_realtime_at_one_kilohertz_theta_is_hot_swapped_while_the_loop_runs() {
     let config = dir.path().join("fast_refits.toml");
     std::fs::write(&config, "[run]\nrefit_every = 10\n").unwrap();
     // 60 simulated seconds at Ts = 0.02 s, paced at 1 kHz: 3000 ticks in 3 s of wall time.
-    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
-        .args(["run", "--mode", "realtime", "--rate", "1000", "--duration", "60", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    let s = summary(&out.stdout);
+    let s = mimic_run(&["--mode", "realtime", "--rate", "1000", "--duration", "60"], &config, dir.path());
     assert_eq!(s["samples"], 3000);
     assert!(s["theta_swaps"].as_u64().unwrap() >= 5, "{s}");
     assert_eq!(s["wake_mode"], "event", "the default wake-up: {s}");

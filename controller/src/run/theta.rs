@@ -2,7 +2,7 @@
 //! standby policy, and the refused ones counted by reason.
 
 use crate::learned::LearnedController;
-use ipc::messages::ThetaMsg;
+use ipc::messages::{MessageError, ThetaMsg};
 use ipc::refusal::{Refusal, RefusalCounts};
 use ipc::Subscriber;
 
@@ -19,6 +19,18 @@ fn stage_received(controller: &mut LearnedController, msg: &ThetaMsg) -> Result<
         };
         (reason, e.to_string())
     })
+}
+
+/// What to do about a refusal a user can fix: a θ of another decision dimension m·H comes from
+/// a trainer with another learner horizon.
+fn hint(failure: &ipc::ReceiveFailure) -> &'static str {
+    match failure {
+        ipc::ReceiveFailure::Invalid { error: MessageError::Dimension { what: "theta.q", .. }, .. } => {
+            " (θ's decision dimension is m·H: the trainer's learner horizon is not this controller's; give both the \
+             same learner.horizon or --horizon)"
+        }
+        _ => "",
+    }
 }
 
 /// Reads the θ messages waiting, in arrival order (two publishers may interleave: the trainer
@@ -55,9 +67,24 @@ pub(crate) fn stage_waiting_thetas(
             Ok(None) => return staged_publish_ns,
             Err(failure) => {
                 rejected.add(Refusal::from(&failure));
-                log::warn!("θ message rejected: {failure}; keeping version {}", controller.version());
+                log::warn!("θ message rejected: {failure}{}; keeping version {}", hint(&failure), controller.version());
                 return staged_publish_ns;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_theta_of_another_decision_dimension_is_explained_by_the_horizon_and_others_are_not() {
+        let dimension = |what| ipc::ReceiveFailure::Invalid {
+            sequence: 3,
+            error: MessageError::Dimension { what, found: 10, expected: 1, capacity: 32 },
+        };
+        assert!(hint(&dimension("theta.q")).contains("learner horizon"));
+        assert_eq!(hint(&dimension("theta.n_s")), "");
     }
 }

@@ -247,7 +247,9 @@ pub fn run_eval(args: &EvalArgs) -> Result<EvalSummary, EvalError> {
     let constraints = read_constraints(&args.constraints, &args.theta, &theta)?;
     let (m, n_s) = (constraints.m(), theta.n_s());
     let constraint_rows = constraints.d();
-    let mut policy = Policy::new(constraints, SolverSettings::default());
+    // On the heap, as the hard loop holds it: a policy is hundreds of kB, and where on the stack
+    // it lands (ASLR) changes how its arrays share cache sets, and with it the solve time.
+    let mut policy = Box::new(Policy::new(constraints, SolverSettings::default()));
     policy.set_theta(&theta).map_err(|source| EvalError::Policy {
         theta: args.theta.display().to_string(),
         constraints: args.constraints.display().to_string(),

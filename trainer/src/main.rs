@@ -33,6 +33,10 @@ enum Command {
         /// Smallest version to publish.
         #[arg(long, value_name = "V")]
         version: Option<u64>,
+        /// The learner horizon H of the running system (overrides learner.horizon): θ must be
+        /// n_s × m·H.
+        #[arg(long, value_name = "H")]
+        horizon: Option<usize>,
     },
     /// The live trainer: expert advice per state, the dataset, refits, theta publication,
     /// lockstep acknowledgements. Runs until SIGINT/SIGTERM, then writes the report and log.
@@ -165,8 +169,8 @@ fn main() -> ExitCode {
         }
     };
     let result = match args.command {
-        Command::Push { theta, system: SystemArgs { namespace, config }, version } => {
-            match trainer::push::run_push(&theta, &namespace, config.as_deref(), version) {
+        Command::Push { theta, system: SystemArgs { namespace, config }, version, horizon } => {
+            match trainer::push::run_push(&theta, &namespace, config.as_deref(), horizon, version) {
                 Ok(r) if r.subscribers == 0 => {
                     println!("{}", serde_json::to_string(&r).expect("the report serializes"));
                     eprintln!("trainer: {}", trainer::push::nobody_subscribes(&namespace, r.version));

@@ -74,6 +74,7 @@ pub fn run_push(
     theta_path: &Path,
     namespace: &Namespace,
     config: Option<&Path>,
+    horizon: Option<usize>,
     min_version: Option<u64>,
 ) -> Result<PushReport, CliError> {
     if let Some(v) = min_version.filter(|&v| v > MAX_THETA_VERSION) {
@@ -83,7 +84,9 @@ pub fn run_push(
         )));
     }
     let theta = Theta::read_json_file(theta_path).map_err(|e| CliError(e.to_string()))?;
-    let scenario = Scenario::load(config).map_err(|e| CliError(e.to_string()))?;
+    let scenario =
+        Scenario::load_with(config, |o| o.set("--horizon", "learner.horizon", horizon, |c, v| c.learner.horizon = v))
+            .map_err(|e| CliError(e.to_string()))?;
     let (n_s, m, q) = (scenario.n_s, scenario.m(), scenario.constraints.decision_dim());
     check_theta_dims(&theta, theta_path, n_s, q).map_err(|e| CliError(format!("{}; nothing published", e.0)))?;
     let ipc = |e: &dyn std::fmt::Display| CliError(format!("namespace {namespace}: {e}"));

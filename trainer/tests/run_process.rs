@@ -860,3 +860,32 @@ fn in_realtime_every_state_is_answered_in_order_and_only_a_backlog_long_past_is_
     assert_eq!(report.skipped_states as usize, 30 - acked.len(), "{report:?}");
     assert!(report.skipped_states > 0, "the backlog long past is skipped: acked {acked:?}");
 }
+
+/// A θ of a learner horizon H (n_s × H) is pushed with `--horizon H`; without it the
+/// configured horizon (1) refuses it, naming both shapes, and nothing is published.
+#[test]
+fn a_theta_of_a_learner_horizon_is_pushed_with_that_horizon_and_refused_without_it() {
+    let f = fixture();
+    let ns = Namespace::unique("push-h").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let su: Vec<Vec<f64>> = (0..f.n_s).map(|i| vec![0.1 * i as f64, 0.0]).collect();
+    let theta = learner::Theta::new(&su, &[vec![1.0, 0.0], vec![0.0, 1.0]]).unwrap();
+    let path = dir.path().join("theta_h2.json");
+    std::fs::write(&path, serde_json::to_string(&theta.to_file(None)).unwrap()).unwrap();
+    let push = |extra: &[&str]| {
+        Command::new(trainer_bin())
+            .arg("push")
+            .arg(&path)
+            .args(["--namespace", ns.as_str()])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let refused = push(&[]);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && stderr.contains("6×2") && stderr.contains("6×1"), "{stderr}");
+    assert!(stderr.contains("nothing published"), "{stderr}");
+    let pushed = push(&["--horizon", "2"]);
+    assert_eq!(pushed.status.code(), Some(i32::from(trainer::push::EXIT_NOBODY_SUBSCRIBES)), "published, to no one");
+    assert_eq!(String::from_utf8_lossy(&pushed.stdout).trim(), r#"{"version":1}"#);
+}

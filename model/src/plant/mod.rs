@@ -8,9 +8,13 @@
 //!   when `discrete = true`);
 //! - [`DiscreteModel::steady_state`]: (x_r, u_r) for an output reference r;
 //! - [`validate_plant_config`], called by [`continuous_model`] and so by [`nominal_model`];
-//! - [`Helicopter`]: the nonlinear pitch axis (right-hand side, RK4 under ZOH, linearization).
+//! - [`Helicopter`]: the nonlinear pitch axis (right-hand side, RK4 under ZOH, linearization);
+//! - [`fopdt::TransferTable`]: a table of first-order-plus-dead-time channels realized exactly
+//!   in discrete time with delay states (the Shell heavy-oil fractionator,
+//!   [`fopdt::SHELL_FRACTIONATOR`]).
 
 pub mod expm;
+pub mod fopdt;
 pub mod helicopter;
 pub mod lti;
 

@@ -260,3 +260,32 @@ fn the_rt_layouts_wake_up_can_be_overridden_with_the_event_and_its_rehearsal() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(!stdout.contains("misses by cause") || stdout.contains("event wake-up, rehearsed"), "{stdout}");
 }
+
+/// A process plant given as first-order-plus-dead-time channels: the Wood–Berry column (two
+/// inputs, two outputs, delays of one to seven minutes) at Ts = 60 s, its 14-state exact
+/// realization simulated by plant_sim and used by the expert; the learner drives.
+#[test]
+fn an_fopdt_plant_with_delays_runs_live_and_the_learner_learns_its_mpc() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("wood_berry.toml");
+    let zeros = |n: usize| format!("[{}]", vec!["0.0"; n].join(", "));
+    let q = format!("[1.0, 1.0, 1.0, 1.0, {}]", vec!["0.0"; 10].join(", "));
+    std::fs::write(
+        &config,
+        format!(
+            "[plant]\nkind = \"fopdt\"\nsample_period = 60.0\nu_min = [-1.0, -1.0]\nu_max = [1.0, 1.0]\nx0 = {}\n\
+             [plant.fopdt]\ngains = [[12.8, -18.9], [6.6, -19.4]]\ntime_constants = [[1002.0, 1260.0], [654.0, 864.0]]\n\
+             delays = [[60.0, 180.0], [420.0, 180.0]]\n[expert]\nq = {q}\nr = [1.0, 1.0]\n\
+             [reference]\nperiod = 6000.0\namplitude = 0.5\n[run]\nduration = 12000.0\n",
+            zeros(14)
+        ),
+    )
+    .unwrap();
+    let s = mimic_run(&["--mode", "lockstep"], &config, dir.path());
+    assert_eq!(s["samples"], 200);
+    assert_eq!(s["failures"].as_array().unwrap().len(), 0, "{s}");
+    let last = s["input_error_last"].as_f64().unwrap();
+    assert!(last < 1e-6, "the learner's last input against the expert's: {last}");
+    let trainer = report(dir.path(), "trainer");
+    assert!(trainer["fits"]["count"].as_u64().unwrap() > 10 && trainer["fits"]["failed"] == 0, "{trainer}");
+}

@@ -98,7 +98,8 @@ impl Simulator {
                 model: Helicopter::from_config(&config.helicopter),
                 substeps: config.helicopter.rk4_substeps,
             },
-            PlantKind::Lti => Dynamics::Linear(nominal.clone()),
+            // The realization of an FOPDT table is exact at the samples: it is the plant.
+            PlantKind::Lti | PlantKind::Fopdt => Dynamics::Linear(nominal.clone()),
         };
         let noise = |std: f64, field: &str| -> Result<Option<Normal<f64>>, ConfigError> {
             if std == 0.0 {

@@ -115,7 +115,7 @@ impl RunConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlantConfig {
-    /// `helicopter` or `lti`.
+    /// `helicopter`, `lti` or `fopdt`.
     pub kind: PlantKind,
     /// Sample period Ts, seconds.
     pub sample_period: f64,
@@ -130,6 +130,9 @@ pub struct PlantConfig {
     /// LTI matrices (required when `kind = "lti"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lti: Option<LtiConfig>,
+    /// First-order-plus-dead-time channels (required when `kind = "fopdt"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fopdt: Option<FopdtConfig>,
     /// Sensor noise and input disturbance.
     pub noise: NoiseConfig,
 }
@@ -142,6 +145,23 @@ pub enum PlantKind {
     Helicopter,
     /// A linear time-invariant plant from `[plant.lti]`.
     Lti,
+    /// A table of first-order-plus-dead-time channels from `[plant.fopdt]`
+    /// ([`crate::plant::fopdt`]), realized exactly at the sample period.
+    Fopdt,
+}
+
+/// `[plant.fopdt]`: y_i = Σ_j K_ij e^{−θ_ij s} / (τ_ij s + 1) u_j, p rows (outputs) of m numbers
+/// (inputs) each, times in seconds like `plant.sample_period`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FopdtConfig {
+    /// K_ij.
+    pub gains: Vec<Vec<f64>>,
+    /// τ_ij > 0, seconds.
+    pub time_constants: Vec<Vec<f64>>,
+    /// θ_ij ≥ 0, seconds (any delay: one that is not a whole number of samples is realized
+    /// exactly too).
+    pub delays: Vec<Vec<f64>>,
 }
 
 /// `[plant.helicopter]`: Jp θ̈ + Dp θ̇ + Ksp sin θ = Kpp V.

@@ -189,7 +189,9 @@ impl DiscreteModel {
 }
 
 /// The linear continuous-time model of the configured plant: the helicopter's linearization at
-/// θ = 0, or `[plant.lti]` when it is continuous. `None` for a discrete `[plant.lti]`.
+/// θ = 0, or `[plant.lti]` when it is continuous. `None` for a discrete `[plant.lti]` and for
+/// `[plant.fopdt]`, whose delays have no finite continuous state (it is realized in discrete
+/// time directly, [`fopdt`]).
 ///
 /// # Errors
 /// [`ConfigError::Invalid`] naming the field, as [`validate_plant_config`].
@@ -202,7 +204,51 @@ pub fn continuous_model(config: &PlantConfig, origin: &str) -> Result<Option<lti
             let abc = lti::lti_matrices(lti, config.u_min.len(), origin)?;
             Ok(if lti.discrete { None } else { Some(abc) })
         }
+        PlantKind::Fopdt => Ok(None),
     }
+}
+
+/// The `[plant.fopdt]` table realized at the sample period, checked: its inputs against
+/// `plant.u_min`, its states against the learner's capacity.
+fn fopdt_model(config: &PlantConfig, origin: &str) -> Result<DiscreteModel, ConfigError> {
+    let bad = |field: String, message: String| ConfigError::Invalid { path: origin.to_string(), field, message };
+    let section = config.fopdt.as_ref().ok_or_else(|| {
+        bad(
+            "plant.fopdt".to_string(),
+            "missing: kind = \"fopdt\" needs a [plant.fopdt] section with gains, time_constants and delays".to_string(),
+        )
+    })?;
+    let table = fopdt::TransferTable::new(&section.gains, &section.time_constants, &section.delays).map_err(|e| {
+        let field = match e {
+            fopdt::TableError::Entry { field, output, input, .. } => format!("plant.fopdt.{field}[{output}][{input}]"),
+            fopdt::TableError::Shape { field, .. } => format!("plant.fopdt.{field}"),
+            fopdt::TableError::Empty(field) => format!("plant.fopdt.{field}"),
+            fopdt::TableError::SamplePeriod(_) => "plant.sample_period".to_string(),
+        };
+        bad(field, e.to_string())
+    })?;
+    let m = config.u_min.len();
+    if table.inputs() != m {
+        return Err(bad(
+            "plant.fopdt.gains".to_string(),
+            format!("{} inputs (columns) but plant.u_min has {m}", table.inputs()),
+        ));
+    }
+    let model =
+        table.discretize(config.sample_period).map_err(|e| bad("plant.sample_period".to_string(), e.to_string()))?;
+    let max = learner::limits::MAX_STATES;
+    if model.n() > max {
+        return Err(bad(
+            "plant.fopdt".to_string(),
+            format!(
+                "the table's exact realization at Ts = {} s has {} states (a channel state each and the inputs' \
+                 delay lines), above the {max} the learner holds",
+                config.sample_period,
+                model.n()
+            ),
+        ));
+    }
+    Ok(model)
 }
 
 /// The nominal discrete model of the configured plant: the exact ZOH discretization at
@@ -235,6 +281,7 @@ pub fn nominal_model_with_origin(config: &PlantConfig, origin: &str) -> Result<D
             })?;
             Ok(DiscreteModel { a: ad, b: bd, c, ts })
         }
+        None if config.kind == PlantKind::Fopdt => fopdt_model(config, origin),
         None => {
             let (a, b, c) = lti::lti_matrices(lti_section(config, origin)?, config.u_min.len(), origin)?;
             Ok(DiscreteModel { a, b, c, ts })
@@ -307,9 +354,15 @@ pub fn validate_plant_config(config: &PlantConfig, origin: &str) -> Result<(), C
             let (a, _, _) = lti::lti_matrices(lti, m, origin)?;
             a.nrows()
         }
+        PlantKind::Fopdt => fopdt_model(config, origin)?.n(),
     };
     if config.x0.len() != n {
-        return Err(bad("plant.x0", format!("{} numbers but the plant has {n} states", config.x0.len())));
+        let what = if config.kind == PlantKind::Fopdt {
+            " (the exact realization of [plant.fopdt]: a state per channel and the inputs' delay lines; at rest, all zero)"
+        } else {
+            ""
+        };
+        return Err(bad("plant.x0", format!("{} numbers but the plant has {n} states{what}", config.x0.len())));
     }
     Ok(())
 }
@@ -318,6 +371,48 @@ pub fn validate_plant_config(config: &PlantConfig, origin: &str) -> Result<(), C
 mod tests {
     use super::*;
     use crate::config::Config;
+
+    /// The Wood–Berry distillation column (Wood and Berry, 1973): reflux and steam to the top
+    /// and bottom compositions, minutes in the literature, seconds here; at Ts = 60 s its
+    /// realization has 4 channel states and delay lines of 7 and 3 inputs.
+    const WOOD_BERRY: &str =
+        "[plant]\nkind = \"fopdt\"\nsample_period = 60.0\nu_min = [-1.0, -1.0]\nu_max = [1.0, 1.0]\n\
+        x0 = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n\
+        [plant.fopdt]\ngains = [[12.8, -18.9], [6.6, -19.4]]\n\
+        time_constants = [[1002.0, 1260.0], [654.0, 864.0]]\ndelays = [[60.0, 180.0], [420.0, 180.0]]\n\
+        [expert]\nq = [1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\nr = [1.0, 1.0]\n";
+
+    #[test]
+    fn an_fopdt_table_is_the_plant_realized_exactly_with_its_gains() {
+        let c = Config::from_toml_str(WOOD_BERRY, "wb.toml").unwrap();
+        let model = nominal_model(&c.plant).unwrap();
+        assert_eq!((model.n(), model.m(), model.p()), (14, 2, 2));
+        let n = model.n();
+        let steady = (DMatrix::<f64>::identity(n, n) - &model.a).lu().solve(&model.b).unwrap();
+        let gains = &model.c * steady;
+        let expected = DMatrix::from_row_slice(2, 2, &[12.8, -18.9, 6.6, -19.4]);
+        assert!((gains - expected).abs().max() < 1e-9);
+        assert!(continuous_model(&c.plant, "wb.toml").unwrap().is_none(), "realized in discrete time only");
+    }
+
+    #[test]
+    fn a_bad_fopdt_table_is_refused_naming_its_field() {
+        let with = |from: &str, to: &str| {
+            Config::from_toml_str(&WOOD_BERRY.replace(from, to), "wb.toml").unwrap_err().to_string()
+        };
+        let e = with("[654.0, 864.0]", "[654.0, -864.0]");
+        assert!(e.contains("plant.fopdt.time_constants[1][1]") && e.contains("a positive number"), "{e}");
+        let e = with("delays = [[60.0, 180.0], [420.0, 180.0]]", "delays = [[60.0, 180.0]]");
+        assert!(e.contains("plant.fopdt.delays") && e.contains("1×2 but the gains are 2×2"), "{e}");
+        let e = with("u_min = [-1.0, -1.0]\nu_max = [1.0, 1.0]", "u_min = [-1.0]\nu_max = [1.0]");
+        assert!(e.contains("plant.fopdt.gains") && e.contains("2 inputs (columns) but plant.u_min has 1"), "{e}");
+        let e = with("x0 = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]", "x0 = [0.0, 0.0]");
+        assert!(e.contains("plant.x0") && e.contains("14 states") && e.contains("delay lines"), "{e}");
+        let e = with("[60.0, 180.0], [420.0, 180.0]", "[60.0, 180.0], [4200.0, 180.0]");
+        assert!(e.contains("plant.fopdt") && e.contains("77 states") && e.contains("above the 16"), "{e}");
+        let e = with("[plant.fopdt]", "[plant.fopdt_table]");
+        assert!(e.contains("fopdt"), "{e}");
+    }
 
     fn lti_config(extra: &str) -> Result<Config, ConfigError> {
         Config::from_toml_str(&format!("[plant]\nkind = \"lti\"\nx0 = [0.0, 0.0]\n{extra}"), "mine.toml")

@@ -269,7 +269,7 @@ fn an_fopdt_plant_with_delays_runs_live_and_the_learner_learns_its_mpc() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("wood_berry.toml");
     let zeros = |n: usize| format!("[{}]", vec!["0.0"; n].join(", "));
-    let q = format!("[1.0, 1.0, 1.0, 1.0, {}]", vec!["0.0"; 10].join(", "));
+    let q = format!("[1.0, 1.0, 1.0, 1.0, {}]", ["0.0"; 10].join(", "));
     std::fs::write(
         &config,
         format!(

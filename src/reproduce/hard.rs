@@ -15,8 +15,8 @@
 use super::analysis::{max_from, quantile, rms_between};
 use super::plot::{self, Series};
 use super::{
-    fmt_e, read_previous_run, read_typed, run_scenario, scenario_config, write_curves_csv, write_output,
-    ReproduceError, RunData, Scenario, ScenarioRecord,
+    check_run_window, fmt_e, read_previous_run, read_typed, run_scenario, scenario_config, set_key, write_curves_csv,
+    write_output, ReproduceError, RunData, Scenario, ScenarioRecord,
 };
 use crate::binaries::Binaries;
 use crate::system::read_columns;
@@ -76,18 +76,11 @@ pub fn check(h: &HardOptions, config: &Config) -> Result<(), ReproduceError> {
     if !(h.r.is_finite() && h.r > 0.0) {
         return Err(ReproduceError(format!("--hard-r: {} is not a positive weight", h.r)));
     }
-    if !(h.duration.is_finite() && h.duration > 0.0) {
-        return Err(ReproduceError(format!("--hard-duration: {} is not a positive number of seconds", h.duration)));
-    }
-    if !(h.t_cut.is_finite() && h.t_cut > 0.0 && h.t_cut < h.duration) {
-        return Err(ReproduceError(format!(
-            "--hard-t-cut: {} s must lie inside the run (0, {} s)",
-            h.t_cut, h.duration
-        )));
-    }
-    if h.refit_every == 0 {
-        return Err(ReproduceError("--hard-refit-every: 0 samples; give at least 1".into()));
-    }
+    check_run_window(
+        ("--hard-duration", h.duration),
+        ("--hard-t-cut", h.t_cut),
+        ("--hard-refit-every", h.refit_every),
+    )?;
     Ok(())
 }
 
@@ -108,23 +101,13 @@ fn run_table(base: &toml::Table, h: &HardOptions, horizon: Option<usize>, config
         None => Scenario { name: "hard_mpc", label: "", method: "inverse", driver: "expert", t_cut: false },
     };
     let mut table = scenario_config(base, &sc, h.duration, sc.t_cut.then_some(h.t_cut), h.refit_every, None);
-    let section = |table: &mut toml::Table, name: &str| match table.remove(name) {
-        Some(toml::Value::Table(t)) => t,
-        _ => toml::Table::new(),
-    };
-    let mut expert = section(&mut table, "expert");
     let m = config.plant.u_min.len();
-    expert.insert("r".into(), toml::Value::Array(vec![h.r.into(); m]));
-    table.insert("expert".into(), expert.into());
-    let mut learner = section(&mut table, "learner");
-    learner.insert("horizon".into(), (horizon.unwrap_or(1) as i64).into());
-    table.insert("learner".into(), learner.into());
-    let mut run = section(&mut table, "run");
-    run.insert("refit_growth".into(), REFIT_GROWTH.into());
+    set_key(&mut table, "expert", "r", toml::Value::Array(vec![h.r.into(); m]));
+    set_key(&mut table, "learner", "horizon", (horizon.unwrap_or(1) as i64).into());
+    set_key(&mut table, "run", "refit_growth", REFIT_GROWTH.into());
     // Lockstep waits for each fit before the next sample, and a KKT fit at H = 30 on an
     // underdetermined early dataset can take its 200 iterations (about 10 s).
-    run.insert("lockstep_timeout".into(), LOCKSTEP_TIMEOUT_S.into());
-    table.insert("run".into(), run.into());
+    set_key(&mut table, "run", "lockstep_timeout", LOCKSTEP_TIMEOUT_S.into());
     table
 }
 

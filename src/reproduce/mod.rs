@@ -161,28 +161,48 @@ fn scenario_config(
     r: Option<f64>,
 ) -> toml::Table {
     let mut table = base.clone();
-    let section = |table: &mut toml::Table, name: &str| -> toml::Table {
-        match table.remove(name) {
-            Some(toml::Value::Table(t)) => t,
-            _ => toml::Table::new(),
-        }
-    };
-    let mut learner = section(&mut table, "learner");
-    learner.insert("method".into(), sc.method.into());
-    table.insert("learner".into(), learner.into());
-    let mut run = section(&mut table, "run");
-    run.insert("mode".into(), "lockstep".into());
-    run.insert("driver".into(), sc.driver.into());
-    run.insert("duration".into(), duration.into());
-    run.insert("t_cut".into(), t_cut.unwrap_or(0.0).into());
-    run.insert("refit_every".into(), (refit_every as i64).into());
-    table.insert("run".into(), run.into());
+    set_key(&mut table, "learner", "method", sc.method.into());
+    set_key(&mut table, "run", "mode", "lockstep".into());
+    set_key(&mut table, "run", "driver", sc.driver.into());
+    set_key(&mut table, "run", "duration", duration.into());
+    set_key(&mut table, "run", "t_cut", t_cut.unwrap_or(0.0).into());
+    set_key(&mut table, "run", "refit_every", (refit_every as i64).into());
     if let Some(r) = r {
-        let mut expert = section(&mut table, "expert");
-        expert.insert("r".into(), toml::Value::Array(vec![r.into()]));
-        table.insert("expert".into(), expert.into());
+        set_key(&mut table, "expert", "r", toml::Value::Array(vec![r.into()]));
     }
     table
+}
+
+/// Sets `[section] key = value` in a configuration table, over what the user's file gives.
+fn set_key(table: &mut toml::Table, section: &str, key: &str, value: toml::Value) {
+    let entry = table.entry(section).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    if !entry.is_table() {
+        *entry = toml::Value::Table(toml::Table::new());
+    }
+    if let toml::Value::Table(t) = entry {
+        t.insert(key.into(), value);
+    }
+}
+
+/// Checks a run's length, t_cut and refit interval, naming the flags.
+///
+/// # Errors
+/// The first that is out of range.
+fn check_run_window(
+    (duration_flag, duration): (&str, f64),
+    (t_cut_flag, t_cut): (&str, f64),
+    (refit_flag, refit_every): (&str, usize),
+) -> Result<(), ReproduceError> {
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(ReproduceError(format!("{duration_flag}: {duration} is not a positive number of seconds")));
+    }
+    if !(t_cut.is_finite() && t_cut > 0.0 && t_cut < duration) {
+        return Err(ReproduceError(format!("{t_cut_flag}: {t_cut} s must lie inside the run (0, {duration} s)")));
+    }
+    if refit_every == 0 {
+        return Err(ReproduceError(format!("{refit_flag}: 0 samples; give at least 1")));
+    }
+    Ok(())
 }
 
 /// Reads the user's config as a TOML table (checked as a whole config first, so a bad file is
@@ -355,18 +375,7 @@ pub struct ReproduceReport {
 /// A bad option or config file (named), a scenario whose system failed (with the folder of its
 /// logs), or a file that cannot be written. The runs finished before a failure stay on disk.
 pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceReport, ReproduceError> {
-    if !(opts.duration.is_finite() && opts.duration > 0.0) {
-        return Err(ReproduceError(format!("--duration: {} is not a positive number of seconds", opts.duration)));
-    }
-    if !(opts.t_cut.is_finite() && opts.t_cut > 0.0 && opts.t_cut < opts.duration) {
-        return Err(ReproduceError(format!(
-            "--t-cut: {} s must lie inside the run (0, {} s)",
-            opts.t_cut, opts.duration
-        )));
-    }
-    if opts.refit_every == 0 {
-        return Err(ReproduceError("--refit-every: 0 samples; give at least 1".into()));
-    }
+    check_run_window(("--duration", opts.duration), ("--t-cut", opts.t_cut), ("--refit-every", opts.refit_every))?;
     let run_hard = opts.scenarios.iter().any(|n| n == HARD);
     let scenarios: Vec<Scenario> = opts
         .scenarios

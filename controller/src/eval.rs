@@ -18,6 +18,7 @@
 use crate::csv_io::{self, InputFileError, StateFileError};
 use learner::limits::MAX_INPUTS;
 use learner::policy::PolicyError;
+use learner::qp::HeapStorage;
 use learner::{LearnerConstraints, Policy, SolveStatus, SolverSettings, Theta};
 use model::constraints::ConstraintSpec;
 use model::ConstraintSpecError;
@@ -247,14 +248,17 @@ pub fn run_eval(args: &EvalArgs) -> Result<EvalSummary, EvalError> {
     let constraints = read_constraints(&args.constraints, &args.theta, &theta)?;
     let (m, n_s) = (constraints.m(), theta.n_s());
     let constraint_rows = constraints.d();
-    // On the heap, as the hard loop holds it: a policy is hundreds of kB, and where on the stack
-    // it lands (ASLR) changes how its arrays share cache sets, and with it the solve time.
-    let mut policy = Box::new(Policy::new(constraints, SolverSettings::default()));
-    policy.set_theta(&theta).map_err(|source| EvalError::Policy {
+    // On the heap and with its solver sized for the problem, as the hard loop holds it: a policy
+    // is hundreds of kB, and where on the stack it lands (ASLR) changes how its arrays share
+    // cache sets, and with it the solve time.
+    let refused = |source| EvalError::Policy {
         theta: args.theta.display().to_string(),
         constraints: args.constraints.display().to_string(),
         source,
-    })?;
+    };
+    let mut policy =
+        Box::new(Policy::<HeapStorage>::with_storage(constraints, SolverSettings::default()).map_err(refused)?);
+    policy.set_theta(&theta).map_err(refused)?;
     let states = csv_io::read_states(&args.states, n_s)?;
     log::info!(
         "{}: {} states, n_s = {n_s}, m = {m}, {constraint_rows} constraint rows",
@@ -318,7 +322,7 @@ fn read_constraints(path: &Path, theta_path: &Path, theta: &Theta) -> Result<Lea
 }
 
 /// The sequence's QPs in a general solver's form, and our plans (one more warm pass).
-fn qp_dump(policy: &mut Policy, theta: &Theta, states: &csv_io::StateTable) -> QpDump {
+fn qp_dump(policy: &mut Policy<HeapStorage>, theta: &Theta, states: &csv_io::StateTable) -> QpDump {
     let c = policy.constraints().clone();
     let (q, n_s) = (c.decision_dim(), theta.n_s());
     let general: Vec<usize> = (0..c.d()).filter(|&j| !c.is_box_row(j)).collect();
@@ -345,7 +349,7 @@ fn qp_dump(policy: &mut Policy, theta: &Theta, states: &csv_io::StateTable) -> Q
 }
 
 /// `passes` more warm passes over the states, each solve timed on its own.
-fn bench(policy: &mut Policy, states: &csv_io::StateTable, m: usize, passes: u32) -> BenchReport {
+fn bench(policy: &mut Policy<HeapStorage>, states: &csv_io::StateTable, m: usize, passes: u32) -> BenchReport {
     let timer_overhead_ns = timer_overhead_ns();
     let mut recorder = LatencyRecorder::new();
     let mut u = [0.0; MAX_INPUTS];

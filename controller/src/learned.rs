@@ -10,7 +10,7 @@ use learner::constraints::LearnerConstraints;
 use learner::features::write_features;
 use learner::limits::MAX_FEATURES;
 use learner::policy::PolicyError;
-use learner::qp::SolveReport;
+use learner::qp::{HeapStorage, SolveReport};
 use learner::{Policy, SolverSettings, Theta};
 
 /// Why a θ was not staged.
@@ -31,9 +31,11 @@ pub enum StageError {
 
 /// The learned controller. See the module documentation.
 pub struct LearnedController {
-    /// On the heap, allocated once here: a policy holds its solver's workspace by value
-    /// (hundreds of kB at the learner's largest horizon), too much to move on a thread's stack.
-    policies: [Box<Policy>; 2],
+    /// On the heap, allocated once here: a policy holds its gain, θ and constraints by value
+    /// (hundreds of kB at the learner's capacities), too much to move on a thread's stack; its
+    /// solver's workspace is sized for this problem (a few hundred bytes for the helicopter, a
+    /// few hundred kB for a process plant at a long learner horizon).
+    policies: [Box<Policy<HeapStorage>>; 2],
     versions: [u64; 2],
     active: usize,
     staged: bool,
@@ -56,11 +58,11 @@ impl LearnedController {
                 learner::features::feature_dim(n)
             ));
         }
+        let policy = |c: LearnerConstraints| {
+            Policy::<HeapStorage>::with_storage(c, settings).map(Box::new).map_err(|e| e.to_string())
+        };
         Ok(LearnedController {
-            policies: [
-                Box::new(Policy::new(constraints.clone(), settings)),
-                Box::new(Policy::new(constraints, settings)),
-            ],
+            policies: [policy(constraints.clone())?, policy(constraints)?],
             versions: [0, 0],
             active: 0,
             staged: false,

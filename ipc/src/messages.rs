@@ -40,7 +40,7 @@ pub const MESSAGE_MAGIC: u32 = u32::from_le_bytes(*b"MIMC");
 
 /// Version of the message layout. Bump it whenever any payload's field order, size or meaning
 /// changes; a receiver refuses messages of another layout version.
-pub const LAYOUT_VERSION: u16 = 4;
+pub const LAYOUT_VERSION: u16 = 5;
 
 /// Largest number of plant outputs y (and of reference entries r, which track outputs).
 pub const MAX_OUTPUTS: usize = MAX_STATES;
@@ -1046,10 +1046,10 @@ mod tests {
     #[test]
     fn payload_layouts_are_fixed() {
         // Sizes are part of the wire contract: a change here needs a LAYOUT_VERSION bump.
-        assert_eq!(size_of::<StateMsg>(), 32 + 8 + 8 + 8 + 4 * 16 * 8);
+        assert_eq!(size_of::<StateMsg>(), 32 + 8 + 8 + 8 + 4 * 40 * 8);
         assert_eq!(size_of::<ActionMsg>(), 32 + 4 * 8 + 8 + 8 * 8);
         assert_eq!(size_of::<ExpertMsg>(), 32 + 2 * 8 + 8 + 8 * 8);
-        assert_eq!(size_of::<ThetaMsg>(), 32 + 8 + 8 + 48 * 32 * 8 + 32 * 32 * 8);
+        assert_eq!(size_of::<ThetaMsg>(), 32 + 8 + 8 + 120 * 48 * 8 + 48 * 48 * 8);
         assert_eq!(size_of::<TelemetryMsg>(), 32 + 10 * 8 + 8 * 8);
         assert_eq!(offset_of!(TelemetryMsg, compute_ns), 32 + 10 * 8);
         for align in [
@@ -1066,7 +1066,7 @@ mod tests {
         assert_eq!(offset_of!(StateMsg, x), 56);
         assert_eq!(offset_of!(ActionMsg, u), 72);
         assert_eq!(offset_of!(ThetaMsg, theta_su), 48);
-        assert_eq!(offset_of!(ThetaMsg, theta_uu), 48 + 48 * 32 * 8);
+        assert_eq!(offset_of!(ThetaMsg, theta_uu), 48 + 120 * 48 * 8);
     }
 
     #[test]
@@ -1127,7 +1127,10 @@ mod tests {
     fn wrong_and_oversized_dimensions_are_refused() {
         let msg = state();
         let err = msg.validate(&StateDims { n: 3, ny: 1 }).unwrap_err();
-        assert_eq!(err, MessageError::Dimension { what: "state.n", found: 2, expected: 3, capacity: 16 });
+        assert_eq!(
+            err,
+            MessageError::Dimension { what: "state.n", found: 2, expected: 3, capacity: MAX_STATES as u32 }
+        );
         let mut msg = state();
         msg.n = 1000;
         assert!(matches!(msg.validate(&StateDims { n: 1000, ny: 1 }), Err(MessageError::Dimension { .. })));
@@ -1146,7 +1149,8 @@ mod tests {
     fn fill_refuses_mismatched_lengths() {
         let mut msg = StateMsg::zeroed();
         assert!(matches!(msg.fill(0.0, &[0.0; 2], &[0.0; 3], &[0.0], &[0.0]), Err(MessageError::Dimension { .. })));
-        assert!(matches!(msg.fill(0.0, &[0.0; 17], &[0.0; 17], &[], &[]), Err(MessageError::TooLong { .. })));
+        let over = [0.0; MAX_STATES + 1];
+        assert!(matches!(msg.fill(0.0, &over, &over, &[], &[]), Err(MessageError::TooLong { .. })));
     }
 
     #[test]

@@ -117,7 +117,8 @@ fn invalid_samples_are_refused_with_the_reason() {
     assert_eq!(subscriber.oldest().unwrap().unwrap().continuity(), Continuity::Gap { missed: 2 });
 
     // A closure that refuses sends nothing.
-    let refused = publisher.publish(9, |m| m.fill(0.0, &[0.0; 20], &[0.0; 20], &[], &[]));
+    let over = [0.0; learner::limits::MAX_STATES + 1];
+    let refused = publisher.publish(9, |m| m.fill(0.0, &over, &over, &[], &[]));
     assert!(matches!(refused, Err(ipc::PublishError::Fill(MessageError::TooLong { .. }))));
     assert!(subscriber.oldest().unwrap().is_none());
 }

@@ -4,7 +4,8 @@
 //! `cargo bench -p learner --bench qp_latency` prints one line per (m, d) with p50/p99/p99.9/max
 //! of individually timed evaluations, the timer's own overhead (median of back-to-back
 //! `Instant::now()` pairs, *included* in every per-call figure), and the untimed batch mean.
-//! Each case is measured in 5 rounds of 20 000 evaluations; the reported figures are of the
+//! Each case runs with the solver's workspace held by value (`fixed`, the no-allocator storage)
+//! and sized for the case on the heap (`heap`, the controller's). Each is measured in 5 rounds of 20 000 evaluations; the reported figures are of the
 //! round with the lowest p50, so that a scheduler hiccup in one round does not hide what the
 //! code costs (the max is over all rounds, so it does show them).
 //!
@@ -12,6 +13,7 @@
 //! rows and W(s), and our solution) to `DIR/qp_m{m}_d{d}.json`, for `scripts/daqp_compare.py`,
 //! which times DAQP on exactly these QPs with DAQP's own C timer.
 
+use learner::qp::{FixedStorage, HeapStorage, Storage};
 use learner::{LearnerConstraints, Policy, SolverSettings, Theta};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -33,7 +35,7 @@ fn normal(rng: &mut ChaCha8Rng) -> f64 {
 }
 
 /// A θ in Θ and constraints: the input box (2m rows) plus d − 2m general rows around the origin.
-fn make_policy(case: &Case, warm: bool, rng: &mut ChaCha8Rng) -> Policy {
+fn make_policy<S: Storage>(case: &Case, warm: bool, rng: &mut ChaCha8Rng) -> Box<Policy<S>> {
     let (m, d, n_s) = (case.m, case.d, case.n_s);
     let theta_su: Vec<Vec<f64>> = (0..n_s).map(|_| (0..m).map(|_| normal(rng)).collect()).collect();
     let a: Vec<Vec<f64>> = (0..m).map(|_| (0..m).map(|_| normal(rng)).collect()).collect();
@@ -52,7 +54,8 @@ fn make_policy(case: &Case, warm: bool, rng: &mut ChaCha8Rng) -> Policy {
         let norm = row.iter().map(|x| x * x).sum::<f64>().sqrt();
         constraints.add_row(&row, norm * rng.gen_range(0.6..1.2)).expect("valid row");
     }
-    let mut policy = Policy::new(constraints, SolverSettings { warm_start: warm, ..SolverSettings::default() });
+    let settings = SolverSettings { warm_start: warm, ..SolverSettings::default() };
+    let mut policy = Box::new(Policy::<S>::with_storage(constraints, settings).expect("the storage holds the case"));
     policy.set_theta(&theta).expect("θ fits");
     policy
 }
@@ -83,7 +86,7 @@ fn timer_overhead_ns() -> u64 {
 
 /// Writes the first `count` QPs of the trajectory in DAQP's form (½uᵀHu + fᵀu, box as simple
 /// bounds, general rows A u ≤ b) with our minimizers, as JSON.
-fn dump_case(dir: &str, case: &Case, policy: &mut Policy, states: &[Vec<f64>], count: usize) {
+fn dump_case<S: Storage>(dir: &str, case: &Case, policy: &mut Policy<S>, states: &[Vec<f64>], count: usize) {
     let theta = *policy.theta().expect("θ set");
     let (m, n_s) = (case.m, case.n_s);
     let c = policy.constraints().clone();
@@ -132,13 +135,26 @@ fn main() {
     let overhead = timer_overhead_ns();
     println!("timer overhead (median of back-to-back Instant::now pairs): {overhead} ns, included in p50..max");
     println!(
-        "{:>2} {:>3} {:>3} {:>5} | {:>6} {:>6} {:>7} {:>7} | {:>9} | {:>6} {:>6}",
-        "m", "d", "n_s", "start", "p50", "p99", "p99.9", "max", "batch_mean", "active", "iters"
+        "{:>2} {:>3} {:>3} {:>5} {:>5} | {:>6} {:>6} {:>7} {:>7} | {:>9} | {:>6} {:>6}",
+        "m", "d", "n_s", "start", "store", "p50", "p99", "p99.9", "max", "batch_mean", "active", "iters"
     );
     for case in &cases {
         for warm in [true, false] {
+            measure::<FixedStorage>(case, warm, "fixed");
+            measure::<HeapStorage>(case, warm, "heap");
+        }
+    }
+    println!(
+        "(ns per policy evaluation; active = share of solves with at least one active row; iters = mean iterations)"
+    );
+}
+
+/// One case, one start, one storage: the same θ, constraints and states for every storage.
+fn measure<S: Storage>(case: &Case, warm: bool, storage: &str) {
+    {
+        {
             let mut rng = ChaCha8Rng::seed_from_u64(42 + case.m as u64 * 100 + case.d as u64);
-            let mut policy = make_policy(case, warm, &mut rng);
+            let mut policy = make_policy::<S>(case, warm, &mut rng);
             let states = trajectory(case.n_s, SOLVES, &mut rng);
             let mut u = vec![0.0; case.m];
             let mut best: Option<Vec<u64>> = None;
@@ -171,15 +187,16 @@ fn main() {
                 batch_best = batch_best.min((t0.elapsed().as_nanos() as f64) / SOLVES as f64);
             }
             let t = best.unwrap();
-            if let (true, Ok(dir)) = (warm, std::env::var("MIMIC_QP_DUMP")) {
+            if let (true, "heap", Ok(dir)) = (warm, storage, std::env::var("MIMIC_QP_DUMP")) {
                 dump_case(&dir, case, &mut policy, &states, 5000);
             }
             println!(
-                "{:>2} {:>3} {:>3} {:>5} | {:>6} {:>6} {:>7} {:>7} | {:>9.1} | {:>5.1}% {:>6.2}",
+                "{:>2} {:>3} {:>3} {:>5} {:>5} | {:>6} {:>6} {:>7} {:>7} | {:>9.1} | {:>5.1}% {:>6.2}",
                 case.m,
                 case.d,
                 case.n_s,
                 if warm { "warm" } else { "cold" },
+                storage,
                 percentile(&t, 0.5),
                 percentile(&t, 0.99),
                 percentile(&t, 0.999),
@@ -190,7 +207,4 @@ fn main() {
             );
         }
     }
-    println!(
-        "(ns per policy evaluation; active = share of solves with at least one active row; iters = mean iterations)"
-    );
 }

@@ -662,13 +662,15 @@ mod tests {
     fn a_horizon_beyond_the_capacities_is_refused_by_name() {
         let e = LearnerConstraints::with_horizon(1, 6, 0).unwrap_err();
         assert_eq!(e, ConstraintError::Capacity { what: "learner horizon H", value: 0, max: MAX_HORIZON });
-        let e = LearnerConstraints::with_horizon(2, 6, 17).unwrap_err();
-        assert_eq!(e, ConstraintError::Capacity { what: "decision dimension m·H", value: 34, max: MAX_DECISION });
-        // 32 steps of a two-sided box and two state bounds: 128 rows fit, one more row does not.
-        let mut c = LearnerConstraints::with_horizon(1, 6, 32).unwrap();
+        let e = LearnerConstraints::with_horizon(2, 6, 25).unwrap_err();
+        assert_eq!(e, ConstraintError::Capacity { what: "decision dimension m·H", value: 50, max: MAX_DECISION });
+        // 26 steps of a two-sided box and two-sided bounds on three states: 208 rows fit, one
+        // more row does not.
+        let mut c = LearnerConstraints::with_horizon(1, 9, 26).unwrap();
         c.add_input_box(Some(&[-1.0]), Some(&[1.0])).unwrap();
-        let (a, b): (&[&[f64]], &[&[f64]]) = (&[&[1.0, 0.1], &[0.0, 1.0]], &[&[0.0], &[0.5]]);
-        c.add_state_rows(a, b, Some(&[-1.0, -1.0]), None, &[], &[]).unwrap();
+        let a: &[&[f64]] = &[&[1.0, 0.1, 0.0], &[0.0, 1.0, 0.1], &[0.0, 0.0, 0.9]];
+        let b: &[&[f64]] = &[&[0.0], &[0.0], &[0.5]];
+        c.add_state_rows(a, b, Some(&[-1.0; 3]), Some(&[1.0; 3]), &[], &[]).unwrap();
         assert_eq!(c.d(), MAX_ROWS);
         assert!(matches!(c.add_row(&[1.0], 1.0), Err(ConstraintError::Capacity { .. })));
     }

@@ -6,12 +6,15 @@
 //! Per θ ([`Policy::set_theta`]): validate θ, factorize H = 2θ_uu and the rows of M, and form the
 //! unconstrained gain K = −θ_uu⁻¹ θ_suᵀ (q×n_s). Per evaluation ([`Policy::evaluate`]): U₀ = K s,
 //! W(s), one active-set solve. Nothing allocates: the policy holds its arrays by value (a std
-//! caller that keeps it on the heap boxes it once).
+//! caller that keeps it on the heap boxes it once), and its solver's workspace in a [`Storage`]:
+//! [`FixedStorage`] by value for the largest problem the capacities allow (no allocator), or
+//! one sized for this policy's problem when it is built ([`Policy::with_storage`]; with `alloc`,
+//! `HeapStorage`, which keeps a large plant's policy off the stack and a small one compact).
 
 use crate::constraints::LearnerConstraints;
 use crate::limits::{MAX_DECISION, MAX_FEATURES, MAX_ROWS};
 use crate::linalg::{cholesky, lower_triangular_inverse, SmallMat, ZERO_MAT};
-use crate::qp::{ActiveSetSolver, SolveReport, SolveStatus, SolverSettings};
+use crate::qp::{ActiveSetSolver, FixedStorage, SetupError, SolveReport, SolveStatus, SolverSettings, Storage};
 use crate::theta::{Theta, ThetaError};
 
 /// Why a θ could not be installed in a policy.
@@ -33,12 +36,15 @@ pub enum PolicyError {
     /// The factorization failed (cannot happen for a validated θ; reported, not panicked).
     #[error("theta_uu could not be factorized")]
     Factorization,
+    /// The solver's storage cannot hold the constraints' problem.
+    #[error("the learner's solver: {0}")]
+    Storage(#[from] SetupError),
 }
 
 /// The learner policy with its solver and every per-θ quantity.
-pub struct Policy {
+pub struct Policy<S: Storage = FixedStorage> {
     constraints: LearnerConstraints,
-    solver: ActiveSetSolver,
+    solver: ActiveSetSolver<S>,
     /// K = −θ_uu⁻¹θ_suᵀ, q×n_s: the unconstrained minimizer is U₀ = K s.
     gain: [[f64; MAX_FEATURES]; MAX_DECISION],
     theta: Option<Theta>,
@@ -51,7 +57,7 @@ pub struct Policy {
     rehearsal_row: Option<usize>,
 }
 
-impl core::fmt::Debug for Policy {
+impl<S: Storage> core::fmt::Debug for Policy<S> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Policy")
             .field("constraints", &self.constraints)
@@ -60,11 +66,29 @@ impl core::fmt::Debug for Policy {
     }
 }
 
-impl Policy {
+impl Policy<FixedStorage> {
     /// A policy over the given constraints, with no θ yet (evaluations report
-    /// [`SolveStatus::NotReady`] until [`set_theta`](Self::set_theta)).
+    /// [`SolveStatus::NotReady`] until [`set_theta`](Self::set_theta)), its solver on
+    /// [`FixedStorage`].
     pub fn new(constraints: LearnerConstraints, settings: SolverSettings) -> Policy {
-        let mut solver = ActiveSetSolver::new(settings);
+        Policy::around(constraints, ActiveSetSolver::new(settings))
+    }
+}
+
+impl<S: Storage> Policy<S> {
+    /// [`Policy::new`] with the solver's workspace from storage `S`, sized for these
+    /// constraints' decision dimension and rows (allocated now, for a heap storage, and never
+    /// again).
+    ///
+    /// # Errors
+    /// [`PolicyError::Storage`] when `S` cannot hold the problem.
+    pub fn with_storage(constraints: LearnerConstraints, settings: SolverSettings) -> Result<Self, PolicyError> {
+        // At least one variable and one row: a solver of zero capacity has no layout.
+        let (q, d) = (constraints.decision_dim().max(1), constraints.d().max(1));
+        Ok(Policy::around(constraints, ActiveSetSolver::<S>::with_capacity(q, d, settings)?))
+    }
+
+    fn around(constraints: LearnerConstraints, mut solver: ActiveSetSolver<S>) -> Policy<S> {
         let (lo, hi) = constraints.decision_box();
         solver.set_fallback_box(lo, hi);
         let q = constraints.decision_dim().min(MAX_DECISION);
@@ -120,7 +144,8 @@ impl Policy {
         for j in 0..d {
             rows[j * q..(j + 1) * q].copy_from_slice(&self.constraints.row(j)[..q]);
         }
-        self.solver.set_problem(&hessian[..q * q], q, &rows[..d * q]).map_err(|_| PolicyError::Factorization)?;
+        // A storage too small for the problem is the one mistake left (θ and M are validated).
+        self.solver.set_problem(&hessian[..q * q], q, &rows[..d * q])?;
         for i in 0..q {
             for k in 0..n_s {
                 self.gain[i][k] = -(0..q).map(|j| uu_inv[i][j] * theta.theta_su(k, j)).sum::<f64>();
@@ -250,12 +275,12 @@ impl Policy {
     }
 
     /// The solver (for its multipliers and active set after an evaluation).
-    pub fn solver(&self) -> &ActiveSetSolver {
+    pub fn solver(&self) -> &ActiveSetSolver<S> {
         &self.solver
     }
 
     /// The solver, mutably (to change settings or reset the warm start).
-    pub fn solver_mut(&mut self) -> &mut ActiveSetSolver {
+    pub fn solver_mut(&mut self) -> &mut ActiveSetSolver<S> {
         &mut self.solver
     }
 

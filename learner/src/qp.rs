@@ -58,10 +58,10 @@
 //!
 //! # Storage
 //! The solver holds three buffers (floats, indices, flags) of a [`Storage`]: [`FixedStorage`],
-//! arrays sized for [`MAX_DECISION`] variables and [`MAX_ROWS`] rows held by value (no allocator,
-//! no_std: the controller's policy), or, with the `alloc` feature, [`HeapStorage`], vectors
+//! arrays sized for [`FIXED_DECISION`] variables and [`FIXED_ROWS`] rows held by value (no
+//! allocator, no_std: a board's policy), or, with the `alloc` feature, [`HeapStorage`], vectors
 //! allocated once by [`ActiveSetSolver::with_capacity`] from the problem's dimensions (the
-//! expert). A board with less memory implements [`Storage`] with arrays of
+//! expert, and the controller's policy). A board with less memory implements [`Storage`] with arrays of
 //! [`floats_len`]`(n, d)`, [`indices_len`] and [`flags_len`] for its own capacities. Nothing in
 //! a solve allocates.
 //!
@@ -84,7 +84,7 @@
 //! [`SolveStatus::Inaccurate`] (its output: that input clamped into the box), never as optimal.
 //! Ordinary solves pay for neither.
 
-use crate::limits::{MAX_DECISION, MAX_ROWS};
+use crate::limits::{FIXED_DECISION, FIXED_ROWS};
 
 /// Rows with at most this many nonzeros are formed entry by entry, longer ones by [`dot`].
 const SHORT_ROW: usize = 4;
@@ -284,22 +284,26 @@ pub trait Storage {
     const CAPACITY: Option<(usize, usize)> = None;
 }
 
-/// Arrays held by value, for up to [`MAX_DECISION`] variables and [`MAX_ROWS`] rows (about
+/// Arrays held by value, for up to [`FIXED_DECISION`] variables and [`FIXED_ROWS`] rows (about
 /// 225 KiB): the policy's storage, without an allocator.
 #[derive(Debug, Clone, Copy)]
 pub struct FixedStorage;
 
-const FIXED_FLOATS: usize = floats_len(MAX_DECISION, MAX_ROWS);
-const FIXED_INDICES: usize = indices_len(MAX_DECISION, MAX_ROWS);
-const FIXED_FLAGS: usize = flags_len(MAX_ROWS);
+const FIXED_FLOATS: usize = floats_len(FIXED_DECISION, FIXED_ROWS);
+const FIXED_INDICES: usize = indices_len(FIXED_DECISION, FIXED_ROWS);
+const FIXED_FLAGS: usize = flags_len(FIXED_ROWS);
 
 impl Storage for FixedStorage {
-    const CAPACITY: Option<(usize, usize)> = Some((MAX_DECISION, MAX_ROWS));
+    const CAPACITY: Option<(usize, usize)> = Some((FIXED_DECISION, FIXED_ROWS));
     type Floats = [f64; FIXED_FLOATS];
     type Indices = [usize; FIXED_INDICES];
     type Flags = [bool; FIXED_FLAGS];
     fn allocate(n: usize, d: usize) -> Option<(Self::Floats, Self::Indices, Self::Flags)> {
-        (n <= MAX_DECISION && d <= MAX_ROWS).then_some(([0.0; FIXED_FLOATS], [0; FIXED_INDICES], [false; FIXED_FLAGS]))
+        (n <= FIXED_DECISION && d <= FIXED_ROWS).then_some((
+            [0.0; FIXED_FLOATS],
+            [0; FIXED_INDICES],
+            [false; FIXED_FLAGS],
+        ))
     }
 }
 
@@ -368,7 +372,7 @@ impl ActiveSetSolver<FixedStorage> {
     /// [`set_problem`](Self::set_problem).
     pub fn new(settings: SolverSettings) -> ActiveSetSolver<FixedStorage> {
         let buffers = ([0.0; FIXED_FLOATS], [0; FIXED_INDICES], [false; FIXED_FLAGS]);
-        ActiveSetSolver::from_buffers(buffers, MAX_DECISION, MAX_ROWS, settings)
+        ActiveSetSolver::from_buffers(buffers, FIXED_DECISION, FIXED_ROWS, settings)
     }
 }
 
@@ -1640,11 +1644,11 @@ mod tests {
     fn set_up_mistakes_are_errors() {
         let mut s = ActiveSetSolver::new(SolverSettings::default());
         assert_eq!(s.set_problem(&[-1.0], 1, &[]), Err(SetupError::NotPositiveDefinite));
-        let n = MAX_DECISION + 1;
+        let n = FIXED_DECISION + 1;
         let identity: Vec<f64> = (0..n * n).map(|i| f64::from(u8::from(i % (n + 1) == 0))).collect();
         assert_eq!(
             s.set_problem(&identity, n, &[]),
-            Err(SetupError::Dimension { what: "n", value: n, max: MAX_DECISION })
+            Err(SetupError::Dimension { what: "n", value: n, max: FIXED_DECISION })
         );
         assert_eq!(s.set_problem(&[1.0], 1, &[f64::NAN]), Err(SetupError::NonFiniteRow { row: 0 }));
         assert_eq!(
@@ -1655,10 +1659,10 @@ mod tests {
             s.set_problem(&[1.0, 0.0, 0.0, 1.0], 2, &[1.0, 0.0, 1.0]),
             Err(SetupError::RowsLength { len: 3, n: 2 })
         );
-        let too_many_rows = vec![1.0; MAX_ROWS + 1];
+        let too_many_rows = vec![1.0; FIXED_ROWS + 1];
         assert_eq!(
             s.set_problem(&[1.0], 1, &too_many_rows),
-            Err(SetupError::Dimension { what: "d", value: MAX_ROWS + 1, max: MAX_ROWS })
+            Err(SetupError::Dimension { what: "d", value: FIXED_ROWS + 1, max: FIXED_ROWS })
         );
     }
 

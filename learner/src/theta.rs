@@ -413,12 +413,15 @@ mod tests {
         assert!(err.to_string().contains("theta_su row 0: 2 entries where 1 were expected"), "{err}");
         let err = Theta::new(&[vec![0.0]], &[]).unwrap_err();
         assert!(matches!(err, ThetaError::Dimension { what: "decision dimension q = m·H", value: 0, .. }));
-        let too_many = vec![vec![0.0; 33]; 2];
-        let uu: Vec<Vec<f64>> = (0..33).map(|i| (0..33).map(|j| f64::from(u8::from(i == j))).collect()).collect();
-        assert!(matches!(
-            Theta::new(&too_many, &uu).unwrap_err(),
-            ThetaError::Dimension { what: "decision dimension q = m·H", value: 33, max: 32 }
-        ));
+        let q = crate::limits::MAX_DECISION + 1;
+        let too_many = vec![vec![0.0; q]; 2];
+        let uu: Vec<Vec<f64>> = (0..q).map(|i| (0..q).map(|j| f64::from(u8::from(i == j))).collect()).collect();
+        let err = Theta::new(&too_many, &uu).unwrap_err();
+        assert!(
+            matches!(err, ThetaError::Dimension { what: "decision dimension q = m·H", value, max }
+                if value == q && max == crate::limits::MAX_DECISION),
+            "{err:?}"
+        );
     }
 
     #[test]

@@ -182,8 +182,11 @@ fn start_learner(
     // The refits run in the background class, so the IPC thread's expert answers every state
     // however long an LMI takes on a machine with few cores; the thread says how that went.
     let (background_tx, background_rx) = mpsc::sync_channel(1);
+    // A roomy stack: the fits hold the learner's policy and θ by value (learner::limits), which
+    // an unoptimized build moves through several frames.
     let thread = std::thread::Builder::new()
         .name("trainer-learning".into())
+        .stack_size(16 << 20)
         .spawn(move || {
             let _ = background_tx.send(support::rt::lower_to_background());
             learning::learning_loop(batch, c, n_s, q, capacity, max_rows, max_iter, learner_inbox, learner_outbox)

@@ -241,7 +241,7 @@ fn use_config(c: &Config) {
     assert!(reference.value(1.0).is_finite());
     let _ = Duration::from_secs_f64(c.run.lockstep_timeout);
     let _ = Duration::from_secs_f64(c.run.tick_period(c.plant.sample_period));
-    let _ = model::constraints::ConstraintSpec::for_config(c, &model);
+    model::constraints::ConstraintSpec::for_config(c, &model).expect("a validated configuration has constraints");
 }
 
 fn check_config_outcome(result: Result<Config, ConfigError>) {

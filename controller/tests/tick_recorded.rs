@@ -93,7 +93,7 @@ fn tick_like_the_controller(theta: &Theta) -> (Tick, Vec<f64>) {
     let config = Config::load(None).unwrap();
     let model = model::plant::nominal_model(&config.plant).unwrap();
     let (n, m) = (model.n(), model.m());
-    let spec = ConstraintSpec::for_config(&config, &model);
+    let spec = ConstraintSpec::for_config(&config, &model).unwrap();
     let constraints = spec.compile(Some(m), learner::features::feature_dim(n)).unwrap();
     let mut controller = LearnedController::new(constraints, n, SolverSettings::default()).unwrap();
     controller.stage_theta(theta, 0).unwrap();

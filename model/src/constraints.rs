@@ -162,25 +162,35 @@ impl ConstraintSpec {
     }
 
     /// The learner's constraints of a configured system: the plant's input box and, when the
-    /// expert has a state box (`expert.x_min`/`expert.x_max`), that box on the next state pulled
-    /// back through the nominal model. The trainer's learning and the controller's
-    /// policy both use this, so they agree on U(s).
-    pub fn for_config(config: &crate::config::Config, model: &crate::plant::DiscreteModel) -> ConstraintSpec {
+    /// expert has a state box (`expert.x_min`/`expert.x_max`) or general state rows (output and
+    /// rate bounds, [`crate::problem`]), those on the predicted states pulled back through the
+    /// nominal model. The trainer's learning and the controller's policy both use this, so they
+    /// agree on U(s).
+    ///
+    /// # Errors
+    /// As [`crate::problem::state_problem`] (never for a configuration that `Config::validate`
+    /// accepted).
+    pub fn for_config(
+        config: &crate::config::Config,
+        model: &crate::plant::DiscreteModel,
+    ) -> Result<ConstraintSpec, crate::config::ConfigError> {
         let rows = |m: &nalgebra::DMatrix<f64>| -> Vec<Vec<f64>> {
             (0..m.nrows()).map(|i| m.row(i).iter().copied().collect()).collect()
         };
         let mut spec = ConstraintSpec::input_box(&config.plant.u_min, &config.plant.u_max);
         spec.horizon = config.learner.horizon;
-        if config.expert.x_min.is_some() || config.expert.x_max.is_some() {
+        let general = crate::problem::state_problem(config, model, "<configuration>")?;
+        if config.expert.x_min.is_some() || config.expert.x_max.is_some() || !general.rows.is_empty() {
             spec.state = Some(StateConstraintSpec {
                 a: rows(&model.a),
                 b: rows(&model.b),
                 x_min: config.expert.x_min.clone(),
                 x_max: config.expert.x_max.clone(),
-                ..StateConstraintSpec::default()
+                h_rows: general.rows,
+                h_rhs: general.rhs,
             });
         }
-        spec
+        Ok(spec)
     }
 
     /// An input box only.
@@ -241,11 +251,11 @@ mod tests {
     fn the_configured_system_gets_its_input_box_and_the_experts_state_box() {
         let mut config = crate::config::Config::default_config();
         let model = crate::plant::nominal_model(&config.plant).unwrap();
-        let spec = ConstraintSpec::for_config(&config, &model);
+        let spec = ConstraintSpec::for_config(&config, &model).unwrap();
         assert_eq!((spec.u_min.as_deref(), spec.u_max.as_deref()), (Some(&[-24.0][..]), Some(&[24.0][..])));
         assert!(spec.state.is_none());
         config.expert.x_max = Some(vec![0.5, 2.0]);
-        let spec = ConstraintSpec::for_config(&config, &model);
+        let spec = ConstraintSpec::for_config(&config, &model).unwrap();
         let c = spec.compile(Some(1), 6).unwrap();
         assert_eq!(c.d(), 4);
         assert!(c.depends_on_state());

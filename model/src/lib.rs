@@ -12,8 +12,11 @@
 pub mod config;
 pub mod constraints;
 pub mod plant;
+pub mod problem;
 pub mod reference;
 pub mod scenario;
+pub mod schedule;
+pub mod target;
 
 pub use constraints::{ConstraintSpec, ConstraintSpecError, StateConstraintSpec};
 pub use scenario::Scenario;

@@ -8,12 +8,18 @@
 //! - `step`: 0 before `step_time` (default 0 s), amplitude from `step_time` on;
 //! - `sine`: amplitude·sin(2πt/period);
 //! - `csv`: piecewise constant from a file with a `t,r` header and strictly increasing, finite
-//!   t: r(t) = r_i for t_i ≤ t < t_{i+1}, the first value before t_0 and the last after the last t.
+//!   t: r(t) = r_i for t_i ≤ t < t_{i+1}, the first value before t_0 and the last after the last t;
+//! - `steps`: piecewise constant likewise from the rows `[t, r₁, …]` of `reference.steps`.
+//!
+//! `reference.outputs` names the outputs that track a setpoint (default: the first). Several
+//! tracked outputs take `steps`, or `csv` with a header `t` and one column per output; the other
+//! kinds give one signal, for one output.
 //!
 //! The CSV path is taken as given (relative paths are relative to the working directory).
 
 use crate::config::{ConfigError, ReferenceConfig, ReferenceKind};
 use crate::plant::{DiscreteModel, SteadyStateError};
+use crate::schedule::Schedule;
 use nalgebra::DVector;
 use support::csvread::{quote, CsvLines, CsvReadError};
 
@@ -26,10 +32,24 @@ pub struct Reference {
 
 #[derive(Debug, Clone, PartialEq)]
 enum Signal {
-    Square { amplitude: f64, period: f64 },
-    Step { amplitude: f64, step_time: f64 },
-    Sine { amplitude: f64, period: f64 },
-    Piecewise { t: Vec<f64>, r: Vec<f64> },
+    Square {
+        amplitude: f64,
+        period: f64,
+    },
+    Step {
+        amplitude: f64,
+        step_time: f64,
+    },
+    Sine {
+        amplitude: f64,
+        period: f64,
+    },
+    Piecewise {
+        t: Vec<f64>,
+        r: Vec<f64>,
+    },
+    /// One setpoint per tracked output.
+    Several(Schedule),
 }
 
 impl Reference {
@@ -62,8 +82,15 @@ impl Reference {
                     field: "reference.path".to_string(),
                     message: format!("cannot read {path}: {e}"),
                 })?;
-                let (t, r) = parse_csv(&text, path)?;
-                Signal::Piecewise { t, r }
+                if config.outputs.len() == 1 {
+                    let (t, r) = parse_csv(&text, path)?;
+                    Signal::Piecewise { t, r }
+                } else {
+                    Signal::Several(Schedule::from_csv_str(&text, config.outputs.len(), path)?)
+                }
+            }
+            ReferenceKind::Steps => {
+                Signal::Several(Schedule::from_rows(&config.steps, config.outputs.len(), "reference.steps", origin)?)
             }
         };
         Ok(Reference { signal, offset: config.offset })
@@ -102,8 +129,38 @@ impl Reference {
                 let i = ts.partition_point(|&ti| ti <= t);
                 r[i.saturating_sub(1)]
             }
+            Signal::Several(schedule) => {
+                let mut first = [0.0];
+                schedule.values_into(t, &mut first);
+                first[0]
+            }
         };
         s + self.offset
+    }
+
+    /// The number of tracked outputs the signal has a setpoint for.
+    pub fn outputs(&self) -> usize {
+        match &self.signal {
+            Signal::Several(schedule) => schedule.width(),
+            _ => 1,
+        }
+    }
+
+    /// The setpoints of the tracked outputs at time t, into the first [`outputs`](Self::outputs)
+    /// entries of `out`. Allocation-free.
+    pub fn values_into(&self, t: f64, out: &mut [f64]) {
+        match &self.signal {
+            Signal::Several(schedule) => {
+                schedule.values_into(t, out);
+                let w = schedule.width().min(out.len());
+                out[..w].iter_mut().for_each(|v| *v += self.offset);
+            }
+            _ => {
+                if let Some(first) = out.first_mut() {
+                    *first = self.value(t);
+                }
+            }
+        }
     }
 
     /// The largest |r(t)| over all t: exact for `square`, `step` and `csv`, an upper bound for
@@ -114,6 +171,7 @@ impl Reference {
             Signal::Square { amplitude, .. } | Signal::Sine { amplitude, .. } => offset + amplitude.abs(),
             Signal::Step { amplitude, .. } => offset.max((self.offset + amplitude).abs()),
             Signal::Piecewise { r, .. } => r.iter().map(|v| (v + self.offset).abs()).fold(offset, f64::max),
+            Signal::Several(schedule) => offset + schedule.magnitude_bound(),
         }
     }
 
@@ -160,8 +218,40 @@ fn check_fields(config: &ReferenceConfig, origin: &str) -> Result<(), ConfigErro
             Some(p) if p.trim().is_empty() => return Err(bad("reference.path", "is empty".to_string())),
             Some(_) => {}
         },
+        ReferenceKind::Steps => {}
+    }
+    if config.outputs.is_empty() {
+        return Err(bad("reference.outputs", "is empty: name at least one output to track".to_string()));
+    }
+    if let Some(i) = (1..config.outputs.len()).find(|&i| config.outputs[..i].contains(&config.outputs[i])) {
+        return Err(bad(&format!("reference.outputs[{i}]"), format!("output {} is named twice", config.outputs[i])));
+    }
+    let several = matches!(config.kind, ReferenceKind::Csv | ReferenceKind::Steps);
+    if config.outputs.len() > 1 && !several {
+        return Err(bad(
+            "reference.outputs",
+            format!(
+                "{} tracked outputs, but kind = \"{}\" is one signal: use kind = \"steps\" or \"csv\" with a \
+                 setpoint per output",
+                config.outputs.len(),
+                serde_plain_kind(config.kind)
+            ),
+        ));
+    }
+    if config.kind != ReferenceKind::Steps && !config.steps.is_empty() {
+        return Err(bad("reference.steps", "is read only with kind = \"steps\"".to_string()));
     }
     Ok(())
+}
+
+fn serde_plain_kind(kind: ReferenceKind) -> &'static str {
+    match kind {
+        ReferenceKind::Square => "square",
+        ReferenceKind::Step => "step",
+        ReferenceKind::Sine => "sine",
+        ReferenceKind::Csv => "csv",
+        ReferenceKind::Steps => "steps",
+    }
 }
 
 /// Parses `t,r` CSV: the header, then at least one row of two finite numbers, t strictly
@@ -227,7 +317,16 @@ mod tests {
     use crate::plant::nominal_model;
 
     fn cfg(kind: ReferenceKind) -> ReferenceConfig {
-        ReferenceConfig { kind, amplitude: 0.2, period: 20.0, offset: 0.0, step_time: None, path: None }
+        ReferenceConfig {
+            kind,
+            amplitude: 0.2,
+            period: 20.0,
+            offset: 0.0,
+            step_time: None,
+            path: None,
+            outputs: vec![0],
+            steps: Vec::new(),
+        }
     }
 
     #[test]

@@ -40,7 +40,7 @@ impl Scenario {
     pub fn build(config: Config, origin: &str) -> Result<Scenario, ConfigError> {
         let (model, reference) = config.check(origin)?;
         let n_s = learner::features::feature_dim(model.n());
-        let constraint_spec = ConstraintSpec::for_config(&config, &model);
+        let constraint_spec = ConstraintSpec::for_config(&config, &model)?;
         let constraints = constraint_spec.compile(Some(model.m()), n_s).map_err(|e| ConfigError::Invalid {
             path: origin.to_string(),
             // Too many rows at a horizon above 1 is the horizon's doing: H copies of each row.

@@ -51,7 +51,7 @@ pub fn replay(dir: &Path) -> Result<ExpertReplay, ReproduceError> {
     let refs: Vec<&str> = names.iter().map(String::as_str).collect();
     let columns = read_columns(&plant_log, &refs)
         .ok_or_else(|| ReproduceError(format!("{}: missing or without the columns {names:?}", plant_log.display())))?;
-    let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
+    let problem = ExpertProblem::from_config(&model, &config).expect("a validated configuration");
     let build = |settings: ExpertSettings| {
         ExpertMpc::new(problem.clone(), settings).map_err(|e| ReproduceError(format!("expert replay: {e}")))
     };

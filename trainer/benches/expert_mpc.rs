@@ -147,7 +147,7 @@ fn closed_loop(case: &Case, samples: usize, dump: Option<&std::path::Path>) -> V
 fn problem_of(case: &Case) -> ExpertProblem {
     let config = Config::default_config();
     let model = model::plant::nominal_model(&config.plant).unwrap();
-    let mut problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
+    let mut problem = ExpertProblem::from_config(&model, &config).expect("a validated configuration");
     problem.r = nalgebra::DMatrix::from_element(1, 1, case.r);
     if let Some(bound) = case.rate_bound {
         problem.x_min = Some(vec![f64::NEG_INFINITY, -bound]);

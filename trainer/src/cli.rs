@@ -222,7 +222,7 @@ pub fn run_expert(
 ) -> Result<ExpertSummary, CliError> {
     let Scenario { config, model, .. } = Scenario::load(config).map_err(|e| CliError(e.to_string()))?;
     let (n, m) = (model.n(), model.m());
-    let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
+    let problem = ExpertProblem::from_config(&model, &config).map_err(|e| CliError(e.to_string()))?;
     let solver = solver.unwrap_or(config.expert.solver);
     let settings = ExpertSettings {
         solver,

@@ -403,3 +403,48 @@ fn a_plant_with_two_inputs_and_three_states_gives_the_same_mpc_on_both_solvers()
     }
     assert!(compared >= 40 && at_bound >= 5, "{compared} states compared, {at_bound} at an input bound");
 }
+
+#[test]
+fn general_state_rows_bind_the_plan_alike_on_both_solvers() {
+    // The plant above with rows G x ≤ g instead of a box: a weighted sum of two states (an
+    // output bound) and a difference of two (a rate-like bound), as a process plant's are.
+    let a = DMatrix::from_row_slice(3, 3, &[1.0, 0.1, 0.0, -0.05, 0.98, 0.1, 0.0, -0.1, 0.95]);
+    let b = DMatrix::from_row_slice(3, 2, &[0.0, 0.05, 0.1, 0.0, 0.05, 0.1]);
+    let mut problem =
+        ExpertProblem::new(a.clone(), b.clone(), &[10.0, 1.0, 1.0], &[0.1, 0.05], 20, &[-1.0, -2.0], &[1.0, 0.5]);
+    problem.state_rows = vec![vec![1.0, 0.5, 0.0], vec![0.0, -1.0, 1.0], vec![-1.0, 0.0, -1.0]];
+    problem.state_rhs = vec![0.35, 0.45, 0.35];
+    let mut exact = ExpertMpc::new(problem.clone(), ExpertSettings::default()).unwrap();
+    let mut reference = ExpertMpc::new(problem.clone(), ExpertSettings::tight()).unwrap();
+    let (x_r, u_r) = ([0.0; 3], [0.0; 2]);
+    let (mut compared, mut binding) = (0, 0);
+    let mut plan = vec![0.0; 40];
+    for i in 0..60 {
+        let t = i as f64 * 0.37;
+        let x = [0.5 * t.sin(), 0.4 * (1.3 * t).cos(), 0.3 * (0.7 * t).sin()];
+        let (mut u, mut u_ref) = ([0.0; 2], [0.0; 2]);
+        let rep = exact.solve(&x, &x_r, &u_r, &mut u);
+        let rep_ref = reference.solve(&x, &x_r, &u_r, &mut u_ref);
+        assert_eq!(rep.outcome.is_solved(), rep_ref.outcome.is_solved(), "x = {x:?}");
+        if !rep.outcome.is_solved() {
+            continue;
+        }
+        for c in 0..2 {
+            assert!((u[c] - u_ref[c]).abs() <= 1e-6, "x = {x:?}: u = {u:?}, clarabel {u_ref:?}");
+        }
+        assert!((rep.value - rep_ref.value).abs() <= 1e-6 * (1.0 + rep.value), "x = {x:?}");
+        // The rows hold on every predicted state, and some bind.
+        exact.plan_into(&mut plan);
+        let mut state = nalgebra::DVector::from_column_slice(&x);
+        for k in 0..20 {
+            state = &a * &state + &b * nalgebra::DVector::from_column_slice(&plan[2 * k..2 * k + 2]);
+            for (row, g) in problem.state_rows.iter().zip(&problem.state_rhs) {
+                let lhs: f64 = row.iter().zip(state.iter()).map(|(e, x)| e * x).sum();
+                assert!(lhs <= g + 1e-9, "x = {x:?}, step {k}: {lhs} > {g}");
+                binding += usize::from((lhs - g).abs() < 1e-9);
+            }
+        }
+        compared += 1;
+    }
+    assert!(compared >= 40 && binding >= 20, "{compared} states compared, {binding} rows binding");
+}

@@ -43,12 +43,12 @@ fn fixture() -> Fixture {
 }
 
 fn expert(f: &Fixture) -> ExpertMpc {
-    let problem = ExpertProblem::from_config(&f.model.a, &f.model.b, &f.config.expert, &f.config.plant);
+    let problem = ExpertProblem::from_config(&f.model, &f.config).unwrap();
     ExpertMpc::new(problem, ExpertSettings::default()).unwrap()
 }
 
 fn constraints(f: &Fixture) -> LearnerConstraints {
-    ConstraintSpec::for_config(&f.config, &f.model).compile(Some(1), f.n_s).unwrap()
+    ConstraintSpec::for_config(&f.config, &f.model).unwrap().compile(Some(1), f.n_s).unwrap()
 }
 
 /// The reference of sample k: a square wave of ±0.2 rad switching every 40 samples.

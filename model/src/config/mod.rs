@@ -162,6 +162,19 @@ pub struct FopdtConfig {
     /// θ_ij ≥ 0, seconds (any delay: one that is not a whole number of samples is realized
     /// exactly too).
     pub delays: Vec<Vec<f64>>,
+    /// How many of the last columns are unmeasured disturbances (inputs the controller does not
+    /// set); the others are the manipulated inputs, as many as `plant.u_min` has. With
+    /// disturbances the controller's state carries the output disturbance estimate d̂
+    /// ([`crate::plant::process`]).
+    #[serde(default)]
+    pub disturbances: usize,
+    /// The disturbances over time, piecewise constant: rows `[t, d₁, …]` (seconds, then one
+    /// value per disturbance column). Without it (and without `disturbance_csv`) they stay 0.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub disturbance_steps: Vec<Vec<f64>>,
+    /// The same from a CSV file with a header `t,<name>,…` (relative to the working directory).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance_csv: Option<String>,
 }
 
 /// `[plant.helicopter]`: Jp θ̈ + Dp θ̇ + Ksp sin θ = Kpp V.
@@ -229,9 +242,20 @@ pub struct ReferenceConfig {
     /// Step time, seconds (step).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub step_time: Option<f64>,
-    /// CSV file with `t,r` rows, piecewise constant (csv).
+    /// CSV file with `t,r` rows, piecewise constant (csv); with several tracked outputs, a
+    /// header `t` and one column per output.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path: Option<String>,
+    /// The outputs that track a setpoint, by index into y (default: the first).
+    #[serde(default = "first_output")]
+    pub outputs: Vec<usize>,
+    /// Rows `[t, r₁, …]`, one setpoint per tracked output, piecewise constant (steps).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub steps: Vec<Vec<f64>>,
+}
+
+fn first_output() -> Vec<usize> {
+    vec![0]
 }
 
 /// Which reference signal.
@@ -246,6 +270,8 @@ pub enum ReferenceKind {
     Sine,
     /// Piecewise constant from a CSV file.
     Csv,
+    /// Piecewise constant from the rows of `steps`, one column per tracked output.
+    Steps,
 }
 
 /// `[expert]`: the MPC (20).
@@ -264,6 +290,27 @@ pub struct ExpertConfig {
     /// Optional upper state bounds for the MPC (n numbers; `inf` leaves a state unbounded above).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub x_max: Option<Vec<f64>>,
+    /// Optional output weights (p numbers): Q gains Cᵀ diag(q_y) C, a cost on y − r.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_y: Option<Vec<f64>>,
+    /// Optional move weights (m numbers), a cost on (u_k − u_{k−1})²: only for a plant whose
+    /// state carries its last inputs (`kind = "fopdt"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_du: Option<Vec<f64>>,
+    /// Optional rate bounds |u_k − u_{k−1}| ≤ du_max per sample (m numbers; `inf` for none):
+    /// only for `kind = "fopdt"`, whose state carries u_{k−1}.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub du_max: Option<Vec<f64>>,
+    /// Optional lower output bounds on y₁ … y_N (p numbers; `-inf` for none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub y_min: Option<Vec<f64>>,
+    /// Optional upper output bounds on y₁ … y_N (p numbers; `inf` for none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub y_max: Option<Vec<f64>>,
+    /// The steady input preferred where the setpoints leave it free (m numbers; zero when
+    /// absent): a process plant's target calculation ([`crate::target`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub u_target: Option<Vec<f64>>,
     /// Which solver solves the MPC.
     #[serde(default)]
     pub solver: ExpertSolver,
@@ -644,8 +691,9 @@ impl Config {
             ));
         }
         // validate_plant_config checked that x0 has the plant's n entries.
-        let n = p.x0.len();
-        if e.q.len() != n {
+        let n = model.n();
+        // Empty: no weight on the state itself (a process plant weighs its outputs, expert.q_y).
+        if !e.q.is_empty() && e.q.len() != n {
             return Err(bad("expert.q", format!("{} numbers but the plant has {n} states", e.q.len())));
         }
         if let Some((i, v)) = e.q.iter().enumerate().find(|(_, v)| !(v.is_finite() && **v >= 0.0)) {
@@ -690,6 +738,25 @@ impl Config {
                 ));
             }
         }
+        crate::problem::state_problem(self, &model, origin)?;
+        if p.kind != PlantKind::Fopdt && self.reference.outputs != [0] {
+            return Err(bad(
+                "reference.outputs",
+                format!(
+                    "{:?}: this plant's reference is its first output's (several tracked outputs, or another, need \
+                     plant.kind = \"fopdt\")",
+                    self.reference.outputs
+                ),
+            ));
+        }
+        crate::target::Target::new(self, &model, origin)?;
+        if self.reference.outputs.len() > model.p() {
+            return Err(bad(
+                "reference.outputs",
+                format!("{} tracked outputs but the plant has {}", self.reference.outputs.len(), model.p()),
+            ));
+        }
+        crate::plant::disturbance_schedule(p, origin)?;
         let h = self.learner.horizon;
         if h == 0 || h > self.expert.horizon {
             return Err(bad(
@@ -908,8 +975,8 @@ mod tests {
                 "c.toml: learner.method: online: a learner horizon of 5 is learned by the inverse method only",
             ),
             (
-                "[learner]\nhorizon = 33\n",
-                "c.toml: learner.horizon: 33 steps of 1 inputs are 33 decisions, above the 32",
+                "[learner]\nhorizon = 49\n",
+                "c.toml: learner.horizon: 49 steps of 1 inputs are 49 decisions, above the 48",
             ),
             ("[expert]\nhorizon = 1000000\n", "c.toml: expert.horizon: 1000000 is above 10000"),
             ("[expert]\nq = [1.0]\n", "c.toml: expert.q: 1 numbers but the plant has 2 states"),

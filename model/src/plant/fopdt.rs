@@ -159,28 +159,51 @@ impl TransferTable {
         (samples.floor() as usize, samples - samples.floor())
     }
 
+    /// The table of the chosen inputs only (in that order), with every output.
+    ///
+    /// # Panics
+    /// On an input index beyond the table: a programming error.
+    pub fn select_inputs(&self, inputs: &[usize]) -> TransferTable {
+        let channels = (0..self.p).flat_map(|i| inputs.iter().map(move |&j| (i, j))).map(|(i, j)| self.channel(i, j));
+        TransferTable { p: self.p, m: inputs.len(), channels: channels.collect() }
+    }
+
+    /// The delay line lengths L_j at sample period `ts`: the oldest input any channel of input j
+    /// reads, and at least `min_line`.
+    pub fn line_lengths(&self, ts: f64, min_line: usize) -> Vec<usize> {
+        (0..self.m)
+            .map(|j| {
+                (0..self.p)
+                    .map(|i| {
+                        let (d, f) = Self::delay_in_samples(self.channel(i, j).delay, ts);
+                        d + usize::from(f > 0.0)
+                    })
+                    .fold(min_line, usize::max)
+            })
+            .collect()
+    }
+
     /// The exact discrete realization at sample period `ts` (in the table's time unit): the
     /// state [z_00 … z_(p−1)(m−1), w_0,1 … w_0,L_0, w_1,1 …] (module docs).
     ///
     /// # Errors
     /// [`TableError::SamplePeriod`] for a sample period that is not positive.
     pub fn discretize(&self, ts: f64) -> Result<DiscreteModel, TableError> {
+        self.discretize_with_lines(ts, 0)
+    }
+
+    /// [`discretize`](Self::discretize) with every delay line at least `min_line` long: with
+    /// two, the state holds u_{k−1} and u_{k−2} of every input, which a rate bound or a move
+    /// weight reads ([`line_lengths`](Self::line_lengths) gives where they are).
+    ///
+    /// # Errors
+    /// [`TableError::SamplePeriod`] for a sample period that is not positive.
+    pub fn discretize_with_lines(&self, ts: f64, min_line: usize) -> Result<DiscreteModel, TableError> {
         if !(ts.is_finite() && ts > 0.0) {
             return Err(TableError::SamplePeriod(ts));
         }
         let (p, m) = (self.p, self.m);
-        // Delay line lengths: the oldest input any channel of that input reads.
-        let lines: Vec<usize> = (0..m)
-            .map(|j| {
-                (0..p)
-                    .map(|i| {
-                        let (d, f) = Self::delay_in_samples(self.channel(i, j).delay, ts);
-                        d + usize::from(f > 0.0)
-                    })
-                    .max()
-                    .unwrap_or(0)
-            })
-            .collect();
+        let lines = self.line_lengths(ts, min_line);
         let line_start: Vec<usize> =
             lines.iter().scan(p * m, |next, &len| Some(std::mem::replace(next, *next + len))).collect();
         let n = p * m + lines.iter().sum::<usize>();

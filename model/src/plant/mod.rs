@@ -11,12 +11,15 @@
 //! - [`Helicopter`]: the nonlinear pitch axis (right-hand side, RK4 under ZOH, linearization);
 //! - [`fopdt::TransferTable`]: a table of first-order-plus-dead-time channels realized exactly
 //!   in discrete time with delay states (the Shell heavy-oil fractionator,
-//!   [`fopdt::SHELL_FRACTIONATOR`]).
+//!   [`fopdt::SHELL_FRACTIONATOR`]), and [`process::ProcessModel`]: such a table with
+//!   unmeasured disturbance columns as its controller sees it (the model state and the output
+//!   disturbance estimate).
 
 pub mod expm;
 pub mod fopdt;
 pub mod helicopter;
 pub mod lti;
+pub mod process;
 
 pub use expm::{expm, zoh, ExpmError};
 pub use helicopter::Helicopter;
@@ -208,9 +211,17 @@ pub fn continuous_model(config: &PlantConfig, origin: &str) -> Result<Option<lti
     }
 }
 
-/// The `[plant.fopdt]` table realized at the sample period, checked: its inputs against
-/// `plant.u_min`, its states against the learner's capacity.
-fn fopdt_model(config: &PlantConfig, origin: &str) -> Result<DiscreteModel, ConfigError> {
+/// The `[plant.fopdt]` table realized at the sample period as its controller sees it
+/// ([`process::ProcessModel`]), checked: its columns against `plant.u_min` and
+/// `plant.fopdt.disturbances`, its states against the learner's capacity. `None` for the other
+/// kinds of plant.
+///
+/// # Errors
+/// [`ConfigError::Invalid`] naming the field.
+pub fn process_model(config: &PlantConfig, origin: &str) -> Result<Option<process::ProcessModel>, ConfigError> {
+    if config.kind != PlantKind::Fopdt {
+        return Ok(None);
+    }
     let bad = |field: String, message: String| ConfigError::Invalid { path: origin.to_string(), field, message };
     let section = config.fopdt.as_ref().ok_or_else(|| {
         bad(
@@ -227,28 +238,85 @@ fn fopdt_model(config: &PlantConfig, origin: &str) -> Result<DiscreteModel, Conf
         };
         bad(field, e.to_string())
     })?;
-    let m = config.u_min.len();
-    if table.inputs() != m {
+    let (m, disturbances) = (config.u_min.len(), section.disturbances);
+    if table.inputs() != m + disturbances {
+        let (field, what) = if disturbances == 0 {
+            ("plant.fopdt.gains", String::new())
+        } else {
+            ("plant.fopdt.disturbances", format!(" and plant.fopdt.disturbances = {disturbances}"))
+        };
         return Err(bad(
-            "plant.fopdt.gains".to_string(),
-            format!("{} inputs (columns) but plant.u_min has {m}", table.inputs()),
-        ));
-    }
-    let model =
-        table.discretize(config.sample_period).map_err(|e| bad("plant.sample_period".to_string(), e.to_string()))?;
-    let max = learner::limits::MAX_STATES;
-    if model.n() > max {
-        return Err(bad(
-            "plant.fopdt".to_string(),
+            field.to_string(),
             format!(
-                "the table's exact realization at Ts = {} s has {} states (a channel state each and the inputs' \
-                 delay lines), above the {max} the learner holds",
-                config.sample_period,
-                model.n()
+                "the table has {} input columns but plant.u_min has {m} inputs{what} (columns: the manipulated \
+                 inputs, then the disturbances)",
+                table.inputs()
             ),
         ));
     }
-    Ok(model)
+    if m == 0 {
+        return Err(bad("plant.u_min".to_string(), "no inputs: the controller needs at least one".to_string()));
+    }
+    let ts = config.sample_period;
+    let plant = process::ProcessModel::from_table(&table, m, disturbances, ts)
+        .map_err(|e| bad("plant.sample_period".to_string(), e.to_string()))?;
+    let max = learner::limits::MAX_STATES;
+    let n = plant.control.n();
+    if n > max {
+        let estimate = if plant.estimates_disturbance() { ", and the disturbance estimate of each output" } else { "" };
+        return Err(bad(
+            "plant.fopdt".to_string(),
+            format!(
+                "the table's exact realization at Ts = {ts} s has {n} states (a channel state each and the inputs' \
+                 delay lines{estimate}), above the {max} the learner holds"
+            ),
+        ));
+    }
+    Ok(Some(plant))
+}
+
+/// The unmeasured disturbances of `[plant.fopdt]` over time (`disturbance_steps` or
+/// `disturbance_csv`, read here); `None` when the plant has none or they stay 0.
+///
+/// # Errors
+/// [`ConfigError`] naming the field, or the CSV file and line.
+pub fn disturbance_schedule(
+    config: &PlantConfig,
+    origin: &str,
+) -> Result<Option<crate::schedule::Schedule>, ConfigError> {
+    let Some(section) = config.fopdt.as_ref().filter(|_| config.kind == PlantKind::Fopdt) else {
+        return Ok(None);
+    };
+    let bad = |field: &str, message: String| ConfigError::Invalid {
+        path: origin.to_string(),
+        field: field.to_string(),
+        message,
+    };
+    let width = section.disturbances;
+    match (&section.disturbance_steps[..], &section.disturbance_csv) {
+        ([], None) => Ok(None),
+        ([_, ..], Some(_)) => Err(bad(
+            "plant.fopdt.disturbance_csv",
+            "and plant.fopdt.disturbance_steps both given: one or the other".to_string(),
+        )),
+        (_, _) if width == 0 => Err(bad(
+            "plant.fopdt.disturbances",
+            "0, but the disturbances are given over time: say how many columns of the table are disturbances"
+                .to_string(),
+        )),
+        (rows, None) => {
+            crate::schedule::Schedule::from_rows(rows, width, "plant.fopdt.disturbance_steps", origin).map(Some)
+        }
+        ([], Some(path)) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| bad("plant.fopdt.disturbance_csv", format!("cannot read {path}: {e}")))?;
+            crate::schedule::Schedule::from_csv_str(&text, width, path).map(Some)
+        }
+    }
+}
+
+fn fopdt_model(config: &PlantConfig, origin: &str) -> Result<DiscreteModel, ConfigError> {
+    Ok(process_model(config, origin)?.expect("kind = fopdt").control)
 }
 
 /// The nominal discrete model of the configured plant: the exact ZOH discretization at
@@ -358,11 +426,22 @@ pub fn validate_plant_config(config: &PlantConfig, origin: &str) -> Result<(), C
     };
     if config.x0.len() != n {
         let what = if config.kind == PlantKind::Fopdt {
-            " (the exact realization of [plant.fopdt]: a state per channel and the inputs' delay lines; at rest, all zero)"
+            " (the exact realization of [plant.fopdt]: a state per channel, the inputs' delay lines and, with \
+             disturbances, each output's disturbance estimate; at rest, all zero)"
         } else {
             ""
         };
         return Err(bad("plant.x0", format!("{} numbers but the plant has {n} states{what}", config.x0.len())));
+    }
+    if let Some(process) = process_model(config, origin)?.filter(|p| p.estimates_disturbance()) {
+        // The disturbances' own states start at rest, so their effect on the outputs does too.
+        let nx = process.model_states();
+        if let Some((i, v)) = config.x0.iter().enumerate().skip(nx).find(|(_, v)| **v != 0.0) {
+            return Err(bad(
+                &format!("plant.x0[{i}]"),
+                format!("{v}: the disturbance estimate d̂ starts at 0 (the disturbances start at rest)"),
+            ));
+        }
     }
     Ok(())
 }
@@ -405,11 +484,37 @@ mod tests {
         let e = with("delays = [[60.0, 180.0], [420.0, 180.0]]", "delays = [[60.0, 180.0]]");
         assert!(e.contains("plant.fopdt.delays") && e.contains("1×2 but the gains are 2×2"), "{e}");
         let e = with("u_min = [-1.0, -1.0]\nu_max = [1.0, 1.0]", "u_min = [-1.0]\nu_max = [1.0]");
-        assert!(e.contains("plant.fopdt.gains") && e.contains("2 inputs (columns) but plant.u_min has 1"), "{e}");
+        assert!(e.contains("plant.fopdt.gains") && e.contains("2 input columns but plant.u_min has 1"), "{e}");
+        // The second column as an unmeasured disturbance: one input, and the estimate of both outputs.
+        let c = Config::from_toml_str(
+            &WOOD_BERRY
+                .replace("u_min = [-1.0, -1.0]\nu_max = [1.0, 1.0]", "u_min = [-1.0]\nu_max = [1.0]")
+                .replace(
+                    "delays = [[60.0, 180.0], [420.0, 180.0]]\n",
+                    "delays = [[60.0, 180.0], [420.0, 180.0]]\ndisturbances = 1\n",
+                )
+                .replace(
+                    "x0 = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+                    "x0 = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+                )
+                .replace("r = [1.0, 1.0]", "r = [1.0]")
+                .replace(
+                    "q = [1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+                    "q = []\nq_y = [1.0, 1.0]",
+                ),
+            "wb.toml",
+        );
+        let model = nominal_model(&c.unwrap().plant).unwrap();
+        assert_eq!((model.n(), model.m(), model.p()), (2 + 7 + 2, 1, 2), "channels, a line of 7, d̂ of 2 outputs");
+        let e = with(
+            "delays = [[60.0, 180.0], [420.0, 180.0]]\n",
+            "delays = [[60.0, 180.0], [420.0, 180.0]]\ndisturbances = 1\n",
+        );
+        assert!(e.contains("plant.fopdt.disturbances") && e.contains("2 input columns"), "{e}");
         let e = with("x0 = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]", "x0 = [0.0, 0.0]");
         assert!(e.contains("plant.x0") && e.contains("14 states") && e.contains("delay lines"), "{e}");
         let e = with("[60.0, 180.0], [420.0, 180.0]", "[60.0, 180.0], [4200.0, 180.0]");
-        assert!(e.contains("plant.fopdt") && e.contains("77 states") && e.contains("above the 16"), "{e}");
+        assert!(e.contains("plant.fopdt") && e.contains("77 states") && e.contains("above the 40"), "{e}");
         let e = with("[plant.fopdt]", "[plant.fopdt_table]");
         assert!(e.contains("fopdt"), "{e}");
     }

@@ -78,6 +78,7 @@ impl HorizonQp {
             }
         }
         let n_eq = rows_b.len();
+        let state_rows = problem.state_constraint_rows();
         for k in 0..horizon {
             for i in 0..m {
                 if problem.u_max[i].is_finite() {
@@ -89,15 +90,11 @@ impl HorizonQp {
                     rows_b.push(-problem.u_min[i]);
                 }
             }
-            for i in 0..n {
-                if let Some(hi) = problem.x_max.as_ref().filter(|hi| hi[i].is_finite()) {
-                    entries.push((rows_b.len(), x_at(k + 1) + i, 1.0));
-                    rows_b.push(hi[i]);
+            for (e, bound) in &state_rows {
+                for (i, &v) in e.iter().enumerate().filter(|(_, v)| **v != 0.0) {
+                    entries.push((rows_b.len(), x_at(k + 1) + i, v));
                 }
-                if let Some(lo) = problem.x_min.as_ref().filter(|lo| lo[i].is_finite()) {
-                    entries.push((rows_b.len(), x_at(k + 1) + i, -1.0));
-                    rows_b.push(-lo[i]);
-                }
+                rows_b.push(*bound);
             }
         }
         let n_rows = rows_b.len();

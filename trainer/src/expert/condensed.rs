@@ -10,7 +10,8 @@
 //!
 //! with Q̄ = blkdiag(Q, …, Q, P), R̄ = blkdiag(R, …, R), and X_r, U_r the target repeated. The
 //! input box is one row per finite bound and step (one nonzero: its slack costs one flop); a
-//! bound on component c of x_{i+1} is the row ±Γ_{(i,c)} with right-hand side ±bound ∓ (Φ x)_{(i,c)}.
+//! state row e x_{i+1} ≤ b (a bound on a component, e = ±e_c, or a row of G) is the row e Γ_i
+//! with right-hand side b − e Φ_i x, Γ_i and Φ_i the block rows of x_{i+1}.
 //! 𝐇 and the rows are fixed, so the solver factorizes them once. Per sample only u₀ = −𝐇⁻¹f
 //! and W change, both affine in (x, x_r, u_r) with gains computed here once: a sample costs
 //! O(N·m·n) before the solve, and the solve starts from the previous sample's active set, which
@@ -73,9 +74,12 @@ pub struct CondensedQp {
     w0: Vec<f64>,
     w_x: Vec<f64>,
     first_state_row: usize,
-    /// What each row bounds: (step i, component c, +1 for an upper bound, −1 for a lower one);
-    /// input rows first (c an input), then state rows (c a state of x_{i+1}).
+    /// What each input row bounds: (step i, input c, +1 for an upper bound, −1 for a lower
+    /// one); then, for each state row, (step i, which of `state_rows`).
     row_bounds: Vec<(usize, usize, f64)>,
+    state_row_of: Vec<(usize, usize)>,
+    /// The state rows e (n each) of [`ExpertProblem::state_constraint_rows`].
+    state_rows: Vec<Vec<f64>>,
     /// Scratch for the multipliers (d).
     mu: Vec<f64>,
     /// The target of `u0_target` (NaN before the first solve, so it is computed then).
@@ -105,9 +109,8 @@ impl CondensedQp {
         let (n, m) = (problem.n(), problem.m());
         let nu = horizon * m;
         let input_rows = problem.u_max.iter().chain(&problem.u_min).filter(|b| b.is_finite()).count();
-        let finite = |v: &Option<Vec<f64>>| v.as_ref().map_or(0, |v| v.iter().filter(|b| b.is_finite()).count());
-        let state_rows = finite(&problem.x_max) + finite(&problem.x_min);
-        let d = horizon * (input_rows + state_rows);
+        let state_constraints = problem.state_constraint_rows();
+        let d = horizon * (input_rows + state_constraints.len());
         let bytes = floats_len(nu, d).saturating_mul(8);
         if bytes > MAX_SOLVER_BYTES {
             return Err(ExpertError::Invalid(format!(
@@ -178,22 +181,19 @@ impl CondensedQp {
         }
         let first_state_row = row;
         let mut w_x = vec![0.0; (d - first_state_row) * n];
+        let mut state_row_of = Vec::with_capacity(d - first_state_row);
         for i in 0..horizon {
-            for c in 0..n {
-                let bounds =
-                    [(problem.x_max.as_ref().map(|v| v[c]), 1.0), (problem.x_min.as_ref().map(|v| v[c]), -1.0)];
-                for (bound, sign) in bounds {
-                    let Some(bound) = bound.filter(|b| b.is_finite()) else { continue };
-                    for j in 0..nu {
-                        rows[row * nu + j] = sign * gamma[(i * n + c, j)];
-                    }
-                    w0[row] = sign * bound;
-                    for k in 0..n {
-                        w_x[(row - first_state_row) * n + k] = -sign * phi[(i * n + c, k)];
-                    }
-                    row_bounds.push((i, c, sign));
-                    row += 1;
+            let (gamma_i, phi_i) = (gamma.view((i * n, 0), (n, nu)), phi.view((i * n, 0), (n, n)));
+            for (r, (e, bound)) in state_constraints.iter().enumerate() {
+                let e = nalgebra::RowDVector::from_row_slice(e);
+                let (on_inputs, on_state) = (&e * gamma_i, &e * phi_i);
+                rows[row * nu..(row + 1) * nu].copy_from_slice(on_inputs.as_slice());
+                w0[row] = *bound;
+                for k in 0..n {
+                    w_x[(row - first_state_row) * n + k] = -on_state[k];
                 }
+                state_row_of.push((i, r));
+                row += 1;
             }
         }
         debug_assert_eq!(row, d);
@@ -218,6 +218,8 @@ impl CondensedQp {
             w_x,
             first_state_row,
             row_bounds,
+            state_row_of,
+            state_rows: state_constraints.into_iter().map(|(e, _)| e).collect(),
             mu: vec![0.0; d],
             target: vec![f64::NAN; n + m],
             u0_target: vec![0.0; nu],
@@ -252,9 +254,10 @@ impl CondensedQp {
         &self.solver
     }
 
-    /// The multipliers of the last solve, net per bounded quantity (upper minus lower bound's):
-    /// `inputs[i·m + c]` for u_i's component c, `states[i·n + c]` for x_{i+1}'s. With them the
-    /// Lagrangian of (20) is stationary at the plan: 2R(u_i − u_r) + Bᵀλ_{i+1} + inputs_i = 0
+    /// The multipliers of the last solve, net per bounded quantity: `inputs[i·m + c]` for u_i's
+    /// component c (upper minus lower bound's), `states[i·n .. (i+1)·n]` the rows' pull on
+    /// x_{i+1}, Σ_r μ_r e_r over its state rows (for a bound on component c: ±μ at c). With them
+    /// the Lagrangian of (20) is stationary at the plan: 2R(u_i − u_r) + Bᵀλ_{i+1} + inputs_i = 0
     /// with the adjoint λ_i = 2Q(x_i − x_r) + states_{i−1} + Aᵀλ_{i+1}.
     pub fn bound_multipliers(&mut self, inputs: &mut [f64], states: &mut [f64]) {
         let (n, m, fs) = (self.n, self.m, self.first_state_row);
@@ -262,10 +265,14 @@ impl CondensedQp {
         states[..self.horizon * n].fill(0.0);
         self.solver.multipliers(&mut self.mu);
         for (row, &(i, c, sign)) in self.row_bounds.iter().enumerate() {
-            if row < fs {
-                inputs[i * m + c] += sign * self.mu[row];
-            } else {
-                states[i * n + c] += sign * self.mu[row];
+            inputs[i * m + c] += sign * self.mu[row];
+        }
+        for (r, &(i, which)) in self.state_row_of.iter().enumerate() {
+            let mu = self.mu[fs + r];
+            if mu != 0.0 {
+                for (out, e) in states[i * n..(i + 1) * n].iter_mut().zip(&self.state_rows[which]) {
+                    *out += mu * e;
+                }
             }
         }
     }

@@ -3,8 +3,13 @@
 //!
 //! ```text
 //!   V_N*(x) = min  Σ_{i<N} ‖x_i − x_r‖²_Q + ‖u_i − u_r‖²_R + ‖x_N − x_r‖²_P          (19), (20)
-//!             s.t. x₀ = x,  x_{i+1} = A x_i + B u_i,  u_min ≤ u_i ≤ u_max,  x_min ≤ x_{i+1} ≤ x_max
+//!             s.t. x₀ = x,  x_{i+1} = A x_i + B u_i,  u_min ≤ u_i ≤ u_max,  x_min ≤ x_{i+1} ≤ x_max,
+//!                  G x_{i+1} ≤ g
 //! ```
+//!
+//! The general rows G x ≤ g are what a process plant's constraints become on its state: an
+//! output bound (a row of C), or a rate bound |u_k − u_{k−1}| ≤ δ, which is a row on x_{k+1}
+//! when the state carries the inputs' last two values (`model::plant::process`).
 //!
 //! P solves the discrete Riccati equation, so without active constraints the MPC is the LQR law
 //! u = u_r − K(x − x_r). The dynamic-programming split (21) gives the tail cost
@@ -60,6 +65,10 @@ pub struct ExpertProblem {
     pub x_min: Option<Vec<f64>>,
     /// Optional upper state bounds on x₁ … x_N (n numbers).
     pub x_max: Option<Vec<f64>>,
+    /// General rows G x ≤ g on x₁ … x_N: G's rows (n numbers each).
+    pub state_rows: Vec<Vec<f64>>,
+    /// g (one number per row of G).
+    pub state_rhs: Vec<f64>,
 }
 
 impl ExpertProblem {
@@ -85,29 +94,39 @@ impl ExpertProblem {
             u_max: u_max.to_vec(),
             x_min: None,
             x_max: None,
+            state_rows: Vec::new(),
+            state_rhs: Vec::new(),
         }
     }
 
-    /// From the configuration's `[expert]` section and the plant's input box, on a given discrete
-    /// model (`model::plant::nominal_model`).
+    /// From a validated configuration on its controller's model (`Scenario::model`): the
+    /// `[expert]` weights and bounds, the plant's input box, and the general state rows of
+    /// output and rate bounds ([`model::problem`]).
+    ///
+    /// # Errors
+    /// As [`model::problem::state_problem`] (never for a configuration `Config::validate`
+    /// accepted).
     pub fn from_config(
-        model_a: &DMatrix<f64>,
-        model_b: &DMatrix<f64>,
-        expert: &model::config::ExpertConfig,
-        plant: &model::config::PlantConfig,
-    ) -> ExpertProblem {
+        model: &model::plant::DiscreteModel,
+        config: &model::config::Config,
+    ) -> Result<ExpertProblem, model::config::ConfigError> {
+        let general = model::problem::state_problem(config, model, "<configuration>")?;
+        let (expert, plant) = (&config.expert, &config.plant);
         let mut p = ExpertProblem::new(
-            model_a.clone(),
-            model_b.clone(),
-            &expert.q,
+            model.a.clone(),
+            model.b.clone(),
+            &vec![0.0; model.n()],
             &expert.r,
             expert.horizon,
             &plant.u_min,
             &plant.u_max,
         );
+        p.q = general.q;
         p.x_min = expert.x_min.clone();
         p.x_max = expert.x_max.clone();
-        p
+        p.state_rows = general.rows;
+        p.state_rhs = general.rhs;
+        Ok(p)
     }
 
     /// States n.
@@ -118,6 +137,24 @@ impl ExpertProblem {
     /// Inputs m.
     pub fn m(&self) -> usize {
         self.b.ncols()
+    }
+
+    /// Every constraint on a predicted state as a row e x ≤ b: the finite upper bounds
+    /// (e = e_c), the finite lower bounds (e = −e_c), component by component, then G x ≤ g.
+    /// The order the solvers' rows and multipliers follow.
+    pub fn state_constraint_rows(&self) -> Vec<(Vec<f64>, f64)> {
+        let n = self.n();
+        let unit = |c: usize, sign: f64| -> Vec<f64> { (0..n).map(|k| if k == c { sign } else { 0.0 }).collect() };
+        let mut rows = Vec::new();
+        for c in 0..n {
+            for (bounds, sign) in [(&self.x_max, 1.0), (&self.x_min, -1.0)] {
+                if let Some(b) = bounds.as_ref().map(|v| v[c]).filter(|b| b.is_finite()) {
+                    rows.push((unit(c, sign), sign * b));
+                }
+            }
+        }
+        rows.extend(self.state_rows.iter().cloned().zip(self.state_rhs.iter().copied()));
+        rows
     }
 }
 
@@ -362,6 +399,21 @@ impl ExpertMpc {
                 return Err(ExpertError::Invalid(format!("x_min[{i}] = {} is above x_max[{i}] = {}", lo[i], hi[i])));
             }
         }
+        if problem.state_rows.len() != problem.state_rhs.len() {
+            return Err(ExpertError::Dimension(format!(
+                "G has {} rows but g has {} numbers",
+                problem.state_rows.len(),
+                problem.state_rhs.len()
+            )));
+        }
+        for (j, (row, rhs)) in problem.state_rows.iter().zip(&problem.state_rhs).enumerate() {
+            if row.len() != n {
+                return Err(ExpertError::Dimension(format!("G row {j} has {} numbers but n = {n}", row.len())));
+            }
+            if row.iter().any(|v| !v.is_finite()) || rhs.is_nan() {
+                return Err(ExpertError::Invalid(format!("G row {j} or g[{j}] is not finite")));
+            }
+        }
         for (what, mat) in [("A", &problem.a), ("B", &problem.b), ("Q", &problem.q), ("R", &problem.r)] {
             if mat.iter().any(|x| !x.is_finite()) {
                 return Err(ExpertError::Invalid(format!("{what} has a non-finite entry")));
@@ -476,6 +528,7 @@ impl ExpertMpc {
         self.plan_into(&mut plan);
         let near = |v: f64, bound: f64| bound.is_finite() && (v - bound).abs() <= 1e-7 * (1.0 + bound.abs());
         let p = &self.problem;
+        let state_rows = p.state_constraint_rows();
         let mut x = DVector::from_column_slice(&self.last_x);
         for k in 0..horizon {
             let u = DVector::from_column_slice(&plan[k * m..(k + 1) * m]);
@@ -483,8 +536,8 @@ impl ExpertMpc {
                 return true;
             }
             x = &p.a * x + &p.b * u;
-            let bounded = |bounds: &Option<Vec<f64>>, c: usize| bounds.as_ref().is_some_and(|b| near(x[c], b[c]));
-            if k >= steps && (0..n).any(|c| bounded(&p.x_min, c) || bounded(&p.x_max, c)) {
+            let at_bound = |(e, b): &(Vec<f64>, f64)| near(e.iter().zip(x.iter()).map(|(e, x)| e * x).sum(), *b);
+            if k >= steps && state_rows.iter().any(at_bound) {
                 return true;
             }
         }
@@ -541,10 +594,13 @@ impl ExpertMpc {
             self.x1[i] = (0..n).map(|k| self.problem.a[(i, k)] * x[k]).sum::<f64>()
                 + (0..m).map(|k| self.problem.b[(i, k)] * u[k]).sum::<f64>();
         }
-        let x1_out = (0..n).any(|i| {
-            self.problem.x_max.as_ref().is_some_and(|hi| self.x1[i] > hi[i] + 1e-9 * (1.0 + hi[i].abs()))
-                || self.problem.x_min.as_ref().is_some_and(|lo| self.x1[i] < lo[i] - 1e-9 * (1.0 + lo[i].abs()))
-        });
+        let x1_out =
+            (0..n).any(|i| {
+                self.problem.x_max.as_ref().is_some_and(|hi| self.x1[i] > hi[i] + 1e-9 * (1.0 + hi[i].abs()))
+                    || self.problem.x_min.as_ref().is_some_and(|lo| self.x1[i] < lo[i] - 1e-9 * (1.0 + lo[i].abs()))
+            }) || self.problem.state_rows.iter().zip(&self.problem.state_rhs).any(|(row, &g)| {
+                row.iter().zip(&self.x1).map(|(e, x)| e * x).sum::<f64>() > g + 1e-9 * (1.0 + g.abs())
+            });
         if x1_out {
             return ExpertReport::failed(SolveOutcome::Infeasible);
         }

@@ -43,7 +43,7 @@ struct Plan {
 fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
     let Scenario { config, model, n_s, constraints, .. } = scenario;
     let checked = CheckedOptions::of(&config);
-    let problem = ExpertProblem::from_config(&model.a, &model.b, &config.expert, &config.plant);
+    let problem = ExpertProblem::from_config(&model, &config).map_err(|e| CliError(e.to_string()))?;
     let expert_settings = ExpertSettings {
         solver: config.expert.solver,
         time_limit_s: config.expert.time_budget_ms.map(|ms| ms / 1e3),

@@ -1,0 +1,322 @@
+//! The state and input reference (x_r, u_r) of a sample: the steady state the MPC (20) steers
+//! to, and the x_r of the learner's features s = [x; x − x_r; x_r].
+//!
+//! - [`Target::Scaled`] (the helicopter, `[plant.lti]`): the steady state whose first output is
+//!   r, (x_r, u_r) = r·(x̄, ū) ([`crate::plant::SteadyStateGain`]).
+//! - [`Target::Process`] (`[plant.fopdt]`): the target calculation of an industrial MPC. With
+//!   G = C (I − A)⁻¹ B the steady gains of the manipulated inputs and d̂ the disturbance
+//!   estimate of the controller's state ([`crate::plant::process`]), the steady input is
+//!
+//!   ```text
+//!     u_s = argmin ‖u − u_target‖²  s.t.  G_t u = r − d̂_t,  u_min ≤ u ≤ u_max,  y_min ≤ G u + d̂ ≤ y_max
+//!   ```
+//!
+//!   (t: the tracked outputs): the setpoints met exactly, the freedom left by having more
+//!   inputs than setpoints spent on the preferred input and on the output bounds. The equality
+//!   is eliminated once (u = P e + N t, P = G_t⁺, N an orthonormal basis of G_t's null space),
+//!   so a sample solves a QP in t on the learner's active-set solver. When no steady input meets
+//!   the setpoints within the bounds the target is relaxed: the least-squares setpoint error
+//!   within the bounds (plus 10⁻⁶ of the preference, for a unique answer),
+//!   [`TargetStatus::Relaxed`]. Then x_r = [(I − A)⁻¹ B u_s; d̂] and u_r = u_s.
+//!
+//! Both plant_sim (which publishes x_r) and the trainer (whose MPC needs u_r) compute it from the
+//! same state and setpoints with this code, so they agree to the bit. Allocation-free per sample.
+
+use crate::config::{Config, ConfigError};
+use crate::plant::process::ProcessModel;
+use crate::plant::{DiscreteModel, SteadyStateGain};
+use learner::qp::{ActiveSetSolver, HeapStorage, SolveStatus, SolverSettings};
+use nalgebra::{DMatrix, DVector};
+
+/// How a target was found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TargetStatus {
+    /// The setpoints are met at steady state within every bound.
+    Exact,
+    /// No steady input meets them within the bounds: the nearest in least squares.
+    Relaxed,
+}
+
+/// The reference of each sample. See the module docs.
+pub enum Target {
+    /// (x_r, u_r) = r₀·(x̄, ū), zero when the model has no steady state (then r is always 0,
+    /// which plant_sim checks).
+    Scaled {
+        /// x̄ (n).
+        x_bar: Vec<f64>,
+        /// ū (m).
+        u_bar: Vec<f64>,
+    },
+    /// A process plant's target calculation.
+    Process(Box<ProcessTarget>),
+}
+
+impl std::fmt::Debug for Target {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Target::Scaled { .. } => f.write_str("Target::Scaled"),
+            Target::Process(p) => write!(f, "Target::Process(tracked {:?})", p.tracked),
+        }
+    }
+}
+
+impl Target {
+    /// The target of a configured system on its controller's model.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming `reference.outputs` when a tracked output is not one of
+    /// the model's.
+    pub fn new(config: &Config, model: &DiscreteModel, origin: &str) -> Result<Target, ConfigError> {
+        let process = crate::plant::process_model(&config.plant, origin)?;
+        match process {
+            None => {
+                let (x_bar, u_bar) = match SteadyStateGain::of(model).at(1.0) {
+                    Ok((x, u)) => (x.as_slice().to_vec(), u.as_slice().to_vec()),
+                    Err(_) => (vec![0.0; model.n()], vec![0.0; model.m()]),
+                };
+                Ok(Target::Scaled { x_bar, u_bar })
+            }
+            Some(process) => Ok(Target::Process(Box::new(ProcessTarget::new(config, &process, origin)?))),
+        }
+    }
+
+    /// The tracked outputs' indices into y.
+    pub fn tracked(&self) -> &[usize] {
+        match self {
+            Target::Scaled { .. } => &[0],
+            Target::Process(p) => &p.tracked,
+        }
+    }
+
+    /// (x_r, u_r) for the state `x` (measured) and the tracked outputs' setpoints `r`, into the
+    /// first n and m entries of `x_r` and `u_r`. Allocation-free.
+    pub fn compute(&mut self, x: &[f64], r: &[f64], x_r: &mut [f64], u_r: &mut [f64]) -> TargetStatus {
+        match self {
+            Target::Scaled { x_bar, u_bar } => {
+                let r0 = r[0];
+                x_r.iter_mut().zip(x_bar.iter()).for_each(|(out, g)| *out = r0 * g);
+                u_r.iter_mut().zip(u_bar.iter()).for_each(|(out, g)| *out = r0 * g);
+                TargetStatus::Exact
+            }
+            Target::Process(p) => p.compute(x, r, x_r, u_r),
+        }
+    }
+}
+
+/// A row a·u ≤ b₀ + coef·d̂_index of the steady input's constraints.
+#[derive(Debug, Clone)]
+struct SteadyRow {
+    a: Vec<f64>,
+    b0: f64,
+    /// The disturbance estimate the bound moves with (output bounds), and how.
+    estimate: Option<(usize, f64)>,
+}
+
+/// [`Target::Process`]: the data of the target calculation, factorized once.
+pub struct ProcessTarget {
+    tracked: Vec<usize>,
+    /// States of the model state x (z's first), outputs p, inputs m.
+    nx: usize,
+    p: usize,
+    m: usize,
+    estimates: bool,
+    /// (I − A)⁻¹ B, row-major nx × m.
+    steady_state: Vec<f64>,
+    /// P = G_t⁺, row-major m × p_t; N, row-major m × k.
+    pinv: Vec<f64>,
+    null: Vec<f64>,
+    k: usize,
+    u_target: Vec<f64>,
+    rows: Vec<SteadyRow>,
+    /// The QP in t (k ≥ 1) over the rows a·N t ≤ b − a·u_p.
+    exact: Option<ActiveSetSolver<HeapStorage>>,
+    /// The relaxed QP in u: min ‖G_t u − e‖² + ρ‖u − u_target‖² over the rows; its minimizer
+    /// without rows is S e + s₀ (S row-major m × p_t).
+    relaxed: ActiveSetSolver<HeapStorage>,
+    relaxed_gain: Vec<f64>,
+    relaxed_offset: Vec<f64>,
+    // Scratch.
+    e: Vec<f64>,
+    d_hat: Vec<f64>,
+    u_p: Vec<f64>,
+    t0: Vec<f64>,
+    t: Vec<f64>,
+    w: Vec<f64>,
+    u: Vec<f64>,
+}
+
+/// The weight of the preference in the relaxed target, relative to the setpoint error's.
+const RELAXED_PREFERENCE: f64 = 1e-6;
+
+impl ProcessTarget {
+    fn new(config: &Config, process: &ProcessModel, origin: &str) -> Result<ProcessTarget, ConfigError> {
+        let bad = |field: &str, message: String| ConfigError::Invalid {
+            path: origin.to_string(),
+            field: field.to_string(),
+            message,
+        };
+        let model = &process.inputs;
+        let (nx, m, p) = (model.n(), model.m(), model.p());
+        let tracked = config.reference.outputs.clone();
+        if let Some((i, &o)) = tracked.iter().enumerate().find(|(_, &o)| o >= p) {
+            return Err(bad(&format!("reference.outputs[{i}]"), format!("{o} is not an output (the plant has {p})")));
+        }
+        // Every channel is first order with a positive time constant, so I − A is invertible.
+        let steady = (DMatrix::<f64>::identity(nx, nx) - &model.a)
+            .lu()
+            .solve(&model.b)
+            .ok_or_else(|| bad("plant.fopdt", "the model has no steady state".to_string()))?;
+        let g = &model.c * &steady;
+        let g_t = DMatrix::from_fn(tracked.len(), m, |i, j| g[(tracked[i], j)]);
+        let svd = g_t.clone().svd(true, true);
+        let tol = svd.singular_values.max() * 1e-10 * m.max(tracked.len()) as f64;
+        let rank = svd.singular_values.iter().filter(|&&s| s > tol).count();
+        let pinv = g_t.clone().pseudo_inverse(tol).map_err(|e| bad("plant.fopdt", e.to_string()))?;
+        // N: the right singular vectors beyond the rank (a full V from the SVD of G_tᵀG_t).
+        let v = (g_t.transpose() * &g_t).symmetric_eigen();
+        let mut order: Vec<usize> = (0..m).collect();
+        order.sort_by(|&a, &b| v.eigenvalues[a].total_cmp(&v.eigenvalues[b]));
+        let k = m - rank;
+        let null = DMatrix::from_fn(m, k, |i, j| v.eigenvectors[(i, order[j])]);
+        let u_target = config.expert.u_target.clone().unwrap_or_else(|| vec![0.0; m]);
+
+        let mut rows = Vec::new();
+        let unit = |j: usize, sign: f64| (0..m).map(|c| if c == j { sign } else { 0.0 }).collect::<Vec<_>>();
+        for j in 0..m {
+            let (lo, hi) = (config.plant.u_min[j], config.plant.u_max[j]);
+            if hi.is_finite() {
+                rows.push(SteadyRow { a: unit(j, 1.0), b0: hi, estimate: None });
+            }
+            if lo.is_finite() {
+                rows.push(SteadyRow { a: unit(j, -1.0), b0: -lo, estimate: None });
+            }
+        }
+        let estimate = |i: usize, coef: f64| process.estimates_disturbance().then_some((i, coef));
+        for i in 0..p {
+            let g_row: Vec<f64> = g.row(i).iter().copied().collect();
+            if let Some(hi) = config.expert.y_max.as_ref().map(|v| v[i]).filter(|v| v.is_finite()) {
+                rows.push(SteadyRow { a: g_row.clone(), b0: hi, estimate: estimate(i, -1.0) });
+            }
+            if let Some(lo) = config.expert.y_min.as_ref().map(|v| v[i]).filter(|v| v.is_finite()) {
+                rows.push(SteadyRow { a: g_row.iter().map(|x| -x).collect(), b0: -lo, estimate: estimate(i, 1.0) });
+            }
+        }
+        let d = rows.len().max(1);
+        let settings = SolverSettings::default();
+        let setup = |e: learner::qp::SetupError| bad("plant.fopdt", format!("the target calculation: {e}"));
+        let exact = if k > 0 {
+            let mut solver = ActiveSetSolver::<HeapStorage>::with_capacity(k, d, settings).map_err(setup)?;
+            let hessian: Vec<f64> = (0..k * k).map(|i| if i % (k + 1) == 0 { 2.0 } else { 0.0 }).collect();
+            let null = &null;
+            let t_rows: Vec<f64> = rows
+                .iter()
+                .flat_map(|row| (0..k).map(move |c| (0..m).map(|i| row.a[i] * null[(i, c)]).sum::<f64>()))
+                .collect();
+            solver.set_problem(&hessian, k, &t_rows).map_err(setup)?;
+            Some(solver)
+        } else {
+            None
+        };
+        let gram = g_t.transpose() * &g_t + DMatrix::<f64>::identity(m, m) * RELAXED_PREFERENCE;
+        let gram_inv = gram.clone().try_inverse().ok_or_else(|| bad("plant.fopdt", "singular target".to_string()))?;
+        let relaxed_gain = &gram_inv * g_t.transpose();
+        let relaxed_offset = &gram_inv * DVector::from_column_slice(&u_target) * RELAXED_PREFERENCE;
+        let mut relaxed = ActiveSetSolver::<HeapStorage>::with_capacity(m, d, settings).map_err(setup)?;
+        let u_rows: Vec<f64> = rows.iter().flat_map(|row| row.a.iter().copied()).collect();
+        relaxed.set_problem((2.0 * &gram).transpose().as_slice(), m, &u_rows).map_err(setup)?;
+        let row_major = |a: &DMatrix<f64>| a.transpose().as_slice().to_vec();
+        let p_t = tracked.len();
+        Ok(ProcessTarget {
+            tracked,
+            nx,
+            p,
+            m,
+            estimates: process.estimates_disturbance(),
+            steady_state: row_major(&steady),
+            pinv: row_major(&pinv),
+            null: row_major(&null),
+            k,
+            u_target,
+            rows,
+            exact,
+            relaxed,
+            relaxed_gain: row_major(&relaxed_gain),
+            relaxed_offset: relaxed_offset.as_slice().to_vec(),
+            e: vec![0.0; p_t],
+            d_hat: vec![0.0; p],
+            u_p: vec![0.0; m],
+            t0: vec![0.0; k.max(1)],
+            t: vec![0.0; k.max(1)],
+            w: vec![0.0; d],
+            u: vec![0.0; m],
+        })
+    }
+
+    fn compute(&mut self, z: &[f64], r: &[f64], x_r: &mut [f64], u_r: &mut [f64]) -> TargetStatus {
+        let (nx, m, p, k) = (self.nx, self.m, self.p, self.k);
+        for i in 0..p {
+            self.d_hat[i] = if self.estimates { z[nx + i] } else { 0.0 };
+        }
+        for (i, &o) in self.tracked.iter().enumerate() {
+            self.e[i] = r[i] - self.d_hat[o];
+        }
+        let p_t = self.tracked.len();
+        for i in 0..m {
+            self.u_p[i] = (0..p_t).map(|j| self.pinv[i * p_t + j] * self.e[j]).sum();
+        }
+        // The rows' right-hand sides at this d̂, in u: b = b₀ + coef·d̂.
+        let rhs = |row: &SteadyRow, d_hat: &[f64]| row.b0 + row.estimate.map_or(0.0, |(i, coef)| coef * d_hat[i]);
+        let mut status = TargetStatus::Exact;
+        let mut solved = false;
+        if let Some(solver) = self.exact.as_mut() {
+            for c in 0..k {
+                self.t0[c] = (0..m).map(|i| self.null[i * k + c] * (self.u_target[i] - self.u_p[i])).sum();
+            }
+            for (w, row) in self.w.iter_mut().zip(&self.rows) {
+                *w = rhs(row, &self.d_hat) - row.a.iter().zip(&self.u_p).map(|(a, u)| a * u).sum::<f64>();
+            }
+            let report = solver.solve(&self.t0[..k], &self.w[..self.rows.len()], &mut self.t[..k]);
+            if report.status == SolveStatus::Optimal {
+                for i in 0..m {
+                    self.u[i] = self.u_p[i] + (0..k).map(|c| self.null[i * k + c] * self.t[c]).sum::<f64>();
+                }
+                solved = true;
+            }
+        } else {
+            // The setpoints fix u: it is the target if it keeps the bounds.
+            let fits = self.rows.iter().all(|row| {
+                let lhs: f64 = row.a.iter().zip(&self.u_p).map(|(a, u)| a * u).sum();
+                let b = rhs(row, &self.d_hat);
+                lhs <= b + 1e-9 * (1.0 + b.abs())
+            });
+            if fits {
+                self.u.copy_from_slice(&self.u_p);
+                solved = true;
+            }
+        }
+        if !solved {
+            status = TargetStatus::Relaxed;
+            for i in 0..m {
+                self.u_p[i] =
+                    self.relaxed_offset[i] + (0..p_t).map(|j| self.relaxed_gain[i * p_t + j] * self.e[j]).sum::<f64>();
+            }
+            for (w, row) in self.w.iter_mut().zip(&self.rows) {
+                *w = rhs(row, &self.d_hat);
+            }
+            let report = self.relaxed.solve(&self.u_p, &self.w[..self.rows.len()], &mut self.u);
+            if report.status != SolveStatus::Optimal {
+                // Bounds that contradict each other (an output bound out of the box's reach under
+                // this disturbance): the unconstrained steady input, which the MPC then bounds.
+                self.u.copy_from_slice(&self.u_p);
+            }
+        }
+        for i in 0..nx {
+            x_r[i] = (0..m).map(|j| self.steady_state[i * m + j] * self.u[j]).sum();
+        }
+        if self.estimates {
+            x_r[nx..nx + p].copy_from_slice(&self.d_hat);
+        }
+        u_r[..m].copy_from_slice(&self.u);
+        status
+    }
+}

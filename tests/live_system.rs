@@ -289,3 +289,35 @@ fn an_fopdt_plant_with_delays_runs_live_and_the_learner_learns_its_mpc() {
     let trainer = report(dir.path(), "trainer");
     assert!(trainer["fits"]["count"].as_u64().unwrap() > 10 && trainer["fits"]["failed"] == 0, "{trainer}");
 }
+
+/// The shipped Shell fractionator, two days of it with the learner driving the last 16 hours
+/// (at a learner horizon of 5, whose fits take a fraction of a second): the three processes run
+/// in lockstep on the 33-state, three-input plant with its disturbances, and the learner holds
+/// every input and rate bound while it tracks.
+#[test]
+fn the_shipped_fractionator_runs_live_and_the_learner_keeps_its_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/fractionator.toml");
+    let s = mimic_run(&["--duration", "172800", "--t-cut", "115200", "--horizon", "5"], &config, dir.path());
+    assert_eq!(s["samples"], 720, "two days at Ts = 4 min");
+    assert_eq!(s["failures"].as_array().unwrap().len(), 0, "{s}");
+    let trainer = report(dir.path(), "trainer");
+    assert!(trainer["fits"]["count"].as_u64().unwrap() > 5 && trainer["fits"]["failed"] == 0, "{trainer}");
+    let log = testkit::CsvLog::read(&dir.path().join("plant_log.csv"));
+    let (mut learner_rows, mut previous) = (0, [0.0; 3]);
+    for k in 0..log.rows.len() {
+        let u: Vec<f64> = (0..3).map(|j| log.num(k, &format!("u_applied{j}"))).collect();
+        if log.text(k, "source") == "learner" {
+            learner_rows += 1;
+            for j in 0..3 {
+                assert!(u[j].abs() <= 0.5 + 1e-12, "k = {k}: u{j} = {}", u[j]);
+                assert!((u[j] - previous[j]).abs() <= 0.2 + 1e-9, "k = {k}: u{j} moved by {}", u[j] - previous[j]);
+            }
+        }
+        previous.copy_from_slice(&u);
+    }
+    assert_eq!(learner_rows, 240, "the learner drives after t_cut");
+    // The learner's plans against the expert's advice on the states it drove.
+    let after = trainer["input_error_after_t_cut"]["max"].as_f64().unwrap();
+    assert!(after < 0.05, "largest input error after t_cut: {after}");
+}

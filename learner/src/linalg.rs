@@ -10,14 +10,16 @@ use crate::limits::MAX_DECISION;
 pub type SmallMat = [[f64; MAX_DECISION]; MAX_DECISION];
 
 /// The zero matrix.
-pub const ZERO_MAT: SmallMat = [[0.0; MAX_DECISION]; MAX_DECISION];
+pub const fn zero_mat() -> SmallMat {
+    [[0.0; MAX_DECISION]; MAX_DECISION]
+}
 
 /// Cholesky factorization A = L Lᵀ of the leading m×m block of a symmetric matrix.
 ///
 /// Returns the lower-triangular L (upper part zero), or `None` when A is not numerically
 /// positive definite (a pivot ≤ 0 or not finite).
 pub fn cholesky(a: &SmallMat, m: usize) -> Option<SmallMat> {
-    let mut l = ZERO_MAT;
+    let mut l = zero_mat();
     for j in 0..m {
         let mut diag = a[j][j];
         for k in 0..j {
@@ -42,7 +44,7 @@ pub fn cholesky(a: &SmallMat, m: usize) -> Option<SmallMat> {
 /// Inverse of a lower-triangular matrix (leading m×m block), itself lower triangular.
 /// The caller guarantees a non-zero diagonal (a Cholesky factor).
 pub fn lower_triangular_inverse(l: &SmallMat, m: usize) -> SmallMat {
-    let mut inv = ZERO_MAT;
+    let mut inv = zero_mat();
     for j in 0..m {
         inv[j][j] = 1.0 / l[j][j];
         for i in (j + 1)..m {
@@ -61,7 +63,7 @@ pub fn lower_triangular_inverse(l: &SmallMat, m: usize) -> SmallMat {
 /// columns of the second matrix.
 pub fn symmetric_eigen(a: &SmallMat, m: usize) -> ([f64; MAX_DECISION], SmallMat) {
     let mut a = *a;
-    let mut v = ZERO_MAT;
+    let mut v = zero_mat();
     for (i, row) in v.iter_mut().enumerate().take(m) {
         row[i] = 1.0;
     }
@@ -134,7 +136,7 @@ mod tests {
     use super::*;
 
     fn mat(rows: &[&[f64]]) -> SmallMat {
-        let mut a = ZERO_MAT;
+        let mut a = zero_mat();
         for (i, r) in rows.iter().enumerate() {
             a[i][..r.len()].copy_from_slice(r);
         }

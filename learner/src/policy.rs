@@ -13,7 +13,7 @@
 
 use crate::constraints::LearnerConstraints;
 use crate::limits::{MAX_DECISION, MAX_FEATURES, MAX_ROWS};
-use crate::linalg::{cholesky, lower_triangular_inverse, SmallMat, ZERO_MAT};
+use crate::linalg::{cholesky, lower_triangular_inverse, zero_mat, SmallMat};
 use crate::qp::{ActiveSetSolver, FixedStorage, SetupError, SolveReport, SolveStatus, SolverSettings, Storage};
 use crate::theta::{Theta, ThetaError};
 
@@ -127,7 +127,7 @@ impl<S: Storage> Policy<S> {
         // θ_uu⁻¹ = L⁻ᵀL⁻¹ from θ_uu = LLᵀ.
         let l = cholesky(theta.theta_uu_array(), q).ok_or(PolicyError::Factorization)?;
         let l_inv = lower_triangular_inverse(&l, q);
-        let mut uu_inv: SmallMat = ZERO_MAT;
+        let mut uu_inv: SmallMat = zero_mat();
         for i in 0..q {
             for j in 0..q {
                 uu_inv[i][j] = (i.max(j)..q).map(|k| l_inv[k][i] * l_inv[k][j]).sum();

@@ -8,7 +8,7 @@
 //! can be validated and swapped in without allocating.
 
 use crate::limits::{MAX_DECISION, MAX_FEATURES};
-use crate::linalg::{symmetric_eigen, SmallMat, ZERO_MAT};
+use crate::linalg::{symmetric_eigen, zero_mat, SmallMat};
 
 /// Tolerance on λ_min(θ_uu) ≥ 1: θ is accepted when λ_min ≥ 1 − this.
 pub const THETA_UU_EIG_TOLERANCE: f64 = 1e-9;
@@ -169,7 +169,7 @@ impl Theta {
         let n_s = theta_su.len();
         check_dim("decision dimension q = m·H", q, MAX_DECISION)?;
         check_dim("n_s", n_s, MAX_FEATURES)?;
-        let mut theta = Theta { n_s, q, theta_su: [[0.0; MAX_DECISION]; MAX_FEATURES], theta_uu: ZERO_MAT };
+        let mut theta = Theta { n_s, q, theta_su: [[0.0; MAX_DECISION]; MAX_FEATURES], theta_uu: zero_mat() };
         for (i, row) in theta_su.iter().map(AsRef::as_ref).enumerate() {
             if row.len() != q {
                 return Err(ThetaError::Shape {
@@ -212,7 +212,7 @@ impl Theta {
     ) -> Result<Theta, ThetaError> {
         check_dim("decision dimension q = m·H", q, MAX_DECISION)?;
         check_dim("n_s", n_s, MAX_FEATURES)?;
-        let mut theta = Theta { n_s, q, theta_su: [[0.0; MAX_DECISION]; MAX_FEATURES], theta_uu: ZERO_MAT };
+        let mut theta = Theta { n_s, q, theta_su: [[0.0; MAX_DECISION]; MAX_FEATURES], theta_uu: zero_mat() };
         for i in 0..n_s {
             theta.theta_su[i][..q].copy_from_slice(&theta_su[i][..q]);
         }

@@ -6,6 +6,12 @@
 //! disturbance w ~ N(0, σ_w²) is added to the clipped input (an actuator-side disturbance, so
 //! it can push the applied input beyond the box), and the state advances by Ts with that input
 //! held. [`Simulator::measure`] gives the state plus sensor noise v ~ N(0, σ_v²) per state.
+//!
+//! A process plant (`[plant.fopdt]`, `model::plant::process`) is simulated in the state its
+//! controller sees, z = [x; d̂]: x, the manipulated inputs' channels, exactly as its model
+//! says, and d̂ = C_d x_d, the outputs' part due to the unmeasured disturbances, whose own
+//! realization x_d the simulator advances with the configured disturbances d(t) held over each
+//! sample. The sensor noise is on the measured outputs, so on d̂ = y − C x only.
 //! Nothing allocates after [`Simulator::from_config`].
 
 use model::{config::ConfigError, config::PlantConfig, config::PlantKind};
@@ -60,9 +66,24 @@ pub enum Dynamics {
     Linear(DiscreteModel),
 }
 
+/// The unmeasured disturbances of a process plant and their realization.
+#[derive(Debug, Clone)]
+struct Disturbances {
+    model: DiscreteModel,
+    schedule: Option<model::schedule::Schedule>,
+    /// Where d̂ starts in z.
+    at: usize,
+    x: DVector<f64>,
+    next: DVector<f64>,
+    d: DVector<f64>,
+}
+
 /// The simulated plant.
 #[derive(Debug, Clone)]
 pub struct Simulator {
+    disturbances: Option<Disturbances>,
+    /// The first state the sensor noise reaches (0, or a process plant's d̂).
+    noisy_from: usize,
     dynamics: Dynamics,
     ts: f64,
     c: DMatrix<f64>,
@@ -116,7 +137,22 @@ impl Simulator {
         let dist = noise(config.noise.input_disturbance_std, "plant.noise.input_disturbance_std")?;
         let n = nominal.n();
         let x0 = DVector::from_column_slice(&config.x0);
+        let process = model::plant::process_model(config, origin)?;
+        let noisy_from = process.as_ref().map_or(0, |p| p.model_states());
+        let disturbances = match process.and_then(|p| p.disturbance.map(|d| (d, p.inputs.n()))) {
+            None => None,
+            Some((model, at)) => Some(Disturbances {
+                schedule: model::plant::disturbance_schedule(config, origin)?,
+                at,
+                x: DVector::zeros(model.n()),
+                next: DVector::zeros(model.n()),
+                d: DVector::zeros(model.m()),
+                model,
+            }),
+        };
         let mut sim = Simulator {
+            disturbances,
+            noisy_from,
             dynamics,
             ts: config.sample_period,
             c: nominal.c.clone(),
@@ -138,6 +174,9 @@ impl Simulator {
     /// Back to x0 at sample 0, noise generators re-seeded (a replay is reproducible).
     pub fn reset(&mut self) {
         self.x.copy_from(&self.x0);
+        if let Some(d) = &mut self.disturbances {
+            d.x.fill(0.0);
+        }
         self.k = 0;
         self.u_applied.fill(0.0);
         // Two independent streams of the same seed: the sensor noise sequence does not depend
@@ -199,7 +238,7 @@ impl Simulator {
             *o = x;
         }
         if let Some((d, rng)) = &mut self.sensor {
-            for o in out.iter_mut().take(self.x.len()) {
+            for o in out.iter_mut().take(self.x.len()).skip(self.noisy_from) {
                 *o += d.sample(rng);
             }
         }
@@ -244,6 +283,18 @@ impl Simulator {
                 self.x_next.gemv(1.0, &model.b, &self.u_applied, 1.0);
                 std::mem::swap(&mut self.x, &mut self.x_next);
             }
+        }
+        if let Some(dist) = &mut self.disturbances {
+            // d(t_k) held over the sample, then d̂ = C_d x_d of the new state.
+            if let Some(schedule) = &dist.schedule {
+                schedule.values_into(self.k as f64 * self.ts, dist.d.as_mut_slice());
+            }
+            dist.next.gemv(1.0, &dist.model.a, &dist.x, 0.0);
+            dist.next.gemv(1.0, &dist.model.b, &dist.d, 1.0);
+            std::mem::swap(&mut dist.x, &mut dist.next);
+            let p = dist.model.p();
+            let mut d_hat = self.x.rows_mut(dist.at, p);
+            d_hat.gemv(1.0, &dist.model.c, &dist.x, 0.0);
         }
         self.k += 1;
         if let Some((i, &v)) = self.x.iter().enumerate().find(|(_, v)| !v.is_finite()) {

@@ -9,12 +9,13 @@
 //! succeeded: a regular file is replaced atomically, so a failed run never leaves a partial file
 //! and never replaces a previous one; `-` is standard output; a device or FIFO is written in place.
 
-use crate::dataset::{learner_constraint_spec, Dataset};
+use crate::dataset::Dataset;
 use crate::fit::fit_inverse_at_horizon;
 use crate::fit::{FitError, FitReport};
 use crate::online::{fit_online, OnlineSettings};
 use crate::regression::{fit_regression, RegressionSettings};
 use crate::{ExpertMpc, ExpertProblem, ExpertSettings, ExpertSolver};
+use learner::qp::HeapStorage;
 use learner::{limits::MAX_DECISION, limits::MAX_ROWS};
 use learner::{ActiveSetSolver, LearnerConstraints, SolverSettings, Theta};
 use model::config::LearnMethod;
@@ -107,7 +108,8 @@ fn check_feasible(data: &Dataset, constraints: &LearnerConstraints, data_name: &
     if d == 0 {
         return Ok(());
     }
-    let mut solver = ActiveSetSolver::new(SolverSettings::default());
+    let mut solver = ActiveSetSolver::<HeapStorage>::with_capacity(m, d, SolverSettings::default())
+        .map_err(|e| CliError(format!("constraints: {e}")))?;
     let hessian: Vec<f64> = (0..m * m).map(|i| f64::from(u8::from(i % (m + 1) == 0))).collect();
     let rows: Vec<f64> = (0..d).flat_map(|j| constraints.row(j)[..m].to_vec()).collect();
     solver.set_problem(&hessian, m, &rows).map_err(|e| CliError(format!("constraints: {e}")))?;
@@ -220,8 +222,14 @@ pub fn run_expert(
     constraints_out: Option<&Path>,
     solver: Option<ExpertSolver>,
 ) -> Result<ExpertSummary, CliError> {
-    let Scenario { config, model, .. } = Scenario::load(config).map_err(|e| CliError(e.to_string()))?;
+    let Scenario { config, model, origin, constraint_spec, .. } =
+        Scenario::load(config).map_err(|e| CliError(e.to_string()))?;
     let (n, m) = (model.n(), model.m());
+    let mut target = model::target::Target::new(&config, &model, &origin).map_err(|e| CliError(e.to_string()))?;
+    // One setpoint column per tracked output: `r` for one, r0, r1, … for several.
+    let tracked = target.tracked().len();
+    let setpoint_columns: Vec<String> =
+        if tracked == 1 { vec!["r".into()] } else { (0..tracked).map(|i| format!("r{i}")).collect() };
     let problem = ExpertProblem::from_config(&model, &config).map_err(|e| CliError(e.to_string()))?;
     let solver = solver.unwrap_or(config.expert.solver);
     let settings = ExpertSettings {
@@ -242,8 +250,8 @@ pub fn run_expert(
     };
     let header: Vec<String> = rec.iter().map(str::to_string).collect();
     let mut expected: Vec<String> = (0..n).map(|i| format!("x{i}")).collect();
-    expected.push("r".into());
-    let with_u = header.len() == n + 1 + m;
+    expected.extend(setpoint_columns.iter().cloned());
+    let with_u = header.len() == n + tracked + m;
     let horizon = config.learner.horizon;
     if with_u && horizon > 1 {
         return Err(err(
@@ -262,7 +270,7 @@ pub fn run_expert(
             header_line,
             format!(
                 "the header must be {} (optionally followed by u0,…,u{}); found {}",
-                expected[..n + 1].join(","),
+                expected[..n + tracked].join(","),
                 m - 1,
                 quote(&header.join(","))
             ),
@@ -279,6 +287,7 @@ pub fn run_expert(
     let mut plan = vec![0.0; config.expert.horizon * m];
     let mut times = Vec::with_capacity(records.len());
     let (mut x, mut u_applied, mut u, mut s) = (vec![0.0; n], vec![0.0; m], vec![0.0; m], vec![0.0; n_s]);
+    let mut setpoints = vec![0.0; tracked];
     for (line, rec) in &records {
         let line = *line;
         if rec.len() != header.len() {
@@ -296,13 +305,16 @@ pub fn run_expert(
         for j in 0..n {
             x[j] = number(j)?;
         }
-        let r = number(n)?;
+        for (i, r) in setpoints.iter_mut().enumerate() {
+            *r = number(n + i)?;
+        }
         if with_u {
             for j in 0..m {
-                u_applied[j] = number(n + 1 + j)?;
+                u_applied[j] = number(n + tracked + j)?;
             }
         }
-        let (x_r, u_r) = model.steady_state(r).map_err(|e| err(line, format!("column r: {e}")))?;
+        let (mut x_r, mut u_r) = (nalgebra::DVector::zeros(n), nalgebra::DVector::<f64>::zeros(m));
+        target.compute(&x, &setpoints, x_r.as_mut_slice(), u_r.as_mut_slice());
         let started = std::time::Instant::now();
         let rep = mpc.solve(&x, x_r.as_slice(), u_r.as_slice(), &mut u);
         times.push(started.elapsed().as_secs_f64());
@@ -330,8 +342,7 @@ pub fn run_expert(
     }
     data.write_csv(out).map_err(|e| CliError(e.to_string()))?;
     if let Some(c_out) = constraints_out {
-        let spec = learner_constraint_spec(mpc.problem(), true, horizon);
-        let text = toml::to_string(&spec).map_err(|e| CliError(format!("{}: {e}", c_out.display())))?;
+        let text = toml::to_string(&constraint_spec).map_err(|e| CliError(format!("{}: {e}", c_out.display())))?;
         write_text(c_out, &text)?;
     }
     times.sort_by(f64::total_cmp);

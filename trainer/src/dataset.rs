@@ -18,7 +18,6 @@
 //! an active constraint after the learner's H inputs: no H-step quadratic reproduces that plan,
 //! and the horizon fit ([`crate::kkt`]) leaves the row out.
 
-use model::{constraints::ConstraintSpec, constraints::StateConstraintSpec};
 use std::path::Path;
 use support::{csvread::quote, csvread::CsvLines, csvread::CsvReadError};
 
@@ -459,33 +458,6 @@ impl Dataset {
         }
         Ok(d)
     }
-}
-
-/// The learner's constraints U(s) (Theorem 2) for the expert's model and a learner horizon H:
-/// the input box on each of the H inputs, and with `state_bounds`, the expert's state box on the
-/// predicted states x₁ … x_H of (A, B) (`learner::features`), so that W(s) = w₀ + W_s s reads x
-/// from the first n features.
-pub fn learner_constraint_spec(problem: &crate::ExpertProblem, state_bounds: bool, horizon: usize) -> ConstraintSpec {
-    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-    let mut spec = ConstraintSpec {
-        u_min: finite(&problem.u_min).then(|| problem.u_min.clone()),
-        u_max: finite(&problem.u_max).then(|| problem.u_max.clone()),
-        horizon,
-        ..ConstraintSpec::default()
-    };
-    if state_bounds && (problem.x_min.is_some() || problem.x_max.is_some()) {
-        let rows = |m: &nalgebra::DMatrix<f64>| -> Vec<Vec<f64>> {
-            (0..m.nrows()).map(|i| m.row(i).iter().copied().collect()).collect()
-        };
-        spec.state = Some(StateConstraintSpec {
-            a: rows(&problem.a),
-            b: rows(&problem.b),
-            x_min: problem.x_min.clone(),
-            x_max: problem.x_max.clone(),
-            ..StateConstraintSpec::default()
-        });
-    }
-    spec
 }
 
 #[cfg(test)]

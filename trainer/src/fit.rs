@@ -1,7 +1,7 @@
 //! What every batch fit shares: its report, its errors, and the map of a fitted θ into Θ.
 
 use crate::clarabel_util::SolveOutcome;
-use learner::{linalg::symmetric_eigen, linalg::ZERO_MAT};
+use learner::{linalg::symmetric_eigen, linalg::zero_mat};
 use learner::{Theta, ThetaError};
 
 /// What a fit reports (the JSON line printed by `trainer fit`).
@@ -116,7 +116,7 @@ pub enum FitError {
 /// exceed the capacities.
 pub fn into_theta_space(theta_su: &[Vec<f64>], theta_uu: &[Vec<f64>]) -> Result<(Theta, f64), ThetaError> {
     let m = theta_uu.len();
-    let mut uu = ZERO_MAT;
+    let mut uu = zero_mat();
     for i in 0..m.min(uu.len()) {
         for j in 0..m.min(uu.len()) {
             uu[i][j] = 0.5 * (theta_uu[i][j] + theta_uu[j][i]);

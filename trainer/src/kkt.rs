@@ -47,6 +47,8 @@ use learner::LearnerConstraints;
 use nalgebra::{DMatrix, DVector};
 use std::time::Instant;
 
+/// clarabel's static regularization of its KKT factorizations (see `fit_kkt`).
+const STATIC_REGULARIZATION: f64 = 1e-12;
 /// Rounds of cutting planes before the fit takes every sign row at once.
 const MAX_CUT_ROUNDS: usize = 8;
 /// A sign row counts as violated above this, relative to its size and the solution's (the
@@ -259,6 +261,11 @@ pub fn fit_kkt(
         .tol_gap_rel(settings.tol_gap_rel)
         .tol_feas(settings.tol_feas)
         .chordal_decomposition_enable(false)
+        // clarabel's default static regularization (1e-8) of its KKT systems floors the
+        // objective of a problem whose optimum is 0 near 1e-8, so θ is off and plans by a
+        // percent of their range (a process plant at H = 10); 1e-12 keeps the factorizations
+        // stable and the optimum exact to rounding (RESULTS.md, "A process plant").
+        .static_regularization_constant(STATIC_REGULARIZATION)
         .build()
         .map_err(|e| FitError::Clarabel(e.to_string()))?;
     // The general sign rows as cutting planes: solve with those in use, add every one the

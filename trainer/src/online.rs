@@ -14,7 +14,7 @@
 use learner::policy::PolicyError;
 use learner::qp::SolveStatus;
 use learner::{limits::MAX_DECISION, limits::MAX_FEATURES};
-use learner::{linalg::symmetric_eigen, linalg::ZERO_MAT};
+use learner::{linalg::symmetric_eigen, linalg::zero_mat};
 use learner::{LearnerConstraints, Policy, SolverSettings, Theta};
 
 /// What a step reports.
@@ -124,14 +124,14 @@ impl OnlineLearner {
             }
         }
         // θ_uu ← Π(θ_uu − η(ûûᵀ − hhᵀ)), eigenvalues clipped at 1.
-        let mut uu = ZERO_MAT;
+        let mut uu = zero_mat();
         for i in 0..q {
             for j in 0..q {
                 uu[i][j] = self.theta.theta_uu(i, j) - eta * (u_hat[i] * u_hat[j] - h[i] * h[j]);
             }
         }
         let (eig, vecs) = symmetric_eigen(&uu, q);
-        let mut projected = ZERO_MAT;
+        let mut projected = zero_mat();
         for i in 0..q {
             for j in 0..q {
                 projected[i][j] = (0..q).map(|k| vecs[i][k] * eig[k].max(1.0) * vecs[j][k]).sum();

@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use learner::limits::MAX_INPUTS;
-use learner::linalg::{SmallMat, ZERO_MAT};
+use learner::linalg::{zero_mat, SmallMat};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -39,13 +39,13 @@ pub fn normal(rng: &mut ChaCha8Rng) -> f64 {
 /// H = 2(I + c·AᵀA) with a random scale c up to 10³: θ_uu ⪰ I as in Θ, condition up to ~10⁴.
 pub fn random_hessian(rng: &mut ChaCha8Rng, m: usize) -> SmallMat {
     let c = 10f64.powf(rng.gen_range(-2.0..3.0));
-    let mut a = ZERO_MAT;
+    let mut a = zero_mat();
     for row in a.iter_mut().take(m) {
         for x in row.iter_mut().take(m) {
             *x = normal(rng);
         }
     }
-    let mut h = ZERO_MAT;
+    let mut h = zero_mat();
     for i in 0..m {
         for j in 0..m {
             let ata: f64 = (0..m).map(|k| a[k][i] * a[k][j]).sum();

@@ -519,6 +519,25 @@ mod tests {
         assert!(e.contains("fopdt"), "{e}");
     }
 
+    #[test]
+    fn the_shipped_fractionator_is_the_standard_problems_table_in_seconds() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/fractionator.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let c = Config::from_toml_str(&text, path).unwrap();
+        let section = c.plant.fopdt.as_ref().unwrap();
+        let table = fopdt::SHELL_FRACTIONATOR.table().select_outputs(&[0, 1, 6]);
+        for i in 0..3 {
+            for j in 0..5 {
+                let ch = table.channel(i, j);
+                let given = (section.gains[i][j], section.time_constants[i][j], section.delays[i][j]);
+                assert_eq!(given, (ch.gain, 60.0 * ch.time_constant, 60.0 * ch.delay), "y row {i}, column {j}");
+            }
+        }
+        assert_eq!((section.disturbances, c.plant.sample_period), (2, 240.0));
+        let model = nominal_model(&c.plant).unwrap();
+        assert_eq!((model.n(), model.m(), model.p()), (33, 3, 3));
+    }
+
     fn lti_config(extra: &str) -> Result<Config, ConfigError> {
         Config::from_toml_str(&format!("[plant]\nkind = \"lti\"\nx0 = [0.0, 0.0]\n{extra}"), "mine.toml")
     }

@@ -12,6 +12,7 @@ use ipc::{messages::ActionMsg, messages::ExpertMsg, messages::StateMsg, messages
 use ipc::{PublishError, Publisher, Subscriber, TopicMessage};
 use learner::{limits::MAX_INPUTS, limits::MAX_STATES};
 use model::reference::Reference;
+use model::target::Target;
 use support::stats::LatencyRecorder;
 
 /// A received answer that carries (or may carry) an input.
@@ -157,8 +158,11 @@ pub struct Counters {
 pub struct Core {
     sim: Simulator,
     reference: Reference,
-    /// x̄: the steady state for r = 1 (x_r = r·x̄), when the model has one.
-    xr_gain: [f64; MAX_STATES],
+    /// (x_r, u_r) of each sample from its measured state and setpoints.
+    target: Target,
+    /// Scratch: the tracked outputs' setpoints and the target's u_r.
+    setpoints: [f64; MAX_OUTPUTS],
+    u_r: [f64; MAX_INPUTS],
     n: usize,
     m: usize,
     p: usize,
@@ -184,21 +188,18 @@ pub struct Core {
 }
 
 impl Core {
-    /// A core around `sim`. `xr_gain` is x̄ (n numbers; zeros when r is always 0),
-    /// `expert_until` the time until which the expert drives (`None`: the learner drives; use
+    /// A core around `sim`. `target` gives each sample's x_r, `expert_until` the time until which the expert drives (`None`: the learner drives; use
     /// `f64::INFINITY` for "always").
     pub fn new(
         sim: Simulator,
         reference: Reference,
-        xr_gain: &[f64],
+        target: Target,
         safe: Safe,
         outage_after: u32,
         expert_until: Option<f64>,
         log: SampleLog,
     ) -> Core {
         let (n, m, p, ts) = (sim.n(), sim.m(), sim.p(), sim.ts());
-        let mut gain = [0.0; MAX_STATES];
-        gain[..n].copy_from_slice(&xr_gain[..n]);
         let last_u = match safe {
             Safe::Fixed(u) => u,
             Safe::Hold => [0.0; MAX_INPUTS],
@@ -206,7 +207,9 @@ impl Core {
         Core {
             sim,
             reference,
-            xr_gain: gain,
+            target,
+            setpoints: [0.0; MAX_OUTPUTS],
+            u_r: [0.0; MAX_INPUTS],
             n,
             m,
             p,
@@ -245,18 +248,20 @@ impl Core {
     /// k = the simulator's sample count.
     pub fn take_sample(&mut self, k: u64) {
         let t = self.time_of(k);
-        let r0 = self.reference.value(t);
         let (n, p) = (self.n, self.p);
+        let tracked = self.reference.outputs().min(MAX_OUTPUTS);
+        self.reference.values_into(t, &mut self.setpoints[..tracked]);
         let b = &mut self.bufs[(k % 2) as usize];
         b.x[..n].copy_from_slice(self.sim.state());
-        for i in 0..n {
-            b.x_r[i] = r0 * self.xr_gain[i];
-        }
-        self.sim.output_of(&b.x_r[..n], &mut b.r[..p]);
-        if p > 0 {
-            b.r[0] = r0;
-        }
         self.sim.measure(&mut b.x_meas[..n]);
+        // The target of the state the controller and the trainer see, as the trainer computes it.
+        self.target.compute(&b.x_meas[..n], &self.setpoints[..tracked], &mut b.x_r[..n], &mut self.u_r);
+        self.sim.output_of(&b.x_r[..n], &mut b.r[..p]);
+        for (&o, &r) in self.target.tracked().iter().zip(&self.setpoints[..tracked]) {
+            if o < p {
+                b.r[o] = r;
+            }
+        }
         self.sim.output_of(&b.x_meas[..n], &mut b.y[..p]);
     }
 

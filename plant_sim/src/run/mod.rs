@@ -284,19 +284,17 @@ fn build_core(s: &Settings, log_rows: usize) -> Result<Core, RunError> {
     let (model, reference) = (&s.scenario.model, s.scenario.reference.clone());
     let sim = crate::sim::Simulator::with_model(&c.plant, model.clone(), &s.scenario.origin)?;
     let (n, m, p, ts) = (sim.n(), sim.m(), sim.p(), sim.ts());
-    let xr_gain: Vec<f64> = match model.steady_state_gain() {
-        Ok((x, _)) => x.as_slice().to_vec(),
-        Err(e) => {
-            // Only a problem if the reference is ever non-zero.
-            if let Some(k) = (0..s.samples).find(|&k| reference.value(k as f64 * ts) != 0.0) {
-                return Err(RunError::Reference {
-                    origin: s.scenario.origin.clone(),
-                    message: format!("r({} s) = {}: {e}", k as f64 * ts, reference.value(k as f64 * ts)),
-                });
-            }
-            vec![0.0; n]
+    use model::config::PlantKind;
+    if let (PlantKind::Helicopter | PlantKind::Lti, Err(e)) = (c.plant.kind, model.steady_state_gain()) {
+        // Only a problem if the reference is ever non-zero.
+        if let Some(k) = (0..s.samples).find(|&k| reference.value(k as f64 * ts) != 0.0) {
+            return Err(RunError::Reference {
+                origin: s.scenario.origin.clone(),
+                message: format!("r({} s) = {}: {e}", k as f64 * ts, reference.value(k as f64 * ts)),
+            });
         }
-    };
+    }
+    let target = model::target::Target::new(c, model, &s.scenario.origin)?;
     let safe = match c.run.safe_action {
         SafeAction::Hold => Safe::Hold,
         SafeAction::Fixed => {
@@ -310,7 +308,7 @@ fn build_core(s: &Settings, log_rows: usize) -> Result<Core, RunError> {
         Driver::Expert => Some(c.run.t_cut().unwrap_or(f64::INFINITY)),
     };
     let log = SampleLog::with_capacity(log_rows, n, p, m, ts);
-    Ok(Core::new(sim, reference, &xr_gain, safe, c.run.outage_ticks, expert_until, log))
+    Ok(Core::new(sim, reference, target, safe, c.run.outage_ticks, expert_until, log))
 }
 
 /// Runs the plant live. Returns the report (also written to `--report`, with the log to

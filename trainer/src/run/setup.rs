@@ -20,6 +20,7 @@ use ipc::{
 };
 use learner::{LearnerConstraints, Theta};
 use model::plant::DiscreteModel;
+use model::target::Target;
 use model::Scenario;
 use model::{config::Config, config::LearnMethod};
 use std::sync::mpsc;
@@ -33,6 +34,7 @@ fn text(e: impl std::fmt::Display) -> CliError {
 struct Plan {
     config: Config,
     model: DiscreteModel,
+    target: Target,
     checked: CheckedOptions,
     constraints: LearnerConstraints,
     mpc: ExpertMpc,
@@ -41,7 +43,8 @@ struct Plan {
 }
 
 fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
-    let Scenario { config, model, n_s, constraints, .. } = scenario;
+    let Scenario { config, model, n_s, constraints, origin, .. } = scenario;
+    let target = Target::new(&config, &model, &origin).map_err(|e| CliError(e.to_string()))?;
     let checked = CheckedOptions::of(&config);
     let problem = ExpertProblem::from_config(&model, &config).map_err(|e| CliError(e.to_string()))?;
     let expert_settings = ExpertSettings {
@@ -58,7 +61,7 @@ fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
             Some(theta)
         }
     };
-    Ok(Plan { config, model, checked, constraints, mpc, initial_theta, n_s })
+    Ok(Plan { config, model, target, checked, constraints, mpc, initial_theta, n_s })
 }
 
 /// Opens the ports, publishes the initial θ when no θ exists yet, starts the learner and
@@ -139,7 +142,17 @@ pub(super) fn open(opts: &RunOptions, scenario: Scenario) -> Result<TrainerLoop,
         realtime_setup,
     };
     Ok(TrainerLoop::new(
-        settings, plan.model, plan.mpc, states, actions, expert_pub, theta_out, learner, invalid, node, n_s,
+        settings,
+        plan.target,
+        plan.mpc,
+        states,
+        actions,
+        expert_pub,
+        theta_out,
+        learner,
+        invalid,
+        node,
+        n_s,
     ))
 }
 

@@ -15,7 +15,7 @@ use crate::ExpertMpc;
 use ipc::{messages::expert_flags, messages::Continuity, messages::ExpertMsg, messages::StateMsg};
 use ipc::{termination_signal, Publisher};
 use learner::limits::MAX_INPUTS;
-use model::plant::{DiscreteModel, SteadyStateGain};
+use model::target::Target;
 use model::{config::LearnMethod, config::RunMode};
 use std::time::Instant;
 use support::stats::LatencyRecorder;
@@ -97,9 +97,12 @@ pub(super) struct TrainerLoop {
     u_et: Vec<f64>,
     /// The expert's plan of state k (N·m), whose first H inputs a sample holds at H > 1.
     plan: Vec<f64>,
-    /// u_r of the current state, from the steady state for r = 1 solved for once.
+    /// u_r of the current state, by the target calculation plant_sim's x_r came from.
     u_r: Vec<f64>,
-    steady: SteadyStateGain,
+    target: Target,
+    /// Scratch: the tracked outputs' setpoints of the state, and the x_r the target recomputes.
+    setpoints: Vec<f64>,
+    x_r: Vec<f64>,
     /// Last: the ports above belong to it (kept, never read).
     _node: ipc::IpcNode,
     fits: FitStats,
@@ -118,7 +121,7 @@ impl TrainerLoop {
     #[allow(clippy::too_many_arguments)]
     pub(super) fn new(
         settings: Settings,
-        model: DiscreteModel,
+        target: Target,
         mpc: ExpertMpc,
         states: States,
         actions: Actions,
@@ -132,6 +135,7 @@ impl TrainerLoop {
         let rows = Vec::with_capacity(if settings.log_rows { 16_384 } else { 0 });
         let m = settings.m;
         let plan = vec![0.0; mpc.problem().horizon * m];
+        let n = mpc.problem().n();
         TrainerLoop {
             settings,
             mpc,
@@ -145,7 +149,9 @@ impl TrainerLoop {
             u_et: vec![0.0; m],
             plan,
             u_r: vec![0.0; m],
-            steady: SteadyStateGain::of(&model),
+            setpoints: vec![0.0; target.tracked().len()],
+            x_r: vec![0.0; n],
+            target,
             _node: node,
             fits: FitStats::default(),
             counts: Counts::default(),
@@ -237,27 +243,28 @@ impl TrainerLoop {
         Ok(Processed { k, t, advice, solve_ns, action })
     }
 
+    /// u_r of the state: the target calculation of plant_sim's x_r, from the same state and
+    /// setpoints (the tracked outputs' entries of r).
+    fn input_target(&mut self, state: &StateMsg) {
+        let r = state.r();
+        for (out, &o) in self.setpoints.iter_mut().zip(self.target.tracked()) {
+            *out = r.get(o).copied().unwrap_or(0.0);
+        }
+        self.target.compute(state.x(), &self.setpoints, &mut self.x_r, &mut self.u_r);
+    }
+
     /// The expert MPC (20) for u^et_k, its solve timed.
     fn advise(&mut self, state: &StateMsg) -> (Advice, u64) {
         let (k, x, x_r) = (state.k(), state.x(), state.x_r());
-        let r = state.r().first().copied().unwrap_or(0.0);
-        let mut solve_ns = 0;
-        let advice = match self.steady.input_into(r, &mut self.u_r) {
-            Ok(_) => {
-                let started = Instant::now();
-                let rep = self.mpc.solve(x, x_r, &self.u_r, &mut self.u_et);
-                solve_ns = u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX);
-                if rep.outcome.is_solved() {
-                    Advice::Solved { value: rep.value }
-                } else {
-                    log::warn!("k = {k}: the expert MPC did not solve: {}", rep.outcome);
-                    Advice::Failed
-                }
-            }
-            Err(e) => {
-                log::warn!("k = {k}: no steady state for r = {r}: {e}");
-                Advice::Failed
-            }
+        self.input_target(state);
+        let started = Instant::now();
+        let rep = self.mpc.solve(x, x_r, &self.u_r, &mut self.u_et);
+        let solve_ns = u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        let advice = if rep.outcome.is_solved() {
+            Advice::Solved { value: rep.value }
+        } else {
+            log::warn!("k = {k}: the expert MPC did not solve: {}", rep.outcome);
+            Advice::Failed
         };
         self.counts.expert_solves += 1;
         self.expert_ns.record(solve_ns);
@@ -310,9 +317,9 @@ impl TrainerLoop {
                     ToLearner::Sample { s: self.s.clone(), u: self.u_et.clone(), value, kind: SampleKind::EXPERT }
                 };
                 let _ = batch.to_learner.send(sample);
-                let r = state.r().first().copied().unwrap_or(0.0);
                 if self.settings.method == LearnMethod::Regression {
-                    if let (Some(a), Ok(())) = (action, self.steady.input_into(r, &mut self.u_r)) {
+                    // u_r is the state's, from advise.
+                    if let Some(a) = action {
                         let j = self.mpc.cost_with_first_input(state.x(), &a.u[..m], state.x_r(), &self.u_r);
                         if j.outcome.is_solved() {
                             self.counts.applied_action_rows += 1;

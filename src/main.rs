@@ -141,7 +141,8 @@ struct ReproduceCli {
     #[arg(long, value_name = "N", default_value_t = 10)]
     refit_every: usize,
     /// Comma-separated scenarios to run (default: the paper's six); `hard` runs the learner
-    /// horizons against an MPC whose saturation outlasts one step.
+    /// horizons against an MPC whose saturation outlasts one step; `fractionator` (alone) the
+    /// Shell heavy-oil fractionator of configs/fractionator.toml (or --config).
     #[arg(long, value_delimiter = ',', value_name = "NAMES")]
     scenarios: Option<Vec<String>>,
     /// `hard`: the learner horizons H to run, one live system each.
@@ -159,6 +160,9 @@ struct ReproduceCli {
     /// `hard`: refit θ at least every this many samples (and after every 25 % growth).
     #[arg(long, value_name = "N", default_value_t = 250)]
     hard_refit_every: usize,
+    /// `fractionator`: the learner horizons H to run, one live system each.
+    #[arg(long, value_delimiter = ',', value_name = "H,...", default_values_t = mimic::reproduce::fractionator::DEFAULT_HORIZONS)]
+    fractionator_horizons: Vec<usize>,
     /// Also sweep the expert's input weight R over these values (inverse, expert all the run).
     #[arg(long, value_delimiter = ',', value_name = "R,...")]
     r_sweep: Vec<f64>,
@@ -267,6 +271,7 @@ fn reproduce_command(bins: &Binaries, r: ReproduceCli) -> ExitCode {
             t_cut: r.hard_t_cut,
             refit_every: r.hard_refit_every,
         },
+        fractionator_horizons: r.fractionator_horizons,
         r_sweep: r.r_sweep,
         sweep_duration: r.sweep_duration,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),

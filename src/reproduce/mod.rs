@@ -14,8 +14,9 @@
 //! | `online`          | learner | online steps     | all the run          |
 //! | `mpc`             | expert  | LMI (17)         | drives (setting 1a)  |
 //!
-//! and, asked for by name (`--scenarios hard`), the learner horizon against an MPC whose
-//! constraints bind over its horizon ([`hard`]).
+//! and, asked for by name, the learner horizon against an MPC whose constraints bind over its
+//! horizon (`--scenarios hard`, [`hard`]) and the Shell heavy-oil fractionator's MPC
+//! (`--scenarios fractionator`, [`fractionator`]).
 //!
 //! The learner's input error ‖u_θ(ŝ_t) − û_t^et‖₂ comes from the trainer's log (the expert's
 //! action is computed for every state, also after t_cut); the tracking error from the plant's
@@ -30,6 +31,7 @@
 
 pub mod analysis;
 pub mod expert_replay;
+pub mod fractionator;
 pub mod hard;
 pub mod plot;
 
@@ -70,6 +72,8 @@ pub struct ReproduceOptions {
     pub scenarios: Vec<String>,
     /// What the `hard` scenario runs.
     pub hard: hard::HardOptions,
+    /// The learner horizons of the `fractionator` scenario.
+    pub fractionator_horizons: Vec<usize>,
     /// Values of the expert's R for the sweep (empty: no sweep).
     pub r_sweep: Vec<f64>,
     /// Simulated seconds per sweep run.
@@ -377,13 +381,14 @@ pub struct ReproduceReport {
 pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceReport, ReproduceError> {
     check_run_window(("--duration", opts.duration), ("--t-cut", opts.t_cut), ("--refit-every", opts.refit_every))?;
     let run_hard = opts.scenarios.iter().any(|n| n == HARD);
+    let run_fractionator = opts.scenarios.iter().any(|n| n == FRACTIONATOR);
     let scenarios: Vec<Scenario> = opts
         .scenarios
         .iter()
-        .filter(|n| *n != HARD)
+        .filter(|n| *n != HARD && *n != FRACTIONATOR)
         .map(|n| {
             scenario(n).ok_or_else(|| {
-                let known: Vec<&str> = SCENARIOS.iter().map(|s| s.name).chain([HARD]).collect();
+                let known: Vec<&str> = SCENARIOS.iter().map(|s| s.name).chain([HARD, FRACTIONATOR]).collect();
                 ReproduceError(format!("--scenarios: unknown scenario {n:?} (known: {})", known.join(", ")))
             })
         })
@@ -392,6 +397,38 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
         return Err(ReproduceError(format!("--r-sweep: {r} is not a positive weight")));
     }
     let base = base_table(opts.config.as_deref())?;
+    let process = match run_fractionator {
+        true => {
+            let (table, config) = fractionator::base(opts.config.as_ref().map(|_| &base))?;
+            fractionator::check(&opts.fractionator_horizons, &config)?;
+            Some((table, config))
+        }
+        false => None,
+    };
+    if process.is_some() && opts.scenarios.iter().any(|n| n != FRACTIONATOR) {
+        return Err(ReproduceError(
+            "--scenarios fractionator runs its own plant: ask for it alone (the others are the helicopter's)".into(),
+        ));
+    }
+    if let Some((table, config)) = &process {
+        let started = Instant::now();
+        std::fs::create_dir_all(&opts.out).map_err(err(opts.out.display()))?;
+        let (summary, markdown) = fractionator::reproduce_fractionator(
+            bins,
+            &opts.out,
+            table,
+            config,
+            &opts.fractionator_horizons,
+            opts.from_logs,
+            opts.progress,
+        )?;
+        let wall_s = started.elapsed().as_secs_f64();
+        let summary = json!({ "fractionator": summary, "wall_s": wall_s });
+        let json = serde_json::to_string_pretty(&summary).map_err(err("summary.json"))?;
+        write_output(&opts.out.join("summary.json"), json.as_bytes())?;
+        write_output(&opts.out.join("summary.md"), markdown.as_bytes())?;
+        return Ok(ReproduceReport { summary, markdown, wall_s });
+    }
     let config = Config::load(opts.config.as_deref()).map_err(|e| ReproduceError(e.to_string()))?;
     if config.plant.u_min.len() != 1 && !opts.r_sweep.is_empty() {
         return Err(ReproduceError("--r-sweep needs a plant with one input".into()));
@@ -497,6 +534,9 @@ pub fn reproduce(bins: &Binaries, opts: &ReproduceOptions) -> Result<ReproduceRe
 
 /// The name that asks for [`hard`].
 pub const HARD: &str = "hard";
+
+/// The name that asks for [`fractionator`].
+pub const FRACTIONATOR: &str = "fractionator";
 
 /// The numbers of the summary from the runs.
 fn summarize(

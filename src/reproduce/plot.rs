@@ -254,6 +254,91 @@ pub fn time_series_figure(
     render(path, "Learner-driven run: reference, output and input", &[upper, lower])
 }
 
+/// A process plant's run in three panels: the outputs with their setpoints (black) and bounds
+/// (dotted), the inputs with theirs, and the learner's input error (log axis) — the figure of
+/// `mimic reproduce --scenarios fractionator`.
+///
+/// # Errors
+/// As [`time_series_figure`]: an empty time axis or panel, or curves of another length than `t`.
+#[allow(clippy::too_many_arguments)]
+pub fn process_figure(
+    path: &Path,
+    title: &str,
+    t: &[f64],
+    outputs: &[Series],
+    setpoints: &[Series],
+    output_bounds: &[f64],
+    inputs: &[Series],
+    input_bounds: &[f64],
+    input_error: &Series,
+    t_cut: Option<f64>,
+) -> Result<(), PlotError> {
+    if t.is_empty() {
+        return Err(PlotError::Empty { path: path.to_owned(), what: "t".into() });
+    }
+    for c in outputs.iter().chain(setpoints).chain(inputs) {
+        if c.v.len() != t.len() || c.t.len() != t.len() {
+            return Err(PlotError::LengthMismatch {
+                path: path.to_owned(),
+                what: format!("curve '{}'", c.name),
+                expected: t.len(),
+                got: c.v.len(),
+            });
+        }
+    }
+    check_curves(path, std::slice::from_ref(input_error))?;
+    let x = time_range([t], t_cut);
+    let values = |curves: &[Series], bounds: &[f64]| -> Vec<Vec<f64>> {
+        curves.iter().map(|c| c.v.clone()).chain(std::iter::once(bounds.to_vec())).collect()
+    };
+    let upper_values = values(&[outputs, setpoints].concat(), output_bounds);
+    let lower_values = values(inputs, input_bounds);
+    let upper_y = linear_axis(path, upper_values.iter().map(Vec::as_slice), "outputs", false)?;
+    let lower_y = linear_axis(path, lower_values.iter().map(Vec::as_slice), "inputs", false)?;
+    let mut upper_lines = lines_of(outputs, &TRACKING_COLOURS, upper_y);
+    for c in setpoints {
+        upper_lines.push(Line {
+            name: c.name.clone(),
+            colour: RGBColor(0, 0, 0),
+            segments: segments(&c.t, &c.v, |v| v.is_finite().then_some(v)),
+        });
+    }
+    let error_y = log_axis(path, std::slice::from_ref(input_error))?;
+    let panels = [
+        Panel {
+            x,
+            y: upper_y,
+            x_desc: "",
+            y_desc: "outputs y",
+            lines: upper_lines,
+            guides: output_bounds.to_vec(),
+            t_cut,
+            first_wide: false,
+        },
+        Panel {
+            x,
+            y: lower_y,
+            x_desc: "",
+            y_desc: "inputs u",
+            lines: lines_of(inputs, &INPUT_ERROR_COLOURS[1..], lower_y),
+            guides: input_bounds.to_vec(),
+            t_cut,
+            first_wide: false,
+        },
+        Panel {
+            x,
+            y: error_y,
+            x_desc: "time t (s)",
+            y_desc: "|u_learner − u_expert|",
+            lines: lines_of(std::slice::from_ref(input_error), &INPUT_ERROR_COLOURS[3..], error_y),
+            guides: Vec::new(),
+            t_cut,
+            first_wide: false,
+        },
+    ];
+    render(path, title, &panels)
+}
+
 /// A y axis and its range.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum YAxis {

@@ -470,6 +470,7 @@ mod tests {
             receive_step_ns: Some(q),
             notify_ns: q,
             listeners_notified: 0,
+            relaxed_targets: 0,
             wait_ns: None,
             duration_s: ticks as f64 * 0.5,
             wall_s: ticks as f64 * 0.5,

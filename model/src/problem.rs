@@ -152,3 +152,64 @@ pub fn state_problem(config: &Config, model: &DiscreteModel, origin: &str) -> Re
     }
     Ok(StateProblem { q, rows, rhs })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::nominal_model;
+
+    fn fractionator() -> Config {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/fractionator.toml");
+        Config::from_toml_str(&std::fs::read_to_string(path).unwrap(), path).unwrap()
+    }
+
+    #[test]
+    fn the_fractionators_weights_and_rows_are_its_outputs_and_its_inputs_moves() {
+        let c = fractionator();
+        let model = nominal_model(&c.plant).unwrap();
+        let process = crate::plant::process_model(&c.plant, "f").unwrap().unwrap();
+        let problem = state_problem(&c, &model, "f").unwrap();
+        // y7 ≥ −0.5, then ±(u_k − u_{k−1}) ≤ 0.2 for each input.
+        assert_eq!(problem.rows.len(), 1 + 6);
+        let y7: Vec<f64> = model.c.row(2).iter().map(|v| -v).collect();
+        assert_eq!((problem.rows[0].as_slice(), problem.rhs[0]), (y7.as_slice(), 0.5));
+        for j in 0..3 {
+            let rate = process.rate_row(j);
+            assert_eq!(problem.rows[2 + 2 * j], rate);
+            assert!(problem.rhs[1 + 2 * j..3 + 2 * j].iter().all(|&g| g == 0.2));
+        }
+        // xᵀQx = Σ q_y (C x)² + Σ q_du (Δu)², the disturbance estimate unweighted.
+        let x = DMatrix::from_fn(33, 1, |i, _| ((i * 7) % 11) as f64 * 0.1 - 0.5);
+        let y = model.c.columns(0, 30) * x.rows(0, 30);
+        let moves: f64 =
+            (0..3).map(|j| process.rate_row(j).iter().zip(x.iter()).map(|(e, v)| e * v).sum::<f64>().powi(2)).sum();
+        let want = y[0] * y[0] + y[1] * y[1] + 0.1 * moves;
+        assert!(((x.transpose() * &problem.q * &x)[(0, 0)] - want).abs() < 1e-12);
+        assert!(problem.q.rows(30, 3).iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn bad_keys_are_refused_naming_the_field() {
+        let with = |text: &str| Config::from_toml_str(text, "c.toml").unwrap_err().to_string();
+        let e = with("[expert]\nq_du = [0.1]\n");
+        assert!(e.contains("expert.q_du") && e.contains("last inputs"), "{e}");
+        let e = with("[expert]\ndu_max = [0.1]\n");
+        assert!(e.contains("expert.du_max") && e.contains("fopdt"), "{e}");
+        let e = with("[expert]\ny_min = [0.0, 0.0]\n");
+        assert!(e.contains("expert.y_min") && e.contains("2 numbers but the plant has 1 outputs"), "{e}");
+        let e = with("[expert]\ny_min = [1.0]\ny_max = [0.0]\n");
+        assert!(e.contains("expert.y_min[0]/expert.y_max[0]") && e.contains("empty"), "{e}");
+        let e = with("[expert]\nq_y = [-1.0]\n");
+        assert!(e.contains("expert.q_y[0]") && e.contains("non-negative"), "{e}");
+        let text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/fractionator.toml")).unwrap();
+        let e = with(&text.replace("du_max = [0.2, 0.2, 0.2]", "du_max = [0.2, 0.0, 0.2]"));
+        assert!(e.contains("expert.du_max[1]") && e.contains("not a positive change"), "{e}");
+        let e = with(&text.replace("u_target = [0.0, 0.0, -0.5]", "u_target = [0.0, -0.5]"));
+        assert!(e.contains("expert.u_target") && e.contains("2 numbers but the plant has 3 inputs"), "{e}");
+        let e = with(&text.replace("outputs = [0, 1]", "outputs = [0, 5]"));
+        assert!(e.contains("reference.outputs[1]") && e.contains("5 is not an output"), "{e}");
+        let e = with(&text.replace("disturbances = 2", "disturbances = 1"));
+        assert!(e.contains("plant.fopdt.disturbances") && e.contains("5 input columns"), "{e}");
+    }
+}

@@ -16,7 +16,7 @@
 //!   is eliminated once (u = P e + N t, P = G_t⁺, N an orthonormal basis of G_t's null space),
 //!   so a sample solves a QP in t on the learner's active-set solver. When no steady input meets
 //!   the setpoints within the bounds the target is relaxed: the least-squares setpoint error
-//!   within the bounds (plus 10⁻⁶ of the preference, for a unique answer),
+//!   within the bounds (plus 10⁻⁴ of the preference, for a unique and well-conditioned answer),
 //!   [`TargetStatus::Relaxed`]. Then x_r = [(I − A)⁻¹ B u_s; d̂] and u_r = u_s.
 //!
 //! Both plant_sim (which publishes x_r) and the trainer (whose MPC needs u_r) compute it from the
@@ -127,6 +127,9 @@ pub struct ProcessTarget {
     null: Vec<f64>,
     k: usize,
     u_target: Vec<f64>,
+    /// The input box, which the target is clamped into against the solves' rounding.
+    u_min: Vec<f64>,
+    u_max: Vec<f64>,
     rows: Vec<SteadyRow>,
     /// The QP in t (k ≥ 1) over the rows a·N t ≤ b − a·u_p.
     exact: Option<ActiveSetSolver<HeapStorage>>,
@@ -146,7 +149,7 @@ pub struct ProcessTarget {
 }
 
 /// The weight of the preference in the relaxed target, relative to the setpoint error's.
-const RELAXED_PREFERENCE: f64 = 1e-6;
+const RELAXED_PREFERENCE: f64 = 1e-4;
 
 impl ProcessTarget {
     fn new(config: &Config, process: &ProcessModel, origin: &str) -> Result<ProcessTarget, ConfigError> {
@@ -237,6 +240,8 @@ impl ProcessTarget {
             null: row_major(&null),
             k,
             u_target,
+            u_min: config.plant.u_min.clone(),
+            u_max: config.plant.u_max.clone(),
             rows,
             exact,
             relaxed,
@@ -310,6 +315,11 @@ impl ProcessTarget {
                 self.u.copy_from_slice(&self.u_p);
             }
         }
+        // The relaxed problem's Hessian is ill-conditioned by the preference's small weight: its
+        // optimum sits on a bound to rounding only.
+        for (u, (lo, hi)) in self.u.iter_mut().zip(self.u_min.iter().zip(&self.u_max)) {
+            *u = u.clamp(*lo, *hi);
+        }
         for i in 0..nx {
             x_r[i] = (0..m).map(|j| self.steady_state[i * m + j] * self.u[j]).sum();
         }
@@ -318,5 +328,78 @@ impl ProcessTarget {
         }
         u_r[..m].copy_from_slice(&self.u);
         status
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::plant::nominal_model;
+
+    fn fractionator() -> (Config, DiscreteModel) {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/fractionator.toml");
+        let c = Config::from_toml_str(&std::fs::read_to_string(path).unwrap(), path).unwrap();
+        let model = nominal_model(&c.plant).unwrap();
+        (c, model)
+    }
+
+    /// (I − A) x_r = B u_r on the model state, d̂ carried, and the outputs at steady state.
+    fn steady_outputs(model: &DiscreteModel, x_r: &[f64], u_r: &[f64]) -> DVector<f64> {
+        let (x, u) = (DVector::from_column_slice(x_r), DVector::from_column_slice(u_r));
+        let next = &model.a * &x + &model.b * &u;
+        assert!((next - &x).amax() < 1e-12, "x_r is a steady state of u_r");
+        &model.c * x
+    }
+
+    #[test]
+    fn a_process_target_meets_the_setpoints_under_the_disturbance_estimate_within_the_bounds() {
+        let (c, model) = fractionator();
+        let mut target = Target::new(&c, &model, "t").unwrap();
+        assert_eq!(target.tracked(), &[0, 1]);
+        let (mut x_r, mut u_r) = (vec![0.0; 33], vec![0.0; 3]);
+        let mut z = vec![0.0; 33];
+        let mut on_the_bound = 0;
+        for (i, (r1, r2)) in [(0.0, 0.0), (0.3, -0.2), (-0.4, 0.4), (0.2, 0.3), (-0.3, -0.3)].into_iter().enumerate() {
+            for (j, d_hat) in [[0.0, 0.0, 0.0], [0.3, -0.2, 0.6], [-0.4, 0.1, -0.6]].into_iter().enumerate() {
+                z[30..].copy_from_slice(&d_hat);
+                // Some model state, which the target must not depend on beyond d̂.
+                z[..30].iter_mut().enumerate().for_each(|(k, v)| *v = 0.01 * (k + i + j) as f64);
+                let status = target.compute(&z, &[r1, r2], &mut x_r, &mut u_r);
+                assert_eq!(status, TargetStatus::Exact, "r = ({r1}, {r2}), d̂ = {d_hat:?}");
+                let y = steady_outputs(&model, &x_r, &u_r);
+                assert!((y[0] - r1).abs() < 1e-12 && (y[1] - r2).abs() < 1e-12, "y = {y}");
+                assert_eq!(&x_r[30..], &d_hat, "the estimate carried");
+                assert!(u_r.iter().all(|u| u.abs() <= 0.5 + 1e-12), "u_r = {u_r:?}");
+                assert!(y[2] >= -0.5 - 1e-12, "y7 = {}", y[2]);
+                on_the_bound += usize::from((y[2] + 0.5).abs() < 1e-9);
+            }
+        }
+        // u3's preference for −0.5 pulls y7 down to its bound on some of these.
+        assert!(on_the_bound >= 3, "{on_the_bound} targets on the y7 bound");
+    }
+
+    #[test]
+    fn setpoints_out_of_reach_give_the_nearest_steady_state_within_the_bounds() {
+        let (c, model) = fractionator();
+        let mut target = Target::new(&c, &model, "t").unwrap();
+        let (mut x_r, mut u_r) = (vec![0.0; 33], vec![0.0; 3]);
+        let status = target.compute(&[0.0; 33], &[10.0, -10.0], &mut x_r, &mut u_r);
+        assert_eq!(status, TargetStatus::Relaxed);
+        assert!(u_r.iter().all(|u| u.abs() <= 0.5 + 1e-12), "u_r = {u_r:?}");
+        let y = steady_outputs(&model, &x_r, &u_r);
+        assert!(y[2] >= -0.5 - 1e-9, "y7 = {}", y[2]);
+        assert!(y[0] > 0.0 && y[1] < 0.0, "towards the setpoints: y = {y}");
+    }
+
+    #[test]
+    fn the_helicopters_target_is_the_first_outputs_steady_state_scaled() {
+        let c = Config::default_config();
+        let model = nominal_model(&c.plant).unwrap();
+        let mut target = Target::new(&c, &model, "t").unwrap();
+        let (mut x_r, mut u_r) = ([0.0; 2], [0.0; 1]);
+        assert_eq!(target.compute(&[0.3, 1.0], &[0.2], &mut x_r, &mut u_r), TargetStatus::Exact);
+        let (x, u) = model.steady_state(0.2).unwrap();
+        assert_eq!((x_r.as_slice(), u_r.as_slice()), (x.as_slice(), u.as_slice()));
     }
 }

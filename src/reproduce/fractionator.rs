@@ -174,8 +174,9 @@ fn plant_record(dir: &Path, config: &Config, t_cut: f64) -> Result<PlantRecord, 
     names.extend((0..m).map(|j| format!("u_applied{j}")));
     let refs: Vec<&str> = names.iter().map(String::as_str).collect();
     let path = dir.join("plant_log.csv");
-    let cols = read_columns(&path, &refs)
-        .ok_or_else(|| ReproduceError(format!("{}: missing or without the columns {}", path.display(), names.join(","))))?;
+    let cols = read_columns(&path, &refs).ok_or_else(|| {
+        ReproduceError(format!("{}: missing or without the columns {}", path.display(), names.join(",")))
+    })?;
     let t = cols[0].clone();
     let (y, r, u) = (cols[1..1 + p].to_vec(), cols[1 + p..1 + 2 * p].to_vec(), cols[1 + 2 * p..].to_vec());
     let e = &config.expert;
@@ -188,7 +189,10 @@ fn plant_record(dir: &Path, config: &Config, t_cut: f64) -> Result<PlantRecord, 
         }
         count += 1;
         let slack = |b: f64| 1e-9 * (1.0 + b.abs());
-        if (0..m).any(|j| u[j][k] > config.plant.u_max[j] + slack(config.plant.u_max[j]) || u[j][k] < config.plant.u_min[j] - slack(config.plant.u_min[j])) {
+        if (0..m).any(|j| {
+            u[j][k] > config.plant.u_max[j] + slack(config.plant.u_max[j])
+                || u[j][k] < config.plant.u_min[j] - slack(config.plant.u_min[j])
+        }) {
             record.box_violations += 1;
         }
         if let Some(du) = &e.du_max {
@@ -223,7 +227,8 @@ fn relative_errors(d: &RunData, t_cut: f64, range: f64) -> Vec<f64> {
 }
 
 fn summarize(config: &Config, t_cut: f64, rows: &[Row]) -> Value {
-    let range = config.plant.u_min.iter().zip(&config.plant.u_max).map(|(lo, hi)| hi - lo).fold(f64::INFINITY, f64::min);
+    let range =
+        config.plant.u_min.iter().zip(&config.plant.u_max).map(|(lo, hi)| hi - lo).fold(f64::INFINITY, f64::min);
     let mpc = rows.iter().find(|r| r.horizon.is_none());
     let record = |r: &Row| {
         json!({

@@ -12,7 +12,7 @@ use ipc::{messages::ActionMsg, messages::ExpertMsg, messages::StateMsg, messages
 use ipc::{PublishError, Publisher, Subscriber, TopicMessage};
 use learner::{limits::MAX_INPUTS, limits::MAX_STATES};
 use model::reference::Reference;
-use model::target::Target;
+use model::target::{Target, TargetStatus};
 use support::stats::LatencyRecorder;
 
 /// A received answer that carries (or may carry) an input.
@@ -152,6 +152,8 @@ pub struct Counters {
     /// Listeners woken by the state publishes, summed (per publish: the controller's and the
     /// trainer's Waiters; 0 for spinning readers).
     pub listeners_notified: u64,
+    /// Samples whose setpoints no steady input met within the bounds (`model::target`).
+    pub relaxed_targets: u64,
 }
 
 /// The plant of a live run and its bookkeeping.
@@ -255,7 +257,8 @@ impl Core {
         b.x[..n].copy_from_slice(self.sim.state());
         self.sim.measure(&mut b.x_meas[..n]);
         // The target of the state the controller and the trainer see, as the trainer computes it.
-        self.target.compute(&b.x_meas[..n], &self.setpoints[..tracked], &mut b.x_r[..n], &mut self.u_r);
+        let status = self.target.compute(&b.x_meas[..n], &self.setpoints[..tracked], &mut b.x_r[..n], &mut self.u_r);
+        self.counters.relaxed_targets += u64::from(status == TargetStatus::Relaxed);
         self.sim.output_of(&b.x_r[..n], &mut b.r[..p]);
         for (&o, &r) in self.target.tracked().iter().zip(&self.setpoints[..tracked]) {
             if o < p {

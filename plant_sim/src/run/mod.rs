@@ -387,6 +387,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport, RunError> {
         receive_step_ns: (s.mode == RunMode::Realtime).then(|| Quantiles::of(&receive_step)),
         notify_ns: Quantiles::of(&core.notify_ns),
         listeners_notified: c.listeners_notified,
+        relaxed_targets: c.relaxed_targets,
         wait_ns: (s.mode == RunMode::Lockstep).then(|| Quantiles::of(&waits)),
         duration_s: c.ticks as f64 * core.ts(),
         wall_s,

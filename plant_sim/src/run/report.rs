@@ -183,6 +183,9 @@ pub struct RunReport {
     /// Listeners woken by the state publishes, summed over the run (divide by
     /// `states_published` for listeners per state).
     pub listeners_notified: u64,
+    /// Samples whose setpoints were out of reach at steady state within the input and output
+    /// bounds, so their target was the nearest reachable one (always 0 for the helicopter).
+    pub relaxed_targets: u64,
     /// Lockstep: time spent waiting for the answers to each sample, nanoseconds (null in realtime).
     #[serde(deserialize_with = "support::report::required")]
     pub wait_ns: Option<Quantiles>,

@@ -21,7 +21,6 @@ use crate::config::{ConfigError, ReferenceConfig, ReferenceKind};
 use crate::plant::{DiscreteModel, SteadyStateError};
 use crate::schedule::Schedule;
 use nalgebra::DVector;
-use support::csvread::{quote, CsvLines, CsvReadError};
 
 /// A reference signal.
 #[derive(Debug, Clone, PartialEq)]
@@ -44,12 +43,8 @@ enum Signal {
         amplitude: f64,
         period: f64,
     },
-    Piecewise {
-        t: Vec<f64>,
-        r: Vec<f64>,
-    },
-    /// One setpoint per tracked output.
-    Several(Schedule),
+    /// Piecewise constant: one setpoint per tracked output (`csv`, `steps`).
+    Piecewise(Schedule),
 }
 
 impl Reference {
@@ -82,15 +77,12 @@ impl Reference {
                     field: "reference.path".to_string(),
                     message: format!("cannot read {path}: {e}"),
                 })?;
-                if config.outputs.len() == 1 {
-                    let (t, r) = parse_csv(&text, path)?;
-                    Signal::Piecewise { t, r }
-                } else {
-                    Signal::Several(Schedule::from_csv_str(&text, config.outputs.len(), path)?)
-                }
+                let names = column_names("r", config.outputs.len());
+                let names: Vec<&str> = names.iter().map(String::as_str).collect();
+                Signal::Piecewise(Schedule::from_csv_str(&text, &names, path)?)
             }
             ReferenceKind::Steps => {
-                Signal::Several(Schedule::from_rows(&config.steps, config.outputs.len(), "reference.steps", origin)?)
+                Signal::Piecewise(Schedule::from_rows(&config.steps, config.outputs.len(), "reference.steps", origin)?)
             }
         };
         Ok(Reference { signal, offset: config.offset })
@@ -102,8 +94,7 @@ impl Reference {
     /// # Errors
     /// [`ConfigError::Parse`] naming `file`, the line and what is wrong.
     pub fn from_csv_str(text: &str, file: &str) -> Result<Reference, ConfigError> {
-        let (t, r) = parse_csv(text, file)?;
-        Ok(Reference { signal: Signal::Piecewise { t, r }, offset: 0.0 })
+        Ok(Reference { signal: Signal::Piecewise(Schedule::from_csv_str(text, &["r"], file)?), offset: 0.0 })
     }
 
     /// r(t). Allocation-free (a binary search for `csv`).
@@ -124,12 +115,7 @@ impl Reference {
                 }
             }
             Signal::Sine { amplitude, period } => amplitude * (2.0 * std::f64::consts::PI * t / period).sin(),
-            Signal::Piecewise { t: ts, r } => {
-                // index of the last t_i ≤ t (0 when t < t_0)
-                let i = ts.partition_point(|&ti| ti <= t);
-                r[i.saturating_sub(1)]
-            }
-            Signal::Several(schedule) => {
+            Signal::Piecewise(schedule) => {
                 let mut first = [0.0];
                 schedule.values_into(t, &mut first);
                 first[0]
@@ -141,7 +127,7 @@ impl Reference {
     /// The number of tracked outputs the signal has a setpoint for.
     pub fn outputs(&self) -> usize {
         match &self.signal {
-            Signal::Several(schedule) => schedule.width(),
+            Signal::Piecewise(schedule) => schedule.width(),
             _ => 1,
         }
     }
@@ -150,7 +136,7 @@ impl Reference {
     /// entries of `out`. Allocation-free.
     pub fn values_into(&self, t: f64, out: &mut [f64]) {
         match &self.signal {
-            Signal::Several(schedule) => {
+            Signal::Piecewise(schedule) => {
                 schedule.values_into(t, out);
                 let w = schedule.width().min(out.len());
                 out[..w].iter_mut().for_each(|v| *v += self.offset);
@@ -170,8 +156,9 @@ impl Reference {
         match &self.signal {
             Signal::Square { amplitude, .. } | Signal::Sine { amplitude, .. } => offset + amplitude.abs(),
             Signal::Step { amplitude, .. } => offset.max((self.offset + amplitude).abs()),
-            Signal::Piecewise { r, .. } => r.iter().map(|v| (v + self.offset).abs()).fold(offset, f64::max),
-            Signal::Several(schedule) => offset + schedule.magnitude_bound(),
+            Signal::Piecewise(schedule) => {
+                schedule.values().iter().map(|v| (v + self.offset).abs()).fold(offset, f64::max)
+            }
         }
     }
 
@@ -254,60 +241,14 @@ fn serde_plain_kind(kind: ReferenceKind) -> &'static str {
     }
 }
 
-/// Parses `t,r` CSV: the header, then at least one row of two finite numbers, t strictly
-/// increasing. The reading rules are those of every CSV reader ([`support::csvread`]: a byte order
-/// mark and blank lines skipped, line numbers from 1 with the header and blank lines counted).
-fn parse_csv(text: &str, file: &str) -> Result<(Vec<f64>, Vec<f64>), ConfigError> {
-    let err = |line: u64, message: String| ConfigError::Parse {
-        path: file.to_string(),
-        message: format!("line {line}: {message}"),
-    };
-    let mut reader = CsvLines::new(text.as_bytes());
-    let mut record = csv::StringRecord::new();
-    let read_err = |e: CsvReadError| err(e.line, e.message);
-    match reader.next_record(&mut record).map_err(read_err)? {
-        None => {
-            return Err(ConfigError::Parse {
-                path: file.to_string(),
-                message: "empty file: expected a `t,r` header".to_string(),
-            })
-        }
-        Some(no) => {
-            if record.iter().ne(["t", "r"]) {
-                let header = record.iter().collect::<Vec<_>>().join(",");
-                return Err(err(no, format!("header is {}, expected `t,r`", quote(&header))));
-            }
-        }
+/// The CSV columns of `count` channels named `prefix`: the prefix alone for one, numbered from
+/// 0 for several (`r`; `r0,r1`; `d0,d1`).
+pub fn column_names(prefix: &str, count: usize) -> Vec<String> {
+    if count == 1 {
+        vec![prefix.to_string()]
+    } else {
+        (0..count).map(|i| format!("{prefix}{i}")).collect()
     }
-    let (mut ts, mut rs) = (Vec::new(), Vec::new());
-    while let Some(no) = reader.next_record(&mut record).map_err(read_err)? {
-        if record.len() != 2 {
-            return Err(err(no, format!("{} fields, expected 2 (t,r)", record.len())));
-        }
-        let num = |name: &str, s: &str| -> Result<f64, ConfigError> {
-            let v: f64 = s.parse().map_err(|_| err(no, format!("field {name}: {} is not a number", quote(s))))?;
-            if !v.is_finite() {
-                return Err(err(no, format!("field {name}: {v} is not finite")));
-            }
-            Ok(v)
-        };
-        let t = num("t", &record[0])?;
-        let r = num("r", &record[1])?;
-        if let Some(&prev) = ts.last() {
-            if !(t > prev) {
-                return Err(err(no, format!("field t: {t} does not increase (the previous row has t = {prev})")));
-            }
-        }
-        ts.push(t);
-        rs.push(r);
-    }
-    if ts.is_empty() {
-        return Err(ConfigError::Parse {
-            path: file.to_string(),
-            message: "no data rows after the `t,r` header".to_string(),
-        });
-    }
-    Ok((ts, rs))
 }
 
 #[cfg(test)]

@@ -39,44 +39,70 @@ impl Schedule {
         Ok(schedule)
     }
 
-    /// From CSV text with a header `t,<name>,…` of `width` channels; `file` names it in errors.
-    /// The reading rules are those of every CSV reader ([`support::csvread`]).
+    /// From CSV text with the header `t,<names…>` (one name per channel); `file` names it in
+    /// errors. The reading rules are those of every CSV reader ([`support::csvread`]: a byte
+    /// order mark and blank lines skipped, line numbers from 1 with the header and blank lines
+    /// counted).
     ///
     /// # Errors
-    /// [`ConfigError::Parse`] naming the file and the line.
-    pub fn from_csv_str(text: &str, width: usize, file: &str) -> Result<Schedule, ConfigError> {
+    /// [`ConfigError::Parse`] naming the file, the line and the field.
+    pub fn from_csv_str(text: &str, names: &[&str], file: &str) -> Result<Schedule, ConfigError> {
         let err = |line: u64, message: String| ConfigError::Parse {
             path: file.to_string(),
             message: format!("line {line}: {message}"),
         };
+        let expected = std::iter::once("t").chain(names.iter().copied()).collect::<Vec<_>>();
+        let width = names.len();
         let mut reader = CsvLines::new(text.as_bytes());
         let mut record = csv::StringRecord::new();
         let read_err = |e: CsvReadError| err(e.line, e.message);
         let Some(no) = reader.next_record(&mut record).map_err(read_err)? else {
             return Err(ConfigError::Parse {
                 path: file.to_string(),
-                message: format!("empty file: expected a header `t` and {width} column names"),
+                message: format!("empty file: expected a `{}` header", expected.join(",")),
             });
         };
-        if record.len() != width + 1 || &record[0] != "t" {
+        if record.iter().ne(expected.iter().copied()) {
             let header = record.iter().collect::<Vec<_>>().join(",");
-            return Err(err(no, format!("header is {}, expected `t` and {width} column names", quote(&header))));
+            return Err(err(no, format!("header is {}, expected `{}`", quote(&header), expected.join(","))));
         }
         let mut schedule = Schedule { times: Vec::new(), values: Vec::new(), width };
-        let mut row = vec![0.0; width + 1];
+        let mut row: Vec<f64> = vec![0.0; width + 1];
         while let Some(no) = reader.next_record(&mut record).map_err(read_err)? {
             if record.len() != width + 1 {
-                return Err(err(no, format!("{} fields, expected {}", record.len(), width + 1)));
+                return Err(err(
+                    no,
+                    format!("{} fields, expected {} ({})", record.len(), width + 1, expected.join(",")),
+                ));
             }
-            for (v, s) in row.iter_mut().zip(record.iter()) {
-                *v = s.parse().map_err(|_| err(no, format!("{} is not a number", quote(s))))?;
+            for ((v, s), name) in row.iter_mut().zip(record.iter()).zip(&expected) {
+                *v = s.parse().map_err(|_| err(no, format!("field {name}: {} is not a number", quote(s))))?;
+                if !(*v).is_finite() {
+                    return Err(err(no, format!("field {name}: {v} is not finite")));
+                }
+            }
+            if let Some(&prev) = schedule.times.last() {
+                if !(row[0] > prev) {
+                    return Err(err(
+                        no,
+                        format!("field t: {} does not increase (the previous row has t = {prev})", row[0]),
+                    ));
+                }
             }
             schedule.push(row[0], &row[1..]).map_err(|message| err(no, message))?;
         }
         if schedule.times.is_empty() {
-            return Err(ConfigError::Parse { path: file.to_string(), message: "no data rows after the header".into() });
+            return Err(ConfigError::Parse {
+                path: file.to_string(),
+                message: format!("no data rows after the `{}` header", expected.join(",")),
+            });
         }
         Ok(schedule)
+    }
+
+    /// Every value of every row (row-major).
+    pub fn values(&self) -> &[f64] {
+        &self.values
     }
 
     fn push(&mut self, t: f64, values: &[f64]) -> Result<(), String> {
@@ -130,7 +156,7 @@ mod tests {
             assert_eq!(v, want, "t = {t}");
         }
         assert_eq!(s.magnitude_bound(), 2.0);
-        let csv = Schedule::from_csv_str("t,a,b\n10,1,-1\n20,2,0.5\n", 2, "d.csv").unwrap();
+        let csv = Schedule::from_csv_str("t,a,b\n10,1,-1\n20,2,0.5\n", &["a", "b"], "d.csv").unwrap();
         assert_eq!(csv, s);
     }
 
@@ -144,9 +170,9 @@ mod tests {
         let e = Schedule::from_rows(&rows(&[&[0.0, f64::NAN]]), 1, "x.steps", "f.toml").unwrap_err();
         assert!(e.to_string().contains("not finite"), "{e}");
         assert!(Schedule::from_rows(&[], 1, "x.steps", "f.toml").unwrap_err().to_string().contains("no rows"));
-        let e = Schedule::from_csv_str("t,a\n0,1\n5,x\n", 1, "d.csv").unwrap_err();
-        assert!(e.to_string().contains("d.csv") && e.to_string().contains("line 3"), "{e}");
-        let e = Schedule::from_csv_str("t,a,b\n0,1,2\n", 1, "d.csv").unwrap_err();
-        assert!(e.to_string().contains("header"), "{e}");
+        let e = Schedule::from_csv_str("t,a\n0,1\n5,x\n", &["a"], "d.csv").unwrap_err();
+        assert_eq!(e.to_string(), "d.csv: line 3: field a: `x` is not a number");
+        let e = Schedule::from_csv_str("t,a,b\n0,1,2\n", &["a"], "d.csv").unwrap_err();
+        assert_eq!(e.to_string(), "d.csv: line 1: header is `t,a,b`, expected `t,a`");
     }
 }

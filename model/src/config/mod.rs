@@ -172,7 +172,7 @@ pub struct FopdtConfig {
     /// value per disturbance column). Without it (and without `disturbance_csv`) they stay 0.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub disturbance_steps: Vec<Vec<f64>>,
-    /// The same from a CSV file with a header `t,<name>,…` (relative to the working directory).
+    /// The same from a CSV file with the header `t,d0,d1,…` (relative to the working directory).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub disturbance_csv: Option<String>,
 }
@@ -242,8 +242,8 @@ pub struct ReferenceConfig {
     /// Step time, seconds (step).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub step_time: Option<f64>,
-    /// CSV file with `t,r` rows, piecewise constant (csv); with several tracked outputs, a
-    /// header `t` and one column per output.
+    /// CSV file with `t,r` rows, piecewise constant (csv); with several tracked outputs, the
+    /// header `t,r0,r1,…`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path: Option<String>,
     /// The outputs that track a setpoint, by index into y (default: the first).

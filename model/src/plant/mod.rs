@@ -310,7 +310,9 @@ pub fn disturbance_schedule(
         ([], Some(path)) => {
             let text = std::fs::read_to_string(path)
                 .map_err(|e| bad("plant.fopdt.disturbance_csv", format!("cannot read {path}: {e}")))?;
-            crate::schedule::Schedule::from_csv_str(&text, width, path).map(Some)
+            let names: Vec<String> = (0..width).map(|i| format!("d{i}")).collect();
+            let names: Vec<&str> = names.iter().map(String::as_str).collect();
+            crate::schedule::Schedule::from_csv_str(&text, &names, path).map(Some)
         }
     }
 }

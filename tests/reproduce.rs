@@ -150,3 +150,46 @@ fn the_hard_scenario_finds_the_smallest_learner_horizon_that_reproduces_a_satura
     assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
     assert_eq!(read()["hard"]["learners"], summary["hard"]["learners"]);
 }
+
+#[test]
+fn the_fractionator_scenario_tabulates_and_draws_each_learner_horizon_against_the_mpc() {
+    let dir = tempfile::tempdir().unwrap();
+    // The shipped plant over two days, the learner driving the last 16 hours, at H = 2 and 5.
+    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/fractionator.toml")).unwrap();
+    let short =
+        shipped.replace("duration = 691200.0", "duration = 172800.0").replace("t_cut = 518400.0", "t_cut = 115200.0");
+    let config = dir.path().join("short.toml");
+    std::fs::write(&config, short).unwrap();
+    let args = ["--scenarios", "fractionator", "--fractionator-horizons", "2,5", "--config", config.to_str().unwrap()];
+    let out = reproduce(dir.path(), &args);
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}");
+    let read = || -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap()).unwrap()
+    };
+    let summary = read();
+    let f = &summary["fractionator"];
+    let learners = f["learners"].as_array().unwrap();
+    assert_eq!(learners.iter().map(|l| l["horizon"].as_u64().unwrap()).collect::<Vec<_>>(), [2, 5]);
+    for l in learners {
+        let rec = &l["record"];
+        assert_eq!((rec["box_violations"].as_u64(), rec["rate_violations"].as_u64()), (Some(0), Some(0)), "{l}");
+        let over = l["tracking_over_mpc"].as_f64().unwrap();
+        assert!((0.99..=1.01).contains(&over), "tracking against the expert-driven run: {over}");
+        let median = l["relative_error_after_t_cut"]["median"].as_f64().unwrap();
+        assert!(median < 1e-6, "on most states the learned QP is the MPC: {l}");
+        assert!(l["expert_over_learner_p50"].as_f64().unwrap() > 1.0, "{l}");
+    }
+    // A longer plan sees more of the MPC's: the largest error falls from H = 2 to H = 5.
+    let max = |l: &serde_json::Value| l["relative_error_after_t_cut"]["max"].as_f64().unwrap();
+    assert!(max(&learners[1]) < max(&learners[0]), "{learners:?}");
+    for png in ["fractionator_mpc.png", "fractionator_h2.png", "fractionator_h5.png"] {
+        assert_eq!(png_size(&dir.path().join("fractionator").join(png)), (1280, 720), "{png}");
+    }
+    let md = std::fs::read_to_string(dir.path().join("summary.md")).unwrap();
+    assert!(md.contains("| 5 | ") && md.contains("Shell fractionator"), "{md}");
+
+    let again = reproduce(dir.path(), &[&args[..], &["--from-logs"]].concat());
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    assert_eq!(read()["fractionator"]["learners"], summary["fractionator"]["learners"]);
+}

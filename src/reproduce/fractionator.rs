@@ -129,9 +129,11 @@ pub fn reproduce_fractionator(
                 set_key(&mut table, "learner", "horizon", (h as i64).into());
                 set_key(&mut table, "run", "driver", "expert".into());
             }
-            // The expert drives all the time; the trainer still learns, at H = 1 (it is not used).
+            // The expert drives all the time; its trainer learns nothing worth a fit (online
+            // steps at H = 1, which cost microseconds).
             None => {
                 set_key(&mut table, "learner", "horizon", 1.into());
+                set_key(&mut table, "learner", "method", "online".into());
                 set_key(&mut table, "run", "t_cut", 0.0.into());
             }
         }
@@ -337,6 +339,7 @@ fn write_figures(root: &Path, config: &Config, t_cut: f64, rows: &[Row]) -> Resu
             config.reference.outputs.iter().map(|&o| series(format!("setpoint of y{}", o + 1), &rec.r[o])).collect();
         let inputs: Vec<Series> = rec.u.iter().enumerate().map(|(j, v)| series(format!("u{}", j + 1), v)).collect();
         let error = Series { name: "input error".into(), t: r.data.t.clone(), v: r.data.input_error.clone() };
+        let error = r.horizon.map(|_| &error);
         let title = match r.horizon {
             Some(h) => format!("Shell fractionator: the learner (H = {h}) drives after t_cut"),
             None => "Shell fractionator: the MPC drives".to_string(),
@@ -351,7 +354,7 @@ fn write_figures(root: &Path, config: &Config, t_cut: f64, rows: &[Row]) -> Resu
             &output_bounds,
             &inputs,
             &input_bounds,
-            &error,
+            error,
             cut,
         )
         .map_err(plot_err)?;

@@ -255,8 +255,8 @@ pub fn time_series_figure(
 }
 
 /// A process plant's run in three panels: the outputs with their setpoints (black) and bounds
-/// (dotted), the inputs with theirs, and the learner's input error (log axis) — the figure of
-/// `mimic reproduce --scenarios fractionator`.
+/// (dotted), the inputs with theirs, and the learner's input error (log axis; without it, two
+/// panels) — the figure of `mimic reproduce --scenarios fractionator`.
 ///
 /// # Errors
 /// As [`time_series_figure`]: an empty time axis or panel, or curves of another length than `t`.
@@ -270,7 +270,7 @@ pub fn process_figure(
     output_bounds: &[f64],
     inputs: &[Series],
     input_bounds: &[f64],
-    input_error: &Series,
+    input_error: Option<&Series>,
     t_cut: Option<f64>,
 ) -> Result<(), PlotError> {
     if t.is_empty() {
@@ -286,7 +286,9 @@ pub fn process_figure(
             });
         }
     }
-    check_curves(path, std::slice::from_ref(input_error))?;
+    if let Some(e) = input_error {
+        check_curves(path, std::slice::from_ref(e))?;
+    }
     let x = time_range([t], t_cut);
     let values = |curves: &[Series], bounds: &[f64]| -> Vec<Vec<f64>> {
         curves.iter().map(|c| c.v.clone()).chain(std::iter::once(bounds.to_vec())).collect()
@@ -303,8 +305,7 @@ pub fn process_figure(
             segments: segments(&c.t, &c.v, |v| v.is_finite().then_some(v)),
         });
     }
-    let error_y = log_axis(path, std::slice::from_ref(input_error))?;
-    let panels = [
+    let mut panels = vec![
         Panel {
             x,
             y: upper_y,
@@ -325,17 +326,23 @@ pub fn process_figure(
             t_cut,
             first_wide: false,
         },
-        Panel {
-            x,
-            y: error_y,
-            x_desc: "time t (s)",
-            y_desc: "|u_learner − u_expert|",
-            lines: lines_of(std::slice::from_ref(input_error), &INPUT_ERROR_COLOURS[3..], error_y),
-            guides: Vec::new(),
-            t_cut,
-            first_wide: false,
-        },
     ];
+    match input_error {
+        Some(e) => {
+            let error_y = log_axis(path, std::slice::from_ref(e))?;
+            panels.push(Panel {
+                x,
+                y: error_y,
+                x_desc: "time t (s)",
+                y_desc: "|u_learner − u_expert|",
+                lines: lines_of(std::slice::from_ref(e), &INPUT_ERROR_COLOURS[3..], error_y),
+                guides: Vec::new(),
+                t_cut,
+                first_wide: false,
+            });
+        }
+        None => panels[1].x_desc = "time t (s)",
+    }
     render(path, title, &panels)
 }
 

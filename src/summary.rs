@@ -25,8 +25,10 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use support::stats::LatencySummary;
 
-/// The times (s) at which the summary gives the input error, those within the run.
-pub const INPUT_ERROR_TIMES: [f64; 5] = [1.0, 10.0, 50.0, 100.0, 200.0];
+/// The samples after which the summary gives the input error, those within the run: the paper's
+/// 1, 10, 50, 100 and 200 s at its 50 Hz, so a plant sampled every few minutes is reported after
+/// as many samples, not all at its first.
+pub const INPUT_ERROR_SAMPLES: [u64; 5] = [50, 500, 2_500, 5_000, 10_000];
 
 /// The percentiles of a report's latency summary that the summary shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -115,7 +117,8 @@ pub struct SystemSummary {
     pub samples: Option<u64>,
     /// Wall-clock seconds.
     pub wall_s: f64,
-    /// ‖u_learner − u_expert‖ at the [`INPUT_ERROR_TIMES`] within the run, from the trainer logs.
+    /// ‖u_learner − u_expert‖ after the [`INPUT_ERROR_SAMPLES`] within the run, from the trainer
+    /// logs.
     pub input_error_at: Vec<InputErrorAt>,
     /// The last input error of the newest trainer instance that logged one (V).
     pub input_error_last: Option<f64>,
@@ -238,8 +241,12 @@ pub fn summarize(files: &RunFiles<'_>, namespace: String, wall_s: f64) -> System
     // The run's simulated end: the time of the plant's last sample (k = ticks − 1; no row covers
     // the duration itself), or the duration asked for.
     let end = plant.as_ref().map_or(files.duration, |p| p.ticks.saturating_sub(1) as f64 * files.sample_period);
-    let input_error_at: Vec<InputErrorAt> =
-        INPUT_ERROR_TIMES.iter().filter(|&&t| t <= end + 1e-9).map(|&t| input_error_at(t, &logs)).collect();
+    let input_error_at: Vec<InputErrorAt> = INPUT_ERROR_SAMPLES
+        .iter()
+        .map(|&k| k as f64 * files.sample_period)
+        .filter(|&t| t <= end + 1e-9)
+        .map(|t| input_error_at(t, &logs))
+        .collect();
     let input_error_last =
         logs.iter().rev().find_map(|(_, rows)| rows.iter().rev().map(|r| r.1).find(|e| e.is_finite()));
 
@@ -431,7 +438,7 @@ mod tests {
             out: dir,
             controller_instances: controllers,
             trainer_instances: trainers,
-            sample_period: 0.5,
+            sample_period: 0.02,
             duration: 100.0,
         }
     }
@@ -497,8 +504,8 @@ mod tests {
     #[test]
     fn the_input_error_comes_from_the_trainer_instance_whose_rows_cover_that_time() {
         let dir = tempfile::tempdir().unwrap();
-        // Samples k = 0..=200 at Ts = 0.5 s: t = 0..100 s.
-        write(dir.path(), "plant_report.json", &plant_report(201, 0));
+        // Samples k = 0..=5000 at Ts = 0.02 s: t = 0..100 s.
+        write(dir.path(), "plant_report.json", &plant_report(5001, 0));
         // Instance 0 was killed (no log); instance 1 logged from t = 93.5 s to the end.
         write(dir.path(), "trainer_log.1.csv", &trainer_log(93.5, 100.0, "3.55e-6"));
         let s = summarize(&files(dir.path(), 0, 2), "ns".into(), 1.0);
@@ -515,7 +522,7 @@ mod tests {
     #[test]
     fn a_trainer_row_without_an_input_error_is_unknown_not_nan() {
         let dir = tempfile::tempdir().unwrap();
-        write(dir.path(), "plant_report.json", &plant_report(21, 0));
+        write(dir.path(), "plant_report.json", &plant_report(501, 0));
         write(dir.path(), "trainer_log.csv", &trainer_log(0.0, 10.0, ""));
         write(dir.path(), "plant_log.csv", "t,y0,r0\n0,,\n");
         let s = summarize(&files(dir.path(), 0, 1), "ns".into(), 1.0);

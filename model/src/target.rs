@@ -122,6 +122,9 @@ pub struct ProcessTarget {
     estimates: bool,
     /// (I − A)⁻¹ B, row-major nx × m.
     steady_state: Vec<f64>,
+    /// G_t, row-major p_t × m: a target that misses the setpoints (more of them than the
+    /// inputs can set) is relaxed, not exact.
+    tracked_gain: Vec<f64>,
     /// P = G_t⁺, row-major m × p_t; N, row-major m × k.
     pinv: Vec<f64>,
     null: Vec<f64>,
@@ -236,6 +239,7 @@ impl ProcessTarget {
             m,
             estimates: process.estimates_disturbance(),
             steady_state: row_major(&steady),
+            tracked_gain: row_major(&g_t),
             pinv: row_major(&pinv),
             null: row_major(&null),
             k,
@@ -299,7 +303,16 @@ impl ProcessTarget {
                 solved = true;
             }
         }
-        if !solved {
+        if solved {
+            let scale = 1.0 + self.e.iter().fold(0.0f64, |a, e| a.max(e.abs()));
+            let missed = (0..p_t).any(|i| {
+                let y: f64 = (0..m).map(|j| self.tracked_gain[i * m + j] * self.u[j]).sum();
+                (y - self.e[i]).abs() > 1e-9 * scale
+            });
+            if missed {
+                status = TargetStatus::Relaxed;
+            }
+        } else {
             status = TargetStatus::Relaxed;
             for i in 0..m {
                 self.u_p[i] =
@@ -390,6 +403,25 @@ mod tests {
         let y = steady_outputs(&model, &x_r, &u_r);
         assert!(y[2] >= -0.5 - 1e-9, "y7 = {}", y[2]);
         assert!(y[0] > 0.0 && y[1] < 0.0, "towards the setpoints: y = {y}");
+    }
+
+    #[test]
+    fn more_setpoints_than_inputs_are_met_only_when_consistent() {
+        // One input, two outputs with gains 2 and 1: only r = (2c, c) is a steady state.
+        let text = "[plant]\nkind = \"fopdt\"\nsample_period = 1.0\nu_min = [-10.0]\nu_max = [10.0]\n\
+                    x0 = [0.0, 0.0, 0.0, 0.0]\n[plant.fopdt]\ngains = [[2.0], [1.0]]\n\
+                    time_constants = [[5.0], [3.0]]\ndelays = [[0.0], [0.0]]\n[expert]\nq = []\nq_y = [1.0, 1.0]\n\
+                    r = [1.0]\n[reference]\nkind = \"steps\"\noutputs = [0, 1]\nsteps = [[0.0, 2.0, 1.0]]\n";
+        let c = Config::from_toml_str(text, "two.toml").unwrap();
+        let model = nominal_model(&c.plant).unwrap();
+        let mut target = Target::new(&c, &model, "two.toml").unwrap();
+        let (mut x_r, mut u_r) = (vec![0.0; model.n()], vec![0.0; 1]);
+        assert_eq!(target.compute(&x_r.clone(), &[2.0, 1.0], &mut x_r, &mut u_r), TargetStatus::Exact);
+        assert!((u_r[0] - 1.0).abs() < 1e-12);
+        let z = vec![0.0; model.n()];
+        assert_eq!(target.compute(&z, &[1.0, 1.0], &mut x_r, &mut u_r), TargetStatus::Relaxed);
+        // The least-squares steady input of the two setpoints: (2·1 + 1·1) / (2² + 1²).
+        assert!((u_r[0] - 0.6).abs() < 1e-3, "u_r = {}", u_r[0]);
     }
 
     #[test]

@@ -366,3 +366,49 @@ mod tests {
         assert!((DVector::from_column_slice(sim.state()) - x).amax() < 1e-14);
     }
 }
+
+#[cfg(test)]
+mod process_tests {
+    use super::*;
+    use model::config::Config;
+
+    fn fractionator() -> Config {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/fractionator.toml");
+        Config::from_toml_str(&std::fs::read_to_string(path).unwrap(), path).unwrap()
+    }
+
+    #[test]
+    fn a_process_plant_is_simulated_in_its_controllers_state_with_the_disturbances_behind_it() {
+        let c = fractionator();
+        let mut sim = Simulator::from_config(&c.plant, "f").unwrap();
+        let process = model::plant::process_model(&c.plant, "f").unwrap().unwrap();
+        let dist = process.disturbance.clone().unwrap();
+        let schedule = model::plant::disturbance_schedule(&c.plant, "f").unwrap().unwrap();
+        let (mut x, mut xd) = (DVector::zeros(30), DVector::zeros(dist.n()));
+        let u = DVector::from_column_slice(&[0.2, -0.1, 0.3]);
+        let mut d = [0.0; 2];
+        for k in 0..400u64 {
+            schedule.values_into(k as f64 * 240.0, &mut d);
+            sim.step(u.as_slice()).unwrap();
+            x = process.inputs.step(&x, &u);
+            xd = dist.step(&xd, &DVector::from_column_slice(&d));
+            let z = sim.state();
+            assert!((DVector::from_column_slice(&z[..30]) - &x).amax() < 1e-12, "k = {k}: the model state");
+            let d_hat = &dist.c * &xd;
+            assert!((DVector::from_column_slice(&z[30..]) - d_hat).amax() < 1e-12, "k = {k}: d̂ = C_d x_d");
+        }
+        assert!(sim.state()[30..].iter().any(|v| v.abs() > 0.1), "the disturbances reached the outputs");
+    }
+
+    #[test]
+    fn a_process_plants_sensor_noise_is_on_its_outputs_only() {
+        let mut c = fractionator();
+        c.plant.noise.sensor_std = 0.01;
+        let mut sim = Simulator::from_config(&c.plant, "f").unwrap();
+        sim.step(&[0.1, 0.1, 0.1]).unwrap();
+        let mut measured = [0.0; 33];
+        sim.measure(&mut measured);
+        assert_eq!(&measured[..30], &sim.state()[..30], "the model state is known exactly");
+        assert!(measured[30..].iter().zip(&sim.state()[30..]).all(|(m, z)| m != z), "d̂ = y − C x is measured");
+    }
+}

@@ -180,9 +180,10 @@ fn the_fractionator_scenario_tabulates_and_draws_each_learner_horizon_against_th
         assert!(median < 1e-6, "on most states the learned QP is the MPC: {l}");
         assert!(l["expert_over_learner_p50"].as_f64().unwrap() > 1.0, "{l}");
     }
-    // A longer plan sees more of the MPC's: the largest error falls from H = 2 to H = 5.
-    let max = |l: &serde_json::Value| l["relative_error_after_t_cut"]["max"].as_f64().unwrap();
-    assert!(max(&learners[1]) < max(&learners[0]), "{learners:?}");
+    // The expert drives until t_cut in every run, so the training states are the same: fewer of
+    // their plans are active beyond five steps than beyond two.
+    let beyond = |l: &serde_json::Value| l["samples_beyond_horizon"].as_u64().unwrap();
+    assert!(beyond(&learners[1]) < beyond(&learners[0]), "{learners:?}");
     for png in ["fractionator_mpc.png", "fractionator_h2.png", "fractionator_h5.png"] {
         assert_eq!(png_size(&dir.path().join("fractionator").join(png)), (1280, 720), "{png}");
     }

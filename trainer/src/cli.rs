@@ -204,8 +204,9 @@ pub struct ExpertSummary {
 /// `trainer expert`: labels the states of X.csv with the expert's action u₀*, its value
 /// J(x, u₀*) = V_N*(x) and the features s = [x; x − x_r; x_r], and writes D.csv.
 ///
-/// X.csv has the header `x0,…,x{n−1},r[,u0,…,u{m−1}]`: a state and the output reference r (the
-/// steady state (x_r, u_r) is the nominal model's for r). With the optional `u` columns (an
+/// X.csv has the header `x0,…,x{n−1},r[,u0,…,u{m−1}]` (`r0,r1,…` for several tracked outputs): a
+/// state and the setpoints, from which the target calculation gives (x_r, u_r) as in the live
+/// system (`model::target`). With the optional `u` columns (an
 /// action actually applied, e.g. the learner's in setting (1b)), a second row with that action,
 /// its cost J(x, u) and `expert = 0` is written for the regression.
 ///
@@ -246,7 +247,7 @@ pub fn run_expert(
     let mut rec = csv::StringRecord::new();
     let read_err = |e: CsvReadError| err(e.line, e.message);
     let Some(header_line) = reader.next_record(&mut rec).map_err(read_err)? else {
-        return Err(err(1, "the file is empty; expected the header x0,…,r".to_string()));
+        return Err(err(1, "the file is empty; expected the header x0,…, then the setpoints (r, or r0,r1,… for several tracked outputs)".to_string()));
     };
     let header: Vec<String> = rec.iter().map(str::to_string).collect();
     let mut expected: Vec<String> = (0..n).map(|i| format!("x{i}")).collect();

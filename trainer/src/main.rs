@@ -111,7 +111,7 @@ enum Command {
         /// Configuration file, merged over the embedded default (the helicopter).
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
-        /// X.csv: header x0,…,x{n−1},r[,u0,…,u{m−1}] (state, output reference, optional applied input).
+        /// X.csv: header x0,…,x{n−1},r[,u0,…,u{m−1}] (state, output reference, optional applied input); with several tracked outputs (reference.outputs) r0,r1,… in place of r.
         #[arg(long)]
         states: PathBuf,
         /// D.csv to write (`-`: standard output, and the summary goes to standard error).

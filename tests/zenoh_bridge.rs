@@ -186,54 +186,88 @@ fn a_killed_bridge_costs_the_realtime_controller_no_tick_and_advice_resumes_with
     assert_eq!(bridge["topics"][0]["refused"]["total"], 0, "{bridge}");
 }
 
-#[test]
-fn two_rigs_on_one_zenoh_network_are_each_served_by_their_own_trainer_and_nothing_crosses_between_them() {
-    let dir = tempfile::tempdir().unwrap();
+/// Who trains the two rigs of [`two_rigs_in_lockstep`].
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Trainers {
+    /// A trainer per rig, each in its own namespace.
+    PerRig,
+    /// One trainer serving both rigs' namespaces with one learner (`--pool`).
+    Pooled,
+}
+
+/// Two rigs (plant and controller each) and the trainer host on one Zenoh network, a bridge on
+/// each side of each rig, run for 10 s in lockstep to the plants' ends. In `dir`: `plant{i}.json`,
+/// `{i}-bridge_rig.json`, `{i}-bridge_trainer.json`; per rig `{i}-trainer.json` and
+/// `{i}-trainer_log.csv`, or for the pool `trainer.<ns>.json` and `trainer_log.<ns>.csv`. Returns
+/// the rigs' namespaces and their trainers'.
+fn two_rigs_in_lockstep(dir: &Path, trainers: Trainers) -> Vec<(Namespace, Namespace)> {
     let bins = Binaries::locate().expect("workspace binaries");
     let endpoints = [free_endpoint(), free_endpoint()];
     let connect_both = ["--connect", endpoints[0].as_str(), "--connect", endpoints[1].as_str()];
     let mut system = Rig { children: Vec::new() };
-    let mut plants = Vec::new();
     let rigs: Vec<(Namespace, Namespace)> =
         (0..2).map(|_| (Namespace::unique("zrig").unwrap(), Namespace::unique("ztrn").unwrap())).collect();
+    let f = |name: String| dir.join(name);
+    let start_trainer = |system: &mut Rig, ns: &str, name: &str, extra: &[&str]| {
+        let (ready, report, log) =
+            (f(format!("{name}.ready")), f(format!("{name}.json")), f(format!("{name}_log.csv")));
+        let mut args = vec!["--ready-file", ready.to_str().unwrap(), "--report", report.to_str().unwrap()];
+        args.extend(["--log", log.to_str().unwrap()]);
+        args.extend(extra);
+        system.children.push(("trainer", spawn_run_logged(&bins.trainer, ns, &f(format!("{name}.log")), &args)));
+        assert!(testkit::files::wait_for_file(&ready, Duration::from_secs(30)), "{name} became ready");
+    };
+    if trainers == Trainers::Pooled {
+        start_trainer(&mut system, rigs[0].1.as_str(), "trainer", &["--pool", rigs[1].1.as_str()]);
+    }
     for (i, (rig, trainer_ns)) in rigs.iter().enumerate() {
-        let f = |name: &str| dir.path().join(format!("{i}-{name}"));
-        let rig_report = f("bridge_rig.json").display().to_string();
+        let rig_report = f(format!("{i}-bridge_rig.json")).display().to_string();
         let args = bridge_args("rig", rig.as_str(), "--listen", &endpoints[i], &rig_report);
-        system.children.push(("bridge_rig", spawn_run_logged(&bins.bridge, rig.as_str(), &f("bridge_rig.log"), &args)));
+        let log = f(format!("{i}-bridge_rig.log"));
+        system.children.push(("bridge_rig", spawn_run_logged(&bins.bridge, rig.as_str(), &log, &args)));
         // The trainer host's bridge of this rig connects to both rigs: one Zenoh network, where
         // only the rig's name in the keys keeps the two apart.
-        let trainer_report = f("bridge_trainer.json").display().to_string();
+        let trainer_report = f(format!("{i}-bridge_trainer.json")).display().to_string();
         let mut args = vec!["--side", "trainer", "--rig", rig.as_str(), "--report", trainer_report.as_str()];
         args.extend(connect_both);
-        system.children.push((
-            "bridge_trainer",
-            spawn_run_logged(&bins.bridge, trainer_ns.as_str(), &f("bridge_trainer.log"), &args),
-        ));
-        let (ready, report) = (f("trainer.ready"), f("trainer.json").display().to_string());
-        let args = ["--ready-file", ready.to_str().unwrap(), "--report", report.as_str()];
-        system
-            .children
-            .push(("trainer", spawn_run_logged(&bins.trainer, trainer_ns.as_str(), &f("trainer.log"), &args)));
-        assert!(testkit::files::wait_for_file(&ready, Duration::from_secs(30)), "trainer {i} became ready");
-        let ready = f("controller.ready");
+        let log = f(format!("{i}-bridge_trainer.log"));
+        system.children.push(("bridge_trainer", spawn_run_logged(&bins.bridge, trainer_ns.as_str(), &log, &args)));
+        if trainers == Trainers::PerRig {
+            start_trainer(&mut system, trainer_ns.as_str(), &format!("{i}-trainer"), &[]);
+        }
+        let ready = f(format!("controller{i}.ready"));
         let args = ["--ready-file", ready.to_str().unwrap()];
-        system
-            .children
-            .push(("controller", spawn_run_logged(&bins.controller, rig.as_str(), &f("controller.log"), &args)));
+        let log = f(format!("controller{i}.log"));
+        system.children.push(("controller", spawn_run_logged(&bins.controller, rig.as_str(), &log, &args)));
         assert!(testkit::files::wait_for_file(&ready, Duration::from_secs(30)), "controller {i} became ready");
     }
     // Both bridges of each rig have met before the plants start (each puts what the other reads).
     std::thread::sleep(Duration::from_secs(2));
+    let mut plants = Vec::new();
     for (i, (rig, _)) in rigs.iter().enumerate() {
-        let report = dir.path().join(format!("plant{i}.json")).display().to_string();
+        let report = f(format!("plant{i}.json")).display().to_string();
         let args = ["--mode", "lockstep", "--wait-trainer", "--duration", "10", "--report", report.as_str()];
-        plants.push(spawn_run_logged(&bins.plant_sim, rig.as_str(), &dir.path().join(format!("plant{i}.log")), &args));
+        plants.push(spawn_run_logged(&bins.plant_sim, rig.as_str(), &f(format!("plant{i}.log")), &args));
     }
     for (i, plant) in plants.iter_mut().enumerate() {
         assert!(plant.wait().unwrap().success(), "plant {i} ran to its end in lockstep with its trainer");
     }
     drop(system);
+    for i in 0..2 {
+        for side in ["bridge_rig", "bridge_trainer"] {
+            let bridge = read_report_as::<bridge::report::BridgeReport>(&f(format!("{i}-{side}.json")));
+            for topic in bridge["topics"].as_array().unwrap() {
+                assert_eq!(topic["refused"]["total"], 0, "{side} {i}: {topic}");
+            }
+        }
+    }
+    rigs
+}
+
+#[test]
+fn two_rigs_on_one_zenoh_network_are_each_served_by_their_own_trainer_and_nothing_crosses_between_them() {
+    let dir = tempfile::tempdir().unwrap();
+    two_rigs_in_lockstep(dir.path(), Trainers::PerRig);
     for i in 0..2 {
         let plant = read_report_as::<plant_sim::run::RunReport>(&dir.path().join(format!("plant{i}.json")));
         let trainer =
@@ -241,13 +275,56 @@ fn two_rigs_on_one_zenoh_network_are_each_served_by_their_own_trainer_and_nothin
         assert_eq!(plant["ticks"], 500);
         assert_eq!(trainer["states_received"], plant["states_published"], "trainer {i} saw its own rig's states only");
         assert_eq!(trainer["invalid_messages"]["total"], 0, "trainer {i}");
-        for side in ["bridge_rig", "bridge_trainer"] {
-            let bridge = read_report_as::<bridge::report::BridgeReport>(&dir.path().join(format!("{i}-{side}.json")));
-            for topic in bridge["topics"].as_array().unwrap() {
-                assert_eq!(topic["refused"]["total"], 0, "{side} {i}: {topic}");
-            }
-        }
+        assert_eq!(trainer["pooled_with"], serde_json::json!([]));
+        assert_eq!(trainer["fits"]["from_pool"], 0, "trainer {i} fitted on its own rig's samples only");
+        let last_fit = trainer["fits"]["last_samples"].as_u64().unwrap();
+        assert!(last_fit <= trainer["samples"].as_u64().unwrap(), "trainer {i}'s dataset: {last_fit} rows");
     }
+}
+
+#[test]
+fn one_pooled_trainer_learns_from_both_rigs_into_one_dataset_and_publishes_every_theta_to_both() {
+    let dir = tempfile::tempdir().unwrap();
+    let rigs = two_rigs_in_lockstep(dir.path(), Trainers::Pooled);
+    let mut samples = Vec::new();
+    for (i, (_, trainer_ns)) in rigs.iter().enumerate() {
+        let other = rigs[1 - i].1.as_str();
+        let plant = read_report_as::<plant_sim::run::RunReport>(&dir.path().join(format!("plant{i}.json")));
+        let trainer = read_report_as::<trainer::run::report::TrainerReport>(
+            &dir.path().join(format!("trainer.{trainer_ns}.json")),
+        );
+        assert_eq!(plant["ticks"], 500);
+        assert_eq!(trainer["namespace"], trainer_ns.as_str());
+        assert_eq!(trainer["pooled_with"], serde_json::json!([other]));
+        assert_eq!(trainer["states_received"], plant["states_published"], "rig {i}: each rig's states answered");
+        assert_eq!(trainer["invalid_messages"]["total"], 0, "rig {i}");
+        samples.push(trainer["samples"].as_u64().unwrap());
+        let last_fit = trainer["fits"]["last_samples"].as_u64().unwrap();
+        assert!(
+            last_fit > trainer["samples"].as_u64().unwrap() + 400,
+            "rig {i}'s last fit ran on both rigs' samples: {last_fit} rows, {} of its own",
+            trainer["samples"]
+        );
+        // θ learnt from the pool drives each rig's controller: its input error against its own
+        // rig's expert, from t = 5 s on.
+        let log = CsvLog::read(&dir.path().join(format!("trainer_log.{trainer_ns}.csv")));
+        let late: Vec<f64> = log
+            .numbers("t")
+            .iter()
+            .zip(log.numbers("input_error"))
+            .filter(|(t, _)| **t >= 5.0)
+            .map(|(_, e)| e)
+            .collect();
+        assert!(late.len() >= 240, "rig {i}: {} late samples", late.len());
+        let worst = late.iter().copied().fold(0.0, f64::max);
+        assert!(worst <= 1e-5, "rig {i}: input error from t = 5 s up to {worst:e} V");
+        eprintln!("rig {i}: input error from t = 5 s ≤ {worst:e} V; fits {}", trainer["fits"]);
+        // The other rig's fits were published to this rig too.
+        let fits = &trainer["fits"];
+        assert!(fits["from_pool"].as_u64().unwrap() >= 10, "rig {i}: {fits}");
+        assert_eq!(fits["failed"], 0, "rig {i}: {fits}");
+    }
+    assert!(samples.iter().all(|&s| s >= 450), "both rigs learnt from: {samples:?}");
 }
 
 #[test]

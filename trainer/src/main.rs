@@ -43,6 +43,13 @@ enum Command {
     Run {
         #[command(flatten)]
         system: SystemArgs,
+        /// Also serve the rig in this namespace (repeatable): rigs of the same kind, one
+        /// configuration, each with its own expert and acknowledgements, all learning one theta
+        /// from their pooled samples, published to every rig. Each rig's report, log and
+        /// --theta-out get its namespace before the extension (report.NS.json); one JSON line per
+        /// rig is printed.
+        #[arg(long, value_name = "NS")]
+        pool: Vec<ipc::Namespace>,
         /// Learning method (overrides learner.method).
         #[arg(long, value_enum)]
         method: Option<LearnMethod>,
@@ -199,6 +206,7 @@ fn main() -> ExitCode {
         }
         Command::Run {
             system: SystemArgs { namespace, config },
+            pool,
             method,
             horizon,
             mode,
@@ -215,6 +223,7 @@ fn main() -> ExitCode {
         } => {
             let options = RunOptions {
                 namespace,
+                pool,
                 config,
                 method,
                 horizon,
@@ -241,7 +250,11 @@ fn main() -> ExitCode {
                 }
             };
             run_trainer(&options, scenario)
-                .map(|r| serde_json::to_string(&r).expect("the report serializes"))
+                .map(|reports| {
+                    let lines: Vec<String> =
+                        reports.iter().map(|r| serde_json::to_string(r).expect("the report serializes")).collect();
+                    lines.join("\n")
+                })
                 .map_err(|e| e.to_string())
         }
         Command::Fit { data, constraints, out, method, max_iter, loss, distance_weight, saturation_margin } => {

@@ -1,6 +1,10 @@
 //! The fits of `trainer run`, seen from the IPC thread: the online learner it steps itself, or
 //! the learning thread it sends samples and fit requests to and takes fitted θs from; and what
 //! becomes of each fit (published, discarded after t_cut, failed), for the report.
+//!
+//! In a pool (`trainer run --pool`) every rig's IPC thread holds a [`Learner`] that shares the
+//! one learner: the online learner behind a mutex (a step is microseconds; the rigs take turns),
+//! or the one learning thread, whose every fit each rig publishes to its own rig.
 
 use super::learning::{FitDone, ToLearner};
 use super::report::FitsReport;
@@ -10,6 +14,7 @@ use crate::online::OnlineLearner;
 use ipc::termination_signal;
 use model::config::RunMode;
 use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -49,6 +54,7 @@ pub(super) struct FitStats {
     count: u64,
     failed: u64,
     discarded_after_t_cut: u64,
+    from_pool: u64,
     last: Option<crate::FitReport>,
     /// The last failed fit: its sample, status and reason (kept after later successes).
     last_error: Option<String>,
@@ -65,23 +71,24 @@ impl FitStats {
     /// Counts a finished fit and publishes its θ, unless `frozen` (past t_cut).
     pub(super) fn finished(&mut self, done: FitDone, theta_out: &mut ThetaOut, frozen: bool) -> FitOutcome {
         self.count += 1;
+        self.from_pool += u64::from(done.through_k.is_none());
         self.last = Some(done.report);
         self.forgotten = done.forgotten;
         match (done.theta, frozen) {
             (Some(_), true) => {
                 self.discarded_after_t_cut += 1;
-                log::info!("fit through k = {} finished after t_cut: discarded (theta frozen)", done.through_k);
+                log::info!("fit {} finished after t_cut: discarded (theta frozen)", Through(done.through_k));
                 FitOutcome::DiscardedAfterTCut
             }
             (Some(theta), false) => {
-                theta_out.publish(&theta, Some(done.through_k));
+                theta_out.publish(&theta, done.through_k);
                 FitOutcome::Published
             }
             (None, _) => {
                 self.failed += 1;
                 let reason = format!(
-                    "fit through k = {} gave no theta: status {}{}",
-                    done.through_k,
+                    "fit {} gave no theta: status {}{}",
+                    Through(done.through_k),
                     done.report.status,
                     done.error.as_deref().map(|e| format!(" ({e})")).unwrap_or_default()
                 );
@@ -98,6 +105,7 @@ impl FitStats {
             count: self.count,
             failed: self.failed,
             discarded_after_t_cut: self.discarded_after_t_cut,
+            from_pool: self.from_pool,
             last_status: self.last.map(|r| r.status.as_str().to_string()),
             last_objective: self.last.map(|r| r.objective).filter(|v| v.is_finite()),
             last_solve_time: self.last.map(|r| r.solve_time),
@@ -107,29 +115,85 @@ impl FitStats {
     }
 }
 
-/// The learning thread's ends, and the fit it is running.
+/// Which of a rig's samples a fit went through, for the log: another rig's fit in a pool.
+struct Through(Option<u64>);
+
+impl std::fmt::Display for Through {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0 {
+            Some(k) => write!(f, "through k = {k}"),
+            None => write!(f, "of another rig of the pool"),
+        }
+    }
+}
+
+/// One rig's ends of the learning thread, and the fit it asked for that is running.
 pub(super) struct Batch {
+    /// This rig's index in the pool (0 alone): its fit requests carry it.
+    rig: usize,
     pub(super) to_learner: Sender<ToLearner>,
     fits_rx: Receiver<FitDone>,
-    thread: JoinHandle<()>,
     in_flight: bool,
     /// Realtime: a fit requested while one ran, through this sample.
     pending: Option<u64>,
     died: bool,
 }
 
+/// The online learner, shared by the rigs of a pool (alone: one rig, a lock nobody contends).
+#[derive(Clone)]
+pub(super) struct SharedOnline(Arc<Mutex<OnlineLearner>>);
+
+impl SharedOnline {
+    pub(super) fn new(learner: OnlineLearner) -> SharedOnline {
+        SharedOnline(Arc::new(Mutex::new(learner)))
+    }
+
+    /// The learner, for one step or one θ. A rig's thread that panicked while holding it left a
+    /// learner between two whole steps (a step writes nothing that a panic could leave half
+    /// done), so the others go on with it.
+    pub(super) fn lock(&self) -> MutexGuard<'_, OnlineLearner> {
+        self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+}
+
 /// Who learns.
 pub(super) enum Learner {
-    /// The online update, on the IPC thread (about a microsecond a step).
-    Online(Box<OnlineLearner>),
+    /// The online update, on the IPC thread (a few microseconds a step).
+    Online(SharedOnline),
     /// The batch fits (LMI or regression) on the learning thread.
     Batch(Batch),
 }
 
+/// The learning thread itself, held by whoever starts and ends the run (not by a rig: in a
+/// pool it outlives the first rig to stop). It ends when every rig's [`Batch`] is dropped.
+pub(super) struct LearningThread(JoinHandle<()>);
+
+impl LearningThread {
+    pub(super) fn new(thread: JoinHandle<()>) -> LearningThread {
+        LearningThread(thread)
+    }
+
+    /// Waits for the thread, once every rig's ends are dropped: a fit in progress cannot be
+    /// interrupted, so it gets a moment, then is left to the exit.
+    pub(super) fn shut_down(self) {
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while !self.0.is_finished() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if self.0.is_finished() {
+            let _ = self.0.join();
+        }
+    }
+}
+
 impl Batch {
-    /// The IPC thread's ends of a started learning thread.
-    pub(super) fn new(to_learner: Sender<ToLearner>, fits_rx: Receiver<FitDone>, thread: JoinHandle<()>) -> Batch {
-        Batch { to_learner, fits_rx, thread, in_flight: false, pending: None, died: false }
+    /// Rig `rig`'s ends of a started learning thread.
+    pub(super) fn new(rig: usize, to_learner: Sender<ToLearner>, fits_rx: Receiver<FitDone>) -> Batch {
+        Batch { rig, to_learner, fits_rx, in_flight: false, pending: None, died: false }
+    }
+
+    fn request(&self, through_k: u64) -> bool {
+        self.to_learner.send(ToLearner::Fit { rig: self.rig, through_k }).is_ok()
     }
 
     /// Takes the fits that finished in the background (realtime; in lockstep the refit waits
@@ -138,11 +202,15 @@ impl Batch {
         loop {
             match self.fits_rx.try_recv() {
                 Ok(done) => {
-                    self.in_flight = false;
+                    // Another rig's fit does not answer this rig's request.
+                    let answers_ours = done.through_k.is_some();
                     fits.finished(done, theta_out, frozen);
-                    if let Some(k) = self.pending.take() {
-                        if !frozen && self.to_learner.send(ToLearner::Fit { through_k: k }).is_ok() {
-                            self.in_flight = true;
+                    if answers_ours {
+                        self.in_flight = false;
+                        if let Some(k) = self.pending.take() {
+                            if !frozen && self.request(k) {
+                                self.in_flight = true;
+                            }
                         }
                     }
                 }
@@ -177,7 +245,7 @@ impl Batch {
         }
         match mode {
             RunMode::Lockstep => {
-                if self.to_learner.send(ToLearner::Fit { through_k: k }).is_err() {
+                if !self.request(k) {
                     self.died = true;
                     return RefitOutcome::NoLearner;
                 }
@@ -188,7 +256,7 @@ impl Batch {
                 RefitOutcome::Merged
             }
             RunMode::Realtime => {
-                if self.to_learner.send(ToLearner::Fit { through_k: k }).is_ok() {
+                if self.request(k) {
                     self.in_flight = true;
                 }
                 RefitOutcome::Requested
@@ -197,14 +265,15 @@ impl Batch {
     }
 
     /// Lockstep: takes finished fits until the one through k, keeping the θ publisher's
-    /// late subscribers served meanwhile; a termination signal ends the wait.
+    /// late subscribers served meanwhile; a termination signal ends the wait. Fits the other
+    /// rigs of a pool asked for are published as they come.
     fn wait_for_fit(&mut self, k: u64, fits: &mut FitStats, theta_out: &mut ThetaOut) -> RefitOutcome {
         loop {
             match self.fits_rx.recv_timeout(Duration::from_millis(100)) {
                 Ok(done) => {
                     let through = done.through_k;
                     let outcome = fits.finished(done, theta_out, false);
-                    if through >= k {
+                    if through.is_some_and(|t| t >= k) {
                         return RefitOutcome::Finished(outcome);
                     }
                 }
@@ -222,19 +291,6 @@ impl Batch {
                     return RefitOutcome::NoLearner;
                 }
             }
-        }
-    }
-
-    /// Ends the learning thread: a fit in progress cannot be interrupted, so it gets a moment,
-    /// then is left to the exit.
-    pub(super) fn shut_down(self) {
-        drop(self.to_learner);
-        let deadline = Instant::now() + Duration::from_secs(2);
-        while !self.thread.is_finished() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        if self.thread.is_finished() {
-            let _ = self.thread.join();
         }
     }
 }

@@ -1,7 +1,13 @@
 //! The learning thread of `trainer run`: it owns the dataset and the batch fits (LMI (17), the
 //! KKT fit of the H-step QP for a learner horizon H > 1, or regression (14)), receives new
-//! samples and fit requests over a channel, and sends back each fitted θ. The IPC thread never waits on it in realtime; in lockstep it waits for the answer
-//! to the fit it requested at sample k before acknowledging k.
+//! samples and fit requests over a channel, and sends back each fitted θ. The IPC thread never
+//! waits on it in realtime; in lockstep it waits for the answer to the fit it requested at
+//! sample k before acknowledging k.
+//!
+//! A pooled trainer (`trainer run --pool`) has one IPC thread per rig and one learning thread:
+//! every rig's samples go into the one dataset, each rig's fit requests are numbered by its own
+//! samples, and every finished fit goes back to every rig, each told which of its own requests
+//! it answers (none, when only other rigs asked for it).
 //!
 //! The dataset is a window of at most `max_rows` rows (`run.max_samples`): it grows by doubling
 //! up to that, then each new sample replaces the oldest. Without the bound a realtime run keeps
@@ -39,18 +45,22 @@ pub enum ToLearner {
         /// The expert's (and whether its plan is active beyond the horizon), or applied.
         kind: SampleKind,
     },
-    /// Fit on the samples kept (the newest `max_rows`); they are the data up to sample `through_k`.
+    /// Fit on the samples kept (the newest `max_rows`); they are rig `rig`'s data up to its
+    /// sample `through_k` (and whatever the other rigs of a pool sent by then).
     Fit {
-        /// The last sample index whose data went in.
+        /// The asking rig's index (0 without a pool).
+        rig: usize,
+        /// The rig's last sample index whose data went in.
         through_k: u64,
     },
 }
 
-/// A finished fit.
+/// A finished fit, as one rig receives it.
 #[derive(Debug, Clone)]
 pub struct FitDone {
-    /// The last sample index whose data went into the fit.
-    pub through_k: u64,
+    /// This rig's last sample index whose data went into the fit, when this rig asked for it
+    /// (None: a fit another rig of the pool asked for).
+    pub through_k: Option<u64>,
     /// The fit's report (status, objective, solve time, samples).
     pub report: FitReport,
     /// θ when solved.
@@ -61,8 +71,10 @@ pub struct FitDone {
     pub forgotten: u64,
 }
 
-/// Runs the learning thread until the sender is dropped. Fit requests that queue up while a
-/// fit runs are coalesced into one fit on the data kept (the newest `through_k`). The dataset
+/// Runs the learning thread until every sender is dropped. Fit requests that queue up while a
+/// fit runs are coalesced into one fit on the data kept (each rig's newest `through_k`), and
+/// its result goes to every rig's `outboxes` entry (by rig index); a rig whose receiver is gone
+/// (its IPC thread ended) is left out. The dataset
 /// starts with room for `initial_capacity` rows and keeps at most `max_rows` (at least 1), the
 /// newest. `inverse` holds the inverse fit's options; its `max_iter` also overrides the
 /// regression's interior-point iteration bound.
@@ -80,7 +92,7 @@ pub fn learning_loop(
     max_rows: usize,
     inverse: InverseOptions,
     inbox: Receiver<ToLearner>,
-    outbox: Sender<FitDone>,
+    outboxes: Vec<Sender<FitDone>>,
 ) {
     let max_rows = max_rows.max(1);
     let mut data = Dataset::with_capacity(n_s, q, initial_capacity.max(64).min(max_rows));
@@ -91,7 +103,7 @@ pub fn learning_loop(
     }
     while let Ok(first) = inbox.recv() {
         // Take everything that is queued: samples in order, and the newest fit request.
-        let mut fit_through: Option<u64> = None;
+        let mut fit_through: Vec<Option<u64>> = vec![None; outboxes.len()];
         let mut next = Some(first);
         while let Some(msg) = next.take() {
             match msg {
@@ -104,19 +116,24 @@ pub fn learning_loop(
                         Err(e) => log::warn!("learning thread: sample refused: {e}"),
                     }
                 }
-                ToLearner::Fit { through_k } => fit_through = Some(fit_through.map_or(through_k, |k| k.max(through_k))),
+                ToLearner::Fit { rig, through_k } => match fit_through.get_mut(rig) {
+                    Some(newest) => *newest = Some(newest.map_or(through_k, |k| k.max(through_k))),
+                    None => log::error!("learning thread: a fit request from rig {rig}, which is not in the pool"),
+                },
             }
             next = inbox.try_recv().ok();
         }
-        let Some(through_k) = fit_through else { continue };
+        if fit_through.iter().all(Option::is_none) {
+            continue;
+        }
         let result = match method {
             BatchMethod::Inverse => fit_inverse_at_horizon(&data, &constraints, &inverse),
             BatchMethod::Regression => fit_regression(&data, &regression),
         };
         let done = match result {
-            Ok(r) => FitDone { through_k, report: r.report, theta: r.theta, error: None, forgotten },
+            Ok(r) => FitDone { through_k: None, report: r.report, theta: r.theta, error: None, forgotten },
             Err(e) => FitDone {
-                through_k,
+                through_k: None,
                 report: FitReport {
                     method: match method {
                         BatchMethod::Inverse => "inverse",
@@ -134,7 +151,11 @@ pub fn learning_loop(
                 forgotten,
             },
         };
-        if outbox.send(done).is_err() {
+        let mut delivered = false;
+        for (outbox, through_k) in outboxes.iter().zip(fit_through) {
+            delivered |= outbox.send(FitDone { through_k, ..done.clone() }).is_ok();
+        }
+        if !delivered {
             return;
         }
     }
@@ -203,7 +224,7 @@ mod tests {
                 max_rows,
                 InverseOptions::default(),
                 inbox,
-                outbox,
+                vec![outbox],
             )
         });
         let mut k = 0;
@@ -211,7 +232,7 @@ mod tests {
             send(&to_learner, policy, k, *count);
             k += *count;
         }
-        to_learner.send(ToLearner::Fit { through_k: k as u64 - 1 }).unwrap();
+        to_learner.send(ToLearner::Fit { rig: 0, through_k: k as u64 - 1 }).unwrap();
         let done = fits.recv_timeout(std::time::Duration::from_secs(60)).expect("a fit");
         drop(to_learner);
         thread.join().unwrap();
@@ -235,6 +256,43 @@ mod tests {
 
     const OLD: [f64; N_S] = [0.5, -1.0, 2.0, 0.3, 0.0, -0.7];
     const NEW: [f64; N_S] = [1.5, 0.4, -1.0, 0.9, 0.6, 0.2];
+
+    #[test]
+    fn in_a_pool_one_fit_on_every_rigs_samples_reaches_every_rig_each_told_which_of_its_requests_it_answers() {
+        let (to_learner, inbox) = mpsc::channel();
+        let (outboxes, fits): (Vec<_>, Vec<_>) = (0..3).map(|_| mpsc::channel()).unzip();
+        let mut old = expert(OLD);
+        // Rig 0 sends samples 0..40 and asks through its k = 39, rig 1 samples 40..80 and asks
+        // through its own k = 7; rig 2 sends nothing and asks nothing. All queued before the
+        // thread starts, so they are taken together.
+        send(&to_learner, &mut old, 0, 40);
+        send(&to_learner, &mut old, 40, 40);
+        to_learner.send(ToLearner::Fit { rig: 0, through_k: 39 }).unwrap();
+        to_learner.send(ToLearner::Fit { rig: 1, through_k: 7 }).unwrap();
+        let thread = std::thread::spawn(move || {
+            learning_loop(
+                BatchMethod::Inverse,
+                constraints(),
+                N_S,
+                1,
+                16,
+                1000,
+                InverseOptions::default(),
+                inbox,
+                outboxes,
+            )
+        });
+        let wait = std::time::Duration::from_secs(60);
+        let done: Vec<FitDone> = fits.iter().map(|rx| rx.recv_timeout(wait).expect("a fit")).collect();
+        drop(to_learner);
+        thread.join().unwrap();
+        assert_eq!(done.iter().map(|d| d.through_k).collect::<Vec<_>>(), vec![Some(39), Some(7), None]);
+        for d in &done {
+            assert_eq!(d.report.samples, 80, "one dataset of both rigs' samples");
+            assert!(policy_error(d.theta.as_ref().unwrap(), &mut old) < 1e-5);
+        }
+        assert!(fits.iter().all(|rx| rx.try_recv().is_err()), "one fit, not one per request");
+    }
 
     #[test]
     fn the_dataset_keeps_at_most_max_rows_and_counts_what_it_forgot() {

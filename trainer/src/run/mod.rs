@@ -8,7 +8,7 @@
 //! record the row; the report is a [`report::TrainerReport`].
 //!
 //! # Threads
-//! - **The IPC thread** (the caller's) owns the node, the state and action subscribers, the
+//! - **The IPC thread** (one per rig, [`rigs`]) owns the node, the state and action subscribers, the
 //!   expert and θ publishers and the waiters. Per state k it solves the expert MPC (20) for
 //!   u^et_k (one-step delayed corrective advice), hands the sample
 //!   (ŝ_k, u^et_k, J) to the learning thread, publishes θ when a fit comes back, and acknowledges
@@ -16,7 +16,17 @@
 //! - **The learning thread** ([`learning::learning_loop`]) owns the dataset and the batch fits
 //!   (LMI (17) or regression (14)); it gets samples and fit requests over a channel and sends
 //!   back each fitted θ. The online method needs no thread: one [`OnlineLearner`](crate::online::OnlineLearner) step costs
-//!   about a microsecond and runs on the IPC thread.
+//!   microseconds and runs on the IPC thread.
+//!
+//! # A pool of rigs
+//! `--pool NS` (repeatable) serves more rigs of the same kind, each in its namespace (on a
+//! trainer host, each behind its bridge): one IPC thread per rig, with its own expert MPC (warm
+//! started along its own rig's states), acknowledgements, θ versions and report; one learner
+//! for all (the learning thread with every rig's samples in one dataset of at most
+//! `run.max_samples` rows, or the online learner behind a mutex). Every fit is published to
+//! every rig; each rig's refit schedule counts its own samples, so a pool of P rigs fits about
+//! P times as often. In lockstep each rig still waits, at its refit points, for the fit through
+//! its own sample k, so each rig keeps the paper's semantics (θ_k before the ack of k).
 //!
 //! # Clocks
 //! - **lockstep**: every state is processed in order; at a refit point (every `refit_every`
@@ -55,6 +65,7 @@ mod advice_noise;
 mod fits;
 pub mod learning;
 pub mod report;
+mod rigs;
 mod setup;
 mod states;
 mod theta_out;
@@ -87,6 +98,10 @@ const HISTORY_WAIT: Duration = Duration::from_millis(200);
 pub struct RunOptions {
     /// The IPC namespace.
     pub namespace: Namespace,
+    /// More rigs of the same kind to serve, in these namespaces (`--pool`): each gets its own
+    /// expert and acknowledgements, and all share one learner (one dataset, every θ published
+    /// to all). Empty: one rig.
+    pub pool: Vec<Namespace>,
     /// Configuration file (merged over the embedded default).
     pub config: Option<PathBuf>,
     /// Learning method (default: `learner.method`).
@@ -137,8 +152,15 @@ pub(crate) struct CheckedOptions {
 /// same flags again.
 ///
 /// # Errors
-/// The configuration's or the first refused flag's, named with its key.
+/// The configuration's or the first refused flag's, named with its key; a namespace served
+/// twice (`--pool`).
 pub fn load_scenario(opts: &RunOptions) -> Result<Scenario, CliError> {
+    let all = rigs::namespaces(opts);
+    if let Some((_, ns)) = all.iter().enumerate().find(|(i, ns)| all[..*i].contains(ns)) {
+        return Err(CliError(format!(
+            "--pool {ns}: this namespace is served already (by --namespace or an earlier --pool)"
+        )));
+    }
     Scenario::load_with(opts.config.as_deref(), |o| {
         o.set("--method", "learner.method", opts.method, |c, v| c.learner.method = v);
         o.set("--horizon", "learner.horizon", opts.horizon, |c, v| c.learner.horizon = v);
@@ -166,29 +188,56 @@ impl CheckedOptions {
     }
 }
 
-/// Runs the trainer until SIGINT/SIGTERM; writes the report and the log; returns the report.
+/// Runs the trainer until SIGINT/SIGTERM; writes each rig's report, log and last θ (in a pool
+/// under names with the rig's namespace, [`rigs::rig_path`]); returns the reports, one per rig
+/// (`--namespace` first, then `--pool` in order).
 ///
 /// # Errors
 /// A bad θ file, or an IPC set-up failure (e.g. another trainer already
-/// publishes θ in this namespace), with a message naming the file, field or service.
-pub fn run_trainer(opts: &RunOptions, scenario: Scenario) -> Result<TrainerReport, CliError> {
-    let mut trainer = setup::open(opts, scenario)?;
-    let stop = trainer.run();
-    let latest = trainer.latest_theta();
-    let (report, log) = trainer.finish(stop);
-    write_outputs(opts, &report, log, latest)?;
-    Ok(report)
+/// publishes θ in this namespace), with a message naming the file, field or service; with the
+/// files that could not be written. The rigs that ran have their files written all the same.
+pub fn run_trainer(opts: &RunOptions, scenario: Scenario) -> Result<Vec<TrainerReport>, CliError> {
+    let plan = setup::plan(opts, scenario)?;
+    // Before any thread starts: the rigs' threads and the learning thread inherit the pinning.
+    let realtime_setup =
+        support::rt::apply_and_log(&support::rt::RtOptions { cpu: opts.cpu, ..support::rt::RtOptions::default() });
+    let run = rigs::run_rigs(opts, &plan, realtime_setup);
+    let pooled = !opts.pool.is_empty();
+    let mut failures: Vec<String> = run.failure.into_iter().map(|e| e.0).collect();
+    let mut reports = Vec::new();
+    for (output, ns) in run.outputs.into_iter().zip(rigs::namespaces(opts)) {
+        let Some(output) = output else { continue };
+        let paths = OutputPaths {
+            theta_out: opts.theta_out.as_deref().map(|p| rigs::rig_path(p, ns, pooled)),
+            report: opts.report.as_deref().map(|p| rigs::rig_path(p, ns, pooled)),
+        };
+        if let Err(e) = write_outputs(&paths, &output.report, output.log, output.latest) {
+            failures.push(e.0);
+        }
+        reports.push(output.report);
+    }
+    if failures.is_empty() {
+        Ok(reports)
+    } else {
+        Err(CliError(failures.join("; ")))
+    }
 }
 
-/// Writes the log and the report (each attempted; the failures named together).
+/// Where one rig's report and last θ go.
+struct OutputPaths {
+    theta_out: Option<PathBuf>,
+    report: Option<PathBuf>,
+}
+
+/// Writes the log, the report and the last θ (each attempted; the failures named together).
 fn write_outputs(
-    opts: &RunOptions,
+    paths: &OutputPaths,
     report: &TrainerReport,
     log: Option<report::LogWriter>,
     latest: Option<(u64, learner::Theta)>,
 ) -> Result<(), CliError> {
     let mut failures = Vec::new();
-    if let (Some(path), Some((version, theta))) = (&opts.theta_out, latest) {
+    if let (Some(path), Some((version, theta))) = (&paths.theta_out, latest) {
         use support::theta_file::ThetaJson;
         let json = serde_json::to_string_pretty(&theta.to_file(Some(version))).map_err(|e| CliError(e.to_string()))?;
         if let Err(e) = crate::cli::write_text(path, &(json + "\n")) {
@@ -200,7 +249,7 @@ fn write_outputs(
             failures.push(e.0);
         }
     }
-    if let Some(path) = &opts.report {
+    if let Some(path) = &paths.report {
         let text = serde_json::to_string_pretty(report).map_err(|e| CliError(format!("report: {e}")))?;
         if let Err(e) = crate::cli::write_text(path, &(text + "\n")) {
             failures.push(e.0);

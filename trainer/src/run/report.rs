@@ -251,6 +251,9 @@ pub struct FitsReport {
     pub failed: u64,
     /// Fits that finished after t_cut, whose θ was not published.
     pub discarded_after_t_cut: u64,
+    /// Of `count`, the fits another rig of the pool asked for (0 alone): their θ was published
+    /// to this rig too.
+    pub from_pool: u64,
     /// The last fit's solver outcome (`optimal`, …).
     #[serde(deserialize_with = "support::report::required")]
     pub last_status: Option<String>,
@@ -303,6 +306,9 @@ pub struct ThetaVersions {
 pub struct TrainerReport {
     /// The IPC namespace.
     pub namespace: String,
+    /// A pooled trainer's other rigs (their namespaces), whose samples went into this rig's
+    /// dataset and whose fits it published too; empty for a trainer of one rig.
+    pub pooled_with: Vec<String>,
     /// The clock.
     pub mode: RunMode,
     /// The learning method.
@@ -377,6 +383,7 @@ mod tests {
         errors.add(0.25);
         TrainerReport {
             namespace: "mimic_test".into(),
+            pooled_with: vec!["mimic_test_2".into()],
             mode: RunMode::Lockstep,
             method: LearnMethod::Inverse,
             action_noise_std: 0.5,
@@ -397,6 +404,7 @@ mod tests {
                 count: 1,
                 failed: 0,
                 discarded_after_t_cut: 0,
+                from_pool: 0,
                 last_status: Some("optimal".into()),
                 last_objective: Some(1e-9),
                 last_solve_time: Some(0.01),

@@ -24,6 +24,8 @@ use support::stats::LatencyRecorder;
 /// The run's settings, fixed at start.
 pub(super) struct Settings {
     pub(super) namespace: String,
+    /// The other rigs' namespaces whose samples share this rig's dataset (empty alone).
+    pub(super) pooled_with: Vec<String>,
     pub(super) mode: RunMode,
     pub(super) method: LearnMethod,
     pub(super) t_cut: Option<f64>,
@@ -352,7 +354,7 @@ impl TrainerLoop {
         match &mut self.learner {
             Learner::Online(learner) => {
                 if !beyond_horizon {
-                    learner.step(&self.s, &self.advice);
+                    learner.lock().step(&self.s, &self.advice);
                 }
             }
             Learner::Batch(batch) => {
@@ -389,7 +391,7 @@ impl TrainerLoop {
         self.since_fit = 0;
         match &mut self.learner {
             Learner::Online(learner) => {
-                let theta = *learner.theta();
+                let theta = *learner.lock().theta();
                 self.fits.count_online();
                 self.theta_out.publish(&theta, Some(k));
                 RefitOutcome::Online
@@ -463,14 +465,12 @@ impl TrainerLoop {
         self.theta_out.latest.as_ref().map(|(v, theta)| (*v, **theta))
     }
 
-    /// Ends the learning thread; the report and the log, to be put in place.
+    /// The report and the log, to be put in place; drops this rig's ends of the learner.
     pub(super) fn finish(self, stop: String) -> (TrainerReport, Option<LogWriter>) {
-        if let Learner::Batch(batch) = self.learner {
-            batch.shut_down();
-        }
         let (c, s) = (&self.counts, &self.settings);
         let report = TrainerReport {
             namespace: s.namespace.clone(),
+            pooled_with: s.pooled_with.clone(),
             mode: s.mode,
             method: s.method,
             action_noise_std: s.action_noise_std,

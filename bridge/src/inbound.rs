@@ -107,21 +107,12 @@ impl<T: Bridged> Relay<T> {
     }
 }
 
-/// The θ version a message's bytes carry, if they are a θ message of this build (size, magic,
-/// layout version, kind) with a version that could be real: for the hold rule, which counts a
-/// θ refused for its contents as arrived (the controller will not get it from here either), but
-/// not bytes that are no θ at all.
+/// The θ version a message's bytes carry, if they are a θ message of this build with a version
+/// that could be real: for the hold rule, which counts a θ refused for its contents as arrived
+/// (the controller will not get it from here either), but not bytes that are no θ at all.
 fn theta_version_of(bytes: &[u8]) -> Option<u64> {
-    use ipc::messages::{kind, LAYOUT_VERSION, MAX_THETA_VERSION, MESSAGE_MAGIC};
-    if bytes.len() != core::mem::size_of::<ThetaMsg>() {
-        return None;
-    }
-    // The header's layout: magic @0, layout_version @4, kind @6, sequence @8 (ipc::messages).
-    let u16_at = |i: usize| u16::from_le_bytes([bytes[i], bytes[i + 1]]);
-    let magic = u32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
-    let version = u64::from_le_bytes(bytes[8..16].try_into().ok()?);
-    let ours = magic == MESSAGE_MAGIC && u16_at(4) == LAYOUT_VERSION && u16_at(6) == kind::THETA;
-    (ours && version <= MAX_THETA_VERSION).then_some(version)
+    let version = ipc::wire::header_of::<ThetaMsg>(bytes)?.sequence;
+    (version <= ipc::messages::MAX_THETA_VERSION).then_some(version)
 }
 
 /// An acknowledgement waiting for its θ.

@@ -7,7 +7,10 @@
 //! the receiver's own memory (a loaned sample), so nothing is allocated and nothing is used
 //! before it validated.
 
-use crate::messages::{ActionMsg, ExpertMsg, Message, MessageError, StateMsg, TelemetryMsg, ThetaMsg};
+use crate::messages::{
+    ActionMsg, ExpertMsg, Message, MessageError, MessageHeader, StateMsg, TelemetryMsg, ThetaMsg, LAYOUT_VERSION,
+    MESSAGE_MAGIC,
+};
 
 /// A payload whose bytes may be read and written as plain memory.
 ///
@@ -50,10 +53,25 @@ pub fn decode_into<T: Plain>(bytes: &[u8], msg: &mut T) -> Result<(), MessageErr
     Ok(())
 }
 
+/// The header of bytes that are a `T` of this build (its size, magic, layout version and kind),
+/// its contents unchecked: for a relay that must know which message it holds (a θ's version)
+/// whether or not the message passes validation. None for bytes that are no `T` at all.
+pub fn header_of<T: Plain>(bytes: &[u8]) -> Option<MessageHeader> {
+    if bytes.len() != core::mem::size_of::<T>() || bytes.len() < core::mem::size_of::<MessageHeader>() {
+        return None;
+    }
+    // SAFETY: every payload starts with its MessageHeader (tested below), a repr(C) struct of
+    // integers without padding, so any bytes are a valid one; the read is unaligned-safe and
+    // within `bytes`.
+    let header = unsafe { core::ptr::read_unaligned(bytes.as_ptr().cast::<MessageHeader>()) };
+    (header.magic == MESSAGE_MAGIC && header.layout_version == LAYOUT_VERSION && header.kind == T::KIND)
+        .then_some(header)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::messages::{kind, MessageHeader, StateDims, LAYOUT_VERSION};
+    use crate::messages::{kind, StateDims};
     use core::mem::size_of;
 
     #[test]
@@ -86,6 +104,30 @@ mod tests {
         sent.x[1] = f64::NAN;
         decode_into(as_bytes(&sent), &mut got).unwrap();
         assert!(matches!(got.validate(&StateDims { n: 2, ny: 1 }), Err(MessageError::NonFinite { .. })));
+    }
+
+    fn header_read_back<T: Plain>(mut msg: T, set: impl Fn(&mut T, MessageHeader)) {
+        let header = MessageHeader { sequence: 5, session: 6, publish_ns: 7, ..MessageHeader::new(T::KIND) };
+        set(&mut msg, header);
+        assert_eq!(header_of::<T>(as_bytes(&msg)), Some(header), "{}", T::WHAT);
+    }
+
+    #[test]
+    fn the_header_of_each_payloads_bytes_is_read_back_and_bytes_of_another_kind_have_none() {
+        header_read_back(StateMsg::zeroed(), |m, h| m.header = h);
+        header_read_back(ActionMsg::zeroed(), |m, h| m.header = h);
+        header_read_back(ExpertMsg::zeroed(), |m, h| m.header = h);
+        header_read_back(ThetaMsg::zeroed(), |m, h| m.header = h);
+        header_read_back(TelemetryMsg::zeroed(), |m, h| m.header = h);
+        let theta = ThetaMsg { header: MessageHeader::new(kind::THETA), ..ThetaMsg::zeroed() };
+        let bytes = as_bytes(&theta);
+        assert_eq!(header_of::<ThetaMsg>(&bytes[1..]), None, "another size");
+        let mut other_kind = bytes.to_vec();
+        other_kind[6..8].copy_from_slice(&kind::STATE.to_le_bytes());
+        assert_eq!(header_of::<ThetaMsg>(&other_kind), None, "another kind");
+        let mut swapped = bytes.to_vec();
+        swapped[..4].reverse();
+        assert_eq!(header_of::<ThetaMsg>(&swapped), None, "another byte order");
     }
 
     #[test]

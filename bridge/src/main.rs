@@ -61,16 +61,19 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    if let Err(e) = bridge::network::config(&r.network) {
-        eprintln!("error: {e}");
-        return ExitCode::from(2);
-    }
+    let network = match bridge::network::config(&r.network) {
+        Ok(network) => network,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let opts = RunOptions {
         rig: r.rig.unwrap_or_else(|| r.system.namespace.clone()),
         namespace: r.system.namespace,
         side: r.side,
         dims: dims(&scenario),
-        network: r.network,
+        network,
         ready_file: r.ready_file,
     };
     match run(&opts) {

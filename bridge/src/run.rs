@@ -2,7 +2,6 @@
 
 use crate::bridged::Bridged;
 use crate::inbound::{self, Dims};
-use crate::network::{self, NetworkArgs};
 use crate::outbound::{self, Shared};
 use crate::report::{BridgeReport, TopicReport};
 use crate::route::{RigKeys, Side};
@@ -26,8 +25,8 @@ pub struct RunOptions {
     pub rig: Namespace,
     /// The dimensions of the scenario's messages.
     pub dims: Dims,
-    /// The Zenoh session's configuration.
-    pub network: NetworkArgs,
+    /// The Zenoh session's configuration ([`crate::network::config`]).
+    pub network: zenoh::Config,
     /// Written (empty) once every outbound topic has a subscriber on the other side.
     pub ready_file: Option<PathBuf>,
 }
@@ -66,13 +65,29 @@ where
         .map_err(|e| format!("cannot start a thread: {e}"))
 }
 
+/// What a relay thread left: its report, or None with its error (or its panic) kept in
+/// `first_error` unless an earlier thread's came first.
+fn joined<T>(thread: JoinHandle<Result<T, String>>, what: &str, first_error: &mut Option<String>) -> Option<T> {
+    match thread.join() {
+        Ok(Ok(report)) => Some(report),
+        Ok(Err(e)) => {
+            first_error.get_or_insert(e);
+            None
+        }
+        Err(_) => {
+            first_error.get_or_insert_with(|| format!("{what} panicked"));
+            None
+        }
+    }
+}
+
 /// Runs the bridge until SIGINT/SIGTERM and returns its report.
 ///
 /// # Errors
 /// The Zenoh session, a node, port or thread that cannot be made; a thread's set-up failure.
 pub fn run(opts: &RunOptions) -> Result<BridgeReport, String> {
-    let config = network::config(&opts.network)?;
-    let session = zenoh::open(config).wait().map_err(|e| format!("cannot open the Zenoh session: {e}"))?;
+    let session =
+        zenoh::open(opts.network.clone()).wait().map_err(|e| format!("cannot open the Zenoh session: {e}"))?;
     let keys = RigKeys::new(opts.rig.clone());
     let theta_in_use = (opts.side == Side::Rig).then(|| Arc::new(AtomicU64::new(0)));
 
@@ -150,25 +165,9 @@ pub fn run(opts: &RunOptions) -> Result<BridgeReport, String> {
     let mut topics = Vec::new();
     let mut first_error = None;
     for thread in outbound {
-        match thread.join() {
-            Ok(Ok(report)) => topics.push(report),
-            Ok(Err(e)) => {
-                first_error.get_or_insert(e);
-            }
-            Err(_) => {
-                first_error.get_or_insert_with(|| "an outbound thread panicked".to_string());
-            }
-        }
+        topics.extend(joined(thread, "an outbound thread", &mut first_error));
     }
-    match inbound_thread.join() {
-        Ok(Ok(reports)) => topics.extend(reports),
-        Ok(Err(e)) => {
-            first_error.get_or_insert(e);
-        }
-        Err(_) => {
-            first_error.get_or_insert_with(|| "the inbound thread panicked".to_string());
-        }
-    }
+    topics.extend(joined(inbound_thread, "the inbound thread", &mut first_error).into_iter().flatten());
     if let Some(e) = first_error {
         return Err(e);
     }

@@ -3,7 +3,8 @@
 # controller in the rig's namespace and a bridge beside them; on the "trainer host" one bridge
 # per rig and one `trainer run --pool` for both, all over Zenoh on loopback (explicit endpoints,
 # scouting off). Prints, per rig, the samples without advice from t = 1 s (plant_log.csv,
-# column u_expert0), the plant's misses, and the trainer's samples and pooled fits.
+# column u_expert0), the plant's misses, the learner's largest input error from t = 10 s (the
+# trainer's log), and the trainer's samples and pooled fits.
 #
 #   scripts/pool_rehearsal.sh [--mode realtime|lockstep] [--rate HZ] [--duration S] [--out DIR]
 #
@@ -71,9 +72,12 @@ for i in (0, 1):
     plant = json.load(open(f"{out}/plant{i}.json"))
     trainer = json.load(open(f"{out}/trainer.{tag}t{i}.json"))
     fits = trainer["fits"]
+    log = list(csv.DictReader(open(f"{out}/trainer_log.{tag}t{i}.csv")))
+    errors = [float(r["input_error"]) for r in log if r["input_error"] != "" and float(r["t"]) >= 10.0]
+    worst = f"{max(errors):.1e} V" if errors else "none measured"
     span = f" (t = {without[0]:.2f}-{without[-1]:.2f} s)" if without else ""
     print(f"rig {i}: {len(without)} of {len(late)} samples from t = 1 s without advice{span}; "
-          f"plant misses {plant['misses']}; trainer samples {trainer['samples']}, "
+          f"plant misses {plant['misses']}; input error from t = 10 s up to {worst}; trainer samples {trainer['samples']}, "
           f"skipped {trainer['skipped_states']}, fits {fits['count']} ({fits['from_pool']} from the other rig), "
           f"last fit on {fits['last_samples']} rows; theta version {trainer['theta_versions']['last']}")
 PY

@@ -476,6 +476,10 @@ fn lockstep_run_gives_the_experts_actions_publishes_increasing_thetas_and_learns
     assert_eq!(report.fits.last_status.as_deref(), Some("optimal"));
     assert_eq!(report.theta_versions.first, Some(1));
     assert_eq!(report.theta_versions.last, Some(4));
+    // Lockstep waits for each fit: the learning thread is not moved to the background class,
+    // where any other load would starve it and stall the run.
+    let steps: Vec<&str> = report.realtime_setup.iter().map(|s| s.step.as_str()).collect();
+    assert!(!steps.iter().any(|s| s.starts_with("learning thread")), "{steps:?}");
     // The trainer waits (bounded) for ActionMsg k; only a stalled machine could make it miss one.
     let matched = report.actions_matched;
     assert!(matched + 5 >= n && matched + report.actions_missing == n, "{report:?}");
@@ -896,6 +900,9 @@ fn in_realtime_every_state_is_answered_in_order_and_only_a_backlog_long_past_is_
     assert_eq!(report.states_received as usize, 30 + acked.len(), "{report:?}");
     assert_eq!(report.skipped_states as usize, 30 - acked.len(), "{report:?}");
     assert!(report.skipped_states > 0, "the backlog long past is skipped: acked {acked:?}");
+    // Realtime never waits for a fit: it runs in the background class, behind the expert.
+    let steps: Vec<&str> = report.realtime_setup.iter().map(|s| s.step.as_str()).collect();
+    assert!(steps.contains(&"learning thread: sched_idle"), "{steps:?}");
 }
 
 /// A θ of a learner horizon H (n_s × H) is pushed with `--horizon H`; without it the

@@ -33,6 +33,8 @@
 //!   samples, and at the last sample before t_cut) the IPC thread waits for that fit and
 //!   publishes θ_k before it acknowledges k, so the learner's action at k + 1 uses θ_k (paper
 //!   semantics); the ack then carries [`THETA_PUBLISHED`](ipc::messages::expert_flags::THETA_PUBLISHED).
+//!   The fit is then on the loop's path, so the learning thread keeps the normal scheduling
+//!   class (in the background class, any other load on the CPUs would stall the run).
 //! - **realtime**: the IPC thread never waits for a fit: it answers every state in order (the
 //!   expert takes microseconds, the subscriber buffers 256 states across a late wake-up), and
 //!   only when it is more than [`REALTIME_BACKLOG_NS`] behind — an expert slower than the plant,

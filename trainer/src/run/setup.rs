@@ -25,7 +25,7 @@ use learner::{LearnerConstraints, Theta};
 use model::plant::DiscreteModel;
 use model::target::Target;
 use model::Scenario;
-use model::{config::Config, config::LearnLoss, config::LearnMethod};
+use model::{config::Config, config::LearnLoss, config::LearnMethod, config::RunMode};
 use std::path::Path;
 use std::sync::mpsc;
 use support::ThetaJson;
@@ -240,8 +240,12 @@ pub(super) fn start_learner(
     let rows_per_state = if batch == BatchMethod::Regression { 2 } else { 1 };
     let capacity = (horizon_samples.clamp(64.0, 20_000.0) as usize) * rows_per_state * rigs;
     let max_rows = plan.checked.max_samples.saturating_mul(rows_per_state);
-    // The refits run in the background class, so the IPC thread's expert answers every state
-    // however long an LMI takes on a machine with few cores; the thread says how that went.
+    // Realtime: the refits run in the background class, so the IPC thread's expert answers every
+    // state however long an LMI takes on a machine with few cores; the thread says how that
+    // went. Lockstep: the IPC thread waits for each fit before it acknowledges, so the fit is the
+    // loop's own work and keeps its class (in the background class any other load on the CPUs
+    // starved it, and with it the whole lockstep run).
+    let background = plan.checked.mode == RunMode::Realtime;
     let (background_tx, background_rx) = mpsc::sync_channel(1);
     // A roomy stack: the fits hold the learner's policy and θ by value (learner::limits), which
     // an unoptimized build moves through several frames.
@@ -249,14 +253,15 @@ pub(super) fn start_learner(
         .name("trainer-learning".into())
         .stack_size(16 << 20)
         .spawn(move || {
-            let _ = background_tx.send(support::rt::lower_to_background());
+            let _ = background_tx.send(background.then(support::rt::lower_to_background));
             learning::learning_loop(batch, c, n_s, q, capacity, max_rows, inverse, learner_inbox, outboxes)
         })
         .map_err(|e| CliError(format!("cannot start the learning thread: {e}")))?;
     match background_rx.recv() {
-        Ok(step) => {
+        Ok(Some(step)) => {
             realtime_setup.push(support::rt::RtStep { step: format!("learning thread: {}", step.step), ..step })
         }
+        Ok(None) => {}
         Err(_) => return Err(CliError("the learning thread ended before it started".into())),
     }
     let ends =

@@ -31,8 +31,9 @@
 //! # Clocks
 //! - **lockstep**: every state is processed in order; at a refit point (every `refit_every`
 //!   samples, and at the last sample before t_cut) the IPC thread waits for that fit and
-//!   publishes θ_k before it acknowledges k, so the learner's action at k + 1 uses θ_k (paper
-//!   semantics); the ack then carries [`THETA_PUBLISHED`](ipc::messages::expert_flags::THETA_PUBLISHED).
+//!   publishes θ_k before it acknowledges k, so θ_k is there before the plant steps to k + 1
+//!   (which action first uses it is the controller's staging: ARCHITECTURE.md "Per sample k");
+//!   the ack then carries [`THETA_PUBLISHED`](ipc::messages::expert_flags::THETA_PUBLISHED).
 //!   The fit is then on the loop's path, so the learning thread keeps the normal scheduling
 //!   class (in the background class, any other load on the CPUs would stall the run).
 //! - **realtime**: the IPC thread never waits for a fit: it answers every state in order (the

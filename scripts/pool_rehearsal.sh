@@ -7,16 +7,18 @@
 # trainer's log), and the trainer's samples and pooled fits.
 #
 #   scripts/pool_rehearsal.sh [--mode realtime|lockstep] [--rate HZ] [--duration S] [--out DIR]
+#                             [--config FILE]   (every process's configuration)
 #
 # Needs the release binaries (cargo build --release --workspace --bins).
 set -euo pipefail
-mode=realtime rate=50 duration=60 out=out/pool
+mode=realtime rate=50 duration=60 out=out/pool config=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --mode) mode=$2; shift 2 ;;
     --rate) rate=$2; shift 2 ;;
     --duration) duration=$2; shift 2 ;;
     --out) out=$2; shift 2 ;;
+    --config) config=(--config "$2"); shift 2 ;;
     *) echo "error: unknown argument $1 (see the header of $0)" >&2; exit 2 ;;
   esac
 done
@@ -35,18 +37,18 @@ wait_for() { for _ in $(seq 300); do [ -e "$1" ] && return 0; sleep 0.1; done; e
 rm -f "$out"/*.ready
 
 for i in 0 1; do
-  "$bin/bridge" run --namespace "${tag}r$i" --side rig --listen "tcp/127.0.0.1:${ports[$i]}" \
+  "$bin/bridge" run "${config[@]}" --namespace "${tag}r$i" --side rig --listen "tcp/127.0.0.1:${ports[$i]}" \
     --report "$out/bridge_rig$i.json" > "$out/bridge_rig$i.log" 2>&1 & pids+=($!)
-  "$bin/bridge" run --namespace "${tag}t$i" --side trainer --rig "${tag}r$i" \
+  "$bin/bridge" run "${config[@]}" --namespace "${tag}t$i" --side trainer --rig "${tag}r$i" \
     --connect "tcp/127.0.0.1:${ports[0]}" --connect "tcp/127.0.0.1:${ports[1]}" \
     --report "$out/bridge_trainer$i.json" > "$out/bridge_trainer$i.log" 2>&1 & pids+=($!)
 done
-"$bin/trainer" run --namespace "${tag}t0" --pool "${tag}t1" --mode "$mode" \
+"$bin/trainer" run "${config[@]}" --namespace "${tag}t0" --pool "${tag}t1" --mode "$mode" \
   --report "$out/trainer.json" --log "$out/trainer_log.csv" --ready-file "$out/trainer.ready" \
   > "$out/trainer.log" 2>&1 & pids+=($!)
 wait_for "$out/trainer.ready"
 for i in 0 1; do
-  "$bin/controller" run --namespace "${tag}r$i" --ready-file "$out/controller$i.ready" \
+  "$bin/controller" run "${config[@]}" --namespace "${tag}r$i" --ready-file "$out/controller$i.ready" \
     --report "$out/controller$i.json" > "$out/controller$i.log" 2>&1 & pids+=($!)
   wait_for "$out/controller$i.ready"
 done
@@ -54,7 +56,7 @@ done
 sleep 2
 plants=()
 for i in 0 1; do
-  "$bin/plant_sim" run --namespace "${tag}r$i" --mode "$mode" --rate "$rate" --duration "$duration" \
+  "$bin/plant_sim" run "${config[@]}" --namespace "${tag}r$i" --mode "$mode" --rate "$rate" --duration "$duration" \
     --wait-trainer --report "$out/plant$i.json" --log "$out/plant_log$i.csv" > "$out/plant$i.log" 2>&1 &
   plants+=($!)
 done

@@ -44,12 +44,7 @@ pub fn instance_path(path: &Path, instance: u32) -> PathBuf {
     if instance == 0 {
         return path.to_path_buf();
     }
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let name = match path.extension() {
-        Some(ext) => format!("{stem}.{instance}.{}", ext.to_string_lossy()),
-        None => format!("{stem}.{instance}"),
-    };
-    path.with_file_name(name)
+    support::fsutil::tagged_path(path, &instance.to_string())
 }
 
 /// One argument of a child.

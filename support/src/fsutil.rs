@@ -241,6 +241,18 @@ fn create_temp(dir: &Path, file_name: &std::ffi::OsStr) -> io::Result<(PathBuf, 
     Err(last.unwrap_or_else(|| io::Error::other("no free temporary file name")))
 }
 
+/// `path` with `tag` before its extension (`out/report.json`, `rig_a` → `out/report.rig_a.json`;
+/// `out/log` → `out/log.rig_a`): the file of one of several instances or rigs of a run, beside
+/// the others.
+pub fn tagged_path(path: &Path, tag: &str) -> PathBuf {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}.{tag}.{}", ext.to_string_lossy()),
+        None => format!("{stem}.{tag}"),
+    };
+    path.with_file_name(name)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -148,9 +148,9 @@ impl SharedOnline {
         SharedOnline(Arc::new(Mutex::new(learner)))
     }
 
-    /// The learner, for one step or one θ. A rig's thread that panicked while holding it left a
-    /// learner between two whole steps (a step writes nothing that a panic could leave half
-    /// done), so the others go on with it.
+    /// The learner, for one step or one θ. A rig's thread that panics ends the run (the other
+    /// rigs are asked to stop); until they see that, they go on with the learner as the panic
+    /// left it rather than panic too.
     pub(super) fn lock(&self) -> MutexGuard<'_, OnlineLearner> {
         self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
     }

@@ -210,23 +210,23 @@ mod tests {
         }
     }
 
+    /// The learning thread of the inverse fit on `inbox`, keeping at most `max_rows`.
+    fn spawn_learning(
+        inbox: mpsc::Receiver<ToLearner>,
+        outboxes: Vec<mpsc::Sender<FitDone>>,
+        max_rows: usize,
+    ) -> std::thread::JoinHandle<()> {
+        let options = InverseOptions::default();
+        std::thread::spawn(move || {
+            learning_loop(BatchMethod::Inverse, constraints(), N_S, 1, 16, max_rows, options, inbox, outboxes)
+        })
+    }
+
     /// Runs the learning thread over `phases` (expert, samples), then one fit.
     fn fit_after(phases: &mut [(&mut Policy, usize)], max_rows: usize) -> FitDone {
         let (to_learner, inbox) = mpsc::channel();
         let (outbox, fits) = mpsc::channel();
-        let thread = std::thread::spawn(move || {
-            learning_loop(
-                BatchMethod::Inverse,
-                constraints(),
-                N_S,
-                1,
-                16,
-                max_rows,
-                InverseOptions::default(),
-                inbox,
-                vec![outbox],
-            )
-        });
+        let thread = spawn_learning(inbox, vec![outbox], max_rows);
         let mut k = 0;
         for (policy, count) in phases.iter_mut() {
             send(&to_learner, policy, k, *count);
@@ -269,19 +269,7 @@ mod tests {
         send(&to_learner, &mut old, 40, 40);
         to_learner.send(ToLearner::Fit { rig: 0, through_k: 39 }).unwrap();
         to_learner.send(ToLearner::Fit { rig: 1, through_k: 7 }).unwrap();
-        let thread = std::thread::spawn(move || {
-            learning_loop(
-                BatchMethod::Inverse,
-                constraints(),
-                N_S,
-                1,
-                16,
-                1000,
-                InverseOptions::default(),
-                inbox,
-                outboxes,
-            )
-        });
+        let thread = spawn_learning(inbox, outboxes, 1000);
         let wait = std::time::Duration::from_secs(60);
         let done: Vec<FitDone> = fits.iter().map(|rx| rx.recv_timeout(wait).expect("a fit")).collect();
         drop(to_learner);

@@ -46,15 +46,10 @@ pub(super) fn namespaces(opts: &RunOptions) -> Vec<&Namespace> {
 /// (`report.json` → `report.<ns>.json`), so that each rig's report, log and θ stand apart; alone,
 /// `PATH` itself, as is `-` (standard output) always.
 pub(super) fn rig_path(path: &Path, ns: &Namespace, pooled: bool) -> PathBuf {
-    if !pooled || path == Path::new("-") {
+    if !pooled || support::fsutil::is_stdout(path) {
         return path.to_path_buf();
     }
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let name = match path.extension() {
-        Some(ext) => format!("{stem}.{ns}.{}", ext.to_string_lossy()),
-        None => format!("{stem}.{ns}"),
-    };
-    path.with_file_name(name)
+    support::fsutil::tagged_path(path, ns.as_str())
 }
 
 /// Runs every rig's loop until a signal (or one rig's end) stops them. A rig that cannot start

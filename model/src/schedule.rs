@@ -81,14 +81,6 @@ impl Schedule {
                     return Err(err(no, format!("field {name}: {v} is not finite")));
                 }
             }
-            if let Some(&prev) = schedule.times.last() {
-                if !(row[0] > prev) {
-                    return Err(err(
-                        no,
-                        format!("field t: {} does not increase (the previous row has t = {prev})", row[0]),
-                    ));
-                }
-            }
             schedule.push(row[0], &row[1..]).map_err(|message| err(no, message))?;
         }
         if schedule.times.is_empty() {
@@ -111,7 +103,7 @@ impl Schedule {
         }
         if let Some(&prev) = self.times.last() {
             if !(t > prev) {
-                return Err(format!("the time {t} does not increase (the previous row has t = {prev})"));
+                return Err(format!("field t: {t} does not increase (the previous row has t = {prev})"));
             }
         }
         if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {

@@ -205,16 +205,11 @@ pub fn run_trainer(opts: &RunOptions, scenario: Scenario) -> Result<Vec<TrainerR
     let realtime_setup =
         support::rt::apply_and_log(&support::rt::RtOptions { cpu: opts.cpu, ..support::rt::RtOptions::default() });
     let run = rigs::run_rigs(opts, &plan, realtime_setup);
-    let pooled = !opts.pool.is_empty();
     let mut failures: Vec<String> = run.failure.into_iter().map(|e| e.0).collect();
     let mut reports = Vec::new();
     for (output, ns) in run.outputs.into_iter().zip(rigs::namespaces(opts)) {
         let Some(output) = output else { continue };
-        let paths = OutputPaths {
-            theta_out: opts.theta_out.as_deref().map(|p| rigs::rig_path(p, ns, pooled)),
-            report: opts.report.as_deref().map(|p| rigs::rig_path(p, ns, pooled)),
-        };
-        if let Err(e) = write_outputs(&paths, &output.report, output.log, output.latest) {
+        if let Err(e) = write_outputs(&rigs::RigFiles::of(opts, ns), &output.report, output.log, output.latest) {
             failures.push(e.0);
         }
         reports.push(output.report);
@@ -226,15 +221,9 @@ pub fn run_trainer(opts: &RunOptions, scenario: Scenario) -> Result<Vec<TrainerR
     }
 }
 
-/// Where one rig's report and last θ go.
-struct OutputPaths {
-    theta_out: Option<PathBuf>,
-    report: Option<PathBuf>,
-}
-
 /// Writes the log, the report and the last θ (each attempted; the failures named together).
 fn write_outputs(
-    paths: &OutputPaths,
+    paths: &rigs::RigFiles,
     report: &TrainerReport,
     log: Option<report::LogWriter>,
     latest: Option<(u64, learner::Theta)>,

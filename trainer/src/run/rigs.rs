@@ -52,11 +52,26 @@ pub(super) fn rig_path(path: &Path, ns: &Namespace, pooled: bool) -> PathBuf {
     support::fsutil::tagged_path(path, ns.as_str())
 }
 
+/// Where one rig's outputs go: the run's `--log`, `--report` and `--theta-out`, each through
+/// [`rig_path`].
+pub(super) struct RigFiles {
+    pub(super) log: Option<PathBuf>,
+    pub(super) report: Option<PathBuf>,
+    pub(super) theta_out: Option<PathBuf>,
+}
+
+impl RigFiles {
+    pub(super) fn of(opts: &RunOptions, ns: &Namespace) -> RigFiles {
+        let pooled = !opts.pool.is_empty();
+        let path = |p: &Option<PathBuf>| p.as_deref().map(|p| rig_path(p, ns, pooled));
+        RigFiles { log: path(&opts.log), report: path(&opts.report), theta_out: path(&opts.theta_out) }
+    }
+}
+
 /// Runs every rig's loop until a signal (or one rig's end) stops them. A rig that cannot start
 /// (or whose thread panics) stops the others; what every rig that ran leaves is kept.
 pub(super) fn run_rigs(opts: &RunOptions, plan: &Plan, realtime_setup: RtSteps) -> RigsRun {
     let namespaces = namespaces(opts);
-    let pooled = namespaces.len() > 1;
     let (events_tx, events) = mpsc::channel::<Event>();
     std::thread::scope(|scope| {
         let mut learner_txs = Vec::new();
@@ -66,7 +81,7 @@ pub(super) fn run_rigs(opts: &RunOptions, plan: &Plan, realtime_setup: RtSteps) 
             let pooled_with: Vec<String> =
                 namespaces.iter().filter(|other| *other != ns).map(|other| other.as_str().to_string()).collect();
             let rig_events = events_tx.clone();
-            let log = opts.log.as_deref().map(|path| rig_path(path, ns, pooled));
+            let log = RigFiles::of(opts, ns).log;
             // The loop holds θ by value (64 kB at the learner's capacities) through several frames
             // in an unoptimized build.
             let spawned = std::thread::Builder::new().name(format!("trainer-{ns}")).stack_size(16 << 20).spawn_scoped(

@@ -27,7 +27,7 @@ use model::target::Target;
 use model::Scenario;
 use model::{config::Config, config::LearnLoss, config::LearnMethod, config::RunMode};
 use std::path::Path;
-use std::sync::mpsc;
+use std::sync::{mpsc, Mutex};
 use support::ThetaJson;
 
 fn text(e: impl std::fmt::Display) -> CliError {
@@ -46,10 +46,13 @@ pub(super) struct Plan {
     expert_settings: ExpertSettings,
     initial_theta: Option<Theta>,
     n_s: usize,
+    /// The target and expert built to refuse a bad configuration before any port opens, kept
+    /// for the first rig to take (the others build their own).
+    spare_expert: Mutex<Option<(Target, ExpertMpc)>>,
 }
 
 /// The run's plan: everything the configuration and the flags can be refused for, checked
-/// once (the target and the expert are built once here to be refused, then per rig).
+/// once (the first rig's target and expert are built here, so that they are refused here).
 pub(super) fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliError> {
     let Scenario { config, model, n_s, constraints, origin, .. } = scenario;
     let checked = CheckedOptions::of(&config);
@@ -67,14 +70,31 @@ pub(super) fn plan(opts: &RunOptions, scenario: Scenario) -> Result<Plan, CliErr
             Some(theta)
         }
     };
-    let plan = Plan { config, model, origin, checked, constraints, problem, expert_settings, initial_theta, n_s };
-    plan.expert()?;
+    let mut plan = Plan {
+        config,
+        model,
+        origin,
+        checked,
+        constraints,
+        problem,
+        expert_settings,
+        initial_theta,
+        n_s,
+        spare_expert: Mutex::new(None),
+    };
+    plan.spare_expert = Mutex::new(Some(plan.build_expert()?));
     Ok(plan)
 }
 
 impl Plan {
-    /// A rig's target calculation and expert MPC (each rig warm-starts its own).
+    /// A rig's target calculation and expert MPC (each rig warm-starts its own): the one built
+    /// by [`plan`] for the first rig to ask, then new ones.
     fn expert(&self) -> Result<(Target, ExpertMpc), CliError> {
+        let spare = self.spare_expert.lock().unwrap_or_else(std::sync::PoisonError::into_inner).take();
+        spare.map_or_else(|| self.build_expert(), Ok)
+    }
+
+    fn build_expert(&self) -> Result<(Target, ExpertMpc), CliError> {
         let target = Target::new(&self.config, &self.model, &self.origin).map_err(|e| CliError(e.to_string()))?;
         let mpc =
             ExpertMpc::new(self.problem.clone(), self.expert_settings).map_err(|e| CliError(format!("expert: {e}")))?;

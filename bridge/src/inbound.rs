@@ -145,6 +145,11 @@ impl RigInbound {
                 self.relay_theta(&older.payload().to_bytes());
             }
         } else {
+            // A θ held for the first action is older than this one: it goes first (an action
+            // can make the θ in use known between the two, on the outbound thread).
+            if let Some((_, older)) = self.waiting_theta.take() {
+                self.relay_theta(&older.payload().to_bytes());
+            }
             self.relay_theta(&sample.payload().to_bytes());
         }
         self.release(Instant::now());

@@ -362,3 +362,34 @@ fn a_controller_outage_longer_than_the_lockstep_timeout_ends_the_run_naming_the_
     assert_eq!(log.rows.len(), 30, "the log holds every stepped sample");
     assert_eq!(log.num(29, "k"), 29.0);
 }
+
+#[test]
+fn a_reader_that_subscribes_again_gets_the_pending_state_while_other_publishers_keep_waking_the_plant() {
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("test").unwrap();
+    let config = write_config(dir.path(), "[run]\nlockstep_timeout = 3\n");
+    let controller = spawn_controller(&ns, law, Answering::All);
+    let relay = spawn_relay_that_resubscribes(&ns, expert_law, 10);
+    let out = plant_sim(
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--wait-trainer",
+            "--namespace",
+            ns.as_str(),
+            "--config",
+            config.to_str().unwrap(),
+            "--duration",
+            "1",
+            "--report",
+            "report.json",
+        ],
+        dir.path(),
+    );
+    controller.finish();
+    assert!(out.status.success(), "the pending state reached the new subscriber: {}", stderr(&out));
+    assert_eq!(relay.finish(), 50, "every sample answered once, sample 10 after the resubscription");
+    let report = read_report(&dir.path().join("report.json"));
+    assert_eq!((report["ticks"].as_u64(), report["states_published"].as_u64()), (Some(50), Some(50)));
+}

@@ -2,9 +2,10 @@
 //! (and, with `--wait-trainer` or while the expert drives, the trainer's message for k), step,
 //! repeat. Deterministic: the trajectory depends only on the answers, never on timing.
 //!
-//! Every wait sleeps in an iceoryx2 Listener ([`Waiter`]) in slices of [`SLICE`]; after a slice
-//! without a wake-up the state publisher's connections are updated, so a controller or trainer
-//! that starts (or restarts) late gets the pending state k from the history and the loop resumes.
+//! Every wait sleeps in an iceoryx2 Listener ([`Waiter`]) in slices of [`SLICE`], and once a
+//! slice the state publisher's connections are updated, whatever woke the wait, so a controller,
+//! trainer or bridge that starts (or restarts) late gets the pending state k from the history
+//! and the loop resumes.
 //! A wait longer than `run.lockstep_timeout` ends the run with [`super::RunError::LockstepTimeout`];
 //! a state beyond what the receivers accept is not published and ends the run with
 //! [`super::RunError::StateOutOfRange`], since no answer to it would come.
@@ -12,7 +13,7 @@
 use super::core::{drain, Answer, Core, Slot};
 use super::report::StopReason;
 use super::{Ports, RunError};
-use ipc::{self, PublishError, Subscriber, Waiter, Wake};
+use ipc::{self, PublishError, Subscriber, Waiter};
 use ipc::{messages::monotonic_ns, messages::StateMsg};
 use std::time::{Duration, Instant};
 use support::stats::LatencyRecorder;
@@ -39,6 +40,7 @@ fn wait_for<T: Answer>(
     core: &mut Core,
 ) -> Result<(), WaitEnd> {
     let start = Instant::now();
+    let mut refreshed = start;
     loop {
         drain(sub, k, 0, slot, late, &mut core.invalid);
         if slot.received {
@@ -48,15 +50,17 @@ fn wait_for<T: Answer>(
         if elapsed >= timeout {
             return Err(WaitEnd::Timeout);
         }
-        match waiter.wait((timeout - elapsed).min(SLICE)) {
-            None => return Err(WaitEnd::Stopped(super::stop_reason_of(waiter.stop_reason()))),
-            Some(Wake::Timeout) => {
-                // A reader that connected since the last send gets state k now.
-                if let Err(e) = state_pub.update_connections() {
-                    log::debug!("update_connections on the state topic: {e}");
-                }
+        waiter
+            .wait((timeout - elapsed).min(SLICE))
+            .ok_or_else(|| WaitEnd::Stopped(super::stop_reason_of(waiter.stop_reason())))?;
+        // A reader that connected since the last send gets state k now. By the clock, not on a
+        // quiet slice only: a bridge's publisher refreshing its own connections wakes this
+        // wait more often than once a slice.
+        if refreshed.elapsed() >= SLICE {
+            refreshed = Instant::now();
+            if let Err(e) = state_pub.update_connections() {
+                log::debug!("update_connections on the state topic: {e}");
             }
-            Some(Wake::Notified { .. } | Wake::Poll) => {}
         }
     }
 }

@@ -148,6 +148,58 @@ pub fn spawn_trainer(ns: &Namespace, law: Law) -> Fake {
     Fake { stop, handle: Some(handle) }
 }
 
+/// A fake relay of the trainer's topics (the rig's Zenoh bridge) that loses its state subscriber at
+/// `lost_at` and subscribes again later, while its expert publisher keeps refreshing its own
+/// connections every 20 ms, as the bridge does, which wakes the plant's wait each time.
+pub fn spawn_relay_that_resubscribes(ns: &Namespace, law: Law, lost_at: u64) -> Fake {
+    let ns = ns.clone();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let handle = std::thread::spawn(move || {
+        let (node, _) = create_node(&ns, "bridge").unwrap();
+        let subscribe = || {
+            Subscriber::<StateMsg>::create(&node, &ns, 64, HELI, SequenceTracker::allowing_restarts("state")).unwrap()
+        };
+        let mut states = Some(subscribe());
+        let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
+        let experts = Publisher::<ExpertMsg>::create(&node, &ns).unwrap();
+        ready_tx.send(()).unwrap();
+        let (mut sent, mut lost_since, mut resubscribed) = (0, None::<std::time::Instant>, false);
+        while !stop2.load(Ordering::Relaxed) {
+            if waiter.wait(Duration::from_millis(20)).is_none() {
+                break;
+            }
+            experts.update_connections().unwrap();
+            if lost_since.is_some_and(|t| t.elapsed() >= Duration::from_millis(300)) {
+                (lost_since, resubscribed) = (None, true);
+                states = Some(subscribe());
+            }
+            while let Some(Ok(Some(state))) = states.as_mut().map(|s| s.oldest()) {
+                let k = state.header.sequence;
+                if k == lost_at && !resubscribed {
+                    lost_since = Some(std::time::Instant::now());
+                    break;
+                }
+                let u = law(state.x());
+                experts
+                    .publish(k, |e| {
+                        e.flags = expert_flags::THETA_PUBLISHED;
+                        e.set_u(&[u])
+                    })
+                    .unwrap();
+                sent += 1;
+            }
+            if lost_since.is_some() {
+                states = None;
+            }
+        }
+        sent
+    });
+    ready_rx.recv_timeout(Duration::from_secs(30)).expect("fake relay started");
+    Fake { stop, handle: Some(handle) }
+}
+
 /// Runs `plant_sim` with `args` in `dir` to the end.
 pub fn plant_sim(args: &[&str], dir: &Path) -> Output {
     Command::new(env!("CARGO_BIN_EXE_plant_sim")).args(args).current_dir(dir).output().unwrap()

@@ -260,6 +260,11 @@ pub fn fit_kkt(
         // percent of their range (a process plant at H = 10); 1e-12 keeps the factorizations
         // stable and the optimum exact to rounding (RESULTS.md, "A process plant").
         .static_regularization_constant(STATIC_REGULARIZATION)
+        // The compressed residual makes the KKT system dense: faer's supernodal LDL factors it
+        // with dense kernels where qdldl works entry by entry (BENCHMARKS.md, "Issue 21"); on
+        // one thread, as rayon's workers only spin against the other core here.
+        .direct_solve_method("faer".into())
+        .max_threads(1)
         .build()
         .map_err(|e| FitError::Clarabel(e.to_string()))?;
     // The general sign rows as cutting planes: solve with those in use, add every one the

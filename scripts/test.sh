@@ -49,7 +49,13 @@ fi
 if command -v gcc >/dev/null 2>&1; then
   profile=debug
   for arg in "$@"; do [ "$arg" = --release ] && profile=release; done
-  if [ $profile = release ]; then cargo build --release --workspace --bins; else cargo build --workspace --bins; fi
+  # After the whole workspace's tests, the binaries they ran (cargo test builds every package's
+  # binaries for its integration tests): a plain cargo build would resolve the dependencies'
+  # features without the dev-dependencies and compile much of the tree again. After a part of
+  # them (other arguments), the binaries are built.
+  if [ $# -gt 0 ] && [ "$*" != --release ]; then
+    if [ $profile = release ]; then cargo build --release --workspace --bins; else cargo build --workspace --bins; fi
+  fi
   MIMIC_BIN_DIR=${MIMIC_BIN_DIR:-target/$profile} scripts/rt_alloc_check.sh
 else
   echo "error: scripts/rt_alloc_check.sh needs gcc (apt-get install gcc)" >&2

@@ -40,6 +40,20 @@ pub struct Fake {
 }
 
 impl Fake {
+    /// Runs `body` on a thread of its own, with the namespace, the stop flag it polls and the
+    /// sender it signals once its ports exist; returns after that signal.
+    fn spawn(
+        ns: &Namespace,
+        body: impl FnOnce(Namespace, Arc<AtomicBool>, mpsc::Sender<()>) -> u64 + Send + 'static,
+    ) -> Fake {
+        let (ns, stop) = (ns.clone(), Arc::new(AtomicBool::new(false)));
+        let (ready, started) = mpsc::channel();
+        let flag = Arc::clone(&stop);
+        let handle = std::thread::spawn(move || body(ns, flag, ready));
+        started.recv_timeout(Duration::from_secs(30)).expect("the fake process started");
+        Fake { stop, handle: Some(handle) }
+    }
+
     /// Stops it and returns how many messages it sent.
     pub fn finish(mut self) -> u64 {
         self.stop.store(true, Ordering::Relaxed);
@@ -58,19 +72,15 @@ impl Drop for Fake {
 
 /// A fake controller answering states with `law`; returns once its subscriber exists.
 pub fn spawn_controller(ns: &Namespace, law: Law, answering: Answering) -> Fake {
-    let ns = ns.clone();
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let (ready_tx, ready_rx) = mpsc::channel();
-    let handle = std::thread::spawn(move || {
+    Fake::spawn(ns, move |ns, stop, ready| {
         let (node, _) = create_node(&ns, "controller").unwrap();
         let mut states =
             Subscriber::<StateMsg>::create(&node, &ns, 16, HELI, SequenceTracker::allowing_restarts("state")).unwrap();
         let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
         let mut actions = Some(Publisher::<ActionMsg>::create(&node, &ns).unwrap());
-        ready_tx.send(()).unwrap();
+        ready.send(()).unwrap();
         let mut sent = 0;
-        while !stop2.load(Ordering::Relaxed) {
+        while !stop.load(Ordering::Relaxed) {
             if waiter.wait(Duration::from_millis(20)).is_none() {
                 break;
             }
@@ -107,27 +117,21 @@ pub fn spawn_controller(ns: &Namespace, law: Law, answering: Answering) -> Fake 
             }
         }
         sent
-    });
-    ready_rx.recv_timeout(Duration::from_secs(30)).expect("fake controller started");
-    Fake { stop, handle: Some(handle) }
+    })
 }
 
 /// A fake trainer answering every state with an expert message carrying `law`'s input and the
 /// θ-published acknowledgement.
 pub fn spawn_trainer(ns: &Namespace, law: Law) -> Fake {
-    let ns = ns.clone();
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let (ready_tx, ready_rx) = mpsc::channel();
-    let handle = std::thread::spawn(move || {
+    Fake::spawn(ns, move |ns, stop, ready| {
         let (node, _) = create_node(&ns, "trainer").unwrap();
         let mut states =
             Subscriber::<StateMsg>::create(&node, &ns, 64, HELI, SequenceTracker::allowing_restarts("state")).unwrap();
         let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
         let experts = Publisher::<ExpertMsg>::create(&node, &ns).unwrap();
-        ready_tx.send(()).unwrap();
+        ready.send(()).unwrap();
         let mut sent = 0;
-        while !stop2.load(Ordering::Relaxed) {
+        while !stop.load(Ordering::Relaxed) {
             if waiter.wait(Duration::from_millis(20)).is_none() {
                 break;
             }
@@ -143,20 +147,14 @@ pub fn spawn_trainer(ns: &Namespace, law: Law) -> Fake {
             }
         }
         sent
-    });
-    ready_rx.recv_timeout(Duration::from_secs(30)).expect("fake trainer started");
-    Fake { stop, handle: Some(handle) }
+    })
 }
 
 /// A fake relay of the trainer's topics (the rig's Zenoh bridge) that loses its state subscriber at
 /// `lost_at` and subscribes again later, while its expert publisher keeps refreshing its own
 /// connections every 20 ms, as the bridge does, which wakes the plant's wait each time.
 pub fn spawn_relay_that_resubscribes(ns: &Namespace, law: Law, lost_at: u64) -> Fake {
-    let ns = ns.clone();
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let (ready_tx, ready_rx) = mpsc::channel();
-    let handle = std::thread::spawn(move || {
+    Fake::spawn(ns, move |ns, stop, ready| {
         let (node, _) = create_node(&ns, "bridge").unwrap();
         let subscribe = || {
             Subscriber::<StateMsg>::create(&node, &ns, 64, HELI, SequenceTracker::allowing_restarts("state")).unwrap()
@@ -164,9 +162,9 @@ pub fn spawn_relay_that_resubscribes(ns: &Namespace, law: Law, lost_at: u64) -> 
         let mut states = Some(subscribe());
         let mut waiter = Waiter::create(&node, &ns, Topic::State).unwrap();
         let experts = Publisher::<ExpertMsg>::create(&node, &ns).unwrap();
-        ready_tx.send(()).unwrap();
+        ready.send(()).unwrap();
         let (mut sent, mut lost_since, mut resubscribed) = (0, None::<std::time::Instant>, false);
-        while !stop2.load(Ordering::Relaxed) {
+        while !stop.load(Ordering::Relaxed) {
             if waiter.wait(Duration::from_millis(20)).is_none() {
                 break;
             }
@@ -195,9 +193,7 @@ pub fn spawn_relay_that_resubscribes(ns: &Namespace, law: Law, lost_at: u64) -> 
             }
         }
         sent
-    });
-    ready_rx.recv_timeout(Duration::from_secs(30)).expect("fake relay started");
-    Fake { stop, handle: Some(handle) }
+    })
 }
 
 /// Runs `plant_sim` with `args` in `dir` to the end.

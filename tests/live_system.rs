@@ -1,7 +1,7 @@
 //! The live system end to end: the real trainer, controller and plant_sim over shared memory.
 //! Needs the workspace's binaries built (`cargo test --workspace` builds them).
 
-use ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter, Wake};
+use ipc::{create_node, Namespace, Publisher, Subscriber, Topic, Waiter};
 use ipc::{messages::ActionMsg, messages::InputDims, messages::SequenceTracker, messages::StateMsg};
 use learner::Theta;
 use mimic::binaries::Binaries;
@@ -122,11 +122,12 @@ fn a_late_started_controller_takes_the_current_theta_before_its_first_tick() {
     let theta = Theta::new(&[vec![0.0], vec![0.0], vec![40.0], vec![2.0], vec![0.0], vec![0.0]], &[vec![1.0]]).unwrap();
     let theta_path = dir.path().join("theta.json");
     std::fs::write(&theta_path, serde_json::to_string(&theta.to_file(None)).unwrap()).unwrap();
+    let log = |name: &str| std::fs::File::create(dir.path().join(format!("{name}.log"))).unwrap();
     let mut trainer = Command::new(&bins.trainer)
         .args(["run", "--namespace", ns.as_str(), "--theta"])
         .arg(&theta_path)
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(log("trainer"))
         .spawn()
         .unwrap();
     // The trainer has been running for a while when the controller starts.
@@ -134,7 +135,7 @@ fn a_late_started_controller_takes_the_current_theta_before_its_first_tick() {
     let mut controller = Command::new(&bins.controller)
         .args(["run", "--namespace", ns.as_str(), "--max-ticks", "1", "--theta-wait-ms", "2000"])
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(log("controller"))
         .spawn()
         .unwrap();
     let (node, _) = create_node(&ns, "test-plant").unwrap();
@@ -144,15 +145,31 @@ fn a_late_started_controller_takes_the_current_theta_before_its_first_tick() {
             .unwrap();
     let mut waiter = Waiter::create(&node, &ns, Topic::Action).unwrap();
     states.publish(0, |m| m.fill(0.0, &[0.1, 0.0], &[0.2, 0.0], &[0.2], &[0.1])).unwrap();
+    let logs = || {
+        let read = |name: &str| std::fs::read_to_string(dir.path().join(format!("{name}.log"))).unwrap_or_default();
+        format!("controller's log:\n{}\ntrainer's log:\n{}", read("controller"), read("trainer"))
+    };
     let deadline = Instant::now() + Duration::from_secs(20);
+    let mut refreshed = Instant::now();
     let version = loop {
-        assert!(Instant::now() < deadline, "no action from the late controller");
         if let Some(a) = actions.latest().unwrap() {
             break a.theta_version;
         }
-        if let Some(Wake::Timeout) = waiter.wait(Duration::from_millis(50)) {
-            states.update_connections().unwrap();
+        if let Some(status) = controller.try_wait().unwrap() {
+            // Its action may have arrived since the read above.
+            match actions.latest().unwrap() {
+                Some(a) => break a.theta_version,
+                None => panic!("the controller ended ({status}) without an action we could read\n{}", logs()),
+            }
         }
+        assert!(Instant::now() < deadline, "no action from the late controller in 20 s\n{}", logs());
+        // By the clock, whatever wakes us: a controller that subscribed after state 0 was sent
+        // gets it (the history sample) only when the publisher refreshes its connections.
+        if refreshed.elapsed() >= Duration::from_millis(50) {
+            states.update_connections().unwrap();
+            refreshed = Instant::now();
+        }
+        let _ = waiter.wait(Duration::from_millis(50));
     };
     // Version 1 (the file) or a newer one if the trainer's first fit on state 0 came first;
     // never 0, which is the controller's "no θ yet".

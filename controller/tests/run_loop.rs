@@ -138,6 +138,37 @@ fn the_loop_answers_every_state_with_the_policy_and_swaps_theta_between_ticks() 
 }
 
 #[test]
+fn a_state_that_arrives_without_a_wake_up_is_answered_within_a_wait_slice() {
+    // A plant's history sample reaches a late subscriber with a notification its listener may
+    // not yet have been connected to; here the state is sent with no notification at all.
+    let dir = tempfile::tempdir().unwrap();
+    let ns = Namespace::unique("ctl-unnotified").unwrap();
+    let ready = dir.path().join("ready");
+    let child = start_controller(&ns, dir.path(), &["--max-ticks", "1", "--ready-file", ready.to_str().unwrap()]);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !ready.exists() {
+        assert!(Instant::now() < deadline, "the controller never got ready");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (node, _) = create_node(&ns, "fake-plant").unwrap();
+    let states = Publisher::<StateMsg>::create(&node, &ns).unwrap();
+    let mut actions =
+        Subscriber::<ActionMsg>::create(&node, &ns, 16, InputDims { m: 1 }, SequenceTracker::allowing_restarts("a"))
+            .unwrap();
+    states.send(0, |msg| msg.fill(0.0, &[0.1, 0.0], &[0.2, 0.0], &[0.2], &[0.1])).unwrap();
+    let action = loop {
+        assert!(Instant::now() < deadline, "the unnotified state was never answered");
+        if let Some(a) = actions.latest().unwrap() {
+            break a;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    assert_eq!(action.k(), 0);
+    let report = finish(child, dir.path());
+    assert_eq!(report.ticks, 1);
+}
+
+#[test]
 fn a_bad_theta_is_rejected_and_the_previous_one_stays() {
     let dir = tempfile::tempdir().unwrap();
     let ns = Namespace::unique("ctl-bad").unwrap();

@@ -264,7 +264,9 @@ impl Loop {
     /// One tick: receive the newest state, process it into u, send u, record. A wait slice
     /// without a state only refreshes the action's connections.
     fn tick(&mut self, woken: Woken) {
-        if matches!(woken.wake, Wake::Timeout) {
+        // A state can arrive without a wake-up: the history sample a plant hands a subscriber
+        // that connected late is notified before our listener may have been connected.
+        if matches!(woken.wake, Wake::Timeout) && !self.ports.states.has_samples().unwrap_or(false) {
             // Idle (no state for a wait slice): connect late subscribers and deliver our last
             // action to them. A restarted trainer reads the θ version in use from it (the dead
             // trainer's θ history is gone), also in lockstep while the plant waits for it.

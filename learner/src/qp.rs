@@ -49,6 +49,10 @@
 //! nothing beyond the last bits, neither on nearly parallel rows nor on the condensed MPC: the
 //! rounding that remains is that of forming D and h, which refinement with D cannot remove.)
 //!
+//! With one variable (the policy of a single-input plant at H = 1) every row reads a_j u ≤ W_j,
+//! the feasible set is an interval, and the minimizer is u₀ clamped into it: that case skips the
+//! iteration and D, and leaves the active set and multipliers the iteration would have.
+//!
 //! # Warm start
 //! Between solves of the same problem D does not change, so the factor of the previous active
 //! set stays valid: the multipliers for the new h follow from two triangular solves. Rows whose
@@ -953,6 +957,9 @@ impl<'a> Work<'a> {
     /// The dual iteration and the input it gives, with u₀ in the workspace and W validated.
     #[inline]
     fn iterate(&mut self, settings: &SolverSettings, max_row_l1: f64, w: &[f64], u: &mut [f64]) -> SolveReport {
+        if self.n == 1 {
+            return self.clamp_into_interval(settings, w, u);
+        }
         let (status, iterations) = self.dual_iteration(settings, w);
         self.finish(settings, max_row_l1, w, u, status, iterations)
     }
@@ -1028,6 +1035,71 @@ impl<'a> Work<'a> {
                 slack_p = self.slack_of(p, lambda_p);
             }
         }
+    }
+
+    /// One variable: every row reads a_j u ≤ W_j, so the feasible set is an interval and the
+    /// minimizer is u₀ clamped into it, its bound W_j / a_j correctly rounded, with no iteration
+    /// on D. It leaves the state the dual iteration would: the binding row active with its
+    /// multiplier λ = (u₀ − u)/b_j, so that [`ActiveSetSolver::multipliers`], the active set,
+    /// the saved warm start and the iteration count read as for any n.
+    fn clamp_into_interval(&mut self, settings: &SolverSettings, w: &[f64], u: &mut [f64]) -> SolveReport {
+        let (ns, tol, u0) = (self.ns, settings.primal_tolerance, self.u0[0]);
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        let (mut lo_row, mut hi_row) = (usize::MAX, usize::MAX);
+        let mut infeasible = false;
+        for j in 0..self.d {
+            if self.g_scale[j] == 0.0 {
+                // A row that vanishes in u only says 0 ≤ W_j (as in `form_h`).
+                infeasible |= w[j] < -tol * (1.0 + w[j].abs());
+                continue;
+            }
+            let a = self.m_rows[j * ns];
+            let bound = w[j] / a;
+            if a > 0.0 {
+                if bound < hi {
+                    (hi, hi_row) = (bound, j);
+                }
+            } else if bound > lo {
+                (lo, lo_row) = (bound, j);
+            }
+        }
+        // Bounds that cross by more than rounding leave no u (the dual iteration's test on h).
+        infeasible |= lo - hi > tol * (1.0 + lo.abs().max(hi.abs()));
+        let (x, row) = if u0 > hi {
+            (hi, hi_row)
+        } else if u0 < lo {
+            (lo, lo_row)
+        } else {
+            (u0, usize::MAX)
+        };
+        let before = (*self.k == 1 && settings.warm_start).then(|| self.active[0]);
+        let after = (row != usize::MAX).then_some(row);
+        let iterations = u32::from(before.is_some() && before != after) + u32::from(after.is_some() && after != before);
+        let status = if infeasible || !x.is_finite() {
+            SolveStatus::Infeasible
+        } else if iterations > settings.max_iterations {
+            SolveStatus::IterationLimit
+        } else {
+            SolveStatus::Optimal
+        };
+        self.clear_active();
+        if status != SolveStatus::Optimal {
+            // The fallback: the last primal iterate, u₀ (λ = 0), clamped into the box.
+            u[0] = u0.max(self.u_lo[0]).min(self.u_hi[0]);
+            return SolveReport { status, iterations: 0, active_rows: 0 };
+        }
+        if let Some(p) = after {
+            let pivot = crate::math::sqrt(self.gram[p * self.ds + p]);
+            self.chol[0] = pivot;
+            self.diag_inv[0] = 1.0 / pivot;
+            self.lambda[0] = (u0 - x) / self.back[p * ns];
+            self.active[0] = p;
+            self.is_active[p] = true;
+            *self.k = 1;
+        }
+        // As `finish`: the box removes nothing from an optimal input but a last-bit rounding.
+        u[0] = x.max(self.u_lo[0]).min(self.u_hi[0]);
+        SolveReport { status, iterations, active_rows: *self.k as u32 }
     }
 
     /// Copies and scales the rows, forms D and the back-mapping columns. Returns max_j ‖M_j‖₁.
@@ -1633,6 +1705,66 @@ mod tests {
         assert_eq!(rep.status, SolveStatus::Optimal);
         assert!((u[0] - 1.0).abs() < 1e-14 && (u[1] - 1.0).abs() < 1e-14, "{u:?}");
         assert!(rep.active_rows <= 2);
+    }
+
+    #[test]
+    fn one_variable_under_any_rows_is_the_dual_iterations_answer_with_its_multipliers() {
+        // The one-variable path clamps; the dual iteration on the same problem with a second,
+        // decoupled variable (H = diag(h, 1), rows (a_j, 0)) must give the same input and μ.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let settings = SolverSettings::default();
+        let (mut one, mut two) = (ActiveSetSolver::new(settings), ActiveSetSolver::new(settings));
+        let mut active_seen = 0;
+        for problem in 0..200 {
+            let h: f64 = rng.gen_range(0.1..10.0);
+            let d = rng.gen_range(1..7);
+            let a: Vec<f64> = (0..d).map(|_| if rng.gen_bool(0.1) { 0.0 } else { rng.gen_range(-3.0..3.0) }).collect();
+            let padded: Vec<f64> = a.iter().flat_map(|&x| [x, 0.0]).collect();
+            one.set_problem(&[h], 1, &a).unwrap();
+            two.set_problem(&[h, 0.0, 0.0, 1.0], 2, &padded).unwrap();
+            for _ in 0..20 {
+                // Right-hand sides around a feasible u*, so that most problems are feasible.
+                let at: f64 = rng.gen_range(-1.0..1.0);
+                let w: Vec<f64> = a.iter().map(|&x| x * at + rng.gen_range(0.0..0.5)).collect();
+                let u0 = rng.gen_range(-4.0..4.0);
+                let (mut u1, mut u2) = ([0.0], [0.0; 2]);
+                let (r1, r2) = (one.solve(&[u0], &w, &mut u1), two.solve(&[u0, 0.0], &w, &mut u2));
+                assert_eq!(r1.status, r2.status, "problem {problem}: a = {a:?}, w = {w:?}, u₀ = {u0}");
+                assert!((u1[0] - u2[0]).abs() <= 1e-13 * (1.0 + u0.abs()), "problem {problem}: {u1:?} vs {u2:?}");
+                assert_eq!(r1.active_rows, r2.active_rows, "problem {problem}");
+                let (mut mu1, mut mu2) = (vec![0.0; d], vec![0.0; d]);
+                one.multipliers(&mut mu1);
+                two.multipliers(&mut mu2);
+                for (x, y) in mu1.iter().zip(&mu2) {
+                    assert!((x - y).abs() <= 1e-12 * (1.0 + y.abs()), "problem {problem}: μ {mu1:?} vs {mu2:?}");
+                }
+                // Stationarity of the clamp itself: H u + f + Σ a_j μ_j = 0 with f = −H u₀.
+                let residual = h * (u1[0] - u0) + a.iter().zip(&mu1).map(|(x, m)| x * m).sum::<f64>();
+                assert!(residual.abs() <= 1e-12 * (1.0 + h * u0.abs()), "problem {problem}: {residual}");
+                active_seen += r1.active_rows;
+            }
+        }
+        assert!(active_seen > 1000, "most solves bind a row: {active_seen} of 4000");
+    }
+
+    #[test]
+    fn one_variable_counts_a_change_of_binding_row_as_a_drop_and_an_add() {
+        let mut s = solver(&[&[2.0]], &[&[1.0], &[-1.0]]);
+        let mut u = [0.0];
+        let w = [1.0, 1.0];
+        assert_eq!(s.solve(&[3.0], &w, &mut u).iterations, 1, "the upper bound added");
+        assert_eq!(s.solve(&[2.0], &w, &mut u).iterations, 0, "kept by the warm start");
+        let rep = s.solve(&[-3.0], &w, &mut u);
+        assert_eq!((rep.iterations, rep.active_rows, u[0]), (2, 1, -1.0), "upper dropped, lower added");
+        assert_eq!(s.active_set(), &[1]);
+        assert_eq!(s.solve(&[0.5], &w, &mut u).iterations, 1, "dropped");
+        let mut cold = solver(&[&[2.0]], &[&[1.0], &[-1.0]]);
+        cold.set_settings(SolverSettings { max_iterations: 0, ..SolverSettings::default() });
+        cold.set_fallback_box(&[-1.0], &[1.0]);
+        let rep = cold.solve(&[3.0], &w, &mut u);
+        assert_eq!((rep.status, u[0]), (SolveStatus::IterationLimit, 1.0), "u₀ clamped into the box");
+        assert_eq!(cold.solve(&[0.5], &w, &mut u).status, SolveStatus::Optimal, "no row to add");
     }
 
     #[test]

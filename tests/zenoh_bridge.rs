@@ -39,6 +39,17 @@ fn theta_out_of_order(dir: &Path) -> Vec<(usize, u64, u64, u64)> {
         .collect()
 }
 
+/// The k of the trainer's log rows without the learner's action (its θ version left empty).
+fn actions_missing(dir: &Path) -> Vec<usize> {
+    let log = CsvLog::read(&dir.join("trainer_log.csv"));
+    log.texts("theta_version_used_by_learner")
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.is_empty())
+        .map(|(k, _)| k)
+        .collect()
+}
+
 /// The θ version each action of the learner used, by k, from the trainer's log.
 fn versions_used(dir: &Path) -> Vec<String> {
     CsvLog::read(&dir.join("trainer_log.csv"))
@@ -385,6 +396,7 @@ fn in_lockstep_a_killed_bridge_is_restarted_and_the_run_resumes_where_it_stood()
     // The trainer missed no state (the resends carried what the outages held up): each action
     // used the θ acknowledged just before, as on one host, and as many θ versions came out.
     assert_eq!(versions_used(&remote).len(), 5000);
+    assert_eq!(actions_missing(&remote), [] as [usize; 0], "states whose action the trainer never got");
     assert_eq!(theta_out_of_order(&remote), [], "(k, used, acknowledged at k − 1, at k − 2)");
     assert_eq!(bridged["theta_version"], one_host["theta_version"]);
 }

@@ -9,8 +9,11 @@ use learner::limits::MAX_INPUTS;
 use std::time::{Duration, Instant};
 
 /// In lockstep, how long the trainer waits for the controller's action k before logging the
-/// input error of k as missing (the wait ends as soon as the action arrives).
-const ACTION_WAIT: Duration = Duration::from_millis(100);
+/// input error of k as missing (the wait ends as soon as the action arrives). A relay that
+/// restarted (the Zenoh bridge) gets the pending state and the controller's last action from
+/// two publishers' refreshes, each within a wait slice, so the action may trail the state by
+/// tens of milliseconds, more on a loaded machine; the plant waits for us meanwhile anyway.
+const ACTION_WAIT: Duration = Duration::from_millis(500);
 /// After this many consecutive samples without the controller's action, the lockstep trainer
 /// stops waiting for actions until one arrives again (no controller in the loop).
 const ACTION_ABSENT_STREAK: u32 = 5;

@@ -1037,13 +1037,10 @@ impl<'a> Work<'a> {
         }
     }
 
-    /// One variable: every row reads a_j u ≤ W_j, so the feasible set is an interval and the
-    /// minimizer is u₀ clamped into it, its bound W_j / a_j correctly rounded, with no iteration
-    /// on D. It leaves the state the dual iteration would: the binding row active with its
-    /// multiplier λ = (u₀ − u)/b_j, so that [`ActiveSetSolver::multipliers`], the active set,
-    /// the saved warm start and the iteration count read as for any n.
-    fn clamp_into_interval(&mut self, settings: &SolverSettings, w: &[f64], u: &mut [f64]) -> SolveReport {
-        let (ns, tol, u0) = (self.ns, settings.primal_tolerance, self.u0[0]);
+    /// u₀ clamped into the interval of the rows a_j u ≤ W_j (bounds correctly rounded), the
+    /// binding row (`usize::MAX`: none) and whether the rows leave no u.
+    fn interval_clamp(&self, tol: f64, w: &[f64], u0: f64) -> (f64, usize, bool) {
+        let ns = self.ns;
         let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
         let (mut lo_row, mut hi_row) = (usize::MAX, usize::MAX);
         let mut infeasible = false;
@@ -1071,6 +1068,22 @@ impl<'a> Work<'a> {
             (lo, lo_row)
         } else {
             (u0, usize::MAX)
+        };
+        (x, row, infeasible)
+    }
+
+    /// One variable: every row reads a_j u ≤ W_j, so the feasible set is an interval and the
+    /// minimizer is u₀ clamped into it, its bound W_j / a_j correctly rounded, with no iteration
+    /// on D. It leaves the state the dual iteration would: the binding row active with its
+    /// multiplier λ = (u₀ − u)/b_j, so that [`ActiveSetSolver::multipliers`], the active set,
+    /// the saved warm start and the iteration count read as for any n.
+    fn clamp_into_interval(&mut self, settings: &SolverSettings, w: &[f64], u: &mut [f64]) -> SolveReport {
+        let (ns, tol, u0) = (self.ns, settings.primal_tolerance, self.u0[0]);
+        // Most states leave u₀ inside every row: then no bound needs its division.
+        let (x, row, infeasible) = if (0..self.d).all(|j| self.m_rows[j * ns] * u0 <= w[j]) {
+            (u0, usize::MAX, false)
+        } else {
+            self.interval_clamp(tol, w, u0)
         };
         let before = (*self.k == 1 && settings.warm_start).then(|| self.active[0]);
         let after = (row != usize::MAX).then_some(row);

@@ -39,17 +39,6 @@ fn theta_out_of_order(dir: &Path) -> Vec<(usize, u64, u64, u64)> {
         .collect()
 }
 
-/// The k of the trainer's log rows without the learner's action (its θ version left empty).
-fn actions_missing(dir: &Path) -> Vec<usize> {
-    let log = CsvLog::read(&dir.join("trainer_log.csv"));
-    log.texts("theta_version_used_by_learner")
-        .iter()
-        .enumerate()
-        .filter(|(_, v)| v.is_empty())
-        .map(|(k, _)| k)
-        .collect()
-}
-
 /// The θ version each action of the learner used, by k, from the trainer's log.
 fn versions_used(dir: &Path) -> Vec<String> {
     CsvLog::read(&dir.join("trainer_log.csv"))
@@ -57,6 +46,11 @@ fn versions_used(dir: &Path) -> Vec<String> {
         .into_iter()
         .map(String::from)
         .collect()
+}
+
+/// The k of the trainer's log rows without the learner's action (its θ version left empty).
+fn actions_missing(dir: &Path) -> Vec<usize> {
+    versions_used(dir).iter().enumerate().filter(|(_, v)| v.is_empty()).map(|(k, _)| k).collect()
 }
 
 #[test]

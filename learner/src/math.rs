@@ -4,6 +4,9 @@
 //! compares them bit for bit). `hypot` is the platform's with the `std` feature, as std builds
 //! always had it, and libm's without: the two differ in the last bit now and then, and the
 //! solver's Givens rotations would carry that into its outputs.
+//!
+//! `dot` is the inner product of the hard loop's long rows (gains, state rows), summed so that
+//! its additions overlap.
 
 /// √x, correctly rounded.
 #[inline(always)]
@@ -24,6 +27,23 @@ pub(crate) fn hypot(x: f64, y: f64) -> f64 {
     }
 }
 
+/// a·b of two slices of equal length, with four independent partial sums, so that the additions
+/// overlap instead of each waiting on the one before (a gain row of a process plant's policy
+/// has a hundred entries).
+#[inline]
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ar, br) = (a4.remainder(), b4.remainder());
+    let mut acc = [0.0; 4];
+    for (x, y) in a4.zip(b4) {
+        for i in 0..4 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let tail: f64 = ar.iter().zip(br).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -37,6 +57,17 @@ mod tests {
             s ^= s << 17;
             f64::from_bits(s)
         })
+    }
+
+    #[test]
+    fn dot_is_the_inner_product_at_every_length() {
+        // Small integers: every partial sum is exact, so any order gives the same bits.
+        for len in 0..=13 {
+            let a: std::vec::Vec<f64> = (0..len).map(|i| (i as f64) - 3.0).collect();
+            let b: std::vec::Vec<f64> = (0..len).map(|i| 2.0 * (i as f64) + 1.0).collect();
+            let naive: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            assert_eq!(dot(&a, &b), naive, "length {len}");
+        }
     }
 
     #[test]

@@ -14,6 +14,7 @@
 use crate::constraints::LearnerConstraints;
 use crate::limits::{MAX_DECISION, MAX_FEATURES, MAX_ROWS};
 use crate::linalg::{cholesky, lower_triangular_inverse, zero_mat, SmallMat};
+use crate::math::dot;
 use crate::qp::{ActiveSetSolver, FixedStorage, SetupError, SolveReport, SolveStatus, SolverSettings, Storage};
 use crate::theta::{Theta, ThetaError};
 
@@ -161,11 +162,7 @@ impl<S: Storage> Policy<S> {
         }
         let s = &s[..n_s];
         for i in 0..q {
-            let mut x = 0.0;
-            for (k, &sk) in s.iter().enumerate() {
-                x += self.gain[i][k] * sk;
-            }
-            self.u0[i] = x;
+            self.u0[i] = dot(&self.gain[i][..n_s], s);
         }
         self.constraints.write_rhs(s, &mut self.w);
         let d = self.constraints.d();

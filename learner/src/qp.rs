@@ -89,24 +89,10 @@
 //! Ordinary solves pay for neither.
 
 use crate::limits::{FIXED_DECISION, FIXED_ROWS};
+use crate::math::dot;
 
 /// Rows with at most this many nonzeros are formed entry by entry, longer ones by [`dot`].
 const SHORT_ROW: usize = 4;
-
-/// a·b with four independent partial sums, so that the additions overlap.
-#[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
-    let (ar, br) = (a4.remainder(), b4.remainder());
-    let mut acc = [0.0; 4];
-    for (x, y) in a4.zip(b4) {
-        for i in 0..4 {
-            acc[i] += x[i] * y[i];
-        }
-    }
-    let tail: f64 = ar.iter().zip(br).map(|(x, y)| x * y).sum();
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
-}
 
 /// Tuning of the active-set solver.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -17,6 +17,7 @@
 //! built from slices, without allocating. Every error names the field and the index.
 
 use crate::limits::{MAX_DECISION, MAX_FEATURES, MAX_HORIZON, MAX_INPUTS, MAX_ROWS, MAX_STATES};
+use crate::math::dot;
 
 /// What is wrong with a constraint description. The message names the field and the value;
 /// no variant allocates.
@@ -120,6 +121,11 @@ pub struct LearnerConstraints {
     rows: [[f64; MAX_DECISION]; MAX_ROWS],
     w0: [f64; MAX_ROWS],
     w_s: [[f64; MAX_STATES]; MAX_ROWS],
+    /// The nonzero entries of row j of W_s lie in w_first[j]..w_end[j] (empty for a row that
+    /// does not depend on s): a process plant's state rows read a few of its delay states, and
+    /// the rows of later steps' rate bounds none.
+    w_first: [usize; MAX_ROWS],
+    w_end: [usize; MAX_ROWS],
     /// Index of the first row whose right-hand side depends on s (d while there is none).
     first_state_row: usize,
     /// The input box repeated for every step of the plan (q entries).
@@ -220,6 +226,8 @@ impl LearnerConstraints {
             rows: [[0.0; MAX_DECISION]; MAX_ROWS],
             w0: [0.0; MAX_ROWS],
             w_s: [[0.0; MAX_STATES]; MAX_ROWS],
+            w_first: [0; MAX_ROWS],
+            w_end: [0; MAX_ROWS],
             first_state_row: 0,
             u_lo: [f64::NEG_INFINITY; MAX_DECISION],
             u_hi: [f64::INFINITY; MAX_DECISION],
@@ -437,6 +445,9 @@ impl LearnerConstraints {
         for i in 0..n {
             self.w_s[idx][i] = -g_a[i];
         }
+        let nonzero = |i: &usize| g_a[*i] != 0.0;
+        self.w_first[idx] = (0..n).find(nonzero).unwrap_or(0);
+        self.w_end[idx] = (0..n).rev().find(nonzero).map_or(0, |i| i + 1).max(self.w_first[idx]);
     }
 
     /// Constant rows M u ≤ W only, the input box open: for tests and for the solver's own users.
@@ -517,23 +528,22 @@ impl LearnerConstraints {
         prefetch(&self.m);
         prefetch(&self.w0[..d]);
         for j in self.first_state_row.min(d)..d {
-            prefetch(&self.w_s[j][..self.n_w.min(MAX_STATES)]);
+            prefetch(&self.w_s[j][self.w_first[j]..self.w_end[j]]);
         }
         prefetch(&self.u_lo[..self.q.min(MAX_DECISION)]);
         prefetch(&self.u_hi[..self.q.min(MAX_DECISION)]);
     }
 
-    /// W(s) = w₀ + W_s s into `w` (length ≥ d). Allocation-free; O(d) plus O(n·rows) for the
-    /// state rows.
+    /// W(s) = w₀ + W_s s into `w` (length ≥ d). Allocation-free; O(d) plus, for the state rows,
+    /// a product over the span of each row's nonzeros.
     #[inline]
     pub fn write_rhs(&self, s: &[f64], w: &mut [f64]) {
         w[..self.d].copy_from_slice(&self.w0[..self.d]);
         for j in self.first_state_row..self.d {
-            let mut v = w[j];
-            for (k, &sk) in s.iter().enumerate().take(self.n_w) {
-                v += self.w_s[j][k] * sk;
+            let (first, end) = (self.w_first[j], self.w_end[j].min(s.len()));
+            if first < end {
+                w[j] += dot(&self.w_s[j][first..end], &s[first..end]);
             }
-            w[j] = v;
         }
     }
 
@@ -655,6 +665,28 @@ mod tests {
                 assert!((slack - (g[r] - g_x[r])).abs() < 1e-14, "step {k}, row {r}: {slack} vs {}", g[r] - g_x[r]);
                 assert!(c.row(j)[k..].iter().all(|&v| v == 0.0), "x_k does not depend on u_k or later");
             }
+        }
+    }
+
+    #[test]
+    fn a_state_row_reads_only_the_states_its_bound_reaches_and_gives_the_dense_product() {
+        // A delay line x⁺ = (u, x0, x1, x2) with one input: a bound on x3 reaches the state
+        // x_{3−k} at step k and, from step 4 on, no state at all.
+        let a: &[&[f64]] = &[&[0.0; 4], &[1.0, 0.0, 0.0, 0.0], &[0.0, 1.0, 0.0, 0.0], &[0.0, 0.0, 1.0, 0.0]];
+        let b: &[&[f64]] = &[&[1.0], &[0.0], &[0.0], &[0.0]];
+        let h = 5;
+        let mut c = LearnerConstraints::with_horizon(1, 12, h).unwrap();
+        c.add_state_rows(a, b, None, Some(&[9.0, 9.0, 9.0, 0.5]), &[], &[]).unwrap();
+        let spans: std::vec::Vec<(usize, usize)> = (0..c.d()).map(|j| (c.w_first[j], c.w_end[j])).collect();
+        // Per step the four bounds x0…x3 ≤ 9, 9, 9, 0.5: step 1 reads x0, x1, x2 (x0⁺ = u reads none).
+        assert_eq!(spans[..4], [(0, 0), (0, 1), (1, 2), (2, 3)]);
+        assert_eq!(spans[16..], [(0, 0); 4], "step 5 depends on the inputs alone");
+        let s: std::vec::Vec<f64> = (0..12).map(|i| 0.37 * i as f64 - 1.3).collect();
+        let mut w = [0.0; 20];
+        c.write_rhs(&s, &mut w);
+        for j in 0..c.d() {
+            let dense: f64 = c.w0[j] + (0..4).map(|i| c.w_s[j][i] * s[i]).sum::<f64>();
+            assert_eq!(w[j], dense, "row {j}: one nonzero at most, so no rounding to differ in");
         }
     }
 

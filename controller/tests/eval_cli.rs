@@ -125,12 +125,19 @@ fn helicopter_like_theta_with_a_box_gives_the_saturated_linear_law_exactly() {
     assert_eq!(inputs.len(), states.len());
     let mut saturated = 0;
     for (i, s) in states.iter().enumerate() {
-        // u = clamp(−θ_uu⁻¹ θ_suᵀ s): with θ_uu a power of two the division is exact.
+        // u = clamp(−θ_uu⁻¹ θ_suᵀ s): with θ_uu a power of two the division is exact, and the
+        // sum's rounding, which depends on the order of its terms, is all that may differ.
         let dot = HELI_SU.iter().zip(s).fold(0.0, |acc, (t, x)| acc + t * x);
+        let sum_rounding = 6.0 * f64::EPSILON * HELI_SU.iter().zip(s).map(|(t, x)| (t * x).abs()).sum::<f64>();
         let unconstrained = -dot / HELI_UU;
         let expected = unconstrained.clamp(-HELI_U_MAX, HELI_U_MAX);
         saturated += usize::from(expected != unconstrained);
-        assert_saturated_law(inputs[i][0], unconstrained, expected, &format!("row {i}, state {s:?}"));
+        let what = format!("row {i}, state {s:?}");
+        if expected == unconstrained {
+            assert!((inputs[i][0] - unconstrained).abs() <= sum_rounding / HELI_UU, "{what}: interior");
+        } else {
+            assert_saturated_law(inputs[i][0], unconstrained, expected, &what);
+        }
         assert_eq!(inputs[i].len(), 1);
         assert_eq!(statuses[i], "optimal");
     }

@@ -1173,29 +1173,31 @@ impl<'a> Work<'a> {
     /// 0 ≤ W_j fails: then no u is feasible.
     #[inline]
     fn form_h(&mut self, w: &[f64], primal_tolerance: f64) -> bool {
-        let ns = self.ns;
+        let (d, ns) = (self.d, self.ns);
+        let u0 = &*self.u0;
         let mut infeasible_zero_row = false;
-        for j in 0..self.d {
-            let (first, end) = (self.row_first[j], self.row_end[j]);
-            let mut x = w[j];
-            if end - first <= SHORT_ROW {
-                // Index by index: most rows have one or two nonzeros (a box), too few for the
-                // set-up of iterators over two slices to pay.
-                for c in first..end {
-                    x -= self.m_rows[j * ns + c] * self.u0[c];
+        // Zipped, so that the per-row reads need no bounds checks: with a box most rows have
+        // a single nonzero, and the checks cost more than the arithmetic.
+        let rows = self.m_rows.chunks_exact(ns).zip(&self.row_first[..d]).zip(&self.row_end[..d]);
+        let per_row = rows.zip(&w[..d]).zip(&self.g_scale[..d]).zip(&mut self.h[..d]);
+        for (((((row, &first), &end), &wj), &scale), hj) in per_row {
+            let (row, u) = (&row[first..end], &u0[first..end]);
+            let mut x = wj;
+            if row.len() <= SHORT_ROW {
+                // Entry by entry: too few for the set-up of the partial sums to pay.
+                for (a, b) in row.iter().zip(u) {
+                    x -= a * b;
                 }
             } else {
                 // A state row of a learner horizon reaches back over every earlier input: a
                 // single running sum would wait on each subtraction in turn.
-                x -= dot(&self.m_rows[j * ns + first..j * ns + end], &self.u0[first..end]);
+                x -= dot(row, u);
             }
-            if self.g_scale[j] == 0.0 {
-                if x < -primal_tolerance * (1.0 + w[j].abs()) {
-                    infeasible_zero_row = true;
-                }
-                self.h[j] = f64::INFINITY;
+            if scale == 0.0 {
+                infeasible_zero_row |= x < -primal_tolerance * (1.0 + wj.abs());
+                *hj = f64::INFINITY;
             } else {
-                self.h[j] = x * self.g_scale[j];
+                *hj = x * scale;
             }
         }
         infeasible_zero_row
@@ -1296,12 +1298,12 @@ impl<'a> Work<'a> {
         };
         let mut p = None;
         let mut worst = 0.0;
-        for j in 0..d {
-            let s = slack[j];
-            if self.is_active[j] || s >= worst {
+        let rows = slack[..d].iter().zip(&self.h[..d]).zip(&self.is_active[..d]);
+        for (j, ((&s, &h), &active)) in rows.enumerate() {
+            if active || s >= worst {
                 continue;
             }
-            if s < -primal_tolerance * (1.0 + self.h[j].abs()) {
+            if s < -primal_tolerance * (1.0 + h.abs()) {
                 worst = s;
                 p = Some(j);
             }

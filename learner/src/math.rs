@@ -32,6 +32,10 @@ pub(crate) fn hypot(x: f64, y: f64) -> f64 {
 /// has a hundred entries).
 #[inline]
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    if a.len() < 4 {
+        // No chunk of four: the partial sums would only add their zeros to the chain.
+        return a.iter().zip(b).fold(0.0, |acc, (x, y)| acc + x * y);
+    }
     let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ar, br) = (a4.remainder(), b4.remainder());
     let mut acc = [0.0; 4];

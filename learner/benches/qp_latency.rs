@@ -12,6 +12,10 @@
 //! With `MIMIC_QP_DUMP=DIR` it also writes each case's QP sequence (H, f(s), the box, the general
 //! rows and W(s), and our solution) to `DIR/qp_m{m}_d{d}.json`, for `scripts/daqp_compare.py`,
 //! which times DAQP on exactly these QPs with DAQP's own C timer.
+//!
+//! With `MIMIC_QP_COUNT=m,d,N` it only makes N warm evaluations of case (m, d) (fixed storage),
+//! untimed, for an instruction count that this VM's speed phases cannot move: under
+//! `valgrind --tool=callgrind`, (Ir at N = 20000 − Ir at N = 0) / 20000 is one evaluation's.
 
 use learner::qp::{FixedStorage, HeapStorage, Storage};
 use learner::{LearnerConstraints, Policy, SolverSettings, Theta};
@@ -132,6 +136,13 @@ fn main() {
         Case { m: 8, d: 16, n_s: 24 },
         Case { m: 8, d: 64, n_s: 24 },
     ];
+    if let Ok(spec) = std::env::var("MIMIC_QP_COUNT") {
+        if let Err(e) = count_only(&cases, &spec) {
+            eprintln!("MIMIC_QP_COUNT={spec}: {e}");
+            std::process::exit(2);
+        }
+        return;
+    }
     let overhead = timer_overhead_ns();
     println!("timer overhead (median of back-to-back Instant::now pairs): {overhead} ns, included in p50..max");
     println!(
@@ -147,6 +158,26 @@ fn main() {
     println!(
         "(ns per policy evaluation; active = share of solves with at least one active row; iters = mean iterations)"
     );
+}
+
+/// `MIMIC_QP_COUNT=m,d,N`: N warm evaluations of case (m, d) on the trajectory `measure` uses.
+fn count_only(cases: &[Case], spec: &str) -> Result<(), String> {
+    let numbers: Vec<usize> = spec.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+    let &[m, d, count] = numbers.as_slice() else {
+        return Err("expected three whole numbers m,d,N".into());
+    };
+    let case = cases.iter().find(|c| c.m == m && c.d == d).ok_or_else(|| {
+        let known: Vec<String> = cases.iter().map(|c| format!("{},{}", c.m, c.d)).collect();
+        format!("no case (m, d) = ({m}, {d}); the cases are {}", known.join(" "))
+    })?;
+    let mut rng = ChaCha8Rng::seed_from_u64(42 + case.m as u64 * 100 + case.d as u64);
+    let mut policy = make_policy::<FixedStorage>(case, true, &mut rng);
+    let states = trajectory(case.n_s, SOLVES, &mut rng);
+    let mut u = vec![0.0; case.m];
+    for s in states.iter().cycle().take(count) {
+        black_box(policy.evaluate(black_box(s), &mut u));
+    }
+    Ok(())
 }
 
 /// One case, one start, one storage: the same θ, constraints and states for every storage.

@@ -116,8 +116,9 @@ pub struct LearnerConstraints {
     q: usize,
     n_s: usize,
     d: usize,
-    /// Number of leading features W_s reads (0 without state constraints, n with them).
-    n_w: usize,
+    /// Whether state rows were added: until then every row's right-hand side is constant, and
+    /// `first_state_row` follows the end of the rows.
+    has_state_rows: bool,
     rows: [[f64; MAX_DECISION]; MAX_ROWS],
     w0: [f64; MAX_ROWS],
     w_s: [[f64; MAX_STATES]; MAX_ROWS],
@@ -222,7 +223,7 @@ impl LearnerConstraints {
             q: m * horizon,
             n_s,
             d: 0,
-            n_w: 0,
+            has_state_rows: false,
             rows: [[0.0; MAX_DECISION]; MAX_ROWS],
             w0: [0.0; MAX_ROWS],
             w_s: [[0.0; MAX_STATES]; MAX_ROWS],
@@ -357,10 +358,10 @@ impl LearnerConstraints {
         let finite = |v: Option<&[f64]>| v.map_or(0, |v| v.iter().filter(|b| b.is_finite()).count());
         let bounds = finite(x_max) + finite(x_min);
         self.check_room((bounds + h_rows.len()) * self.horizon)?;
-        if self.n_w == 0 {
+        if !self.has_state_rows {
             self.first_state_row = self.d;
         }
-        self.n_w = n;
+        self.has_state_rows = true;
         let unit = |i: usize, sign: f64| move |k: usize| if k == i { sign } else { 0.0 };
         for step in 1..=self.horizon {
             for (i, &v) in x_max.unwrap_or(&[]).iter().enumerate().filter(|(_, v)| v.is_finite()) {
@@ -412,7 +413,7 @@ impl LearnerConstraints {
         self.rows[self.d] = *row;
         self.w0[self.d] = w;
         self.d += 1;
-        if self.n_w == 0 {
+        if !self.has_state_rows {
             self.first_state_row = self.d;
         }
     }

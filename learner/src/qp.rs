@@ -91,7 +91,8 @@
 use crate::limits::{FIXED_DECISION, FIXED_ROWS};
 use crate::math::dot;
 
-/// Rows with at most this many nonzeros are formed entry by entry, longer ones by [`dot`].
+/// Rows with at most this many nonzeros are formed entry by entry, longer ones by [`dot`]; a
+/// problem of at most this many variables forms every row over all of them.
 const SHORT_ROW: usize = 4;
 
 /// Tuning of the active-set solver.
@@ -1173,9 +1174,27 @@ impl<'a> Work<'a> {
     /// 0 ≤ W_j fails: then no u is feasible.
     #[inline]
     fn form_h(&mut self, w: &[f64], primal_tolerance: f64) -> bool {
-        let (d, ns) = (self.d, self.ns);
+        let (n, d, ns) = (self.n, self.d, self.ns);
         let u0 = &*self.u0;
         let mut infeasible_zero_row = false;
+        if n <= SHORT_ROW {
+            // A few variables: every row over all of them, with no spans to read. The zeros
+            // outside a row's span subtract nothing, so h is the same to the bit.
+            let (w, scales, h) = (&w[..d], &self.g_scale[..d], &mut self.h[..d]);
+            for j in 0..d {
+                let mut x = w[j];
+                for (a, b) in self.m_rows[j * ns..j * ns + n].iter().zip(&u0[..n]) {
+                    x -= a * b;
+                }
+                if scales[j] == 0.0 {
+                    infeasible_zero_row |= x < -primal_tolerance * (1.0 + w[j].abs());
+                    h[j] = f64::INFINITY;
+                } else {
+                    h[j] = x * scales[j];
+                }
+            }
+            return infeasible_zero_row;
+        }
         // Zipped, so that the per-row reads need no bounds checks: with a box most rows have
         // a single nonzero, and the checks cost more than the arithmetic.
         let rows = self.m_rows.chunks_exact(ns).zip(&self.row_first[..d]).zip(&self.row_end[..d]);
@@ -1287,10 +1306,21 @@ impl<'a> Work<'a> {
             for ((s, h), g) in self.slack[..d].iter_mut().zip(&*self.h).zip(&self.gram[a0 * ds..a0 * ds + d]) {
                 *s = h + g * l0;
             }
-            for a in 1..k {
+            // Four rows of D to a pass over the slacks, which are then loaded and stored once
+            // for four products rather than once for each.
+            let row = |a: usize| &self.gram[self.active[a] * ds..self.active[a] * ds + d];
+            let mut a = 1;
+            while a + 4 <= k {
+                let l = [self.lambda[a], self.lambda[a + 1], self.lambda[a + 2], self.lambda[a + 3]];
+                let rows = row(a).iter().zip(row(a + 1)).zip(row(a + 2)).zip(row(a + 3));
+                for (s, (((g0, g1), g2), g3)) in self.slack[..d].iter_mut().zip(rows) {
+                    *s += (g0 * l[0] + g1 * l[1]) + (g2 * l[2] + g3 * l[3]);
+                }
+                a += 4;
+            }
+            for a in a..k {
                 let la = self.lambda[a];
-                let row = &self.gram[self.active[a] * ds..self.active[a] * ds + d];
-                for (s, g) in self.slack.iter_mut().zip(row) {
+                for (s, g) in self.slack[..d].iter_mut().zip(row(a)) {
                     *s += g * la;
                 }
             }
@@ -1328,10 +1358,12 @@ impl<'a> Work<'a> {
     fn direction(&mut self, p: usize) -> f64 {
         let (k, kc, ds) = (*self.k, self.kc, self.ds);
         let mut kappa = self.gram[p * ds + p];
+        // Iterators rather than indices, in the same order (so the same bits): without their
+        // bounds checks the substitutions of a long active set cost half as much.
         for a in 0..k {
             let mut x = self.gram[self.active[a] * ds + p];
-            for b in 0..a {
-                x -= self.chol[b * kc + a] * self.lvec[b];
+            for (r, l) in self.chol[a..].iter().step_by(kc).zip(&self.lvec[..a]) {
+                x -= r * l;
             }
             let la = x * self.diag_inv[a];
             self.lvec[a] = la;
@@ -1339,8 +1371,8 @@ impl<'a> Work<'a> {
         }
         for a in (0..k).rev() {
             let mut x = self.lvec[a];
-            for b in (a + 1)..k {
-                x -= self.chol[a * kc + b] * self.rdir[b];
+            for (r, z) in self.chol[a * kc + a + 1..a * kc + k].iter().zip(&self.rdir[a + 1..k]) {
+                x -= r * z;
             }
             self.rdir[a] = x * self.diag_inv[a];
         }

@@ -942,7 +942,7 @@ impl<'a> Work<'a> {
     }
 
     /// The dual iteration and the input it gives, with u₀ in the workspace and W validated.
-    #[inline]
+    #[inline(always)]
     fn iterate(&mut self, settings: &SolverSettings, max_row_l1: f64, w: &[f64], u: &mut [f64]) -> SolveReport {
         if self.n == 1 {
             return self.clamp_into_interval(settings, w, u);
@@ -1175,26 +1175,17 @@ impl<'a> Work<'a> {
     #[inline]
     fn form_h(&mut self, w: &[f64], primal_tolerance: f64) -> bool {
         let (n, d, ns) = (self.n, self.d, self.ns);
+        // A few variables: every row over all of them, with no spans to read, in loops of a
+        // length the compiler knows. The zeros outside a row's span subtract nothing, so h is
+        // the same to the bit.
+        match n {
+            2 => return self.form_h_dense::<2>(w, primal_tolerance),
+            3 => return self.form_h_dense::<3>(w, primal_tolerance),
+            4 => return self.form_h_dense::<4>(w, primal_tolerance),
+            _ => {}
+        }
         let u0 = &*self.u0;
         let mut infeasible_zero_row = false;
-        if n <= SHORT_ROW {
-            // A few variables: every row over all of them, with no spans to read. The zeros
-            // outside a row's span subtract nothing, so h is the same to the bit.
-            let (w, scales, h) = (&w[..d], &self.g_scale[..d], &mut self.h[..d]);
-            for j in 0..d {
-                let mut x = w[j];
-                for (a, b) in self.m_rows[j * ns..j * ns + n].iter().zip(&u0[..n]) {
-                    x -= a * b;
-                }
-                if scales[j] == 0.0 {
-                    infeasible_zero_row |= x < -primal_tolerance * (1.0 + w[j].abs());
-                    h[j] = f64::INFINITY;
-                } else {
-                    h[j] = x * scales[j];
-                }
-            }
-            return infeasible_zero_row;
-        }
         // Zipped, so that the per-row reads need no bounds checks: with a box most rows have
         // a single nonzero, and the checks cost more than the arithmetic.
         let rows = self.m_rows.chunks_exact(ns).zip(&self.row_first[..d]).zip(&self.row_end[..d]);
@@ -1211,6 +1202,30 @@ impl<'a> Work<'a> {
                 // A state row of a learner horizon reaches back over every earlier input: a
                 // single running sum would wait on each subtraction in turn.
                 x -= dot(row, u);
+            }
+            if scale == 0.0 {
+                infeasible_zero_row |= x < -primal_tolerance * (1.0 + wj.abs());
+                *hj = f64::INFINITY;
+            } else {
+                *hj = x * scale;
+            }
+        }
+        infeasible_zero_row
+    }
+
+    /// [`form_h`](Self::form_h) for a problem of exactly N variables, over every entry.
+    #[inline(always)]
+    fn form_h_dense<const N: usize>(&mut self, w: &[f64], primal_tolerance: f64) -> bool {
+        let (d, ns) = (self.d, self.ns);
+        let mut infeasible_zero_row = false;
+        let Ok(u0) = <&[f64; N]>::try_from(&self.u0[..N]) else {
+            return false;
+        };
+        let rows = self.m_rows.chunks_exact(ns).zip(&w[..d]).zip(&self.g_scale[..d]).zip(&mut self.h[..d]);
+        for (((row, &wj), &scale), hj) in rows {
+            let mut x = wj;
+            for (a, b) in row[..N].iter().zip(u0) {
+                x -= a * b;
             }
             if scale == 0.0 {
                 infeasible_zero_row |= x < -primal_tolerance * (1.0 + wj.abs());
@@ -1326,19 +1341,20 @@ impl<'a> Work<'a> {
             }
             self.slack
         };
-        let mut p = None;
+        let mut p = usize::MAX;
         let mut worst = 0.0;
-        let rows = slack[..d].iter().zip(&self.h[..d]).zip(&self.is_active[..d]);
-        for (j, ((&s, &h), &active)) in rows.enumerate() {
-            if active || s >= worst {
+        let (slack, h, is_active) = (&slack[..d], &self.h[..d], &self.is_active[..d]);
+        for j in 0..d {
+            let s = slack[j];
+            if is_active[j] || s >= worst {
                 continue;
             }
-            if s < -primal_tolerance * (1.0 + h.abs()) {
+            if s < -primal_tolerance * (1.0 + h[j].abs()) {
                 worst = s;
-                p = Some(j);
+                p = j;
             }
         }
-        p.map(|p| (p, worst))
+        (p != usize::MAX).then_some((p, worst))
     }
 
     /// The slack of row p with multiplier λ_p on top of the active rows' λ.
@@ -1456,14 +1472,26 @@ impl<'a> Work<'a> {
     #[inline]
     fn primal(&self, u: &mut [f64]) {
         let (n, ns, k) = (self.n, self.ns, *self.k);
-        // Entry by entry rather than a copy and k updates: in the policy n is a few entries,
-        // where a call to memcpy costs more than the arithmetic.
-        for (i, ui) in u[..n].iter_mut().enumerate() {
-            let mut x = self.u0[i];
-            for a in 0..k {
-                x -= self.lambda[a] * self.back[self.active[a] * ns + i];
+        let (u, u0) = (&mut u[..n], &self.u0[..n]);
+        let back = |a: usize| &self.back[self.active[a] * ns..self.active[a] * ns + n];
+        // Row by row of the active b_a, each entry's subtractions in the order of A (the bits
+        // of a sum over a for each entry). The first is fused with the copy of u₀, which as
+        // a copy alone would become a call to memcpy, dearer than a policy's few entries.
+        if k == 0 {
+            for (x, &y) in u.iter_mut().zip(u0) {
+                *x = y;
             }
-            *ui = x;
+            return;
+        }
+        let l0 = self.lambda[0];
+        for ((x, &y), &b) in u.iter_mut().zip(u0).zip(back(0)) {
+            *x = y - l0 * b;
+        }
+        for a in 1..k {
+            let la = self.lambda[a];
+            for (x, &b) in u.iter_mut().zip(back(a)) {
+                *x -= la * b;
+            }
         }
     }
 
@@ -1554,18 +1582,21 @@ impl<'a> Work<'a> {
         } else {
             self.primal(u);
         }
-        let mut status = status;
-        if status == SolveStatus::Optimal && u[..n].iter().any(|x| !x.is_finite()) {
-            status = SolveStatus::InvalidInput;
-        }
-        if far_out && !self.satisfies_rows(w, u, settings.accuracy_tolerance) {
-            status = SolveStatus::Inaccurate;
-        }
+        let inaccurate = far_out && !self.satisfies_rows(w, u, settings.accuracy_tolerance);
         // On the fallback this is the documented clamp; on an optimal solve it only removes the
         // last-bit rounding that can leave a saturated input 1 ulp outside its box.
-        for i in 0..n {
-            let x = if u[i].is_finite() { u[i] } else { 0.0 };
-            u[i] = x.max(self.u_lo[i]).min(self.u_hi[i]);
+        let mut finite = true;
+        for ((x, &lo), &hi) in u[..n].iter_mut().zip(&self.u_lo[..n]).zip(&self.u_hi[..n]) {
+            finite &= x.is_finite();
+            let y = if x.is_finite() { *x } else { 0.0 };
+            *x = y.max(lo).min(hi);
+        }
+        let mut status = status;
+        if status == SolveStatus::Optimal && !finite {
+            status = SolveStatus::InvalidInput;
+        }
+        if inaccurate {
+            status = SolveStatus::Inaccurate;
         }
         let active_rows = *self.k as u32;
         if status != SolveStatus::Optimal {
@@ -1817,6 +1848,34 @@ mod tests {
         let mut u = [0.0];
         assert_eq!(s.solve(&[0.0], &[-1.0], &mut u).status, SolveStatus::Infeasible);
         assert_eq!(s.solve(&[0.0], &[1.0], &mut u).status, SolveStatus::Optimal);
+    }
+
+    #[test]
+    fn a_zero_row_says_only_that_its_right_hand_side_is_not_negative_at_every_size() {
+        // Sizes on both ways of forming h: every entry (n ≤ 4) and the rows' spans (n > 4).
+        for n in 1..=6 {
+            let hessian: Vec<f64> = (0..n * n).map(|i| if i % (n + 1) == 0 { 2.0 } else { 0.0 }).collect();
+            // The box, then a zero row, then the first upper bound again: the zero row is
+            // not the last one.
+            let (zero_row, d) = (2 * n, 2 * n + 2);
+            let mut rows = vec![0.0; d * n];
+            for i in 0..n {
+                rows[(2 * i) * n + i] = 1.0;
+                rows[(2 * i + 1) * n + i] = -1.0;
+            }
+            rows[(d - 1) * n] = 1.0;
+            let mut s = ActiveSetSolver::new(SolverSettings::default());
+            s.set_problem(&hessian, n, &rows).unwrap();
+            let u0: Vec<f64> = (0..n).map(|i| 3.0 - 2.0 * i as f64).collect();
+            let mut w = vec![1.0; d];
+            let mut u = vec![0.0; n];
+            let rep = s.solve(&u0, &w, &mut u);
+            assert_eq!(rep.status, SolveStatus::Optimal, "n = {n}");
+            let clamped: Vec<f64> = u0.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+            assert_eq!(u, clamped, "n = {n}: the box alone binds");
+            w[zero_row] = -1.0;
+            assert_eq!(s.solve(&u0, &w, &mut u).status, SolveStatus::Infeasible, "n = {n}");
+        }
     }
 
     #[test]

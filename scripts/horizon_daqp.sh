@@ -9,9 +9,13 @@
 # bound binds along the closed loop), driving the plant for 60 s (`mimic run`, setting (1a)).
 # For each H: the first 40 s of states labelled by `trainer expert` with learner.horizon = H,
 # `trainer fit`, then `controller eval` on the last 20 s: the held-out input error, our solve
-# time (--bench, 20 warm passes) and, right after, DAQP's on the QPs it dumped (20 warm passes,
-# DAQP's own timer), alternated for ROUNDS rounds (default 5), with the largest difference of the
-# two plans.
+# time (--bench, 20 warm passes) and, right after, DAQP's on the QPs it dumped, 20 warm passes
+# each way, alternated for ROUNDS rounds (default 5), with the largest difference of the plans:
+#   - daqp: the wheel, DAQP's own timer, which covers its iteration only;
+#   - daqp_c: DAQP's C code built here (scripts/daqp_c_build.sh), per state daqp_update_ldp with
+#     the new f and b (its R^-T f and b - M v, the counterparts of our u0 = K s and h = W - M u0)
+#     and daqp_solve, timed together as `controller eval --bench` times ours. Ours also forms
+#     K s and W(s), which DAQP is given.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${BIN:-target/release}"
@@ -42,7 +46,9 @@ for name, keep in (("train", lambda t: t < 40.0), ("test", lambda t: t >= 40.0))
             if keep(float(r["t"])):
                 f.write(f"{r['x0']},{r['x1']},{r['r0']}\n")
 PY
-printf '%3s | %9s %9s %9s | %8s %8s | %8s %8s | %18s | %s\n' H max p99 median ours_p50 ours_p99 daqp_p50 daqp_p99 ratio "plan diff"
+DAQP_C="$(scripts/daqp_c_build.sh)"
+printf '%3s | %9s %9s %9s | %8s %8s | %8s %8s | %18s | %8s %8s | %18s | %s\n' H max p99 median ours_p50 ours_p99 \
+  daqp_p50 daqp_p99 "ours/daqp" daqp_c50 daqp_c99 "ours/daqp_c" "plan diff"
 for H in "${HS[@]}"; do
   cfg="$WORK/h$H.toml"
   sed '/^\[run\]/,$d' "$WORK/base.toml" > "$cfg"
@@ -69,6 +75,16 @@ PY
       --states "$WORK/S_test_h$H.csv" --out "$WORK/U_h$H.csv" --bench 20 --dump-qps "$WORK/qps_h$H.json" \
       > "$WORK/eval_h$H.$round.json"
     python3 scripts/horizon_daqp.py --passes=20 "$WORK/qps_h$H.json" > "$WORK/daqp_h$H.$round.json"
+    python3 - "$WORK/qps_h$H.json" "$WORK/qps_h$H.txt" <<'PY'
+import json, sys
+d = json.load(open(sys.argv[1]))
+lines = [f"{d['q']} {len(d['a'])} {len(d['f'])}"]
+lines += [" ".join(repr(x) for x in v) for v in
+          ([x for row in d["p"] for x in row], [x for row in d["a"] for x in row], d["lo"], d["hi"])]
+lines += [" ".join(repr(x) for x in f + b + u) for f, b, u in zip(d["f"], d["b"], d["u"])]
+open(sys.argv[2], "w").write("\n".join(lines) + "\n")
+PY
+    "$DAQP_C" "$WORK/qps_h$H.txt" 20 > "$WORK/daqp_c_h$H.$round.json"
   done
   python3 - "$WORK" "$H" "$ROUNDS" <<'PY'
 import csv, json, sys
@@ -80,12 +96,17 @@ pick = lambda q: err[round((len(err) - 1) * q)]
 rounds = int(sys.argv[3])
 ours = [json.loads(open(f"{w}/eval_h{h}.{r}.json").read().strip().splitlines()[-1]) for r in range(1, rounds + 1)]
 daqp = [json.loads(open(f"{w}/daqp_h{h}.{r}.json").read()) for r in range(1, rounds + 1)]
+daqp_c = [json.loads(open(f"{w}/daqp_c_h{h}.{r}.json").read()) for r in range(1, rounds + 1)]
 median = lambda v: sorted(v)[len(v) // 2]
 ratios = [o["p50_ns"] / d["daqp_warm_p50_ns"] for o, d in zip(ours, daqp)]
+ratios_c = [o["p50_ns"] / d["update_and_solve_p50_ns"] for o, d in zip(ours, daqp_c)]
+plan_diff = max(daqp[0]["max_plan_difference"], daqp_c[0]["max_plan_difference"])
 print(f"{h:>3} | {err[-1]:9.2e} {pick(.99):9.2e} {pick(.5):9.2e} | {median([o['p50_ns'] for o in ours]):8} "
       f"{median([o['p99_ns'] for o in ours]):8} | {median([d['daqp_warm_p50_ns'] for d in daqp]):8.0f} "
       f"{median([d['daqp_warm_p99_ns'] for d in daqp]):8.0f} | {median(ratios):6.2f} ({min(ratios):.2f}–{max(ratios):.2f}) | "
-      f"{daqp[0]['max_plan_difference']:.1e}")
+      f"{median([d['update_and_solve_p50_ns'] for d in daqp_c]):8.0f} "
+      f"{median([d['update_and_solve_p99_ns'] for d in daqp_c]):8.0f} | "
+      f"{median(ratios_c):6.2f} ({min(ratios_c):.2f}–{max(ratios_c):.2f}) | {plan_diff:.1e}")
 PY
 done
-echo "(input error |u_learner - u_expert| on the held-out 20 s, volts; solve times in ns, medians of $ROUNDS alternated rounds; ratio = ours / DAQP's p50 within a round, median (range))"
+echo "(input error |u_learner - u_expert| on the held-out 20 s, volts; solve times in ns, medians of $ROUNDS alternated rounds; ratios = ours / DAQP's p50 within a round, median (range); daqp_c = DAQP's update and solve, timed as ours)"

@@ -91,8 +91,7 @@
 use crate::limits::{FIXED_DECISION, FIXED_ROWS};
 use crate::math::dot;
 
-/// Rows with at most this many nonzeros are formed entry by entry, longer ones by [`dot`]; a
-/// problem of at most this many variables forms every row over all of them.
+/// Rows with at most this many nonzeros are formed entry by entry, longer ones by [`dot`].
 const SHORT_ROW: usize = 4;
 
 /// Tuning of the active-set solver.
@@ -1175,13 +1174,25 @@ impl<'a> Work<'a> {
     #[inline]
     fn form_h(&mut self, w: &[f64], primal_tolerance: f64) -> bool {
         let (n, d, ns) = (self.n, self.d, self.ns);
-        // A few variables: every row over all of them, with no spans to read, in loops of a
-        // length the compiler knows. The zeros outside a row's span subtract nothing, so h is
-        // the same to the bit.
+        // Two to four variables (a policy of one or two inputs over a step or two): every row
+        // over all of them, with no spans to read, in loops of a length the compiler knows.
+        // The zeros outside a row's span subtract nothing, so h is the same to the bit.
         match n {
-            2 => return self.form_h_dense::<2>(w, primal_tolerance),
-            3 => return self.form_h_dense::<3>(w, primal_tolerance),
-            4 => return self.form_h_dense::<4>(w, primal_tolerance),
+            2 => {
+                if let Some(&u0) = self.u0.first_chunk::<2>() {
+                    return self.form_h_dense(&u0, w, primal_tolerance);
+                }
+            }
+            3 => {
+                if let Some(&u0) = self.u0.first_chunk::<3>() {
+                    return self.form_h_dense(&u0, w, primal_tolerance);
+                }
+            }
+            4 => {
+                if let Some(&u0) = self.u0.first_chunk::<4>() {
+                    return self.form_h_dense(&u0, w, primal_tolerance);
+                }
+            }
             _ => {}
         }
         let u0 = &*self.u0;
@@ -1213,14 +1224,12 @@ impl<'a> Work<'a> {
         infeasible_zero_row
     }
 
-    /// [`form_h`](Self::form_h) for a problem of exactly N variables, over every entry.
+    /// [`form_h`](Self::form_h) for a problem of exactly N variables (u₀ given), over every
+    /// entry.
     #[inline(always)]
-    fn form_h_dense<const N: usize>(&mut self, w: &[f64], primal_tolerance: f64) -> bool {
+    fn form_h_dense<const N: usize>(&mut self, u0: &[f64; N], w: &[f64], primal_tolerance: f64) -> bool {
         let (d, ns) = (self.d, self.ns);
         let mut infeasible_zero_row = false;
-        let Ok(u0) = <&[f64; N]>::try_from(&self.u0[..N]) else {
-            return false;
-        };
         let rows = self.m_rows.chunks_exact(ns).zip(&w[..d]).zip(&self.g_scale[..d]).zip(&mut self.h[..d]);
         for (((row, &wj), &scale), hj) in rows {
             let mut x = wj;

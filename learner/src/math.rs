@@ -38,12 +38,14 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     }
     let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ar, br) = (a4.remainder(), b4.remainder());
-    let mut acc = [0.0; 4];
+    // Two pairs of lanes, each pair one vector register: written out so that the compiler
+    // keeps each lane's sum in place rather than vectorizing across chunks and shuffling.
+    let (mut lo, mut hi) = ([0.0f64; 2], [0.0f64; 2]);
     for (x, y) in a4.zip(b4) {
-        for i in 0..4 {
-            acc[i] += x[i] * y[i];
-        }
+        lo = [lo[0] + x[0] * y[0], lo[1] + x[1] * y[1]];
+        hi = [hi[0] + x[2] * y[2], hi[1] + x[3] * y[3]];
     }
+    let acc = [lo[0], lo[1], hi[0], hi[1]];
     let tail: f64 = ar.iter().zip(br).map(|(x, y)| x * y).sum();
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
@@ -71,6 +73,27 @@ mod tests {
             let b: std::vec::Vec<f64> = (0..len).map(|i| 2.0 * (i as f64) + 1.0).collect();
             let naive: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
             assert_eq!(dot(&a, &b), naive, "length {len}");
+        }
+    }
+
+    #[test]
+    fn dot_sums_four_lanes_in_order_then_pairs_then_the_tail() {
+        // The order is part of the contract: the policy's outputs are the same bits in every
+        // build only if every build adds in this order.
+        let values: std::vec::Vec<f64> =
+            patterns(4_000).map(|x| (x.to_bits() % 2_000_001) as f64 / 1e3 - 1e3).collect();
+        for len in 4..=23 {
+            for chunk in values.chunks_exact(2 * len).take(40) {
+                let (a, b) = chunk.split_at(len);
+                let mut lanes = [0.0f64; 4];
+                let whole = len / 4 * 4;
+                for i in 0..whole {
+                    lanes[i % 4] += a[i] * b[i];
+                }
+                let tail: f64 = (whole..len).map(|i| a[i] * b[i]).sum();
+                let expected = (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + tail;
+                assert_eq!(dot(a, b).to_bits(), expected.to_bits(), "length {len}");
+            }
         }
     }
 

@@ -2,8 +2,9 @@
  * daqp_update_ldp with the new f and b (DAQP's v = R^-T f and d = b - M v, the counterpart of our
  * u0 and h) and daqp_solve, warm from the previous state's working set, timed together with
  * clock_gettime; DAQP's own timer (solve_time, which covers daqp_solve's iteration only) is
- * reported beside it. Built and run by scripts/horizon_daqp_c.sh; the input is the text form of
- * a `controller eval --dump-qps` file that the script writes:
+ * reported beside it. Built by scripts/daqp_c_build.sh and run by scripts/horizon_daqp.sh; the
+ * input is a `controller eval --dump-qps` file in the text form that
+ * `scripts/horizon_daqp.py --text=OUT` writes:
  *
  *   q g states
  *   P (q*q)  A (g*q)  lo (q)  hi (q)

@@ -6,6 +6,10 @@ DAQP's plans agree with ours. Prints one JSON line per file.
 
     controller eval ... --bench 20 --dump-qps qps.json
     python3 scripts/horizon_daqp.py qps.json [...]
+
+With --text=OUT it only writes the one file given in the plain form scripts/daqp_bench.c reads
+(DAQP's C code timed from C): "q g states", then H, the general rows, lo, hi, and per state f,
+b and our plan, all numbers in shortest round-trip form.
 """
 import json
 import sys
@@ -58,8 +62,24 @@ def time_file(path, passes):
     }
 
 
+def write_text(path, out):
+    d = json.load(open(path))
+    numbers = lambda v: " ".join(repr(float(x)) for x in v)
+    lines = [f"{d['q']} {len(d['a'])} {len(d['f'])}"]
+    lines += [numbers(v) for v in ([x for row in d["p"] for x in row], [x for row in d["a"] for x in row], d["lo"], d["hi"])]
+    lines += [numbers(f + b + u) for f, b, u in zip(d["f"], d["b"], d["u"])]
+    with open(out, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
 if __name__ == "__main__":
-    files = [a for a in sys.argv[1:] if not a.startswith("--passes=")]
+    files = [a for a in sys.argv[1:] if not a.startswith("--")]
     passes = next((int(a.split("=")[1]) for a in sys.argv[1:] if a.startswith("--passes=")), 20)
-    for path in files:
-        print(json.dumps(time_file(path, passes)))
+    text = next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--text=")), None)
+    if text is not None:
+        if len(files) != 1:
+            raise SystemExit("--text=OUT takes exactly one dump file")
+        write_text(files[0], text)
+    else:
+        for path in files:
+            print(json.dumps(time_file(path, passes)))

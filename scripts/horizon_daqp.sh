@@ -75,15 +75,7 @@ PY
       --states "$WORK/S_test_h$H.csv" --out "$WORK/U_h$H.csv" --bench 20 --dump-qps "$WORK/qps_h$H.json" \
       > "$WORK/eval_h$H.$round.json"
     python3 scripts/horizon_daqp.py --passes=20 "$WORK/qps_h$H.json" > "$WORK/daqp_h$H.$round.json"
-    python3 - "$WORK/qps_h$H.json" "$WORK/qps_h$H.txt" <<'PY'
-import json, sys
-d = json.load(open(sys.argv[1]))
-lines = [f"{d['q']} {len(d['a'])} {len(d['f'])}"]
-lines += [" ".join(repr(x) for x in v) for v in
-          ([x for row in d["p"] for x in row], [x for row in d["a"] for x in row], d["lo"], d["hi"])]
-lines += [" ".join(repr(x) for x in f + b + u) for f, b, u in zip(d["f"], d["b"], d["u"])]
-open(sys.argv[2], "w").write("\n".join(lines) + "\n")
-PY
+    python3 scripts/horizon_daqp.py --text="$WORK/qps_h$H.txt" "$WORK/qps_h$H.json"
     "$DAQP_C" "$WORK/qps_h$H.txt" 20 > "$WORK/daqp_c_h$H.$round.json"
   done
   python3 - "$WORK" "$H" "$ROUNDS" <<'PY'

@@ -162,9 +162,11 @@ fn main() {
 
 /// `MIMIC_QP_COUNT=m,d,N`: N warm evaluations of case (m, d) on the trajectory `measure` uses.
 fn count_only(cases: &[Case], spec: &str) -> Result<(), String> {
-    let numbers: Vec<usize> = spec.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+    let numbers =
+        spec.split(',').map(|x| x.trim().parse::<usize>().map_err(|_| format!("{x:?} is not a whole number")));
+    let numbers = numbers.collect::<Result<Vec<usize>, String>>()?;
     let &[m, d, count] = numbers.as_slice() else {
-        return Err("expected three whole numbers m,d,N".into());
+        return Err(format!("expected three whole numbers m,d,N, found {}", numbers.len()));
     };
     let case = cases.iter().find(|c| c.m == m && c.d == d).ok_or_else(|| {
         let known: Vec<String> = cases.iter().map(|c| format!("{},{}", c.m, c.d)).collect();

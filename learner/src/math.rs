@@ -45,6 +45,8 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
         lo = [lo[0] + x[0] * y[0], lo[1] + x[1] * y[1]];
         hi = [hi[0] + x[2] * y[2], hi[1] + x[3] * y[3]];
     }
+    // Back into four lanes before the pairs are added: summing lo and hi directly let the
+    // compiler return to the shuffling form (callgrind: a sixth more instructions in a gain row).
     let acc = [lo[0], lo[1], hi[0], hi[1]];
     let tail: f64 = ar.iter().zip(br).map(|(x, y)| x * y).sum();
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail

@@ -790,6 +790,18 @@ fn take<'a, T>(rest: &mut &'a mut [T], len: usize) -> &'a mut [T] {
     head
 }
 
+/// h_j from the gap x = W_j − M_j u₀: scaled to a distance, or, for a row that vanishes in u
+/// (scale 0), +∞ after noting in `infeasible` whether its 0 ≤ W_j fails.
+#[inline(always)]
+fn scaled_gap(x: f64, w_j: f64, scale: f64, primal_tolerance: f64, infeasible: &mut bool) -> f64 {
+    if scale == 0.0 {
+        *infeasible |= x < -primal_tolerance * (1.0 + w_j.abs());
+        f64::INFINITY
+    } else {
+        x * scale
+    }
+}
+
 /// Where [`Work::split`] puts the views in the floats, for the readers that do not split
 /// (multipliers, prefetch): the same order, the same lengths.
 struct Offsets {
@@ -1177,23 +1189,14 @@ impl<'a> Work<'a> {
         // Two to four variables (a policy of one or two inputs over a step or two): every row
         // over all of them, with no spans to read, in loops of a length the compiler knows.
         // The zeros outside a row's span subtract nothing, so h is the same to the bit.
-        match n {
-            2 => {
-                if let Some(&u0) = self.u0.first_chunk::<2>() {
-                    return self.form_h_dense(&u0, w, primal_tolerance);
-                }
-            }
-            3 => {
-                if let Some(&u0) = self.u0.first_chunk::<3>() {
-                    return self.form_h_dense(&u0, w, primal_tolerance);
-                }
-            }
-            4 => {
-                if let Some(&u0) = self.u0.first_chunk::<4>() {
-                    return self.form_h_dense(&u0, w, primal_tolerance);
-                }
-            }
-            _ => {}
+        let dense = match n {
+            2 => self.form_h_dense::<2>(w, primal_tolerance),
+            3 => self.form_h_dense::<3>(w, primal_tolerance),
+            4 => self.form_h_dense::<4>(w, primal_tolerance),
+            _ => None,
+        };
+        if let Some(infeasible_zero_row) = dense {
+            return infeasible_zero_row;
         }
         let u0 = &*self.u0;
         let mut infeasible_zero_row = false;
@@ -1214,36 +1217,27 @@ impl<'a> Work<'a> {
                 // single running sum would wait on each subtraction in turn.
                 x -= dot(row, u);
             }
-            if scale == 0.0 {
-                infeasible_zero_row |= x < -primal_tolerance * (1.0 + wj.abs());
-                *hj = f64::INFINITY;
-            } else {
-                *hj = x * scale;
-            }
+            *hj = scaled_gap(x, wj, scale, primal_tolerance, &mut infeasible_zero_row);
         }
         infeasible_zero_row
     }
 
-    /// [`form_h`](Self::form_h) for a problem of exactly N variables (u₀ given), over every
-    /// entry.
+    /// [`form_h`](Self::form_h) for a problem of exactly N variables, over every entry; `None`
+    /// when u₀ holds fewer than N entries (it never does: its stride is the capacity).
     #[inline(always)]
-    fn form_h_dense<const N: usize>(&mut self, u0: &[f64; N], w: &[f64], primal_tolerance: f64) -> bool {
+    fn form_h_dense<const N: usize>(&mut self, w: &[f64], primal_tolerance: f64) -> Option<bool> {
         let (d, ns) = (self.d, self.ns);
+        let u0 = *self.u0.first_chunk::<N>()?;
         let mut infeasible_zero_row = false;
         let rows = self.m_rows.chunks_exact(ns).zip(&w[..d]).zip(&self.g_scale[..d]).zip(&mut self.h[..d]);
         for (((row, &wj), &scale), hj) in rows {
             let mut x = wj;
-            for (a, b) in row[..N].iter().zip(u0) {
+            for (a, b) in row[..N].iter().zip(&u0) {
                 x -= a * b;
             }
-            if scale == 0.0 {
-                infeasible_zero_row |= x < -primal_tolerance * (1.0 + wj.abs());
-                *hj = f64::INFINITY;
-            } else {
-                *hj = x * scale;
-            }
+            *hj = scaled_gap(x, wj, scale, primal_tolerance, &mut infeasible_zero_row);
         }
-        infeasible_zero_row
+        Some(infeasible_zero_row)
     }
 
     /// Solves R_AᵀR_A x = c for the current A: c in `x` on entry, x on exit; `tmp` k entries.
@@ -1596,9 +1590,9 @@ impl<'a> Work<'a> {
         // last-bit rounding that can leave a saturated input 1 ulp outside its box.
         let mut finite = true;
         for ((x, &lo), &hi) in u[..n].iter_mut().zip(&self.u_lo[..n]).zip(&self.u_hi[..n]) {
-            finite &= x.is_finite();
-            let y = if x.is_finite() { *x } else { 0.0 };
-            *x = y.max(lo).min(hi);
+            let x_finite = x.is_finite();
+            finite &= x_finite;
+            *x = if x_finite { *x } else { 0.0 }.max(lo).min(hi);
         }
         let mut status = status;
         if status == SolveStatus::Optimal && !finite {

@@ -150,6 +150,45 @@ mod tests {
     }
 
     #[test]
+    fn every_entry_of_a_theta_file_reads_back_to_the_bit() {
+        // The trainer writes the shortest text that reads back to each f64; a reader that is
+        // not correctly rounded (serde_json without `float_roundtrip`) misreads about one such
+        // text in ten by an ulp, and the controller's policy with it.
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let mantissa = (x >> 11) as f64 / (1u64 << 53) as f64 + 0.1;
+            let sign = if x & 0x100 == 0 { 1.0 } else { -1.0 };
+            sign * mantissa * 10f64.powi((x & 0xff) as i32 % 14 - 6)
+        };
+        let (n_s, q) = (40, 12);
+        let su: Vec<Vec<f64>> = (0..n_s).map(|_| (0..q).map(|_| next()).collect()).collect();
+        let mut uu = vec![vec![0.0; q]; q];
+        for i in 0..q {
+            uu[i][i] = 10.0 + next().abs() / 1e7;
+            for j in 0..i {
+                let off = next() / 1e8;
+                (uu[i][j], uu[j][i]) = (off, off);
+            }
+        }
+        let theta = Theta::new(&su, &uu).unwrap();
+        let text = serde_json::to_string_pretty(&theta.to_file(None)).unwrap();
+        let back = Theta::from_json_str(&text, "t.json").unwrap();
+        for i in 0..n_s {
+            for j in 0..q {
+                assert_eq!(back.theta_su(i, j).to_bits(), theta.theta_su(i, j).to_bits(), "theta_su[{i}][{j}]");
+            }
+        }
+        for i in 0..q {
+            for j in 0..q {
+                assert_eq!(back.theta_uu(i, j).to_bits(), theta.theta_uu(i, j).to_bits(), "theta_uu[{i}][{j}]");
+            }
+        }
+    }
+
+    #[test]
     fn json_errors_name_the_origin() {
         let err = Theta::from_json_str("{\"theta_su\": [[1.0]]}", "x.json").unwrap_err();
         let text = err.to_string();

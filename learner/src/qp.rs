@@ -28,17 +28,6 @@
 //! is computed once per problem in [`ActiveSetSolver::set_problem`]; a solve forms h (one
 //! product per nonzero of M, so box rows cost one flop) and iterates.
 //!
-//! # Rows that share a direction
-//! The two sides of a bound, l ≤ aᵀu ≤ b, are the rows a and −a: their scaled rows are g and
-//! −g to the bit (negation commutes with rounding), so their columns of D are too. D is kept
-//! with one column per distinct direction, row j reading column dir_j with sign_j = ±1, and the
-//! slacks as s_j = h_j + sign_j t_{dir_j} with t = D_{·A} λ_A formed once per direction: an
-//! input box or a two-sided state bound then costs half the products per active row, and D
-//! half the memory. Every entry of D read is the same number as before, so the iteration is
-//! the same but for the slacks' rounding. Small problems (under
-//! `SHARED_DIRECTIONS_MIN_ROWS` rows) and problems with few repeats keep a column per row,
-//! where the look-up would cost more than it saves.
-//!
 //! # The iteration
 //! The dual method starts from the unconstrained optimum λ = 0 (or from the previous solve's
 //! active set, see *Warm start*), keeps λ ≥ 0 on an active set A whose rows hold with equality,
@@ -104,10 +93,6 @@ use crate::math::dot;
 
 /// Rows with at most this many nonzeros are formed entry by entry, longer ones by [`dot`].
 const SHORT_ROW: usize = 4;
-
-/// Problems with fewer rows keep one Gram column per row even where rows share a direction
-/// (see [`Work::set_rows`]), as do problems where fewer than a quarter of the rows repeat one.
-const SHARED_DIRECTIONS_MIN_ROWS: usize = 16;
 
 /// Tuning of the active-set solver.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -259,7 +244,7 @@ pub const fn floats_len(n: usize, d: usize) -> usize {
 /// Indices of the buffer for problems of up to n variables and d rows.
 pub const fn indices_len(n: usize, d: usize) -> usize {
     let k = if n < d { n } else { d };
-    2 * k + 4 * d
+    2 * k + 2 * d
 }
 
 /// Flags of the buffer for problems of up to d rows.
@@ -270,7 +255,7 @@ pub const fn flags_len(d: usize) -> usize {
 /// Floats of one problem's layout (after the fallback box): see [`Work`].
 const fn problem_floats(n: usize, d: usize) -> usize {
     let k = if n < d { n } else { d };
-    2 * d * n + d * d + n * n + 2 * k * k + 5 * k + 4 * d + n
+    2 * d * n + d * d + n * n + 2 * k * k + 5 * k + 3 * d + n
 }
 
 /// Where a solver keeps its buffers. See the module documentation.
@@ -344,8 +329,6 @@ pub struct ActiveSetSolver<S: Storage = FixedStorage> {
     /// Variables n, rows d, and k_max = min(n, d), the most rows that can be active.
     n: usize,
     d: usize,
-    /// Distinct directions among the scaled rows (both sides of a bound are one).
-    d_dir: usize,
     k_max: usize,
     /// max_j ‖M_j‖₁: with ‖u₀‖∞ it bounds |M_j u₀|, and so the rounding of h.
     max_row_l1: f64,
@@ -416,7 +399,6 @@ impl<S: Storage> ActiveSetSolver<S> {
             d_cap,
             n: 0,
             d: 0,
-            d_dir: 0,
             k_max: 0,
             max_row_l1: 0.0,
             ready: false,
@@ -435,7 +417,7 @@ impl<S: Storage> ActiveSetSolver<S> {
         let (ns, ds) = self.strides();
         let (fallback, mut f) = self.floats.as_mut().split_at_mut(2 * ns);
         let (mut ix, mut fl) = (self.indices.as_mut(), self.flags.as_mut());
-        let dims = Dims { n: self.n, d: self.d, d_dir: self.d_dir, ns, ds };
+        let dims = Dims { n: self.n, d: self.d, ns, ds };
         Work::split(dims, &mut self.k, &mut self.updates, fallback, &mut f, &mut ix, &mut fl)
     }
 
@@ -453,7 +435,7 @@ impl<S: Storage> ActiveSetSolver<S> {
         let kc = ns.min(ds);
         let (fallback, mut f) = self.floats.as_mut().split_at_mut(2 * ns);
         let (mut ix, mut fl) = (self.indices.as_mut(), self.flags.as_mut());
-        let dims = Dims { n: self.n, d: self.d, d_dir: self.d_dir, ns, ds };
+        let dims = Dims { n: self.n, d: self.d, ns, ds };
         let work = Work::split(dims, &mut self.k, &mut self.updates, fallback, &mut f, &mut ix, &mut fl);
         let cold = Cold {
             l_inv: take(&mut f, ns * ns),
@@ -461,7 +443,6 @@ impl<S: Storage> ActiveSetSolver<S> {
             chol_saved: take(&mut f, kc * kc),
             active_saved: take(&mut ix, kc),
             is_active_saved: take(&mut fl, ds),
-            dir_row: take(&mut ix, ds),
         };
         (work, cold)
     }
@@ -511,7 +492,6 @@ impl<S: Storage> ActiveSetSolver<S> {
         self.ready = false;
         self.n = 0;
         self.d = 0;
-        self.d_dir = 0;
         self.k_max = 0;
         self.k = 0;
         // A saved warm start belongs to the problem it was saved for, and the flags of the
@@ -549,12 +529,12 @@ impl<S: Storage> ActiveSetSolver<S> {
         self.k_max = n.min(d);
         let (mut ws, cold) = self.views();
         let factored = if factorize_hessian(cold.l_inv, n, ws.ns, hessian) {
-            ws.set_rows(cold.l_inv, cold.dir_row, |j| &row(j)[..n])
+            ws.set_rows(cold.l_inv, |j| &row(j)[..n])
         } else {
             Err(SetupError::NotPositiveDefinite)
         };
         match factored {
-            Ok((max_row_l1, d_dir)) => (self.max_row_l1, self.d_dir) = (max_row_l1, d_dir),
+            Ok(max_row_l1) => self.max_row_l1 = max_row_l1,
             Err(e) => {
                 // Not ready, and no layout a later call could read through.
                 (self.n, self.d, self.k_max) = (0, 0, 0);
@@ -694,7 +674,7 @@ impl<S: Storage> ActiveSetSolver<S> {
     /// with its receive. No allocation, no effect on results.
     pub fn prefetch(&self) {
         use crate::prefetch::prefetch;
-        let (n, d, d_dir, k) = (self.n, self.d, self.d_dir, self.k);
+        let (n, d, k) = (self.n, self.d, self.k);
         let at = Offsets::of(self.strides());
         let (ns, ds, kc) = (at.ns, at.ds, at.kc);
         prefetch(&self.settings);
@@ -706,7 +686,7 @@ impl<S: Storage> ActiveSetSolver<S> {
         for start in [0, ns, at.u0] {
             prefetch(&f[start..start + n]);
         }
-        for start in [at.h, at.h + ds, at.g_scale, at.sign] {
+        for start in [at.h, at.h + ds, at.h + 2 * ds] {
             prefetch(&f[start..start + d]);
         }
         prefetch(&f[at.lambda..at.lambda + 4 * kc]);
@@ -717,21 +697,17 @@ impl<S: Storage> ActiveSetSolver<S> {
             prefetch(&f[at.m_rows + j * ns..at.m_rows + j * ns + n]);
         }
         let indices = self.indices.as_ref();
-        // The indices after the active set: row_first, row_end, dir (d each, stride ds).
-        if indices.len() < kc + 3 * ds {
-            return;
-        }
         for &row in indices.iter().take(k.min(kc)) {
-            let row = row.min(ds.saturating_sub(1));
-            let (b, g) = (at.back + row * ns, at.gram + row * ds);
-            if g + d_dir <= f.len() {
+            let (b, g) = (at.back + row.min(ds) * ns, at.gram + row.min(ds) * ds);
+            if g + d <= f.len() {
                 prefetch(&f[b..b + n]);
-                prefetch(&f[g..g + d_dir]);
+                prefetch(&f[g..g + d]);
             }
         }
-        prefetch(&indices[..kc]);
-        for start in [kc, kc + ds, kc + 2 * ds] {
-            prefetch(&indices[start..start + d]);
+        prefetch(&indices[..kc.min(indices.len())]);
+        if indices.len() >= kc + 2 * ds {
+            prefetch(&indices[kc..kc + d]);
+            prefetch(&indices[kc + ds..kc + ds + d]);
         }
         prefetch(&self.flags.as_ref()[..d.min(self.flags.as_ref().len())]);
     }
@@ -835,7 +811,6 @@ struct Offsets {
     u0: usize,
     h: usize,
     g_scale: usize,
-    sign: usize,
     lambda: usize,
     chol: usize,
     m_rows: usize,
@@ -850,13 +825,12 @@ impl Offsets {
         let u0 = 2 * ns;
         let h = u0 + ns;
         let g_scale = h + 2 * ds;
-        let sign = g_scale + ds;
-        let lambda = sign + ds;
+        let lambda = g_scale + ds;
         let chol = lambda + 4 * kc;
         let m_rows = chol + kc * kc;
         let back = m_rows + ds * ns;
         let gram = back + ds * ns;
-        Offsets { ns, ds, kc, u0, h, g_scale, sign, lambda, chol, m_rows, back, gram, end: gram + ds * ds }
+        Offsets { ns, ds, kc, u0, h, g_scale, lambda, chol, m_rows, back, gram, end: gram + ds * ds }
     }
 }
 
@@ -865,8 +839,6 @@ impl Offsets {
 struct Dims {
     n: usize,
     d: usize,
-    /// Distinct row directions: the columns of the Gram matrix.
-    d_dir: usize,
     ns: usize,
     ds: usize,
 }
@@ -877,8 +849,6 @@ struct Dims {
 struct Work<'a> {
     n: usize,
     d: usize,
-    /// Distinct directions among the scaled rows (see `sign`): D's rows and columns.
-    d_dir: usize,
     /// Strides of the n- and d-long rows: the capacities.
     ns: usize,
     ds: usize,
@@ -895,13 +865,10 @@ struct Work<'a> {
     u0: &'a mut [f64],
     /// Scaled right-hand sides h_j (d).
     h: &'a mut [f64],
-    /// Slacks s = h + D_{·A} λ_A (d), or, when rows share directions, t = D_{·A} λ_A per
-    /// direction (d_dir).
+    /// Slacks s = h + D_{·A} λ_A (d).
     slack: &'a mut [f64],
     /// 1/‖M_j L⁻ᵀ‖, or 0 for a row that is zero in u (then it reads 0 ≤ W_j) (d).
     g_scale: &'a mut [f64],
-    /// ±1: the scaled row g_j is sign_j times the direction `dir[j]` (d).
-    sign: &'a mut [f64],
     /// Multipliers of the active rows, in the column order of R_A (k).
     lambda: &'a mut [f64],
     /// l = R_A⁻ᵀ D_Ap of the last direction (k), scratch elsewhere.
@@ -916,16 +883,13 @@ struct Work<'a> {
     m_rows: &'a mut [f64],
     /// b_j = L⁻ᵀ g_jᵀ (d×n): u = u₀ − Σ λ_a b_a.
     back: &'a mut [f64],
-    /// D with its columns over the distinct directions (d×d_dir, stride ds): D_ij is
-    /// sign_j times entry (i, dir_j).
+    /// D = G Gᵀ (d×d).
     gram: &'a mut [f64],
     /// Active rows in the column order of R_A (k).
     active: &'a mut [usize],
     /// The nonzero entries of row j of M lie in row_first[j]..row_end[j].
     row_first: &'a mut [usize],
     row_end: &'a mut [usize],
-    /// The direction (Gram column) of row j (d).
-    dir: &'a mut [usize],
     /// Whether row j is active (d).
     is_active: &'a mut [bool],
 }
@@ -939,8 +903,6 @@ struct Cold<'a> {
     chol_saved: &'a mut [f64],
     active_saved: &'a mut [usize],
     is_active_saved: &'a mut [bool],
-    /// The first row of each direction (set-up only).
-    dir_row: &'a mut [usize],
 }
 
 impl<'a> Work<'a> {
@@ -957,13 +919,12 @@ impl<'a> Work<'a> {
         ix: &mut &'a mut [usize],
         fl: &mut &'a mut [bool],
     ) -> Work<'a> {
-        let Dims { n, d, d_dir, ns, ds } = dims;
+        let Dims { n, d, ns, ds } = dims;
         let kc = ns.min(ds);
         let (u_lo, u_hi) = fallback.split_at_mut(ns);
         Work {
             n,
             d,
-            d_dir,
             ns,
             ds,
             kc,
@@ -976,7 +937,6 @@ impl<'a> Work<'a> {
             h: take(f, ds),
             slack: take(f, ds),
             g_scale: take(f, ds),
-            sign: take(f, ds),
             lambda: take(f, kc),
             lvec: take(f, kc),
             rdir: take(f, kc),
@@ -988,7 +948,6 @@ impl<'a> Work<'a> {
             active: take(ix, kc),
             row_first: take(ix, ds),
             row_end: take(ix, ds),
-            dir: take(ix, ds),
             is_active: take(fl, ds),
         }
     }
@@ -1141,7 +1100,7 @@ impl<'a> Work<'a> {
             return SolveReport { status, iterations: 0, active_rows: 0 };
         }
         if let Some(p) = after {
-            let pivot = crate::math::sqrt(self.gram_at(p, p));
+            let pivot = crate::math::sqrt(self.gram[p * self.ds + p]);
             self.chol[0] = pivot;
             self.diag_inv[0] = 1.0 / pivot;
             self.lambda[0] = (u0 - x) / self.back[p * ns];
@@ -1154,14 +1113,8 @@ impl<'a> Work<'a> {
         SolveReport { status, iterations, active_rows: *self.k as u32 }
     }
 
-    /// Copies and scales the rows, finds their distinct directions, forms D over those and the
-    /// back-mapping columns. Returns max_j ‖M_j‖₁ and the number of directions.
-    fn set_rows<'r>(
-        &mut self,
-        l_inv: &[f64],
-        dir_row: &mut [usize],
-        rows: impl Fn(usize) -> &'r [f64],
-    ) -> Result<(f64, usize), SetupError> {
+    /// Copies and scales the rows, forms D and the back-mapping columns. Returns max_j ‖M_j‖₁.
+    fn set_rows<'r>(&mut self, l_inv: &[f64], rows: impl Fn(usize) -> &'r [f64]) -> Result<f64, SetupError> {
         let (n, d, ns, ds) = (self.n, self.d, self.ns, self.ds);
         let mut max_row_l1 = 0.0f64;
         for j in 0..d {
@@ -1198,52 +1151,12 @@ impl<'a> Work<'a> {
                 }
             }
         }
-        // Both sides of a bound (and a repeated row) scale to the same g up to its sign, bit
-        // for bit, since negation commutes with rounding: they share one direction.
-        let mut d_dir = 0;
         for j in 0..d {
-            let g = &self.back[j * ns..j * ns + n];
-            let same = |r: &usize| {
-                let e = &self.back[*r * ns..*r * ns + n];
-                if g.iter().zip(e).all(|(a, b)| a == b) {
-                    Some(1.0)
-                } else if g.iter().zip(e).all(|(a, b)| *a == -*b) {
-                    Some(-1.0)
-                } else {
-                    None
-                }
-            };
-            match dir_row[..d_dir].iter().enumerate().find_map(|(c, r)| same(r).map(|sign| (c, sign))) {
-                Some((c, sign)) => (self.dir[j], self.sign[j]) = (c, sign),
-                None => {
-                    (self.dir[j], self.sign[j], dir_row[d_dir]) = (d_dir, 1.0, j);
-                    d_dir += 1;
-                }
-            }
-        }
-        // Looking a row's slack up through its direction costs more than a product per active
-        // row saves unless the rows repeat directions often enough: otherwise each row is its
-        // own direction, and the slacks are formed row by row.
-        if d < SHARED_DIRECTIONS_MIN_ROWS || 4 * (d - d_dir) < d {
-            for j in 0..d {
-                (self.dir[j], self.sign[j], dir_row[j]) = (j, 1.0, j);
-            }
-            d_dir = d;
-        }
-        // Row j of D over the directions: g_j·g_r for the first row r of each. A direction's
-        // first rows form a symmetric block; every other row is one of them times its sign.
-        for j in 0..d {
-            let (own, sign) = (self.dir[j], self.sign[j]);
-            let first = dir_row[own];
-            for c in 0..d_dir {
-                let r = dir_row[c];
-                self.gram[j * ds + c] = if first != j {
-                    sign * self.gram[first * ds + c]
-                } else if r < j {
-                    self.gram[r * ds + own]
-                } else {
-                    self.back[j * ns..j * ns + n].iter().zip(&self.back[r * ns..r * ns + n]).map(|(a, b)| a * b).sum()
-                };
+            for p in j..d {
+                let x: f64 =
+                    self.back[j * ns..j * ns + n].iter().zip(&self.back[p * ns..p * ns + n]).map(|(a, b)| a * b).sum();
+                self.gram[j * ds + p] = x;
+                self.gram[p * ds + j] = x;
             }
         }
         // b_j = L⁻ᵀ g_j, in place: entry i needs g's entries from i on, not yet overwritten.
@@ -1257,13 +1170,7 @@ impl<'a> Work<'a> {
                 b[i] = x;
             }
         }
-        Ok((max_row_l1, d_dir))
-    }
-
-    /// D_ij, the Gram entry of rows i and j: exact, as the sign is ±1.
-    #[inline(always)]
-    fn gram_at(&self, i: usize, j: usize) -> f64 {
-        self.sign[j] * self.gram[i * self.ds + self.dir[j]]
+        Ok(max_row_l1)
     }
 
     fn clear_active(&mut self) {
@@ -1404,49 +1311,36 @@ impl<'a> Work<'a> {
         }
     }
 
-    /// The most violated inactive row at the current λ, with its slack, if any. The slack of
-    /// row j is s_j = h_j + sign_j t_{dir_j}, with t = Σ_a λ_a D[a, ·] formed once per
-    /// direction: the two sides of a bound cost one product per active row, not two.
+    /// The slacks of every row at the current λ, and the most violated inactive row with its
+    /// slack, if any.
     #[inline]
     fn most_violated(&mut self, primal_tolerance: f64) -> Option<(usize, f64)> {
-        let (d, d_dir, ds, k) = (self.d, self.d_dir, self.ds, *self.k);
-        // With every row a direction of its own, t is the slacks themselves, h added first.
-        let own_directions = d_dir == d;
+        let (d, ds, k) = (self.d, self.ds, *self.k);
         // Without active rows the slacks are h itself.
         let slack: &[f64] = if k == 0 {
             self.h
         } else {
-            let t = &mut self.slack[..d_dir];
-            let row = |a: usize| &self.gram[self.active[a] * ds..self.active[a] * ds + d_dir];
-            let l0 = self.lambda[0];
-            if own_directions {
-                for ((t, h), g) in t.iter_mut().zip(&*self.h).zip(row(0)) {
-                    *t = h + g * l0;
-                }
-            } else {
-                for (t, g) in t.iter_mut().zip(row(0)) {
-                    *t = g * l0;
-                }
+            let (a0, l0) = (self.active[0], self.lambda[0]);
+            for ((s, h), g) in self.slack[..d].iter_mut().zip(&*self.h).zip(&self.gram[a0 * ds..a0 * ds + d]) {
+                *s = h + g * l0;
             }
-            // Four rows of D to a pass over t, which is then loaded and stored once for four
-            // products rather than once for each.
+            // Four rows of D to a pass over the slacks, which are then loaded and stored once
+            // for four products rather than once for each.
+            let row = |a: usize| &self.gram[self.active[a] * ds..self.active[a] * ds + d];
             let mut a = 1;
             while a + 4 <= k {
                 let l = [self.lambda[a], self.lambda[a + 1], self.lambda[a + 2], self.lambda[a + 3]];
                 let rows = row(a).iter().zip(row(a + 1)).zip(row(a + 2)).zip(row(a + 3));
-                for (t, (((g0, g1), g2), g3)) in t.iter_mut().zip(rows) {
-                    *t += (g0 * l[0] + g1 * l[1]) + (g2 * l[2] + g3 * l[3]);
+                for (s, (((g0, g1), g2), g3)) in self.slack[..d].iter_mut().zip(rows) {
+                    *s += (g0 * l[0] + g1 * l[1]) + (g2 * l[2] + g3 * l[3]);
                 }
                 a += 4;
             }
             for a in a..k {
                 let la = self.lambda[a];
-                for (t, g) in t.iter_mut().zip(row(a)) {
-                    *t += g * la;
+                for (s, g) in self.slack[..d].iter_mut().zip(row(a)) {
+                    *s += g * la;
                 }
-            }
-            if !own_directions {
-                return self.most_violated_by_direction(primal_tolerance);
             }
             self.slack
         };
@@ -1466,34 +1360,13 @@ impl<'a> Work<'a> {
         (p != usize::MAX).then_some((p, worst))
     }
 
-    /// [`most_violated`](Self::most_violated)'s scan when rows share directions: t per
-    /// direction in the slacks' buffer, each row's slack read through its direction and sign.
-    #[inline]
-    fn most_violated_by_direction(&self, primal_tolerance: f64) -> Option<(usize, f64)> {
-        let d = self.d;
-        let (t, h, is_active) = (&self.slack[..self.d_dir], &self.h[..d], &self.is_active[..d]);
-        let (sign, dir) = (&self.sign[..d], &self.dir[..d]);
-        let mut p = usize::MAX;
-        let mut worst = 0.0;
-        for j in 0..d {
-            let s = h[j] + sign[j] * t[dir[j]];
-            if is_active[j] || s >= worst {
-                continue;
-            }
-            if s < -primal_tolerance * (1.0 + h[j].abs()) {
-                worst = s;
-                p = j;
-            }
-        }
-        (p != usize::MAX).then_some((p, worst))
-    }
-
     /// The slack of row p with multiplier λ_p on top of the active rows' λ.
     #[inline]
     fn slack_of(&self, p: usize, lambda_p: f64) -> f64 {
-        let mut s = self.h[p] + lambda_p * self.gram_at(p, p);
+        let ds = self.ds;
+        let mut s = self.h[p] + lambda_p * self.gram[p * ds + p];
         for a in 0..*self.k {
-            s += self.gram_at(self.active[a], p) * self.lambda[a];
+            s += self.gram[self.active[a] * ds + p] * self.lambda[a];
         }
         s
     }
@@ -1503,12 +1376,11 @@ impl<'a> Work<'a> {
     #[inline]
     fn direction(&mut self, p: usize) -> f64 {
         let (k, kc, ds) = (*self.k, self.kc, self.ds);
-        let (sign_p, dir_p) = (self.sign[p], self.dir[p]);
-        let mut kappa = self.gram_at(p, p);
+        let mut kappa = self.gram[p * ds + p];
         // Iterators rather than indices, in the same order (so the same bits): without their
         // bounds checks the substitutions of a long active set cost half as much.
         for a in 0..k {
-            let mut x = sign_p * self.gram[self.active[a] * ds + dir_p];
+            let mut x = self.gram[self.active[a] * ds + p];
             for (r, l) in self.chol[a..].iter().step_by(kc).zip(&self.lvec[..a]) {
                 x -= r * l;
             }
@@ -1763,9 +1635,8 @@ mod tests {
             let at = Offsets::of(s.strides());
             let (ws, _) = s.views();
             let offset = |v: &[f64]| (v.as_ptr() as usize - base) / core::mem::size_of::<f64>();
-            let views =
-                [ws.u0, ws.h, ws.g_scale, ws.sign, ws.lambda, ws.chol, ws.m_rows, ws.back, ws.gram].map(|v| offset(v));
-            assert_eq!(views, [at.u0, at.h, at.g_scale, at.sign, at.lambda, at.chol, at.m_rows, at.back, at.gram]);
+            let views = [ws.u0, ws.h, ws.g_scale, ws.lambda, ws.chol, ws.m_rows, ws.back, ws.gram].map(|v| offset(v));
+            assert_eq!(views, [at.u0, at.h, at.g_scale, at.lambda, at.chol, at.m_rows, at.back, at.gram]);
             assert_eq!(offset(ws.gram) + ws.gram.len(), at.end);
         }
         check(ActiveSetSolver::new(SolverSettings::default()));
@@ -1874,65 +1745,6 @@ mod tests {
         let rep = s.solve_qp(&[-3.0, -1.0 - 1e-6], &[1.0, 1.0 + 1e-6], &mut u);
         assert_eq!((rep.status, rep.active_rows), (SolveStatus::Optimal, 1));
         assert!(u[0] <= 1.0 && u[0] + 1e-6 * u[1] <= 1.0 + 1e-6 + 1e-11, "{u:?}");
-    }
-
-    #[test]
-    fn both_sides_of_a_bound_share_a_gram_column_and_every_solve_still_meets_kkt() {
-        // Six variables, the box and four two-sided general rows: 20 rows in 10 directions,
-        // each given as an upper and a lower row, so D is kept over 10 columns. Every solve,
-        // warm from the last, is the KKT point of the rows as given.
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let n = 6;
-        let mut h = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                let x: f64 = rng.gen_range(-0.3..0.3);
-                h[i * n + j] += x;
-                h[j * n + i] += x;
-            }
-            h[i * n + i] += 3.0;
-        }
-        let mut rows = Vec::new();
-        let mut w = Vec::new();
-        for i in 0..n {
-            let mut e = vec![0.0; n];
-            e[i] = 1.0;
-            rows.extend(e.iter().copied());
-            rows.extend(e.iter().map(|x| -x));
-            w.extend([1.0, 1.0]);
-        }
-        for _ in 0..4 {
-            let a: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
-            rows.extend(a.iter().copied());
-            rows.extend(a.iter().map(|x| -x));
-            w.extend([1.5, 0.5]);
-        }
-        let d = w.len();
-        let mut s = ActiveSetSolver::new(SolverSettings::default());
-        s.set_problem(&h, n, &rows).unwrap();
-        assert_eq!((s.d, s.d_dir), (20, 10), "one direction per bound");
-        let (mut u, mut mu) = (vec![0.0; n], vec![0.0; d]);
-        let mut most_active = 0;
-        for _ in 0..200 {
-            let f: Vec<f64> = (0..n).map(|_| rng.gen_range(-8.0..8.0)).collect();
-            let rep = s.solve_qp(&f, &w, &mut u);
-            assert_eq!(rep.status, SolveStatus::Optimal);
-            most_active = most_active.max(rep.active_rows);
-            s.multipliers(&mut mu);
-            for i in 0..n {
-                let stationarity: f64 = (0..n).map(|j| h[i * n + j] * u[j]).sum::<f64>()
-                    + f[i]
-                    + (0..d).map(|j| rows[j * n + i] * mu[j]).sum::<f64>();
-                assert!(stationarity.abs() <= 1e-12 * (1.0 + f[i].abs()), "stationarity {i}: {stationarity}");
-            }
-            for j in 0..d {
-                let slack = w[j] - (0..n).map(|i| rows[j * n + i] * u[i]).sum::<f64>();
-                assert!(slack >= -1e-12 && mu[j] >= 0.0, "row {j}: slack {slack}, μ {}", mu[j]);
-                assert!(mu[j] == 0.0 || slack.abs() <= 1e-12, "row {j}: μ {} with slack {slack}", mu[j]);
-            }
-        }
-        assert!(most_active >= 3, "the solves reach several active rows: {most_active}");
     }
 
     #[test]

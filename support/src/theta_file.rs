@@ -165,14 +165,12 @@ mod tests {
         };
         let (n_s, q) = (40, 12);
         let su: Vec<Vec<f64>> = (0..n_s).map(|_| (0..q).map(|_| next()).collect()).collect();
-        let mut uu = vec![vec![0.0; q]; q];
-        for i in 0..q {
-            uu[i][i] = 10.0 + next().abs() / 1e7;
-            for j in 0..i {
-                let off = next() / 1e8;
-                (uu[i][j], uu[j][i]) = (off, off);
-            }
-        }
+        // Diagonally dominant and symmetric, so within Θ: 10 + x on the diagonal, entry (i, j)
+        // of the upper triangle on both sides.
+        let diagonal: Vec<f64> = (0..q).map(|_| 10.0 + next().abs() / 1e7).collect();
+        let off: Vec<f64> = (0..q * q).map(|_| next() / 1e8).collect();
+        let entry = |i: usize, j: usize| if i == j { diagonal[i] } else { off[i.min(j) * q + i.max(j)] };
+        let uu: Vec<Vec<f64>> = (0..q).map(|i| (0..q).map(|j| entry(i, j)).collect()).collect();
         let theta = Theta::new(&su, &uu).unwrap();
         let text = serde_json::to_string_pretty(&theta.to_file(None)).unwrap();
         let back = Theta::from_json_str(&text, "t.json").unwrap();

@@ -74,6 +74,9 @@ def write_text(path, out):
 
 if __name__ == "__main__":
     files = [a for a in sys.argv[1:] if not a.startswith("--")]
+    unknown = [a for a in sys.argv[1:] if a.startswith("--") and not a.startswith(("--passes=", "--text="))]
+    if unknown:
+        raise SystemExit(f"unknown option {unknown[0]!r}: the options are --passes=N and --text=OUT")
     passes = next((int(a.split("=")[1]) for a in sys.argv[1:] if a.startswith("--passes=")), 20)
     text = next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--text=")), None)
     if text is not None:
